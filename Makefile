@@ -1,0 +1,34 @@
+# Two entry points: `make run` (demo lot -> certificates) and `make test`.
+# Both create .venv and install the exact pins of requirements.txt when needed.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+SMK    := $(VENV)/bin/snakemake
+CORES  ?= 2
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test lint bench demo-archive clean
+
+$(STAMP): requirements.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(SMK) --cores $(CORES) --quiet rules
+	@echo
+	@echo "Certificates of the demo lot:"
+	@find results -name certificate.pdf | sort
+	@echo "Lot summary: results/*/lot-summary.html  (rejections: results/*/rejected.json)"
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+lint: $(STAMP)
+	$(SMK) --lint
+
+bench: $(STAMP)
+	$(PY) scripts/benchmark.py
+
+clean:
+	rm -rf results .snakemake

@@ -1,0 +1,76 @@
+# Pipeline configuration. Paths are relative to the working directory.
+archive: demo/archive          # folder whose sub-folders with lot.yaml are lots (read only)
+results: results               # output root: results/<lot>/...
+
+batch:
+  serials_per_job: 25          # serials per Snakemake job (one interpreter each)
+
+programme:                     # the required test programme
+  required_mounts: [OA]        # PA optional, but complete when present
+  setpoints_C: [-40, 20, 80]   # required setpoints; must span the operating range
+  operating_range_C: [-40, 80]
+  min_cycles: 3
+  min_launches: 2
+
+ingest:
+  min_readings: 5              # valid readings per position block
+  spike_k_mad: 6.0             # robust spike rule: |x - median| > k * 1.4826 MAD
+  resolution_V: 1.0e-7         # floor of the robust scale (voltmeter resolution)
+  settle_threshold_V: 5.0e-5   # trend across a block above this: not settled
+  settle_action: flag          # flag | reject
+  max_temp_span_C: 1.0         # run rejected if its readings span more than this
+  max_setpoint_offset_C: 3.0   # run rejected if its mean is this far from the setpoint
+
+sanity:
+  K1_mA_per_g: [0.3, 5.0]      # plausible scale factor range (absurd outside)
+  abs_k0_g: 0.05
+  max_residual_g: 2.0e-4       # rms of the eq. 1 fit residual
+
+random:
+  tP: 3.0                      # Student factor, 2.7..3
+  horizon_h: 6.0               # drift horizon t of k0D = gammaD * t
+  window_s: 100.0              # window of the fluctuation means
+  eq3_factor: 0.5              # factor of eq. 3
+
+hysteresis:
+  bin_C: 2.0
+  min_per_bin: 3
+
+uncertainty:
+  coverage_factor: 2.0
+  mc_draws: 10000
+  seed: 20261213
+
+decision_rule:
+  name: guarded                # guarded (ILAC-G8, w = guard_factor*U) | simple
+  guard_factor: 1.0
+  statement: >-
+    Guarded acceptance per ILAC-G8 with guard band w = U (k = 2): pass when the value
+    lies inside the limit by at least U, fail when outside by more than U, otherwise
+    inconclusive.
+
+limits:
+  - {characteristic: k0, abs: true, max: 0.005}
+  - {characteristic: k0L, max: 5.0e-5}
+  - {characteristic: k0D, max: 5.0e-5}
+  - {characteristic: lambdaT1, abs: true, max: 5.0e-5}
+  - {characteristic: lambdaT2, abs: true, max: 5.0e-5}
+  - {characteristic: K1, min: 1.2, max: 1.5}
+  - {characteristic: k1, max: 100}
+  - {characteristic: betaT1, abs: true, max: 500}
+  - {characteristic: betaT2, abs: true, max: 500}
+  - {characteristic: deltaO, abs: true, max: 0.002}
+  - {characteristic: deltaP, abs: true, max: 0.002}
+
+laboratory:
+  name: AL-15 Calibration Laboratory
+  address: Production line 3, metrology bay
+  authoriser: {name: O. Kovalenko, role: Head of metrology}
+
+certificate:
+  issue_date: null             # null: the lot's test date (never the wall clock)
+  attach_results: true
+
+register:
+  enabled: true
+  path: register.sqlite        # relative: next to the results root's lots

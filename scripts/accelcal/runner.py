@@ -1,0 +1,238 @@
+"""Batch driver: a chunk of serials per process, then the lot summary.
+
+Snakemake calls :func:`run_chunk` once per chunk of serials (so a 500-serial
+lot starts ~20 interpreters, not thousands) and :func:`lot_summary` once per
+lot.  Each serial is independent: an error in one is recorded in its status
+and never stops the others.  Outputs are written atomically; the archive is
+only ever read.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from . import archive
+from .ingest import InputError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def software_version():
+    """git describe of the checkout, else the package version file."""
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty",
+                              "--tags"], capture_output=True, text=True, timeout=10)
+        if out.returncode == 0 and out.stdout.strip():
+            return "accelcal " + out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "accelcal " + (ROOT / "VERSION").read_text().strip()
+
+
+def atomic_write(path, data: bytes):
+    """Write ``data`` to ``path`` via a temporary file and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def json_bytes(obj):
+    return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
+
+
+def _clean(o):
+    """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN)."""
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _clean(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
+    """Add uncertainty, conformity, certificate id and provenance to the results."""
+    from . import conformity, uncertainty
+
+    res = out["results"]
+    ub = uncertainty.evaluate(out, meta, cfg)
+    for k, u in ub["coefficients"].items():
+        e = res["coefficients"].get(k)
+        if e is not None and e.get("value") is not None:
+            e["U"], e["k"] = u["U"], u["k"]
+    out["budget"] = ub
+    res["conformity"] = conformity.judge(res["coefficients"], out, cfg)
+    res["provenance"] = {
+        "inputs": [{"file": "lot.yaml", "sha256": meta["_sha256"]}]
+        + [{"file": f, "sha256": h} for f, h in sorted(out["inputs"].hashes.items())],
+        "software_version": version,
+        "config_sha256": cfg_sha,
+    }
+    return _clean(res)
+
+
+def certificate_id(lot, serial, revision):
+    return f"CAL-{lot}-{serial}-R{revision}"
+
+
+def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, register=None):
+    """Process one serial; returns its status dict for the chunk manifest."""
+    from . import pipeline, report
+
+    serial = serial_entry["serial"]
+    out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
+    blocked = archive.equipment_overdue(meta)
+    if blocked:
+        raise InputError(blocked)
+    res = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
+    # content hash without the id: decides whether a new revision is due
+    content_sha = hashlib.sha256(json_bytes(res)).hexdigest()
+    rev, supersedes = (1, None) if register is None else register.revision_for(
+        meta["lot"], serial, content_sha)
+    cid = certificate_id(meta["lot"], serial, rev)
+    res = {**{k: res[k] for k in ("format_version", "lot", "serial", "product")},
+           "certificate_id": cid, "revision": rev, "supersedes": supersedes,
+           **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
+                                                          "product")}}
+    rbytes = json_bytes(res)
+    pdf = report.certificate_pdf(res, out, meta, cfg, rbytes)
+    sdir = Path(out_dir) / serial
+    atomic_write(sdir / "results.json", rbytes)
+    atomic_write(sdir / "certificate.pdf", pdf)
+    if register is not None:
+        register.record(meta["lot"], serial, rev, cid, content_sha,
+                        hashlib.sha256(pdf).hexdigest(), report.issue_date(meta, cfg), supersedes)
+    c = res["coefficients"]
+    verdicts = [v["verdict"] for v in res.get("conformity", [])]
+    overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
+        else "pass"
+    return {"serial": serial, "status": "accepted", "certificate_id": cid, "verdict": overall,
+            "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
+                                              "betaT1", "betaT2", "lambdaT1", "lambdaT2",
+                                              "k0L", "k1") if k in c},
+            "notes": out.get("notes", [])}
+
+
+def run_chunk(lot_dir, out_dir, serials, cfg, status_path):
+    """Process ``serials`` (names) of one lot and write the chunk status JSON."""
+    from . import register as reg
+
+    lot_dir, out_dir = Path(lot_dir), Path(out_dir)
+    version = software_version()
+    cfg_sha = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()
+    statuses = []
+    try:
+        meta = archive.load_lot(lot_dir)
+    except archive.LotError as e:
+        atomic_write(status_path, json_bytes({"lot_error": e.reasons, "serials": []}))
+        return
+    bad, _ = archive.serial_checks(meta, lot_dir)
+    entries = {}
+    for s in meta["serials"]:
+        entries.setdefault(s["serial"], s)
+    register = reg.open_register(cfg, out_dir) if cfg.get("register", {}).get("enabled", True) \
+        else None
+    n = len(serials)
+    for i, name in enumerate(serials, 1):
+        st = None
+        if name in bad:
+            st = {"serial": name, "status": "rejected", "reasons": bad[name]}
+        else:
+            try:
+                st = process_one(lot_dir, out_dir, meta, entries[name], cfg, version, cfg_sha,
+                                 register)
+            except InputError as e:
+                st = {"serial": name, "status": "rejected", "reasons": e.reasons}
+            except Exception as e:  # never let one serial stop the lot
+                tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
+                st = {"serial": name, "status": "rejected",
+                      "reasons": [{"file": None, "line": None,
+                                   "message": f"internal error while processing: {e!r} ({tb})"}]}
+        if st["status"] == "rejected":
+            # a rejected serial has no results.json and no certificate
+            for f in ("results.json", "certificate.pdf"):
+                p = out_dir / name / f if archive.SERIAL_RE.match(name) else None
+                if p is not None and p.exists():
+                    p.unlink()
+        statuses.append(st)
+        print(f"[{meta['lot']}] {i}/{n} {name}: {st['status']}", file=sys.stderr, flush=True)
+    if register is not None:
+        register.close()
+    atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
+
+
+def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
+    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot."""
+    from . import report
+
+    lot_dir, out_dir = Path(lot_dir), Path(out_dir)
+    try:
+        meta = archive.load_lot(lot_dir)
+    except archive.LotError as e:
+        rej = [{"serial": "(whole lot)", "reasons": e.reasons}]
+        atomic_write(out_dir / "rejected.json", json_bytes(rej))
+        atomic_write(out_dir / "lot-summary.csv", b"serial,status,reason\n(whole lot),rejected,"
+                     + json.dumps(e.reasons[0]["message"]).encode() + b"\n")
+        atomic_write(out_dir / "lot-summary.html", report.summary_html(
+            {"lot": lot_dir.name, "rows": [], "rejected": rej, "warnings": [],
+             "lot_error": e.reasons}, cfg).encode())
+        return
+    statuses = {}
+    for p in chunk_status_paths:
+        for st in json.loads(Path(p).read_text())["serials"]:
+            statuses[st["serial"]] = st
+    _, warnings = archive.serial_checks(meta, lot_dir)
+    rows, rejected, seen = [], [], set()
+    for s in meta["serials"]:
+        name = s["serial"]
+        st = statuses.get(name, {"serial": name, "status": "rejected",
+                                 "reasons": [{"file": None, "line": None,
+                                              "message": "not processed"}]})
+        if name in seen:
+            continue
+        seen.add(name)
+        rows.append(st)
+        if st["status"] == "rejected":
+            rejected.append({"serial": name, "reasons": st["reasons"]})
+    atomic_write(out_dir / "rejected.json", json_bytes(rejected))
+    keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
+            "lambdaT2", "k0L", "k1"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["serial", "status", "certificate_id", "verdict"] + keys + ["reasons"])
+    for st in rows:
+        k = st.get("key", {})
+        w.writerow([st["serial"], st["status"], st.get("certificate_id", ""),
+                    st.get("verdict", "")] + ["" if k.get(x) is None else repr(k[x])
+                                              for x in keys]
+                   + ["; ".join(f"{r['file'] or ''}:{r['line'] or ''} {r['message']}"
+                                for r in st.get("reasons", []))])
+    atomic_write(out_dir / "lot-summary.csv", buf.getvalue().encode())
+    ctx = {"lot": meta["lot"], "meta": meta, "rows": rows, "rejected": rejected,
+           "warnings": warnings, "keys": keys, "lot_error": None}
+    atomic_write(out_dir / "lot-summary.html", report.summary_html(ctx, cfg).encode())

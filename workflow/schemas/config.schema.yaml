@@ -1,0 +1,72 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: pipeline configuration
+type: object
+required: [archive, results, batch, programme, ingest, sanity, random, hysteresis, uncertainty, decision_rule, limits, laboratory, certificate, register]
+properties:
+  archive: {type: string}
+  results: {type: string}
+  batch:
+    type: object
+    required: [serials_per_job]
+    properties: {serials_per_job: {type: integer, minimum: 1}}
+  programme:
+    type: object
+    required: [required_mounts, setpoints_C, operating_range_C, min_cycles, min_launches]
+    properties:
+      required_mounts: {type: array, items: {enum: [OA, PA]}}
+      setpoints_C: {type: array, items: {type: integer}, minItems: 1}
+      operating_range_C: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+      min_cycles: {type: integer, minimum: 1}
+      min_launches: {type: integer, minimum: 0}
+  ingest:
+    type: object
+    required: [min_readings, spike_k_mad, settle_threshold_V, settle_action, max_temp_span_C, max_setpoint_offset_C]
+    properties:
+      min_readings: {type: integer, minimum: 1}
+      spike_k_mad: {type: number, exclusiveMinimum: 0}
+      resolution_V: {type: number, minimum: 0}
+      settle_threshold_V: {type: number, exclusiveMinimum: 0}
+      settle_action: {enum: [flag, reject]}
+      max_temp_span_C: {type: number, exclusiveMinimum: 0}
+      max_setpoint_offset_C: {type: number, exclusiveMinimum: 0}
+  sanity:
+    type: object
+    required: [K1_mA_per_g, abs_k0_g, max_residual_g]
+  random:
+    type: object
+    required: [tP, horizon_h, window_s, eq3_factor]
+    properties:
+      tP: {type: number, minimum: 2.7, maximum: 3.0}
+      horizon_h: {type: number, exclusiveMinimum: 0}
+      window_s: {type: number, exclusiveMinimum: 0}
+      eq3_factor: {type: number, exclusiveMinimum: 0}
+  hysteresis: {type: object, required: [bin_C]}
+  uncertainty:
+    type: object
+    required: [coverage_factor, mc_draws, seed]
+    properties:
+      coverage_factor: {type: number, minimum: 1}
+      mc_draws: {type: integer, minimum: 100}
+      seed: {type: integer}
+  decision_rule:
+    type: object
+    required: [name, statement]
+    properties:
+      name: {enum: [guarded, simple]}
+      guard_factor: {type: number, minimum: 0}
+      statement: {type: string}
+  limits:
+    type: array
+    items:
+      type: object
+      required: [characteristic]
+      properties:
+        characteristic: {type: string}
+        abs: {type: boolean}
+        min: {type: number}
+        max: {type: number}
+  laboratory:
+    type: object
+    required: [name, authoriser]
+  certificate: {type: object}
+  register: {type: object}

@@ -1,0 +1,50 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: lot.yaml, archive format version 1
+type: object
+required: [format_version, lot, product, test_date, operator, reference_temperature_C, stand, serials]
+properties:
+  format_version: {const: 1}
+  lot: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9._-]*$"}
+  product: {type: string, minLength: 1}
+  test_date: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
+  operator: {type: string}
+  customer: {type: string}
+  reference_temperature_C: {type: number}
+  stand:
+    type: object
+    required: [id, g_local_m_s2, equipment, uncertainty]
+    properties:
+      id: {type: string}
+      g_local_m_s2: {type: number, minimum: 9.7, maximum: 9.9}
+      g_local_uncertainty_m_s2: {type: number, minimum: 0}
+      equipment:
+        type: array
+        items:
+          type: object
+          required: [role, model, serial, calibration_due]
+          properties:
+            role: {type: string}
+            model: {type: string}
+            serial: {type: string}
+            calibration_due: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
+      uncertainty:
+        type: object
+        required: [acceleration_setting_g, voltmeter_pct_of_range, voltmeter_range_V, temperature_C, level_arcsec]
+        properties:
+          acceleration_setting_g: {type: number, minimum: 0}
+          voltmeter_pct_of_range: {type: number, minimum: 0}
+          voltmeter_range_V: {type: number, exclusiveMinimum: 0}
+          temperature_C: {type: number, minimum: 0}
+          level_arcsec: {type: number, minimum: 0}
+          sense_resistor_ohm: {type: number, minimum: 0}
+          resolution_V: {type: number, minimum: 0}
+          distribution: {enum: [rectangular, normal]}
+  serials:
+    type: array
+    minItems: 1
+    items:
+      type: object
+      required: [serial, sense_resistor_ohm]
+      properties:
+        serial: {type: string}
+        sense_resistor_ohm: {type: number, exclusiveMinimum: 0}
