@@ -13,5 +13,7 @@ rule calibrate_chunk:
         out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
     log:
         RESULTS / "{lot}" / ".chunks" / "chunk{chunk}.log",
+    conda:
+        "../envs/accelcal.yaml"
     script:
         "../../scripts/run_chunk.py"

@@ -14,5 +14,7 @@ rule lot_summary:
         out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
     log:
         RESULTS / "{lot}" / "lot-summary.log",
+    conda:
+        "../envs/accelcal.yaml"
     script:
         "../../scripts/run_summary.py"

@@ -1,0 +1,8 @@
+# Software of every rule (used with --use-conda; the Makefile's .venv installs the same pins).
+channels:
+  - conda-forge
+dependencies:
+  - python=3.11
+  - pip
+  - pip:
+      - -r ../../requirements.txt
