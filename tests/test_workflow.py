@@ -1,0 +1,96 @@
+"""End-to-end: Snakemake on a simulated archive with two lots; output contract."""
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import pytest
+
+from accelcal import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT.parent / "shared" / "spec"
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
+
+
+def spec_schema(name):
+    for base in (SPEC, ROOT / "docs" / "spec"):
+        p = base / name
+        if p.exists():
+            return json.loads(p.read_text())
+    raise FileNotFoundError(name)
+
+
+def run_snakemake(archive, results, *extra):
+    return subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
+                           f"archive={archive}", f"results={results}", *extra],
+                          cwd=ROOT, capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def done(tmp_path_factory):
+    base = tmp_path_factory.mktemp("wf")
+    arch = base / "archive"
+    t1 = simulate.write_lot(arch, "LA-1", n_serials=2, seed=21, stand=FAST_STAND)
+    t2 = simulate.write_lot(arch, "LB-2", n_serials=1, seed=22,
+                            stand={**FAST_STAND, "mounts": ["OA"], "ramp": False})
+    p = run_snakemake(arch, base / "results")
+    assert p.returncode == 0, p.stderr[-3000:]
+    return base, {"LA-1": t1, "LB-2": t2}
+
+
+def test_every_lot_and_serial_has_its_outputs(done):
+    base, truths = done
+    res_schema = spec_schema("results.schema.json")
+    rej_schema = spec_schema("rejected.schema.json")
+    for lot, tr in truths.items():
+        d = base / "results" / lot
+        rej = json.loads((d / "rejected.json").read_text())
+        jsonschema.validate(rej, rej_schema)
+        assert rej == []
+        rows = list(csv.DictReader(open(d / "lot-summary.csv")))
+        assert [r["serial"] for r in rows] == list(tr)
+        assert (d / "lot-summary.html").read_text().count("<tr>") >= len(tr)
+        for s in tr:
+            r = json.loads((d / s / "results.json").read_text())
+            jsonschema.Draft202012Validator(res_schema).validate(r)
+            assert r["serial"] == s and r["lot"] == lot
+            pdf = (d / s / "certificate.pdf").read_bytes()
+            assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
+            files = {i["file"] for i in r["provenance"]["inputs"]}
+            assert f"{s}/tumble/OA/T+20/cycle1.csv" in files and "lot.yaml" in files
+
+
+def test_results_close_to_truth_end_to_end(done):
+    base, truths = done
+    for lot, tr in truths.items():
+        for s, t in tr.items():
+            c = json.loads((base / "results" / lot / s / "results.json").read_text())
+            c = c["coefficients"]
+            assert abs(c["K1"]["value"] / t["K1_mA_per_g"] - 1) < 25e-6
+            assert abs(c["k0"]["value"] - t["k0_g"]) < 15e-6
+
+
+def test_lot_without_pa_reports_not_tested(done):
+    base, truths = done
+    s = next(iter(truths["LB-2"]))
+    c = json.loads((base / "results" / "LB-2" / s / "results.json").read_text())["coefficients"]
+    assert c["MP"]["value"] is None and "not tested" in c["MP"]["reason"]
+    assert c["hT"]["value"] is None and "ramp" in c["hT"]["reason"]
+
+
+def test_noop_rerun_does_nothing(done):
+    base, _ = done
+    p = run_snakemake(base / "archive", base / "results", "--dry-run")
+    assert p.returncode == 0
+    assert "Nothing to be done" in p.stdout + p.stderr
+
+
+def test_lint_clean():
+    p = subprocess.run([SNAKEMAKE, "--lint"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "Lints for" not in p.stdout + p.stderr
