@@ -1,0 +1,39 @@
+"""The stand simulator is deterministic and the embedded demo lot is its output."""
+import hashlib
+from pathlib import Path
+
+from accelcal import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tree_hashes(d):
+    d = Path(d)
+    return {p.relative_to(d).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_demo_lot_is_reproducible_from_the_simulator(tmp_path):
+    # make run's demo data = simulate.py demo/archive --lot LDEMO-001 --serials 4 --seed 1
+    simulate.main([str(tmp_path), "--lot", "LDEMO-001", "--serials", "4", "--seed", "1"])
+    assert tree_hashes(tmp_path / "LDEMO-001") == tree_hashes(ROOT / "demo/archive/LDEMO-001")
+
+
+def test_different_seed_gives_different_data(tmp_path):
+    simulate.write_lot(tmp_path / "a", "L", 1, seed=1, stand={"launches_s": [60, 60], "ramp": False})
+    simulate.write_lot(tmp_path / "b", "L", 1, seed=2, stand={"launches_s": [60, 60], "ramp": False})
+    assert tree_hashes(tmp_path / "a") != tree_hashes(tmp_path / "b")
+
+
+def test_position_one_reads_plus_g_local(tmp_path):
+    # position 1: IA up, the input is g_local/g_n (not 1 g)
+    st = {"launches_s": [60, 60], "ramp": False, "noise_g": 0.0, "head_error_rad": 0.0,
+          "mounts": ["OA"], "setpoints_C": [20], "chamber_offset_C": 0.0, "temp_noise_C": 0.0}
+    tr = simulate.write_lot(tmp_path, "L", 1, seed=3, stand=st, spread=False)
+    s, t = next(iter(tr.items()))
+    lines = (tmp_path / "L" / s / "tumble/OA/T+20/cycle1.csv").read_text().splitlines()
+    row = [ln for ln in lines if not ln.startswith("#")][1].split(",")
+    assert row[1] == "1" and row[2] == "FS"
+    g = 9.8106 / 9.80665
+    y_mA = (t["k0_g"] + g + t["k2_g_per_g2"] * g**2 + t["k3_g_per_g3"] * g**3) * t["K1_mA_per_g"]
+    assert abs(float(row[3]) - y_mA * 1e-3 * t["sense_resistor_ohm"]) < 1e-7
