@@ -1,23 +1,64 @@
 """Random bias components (paper eq. 3) and Allan deviation of the stability launches.
 
-All inputs are bias records already converted to g with the scale factor at
-the reference temperature.  Functions share one signature style:
-``f(time_s, bias_g, ...) -> value``.
+All inputs are bias records already converted to g (g_n = 9.80665 m/s^2)
+with the scale factor at the reference temperature; times are in s.
+
+Definitions (see ``docs/error-model.md``):
+
+* ``k0L = tP * sigma_L``, sigma_L the sample standard deviation (ddof 1) of
+  the launch means, g;
+* ``gammaD`` the least-squares slope of the longest launch, g/h, and
+  ``k0D = |gammaD| * t`` for the configured horizon t, g;
+* ``k0F = tP * sigma_F``, sigma_F the standard deviation (ddof 1) of the
+  window means of the deviations from the drift line, g;
+* ``k0_random = f * sqrt(k0L^2 + k0D^2 + k0F^2)`` (eq. 3, f = 0.5 by default);
+* the overlapping Allan deviation of the longest launch as rate
+  (``data_type="freq"``) data, with equivalent-degrees-of-freedom confidence
+  intervals, the bias instability (flat minimum / 0.664) and the white-noise
+  (velocity random walk) coefficient read at tau = 1 s.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+#: 1-sigma confidence level of the Allan intervals, erf(1/sqrt 2).
+ONE_SIGMA_CI = math.erf(1.0 / math.sqrt(2.0))
+#: Allan deviation of flicker (1/f) bias at its flat floor: sigma = 0.664 * B.
+FLICKER_FLOOR = 0.664
+#: Minimum number of tau-averages for lag-1 autocorrelation noise identification.
+MIN_NOISE_ID_POINTS = 30
+G_N_M_S2 = 9.80665
 
-def _entry(key, unit, value, reason=None):
+
+def _entry(unit, value, reason=None, note=None):
+    """results.json entry; null value with ``reason`` when not finite."""
     if value is None or not np.isfinite(value):
         return {"value": None, "unit": unit, "U": None, "k": None,
                 "reason": reason or "not determined"}
-    return {"value": float(value), "unit": unit, "U": None, "k": None}
+    e = {"value": float(value), "unit": unit, "U": None, "k": None}
+    if note:
+        e["note"] = note
+    return e
 
 
 def launch_repeatability(launch_means_g, tP):
-    """k0L = tP * sigma_L, sigma_L the sample std (ddof 1) of launch means (g)."""
+    """Launch-to-launch repeatability.
+
+    Parameters
+    ----------
+    launch_means_g : array_like
+        Mean bias of each launch, g.
+    tP : float
+        Student factor (2.7..3).
+
+    Returns
+    -------
+    (k0L, sigma_L) : (float, float)
+        ``tP * sigma_L`` and sigma_L = std(ddof=1) of the means, both g;
+        NaN for fewer than two launches.
+    """
     m = np.asarray(launch_means_g, dtype=float)
     if m.size < 2:
         return float("nan"), float("nan")
@@ -26,60 +67,225 @@ def launch_repeatability(launch_means_g, tP):
 
 
 def drift_rate(time_s, bias_g):
-    """Least-squares drift line: (slope in g/h, intercept in g)."""
+    """Least-squares drift line through one launch.
+
+    Parameters
+    ----------
+    time_s, bias_g : array_like
+        Reading times (s) and bias (g).
+
+    Returns
+    -------
+    (slope, intercept) : (float, float)
+        Slope gammaD in g/h; intercept in g at the first reading ``time_s[0]``.
+    """
     t_h = np.asarray(time_s, dtype=float) / 3600.0
-    slope, icpt = np.polyfit(t_h - t_h[0], bias_g, 1)
+    slope, icpt = np.polyfit(t_h - t_h[0], np.asarray(bias_g, dtype=float), 1)
     return float(slope), float(icpt)
 
 
+def window_means(time_s, values, window_s):
+    """Means of ``values`` over consecutive full windows of ``window_s`` seconds.
+
+    Windows start at ``time_s[0]``; a trailing partial window is dropped.
+
+    Returns
+    -------
+    ndarray
+        One mean per non-empty full window (unit of ``values``).
+    """
+    t = np.asarray(time_s, dtype=float)
+    v = np.asarray(values, dtype=float)
+    n_full = int((t[-1] - t[0] + _sample_interval(t)) // window_s)
+    if n_full < 1:
+        return np.array([])
+    idx = np.floor((t - t[0]) / window_s).astype(int)
+    keep = idx < n_full
+    sums = np.bincount(idx[keep], weights=v[keep], minlength=n_full)
+    cnt = np.bincount(idx[keep], minlength=n_full)
+    return sums[cnt > 0] / cnt[cnt > 0]
+
+
 def fluctuation_sigma(time_s, bias_g, window_s):
-    """Std (ddof 1) of window means about the drift line (g).
+    """sigma_F: std (ddof 1) of window means of the deviations from the drift line, g.
 
     Averaging over ``window_s`` first keeps the white readout noise from
-    masquerading as low-frequency fluctuation.
+    masquerading as low-frequency fluctuation (its contribution falls as
+    1/sqrt(readings per window)).  NaN with fewer than two full windows.
     """
     t = np.asarray(time_s, dtype=float)
     y = np.asarray(bias_g, dtype=float)
     slope, icpt = drift_rate(t, y)
     r = y - (icpt + slope * (t - t[0]) / 3600.0)
-    idx = np.floor((t - t[0]) / window_s).astype(int)
-    n_full = int((t[-1] - t[0]) // window_s)
-    if n_full < 2:
+    means = window_means(t, r, window_s)
+    if means.size < 2:
         return float("nan")
-    sums = np.bincount(idx, weights=r)[:n_full]
-    cnt = np.bincount(idx)[:n_full]
-    means = sums[cnt > 0] / cnt[cnt > 0]
     return float(np.std(means, ddof=1))
 
 
-def allan_deviation(time_s, bias_g):
-    """Overlapping Allan deviation of rate data (g), octave taus up to a quarter record.
+def _sample_interval(t):
+    d = np.diff(np.asarray(t, dtype=float))
+    return float(np.median(d)) if d.size else 1.0
 
-    Returns dict ``tau_s``, ``adev_g``, ``adev_lo_g``, ``adev_hi_g`` (68 %
-    interval from the equivalent degrees of freedom), ``n_pairs``.
+
+def regular_series(time_s, values):
+    """Place a record on its regular sample grid.
+
+    The sample interval is the median time step.  Readings dropped at ingest
+    (overload codes, out-of-range) leave holes; they are filled by linear
+    interpolation in time so that the Allan estimator sees evenly spaced data.
+
+    Returns
+    -------
+    (dt_s, y, n_filled) : (float, ndarray, int)
+        Sample interval (s), regular series, number of filled samples.
+
+    Raises
+    ------
+    ValueError
+        If the times are not (close to) integer multiples of the interval.
+    """
+    t = np.asarray(time_s, dtype=float)
+    y = np.asarray(values, dtype=float)
+    dt = _sample_interval(t)
+    k = (t - t[0]) / dt
+    ki = np.rint(k).astype(int)
+    if np.any(np.abs(k - ki) > 0.25) or np.any(np.diff(ki) <= 0):
+        raise ValueError("record is not sampled on a regular time grid")
+    n = int(ki[-1]) + 1
+    if n == y.size:
+        return dt, y, 0
+    full = np.interp(np.arange(n), ki, y)
+    return dt, full, int(n - y.size)
+
+
+def octave_taus(n, dt_s, max_fraction=0.25):
+    """Octave averaging times dt * 2^j up to ``max_fraction`` of the record length, s."""
+    m_max = max(1, int(math.floor(n * max_fraction)))
+    return dt_s * 2.0 ** np.arange(0, int(math.floor(math.log2(m_max))) + 1)
+
+
+def _noise_alpha(y, m, last):
+    """Power-law noise exponent alpha (frequency data) at averaging factor m.
+
+    Lag-1 autocorrelation identification (allantools.autocorr_noise_id, Riley
+    2004) where at least MIN_NOISE_ID_POINTS averages exist, else the last
+    identified value (white FM, alpha = 0, when none); clipped to -2..2.
     """
     import allantools
 
-    t = np.asarray(time_s, dtype=float)
-    y = np.asarray(bias_g, dtype=float)
-    dt = float(np.median(np.diff(t)))
-    rate = 1.0 / dt
+    if y.size // m < MIN_NOISE_ID_POINTS:
+        return last
+    try:
+        a = int(allantools.autocorr_noise_id(y, int(m), data_type="freq", dmin=0, dmax=2)[0])
+    except Exception:  # noqa: BLE001 - identification failure: keep the last
+        return last
+    return int(min(2, max(-2, a)))
+
+
+def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0.25):
+    """Overlapping Allan deviation of a bias record treated as rate (frequency) data.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s (regular grid; holes are interpolated, see
+        :func:`regular_series`).
+    bias_g : array_like
+        Bias, g.  Passed to ``allantools.oadev(..., data_type="freq")``: the
+        library's default (``"phase"``) would treat the bias as a time error
+        and give a different, wrong curve.
+    taus_s : array_like, optional
+        Averaging times, s.  Default: octaves tau0 * 2^j up to a quarter of
+        the record.
+    ci : float
+        Confidence level of the intervals (default 1 sigma, 0.683).
+
+    Returns
+    -------
+    dict
+        ``tau_s`` (s), ``adev_g`` (g), ``adev_lo_g`` / ``adev_hi_g`` (g,
+        confidence interval from Greenhall's equivalent degrees of freedom
+        ``edf`` with the noise type ``noise_alpha`` identified per tau),
+        ``n_pairs``, ``ci``, ``sample_interval_s``, ``n_samples``,
+        ``n_filled``, ``data_type``; ``None`` when the record is too short
+        (fewer than 8 samples).
+    """
+    import allantools
+
+    dt, y, n_filled = regular_series(time_s, bias_g)
     n = y.size
-    taus = dt * 2.0 ** np.arange(0, int(np.floor(np.log2(n / 4))) + 1)
-    taus_out, adev, err, ns = allantools.oadev(y, rate=rate, data_type="freq", taus=taus)
-    lo, hi = [], []
+    if n < 8:
+        return None
+    rate = 1.0 / dt
+    if taus_s is None:
+        taus_s = octave_taus(n, dt, max_fraction)
+    taus_out, adev, _err, ns = allantools.oadev(y, rate=rate, data_type="freq",
+                                                 taus=np.asarray(taus_s, dtype=float))
+    lo, hi, edfs, alphas = [], [], [], []
+    alpha = 0
     for tau, dev in zip(taus_out, adev):
-        m = int(round(tau / dt))
+        m = int(round(tau * rate))
+        alpha = _noise_alpha(y, m, alpha)
         try:
-            edf = allantools.edf_greenhall(alpha=0, d=2, m=m, N=n, overlapping=True,
-                                           modified=False)
-            a, b = allantools.confidence_interval(dev=dev, edf=edf, ci=0.683)
-        except Exception:  # pragma: no cover - fall back to the simple estimate
-            a, b = dev * (1 - 1 / np.sqrt(n / m)), dev * (1 + 1 / np.sqrt(n / m))
+            # N counts phase points: n frequency samples are n + 1 phase points
+            edf = float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n + 1,
+                                                 overlapping=True, modified=False))
+            a, b = allantools.confidence_interval(dev=dev, edf=edf, ci=ci)
+        except Exception:  # noqa: BLE001 - fall back to the white-FM simple EDF
+            edf = float(allantools.edf_simple(n + 1, m, 0))
+            a, b = allantools.confidence_interval(dev=dev, edf=edf, ci=ci)
         lo.append(float(a))
         hi.append(float(b))
+        edfs.append(edf)
+        alphas.append(int(alpha))
     return {"tau_s": [float(x) for x in taus_out], "adev_g": [float(x) for x in adev],
-            "adev_lo_g": lo, "adev_hi_g": hi, "n_pairs": [int(x) for x in ns]}
+            "adev_lo_g": lo, "adev_hi_g": hi, "edf": edfs, "noise_alpha": alphas,
+            "n_pairs": [int(x) for x in ns], "ci": float(ci),
+            "sample_interval_s": dt, "n_samples": int(n), "n_filled": int(n_filled),
+            "data_type": "freq", "estimator": "overlapping Allan deviation (allantools.oadev)"}
+
+
+def noise_terms(allan):
+    """Noise terms read off an Allan curve.
+
+    White noise (velocity random walk): on the -1/2 slope, sigma(tau) =
+    N / sqrt(tau), so N = sigma(1 s) * sqrt(1 s), in g*sqrt(s) = g/sqrt(Hz).
+    It is read at tau = 1 s when that tau is on the curve, else the -1/2 line
+    through the point nearest to 1 s (log scale) is evaluated at 1 s.
+
+    Bias instability: the flat minimum of the curve divided by 0.664 (the
+    flicker floor sigma = 0.664 B), g.  If the minimum is at the longest
+    tau the floor is not resolved and the value is an upper bound (flagged).
+
+    Returns
+    -------
+    dict
+        ``white_noise_g_per_sqrt_Hz``, ``white_noise_tau_s`` (tau read),
+        ``white_noise_m_s_per_sqrt_h`` (same, in m/s/sqrt(h)),
+        ``bias_instability_g``, ``adev_min_g``, ``adev_min_tau_s``,
+        ``floor_resolved`` (bool).
+    """
+    tau = np.asarray(allan["tau_s"], dtype=float)
+    ad = np.asarray(allan["adev_g"], dtype=float)
+    j = int(np.argmin(np.abs(np.log(tau))))
+    N = float(ad[j] * np.sqrt(tau[j]))
+    i = int(np.argmin(ad))
+    return {
+        "white_noise_g_per_sqrt_Hz": N,
+        "white_noise_tau_s": float(tau[j]),
+        "white_noise_m_s_per_sqrt_h": N * G_N_M_S2 * 60.0,
+        "bias_instability_g": float(ad[i] / FLICKER_FLOOR),
+        "adev_min_g": float(ad[i]),
+        "adev_min_tau_s": float(tau[i]),
+        "floor_resolved": bool(i < tau.size - 1),
+    }
+
+
+def longest_launch(launches):
+    """Index of the longest launch (by time span; the first on ties)."""
+    return max(range(len(launches)),
+               key=lambda i: (launches[i][0][-1] - launches[i][0][0], -i))
 
 
 def random_components(launches, cfg):
@@ -88,41 +294,60 @@ def random_components(launches, cfg):
     Parameters
     ----------
     launches : list of (time_s, bias_g, temp_C) arrays
+        Each launch in s, g, degC.
     cfg : dict
-        ``random`` config: tP, horizon_h, window_s, eq3_factor.
+        ``random`` config: ``tP``, ``horizon_h`` (h), ``window_s`` (s),
+        ``eq3_factor``; optional ``allan_ci`` (confidence level) and
+        ``allan_max_fraction`` (longest tau as a fraction of the record).
 
     Returns
     -------
-    dict with ``coefficients`` (results.json entries k0L, gammaD, k0D, k0F,
-    k0_random, bias_instability), ``allan`` and ``details``.
+    dict
+        ``coefficients`` (results.json entries k0L, gammaD, k0D, k0F,
+        k0_random, bias_instability), ``allan`` (curve plus the noise terms,
+        for results.json) and ``details``.
     """
     tP = cfg["tP"]
     coeffs, det = {}, {}
+    units = {"gammaD": "g/h"}
     if not launches:
         for k in ("k0L", "gammaD", "k0D", "k0F", "k0_random", "bias_instability"):
-            coeffs[k] = _entry(k, "g/h" if k == "gammaD" else "g", None, "no stability launches")
+            coeffs[k] = _entry(units.get(k, "g"), None, "no stability launches")
         return {"coefficients": coeffs, "allan": None, "details": det}
     means = [float(np.mean(b)) for _, b, _ in launches]
     k0L, sL = launch_repeatability(means, tP)
-    coeffs["k0L"] = _entry("k0L", "g", k0L, "fewer than two launches")
-    longest = max(range(len(launches)), key=lambda i: launches[i][0][-1] - launches[i][0][0])
+    coeffs["k0L"] = _entry("g", k0L, "fewer than two launches")
+    longest = longest_launch(launches)
     t, b, T = launches[longest]
     gD, icpt = drift_rate(t, b)
     k0D = abs(gD) * cfg["horizon_h"]
     sF = fluctuation_sigma(t, b, cfg["window_s"])
     k0F = tP * sF
-    coeffs["gammaD"] = _entry("gammaD", "g/h", gD)
-    coeffs["k0D"] = _entry("k0D", "g", k0D)
-    coeffs["k0F"] = _entry("k0F", "g", k0F, "longest launch shorter than two windows")
+    coeffs["gammaD"] = _entry("g/h", gD)
+    coeffs["k0D"] = _entry("g", k0D, note=f"|gammaD| * {cfg['horizon_h']:g} h")
+    coeffs["k0F"] = _entry("g", k0F, "longest launch shorter than two fluctuation windows")
     parts = [k0L, k0D, k0F]
-    k0r = cfg["eq3_factor"] * np.sqrt(sum(p * p for p in parts)) if all(
-        np.isfinite(p) for p in parts) else float("nan")
-    coeffs["k0_random"] = _entry("k0_random", "g", k0r, "a component is missing")
-    allan = allan_deviation(t, b)
-    ad = np.array(allan["adev_g"])
-    coeffs["bias_instability"] = _entry("bias_instability", "g", float(ad.min()) / 0.664)
+    f = cfg["eq3_factor"]
+    k0r = f * math.sqrt(sum(p * p for p in parts)) if all(np.isfinite(parts)) else float("nan")
+    coeffs["k0_random"] = _entry("g", k0r, "a component of eq. 3 is missing",
+                                 note=f"eq. 3 with factor {f:g} at t = {cfg['horizon_h']:g} h")
+    allan = allan_deviation(t, b, ci=cfg.get("allan_ci", ONE_SIGMA_CI),
+                            max_fraction=cfg.get("allan_max_fraction", 0.25))
+    if allan is None:
+        coeffs["bias_instability"] = _entry("g", None, "longest launch too short for the "
+                                            "Allan deviation")
+    else:
+        nt = noise_terms(allan)
+        allan.update(nt)
+        allan["white_noise_unit"] = "g/sqrt(Hz)"
+        note = None if nt["floor_resolved"] else (
+            "Allan deviation still falling at the longest averaging time: upper bound")
+        coeffs["bias_instability"] = _entry("g", nt["bias_instability_g"], note=note)
     det.update(launch_means_g=means, sigmaL_g=sL, longest_launch=longest,
-               drift_intercept_g=icpt, sigmaF_g=sF,
-               white_noise_g_sqrt_s=float(ad[0] * np.sqrt(allan["tau_s"][0])),
-               horizon_h=cfg["horizon_h"])
+               drift_intercept_g=icpt, sigmaF_g=sF, horizon_h=cfg["horizon_h"],
+               window_s=cfg["window_s"], eq3_factor=f, tP=tP,
+               window_means_g=window_means(t, b - (icpt + gD * (np.asarray(t) - t[0])
+                                                   / 3600.0), cfg["window_s"]).tolist())
+    if allan is not None:
+        det["white_noise_g_per_sqrt_Hz"] = allan["white_noise_g_per_sqrt_Hz"]
     return {"coefficients": coeffs, "allan": allan, "details": det}

@@ -78,3 +78,58 @@ def hinge_eval(dT_C, value_at_T0, slope_above, slope_below):
     dT = np.asarray(dT_C, dtype=float)
     return value_at_T0 + np.where(dT > 0, np.nan_to_num(slope_above), 0.0) * dT \
         + np.where(dT < 0, np.nan_to_num(slope_below), 0.0) * dT
+
+
+#: Units of the fitted quantities of :func:`accelcal.pipeline.temperature_models`.
+MODEL_UNITS = {"K0": "mA", "K1": "mA/g", "K2": "mA/g^2", "K3": "mA/g^3", "MO": "mA/g",
+               "MP": "mA/g", "MiP": "mA/g^2", "k0": "g", "deltaO": "rad", "deltaP": "rad"}
+
+
+def model_summary(fits, units=None):
+    """The ``temperature_models`` section of results.json.
+
+    Parameters
+    ----------
+    fits : dict
+        {name: :func:`hinge_fit` result with ``dT_C`` and ``runs`` added}.
+    units : dict, optional
+        Unit string per name (default :data:`MODEL_UNITS`).
+
+    Returns
+    -------
+    dict
+        Per name: ``unit`` (u), ``slope_unit`` (u/degC), ``value_at_T0``,
+        ``slope_above``, ``slope_below`` (null where no run lies on that
+        side), ``n_runs``, ``n_above``, ``n_below``, ``dof`` (runs minus
+        fitted parameters), ``residual_rms`` (root mean square of the hinge
+        residuals, u), ``residual_sd`` (sqrt(sum r^2 / dof), u; null when
+        dof = 0: three runs determine the hinge exactly),
+        ``max_abs_residual`` (u) and ``residuals`` per run (u), so a
+        temperature dependence that is not a hinge is visible.
+    """
+    units = units or MODEL_UNITS
+
+    def num(v):
+        v = float(v)
+        return v if np.isfinite(v) else None
+
+    out = {}
+    for name, h in fits.items():
+        r = np.asarray(h["residuals"], dtype=float)
+        dof = int(h["dof"])
+        u = units.get(name, "")
+        out[name] = {
+            "unit": u, "slope_unit": f"{u}/degC" if u else "1/degC",
+            "value_at_T0": num(h["value_at_T0"]),
+            "slope_above": num(h["slope_above"]) if h["n_above"] else None,
+            "slope_below": num(h["slope_below"]) if h["n_below"] else None,
+            "n_runs": int(r.size), "n_above": int(h["n_above"]), "n_below": int(h["n_below"]),
+            "dof": dof,
+            "residual_rms": float(np.sqrt(np.mean(r**2))),
+            "residual_sd": float(np.sqrt(np.sum(r**2) / dof)) if dof > 0 else None,
+            "max_abs_residual": float(np.max(np.abs(r))),
+            "residuals": [{"mount": m, "setpoint_C": int(s), "dT_C": float(d),
+                           "residual": float(x)}
+                          for (m, s), d, x in zip(h.get("runs", []), h.get("dT_C", []), r)],
+        }
+    return out
