@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ingest, model, temperature
+from . import archive, ingest, model, temperature
 from .ingest import InputError, reason
 
 G_N = model.G_N_M_S2
@@ -64,33 +64,70 @@ class SerialInputs:
 
 
 def discover_runs(inp, cfg, T0):
-    """Tumble runs present: {(mount, setpoint): [cycle paths]} and reasons for bad names."""
+    """Tumble runs present in the serial's folder.
+
+    Returns
+    -------
+    (runs, reasons)
+        ``runs`` maps (mount, setpoint in degC) to the cycle files in cycle
+        order; ``reasons`` lists badly named folders and gaps in the cycle
+        numbering (cycle files count from 1 without gaps).
+    """
     runs, reasons = {}, []
     tdir = inp.root / "tumble"
     if not tdir.is_dir():
-        return runs, [reason(inp.rel(tdir), None, "no tumble folder")]
+        return runs, [reason(inp.rel(tdir), None, "no tumble folder: no tumble run was "
+                             "recorded for this serial")]
     for mdir in sorted(tdir.iterdir()):
-        if mdir.name not in ("OA", "PA"):
-            reasons.append(reason(inp.rel(mdir), None, f"unknown mount folder '{mdir.name}' "
-                                  "(expected OA or PA)"))
+        if mdir.name not in ("OA", "PA") or not mdir.is_dir():
+            if not mdir.name.startswith("."):
+                reasons.append(reason(inp.rel(mdir), None, f"unknown mount folder "
+                                      f"'{mdir.name}' (expected OA or PA)"))
             continue
         for sdir in sorted(mdir.iterdir()):
             m = ingest.SETPOINT_DIR.match(sdir.name)
             if not m or not sdir.is_dir():
-                reasons.append(reason(inp.rel(sdir), None, f"'{sdir.name}' is not a setpoint "
-                                      "folder like T+20 or T-40"))
+                if not sdir.name.startswith("."):
+                    reasons.append(reason(inp.rel(sdir), None, f"'{sdir.name}' is not a "
+                                          "setpoint folder like T+20 or T-40"))
                 continue
             cyc = {}
             for f in sorted(sdir.iterdir()):
                 cm = ingest.CYCLE_FILE.match(f.name)
-                if cm:
+                if cm and f.is_file():
                     cyc[int(cm.group(1))] = f
-            runs[(mdir.name, int(m.group(1)))] = [cyc[c] for c in sorted(cyc)]
+            key = (mdir.name, int(m.group(1)))
+            if key in runs:
+                reasons.append(reason(inp.rel(sdir), None, f"setpoint folder '{sdir.name}' "
+                                      f"duplicates T{key[1]:+d} (one folder per setpoint)"))
+                continue
+            gaps = [n for n in range(1, max(cyc, default=0) + 1) if n not in cyc]
+            if gaps:
+                reasons.append(reason(inp.rel(sdir), None, "cycle file(s) "
+                                      + ", ".join(f"cycle{n}.csv" for n in gaps)
+                                      + f" missing in run tumble/{key[0]}/T{key[1]:+d} "
+                                      "(cycles count from 1 without gaps)"))
+            runs[key] = [cyc[c] for c in sorted(cyc)]
     return runs, reasons
 
 
+def required_setpoints(cfg, T0):
+    """Setpoints (whole degC) every tested mount must have: the configured ones, T0 and the
+    ends of the operating range."""
+    prog = cfg["programme"]
+    sps = set(int(x) for x in prog["setpoints_C"]) | {int(round(T0))}
+    sps |= {int(round(x)) for x in prog.get("operating_range_C", [])}
+    return sorted(sps)
+
+
 def check_programme(runs, cfg, inp, T0):
-    """Reasons for missing runs of the required test programme."""
+    """Reasons for missing runs of the required test programme.
+
+    Required mounts (config ``programme.required_mounts``, default OA) must
+    be present; an optional mount (PA) may be absent entirely ("not tested"),
+    but a mount that is present must be complete: every required setpoint
+    with at least ``min_cycles`` cycle files.
+    """
     prog = cfg["programme"]
     reasons = []
     mounts_present = sorted({m for m, _ in runs})
@@ -98,12 +135,13 @@ def check_programme(runs, cfg, inp, T0):
         required = mount in prog["required_mounts"]
         if not required and mount not in mounts_present:
             continue  # optional mount wholly absent: "not tested"
-        for sp in sorted(set(prog["setpoints_C"]) | {int(round(T0))}):
+        why = "required by the test programme" if required else (
+            f"required because mount {mount} was tested (a tested mount must be complete)")
+        for sp in required_setpoints(cfg, T0):
             key = (mount, sp)
             rel = f"{inp.serial}/tumble/{mount}/T{sp:+d}"
             if key not in runs:
-                reasons.append(reason(rel, None, f"missing run tumble/{mount}/T{sp:+d} "
-                                      "required by the test programme"))
+                reasons.append(reason(rel, None, f"missing run tumble/{mount}/T{sp:+d} {why}"))
                 continue
             n = len(runs[key])
             if n < prog["min_cycles"]:
@@ -134,7 +172,7 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
         "Y_mA": Y, "lsq": lsq, "cf": cf, "per_stroke": per_stroke,
         "noise_mA": float(noise_V / R_ohm * 1e3), "n_readings": n_read,
         "counts": {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
-                   for k in ("n_overload", "n_out_of_range", "n_spikes")},
+                   for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")},
         "unsettled": [(cd.file, s, j) for cd in cycles for s in ("FS", "BS")
                       for j in cd.strokes[s].unsettled],
         "files": [cd.file for cd in cycles],
@@ -142,31 +180,67 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
 
 
 def physics_checks(run, cfg, rel):
-    """Reasons a line operator understands, for a run whose solution is implausible."""
+    """Reasons a line operator understands, for a run whose solution is implausible.
+
+    Parameters
+    ----------
+    run : dict
+        A solved run (:func:`solve_run`).
+    cfg : dict
+        Configuration; section ``sanity``: ``K1_mA_per_g`` [lo, hi] (mA/g),
+        ``abs_k0_g`` (g), ``max_residual_g`` (g rms), optional
+        ``abs_k2_g_per_g2``, ``abs_k3_g_per_g3`` (g/g^2, g/g^3),
+        ``abs_delta_rad`` (rad).
+    rel : str
+        Run folder relative to the lot folder.
+    """
     s = cfg["sanity"]
     c = run["lsq"]["coeffs"]
     K1 = float(c["K1"])
     out = []
     where = f"tumble/{run['mount']}/T{run['setpoint_C']:+d}"
+    if not np.isfinite(K1):
+        return [reason(rel, None, f"{where}: the calibration equations could not be solved "
+                       "(readings inconsistent)")]
     if K1 < 0:
-        out.append(reason(rel, None, f"{where}: negative scale factor K1 = {K1:.4g} mA/g - "
-                          "is the accelerometer mounted reversed (IA down in position 1)?"))
+        out.append(reason(rel, None, f"{where}: negative scale factor K1 = {K1:.4g} mA/g: "
+                          "the output falls when IA points up. Is the accelerometer mounted "
+                          "reversed (IA down in position 1) or the voltmeter leads swapped?"))
         return out
     lo, hi = s["K1_mA_per_g"]
     if not lo <= K1 <= hi:
         out.append(reason(rel, None, f"{where}: scale factor K1 = {K1:.4g} mA/g is far outside "
-                          f"the plausible range {lo}..{hi} mA/g (wrong sense resistor or "
-                          "wiring?)"))
+                          f"the plausible range {lo}..{hi} mA/g for this product (wrong sense "
+                          "resistor in lot.yaml, or wiring?)"))
         return out
     k0 = float(c["K0"]) / K1
     if abs(k0) > s["abs_k0_g"]:
         out.append(reason(rel, None, f"{where}: bias {k0 * 1e3:.3g} mg is far outside the "
-                          f"plausible range (|k0| <= {s['abs_k0_g'] * 1e3:g} mg)"))
+                          f"plausible range (|k0| <= {s['abs_k0_g'] * 1e3:g} mg): wrong "
+                          "voltmeter zero or a damaged accelerometer?"))
+    for key, lim_key, unit, scale, label in (
+            ("K2", "abs_k2_g_per_g2", "ug/g^2", 1e6, "second-order nonlinearity k2"),
+            ("K3", "abs_k3_g_per_g3", "ug/g^3", 1e6, "third-order nonlinearity k3"),
+            ("M", "abs_delta_rad", "mrad", 1e3, "base-plane error (cross-axis) delta")):
+        lim = s.get(lim_key)
+        if lim is None or key not in c:
+            continue
+        val = float(c[key]) / K1
+        if not abs(val) <= lim:
+            out.append(reason(rel, None, f"{where}: {label} = {val * scale:.4g} {unit} is far "
+                              f"outside the plausible range (|value| <= {lim * scale:g} {unit}):"
+                              " check the mounting of the accelerometer on the fixture and "
+                              "the dividing-head positions"))
     rms_g = float(run["lsq"]["rms_residual_mA"]) / K1
-    if rms_g > s["max_residual_g"]:
-        out.append(reason(rel, None, f"{where}: the model residual is {rms_g * 1e6:.0f} ug rms, "
-                          f"far above the stand noise (limit {s['max_residual_g'] * 1e6:.0f} "
-                          "ug): a position slipped or readings belong to another attitude"))
+    if not rms_g <= s["max_residual_g"]:
+        noise_g = float(run.get("noise_mA", float("nan"))) / K1
+        noise_txt = (f", while the readings themselves scatter by only {noise_g * 1e6:.1f} ug"
+                     if np.isfinite(noise_g) else "")
+        out.append(reason(rel, None, f"{where}: the position means do not fit the calibration "
+                          f"model: residual {rms_g * 1e6:.0f} ug rms (limit "
+                          f"{s['max_residual_g'] * 1e6:.0f} ug){noise_txt}. A position may have "
+                          "slipped, the head was not where the file says, or readings belong to "
+                          "another attitude"))
     return out
 
 
@@ -239,19 +313,27 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     g_local = float(meta["stand"]["g_local_m_s2"])
     gamma = g_local / G_N
     range_V = float(meta["stand"]["uncertainty"]["voltmeter_range_V"])
+    if not archive.SERIAL_RE.match(serial):
+        # never let a bad name become a path
+        raise InputError([reason("lot.yaml", None, f"serial name {serial!r} is not allowed "
+                                 "(letters, digits, . _ - only, starting with a letter or "
+                                 "digit)")])
     inp = SerialInputs(lot_dir, serial)
     if not inp.root.is_dir():
         raise InputError([reason(serial, None, f"no data folder {serial}/ for a serial listed "
                                  "in lot.yaml")])
-    found, reasons = discover_runs(inp, cfg, T0)
+    ing = cfg["ingest"]
+    # equipment out of calibration blocks the certificate; report it with the rest
+    reasons = list(archive.equipment_overdue(meta))
+    found, more = discover_runs(inp, cfg, T0)
+    reasons += more
     reasons += check_programme(found, cfg, inp, T0)
-    runs = []
+    runs, notes = [], []
     for (mount, sp), paths in sorted(found.items()):
         cycles, bad = [], False
         for p in paths:
             try:
-                cycles.append(ingest.parse_cycle(inp.read(p), inp.rel(p), cfg["ingest"],
-                                                 range_V))
+                cycles.append(ingest.parse_cycle(inp.read(p), inp.rel(p), ing, range_V))
             except InputError as e:
                 reasons += e.reasons
                 bad = True
@@ -260,16 +342,28 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         r = solve_run(mount, sp, cycles, R, gamma)
         rel = f"{serial}/tumble/{mount}/T{sp:+d}"
         span = r["temp_max_C"] - r["temp_min_C"]
-        if span > cfg["ingest"]["max_temp_span_C"]:
+        if span > ing["max_temp_span_C"]:
+            cold = min(cycles, key=lambda cd: cd.temp_min_C)
+            warm = max(cycles, key=lambda cd: cd.temp_max_C)
             reasons.append(reason(rel, None, f"temperature not stable in run tumble/{mount}/"
-                                  f"T{sp:+d}: {span:.2f} degC between coldest and warmest "
-                                  f"reading (limit {cfg['ingest']['max_temp_span_C']} degC)"))
+                                  f"T{sp:+d}: {span:.2f} degC between the coldest reading "
+                                  f"({cold.temp_min_C:.2f} degC, {cold.file}) and the warmest "
+                                  f"({warm.temp_max_C:.2f} degC, {warm.file}); limit "
+                                  f"{ing['max_temp_span_C']} degC. Let the chamber settle "
+                                  "and repeat the run"))
             continue
-        if abs(r["temperature_C"] - sp) > cfg["ingest"]["max_setpoint_offset_C"]:
+        if abs(r["temperature_C"] - sp) > ing["max_setpoint_offset_C"]:
             reasons.append(reason(rel, None, f"run tumble/{mount}/T{sp:+d} was measured at "
-                                  f"{r['temperature_C']:.2f} degC, not near its setpoint"))
+                                  f"{r['temperature_C']:.2f} degC, not near its setpoint "
+                                  f"(limit {ing['max_setpoint_offset_C']} degC): wrong folder "
+                                  "or chamber fault?"))
             continue
         reasons += physics_checks(r, cfg, rel)
+        r["counts"]["n_unsettled_blocks"] = len(r["unsettled"])
+        for f, st, j in r["unsettled"]:
+            act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
+            notes.append(f"{f}: {st} position {j} had not settled (trend above "
+                         f"{ing['settle_threshold_V']:g} V); {act}")
         runs.append(r)
     # stability launches
     launches = []
@@ -278,11 +372,16 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     if sdir.is_dir():
         for f in sdir.iterdir():
             m = ingest.LAUNCH_FILE.match(f.name)
-            if m:
+            if m and f.is_file():
                 lfiles[int(m.group(1))] = f
     if len(lfiles) < cfg["programme"]["min_launches"]:
         reasons.append(reason(f"{serial}/stability", None, f"{len(lfiles)} stability launches, "
                               f"{cfg['programme']['min_launches']} required"))
+    gaps = [n for n in range(1, max(lfiles, default=0) + 1) if n not in lfiles]
+    if gaps:
+        reasons.append(reason(f"{serial}/stability", None, "stability file(s) "
+                              + ", ".join(f"launch{n}.csv" for n in gaps) + " missing "
+                              "(launches count from 1 without gaps)"))
     for n in sorted(lfiles):
         try:
             launches.append(ingest.parse_record(inp.read(lfiles[n]), inp.rel(lfiles[n]), range_V))
@@ -378,9 +477,11 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         "reference_temperature_C": T0, "g_local_m_s2": g_local,
         "coefficients": {k: coeffs[k] for k in COEFF_UNITS if k in coeffs},
         "per_temperature": per_t,
+        # hinge fits with their residuals, so a non-hinge T dependence is visible
+        "temperature_models": temperature.model_summary(tm),
     }
     if stab.get("allan"):
         results["allan"] = stab["allan"]
     return {"results": results, "runs": runs, "tmodels": tm, "stability": stab,
             "hysteresis": hyst, "inputs": inp, "launches_g": to_g, "gamma": gamma,
-            "R_ohm": R}
+            "R_ohm": R, "notes": notes}
