@@ -61,16 +61,19 @@ def _fmt(v):
 
 
 def svg_plot(series, xlabel, ylabel, title="", width=480, height=260, logx=False, logy=False,
-             errorbars=None):
+             errorbars=None, legend="tl"):
     """One SVG chart.
 
     Parameters
     ----------
     series : list of dict
-        Each with ``x``, ``y``, optional ``label``, ``style`` ("line",
+        Each with ``x``, ``y``, optional ``label``, ``dash`` (bool: dashed
+        line), ``style`` ("line",
         "points" or "both"), ``color``.
     errorbars : list of (x, lo, hi), optional
         Vertical bars (e.g. Allan confidence intervals).
+    legend : {"tl", "tr", "ml", "mr", "bl", "br"}
+        Corner (top/middle/bottom, left/right) of the legend; default top-left.
 
     Returns
     -------
@@ -147,7 +150,9 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=260, logx=False
         style = s.get("style", "line")
         if style in ("line", "both") and X.size > 1:
             pts = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(X, Y))
-            out.append(f'<polyline points="{pts}" fill="none" stroke="{c}" stroke-width="1"/>')
+            dash = ' stroke-dasharray="4,3"' if s.get("dash") else ""
+            out.append(f'<polyline points="{pts}" fill="none" stroke="{c}" '
+                       f'stroke-width="1"{dash}/>')
         if style in ("points", "both"):
             out.extend(f'<circle cx="{a:.1f}" cy="{b:.1f}" r="2.2" fill="{c}"/>'
                        for a, b in zip(X, Y))
@@ -158,8 +163,16 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=260, logx=False
                        f'y2="{float(py(ty(hi))):.1f}" stroke="#333" stroke-width="0.8"/>')
     labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
               for i, s in enumerate(series) if s.get("label")]
+    top = {"t": T + 10, "m": T + (ph - 11 * (len(labels) - 1)) // 2,
+           "b": T + ph - 5 - 11 * (len(labels) - 1)}.get(legend[:1], T + 10)
     for j, (lab, c) in enumerate(labels):
-        yy = T + 10 + 11 * j
+        yy = top + 11 * j
+        if legend[1:] == "r":
+            out.append(f'<rect x="{L + pw - 14}" y="{yy - 6}" width="8" height="3" '
+                       f'fill="{c}"/>')
+            out.append(f'<text x="{L + pw - 18}" y="{yy}" text-anchor="end" '
+                       f'class="lg">{escape(lab)}</text>')
+            continue
         out.append(f'<rect x="{L + 6}" y="{yy - 6}" width="8" height="3" fill="{c}"/>')
         out.append(f'<text x="{L + 18}" y="{yy}" class="lg">{escape(lab)}</text>')
     out.append("</svg>")
