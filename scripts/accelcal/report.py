@@ -69,58 +69,196 @@ def table_rows(coeffs, rows):
 
 
 def temperature_plots(out):
+    """Certificate plots in the spirit of the paper's Fig. 3.
+
+    1. bias k0 (mg) vs dT with the hinge fit, the tumble runs and the
+       thermal-ramp hysteresis loop (heating and cooling legs);
+    2. scale factor K1 (mA/g) vs dT with the hinge fit;
+    3. the hysteresis loop about the hinge model (ug), where its full width hT
+       is read;
+    4. base-plane errors deltaO / deltaP (urad) vs dT with their hinge fits.
+
+    The ramp is recorded in position 3 of mount OA, which reads
+    k0(T) + deltaO(T) * g_local/g_n: the deltaO hinge model is subtracted so
+    the loop sits on the k0 scale.
+    """
+    def _hinge_curve(h, pad_C=0.0):
+        """(x, y) of a hinge fit across its runs and T0 (degC, unit of the fit)."""
+        dT = np.asarray(h["dT_C"], dtype=float)
+        xs = np.linspace(min(dT.min(), 0.0) - pad_C, max(dT.max(), 0.0) + pad_C, 121)
+        return xs, temperature.hinge_eval(xs, h["value_at_T0"], h["slope_above"],
+                                          h["slope_below"])
+
+    def _mount_points(h, scale, label_fmt="tumble runs, mount {}"):
+        """Run values of a hinge fit as point series, one per mount."""
+        dT = np.asarray(h["dT_C"], dtype=float)
+        y = np.asarray(h["y"], dtype=float) * scale
+        mounts = [m for m, _ in h.get("runs", [])] or ["OA"] * dT.size
+        pts = []
+        for m in ("OA", "PA"):
+            sel = np.array([x == m for x in mounts])
+            if sel.any():
+                pts.append({"x": dT[sel], "y": y[sel], "label": label_fmt.format(m),
+                            "style": "points"})
+        return pts
+
     tm = out["tmodels"]
+    res = out["results"]
+    c = res["coefficients"]
+    T0 = res["reference_temperature_C"]
     figs = []
-    for name, ylabel, scale in (("k0", "bias k0, mg", 1e3), ("K1", "scale factor K1, mA/g", 1.0)):
-        h = tm[name]
-        dT = np.asarray(h["dT_C"])
-        xs = np.linspace(min(dT.min(), 0), max(dT.max(), 0), 61)
-        ys = temperature.hinge_eval(xs, h["value_at_T0"], h["slope_above"], h["slope_below"])
-        series = [{"x": xs, "y": ys * scale, "label": "hinge fit", "style": "line"},
-                  {"x": dT, "y": np.asarray(h["y"]) * scale, "label": "tumble runs",
-                   "style": "points"}]
-        hy = out.get("hysteresis")
-        if name == "k0" and hy and hy.get("bins_C"):
-            T0 = out["results"]["reference_temperature_C"]
-            b = np.asarray(hy["bins_C"]) - T0
-            off = 0.0
-            # the ramp is in position 3 (reads k0 + deltaO*g): shift onto the k0 scale
+
+    def val(k, scale=1.0, fmt="{:.3g}"):
+        v = c.get(k, {}).get("value")
+        return "n/a" if v is None else fmt.format(v * scale)
+
+    hy = out.get("hysteresis") or {}
+    legs = [lg for lg in hy.get("legs", []) if lg.get("T_C")]
+    ramp_k0 = []
+    if legs:
+        for lg in legs:
+            x = np.asarray(lg["T_C"], dtype=float) - T0
+            y = np.asarray(lg["bias_g"], dtype=float)
             if "deltaO" in tm:
-                off = float(tm["deltaO"]["value_at_T0"]) * out["gamma"]
-            series.append({"x": b, "y": (np.asarray(hy["up_g"]) - off) * scale,
-                           "label": "ramp, heating", "style": "line"})
-            series.append({"x": b, "y": (np.asarray(hy["down_g"]) - off) * scale,
-                           "label": "ramp, cooling", "style": "line"})
-        figs.append(plots.svg_plot(series, "dT = T - T0, degC", ylabel))
+                d = tm["deltaO"]
+                y = y - out["gamma"] * temperature.hinge_eval(
+                    x, d["value_at_T0"], d["slope_above"], d["slope_below"])
+            ramp_k0.append((lg["direction"], x, y))
+    # 1. k0 vs dT
+    h = tm["k0"]
+    xs, ys = _hinge_curve(h)
+    series = [{"x": xs, "y": ys * 1e3, "label": "hinge fit", "style": "line"}]
+    series += _mount_points(h, 1e3)
+    done = set()
+    for direction, x, y in ramp_k0:
+        series.append({"x": x, "y": y * 1e3, "style": "line", "dash": direction == "cooling",
+                       "color": "#b9770e" if direction == "heating" else "#8e44ad",
+                       "label": None if direction in done else f"thermal ramp, {direction}"})
+        done.add(direction)
+    figs.append(plots.svg_plot(
+        series, "dT = T - T0, degC", "bias k0, mg",
+        f"k0: lambdaT1 = {val('lambdaT1', 1e6)}, lambdaT2 = {val('lambdaT2', 1e6)} ug/degC",
+        legend="tr"))
+    # 2. K1 vs dT
+    h = tm["K1"]
+    xs, ys = _hinge_curve(h)
+    figs.append(plots.svg_plot(
+        [{"x": xs, "y": ys, "label": "hinge fit", "style": "line"}] + _mount_points(h, 1.0),
+        "dT = T - T0, degC", "scale factor K1, mA/g",
+        f"K1: betaT1 = {val('betaT1', 1, '{:.1f}')}, "
+        f"betaT2 = {val('betaT2', 1, '{:.1f}')} ppm/degC"))
+    # 3. hysteresis loop about the hinge model of k0
+    if ramp_k0:
+        k = tm["k0"]
+        series, done = [], set()
+        for direction, x, y in ramp_k0:
+            r = y - temperature.hinge_eval(x, k["value_at_T0"], k["slope_above"],
+                                           k["slope_below"])
+            series.append({"x": x, "y": r * 1e6, "style": "both",
+                           "dash": direction == "cooling",
+                           "color": "#b9770e" if direction == "heating" else "#8e44ad",
+                           "label": None if direction in done else f"ramp, {direction}"})
+            done.add(direction)
+        at = hy.get("at_C")
+        title = f"hysteresis: hT = {val('hT', 1e6)} ug"
+        title += f" (widest at dT = {at - T0:+.0f} degC)" if at is not None else ""
+        figs.append(plots.svg_plot(series, "dT = T - T0, degC",
+                                   "ramp bias - k0 model, ug", title, legend="ml"))
+    # 4. base-plane errors
+    series = []
+    for name, col in (("deltaO", "#1f4e79"), ("deltaP", "#2e7d32")):
+        if name in tm:
+            xs, ys = _hinge_curve(tm[name])
+            series.append({"x": xs, "y": ys * 1e6, "label": f"{name} hinge fit",
+                           "style": "line", "color": col})
+            series.append({"x": tm[name]["dT_C"], "y": np.asarray(tm[name]["y"]) * 1e6,
+                           "style": "points", "color": col})
+    if series:
+        figs.append(plots.svg_plot(series, "dT = T - T0, degC", "base-plane error, urad",
+                                   "base-plane errors vs temperature", legend="bl"))
     return figs
 
 
 def stability_plots(out):
+    """Certificate plots in the spirit of the paper's Fig. 4.
+
+    1. bias record of the longest launch (deviation from its mean, ug) with
+       the drift line and the window means used for sigma_F;
+    2. its temperature record (degC);
+    3. overlapping Allan deviation (g) on log-log axes with confidence bars,
+       the white-noise line N/sqrt(tau), the flicker floor 0.664*B and the
+       minimum marked;
+    4. the launch means (ug about their mean) behind k0L.
+    """
     figs = []
     st = out["stability"]
     L = out["launches_g"]
     if not L:
         return figs
-    i = st["details"].get("longest_launch", 0)
-    t, b, T = L[i]
+    det = st["details"]
+    i = det.get("longest_launch", 0)
+    t, b, T = (np.asarray(x, dtype=float) for x in L[i])
     th = (t - t[0]) / 3600.0
+    mean = float(np.mean(b))
     g = st["coefficients"]["gammaD"]["value"] or 0.0
-    c = st["details"].get("drift_intercept_g", float(np.mean(b)))
-    figs.append(plots.svg_plot([{"x": th, "y": b * 1e3, "label": "bias", "style": "line"},
-                                {"x": th[[0, -1]], "y": (c + g * th[[0, -1]]) * 1e3,
-                                 "label": "drift line", "style": "line"}],
-                               "time in launch, h", "output in position 3, mg",
+    c0 = det.get("drift_intercept_g", mean)
+    series = [{"x": th, "y": (b - mean) * 1e6, "label": "bias", "style": "line",
+               "color": "#9bb0c8"},
+              {"x": th[[0, -1]], "y": (c0 + g * th[[0, -1]] - mean) * 1e6,
+               "label": f"drift line, gammaD = {g * 1e6:.2f} ug/h", "style": "line",
+               "color": "#c0392b"}]
+    wm = np.asarray(det.get("window_means_g", []), dtype=float)
+    if wm.size:
+        w_h = det["window_s"] / 3600.0
+        tw = (np.arange(wm.size) + 0.5) * w_h
+        series.append({"x": tw, "y": (wm + c0 + g * tw - mean) * 1e6, "style": "points",
+                       "color": "#2e7d32",
+                       "label": f"{det['window_s']:g} s window means (sigmaF)"})
+    # headroom for the legend: an undrawn point above the record
+    d = (b - mean) * 1e6
+    series.append({"x": [th[0]], "y": [d.max() + 0.5 * (d.max() - d.min())], "style": "none"})
+    figs.append(plots.svg_plot(series, "time in launch, h",
+                               f"bias - {mean * 1e3:.4f} mg, ug",
                                f"longest stability launch (launch {i + 1})"))
-    figs.append(plots.svg_plot([{"x": th, "y": T, "style": "line", "label": "temperature"}],
-                               "time in launch, h", "temperature, degC"))
+    figs.append(plots.svg_plot([{"x": th, "y": T, "style": "line"}],
+                               "time in launch, h", "temperature, degC",
+                               f"temperature during launch {i + 1}"))
     al = out["results"].get("allan")
     if al:
+        tau = np.asarray(al["tau_s"], dtype=float)
+        ad = np.asarray(al["adev_g"], dtype=float)
         eb = list(zip(al["tau_s"], al.get("adev_lo_g", al["adev_g"]),
                       al.get("adev_hi_g", al["adev_g"])))
-        figs.append(plots.svg_plot([{"x": al["tau_s"], "y": al["adev_g"], "style": "both",
-                                     "label": "overlapping Allan deviation"}],
-                                   "averaging time tau, s", "Allan deviation, g",
-                                   logx=True, logy=True, errorbars=eb))
+        series = [{"x": tau, "y": ad, "style": "both", "label": "overlapping ADEV, "
+                   f"{100 * al.get('ci', 0.683):.0f} % intervals"}]
+        N = al.get("white_noise_g_per_sqrt_Hz")
+        if N:
+            series.append({"x": tau, "y": N / np.sqrt(tau), "style": "line", "dash": True,
+                           "label": f"white noise N/sqrt(tau), N = {N * 1e6:.2f} ug/sqrt(Hz)"})
+        B = al.get("bias_instability_g")
+        if B:
+            series.append({"x": tau[[0, -1]], "y": [0.664 * B] * 2, "style": "line",
+                           "dash": True, "label": f"floor 0.664 B, B = {B * 1e6:.2f} ug"
+                           + ("" if al.get("floor_resolved", True) else " (upper bound)")})
+            series.append({"x": [al["adev_min_tau_s"]], "y": [al["adev_min_g"]],
+                           "style": "points", "color": "#000000"})
+        figs.append(plots.svg_plot(series, "averaging time tau, s", "Allan deviation, g",
+                                   f"Allan deviation of launch {i + 1}",
+                                   logx=True, logy=True, errorbars=eb, legend="bl"))
+    means = np.asarray(det.get("launch_means_g", []), dtype=float)
+    if means.size >= 2:
+        mm = float(means.mean())
+        k0L = st["coefficients"]["k0L"]["value"]
+        n = np.arange(1, means.size + 1)
+        series = [{"x": n, "y": (means - mm) * 1e6, "style": "points", "label": "launch mean"}]
+        if k0L:
+            for sgn in (1, -1):
+                series.append({"x": [0.5, means.size + 0.5], "y": [sgn * k0L * 1e6] * 2,
+                               "style": "line", "dash": True, "color": "#c0392b",
+                               "label": f"+/- k0L = {k0L * 1e6:.1f} ug" if sgn > 0 else None})
+            series.append({"x": [1], "y": [1.6 * k0L * 1e6], "style": "none"})
+        figs.append(plots.svg_plot(series, "launch", f"mean - {mm * 1e3:.4f} mg, ug",
+                                   "launch-to-launch repeatability"))
     return figs
 
 
