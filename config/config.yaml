@@ -17,7 +17,7 @@ ingest:
   spike_k_mad: 6.0             # robust spike rule: |x - median| > k * 1.4826 MAD
   resolution_V: 1.0e-7         # floor of the robust scale (voltmeter resolution)
   settle_threshold_V: 5.0e-5   # trend across a block above this: not settled
-  settle_action: flag          # flag | reject
+  settle_action: flag          # flag (keep, note) | trim (drop leading readings) | reject
   max_temp_span_C: 1.0         # run rejected if its readings span more than this
   max_setpoint_offset_C: 3.0   # run rejected if its mean is this far from the setpoint
 
@@ -25,6 +25,9 @@ sanity:
   K1_mA_per_g: [0.3, 5.0]      # plausible scale factor range (absurd outside)
   abs_k0_g: 0.05
   max_residual_g: 2.0e-4       # rms of the eq. 1 fit residual
+  abs_k2_g_per_g2: 0.01        # |K2/K1| beyond this: absurd for the product
+  abs_k3_g_per_g3: 0.01        # |K3/K1|
+  abs_delta_rad: 0.02          # |M/K1| (base-plane error), ~1.1 degrees
 
 random:
   tP: 3.0                      # Student factor, 2.7..3

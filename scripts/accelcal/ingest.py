@@ -1,11 +1,29 @@
 """Reading and validating the stand's CSV files (archive format v1).
 
-Every problem is reported as a :class:`Reason` naming the file (relative to the
+Every problem is reported as a :func:`reason` naming the file (relative to the
 lot folder) and the 1-based line, so a line operator can open the file and
 look.  Nothing here writes anywhere.
 
 Parsing uses pandas' C reader on the whole file; only the lines it flags are
-looked at individually.
+looked at individually.  A file is checked completely before it is rejected,
+so one rejection lists every problem found in it (up to
+``MAX_REASONS_PER_FILE`` per kind, then a count of the rest).
+
+Rules (see docs/validation.md):
+
+* header exactly as the contract, comment lines (``#``) only above it;
+* every row has the right number of fields, every numeric field is a finite
+  number;
+* ``time_s`` strictly increases (a repeated row, rows out of order or time
+  going backwards are each named);
+* the file ends with a line end; a file that does not was cut short, even
+  when its last row happens to parse (the cut may be inside a number);
+* tumble cycles: blocks FS 1..9 then BS 9..1, nothing missing, repeated or
+  out of order;
+* readings: the overload code and values beyond the voltmeter range are
+  excluded and counted, spikes are removed by a median/MAD rule and counted,
+  a block that has not settled is flagged, trimmed or rejected (config), and a
+  block is rejected only when fewer than ``min_readings`` remain.
 """
 from __future__ import annotations
 
@@ -23,7 +41,17 @@ MAX_REASONS_PER_FILE = 10
 
 
 def reason(file, line, message):
-    """A rejection reason as written to rejected.json."""
+    """A rejection reason as written to rejected.json.
+
+    Parameters
+    ----------
+    file : str or None
+        Path relative to the lot folder (None when no file is concerned).
+    line : int or None
+        1-based line in that file (None when none applies).
+    message : str
+        Text a line operator understands.
+    """
     return {"file": file, "line": None if line is None else int(line), "message": message}
 
 
@@ -35,15 +63,31 @@ class InputError(Exception):
         super().__init__("; ".join(r["message"] for r in self.reasons))
 
 
+def _capped(reasons, items, make, rel, what):
+    """Append ``make(i)`` for the first items, then one line counting the rest."""
+    items = list(items)
+    for i in items[:MAX_REASONS_PER_FILE]:
+        reasons.append(make(i))
+    if len(items) > MAX_REASONS_PER_FILE:
+        reasons.append(reason(rel, None, f"... and {len(items) - MAX_REASONS_PER_FILE} more "
+                              f"{what} in this file"))
+
+
 @dataclass
 class Table:
-    """A parsed CSV: numeric columns plus the 1-based file line of every row."""
+    """A parsed CSV: numeric columns plus the 1-based file line of every row.
+
+    ``reasons`` holds problems that do not stop parsing (a missing final line
+    end, a cut last row that was dropped); the caller adds its own checks and
+    rejects the file if any reason exists.
+    """
 
     file: str
     columns: dict
     line: np.ndarray
     n_comment_lines: int
     sha256: str = ""
+    reasons: list = field(default_factory=list)
 
 
 def read_table(raw: bytes, rel: str, columns, text_columns=()):
@@ -60,47 +104,82 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     text_columns : sequence of str
         Columns kept as text (e.g. ``stroke``); the others must be numeric.
 
+    Returns
+    -------
+    Table
+        With ``reasons`` possibly non-empty (file cut short): the caller must
+        reject the file then, after adding its own findings.
+
     Raises
     ------
     InputError
-        For a wrong header, wrong field count, non-numeric/NaN values, a file
-        not ending in a newline (cut short), or an empty body.
+        For a wrong header, wrong field count, non-numeric/NaN values, time not
+        strictly increasing, or an empty body.
     """
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise InputError([reason(rel, None, f"file is not UTF-8 text ({e.reason})")])
+        raise InputError([reason(rel, None, f"file is not UTF-8 text ({e.reason} at byte "
+                                 f"{e.start})")])
+    if "\x00" in text:
+        line = text[:text.index("\x00")].count("\n") + 1
+        raise InputError([reason(rel, line, "file contains NUL bytes (not a text file, or "
+                                 "damaged)")])
     lines = text.split("\n")
     n_comment = 0
     while n_comment < len(lines) and lines[n_comment].startswith("#"):
         n_comment += 1
     if n_comment >= len(lines) or not lines[n_comment].strip():
         raise InputError([reason(rel, n_comment + 1, "missing header line "
-                                 f"'{','.join(columns)}'")])
+                                 f"'{','.join(columns)}' (empty or cut-short file?)")])
     header = [h.strip() for h in lines[n_comment].rstrip("\r").split(",")]
     if header != list(columns):
+        extra = sorted(set(header) - set(columns))
+        missing = [c for c in columns if c not in header]
+        detail = []
+        if missing:
+            detail.append("missing " + ", ".join(missing))
+        if extra:
+            detail.append("unexpected " + ", ".join(extra))
+        if not detail:
+            detail.append("columns in the wrong order")
         raise InputError([reason(rel, n_comment + 1, f"header is '{','.join(header)}', "
-                                 f"expected '{','.join(columns)}'")])
+                                 f"expected '{','.join(columns)}' ({'; '.join(detail)})")])
     first = n_comment + 2  # file line of the first data row
     body_lines = lines[n_comment + 1:]
+    soft = []
+    ncol = len(columns)
     if body_lines and body_lines[-1] == "":
         body_lines = body_lines[:-1]
     elif body_lines:
-        raise InputError([reason(rel, first + len(body_lines) - 1,
-                                 "last line has no line end (file cut short?)")])
+        last = first + len(body_lines) - 1
+        if body_lines[-1].count(",") != ncol - 1:
+            nf = body_lines[-1].count(",") + 1
+            soft.append(reason(rel, last, f"row has {nf} fields, expected {ncol} (file cut "
+                               "short?)"))
+            body_lines = body_lines[:-1]
+        else:
+            soft.append(reason(rel, last, "last line has no line end: file cut short (the "
+                               "last value may be truncated)"))
     if not body_lines:
-        raise InputError([reason(rel, first, "no data rows")])
-    ncol = len(columns)
+        raise InputError(soft + [reason(rel, first, "no data rows")])
     # field count, vectorised: commas per line
     commas = np.char.count(np.array(body_lines, dtype=str), ",")
     bad = np.flatnonzero(commas != ncol - 1)
     reasons = []
-    for i in bad[:MAX_REASONS_PER_FILE]:
-        nf = int(commas[i]) + 1 if body_lines[i].strip() else 0
-        hint = " (file cut short?)" if i == len(body_lines) - 1 and nf < ncol else ""
-        reasons.append(reason(rel, first + i, f"row has {nf} fields, expected {ncol}{hint}"))
+
+    def field_reason(i):
+        s = body_lines[i].strip()
+        if not s:
+            return reason(rel, first + i, "empty line inside the data")
+        if s.startswith("#"):
+            return reason(rel, first + i, "comment line inside the data (comments are only "
+                          "allowed above the header)")
+        return reason(rel, first + i, f"row has {int(commas[i]) + 1} fields, expected {ncol}")
+
+    _capped(reasons, bad, field_reason, rel, "rows with a wrong field count")
     if reasons:
-        raise InputError(reasons)
+        raise InputError(soft + reasons)
     df = pd.read_csv(io.StringIO("\n".join(body_lines)), header=None, names=list(columns),
                      dtype=str, skip_blank_lines=False, engine="c", na_filter=False)
     out = {}
@@ -112,44 +191,62 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
             continue
         vals = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
         badv = np.flatnonzero(~np.isfinite(vals))
-        for i in badv[:MAX_REASONS_PER_FILE - len(reasons)]:
-            reasons.append(reason(rel, line_no[i], f"{c} value '{col.iloc[i]}' is not a "
-                                  "finite number"))
+        _capped(reasons, badv, lambda i, c=c, col=col: reason(
+            rel, line_no[i], f"{c} value '{col.iloc[i]}' is not a finite number"),
+            rel, f"non-numeric {c} values")
         out[c] = vals
     if reasons:
-        raise InputError(reasons)
+        raise InputError(soft + reasons)
     t = out["time_s"]
     dt = np.diff(t)
     back = np.flatnonzero(dt <= 0)
-    for i in back[:MAX_REASONS_PER_FILE]:
-        same_row = all(
-            (out[c][i] == out[c][i + 1]) for c in columns
-        )
+
+    def time_reason(i):
+        same_row = all(out[c][i] == out[c][i + 1] for c in columns)
         what = "duplicated row" if same_row else (
-            "time repeats" if dt[i] == 0 else "time goes backwards")
-        reasons.append(reason(rel, line_no[i + 1], f"{what}: time_s {t[i + 1]:g} after "
-                              f"{t[i]:g} on line {line_no[i]}"))
+            "time repeats" if dt[i] == 0 else "time goes backwards (rows out of order?)")
+        return reason(rel, line_no[i + 1], f"{what}: time_s {t[i + 1]:g} after {t[i]:g} on "
+                      f"line {line_no[i]}")
+
+    _capped(reasons, back, time_reason, rel, "rows where time does not increase")
     if reasons:
-        raise InputError(reasons)
-    return Table(rel, out, line_no, n_comment)
+        raise InputError(soft + reasons)
+    return Table(rel, out, line_no, n_comment, reasons=soft)
 
 
 @dataclass
 class BlockStats:
-    """Per-position statistics of one stroke."""
+    """Per-position statistics of one stroke.
 
-    mean_V: np.ndarray              # (9,) position means, V (NaN where rejected)
-    n_used: np.ndarray              # (9,) readings used
+    Attributes
+    ----------
+    mean_V : ndarray, shape (9,)
+        Position means, V (NaN where rejected).
+    n_used : ndarray of int, shape (9,)
+        Readings used per position.
+    n_overload, n_out_of_range, n_spikes, n_trimmed : int
+        Readings excluded: overload code, beyond the voltmeter range, spikes
+        (robust rule), settling readings trimmed from the start of a block.
+    unsettled : list of int
+        Positions whose block had not settled and was kept (``flag``) or
+        trimmed (``trim``).
+    noise_V : float
+        Pooled within-block standard deviation, V.
+    """
+
+    mean_V: np.ndarray
+    n_used: np.ndarray
     n_overload: int = 0
     n_out_of_range: int = 0
     n_spikes: int = 0
-    unsettled: list = field(default_factory=list)   # positions flagged
-    noise_V: float = float("nan")   # pooled within-block std, V
+    n_trimmed: int = 0
+    unsettled: list = field(default_factory=list)
+    noise_V: float = float("nan")
 
 
 @dataclass
 class CycleData:
-    """A validated tumble cycle file: FS and BS statistics."""
+    """A validated tumble cycle file: FS and BS statistics (temperatures in degC)."""
 
     file: str
     strokes: dict                   # {"FS": BlockStats, "BS": BlockStats}
@@ -159,10 +256,108 @@ class CycleData:
 
 
 def robust_keep(x, k_mad, floor):
-    """Mask of readings within k_mad robust sigmas (1.4826*MAD, floored) of the median."""
+    """Mask of readings within ``k_mad`` robust sigmas of the median.
+
+    Parameters
+    ----------
+    x : ndarray
+        Readings, V.
+    k_mad : float
+        Threshold in robust standard deviations (1.4826 * MAD).
+    floor : float
+        Lower bound of the robust sigma, V: the voltmeter resolution, or the
+        robust sigma pooled over the whole file (so a block whose own MAD
+        happens to be small does not lose honest readings, and a block of
+        identical readings does not flag its last digit as a spike).
+    """
     med = np.median(x)
     mad = 1.4826 * np.median(np.abs(x - med))
     return np.abs(x - med) <= k_mad * max(mad, floor)
+
+
+def pooled_robust_sigma(blocks):
+    """1.4826 * median |x - block median| over every reading of every block, V."""
+    dev = [np.abs(x - np.median(x)) for x in blocks if x.size >= 3]
+    if not dev:
+        return 0.0
+    return float(1.4826 * np.median(np.concatenate(dev)))
+
+
+def block_trend(t, x):
+    """Change of the least-squares line across the block, V (slope * duration)."""
+    if x.size < 3 or np.ptp(t) <= 0:
+        return 0.0
+    slope = np.polyfit(t - t.mean(), x, 1)[0]
+    return float(slope * np.ptp(t))
+
+
+def settle(t, x, threshold_V, min_keep):
+    """Readings to drop from the start of a block so that the rest has settled.
+
+    Parameters
+    ----------
+    t, x : ndarray
+        Times (s) and readings (V) of the block.
+    threshold_V : float
+        Largest trend (V across the block) of a settled block.
+    min_keep : int
+        Fewest readings that may remain.
+
+    Returns
+    -------
+    int or None
+        Number of leading readings to drop (0 if settled), None if no trimming
+        that keeps ``min_keep`` readings settles the block.
+    """
+    for k in range(0, max(x.size - min_keep, 0) + 1):
+        if abs(block_trend(t[k:], x[k:])) <= threshold_V:
+            return k
+    return None
+
+
+def _block_order_reasons(rel, seq, ln):
+    """Reasons for a stroke/position sequence differing from FS 1..9, BS 9..1."""
+    expected = [("FS", j) for j in range(1, 10)] + [("BS", j) for j in range(9, 0, -1)]
+    got = [(a, b) for a, b, _, _ in seq]
+    if got == expected:
+        return []
+    out = []
+    missing = [e for e in expected if e not in got]
+    counts = {}
+    for g in got:
+        counts[g] = counts.get(g, 0) + 1
+    if missing:
+        if got and got == expected[:len(got)]:
+            names = ", ".join(f"{s} position {j}" for s, j in missing)
+            return [reason(rel, ln[-1], f"file ends after line {ln[-1]} with {names} missing "
+                           "(file cut short?)")]
+        strokes = {s for s, _ in missing}
+        for st in ("FS", "BS"):
+            if st in strokes and not any(s == st for s, _ in got):
+                out.append(reason(rel, None, f"the {'forward' if st == 'FS' else 'back'} "
+                                  f"stroke {st} is missing entirely"))
+        for s, j in missing:
+            if any(s2 == s for s2, _ in got):
+                # the line where it should have started: the next expected block present
+                after = [e for e in expected[expected.index((s, j)) + 1:] if e in got]
+                line = ln[seq[got.index(after[0])][2]] if after else None
+                out.append(reason(rel, line, f"{s} position {j} is missing"
+                                  + (f" (expected before line {line})" if line else "")))
+    for k, (a, b, s0, _) in enumerate(seq):
+        if counts[(a, b)] > 1 and (a, b) in got[:k]:
+            out.append(reason(rel, ln[s0], f"block {a} position {b} recorded a second time "
+                              "(repeated block)"))
+    if not out:
+        # same blocks, wrong order: name the first departure
+        present = [e for e in expected if e in got]
+        for k, exp in enumerate(present):
+            if got[k] != exp:
+                out.append(reason(rel, ln[seq[k][2]], f"block {got[k][0]} position {got[k][1]}"
+                                  f" is out of order; expected {exp[0]} position {exp[1]} here "
+                                  "(FS 1..9 then BS 9..1)"))
+                break
+    return out[:MAX_REASONS_PER_FILE] or [reason(rel, None, "blocks not in the order FS 1..9 "
+                                                 "then BS 9..1")]
 
 
 def parse_cycle(raw, rel, cfg, range_V):
@@ -174,10 +369,11 @@ def parse_cycle(raw, rel, cfg, range_V):
     rel : str
         File path relative to the lot folder.
     cfg : dict
-        ``ingest`` section of the config (min_readings, spike_k_mad,
-        settle_threshold_V, settle_action, resolution_V).
+        ``ingest`` section of the config: ``min_readings``, ``spike_k_mad``,
+        ``resolution_V`` (V), ``settle_threshold_V`` (V), ``settle_action``
+        (``flag`` | ``trim`` | ``reject``).
     range_V : float
-        Voltmeter range; readings beyond it are out of range.
+        Voltmeter range, V; readings beyond it are out of range.
 
     Returns
     -------
@@ -186,46 +382,37 @@ def parse_cycle(raw, rel, cfg, range_V):
     Raises
     ------
     InputError
+        With every problem found in the file.
     """
     tab = read_table(raw, rel, CYCLE_COLUMNS, text_columns=("stroke",))
     c = tab.columns
     pos, stroke, v, ln = c["position"], c["stroke"], c["voltage_V"], tab.line
-    reasons = []
+    reasons = list(tab.reasons)
     badpos = np.flatnonzero((pos != np.round(pos)) | (pos < 1) | (pos > 9))
-    for i in badpos[:MAX_REASONS_PER_FILE]:
-        reasons.append(reason(rel, ln[i], f"position {pos[i]:g} is not an integer 1..9"))
+    _capped(reasons, badpos, lambda i: reason(rel, ln[i], f"position {pos[i]:g} is not an "
+                                              "integer 1..9"), rel, "bad positions")
     badst = np.flatnonzero(~np.isin(stroke, ("FS", "BS")))
-    for i in badst[:MAX_REASONS_PER_FILE]:
-        reasons.append(reason(rel, ln[i], f"stroke '{stroke[i]}' is not FS or BS"))
-    if reasons:
+    _capped(reasons, badst, lambda i: reason(rel, ln[i], f"stroke '{stroke[i]}' is not FS or "
+                                             "BS"), rel, "bad strokes")
+    if len(reasons) > len(tab.reasons):
         raise InputError(reasons)
     pos = pos.astype(int)
     # blocks = runs of equal (stroke, position)
     key = np.char.add(stroke.astype(str), pos.astype(str))
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], len(key)]
-    seq = [(stroke[s], pos[s], s, e) for s, e in zip(starts, ends)]
-    expected = [("FS", j) for j in range(1, 10)] + [("BS", j) for j in range(9, 0, -1)]
-    got = [(a, b) for a, b, _, _ in seq]
-    if got != expected:
-        # name the first departure from the expected order
-        for k, exp in enumerate(expected):
-            if k >= len(got):
-                last = ln[-1]
-                missing = ", ".join(f"{s} position {j}" for s, j in expected[k:])
-                raise InputError([reason(rel, last, f"file ends after line {last}: missing "
-                                         f"{missing} (file cut short?)")])
-            if got[k] != exp:
-                s0 = seq[k][2]
-                seen_before = got[k] in got[:k]
-                why = "repeats a block already recorded" if seen_before else "is out of order"
-                raise InputError([reason(rel, ln[s0], f"block {got[k][0]} position "
-                                         f"{got[k][1]} {why}; expected {exp[0]} position "
-                                         f"{exp[1]}")])
-        raise InputError([reason(rel, ln[seq[len(expected)][2]], "extra blocks after the "
-                                 "back stroke (expected FS 1..9 then BS 9..1)")])
+    seq = [(stroke[s], int(pos[s]), s, e) for s, e in zip(starts, ends)]
+    order = _block_order_reasons(rel, seq, ln)
+    if order:
+        raise InputError(reasons + order)
     strokes = {}
-    res_floor = cfg.get("resolution_V", 1e-8)
+    over_all = v >= 0.99 * OVERLOAD_V
+    valid = ~over_all & (np.abs(v) <= range_V)
+    res_floor = max(cfg.get("resolution_V", 1e-8),
+                    pooled_robust_sigma([v[s:e][valid[s:e]] for _, _, s, e in seq]))
+    action = cfg.get("settle_action", "flag")
+    thr = cfg.get("settle_threshold_V", np.inf)
+    nmin = cfg["min_readings"]
     for st in ("FS", "BS"):
         means = np.full(9, np.nan)
         n_used = np.zeros(9, int)
@@ -235,31 +422,47 @@ def parse_cycle(raw, rel, cfg, range_V):
             if a != st:
                 continue
             x = v[s:e]
+            tt = c["time_s"][s:e]
             over = x >= 0.99 * OVERLOAD_V
             oor = (~over) & (np.abs(x) > range_V)
             bs.n_overload += int(over.sum())
             bs.n_out_of_range += int(oor.sum())
-            x = x[~(over | oor)]
-            tt = c["time_s"][s:e][~(over | oor)]
+            x, tt = x[~(over | oor)], tt[~(over | oor)]
+            excl = []
+            if over.any():
+                excl.append(f"{int(over.sum())} overload")
+            if oor.any():
+                excl.append(f"{int(oor.sum())} out of range")
             if x.size >= 3:
                 keep = robust_keep(x, cfg.get("spike_k_mad", 6.0), res_floor)
+                if (~keep).any():
+                    excl.append(f"{int((~keep).sum())} spikes")
                 bs.n_spikes += int((~keep).sum())
                 x, tt = x[keep], tt[keep]
-            if x.size < cfg["min_readings"]:
-                reasons.append(reason(rel, ln[s], f"{st} position {j}: {x.size} valid readings "
-                                      f"(lines {ln[s]}-{ln[e - 1]}), at least "
-                                      f"{cfg['min_readings']} required"))
+            where = f"{st} position {j} (lines {ln[s]}-{ln[e - 1]})"
+            if x.size < nmin:
+                why = f" after excluding {', '.join(excl)}" if excl else ""
+                reasons.append(reason(rel, ln[s], f"{where}: {x.size} valid readings{why}, at "
+                                      f"least {nmin} required"))
                 continue
-            # settling: linear trend across the block
-            if x.size >= 3 and np.ptp(tt) > 0:
-                slope = np.polyfit(tt - tt.mean(), x, 1)[0]
-                if abs(slope * np.ptp(tt)) > cfg.get("settle_threshold_V", np.inf):
-                    if cfg.get("settle_action", "flag") == "reject":
-                        reasons.append(reason(rel, ln[s], f"{st} position {j} has not settled: "
-                                              f"trend {slope * np.ptp(tt):.3g} V across the "
-                                              "block"))
+            trend = block_trend(tt, x)
+            if abs(trend) > thr:
+                if action == "reject":
+                    reasons.append(reason(rel, ln[s], f"{where} has not settled: the reading "
+                                          f"drifts {trend:.3g} V across the block (limit "
+                                          f"{thr:g} V)"))
+                    continue
+                if action == "trim":
+                    k = settle(tt, x, thr, nmin)
+                    if k is None:
+                        reasons.append(reason(rel, ln[s], f"{where} has not settled: the "
+                                              f"reading drifts {trend:.3g} V across the block "
+                                              f"and trimming its start leaves fewer than "
+                                              f"{nmin} settled readings"))
                         continue
-                    bs.unsettled.append(int(j))
+                    bs.n_trimmed += k
+                    x, tt = x[k:], tt[k:]
+                bs.unsettled.append(int(j))
             means[j - 1] = x.mean()
             n_used[j - 1] = x.size
             ss += float(np.sum((x - x.mean()) ** 2))
@@ -272,28 +475,47 @@ def parse_cycle(raw, rel, cfg, range_V):
     return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()))
 
 
-def parse_record(raw, rel, range_V):
+def parse_record(raw, rel, range_V, min_readings=10):
     """Validate a stability launch or thermal ramp (``time_s,voltage_V,temp_C``).
 
     Overload codes and out-of-range readings are dropped and counted.
 
+    Parameters
+    ----------
+    raw : bytes
+    rel : str
+        File path relative to the lot folder.
+    range_V : float
+        Voltmeter range, V.
+    min_readings : int
+        Fewest valid readings accepted.
+
     Returns
     -------
-    dict with ``time_s``, ``voltage_V``, ``temp_C`` (arrays), ``n_overload``,
-    ``n_out_of_range``.
+    dict
+        ``time_s`` (s), ``voltage_V`` (V), ``temp_C`` (degC) arrays of the
+        valid readings, ``n_overload``, ``n_out_of_range``, ``file``.
+
+    Raises
+    ------
+    InputError
     """
     tab = read_table(raw, rel, RECORD_COLUMNS)
+    if tab.reasons:
+        raise InputError(tab.reasons)
     c = tab.columns
     v = c["voltage_V"]
     over = v >= 0.99 * OVERLOAD_V
     oor = (~over) & (np.abs(v) > range_V)
     keep = ~(over | oor)
-    if keep.sum() < 10:
-        raise InputError([reason(rel, None, f"only {int(keep.sum())} valid readings")])
+    if keep.sum() < min_readings:
+        raise InputError([reason(rel, None, f"only {int(keep.sum())} valid readings "
+                                 f"({int(over.sum())} overload, {int(oor.sum())} out of "
+                                 f"range), at least {min_readings} required")])
     return {"time_s": c["time_s"][keep], "voltage_V": v[keep], "temp_C": c["temp_C"][keep],
             "n_overload": int(over.sum()), "n_out_of_range": int(oor.sum()), "file": rel}
 
 
-SETPOINT_DIR = re.compile(r"^T([+-]\d+)$")
-CYCLE_FILE = re.compile(r"^cycle([1-9]\d*)\.csv$")
-LAUNCH_FILE = re.compile(r"^launch([1-9]\d*)\.csv$")
+SETPOINT_DIR = re.compile(r"\AT([+-]\d+)\Z")
+CYCLE_FILE = re.compile(r"\Acycle([1-9]\d*)\.csv\Z")
+LAUNCH_FILE = re.compile(r"\Alaunch([1-9]\d*)\.csv\Z")

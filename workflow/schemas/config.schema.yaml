@@ -26,12 +26,19 @@ properties:
       spike_k_mad: {type: number, exclusiveMinimum: 0}
       resolution_V: {type: number, minimum: 0}
       settle_threshold_V: {type: number, exclusiveMinimum: 0}
-      settle_action: {enum: [flag, reject]}
+      settle_action: {enum: [flag, trim, reject]}
       max_temp_span_C: {type: number, exclusiveMinimum: 0}
       max_setpoint_offset_C: {type: number, exclusiveMinimum: 0}
   sanity:
     type: object
     required: [K1_mA_per_g, abs_k0_g, max_residual_g]
+    properties:
+      K1_mA_per_g: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+      abs_k0_g: {type: number, exclusiveMinimum: 0}
+      max_residual_g: {type: number, exclusiveMinimum: 0}
+      abs_k2_g_per_g2: {type: number, exclusiveMinimum: 0}
+      abs_k3_g_per_g3: {type: number, exclusiveMinimum: 0}
+      abs_delta_rad: {type: number, exclusiveMinimum: 0}
   random:
     type: object
     required: [tP, horizon_h, window_s, eq3_factor]

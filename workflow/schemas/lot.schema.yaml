@@ -1,5 +1,10 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 title: lot.yaml, archive format version 1
+description: >-
+  Validated by accelcal.archive.load_lot.  Serial names are deliberately not
+  constrained here: a bad serial name rejects that serial only (archive.serial_checks),
+  not the whole lot.  Dates may be YAML dates or quoted strings (normalised to
+  YYYY-MM-DD before validation; impossible dates are refused separately).
 type: object
 required: [format_version, lot, product, test_date, operator, reference_temperature_C, stand, serials]
 properties:
@@ -7,25 +12,26 @@ properties:
   lot: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9._-]*$"}
   product: {type: string, minLength: 1}
   test_date: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
-  operator: {type: string}
+  operator: {type: string, minLength: 1}
   customer: {type: string}
-  reference_temperature_C: {type: number}
+  reference_temperature_C: {type: number, minimum: -60, maximum: 125}
   stand:
     type: object
     required: [id, g_local_m_s2, equipment, uncertainty]
     properties:
-      id: {type: string}
+      id: {type: string, minLength: 1}
       g_local_m_s2: {type: number, minimum: 9.7, maximum: 9.9}
       g_local_uncertainty_m_s2: {type: number, minimum: 0}
       equipment:
         type: array
+        minItems: 1
         items:
           type: object
           required: [role, model, serial, calibration_due]
           properties:
-            role: {type: string}
-            model: {type: string}
-            serial: {type: string}
+            role: {type: string, minLength: 1}
+            model: {type: string, minLength: 1}
+            serial: {type: string, minLength: 1}
             calibration_due: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
       uncertainty:
         type: object
