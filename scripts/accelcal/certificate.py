@@ -1,32 +1,44 @@
-"""Certificate and lot-summary rendering (Jinja2 -> HTML -> WeasyPrint PDF).
+"""Certificate and lot-summary rendering (Jinja2 -> HTML -> WeasyPrint PDF/A-3b).
 
 * Jinja2 autoescaping is on for every template: text from the archive
   (serials, operator, customer) is inert.
-* WeasyPrint fetches only files inside ``templates/``; every other URL
-  (http, https, file outside templates, data from the archive) is refused.
+* WeasyPrint fetches only files inside ``templates/`` (the stylesheet and the
+  bundled fonts); every other URL (http, https, data, file outside templates,
+  anything from the archive) is refused.
 * One process keeps one parsed stylesheet and one FontConfiguration.
+* Output is byte-reproducible: fonts are bundled (``templates/fonts``), the
+  PDF dates are the issue date, ``SOURCE_DATE_EPOCH`` is pinned to the issue
+  date while WeasyPrint/fontTools write the font subsets, attachments carry
+  the issue date, and the PDF /ID is WeasyPrint's hash of the content.
+* The PDF is PDF/A-3b; ``results.json`` is embedded as an associated file
+  with ``/AFRelationship /Data`` (ISO 19005-3), so the certificate carries its
+  machine-readable results.
 """
 from __future__ import annotations
 
+import contextlib
+import datetime as _dt
+import hashlib
+import io
 import os
 from pathlib import Path
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
+PDF_VARIANT = "pdf/a-3b"
 
 _ENV = None
 _CSS = None
 _FONTS = None
+_FETCHER = None
 
 
 class FetchRefused(ValueError):
-    pass
+    """A URL outside ``templates/`` was requested while rendering."""
 
 
-def safe_url_fetcher(url, *args, **kwargs):
-    """URL fetcher allowing only files under ``templates/`` (no network, no archive)."""
+def _check_url(url):
+    """Path of a ``file:`` URL inside ``templates/``; :class:`FetchRefused` otherwise."""
     from urllib.parse import unquote, urlparse
-
-    import weasyprint
 
     u = urlparse(url)
     if u.scheme != "file":
@@ -34,7 +46,33 @@ def safe_url_fetcher(url, *args, **kwargs):
     path = Path(unquote(u.path)).resolve()
     if TEMPLATES.resolve() not in path.parents:
         raise FetchRefused(f"refused to fetch {url!r}: outside the templates folder")
-    return weasyprint.default_url_fetcher(url, *args, **kwargs)
+    return path
+
+
+def _fetcher():
+    """The WeasyPrint URL fetcher restricted to ``templates/`` (created once)."""
+    global _FETCHER
+    if _FETCHER is None:
+        from weasyprint.urls import URLFetcher, URLFetcherResponse
+
+        class SafeURLFetcher(URLFetcher):
+            def fetch(self, url, headers=None):
+                path = _check_url(url)
+                return URLFetcherResponse(path.as_uri(), path.read_bytes(), status=200)
+
+        _FETCHER = SafeURLFetcher(allowed_protocols=("file",))
+    return _FETCHER
+
+
+def safe_url_fetcher(url, *args, **kwargs):
+    """Fetch ``url`` only if it is a file under ``templates/`` (no network, no archive).
+
+    Raises
+    ------
+    FetchRefused
+        For any other URL.
+    """
+    return _fetcher().fetch(url)
 
 
 def env():
@@ -51,10 +89,25 @@ def env():
 
 
 def fmt_sig(v, digits=6):
-    """Format a number with ``digits`` significant digits ('-' for None)."""
+    """Format a number with ``digits`` significant digits ('–' for None)."""
     if v is None:
         return "–"
     return f"{v:.{digits}g}"
+
+
+def templates_sha256():
+    """sha256 over every file of ``templates/`` (relative name and bytes, sorted).
+
+    Recorded in the provenance: a change of template, stylesheet or font
+    changes the certificate's content hash and therefore issues a new revision.
+    """
+    h = hashlib.sha256()
+    for p in sorted(TEMPLATES.rglob("*")):
+        if p.is_file() and "__pycache__" not in p.parts:
+            rel = p.relative_to(TEMPLATES).as_posix().encode()
+            data = p.read_bytes()
+            h.update(len(rel).to_bytes(4, "big") + rel + len(data).to_bytes(8, "big") + data)
+    return h.hexdigest()
 
 
 def _weasy():
@@ -65,18 +118,64 @@ def _weasy():
     if _FONTS is None:
         _FONTS = FontConfiguration()
         _CSS = weasyprint.CSS(filename=str(TEMPLATES / "certificate.css"), font_config=_FONTS,
-                              url_fetcher=safe_url_fetcher)
+                              url_fetcher=_fetcher())
     return weasyprint, _CSS, _FONTS
 
 
-def html_to_pdf(html, attachments=None, metadata=None):
-    """Render HTML to PDF bytes with the project's stylesheet and safe fetcher."""
+def date_epoch(date):
+    """Seconds since 1970-01-01T00:00:00Z of an ISO date ``YYYY-MM-DD`` (UTC midnight)."""
+    d = _dt.date.fromisoformat(str(date)[:10])
+    return int(_dt.datetime(d.year, d.month, d.day, tzinfo=_dt.timezone.utc).timestamp())
+
+
+@contextlib.contextmanager
+def _source_date_epoch(epoch):
+    """Pin ``SOURCE_DATE_EPOCH`` (fontTools' head.modified of the font subsets)."""
+    old = os.environ.get("SOURCE_DATE_EPOCH")
+    os.environ["SOURCE_DATE_EPOCH"] = str(int(epoch))
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["SOURCE_DATE_EPOCH"]
+        else:
+            os.environ["SOURCE_DATE_EPOCH"] = old
+
+
+def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT):
+    """Render HTML to PDF bytes with the project's stylesheet, fonts and safe fetcher.
+
+    Parameters
+    ----------
+    html : str
+        The document (its ``<meta name="dcterms.created">`` sets the PDF dates).
+    attachments : list of dict, optional
+        Each ``{"name": str, "data": bytes, "description": str,
+        "relationship": "Data" | "Source" | ...}``; embedded as associated files.
+    date : str, optional
+        ISO date used for every timestamp written (font subsets, attachments);
+        default 1970-01-01.  Never the wall clock.
+    variant : str or None
+        WeasyPrint ``pdf_variant`` (default PDF/A-3b).
+
+    Returns
+    -------
+    bytes
+        The PDF; identical bytes for identical arguments.
+    """
     weasyprint, css, fonts = _weasy()
-    os.environ.setdefault("SOURCE_DATE_EPOCH", "0")
-    doc = weasyprint.HTML(string=html, base_url=str(TEMPLATES) + "/",
-                          url_fetcher=safe_url_fetcher)
-    return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=attachments or [],
-                         uncompressed_pdf=False)
+    epoch = date_epoch(date) if date else 0
+    when = _dt.datetime.fromtimestamp(epoch, tz=_dt.timezone.utc)
+    att = [weasyprint.Attachment(file_obj=io.BytesIO(a["data"]), name=a["name"],
+                                 description=a.get("description"), created=when,
+                                 modified=when, relationship=a.get("relationship", "Data"),
+                                 url_fetcher=_fetcher())
+           for a in attachments or []]
+    with _source_date_epoch(epoch):
+        doc = weasyprint.HTML(string=html, base_url=TEMPLATES.as_uri() + "/",
+                              url_fetcher=_fetcher())
+        return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=att,
+                             pdf_variant=variant, uncompressed_pdf=False)
 
 
 def render_certificate(context):
@@ -85,4 +184,73 @@ def render_certificate(context):
 
 
 def render_summary(context):
+    """HTML of one lot summary from its context dict."""
     return env().get_template("lot-summary.html.j2").render(**context)
+
+
+# --- reading a certificate back (verification, tests) -------------------------------------
+
+def pdf_attachments(pdf):
+    """Embedded files of a PDF: ``{name: (bytes, AFRelationship or None)}``.
+
+    Parameters
+    ----------
+    pdf : bytes or path
+    """
+    from pypdf import PdfReader
+
+    data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+    reader = PdfReader(io.BytesIO(data))
+    out = {}
+    root = reader.trailer["/Root"]
+    names = root.get("/Names", {}).get_object() if "/Names" in root else {}
+    ef = names.get("/EmbeddedFiles") if names else None
+    if ef is None:
+        return out
+    arr = ef.get_object().get("/Names", [])
+    for i in range(0, len(arr), 2):
+        spec = arr[i + 1].get_object()
+        name = str(spec.get("/UF", spec.get("/F", arr[i])))
+        stream = spec["/EF"]["/F"].get_object()
+        rel = spec.get("/AFRelationship")
+        out[name] = (stream.get_data(), None if rel is None else str(rel).lstrip("/"))
+    return out
+
+
+def pdf_catalog_af(pdf):
+    """Names of the files listed in the catalog's /AF array (associated files)."""
+    from pypdf import PdfReader
+
+    data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+    root = PdfReader(io.BytesIO(data)).trailer["/Root"]
+    return [str(f.get_object().get("/UF", f.get_object().get("/F")))
+            for f in root.get("/AF", [])]
+
+
+def pdf_xmp(pdf):
+    """The XMP metadata packet of a PDF as text ('' when absent)."""
+    from pypdf import PdfReader
+
+    data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+    root = PdfReader(io.BytesIO(data)).trailer["/Root"]
+    if "/Metadata" not in root:
+        return ""
+    return root["/Metadata"].get_object().get_data().decode("utf-8", "replace")
+
+
+def pdfa_identification(pdf):
+    """(part, conformance) declared in the XMP ``pdfaid`` schema, e.g. ``("3", "B")``."""
+    import re
+
+    x = pdf_xmp(pdf)
+    part = re.search(r'pdfaid:part(?:="|>)\s*(\d)', x)
+    conf = re.search(r'pdfaid:conformance(?:="|>)\s*([ABU])', x)
+    return (part.group(1) if part else None, conf.group(1) if conf else None)
+
+
+def pdf_page_texts(pdf):
+    """Extracted text of every page (pypdf), for checks of headers and footers."""
+    from pypdf import PdfReader
+
+    data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+    return [p.extract_text() or "" for p in PdfReader(io.BytesIO(data)).pages]

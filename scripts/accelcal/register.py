@@ -1,75 +1,346 @@
-"""Register of issued certificates (SQLite; schema portable to PostgreSQL)."""
+"""Register of issued certificates (SQLite by default; portable SQL for PostgreSQL later).
+
+One row per issued certificate::
+
+    certificate_id  lot  serial  revision  content_sha256  pdf_sha256  issue_date
+    supersedes  superseded_by  software_version  recorded_utc
+
+Rules (ISO/IEC 17025 §7.8.8):
+
+* Ids are deterministic, ``CAL/<lot>/<serial>/R<revision>``. Lot and serial
+  names can never contain "/" (archive format), so the id is unique and can
+  be parsed back.
+* The *content hash* is the sha256 of the canonical JSON of results.json
+  without the fields that name the certificate itself (certificate_id,
+  revision, supersedes). Rerunning unchanged data gives the same hash and
+  therefore the same id: nothing new is issued.
+* Changed results (new data, new software version, changed configuration or
+  templates, which all enter the provenance) give a new revision with a new
+  id; the new row names the id it supersedes and the old row is kept, marked
+  ``superseded_by``.
+
+The register is addressed by a path or URL (``sqlite:///abs/path``,
+``sqlite:relative/path``; ``postgresql://...`` is reserved: the SQL below uses
+only standard types and statements, the paramstyle and the transaction start
+are the only dialect-specific parts, see :class:`Dialect`).
+"""
 from __future__ import annotations
 
+import datetime as _dt
+import hashlib
+import json
 import sqlite3
 from pathlib import Path
 
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS certificates (
-    certificate_id TEXT PRIMARY KEY,
-    lot TEXT NOT NULL,
-    serial TEXT NOT NULL,
-    revision INTEGER NOT NULL,
-    content_sha256 TEXT NOT NULL,
-    pdf_sha256 TEXT NOT NULL,
-    issue_date TEXT NOT NULL,
-    supersedes TEXT,
-    superseded_by TEXT,
+ID_KEYS = ("certificate_id", "revision", "supersedes")
+SCHEMA_VERSION = "1"
+
+SCHEMA = [
+    """CREATE TABLE IF NOT EXISTS certificates (
+    certificate_id   VARCHAR(300) PRIMARY KEY,
+    lot              VARCHAR(120) NOT NULL,
+    serial           VARCHAR(120) NOT NULL,
+    revision         INTEGER NOT NULL,
+    content_sha256   CHAR(64) NOT NULL,
+    pdf_sha256       CHAR(64) NOT NULL,
+    issue_date       CHAR(10) NOT NULL,
+    supersedes       VARCHAR(300),
+    superseded_by    VARCHAR(300),
+    software_version VARCHAR(200),
+    recorded_utc     VARCHAR(32) NOT NULL,
     UNIQUE (lot, serial, revision)
-);
-"""
+)""",
+    "CREATE INDEX IF NOT EXISTS certificates_pdf ON certificates (pdf_sha256)",
+    """CREATE TABLE IF NOT EXISTS register_info (
+    name  VARCHAR(60) PRIMARY KEY,
+    value VARCHAR(200) NOT NULL
+)""",
+]
+COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
+           "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc")
+
+
+class RegisterError(RuntimeError):
+    """The register refuses an operation (conflicting content, unsupported URL)."""
+
+
+def certificate_id(lot, serial, revision):
+    """Deterministic certificate id ``CAL/<lot>/<serial>/R<revision>``."""
+    return f"CAL/{lot}/{serial}/R{int(revision)}"
+
+
+def content_sha256(res):
+    """sha256 (hex) of results.json content without the certificate's own id fields.
+
+    Canonical JSON (sorted keys, no whitespace, NaN forbidden), so the hash
+    does not depend on the formatting of results.json.
+    """
+    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class Dialect:
+    """What differs between database engines: placeholder style and locking."""
+
+    name = "sqlite"
+    placeholder = "?"
+    begin = "BEGIN IMMEDIATE"   # take the write lock up front (no lost updates)
+
+    def sql(self, text):
+        return text if self.placeholder == "?" else text.replace("?", self.placeholder)
+
+
+class PostgresDialect(Dialect):
+    name = "postgresql"
+    placeholder = "%s"
+    begin = "BEGIN; LOCK TABLE certificates IN SHARE ROW EXCLUSIVE MODE"
+
+
+def _utc_now():
+    # the register (not the certificate) records when an entry was written
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def parse_location(loc):
+    """(dialect name, target) of a register path or URL."""
+    s = str(loc)
+    if s.startswith(("postgresql://", "postgres://")):
+        return "postgresql", s
+    if s.startswith("sqlite:///"):
+        return "sqlite", s[len("sqlite://"):]
+    if s.startswith("sqlite:"):
+        return "sqlite", s[len("sqlite:"):]
+    return "sqlite", s
 
 
 class Register:
-    def __init__(self, path):
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(str(path), timeout=60, isolation_level=None)
+    """The register of issued certificates.
+
+    Parameters
+    ----------
+    location : str or path
+        SQLite file path, ``sqlite:`` URL, or (reserved) ``postgresql://`` URL.
+    """
+
+    def __init__(self, location):
+        kind, target = parse_location(location)
+        if kind == "postgresql":
+            try:
+                import psycopg  # noqa: F401
+            except ImportError:
+                raise RegisterError(
+                    "register URL is PostgreSQL but no PostgreSQL driver (psycopg) is "
+                    "installed; the schema and queries are portable, add the driver and a "
+                    "connect() here") from None
+            raise RegisterError("PostgreSQL registers are not wired up yet")
+        self.dialect = Dialect()
+        self.location = target
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
         self.db.execute("PRAGMA busy_timeout = 60000")
-        self.db.executescript(SCHEMA)
+        self._tx(lambda: [self._x(s) for s in SCHEMA]
+                 + [self._x("INSERT INTO register_info (name, value) SELECT ?, ? WHERE NOT "
+                            "EXISTS (SELECT 1 FROM register_info WHERE name = ?)",
+                            ("schema_version", SCHEMA_VERSION, "schema_version"))])
 
-    def current(self, lot, serial):
-        return self.db.execute(
-            "SELECT certificate_id, revision, content_sha256 FROM certificates WHERE lot=? AND "
-            "serial=? AND superseded_by IS NULL ORDER BY revision DESC LIMIT 1",
-            (lot, serial)).fetchone()
+    # -- plumbing ---------------------------------------------------------------------------
+    def _x(self, sql, params=()):
+        return self.db.execute(self.dialect.sql(sql), params)
 
-    def revision_for(self, lot, serial, content_sha):
-        """(revision, superseded id or None) for results with ``content_sha``."""
-        cur = self.current(lot, serial)
-        if cur is None:
-            return 1, None
-        cid, rev, sha = cur
-        if sha == content_sha:
-            row = self.db.execute("SELECT supersedes FROM certificates WHERE certificate_id=?",
-                                  (cid,)).fetchone()
-            return rev, row[0]
-        return rev + 1, cid
-
-    def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes):
-        self.db.execute("BEGIN IMMEDIATE")
+    def _tx(self, fn):
+        self.db.execute(self.dialect.begin)
         try:
-            row = self.db.execute("SELECT pdf_sha256 FROM certificates WHERE certificate_id=?",
-                                  (cid,)).fetchone()
-            if row is None:
-                self.db.execute("INSERT INTO certificates VALUES (?,?,?,?,?,?,?,?,NULL)",
-                                (cid, lot, serial, rev, content_sha, pdf_sha, issue_date,
-                                 supersedes))
-                if supersedes:
-                    self.db.execute("UPDATE certificates SET superseded_by=? WHERE "
-                                    "certificate_id=?", (cid, supersedes))
+            out = fn()
             self.db.execute("COMMIT")
+            return out
         except BaseException:
             self.db.execute("ROLLBACK")
             raise
 
+    def _row(self, r):
+        return None if r is None else dict(zip(COLUMNS, r))
+
+    # -- queries ----------------------------------------------------------------------------
+    def get(self, cid):
+        """The entry of certificate ``cid`` as a dict, or None."""
+        return self._row(self._x(f"SELECT {', '.join(COLUMNS)} FROM certificates "
+                                 "WHERE certificate_id = ?", (cid,)).fetchone())
+
+    def by_pdf(self, pdf_sha):
+        """Entries whose recorded PDF has sha256 ``pdf_sha``."""
+        return [self._row(r) for r in self._x(
+            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE pdf_sha256 = ?",
+            (pdf_sha,)).fetchall()]
+
+    def current(self, lot, serial):
+        """The latest (not superseded) entry of a serial, or None."""
+        return self._row(self._x(
+            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE lot = ? AND serial = ? "
+            "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
+
+    def entries(self, lot=None, serial=None, current_only=False):
+        """All entries (optionally of one lot / serial), ordered by lot, serial, revision."""
+        where, params = [], []
+        if lot is not None:
+            where.append("lot = ?")
+            params.append(lot)
+        if serial is not None:
+            where.append("serial = ?")
+            params.append(serial)
+        if current_only:
+            where.append("superseded_by IS NULL")
+        sql = f"SELECT {', '.join(COLUMNS)} FROM certificates"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY lot, serial, revision"
+        return [self._row(r) for r in self._x(sql, tuple(params)).fetchall()]
+
+    # -- issuing ----------------------------------------------------------------------------
+    def revision_for(self, lot, serial, content_sha):
+        """(revision, id it supersedes or None) for results with ``content_sha``.
+
+        Unchanged content: the current revision and its own ``supersedes``
+        (the same id is reissued, byte-identical). Changed content: the next
+        revision, superseding the current one.
+        """
+        cur = self.current(lot, serial)
+        if cur is None:
+            return 1, None
+        if cur["content_sha256"] == content_sha:
+            return cur["revision"], cur["supersedes"]
+        return cur["revision"] + 1, cur["certificate_id"]
+
+    def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
+               software_version=None):
+        """Enter an issued certificate (idempotent for an unchanged rerun).
+
+        Returns
+        -------
+        str
+            "issued" (new entry), "unchanged" (same id, same content and PDF),
+            or "pdf-differs" (same id and content, but other PDF bytes than
+            recorded: the recorded hash is kept, verification of the new file
+            will fail).
+
+        Raises
+        ------
+        RegisterError
+            The id exists with other content, or ``supersedes`` is no longer
+            the current entry of the serial (a concurrent issue).
+        """
+        if cid != certificate_id(lot, serial, rev):
+            raise RegisterError(f"certificate id {cid} does not match {lot}/{serial}/R{rev}")
+
+        def work():
+            row = self.get(cid)
+            if row is not None:
+                if row["content_sha256"] != content_sha:
+                    raise RegisterError(f"{cid} is already registered with other content; "
+                                        "rerun to issue a new revision")
+                return "unchanged" if row["pdf_sha256"] == pdf_sha else "pdf-differs"
+            cur = self.current(lot, serial)
+            if (cur["certificate_id"] if cur else None) != supersedes:
+                raise RegisterError(f"{cid}: expected to supersede {supersedes}, but the "
+                                    f"current entry is {cur and cur['certificate_id']}")
+            self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
+                    f"({', '.join('?' * len(COLUMNS))})",
+                    (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
+                     None, software_version, _utc_now()))
+            if supersedes:
+                self._x("UPDATE certificates SET superseded_by = ? WHERE certificate_id = ?",
+                        (cid, supersedes))
+            return "issued"
+
+        return self._tx(work)
+
+    # -- verification -----------------------------------------------------------------------
+    def verify_pdf(self, pdf):
+        """Check a certificate PDF against the register.
+
+        Checks: the PDF's sha256 is the one recorded for its id; the embedded
+        results.json (if any) has the recorded content hash and names the same
+        id; the certificate has not been superseded.
+
+        Returns
+        -------
+        dict
+            ``ok`` (bool), ``certificate_id``, ``checks`` (list of
+            ``{"check", "ok", "detail"}``), ``entry`` (register row or None).
+        """
+        from . import certificate as cert
+
+        data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+        pdf_sha = hashlib.sha256(data).hexdigest()
+        checks = []
+
+        def check(name, ok, detail):
+            checks.append({"check": name, "ok": bool(ok), "detail": detail})
+
+        res = None
+        try:
+            att = cert.pdf_attachments(data)
+        except Exception as e:  # not a PDF, or damaged
+            att = {}
+            check("readable PDF", False, f"cannot read the PDF: {e}")
+        if "results.json" in att:
+            try:
+                res = json.loads(att["results.json"][0])
+            except ValueError as e:
+                check("embedded results.json", False, f"not valid JSON: {e}")
+        cid = res.get("certificate_id") if isinstance(res, dict) else None
+        entry = self.get(cid) if cid else None
+        if entry is None:
+            hits = self.by_pdf(pdf_sha)
+            entry = hits[0] if hits else None
+            cid = entry["certificate_id"] if entry else cid
+        if entry is None:
+            check("registered", False, f"no entry for {cid or 'this file'} in the register")
+            return {"ok": False, "certificate_id": cid, "pdf_sha256": pdf_sha,
+                    "checks": checks, "entry": None}
+        check("registered", True, f"{entry['certificate_id']} issued {entry['issue_date']}")
+        check("PDF hash", pdf_sha == entry["pdf_sha256"],
+              "sha256 of the file matches the register" if pdf_sha == entry["pdf_sha256"]
+              else f"sha256 {pdf_sha} differs from the registered {entry['pdf_sha256']}")
+        if res is not None:
+            csha = content_sha256(res)
+            check("embedded results", csha == entry["content_sha256"],
+                  "content hash of the embedded results.json matches" if csha ==
+                  entry["content_sha256"] else f"content hash {csha} differs from the "
+                  f"registered {entry['content_sha256']}")
+        else:
+            check("embedded results", False, "no results.json embedded in the PDF")
+        sup = entry["superseded_by"]
+        check("current", sup is None, "not superseded" if sup is None
+              else f"superseded by {sup}; this certificate is withdrawn")
+        return {"ok": all(c["ok"] for c in checks), "certificate_id": entry["certificate_id"],
+                "pdf_sha256": pdf_sha, "checks": checks, "entry": entry}
+
     def close(self):
         self.db.close()
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def register_location(cfg, results_root):
+    """Where the register lives: ``cfg['register']['path']`` (path or URL).
+
+    A relative path is taken relative to the results root (the folder holding
+    the lot folders), so by default every results folder has its own register
+    next to its lots. For production set an absolute path or URL shared by all
+    runs: the register is the laboratory's record, results folders are not.
+    """
+    p = cfg.get("register", {}).get("path", "register.sqlite")
+    kind, target = parse_location(p)
+    if kind != "sqlite" or Path(target).is_absolute():
+        return p
+    return str(Path(results_root) / target)
+
 
 def open_register(cfg, results_dir):
-    """Open the register named in config (relative paths: under the results root)."""
-    p = cfg.get("register", {}).get("path", "register.sqlite")
-    p = Path(p)
-    if not p.is_absolute():
-        p = Path(results_dir).parent / p
-    return Register(p)
+    """Open the register named in config; ``results_dir`` is a lot's output folder."""
+    return Register(register_location(cfg, Path(results_dir).parent))

@@ -63,8 +63,11 @@ def table_rows(coeffs, rows):
         if e is None:
             continue
         v, u = round_to_U(e.get("value"), e.get("U"))
-        out.append({"key": key, "label": label, "value": v, "U": u, "unit": e["unit"],
-                    "k": e.get("k"), "reason": e.get("reason")})
+        k = e.get("k")
+        out.append({"key": key, "label": label, "value": v, "U": u,
+                    "unit": pretty_unit(e["unit"]),
+                    "k": "" if k is None or u == "–" else f"{k:g}",
+                    "reason": e.get("reason")})
     return out
 
 
@@ -273,56 +276,202 @@ def residual_rows(out):
     return rows
 
 
-def certificate_context(res, out, meta, cfg):
+def embed_font(svg):
+    """Give an inline SVG plot the bundled font (WeasyPrint's SVG text ignores page CSS)."""
+    return svg.replace("<svg ", '<svg font-family="CertSans" ', 1)
+
+
+def pretty_unit(unit):
+    """Display form of a results.json unit string: 'mA/g^2' -> 'mA/g²', 'degC' -> '°C'."""
+    return (unit or "").replace("^2", "²").replace("^3", "³").replace("degC", "°C")
+
+
+def run_rows(out):
+    """Tumble runs for the certificate's conditions table (temperatures in degC)."""
+    return [{"mount": r["mount"], "setpoint": r["setpoint_C"],
+             "T": f"{r['temperature_C']:.2f}", "Tmin": f"{r['temp_min_C']:.2f}",
+             "Tmax": f"{r['temp_max_C']:.2f}", "cycles": len(r["files"]),
+             "strokes": int(r["Y_mA"].shape[0]), **r["counts"]} for r in out["runs"]]
+
+
+def stability_conditions(out):
+    """Number, total duration (h) and temperature range (degC) of the stability launches."""
+    L = out.get("launches_g") or []
+    if not L:
+        return None
+    hours = sum(float(np.asarray(t)[-1] - np.asarray(t)[0]) for t, _, _ in L) / 3600.0
+    Tmin = min(float(np.min(T)) for _, _, T in L)
+    Tmax = max(float(np.max(T)) for _, _, T in L)
+    return {"n": len(L), "hours": f"{hours:.2f}", "Tmin": f"{Tmin:.2f}", "Tmax": f"{Tmax:.2f}"}
+
+
+def limit_text(entry, cfg):
+    """Human form of a conformity limit, e.g. '|k0| <= 0.005 g' or '1.2 <= K1 <= 1.5 mA/g'."""
+    key, unit = entry["characteristic"], pretty_unit(entry.get("unit", ""))
+    lim = next((x for x in cfg.get("limits", []) if x["characteristic"] == key), None)
+    if lim is None:
+        return f"{entry.get('limit')} {unit}".strip()
+    sym = f"|{key}|" if lim.get("abs") else key
+    lo, hi = lim.get("min"), lim.get("max")
+    if lo is not None and hi is not None:
+        return f"{lo:g} ≤ {sym} ≤ {hi:g} {unit}"
+    if hi is not None:
+        return f"{sym} ≤ {hi:g} {unit}"
+    return f"{sym} ≥ {lo:g} {unit}"
+
+
+def conformity_rows(res, cfg):
+    """Rows of the statement of conformity (value and U rounded together)."""
+    rows = []
+    for x in res.get("conformity", []):
+        v, u = round_to_U(x.get("value"), x.get("U"))
+        rows.append({"characteristic": x["characteristic"], "value": v, "U": u,
+                     "limit": limit_text(x, cfg), "verdict": x["verdict"]})
+    return rows
+
+
+def overall_verdict(res):
+    """'fail' if any characteristic fails, else 'inconclusive' if any is, else 'pass'."""
+    v = [x["verdict"] for x in res.get("conformity", [])]
+    return "fail" if "fail" in v else "inconclusive" if "inconclusive" in v else "pass"
+
+
+def headline(res):
+    """'value ± U unit (k = 2)' strings of K1 and k0 for the summary box."""
+    out = {}
+    for key in ("K1", "k0"):
+        e = res["coefficients"].get(key, {})
+        v, u = round_to_U(e.get("value"), e.get("U"))
+        out[key] = f"{v} {e.get('unit', '')}" if u == "–" else \
+            f"({v} ± {u}) {e.get('unit', '')}, k = {e.get('k'):g}"
+    return out
+
+
+def certificate_context(res, out, meta, cfg, content_sha256=""):
+    """Everything the certificate template needs (strings already formatted)."""
+    from .register import content_sha256 as _csha
+
     c = res["coefficients"]
+    verdicts = [x["verdict"] for x in res.get("conformity", [])]
+    entry = next((s for s in meta["serials"] if s["serial"] == res["serial"]), {})
     return {
         "r": res, "meta": meta, "cfg": cfg, "lab": cfg["laboratory"],
         "issue_date": issue_date(meta, cfg),
+        "sense_resistor_ohm": entry.get("sense_resistor_ohm", out.get("R_ohm")),
         "coeff_rows": table_rows(c, COEFF_ROWS),
         "temp_rows": table_rows(c, TEMP_ROWS),
         "random_rows": table_rows(c, RANDOM_ROWS),
         "residual_rows": residual_rows(out),
-        "temp_plots": temperature_plots(out),
-        "stab_plots": stability_plots(out),
-        "runs": [{"mount": r["mount"], "setpoint": r["setpoint_C"],
-                  "T": f"{r['temperature_C']:.2f}", "cycles": len(r["files"]),
-                  "strokes": int(r["Y_mA"].shape[0]), **r["counts"]} for r in out["runs"]],
+        "temp_plots": [embed_font(f) for f in temperature_plots(out)],
+        "stab_plots": [embed_font(f) for f in stability_plots(out)],
+        "runs": run_rows(out),
+        "stab_env": stability_conditions(out),
+        "n_launches": len(out.get("launches_g") or []),
+        "notes": [str(n) for n in out.get("notes", [])],
+        "conformity_rows": conformity_rows(res, cfg),
+        "conformity_counts": {"total": len(verdicts), "pass": verdicts.count("pass"),
+                              "fail": verdicts.count("fail"),
+                              "inconclusive": verdicts.count("inconclusive")},
+        "overall_verdict": overall_verdict(res),
+        "headline": headline(res),
+        "content_sha256": content_sha256 or _csha(res),
         "nav_block": nav_block(res),
         "budget": out.get("budget", {}),
     }
 
 
 def nav_block(res):
-    """Plain-text coefficient block for loading into the navigation system."""
+    """Plain-text coefficient block for loading into the navigation system.
+
+    One ``key = value  # unit`` line per coefficient (full double precision,
+    ``null`` where not determined), comment lines naming the certificate, and
+    a last line ``crc32 = XXXXXXXX`` over every preceding line joined with
+    newlines (zlib CRC-32), so a loader can detect a transcription error.
+    """
+    import zlib
+
     c = res["coefficients"]
     lines = [f"# {res['certificate_id']}  {res['product']} s/n {res['serial']}  lot {res['lot']}",
-             f"# T0 = {res['reference_temperature_C']} degC, g in g_n = 9.80665 m/s^2"]
+             f"# T0 = {res['reference_temperature_C']} degC; accelerations in g_n = "
+             "9.80665 m/s^2"]
     for k, e in c.items():
         v = "null" if e["value"] is None else repr(e["value"])
         lines.append(f"{k:<17}= {v:<24} # {e['unit']}")
+    crc = zlib.crc32("\n".join(lines).encode()) & 0xFFFFFFFF
+    lines.append(f"crc32            = {crc:08X}")
     return "\n".join(lines)
 
 
-def certificate_pdf(res, out, meta, cfg, results_bytes):
-    """PDF bytes of the certificate (results.json attached when configured)."""
-    html = certificate.render_certificate(certificate_context(res, out, meta, cfg))
-    return certificate.html_to_pdf(html)
+def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
+    """PDF/A-3b bytes of the certificate, ``results_bytes`` embedded as results.json.
+
+    The attachment is an associated file with relationship "Data"; it is
+    omitted only when ``certificate.attach_results`` is false in the config.
+    Every date inside the PDF is the issue date (byte-reproducible output).
+    """
+    ctx = certificate_context(res, out, meta, cfg, content_sha256)
+    html = certificate.render_certificate(ctx)
+    att = []
+    if cfg.get("certificate", {}).get("attach_results", True):
+        att.append({"name": "results.json", "data": results_bytes, "relationship": "Data",
+                    "description": f"machine-readable results of certificate "
+                                   f"{res['certificate_id']} (results format "
+                                   f"{res['format_version']})"})
+    return certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"])
+
+
+SUMMARY_DISTS = (("K1", "scale factor K1", "mA/g", 1.0), ("k0", "bias k0", "mg", 1e3),
+                 ("betaT1", "betaT1 (dT > 0)", "ppm/degC", 1.0),
+                 ("betaT2", "betaT2 (dT < 0)", "ppm/degC", 1.0))
+
+
+def histogram_svg(values, label, unit):
+    """Step histogram of one coefficient across the lot (SVG)."""
+    v = np.asarray(values, dtype=float)
+    nb = int(np.clip(np.ceil(np.sqrt(v.size)), 3, 30))
+    lo, hi = float(v.min()), float(v.max())
+    if hi <= lo:
+        span = abs(lo) * 1e-6 or 1e-9
+        lo, hi = lo - span, hi + span
+    counts, edges = np.histogram(v, bins=nb, range=(lo, hi))
+    x = np.repeat(edges, 2)
+    y = np.concatenate([[0], np.repeat(counts, 2), [0]]).astype(float)
+    return plots.svg_plot([{"x": x, "y": y, "style": "line", "label": f"{v.size} serials"},
+                           {"x": v, "y": np.zeros_like(v), "style": "points"}],
+                          f"{label}, {unit}", "serials", f"distribution of {label}",
+                          width=340, height=210)
+
+
+def lot_statistics(rows):
+    """Mean, standard deviation, min and max of the key coefficients over accepted serials."""
+    acc = [r for r in rows if r["status"] == "accepted"]
+    out = []
+    for key, label, unit, scale in SUMMARY_DISTS:
+        vals = np.asarray([r["key"][key] for r in acc if r.get("key", {}).get(key) is not None],
+                          dtype=float) * scale
+        if vals.size == 0:
+            continue
+        out.append({"key": key, "label": label, "unit": unit, "n": int(vals.size),
+                    "mean": f"{vals.mean():.6g}",
+                    "sd": f"{vals.std(ddof=1):.3g}" if vals.size > 1 else "–",
+                    "min": f"{vals.min():.6g}", "max": f"{vals.max():.6g}", "values": vals})
+    return out
 
 
 def summary_html(ctx, cfg):
+    """HTML of the lot summary: table of serials, distributions, rejected serials."""
     rows = ctx["rows"]
     acc = [r for r in rows if r["status"] == "accepted"]
-    figs = []
-    for key, label, scale in (("K1", "K1, mA/g", 1.0), ("k0", "k0, mg", 1e3),
-                              ("betaT1", "betaT1, ppm/degC", 1.0)):
-        vals = [r["key"].get(key) for r in acc if r["key"].get(key) is not None]
-        if vals:
-            v = np.sort(np.asarray(vals) * scale)
-            figs.append(plots.svg_plot([{"x": np.arange(1, v.size + 1), "y": v,
-                                         "style": "points", "label": label}],
-                                       "serial rank", label, f"distribution of {key}",
-                                       width=300, height=200))
-    n_pass = sum(1 for r in acc if r.get("verdict") == "pass")
-    ctx = {**ctx, "figs": figs, "n_total": len(rows), "n_accepted": len(acc),
-           "n_pass": n_pass, "yield_pct": (100.0 * n_pass / len(rows)) if rows else 0.0}
+    stats = lot_statistics(rows)
+    figs = [histogram_svg(s["values"], s["label"], s["unit"]) for s in stats]
+    verdicts = [r.get("verdict") for r in acc]
+    ctx = {**ctx, "figs": figs, "stats": stats, "n_total": len(rows), "n_accepted": len(acc),
+           "n_pass": verdicts.count("pass"), "n_fail": verdicts.count("fail"),
+           "n_inconclusive": verdicts.count("inconclusive"),
+           "n_rejected": len(rows) - len(acc),
+           "yield_pct": (100.0 * verdicts.count("pass") / len(rows)) if rows else 0.0,
+           "lab": cfg.get("laboratory", {})}
+    ctx.setdefault("meta", None)
+    ctx.setdefault("keys", [])
+    ctx.setdefault("units", {})
     return certificate.render_summary(ctx)

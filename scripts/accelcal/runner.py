@@ -97,12 +97,29 @@ def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
 
 
 def certificate_id(lot, serial, revision):
-    return f"CAL-{lot}-{serial}-R{revision}"
+    """Deterministic certificate id (see :func:`accelcal.register.certificate_id`)."""
+    from .register import certificate_id as _cid
+
+    return _cid(lot, serial, revision)
+
+
+# configuration keys that only locate files: they do not enter the config hash, so a
+# rerun into another results folder gives byte-identical results.json and certificate.pdf
+CONFIG_LOCATION_KEYS = ("archive", "results")
+
+
+def config_sha256(cfg):
+    """sha256 of the canonical JSON of the configuration without its location keys."""
+    body = {k: v for k, v in cfg.items() if k not in CONFIG_LOCATION_KEYS}
+    if isinstance(body.get("register"), dict):
+        body["register"] = {k: v for k, v in body["register"].items() if k != "path"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, register=None):
     """Process one serial; returns its status dict for the chunk manifest."""
-    from . import pipeline, report
+    from . import certificate, pipeline, report
+    from .register import content_sha256
 
     serial = serial_entry["serial"]
     out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
@@ -110,8 +127,10 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if blocked:
         raise InputError(blocked)
     res = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
+    # templates and fonts shape the certificate: a change of them is a new revision
+    res["provenance"]["templates_sha256"] = certificate.templates_sha256()
     # content hash without the id: decides whether a new revision is due
-    content_sha = hashlib.sha256(json_bytes(res)).hexdigest()
+    content_sha = content_sha256(res)
     rev, supersedes = (1, None) if register is None else register.revision_for(
         meta["lot"], serial, content_sha)
     cid = certificate_id(meta["lot"], serial, rev)
@@ -120,18 +139,23 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
            **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
                                                           "product")}}
     rbytes = json_bytes(res)
-    pdf = report.certificate_pdf(res, out, meta, cfg, rbytes)
+    pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
+    if register is not None:  # entered before the files are written: no unregistered PDF
+        state = register.record(meta["lot"], serial, rev, cid, content_sha,
+                                hashlib.sha256(pdf).hexdigest(), report.issue_date(meta, cfg),
+                                supersedes, version)
+        if state == "pdf-differs":
+            print(f"warning: {cid}: same content but other PDF bytes than the registered "
+                  "certificate (was the renderer changed?)", file=sys.stderr, flush=True)
     sdir = Path(out_dir) / serial
     atomic_write(sdir / "results.json", rbytes)
     atomic_write(sdir / "certificate.pdf", pdf)
-    if register is not None:
-        register.record(meta["lot"], serial, rev, cid, content_sha,
-                        hashlib.sha256(pdf).hexdigest(), report.issue_date(meta, cfg), supersedes)
     c = res["coefficients"]
     verdicts = [v["verdict"] for v in res.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
-    return {"serial": serial, "status": "accepted", "certificate_id": cid, "verdict": overall,
+    return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
+            "supersedes": supersedes, "verdict": overall,
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
@@ -144,7 +168,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path):
 
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     version = software_version()
-    cfg_sha = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()
+    cfg_sha = config_sha256(cfg)
     statuses = []
     try:
         meta = archive.load_lot(lot_dir)
@@ -222,17 +246,23 @@ def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
     atomic_write(out_dir / "rejected.json", json_bytes(rejected))
     keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
             "lambdaT2", "k0L", "k1"]
+    from .pipeline import COEFF_UNITS
+
+    units = {k: COEFF_UNITS[k] for k in keys}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["serial", "status", "certificate_id", "verdict"] + keys + ["reasons"])
+    # coefficient columns carry their unit: K1_mA_per_g, k2_g_per_g2, betaT1_ppm_per_degC
+    w.writerow(["serial", "status", "certificate_id", "revision", "verdict"]
+               + [f"{x}_{units[x].replace('/', '_per_').replace('^', '')}" for x in keys]
+               + ["reasons"])
     for st in rows:
         k = st.get("key", {})
         w.writerow([st["serial"], st["status"], st.get("certificate_id", ""),
-                    st.get("verdict", "")] + ["" if k.get(x) is None else repr(k[x])
-                                              for x in keys]
+                    st.get("revision", ""), st.get("verdict", "")]
+                   + ["" if k.get(x) is None else repr(k[x]) for x in keys]
                    + ["; ".join(f"{r['file'] or ''}:{r['line'] or ''} {r['message']}"
                                 for r in st.get("reasons", []))])
     atomic_write(out_dir / "lot-summary.csv", buf.getvalue().encode())
     ctx = {"lot": meta["lot"], "meta": meta, "rows": rows, "rejected": rejected,
-           "warnings": warnings, "keys": keys, "lot_error": None}
+           "warnings": warnings, "keys": keys, "units": units, "lot_error": None}
     atomic_write(out_dir / "lot-summary.html", report.summary_html(ctx, cfg).encode())
