@@ -33,11 +33,14 @@ random:
   tP: 3.0                      # Student factor, 2.7..3
   horizon_h: 6.0               # drift horizon t of k0D = gammaD * t
   window_s: 100.0              # window of the fluctuation means
-  eq3_factor: 0.5              # factor of eq. 3
+  eq3_factor: 0.5              # factor of eq. 3 (paper's 0.5; see docs/error-model.md)
+  allan_ci: 0.6827             # confidence level of the Allan intervals (1 sigma)
+  allan_max_fraction: 0.25     # longest Allan tau as a fraction of the record
 
 hysteresis:
-  bin_C: 2.0
-  min_per_bin: 3
+  bin_C: 2.0                   # temperature bins averaging the readout noise, degC
+  min_per_bin: 3               # readings a bin needs to count
+  dwell_fraction: 0.1          # |dT/dt| below this fraction of the ramp rate: dwell, no leg
 
 uncertainty:
   coverage_factor: 2.0

@@ -47,7 +47,15 @@ properties:
       horizon_h: {type: number, exclusiveMinimum: 0}
       window_s: {type: number, exclusiveMinimum: 0}
       eq3_factor: {type: number, exclusiveMinimum: 0}
-  hysteresis: {type: object, required: [bin_C]}
+      allan_ci: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      allan_max_fraction: {type: number, exclusiveMinimum: 0, maximum: 0.5}
+  hysteresis:
+    type: object
+    required: [bin_C]
+    properties:
+      bin_C: {type: number, exclusiveMinimum: 0}
+      min_per_bin: {type: integer, minimum: 1}
+      dwell_fraction: {type: number, minimum: 0, exclusiveMaximum: 1}
   uncertainty:
     type: object
     required: [coverage_factor, mc_draws, seed]
