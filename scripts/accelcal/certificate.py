@@ -110,12 +110,21 @@ def templates_sha256():
     return h.hexdigest()
 
 
+def _release():
+    """Drop the cached FontConfiguration before interpreter shutdown (clean __del__)."""
+    global _CSS, _FONTS
+    _CSS = _FONTS = None
+
+
 def _weasy():
     global _CSS, _FONTS
     import weasyprint
     from weasyprint.text.fonts import FontConfiguration
 
     if _FONTS is None:
+        import atexit
+
+        atexit.register(_release)
         _FONTS = FontConfiguration()
         _CSS = weasyprint.CSS(filename=str(TEMPLATES / "certificate.css"), font_config=_FONTS,
                               url_fetcher=_fetcher())
@@ -175,7 +184,22 @@ def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT):
         doc = weasyprint.HTML(string=html, base_url=TEMPLATES.as_uri() + "/",
                               url_fetcher=_fetcher())
         return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=att,
-                             pdf_variant=variant, uncompressed_pdf=False)
+                             pdf_variant=variant, uncompressed_pdf=False,
+                             finisher=_dedupe_af)
+
+
+def _dedupe_af(document, pdf):
+    """WeasyPrint 70 lists each attachment twice in the catalog's /AF: keep one of each."""
+    import pydyf
+
+    af = pdf.catalog.get("AF")
+    if af is not None:
+        seen, keep = set(), pydyf.Array()
+        for ref in af:
+            if ref not in seen:
+                seen.add(ref)
+                keep.append(ref)
+        pdf.catalog["AF"] = keep
 
 
 def render_certificate(context):

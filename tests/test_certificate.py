@@ -1,0 +1,231 @@
+"""Certificate content (ISO/IEC 17025 §7.8), PDF/A-3b, embedded results.json, safe rendering."""
+import copy
+import json
+import re
+import zlib
+from pathlib import Path
+
+import pytest
+import yaml
+
+from accelcal import certificate, report, runner, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
+CUSTOMER = "Navigation Systems <Ltd> & Co"     # markup must come out as text
+
+
+def load_cfg():
+    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def run_lot(base, lot, cfg, n=1, seed=5, customer=None):
+    arch = base / "archive"
+    truths = simulate.write_lot(arch, lot, n_serials=n, seed=seed, stand=FAST_STAND)
+    if customer:
+        p = arch / lot / "lot.yaml"
+        p.write_text(p.read_text().replace("operator:", f'customer: "{customer}"\noperator:', 1))
+    out = base / "results" / lot
+    runner.run_chunk(arch / lot, out, list(truths), cfg, base / f"{lot}.status.json")
+    return out, truths
+
+
+@pytest.fixture(scope="module")
+def issued(tmp_path_factory):
+    base = tmp_path_factory.mktemp("cert")
+    cfg = load_cfg()
+    out, truths = run_lot(base, "LC-1", cfg, customer=CUSTOMER)
+    s = next(iter(truths))
+    pdf = (out / s / "certificate.pdf").read_bytes()
+    res_bytes = (out / s / "results.json").read_bytes()
+    return {"cfg": cfg, "pdf": pdf, "res_bytes": res_bytes, "res": json.loads(res_bytes),
+            "pages": certificate.pdf_page_texts(pdf), "serial": s, "out": out}
+
+
+def flat(text):
+    return re.sub(r"\s+", " ", text)
+
+
+def test_id_and_page_x_of_y_on_every_page(issued):
+    pages = issued["pages"]
+    cid = issued["res"]["certificate_id"]
+    assert len(pages) >= 2
+    for i, t in enumerate(pages, 1):
+        t = flat(t)
+        assert cid in t, f"certificate id missing on page {i}"
+        assert f"Page {i} of {len(pages)}" in t, f"page numbering missing on page {i}"
+        assert "relate only to the item calibrated" in t
+        assert "not be reproduced except in full" in t
+
+
+def test_end_mark_only_on_the_last_page(issued):
+    pages = [flat(t) for t in issued["pages"]]
+    mark = f"End of calibration certificate {issued['res']['certificate_id']}"
+    assert mark in pages[-1]
+    assert not any(mark in t for t in pages[:-1])
+
+
+def test_required_content_is_on_the_certificate(issued):
+    """§7.8.2.1 / §7.8.4.1 items, taken from config, lot.yaml and results, not from the code."""
+    cfg, res = issued["cfg"], issued["res"]
+    text = flat(" ".join(issued["pages"]))
+    meta = yaml.safe_load((issued["out"].parents[1] / "archive" / "LC-1" / "lot.yaml")
+                          .read_text())
+    lab = cfg["laboratory"]
+    for needle in ("CALIBRATION CERTIFICATE", lab["name"], lab["address"],
+                   lab["authoriser"]["name"], lab["authoriser"]["role"], CUSTOMER,
+                   res["serial"], res["lot"], res["product"], str(meta["test_date"]),
+                   "Date of issue", "8-point tumble", "Measurement and environmental conditions",
+                   "Statement of conformity", "Metrological traceability",
+                   "coverage factor", res["provenance"]["software_version"],
+                   res["provenance"]["config_sha256"], meta["stand"]["id"],
+                   str(meta["stand"]["g_local_m_s2"])):
+        assert needle in text, needle
+    assert flat(cfg["decision_rule"]["statement"]) in text
+    for e in meta["stand"]["equipment"]:
+        assert f"{e['model']} {e['serial']} {e['calibration_due']}" in text, e
+    # every input file hash is listed
+    for f in res["provenance"]["inputs"]:
+        assert f["sha256"] in text.replace(" ", "")
+    # every coefficient of results.json appears in the results tables
+    for k in res["coefficients"]:
+        assert re.search(rf"\b{re.escape(k)}\b", text), k
+
+
+def test_results_json_is_embedded_as_associated_data_file(issued):
+    att = certificate.pdf_attachments(issued["pdf"])
+    assert set(att) == {"results.json"}
+    data, rel = att["results.json"]
+    assert data == issued["res_bytes"]            # byte for byte the file beside the PDF
+    assert rel == "Data"
+    assert certificate.pdf_catalog_af(issued["pdf"]) == ["results.json"]
+
+
+def test_pdfa3b_is_declared(issued):
+    assert certificate.pdfa_identification(issued["pdf"]) == ("3", "B")
+    xmp = certificate.pdf_xmp(issued["pdf"])
+    assert issued["res"]["certificate_id"] in xmp          # dc:title
+    from pypdf import PdfReader
+    import io
+    root = PdfReader(io.BytesIO(issued["pdf"])).trailer["/Root"]
+    assert "/OutputIntents" in root                        # PDF/A needs an output intent
+
+
+def test_pdf_dates_are_the_issue_date_not_the_clock(issued):
+    """issue_date null in config: the lot's test date is the issue date, in every PDF date."""
+    from pypdf import PdfReader
+    import io
+    assert issued["cfg"]["certificate"]["issue_date"] is None
+    meta = yaml.safe_load((issued["out"].parents[1] / "archive" / "LC-1" / "lot.yaml")
+                          .read_text())
+    stamp = "D:" + str(meta["test_date"]).replace("-", "")
+    info = PdfReader(io.BytesIO(issued["pdf"])).metadata
+    assert info["/CreationDate"].startswith(stamp) and info["/ModDate"].startswith(stamp)
+    assert f"Date of issue {meta['test_date']}" in flat(issued["pages"][0])
+
+
+def test_customer_text_is_escaped_not_markup(issued):
+    res = issued["res"]
+    ctx = _ctx_stub(res, issued["cfg"])
+    ctx["meta"]["customer"] = CUSTOMER
+    html = certificate.render_certificate(ctx)
+    assert "Navigation Systems &lt;Ltd&gt; &amp; Co" in html and "<Ltd>" not in html
+    assert CUSTOMER in flat(" ".join(issued["pages"]))   # shown literally in the PDF
+
+
+def test_nav_block_has_every_coefficient_and_a_valid_crc(issued):
+    res = issued["res"]
+    block = report.nav_block(res)
+    lines = block.splitlines()
+    body, last = lines[:-1], lines[-1]
+    crc = int(last.split("=")[1].strip(), 16)
+    assert crc == zlib.crc32("\n".join(body).encode()) & 0xFFFFFFFF
+    vals = {ln.split("=")[0].strip(): ln.split("=")[1].split("#")[0].strip()
+            for ln in body if not ln.startswith("#")}
+    for k, e in res["coefficients"].items():
+        assert vals[k] == ("null" if e["value"] is None else repr(e["value"]))
+        assert float(vals[k]) == e["value"] if e["value"] is not None else True
+    # a corrupted value no longer matches the CRC
+    bad = "\n".join(body).replace(vals["K1"], vals["K1"][:-1] + ("1" if vals["K1"][-1] != "1"
+                                                                  else "2"))
+    assert zlib.crc32(bad.encode()) & 0xFFFFFFFF != crc
+
+
+def test_superseding_certificate_names_the_replaced_one(issued):
+    """A revision-2 certificate states which certificate it replaces (§7.8.8)."""
+    res = copy.deepcopy(issued["res"])
+    res.update(certificate_id="CAL/LC-1/X/R2", revision=2, supersedes="CAL/LC-1/X/R1")
+    html = certificate.render_certificate(
+        {**_ctx_stub(res, issued["cfg"]), "r": res})
+    assert "replaces certificate CAL/LC-1/X/R1" in html
+    assert "withdrawn" in html
+
+
+def _ctx_stub(res, cfg):
+    """Minimal template context without re-running the pipeline (plots and runs empty)."""
+    meta = {"test_date": "2026-12-01", "operator": "op", "serials": [],
+            "stand": {"id": "S", "g_local_m_s2": 9.81, "equipment": []}}
+    return {"r": res, "meta": meta, "cfg": cfg, "lab": cfg["laboratory"],
+            "issue_date": "2026-12-01", "sense_resistor_ohm": 1000.0,
+            "coeff_rows": report.table_rows(res["coefficients"], report.COEFF_ROWS),
+            "temp_rows": [], "random_rows": [], "residual_rows": [], "temp_plots": [],
+            "stab_plots": [], "runs": [], "stab_env": None, "n_launches": 0, "notes": [],
+            "conformity_rows": report.conformity_rows(res, cfg),
+            "conformity_counts": {"total": 0, "pass": 0, "fail": 0, "inconclusive": 0},
+            "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
+            "content_sha256": "0" * 64, "nav_block": "", "budget": {}}
+
+
+def test_fetcher_refuses_network_and_files_outside_templates(tmp_path):
+    secret = tmp_path / "secret.txt"
+    secret.write_text("do not embed")
+    for url in ("http://example.com/x.png", "https://example.com/x.css",
+                secret.as_uri(), (certificate.TEMPLATES / ".." / "README.md").resolve().as_uri(),
+                "data:text/plain,hello"):
+        with pytest.raises(certificate.FetchRefused):
+            certificate.safe_url_fetcher(url)
+    ok = certificate.safe_url_fetcher((certificate.TEMPLATES / "certificate.css").as_uri())
+    assert b"@page" in ok.read()
+
+
+def test_html_cannot_pull_files_outside_templates(tmp_path):
+    """A stylesheet or attachment link to a local file outside templates/ is not loaded."""
+    css = tmp_path / "evil.css"
+    css.write_text('p::after { content: "LEAKED-CSS"; }')
+    secret = tmp_path / "secret.txt"
+    secret.write_text("LEAKED-ATTACHMENT")
+    html = (f'<html><head><link rel="stylesheet" href="{css.as_uri()}">'
+            f'<link rel="attachment" href="{secret.as_uri()}"></head>'
+            '<body><p>x</p></body></html>')
+    pdf = certificate.html_to_pdf(html, variant=None)
+    assert "LEAKED" not in " ".join(certificate.pdf_page_texts(pdf))
+    assert not any(b"LEAKED" in d for d, _ in certificate.pdf_attachments(pdf).values())
+
+
+def test_control_same_html_inside_templates_is_loaded(tmp_path):
+    """Control for the test above: the mechanism works for an allowed template asset."""
+    html = ('<html><body><p>x</p></body></html>')
+    att = [{"name": "a.txt", "data": b"INSIDE", "relationship": "Data"}]
+    pdf = certificate.html_to_pdf(html, attachments=att, variant=None)
+    assert certificate.pdf_attachments(pdf)["a.txt"][0] == b"INSIDE"
+
+
+def test_round_to_U_two_significant_digits_and_matching_value():
+    v, u = report.round_to_U(1.3213640693571493, 2.1e-5)
+    assert (v, u) == ("1.321364", "0.000021")
+    v, u = report.round_to_U(528.926756, 12.34)
+    assert (v, u) == ("529", "12")
+    assert report.round_to_U(0.5, None) == ("0.5", "–")
+    assert report.round_to_U(None, 1.0) == ("–", "–")
+
+
+def test_bundled_fonts_only(issued):
+    """The PDF uses only the fonts shipped in templates/fonts (no machine-dependent font)."""
+    from pypdf import PdfReader
+    import io
+    names = set()
+    for page in PdfReader(io.BytesIO(issued["pdf"])).pages:
+        for f in page["/Resources"].get("/Font", {}).values():
+            names.add(str(f.get_object()["/BaseFont"]).split("+")[-1])
+    assert names and names <= {"CertSans", "CertSans-Bold", "CertSans-Oblique", "CertMono",
+                               "CertMono-Bold"}, names
