@@ -324,14 +324,26 @@ def conformity_rows(res, cfg):
     """Rows of the statement of conformity (value and U rounded together)."""
     rows = []
     for x in res.get("conformity", []):
-        v, u = round_to_U(x.get("value"), x.get("U"))
+        val = x.get("value")
+        if isinstance(val, (list, tuple)):   # a span, e.g. the operating temperature range
+            v = " … ".join("–" if a is None else f"{a:g}" for a in val) + " " + \
+                pretty_unit(x.get("unit", ""))
+            u = "–"
+        else:
+            v, u = round_to_U(val, x.get("U"))
+        req = x.get("requirement")
+        req = pretty_unit(req).replace("<=", "≤").replace(">=", "≥").replace(" .. ", " … ") \
+            if req else limit_text(x, cfg)
         rows.append({"characteristic": x["characteristic"], "value": v, "U": u,
-                     "limit": limit_text(x, cfg), "verdict": x["verdict"]})
+                     "limit": req, "verdict": x["verdict"]})
     return rows
 
 
 def overall_verdict(res):
     """'fail' if any characteristic fails, else 'inconclusive' if any is, else 'pass'."""
+    st = res.get("conformity_statement")
+    if isinstance(st, dict) and st.get("verdict"):
+        return st["verdict"]
     v = [x["verdict"] for x in res.get("conformity", [])]
     return "fail" if "fail" in v else "inconclusive" if "inconclusive" in v else "pass"
 
