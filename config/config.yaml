@@ -42,10 +42,13 @@ hysteresis:
   min_per_bin: 3               # readings a bin needs to count
   dwell_fraction: 0.1          # |dT/dt| below this fraction of the ramp rate: dwell, no leg
 
-uncertainty:
-  coverage_factor: 2.0
-  mc_draws: 10000
-  seed: 20261213
+uncertainty:                   # see docs/uncertainty.md
+  coverage_factor: 2.0         # k of every U (coverage probability erf(k/sqrt2) = 95.45 %)
+  mc_draws: 10000              # Monte Carlo draws per serial (GUM S1), >= 10^4
+  seed: 20261213               # combined with the serial name: same archive -> same U
+  voltmeter_error: both        # offset | gain | both: how "% of range" acts on readings
+  g_local_limit_m_s2: 5.0e-5   # when lot.yaml has no stand.g_local_uncertainty_m_s2
+  sense_resistor_resolution_ohm: 0.01   # resolution of the stated sense_resistor_ohm
 
 decision_rule:
   name: guarded                # guarded (ILAC-G8, w = guard_factor*U) | simple
@@ -67,6 +70,7 @@ limits:
   - {characteristic: betaT2, abs: true, max: 500}
   - {characteristic: deltaO, abs: true, max: 0.002}
   - {characteristic: deltaP, abs: true, max: 0.002}
+  - {characteristic: operating_range_C, covers: [-40, 80]}   # setpoints span -40..+80 degC
 
 laboratory:
   name: AL-15 Calibration Laboratory

@@ -38,22 +38,37 @@ def issue_date(meta, cfg):
 
 
 def round_to_U(value, U):
-    """(value, U) as strings: U to two significant digits, value to match (GUM 7.2.6)."""
+    """(value, U) as strings: U to two significant digits, value to match (GUM 7.2.6).
+
+    U is rounded half-up to two significant digits (a carry such as 0.0996 ->
+    0.10 keeps two digits); the value is rounded to the same decimal place.
+    Very small or large numbers share one exponent, the larger of value and U
+    (e.g. ``("9.14e-5", "0.12e-5")``).  A list value (a range, e.g. the
+    programme's temperature span) is printed as ``lo … hi``.
+    """
+    from decimal import ROUND_HALF_UP, Decimal
+
+    if isinstance(value, (list, tuple)):
+        return " … ".join("–" if x is None else f"{x:g}" for x in value), "–"
     if value is None:
         return "–", "–"
     if U is None or U <= 0 or not np.isfinite(U):
         return f"{value:.7g}", "–"
-    e = int(np.floor(np.log10(U))) - 1
-    q = 10.0 ** e
-    Ur = round(U / q) * q
+    dU = Decimal(repr(float(U)))
+    e = dU.adjusted() - 1                        # exponent of the 2nd significant digit
+    Ur = dU.quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
+    if Ur.adjusted() > dU.adjusted():            # 9.96 -> 10: still two significant digits
+        e += 1
+        Ur = dU.quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
+    vr = Decimal(repr(float(value))).quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
     dec = max(0, -e)
     if dec > 12 or abs(value) >= 1e5 or (value != 0 and abs(value) < 1e-4):
-        # scientific form sharing the exponent of the value
-        ex = int(np.floor(np.log10(abs(value)))) if value != 0 else e
-        s = 10.0 ** ex
+        # scientific form sharing the exponent of the larger of value and U
+        ex = max(Ur.adjusted(), vr.adjusted() if vr != 0 else Ur.adjusted())
         d = max(0, ex - e)
-        return f"{value / s:.{d}f}e{ex}", f"{Ur / s:.{d}f}e{ex}"
-    return f"{value:.{dec}f}", f"{Ur:.{dec}f}"
+        sc = Decimal(1).scaleb(-ex)
+        return f"{vr * sc:.{d}f}e{ex}", f"{Ur * sc:.{d}f}e{ex}"
+    return f"{vr:.{dec}f}", f"{Ur:.{dec}f}"
 
 
 def table_rows(coeffs, rows):
@@ -311,6 +326,8 @@ def limit_text(entry, cfg):
     lim = next((x for x in cfg.get("limits", []) if x["characteristic"] == key), None)
     if lim is None:
         return f"{entry.get('limit')} {unit}".strip()
+    if "covers" in lim:  # test-programme span (conformity.operating_range)
+        return f"setpoints span {lim['covers'][0]:g} … {lim['covers'][1]:g} °C"
     sym = f"|{key}|" if lim.get("abs") else key
     lo, hi = lim.get("min"), lim.get("max")
     if lo is not None and hi is not None:

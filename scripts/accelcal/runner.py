@@ -85,8 +85,10 @@ def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
         e = res["coefficients"].get(k)
         if e is not None and e.get("value") is not None:
             e["U"], e["k"] = u["U"], u["k"]
+            e.update({x: u[x] for x in ("coverage_interval", "U_basis") if x in u})
     out["budget"] = ub
     res["conformity"] = conformity.judge(res["coefficients"], out, cfg)
+    res["conformity_statement"] = conformity.statement(res, cfg)
     res["provenance"] = {
         "inputs": [{"file": "lot.yaml", "sha256": meta["_sha256"]}]
         + [{"file": f, "sha256": h} for f, h in sorted(out["inputs"].hashes.items())],

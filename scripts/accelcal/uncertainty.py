@@ -1,7 +1,1068 @@
-"""Uncertainty evaluation (GUM + Monte Carlo).  First version: not yet evaluated."""
+"""Uncertainty evaluation: GUM Supplement 1 Monte Carlo over the whole solve.
+
+Every coefficient of results.json gets an expanded uncertainty ``U`` with a
+coverage factor ``k`` (``uncertainty.coverage_factor``, default 2).  The
+model, its input quantities and every choice are documented in
+``docs/uncertainty.md``; in short:
+
+Systematic coefficients (values at T0 and temperature slopes)
+    The measurement model is the pipeline's own solve: position means of each
+    tumble run -> eq. 1 least squares (:func:`accelcal.model.lsq_operator`
+    form) -> per-run ratios -> hinge fits at T0
+    (:mod:`accelcal.temperature`) -> values at T0 and slopes.  Its inputs are
+    perturbed by draws of every error source and the solve is re-run,
+    vectorised over ``mc_draws`` (>= 10^4) draws at once.  ``U = k * u`` with
+    ``u`` the standard deviation of the Monte Carlo values; the
+    probabilistically symmetric coverage interval at p = erf(k / sqrt 2)
+    (95.45 % for k = 2) is recorded too.  The same model, linearised by
+    central differences one input at a time, gives the first-order GUM law of
+    propagation (``u_gum``), which cross-checks the Monte Carlo.
+
+Random components (k0L, k1, p, gammaD, k0D, k0F, k0_random,
+bias_instability, hT)
+    Statistics of few launches/strokes: U is the upper side of the
+    chi-square (or Student t) interval at coverage p on the underlying
+    standard deviation (or slope), multiplied like the value by tP etc.
+
+Error sources of the systematic coefficients (``SOURCES``), all per serial:
+
+``typeA``       scatter between the strokes of each run (pure error per
+                position, pooled over the three attitude classes |sin theta| =
+                0, 1/sqrt 2, 1), normal scaled by sqrt(nu/chi2_nu) (GUM S1
+                6.4.9: the variance itself is estimated from few strokes);
+``head``        dividing-head acceleration-setting error: rectangular
+                +-acceleration_setting_g along IA, systematic per position
+                (positions 1 and 9 share the graduation) and per run;
+``volt_offset`` voltmeter accuracy acting as an offset: rectangular
+                +-pct/100*range V, common to every reading of the serial;
+``volt_gain``   voltmeter accuracy acting as a gain: rectangular +-pct/100,
+                common to every reading of the serial;
+``resolution``  voltmeter resolution: rectangular +-resolution/2 V on each
+                position mean;
+``temperature`` temperature measurement: rectangular +-temperature_C per
+                setpoint (shared by the runs of both mounts at a setpoint),
+                entering through the hinge fit (values at T0 and slopes);
+``level``       spindle level (zero of the dividing-head angle): rectangular
+                +-level_arcsec per run, a rotation of every position about the
+                spindle (goes one to one into delta);
+``resistor``    sense resistor: rectangular +-(limit + resolution/2) ohm of
+                the stated value, a scale on every current;
+``g_local``     local gravity: rectangular +-g_local limit, scales the inputs
+                a = g_local/g_n * cos(theta);
+``hinge``       lack of fit of the hinge model (only with more runs than
+                hinge parameters): normal per run, std from the hinge residual
+                in excess of what the per-run sources explain.
+
+All functions are pure; units are stated in every docstring (mA, g = g_n =
+9.80665 m/s^2, V, ohm, degC, rad).
+"""
 from __future__ import annotations
 
+import hashlib
+import math
 
-def evaluate(out, meta, cfg):
-    """Expanded uncertainties per coefficient: {"coefficients": {key: {"U", "k"}}}."""
-    return {"coefficients": {}, "budget": {}}
+import numpy as np
+
+from . import model, temperature
+
+G_N = model.G_N_M_S2
+ARCSEC_RAD = math.pi / 648000.0
+
+#: Source keys, in budget order, with the label used in results and on the certificate.
+SOURCES = {
+    "typeA": "scatter between strokes (Type A)",
+    "head": "dividing-head acceleration setting",
+    "volt_offset": "voltmeter accuracy (offset)",
+    "volt_gain": "voltmeter accuracy (gain)",
+    "resolution": "voltmeter resolution",
+    "temperature": "temperature measurement",
+    "level": "spindle level (angle zero)",
+    "resistor": "sense-resistor value",
+    "g_local": "local gravity g_local",
+    "hinge": "hinge-model lack of fit",
+}
+
+#: Coefficients produced by the Monte Carlo of the solve.
+MC_KEYS = ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "k2", "k3", "deltaO", "deltaP",
+           "deltaIP", "lambdaT1", "lambdaT2", "betaT1", "betaT2", "gammaOT1", "gammaOT2",
+           "gammaPT1", "gammaPT2")
+
+#: Per-run series fitted against temperature: name -> (run set, per-run quantity).
+SERIES = {"K0": ("all", "K0"), "K1": ("all", "K1"), "K2": ("all", "K2"), "K3": ("all", "K3"),
+          "k0": ("all", "k0"), "MO": ("OA", "M"), "MiP": ("OA", "MiP"),
+          "deltaO": ("OA", "delta"), "MP": ("PA", "M"), "deltaP": ("PA", "delta")}
+
+#: Main coefficients of the certificate's budget tables: (key, symbol, display unit, scale).
+#: ``scale`` multiplies u in the coefficient's unit; "rel" means relative to the value, ppm.
+BUDGET_TABLES = (
+    ("Values at the reference temperature",
+     (("K1", "K1", "ppm of K1", "rel"), ("k0", "k0", "µg", 1e6), ("k2", "k2", "µg/g²", 1e6),
+      ("k3", "k3", "µg/g³", 1e6), ("deltaO", "δO", "µrad", 1e6),
+      ("deltaP", "δP", "µrad", 1e6))),
+    ("Temperature coefficients",
+     (("lambdaT1", "λT1", "µg/°C", 1e6), ("lambdaT2", "λT2", "µg/°C", 1e6),
+      ("betaT1", "βT1", "ppm/°C", 1.0), ("betaT2", "βT2", "ppm/°C", 1.0),
+      ("gammaOT1", "γOT1", "µrad/°C", 1e6), ("gammaOT2", "γOT2", "µrad/°C", 1e6))),
+)
+
+
+# --------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------
+
+def coverage_probability(k):
+    """Coverage probability of +-k standard deviations of a normal distribution."""
+    return math.erf(k / math.sqrt(2.0))
+
+
+def serial_seed(seed, serial):
+    """Deterministic 64-bit seed from the configured seed and the serial name.
+
+    The same archive and configuration give the same draws, hence the same U
+    bit for bit; different serials get independent streams.
+    """
+    h = hashlib.sha256(f"accelcal-uncertainty|{int(seed)}|{serial}".encode()).digest()
+    return int.from_bytes(h[:8], "big")
+
+
+def chi2_quantile(q, nu):
+    """q-quantile of the chi-square distribution with ``nu`` degrees of freedom."""
+    from scipy.special import chdtri
+
+    return float(chdtri(nu, 1.0 - q))
+
+
+def t_quantile(q, nu):
+    """q-quantile of Student's t with ``nu`` (real, > 0) degrees of freedom."""
+    from scipy.special import stdtrit
+
+    return float(stdtrit(nu, q))
+
+
+def sigma_interval(s, nu, p):
+    """Two-sided interval at coverage ``p`` for a standard deviation estimated as ``s``.
+
+    ``s`` has ``nu`` degrees of freedom (nu * s^2 / sigma^2 ~ chi2_nu).
+
+    Returns
+    -------
+    (lo, hi) : floats in the unit of s.
+    """
+    a = (1.0 - p) / 2.0
+    return (s * math.sqrt(nu / chi2_quantile(1.0 - a, nu)),
+            s * math.sqrt(nu / chi2_quantile(a, nu)))
+
+
+def half_width(limit, distribution):
+    """Standard uncertainty of a limit of error.
+
+    ``rectangular``: limit/sqrt(3); ``normal``: the limit is read as a 95 %
+    (k = 2) bound, limit/2.
+    """
+    return limit / (2.0 if distribution == "normal" else math.sqrt(3.0))
+
+
+def _draw(rng, distribution, limit, shape):
+    """Draws of an error within +-limit (rectangular) or with std limit/2 (normal)."""
+    if distribution == "normal":
+        return rng.normal(0.0, limit / 2.0, shape)
+    return rng.uniform(-limit, limit, shape)
+
+
+# --------------------------------------------------------------------------------------
+# inputs: what lot.yaml and the config say about the stand
+# --------------------------------------------------------------------------------------
+
+def stand_inputs(meta, cfg, R_ohm):
+    """Limits of error of the Type B inputs (half-widths) and their distribution.
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml; ``stand.uncertainty`` holds the limits.
+    cfg : dict
+        Pipeline configuration (``uncertainty`` and ``ingest`` sections).
+    R_ohm : float
+        Stated sense-resistor value, ohm.
+
+    Returns
+    -------
+    dict
+        ``distribution`` ('rectangular' or 'normal'), ``head_g`` (g),
+        ``volt_offset_V`` (V), ``volt_gain`` (relative), ``resolution_V``
+        (V, half-width), ``temperature_C`` (degC), ``level_rad`` (rad),
+        ``resistor_ohm`` (ohm), ``g_local_m_s2`` (m/s^2) and ``notes`` (how
+        each was obtained).
+    """
+    su = meta["stand"]["uncertainty"]
+    ucfg = cfg.get("uncertainty", {})
+    dist = su.get("distribution", "rectangular")
+    notes = {}
+    pct = float(su["voltmeter_pct_of_range"])
+    rng_V = float(su["voltmeter_range_V"])
+    mode = ucfg.get("voltmeter_error", "both")
+    e_V = pct / 100.0 * rng_V
+    notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, acting as "
+                          + {"both": "an offset and, independently, a gain of the same "
+                                     "relative size",
+                             "offset": "an offset", "gain": "a gain"}[mode])
+    res = su.get("resolution_V", cfg.get("ingest", {}).get("resolution_V", 1e-7))
+    notes["resolution"] = ("stand.uncertainty.resolution_V" if "resolution_V" in su
+                           else "config ingest.resolution_V")
+    r_res = float(ucfg.get("sense_resistor_resolution_ohm", 0.01))
+    r_lim = float(su.get("sense_resistor_ohm", 0.0))
+    notes["resistor"] = (f"stated value limit {r_lim:g} ohm + resolution {r_res:g} ohm / 2"
+                         if "sense_resistor_ohm" in su else
+                         f"lot.yaml states no resistor limit: resolution {r_res:g} ohm / 2 only")
+    if "g_local_uncertainty_m_s2" in meta["stand"]:
+        g_lim = float(meta["stand"]["g_local_uncertainty_m_s2"])
+        notes["g_local"] = "stand.g_local_uncertainty_m_s2"
+    else:
+        g_lim = float(ucfg.get("g_local_limit_m_s2", 5e-5))
+        notes["g_local"] = "config default (g_local taken as correct to its last stated digit)"
+    return {
+        "distribution": dist,
+        "head_g": float(su["acceleration_setting_g"]),
+        "volt_offset_V": e_V if mode in ("both", "offset") else 0.0,
+        "volt_gain": pct / 100.0 if mode in ("both", "gain") else 0.0,
+        "resolution_V": float(res) / 2.0,
+        "temperature_C": float(su["temperature_C"]),
+        "level_rad": float(su["level_arcsec"]) * ARCSEC_RAD,
+        "resistor_ohm": r_lim + r_res / 2.0,
+        "g_local_m_s2": g_lim,
+        "R_ohm": float(R_ohm),
+        "notes": notes,
+    }
+
+
+# --------------------------------------------------------------------------------------
+# the measurement model as data: nominal position means and operators
+# --------------------------------------------------------------------------------------
+
+ATTITUDE_CLASS = np.array([0, 1, 2, 1, 0, 1, 2, 1, 0])  # |sin theta| = 0, 1/sqrt2, 1
+
+
+def typeA_sigma(Y_mA, fallback=None):
+    """Standard deviation of one stroke's position mean, per position, from stroke scatter.
+
+    The scatter between strokes is pooled within the three attitude classes
+    (positions 1,5,9: IA vertical; 2,4,6,8: 45 deg; 3,7: IA horizontal),
+    where the dividing head's angular repeatability acts alike.
+
+    Parameters
+    ----------
+    Y_mA : ndarray (n_strokes, 9)
+        Position means of each stroke, mA.
+
+    Returns
+    -------
+    (sigma_mA, nu) : ndarray (9,), ndarray (9,)
+        Std of a single stroke's position mean (mA) and the degrees of
+        freedom of its class.  With a single stroke, the least-squares
+        residual (``fallback``: (sigma, nu)) is used for every position.
+    """
+    Y = np.asarray(Y_mA, dtype=float)
+    S = Y.shape[0]
+    if S < 2:
+        s, nu = fallback
+        return np.full(9, s), np.full(9, float(nu))
+    dev2 = np.sum((Y - Y.mean(axis=0)) ** 2, axis=0)
+    sig, nu = np.empty(9), np.empty(9)
+    for c in range(3):
+        m = ATTITUDE_CLASS == c
+        d = m.sum() * (S - 1)
+        sig[m] = math.sqrt(dev2[m].sum() / d)
+        nu[m] = d
+    return sig, nu
+
+
+class Problem:
+    """Nominal data and linear operators of one serial's solve.
+
+    Built from the dict of :func:`accelcal.pipeline.process_serial`.
+    Attributes (R runs, in the pipeline's run order): ``Ybar`` (R, 9) mA,
+    ``S`` strokes per run, ``Xp`` list of pinv(design) (p, 9), ``powers``
+    list of the powers of gamma per column, ``mounts``, ``setpoints``,
+    ``dT`` (R,) degC, ``gamma``, ``R_ohm``, ``beta`` nominal per-run
+    coefficients, ``sets`` {name: run indices}, ``H`` static hinge operators.
+    """
+
+    POWERS = {"OA": np.array([0, 1, 2, 3, 1, 2]), "PA": np.array([0, 1, 2, 3, 1])}
+
+    def __init__(self, runs, gamma, R_ohm, T0_C):
+        self.runs = runs
+        self.R = len(runs)
+        self.gamma = float(gamma)
+        self.R_ohm = float(R_ohm)
+        self.T0 = float(T0_C)
+        self.mounts = [r["mount"] for r in runs]
+        self.setpoints = [int(r["setpoint_C"]) for r in runs]
+        self.sp_unique = sorted(set(self.setpoints))
+        self.sp_index = np.array([self.sp_unique.index(s) for s in self.setpoints])
+        self.dT = np.array([r["temperature_C"] - self.T0 for r in runs], dtype=float)
+        self.Ybar = np.array([np.asarray(r["Y_mA"], dtype=float).mean(axis=0) for r in runs])
+        self.S = np.array([np.asarray(r["Y_mA"]).shape[0] for r in runs])
+        self.theta = model.position_angles_rad()
+        self.Xp = [np.linalg.pinv(model.design_matrix(self.gamma, m)) for m in self.mounts]
+        self.powers = [self.POWERS[m] for m in self.mounts]
+        self.beta = [xp @ y for xp, y in zip(self.Xp, self.Ybar)]
+        self.sets = {"all": np.arange(self.R),
+                     "OA": np.array([i for i, m in enumerate(self.mounts) if m == "OA"], int),
+                     "PA": np.array([i for i, m in enumerate(self.mounts) if m == "PA"], int)}
+        self.use, self.H = {}, {}
+        for name, idx in self.sets.items():
+            if idx.size:
+                H = temperature.hinge_operator(self.dT[idx])
+                self.H[name] = H
+                self.use[name] = [j for j in range(3) if np.isfinite(H[j, 0])]
+        # Type A: std of the position means (mA) and dof per position
+        self.sigA, self.nuA = [], []
+        for r in runs:
+            Y = np.asarray(r["Y_mA"], dtype=float)
+            lsq = r.get("lsq", {})
+            fb = None
+            if Y.shape[0] < 2:
+                dof = max(int(lsq.get("dof", 1)), 1)
+                fb = (float(np.sqrt(np.sum(np.asarray(lsq["residuals_mA"]) ** 2) / dof)), dof)
+            s, nu = typeA_sigma(Y, fb)
+            self.sigA.append(s / math.sqrt(Y.shape[0]))
+            self.nuA.append(nu)
+        self.sigA = np.array(self.sigA)
+        self.nuA = np.array(self.nuA)
+        # d(output)/d(a_i) per run and position (mA/g), for the head setting error
+        self.dYda = np.empty((self.R, 9))
+        for i, (m, b) in enumerate(zip(self.mounts, self.beta)):
+            ai, aP, aO = model.inputs_g(self.gamma, m, self.theta)
+            d = b[1] + 2 * b[2] * ai + 3 * b[3] * ai**2
+            if m == "OA":
+                d = d + b[5] * aP
+            self.dYda[i] = d
+
+    def output_at(self, i, theta_rad):
+        """Eq. 1 output (mA) of run ``i`` with its nominal coefficients at angles ``theta_rad``."""
+        b = self.beta[i]
+        g = self.gamma
+        ai, s = g * np.cos(theta_rad), g * np.sin(theta_rad)
+        y = b[0] + b[1] * ai + b[2] * ai**2 + b[3] * ai**3 + b[4] * s
+        if self.mounts[i] == "OA":
+            y = y + b[5] * ai * s
+        return y
+
+
+# --------------------------------------------------------------------------------------
+# effects of the error sources on the model inputs, and the vectorised solve
+# --------------------------------------------------------------------------------------
+
+class Effects:
+    """Perturbations of the model inputs for ``n`` draws.
+
+    ``dY`` (n, R, 9) additive on the position means (mA); ``scale`` (n,)
+    multiplying every current; ``gamma_ratio`` (n,) true/assumed g_local;
+    ``dT`` (n, R) added to the run temperatures (degC); ``lof`` {series:
+    (n, runs of its set)} added to per-run series before the hinge fit.
+    ``None`` means no perturbation.
+    """
+
+    def __init__(self, n, dY=None, scale=None, gamma_ratio=None, dT=None, lof=None):
+        self.n, self.dY, self.scale, self.gamma_ratio, self.dT = n, dY, scale, gamma_ratio, dT
+        self.lof = lof or {}
+
+    @staticmethod
+    def combine(effects):
+        """One Effects holding the sum (product for scales) of several."""
+        n = effects[0].n
+        out = Effects(n)
+        for e in effects:
+            for a in ("dY", "dT"):
+                v = getattr(e, a)
+                if v is not None:
+                    cur = getattr(out, a)
+                    setattr(out, a, v if cur is None else cur + v)
+            for a in ("scale", "gamma_ratio"):
+                v = getattr(e, a)
+                if v is not None:
+                    cur = getattr(out, a)
+                    setattr(out, a, v if cur is None else cur * v)
+            for k, v in e.lof.items():
+                out.lof[k] = v if k not in out.lof else out.lof[k] + v
+        return out
+
+
+def _hinge_batch(P, set_name, dT, Y):
+    """Hinge fits of several series at once.
+
+    Parameters
+    ----------
+    dT : ndarray (m,) or (n, m)
+        Run temperature offsets from T0, degC.
+    Y : ndarray (n, m, q)
+        Per-run values of q series.
+
+    Returns
+    -------
+    ndarray (n, 3, q): value at T0, slope above, slope below (NaN unsupported).
+    """
+    n, m, q = Y.shape
+    use = P.use[set_name]
+    out = np.full((n, 3, q), np.nan)
+    if dT.ndim == 1:
+        H = P.H[set_name][use]                      # (u, m)
+        out[:, use, :] = np.einsum("um,nmq->nuq", H, Y)
+        return out
+    X = np.stack([np.ones_like(dT), np.maximum(dT, 0.0), np.minimum(dT, 0.0)], axis=-1)
+    X = X[..., use]                                 # (n, m, u)
+    XtX = np.einsum("nmu,nmv->nuv", X, X)
+    XtY = np.einsum("nmu,nmq->nuq", X, Y)
+    out[:, use, :] = np.linalg.solve(XtX, XtY)
+    return out
+
+
+def propagate(P, E, per_run=False):
+    """Re-run the whole solve on perturbed inputs, vectorised over draws.
+
+    Parameters
+    ----------
+    P : Problem
+    E : Effects
+    per_run : bool
+        Also return the per-run series (n, runs) before the hinge fits.
+
+    Returns
+    -------
+    dict
+        {coefficient key: ndarray (n,)} in the units of results.json
+        (MC_KEYS; keys whose run set is empty are absent).  With
+        ``per_run``, also ``"_series"``: {series name: ndarray (n, m)}.
+    """
+    # einsum (no BLAS) for the small products: deterministic bits, no thread pools
+    n = E.n
+    Y = np.broadcast_to(P.Ybar, (n, P.R, 9))
+    if E.dY is not None:
+        Y = Y + E.dY
+    if E.scale is not None:
+        Y = Y * E.scale[:, None, None]
+    per = {q: np.full((n, P.R), np.nan) for q in ("K0", "K1", "K2", "K3", "M", "MiP")}
+    for i in range(P.R):
+        b = np.einsum("nj,pj->np", Y[:, i, :], P.Xp[i])
+        if E.gamma_ratio is not None:
+            b = b / E.gamma_ratio[:, None] ** P.powers[i][None, :]
+        for j, q in enumerate(model.PARAMS[P.mounts[i]]):
+            per[q][:, i] = b[:, j]
+    per["k0"] = per["K0"] / per["K1"]
+    per["delta"] = per["M"] / per["K1"]
+    dT = P.dT if E.dT is None else P.dT[None, :] + E.dT
+    fits, series = {}, {}
+    for set_name in ("all", "OA", "PA"):
+        idx = P.sets[set_name]
+        if idx.size == 0:
+            continue
+        names = [s for s, (st, _) in SERIES.items() if st == set_name]
+        cols = []
+        for s in names:
+            y = per[SERIES[s][1]][:, idx]
+            if s in E.lof:
+                y = y + E.lof[s]
+            series[s] = y
+            cols.append(y)
+        dTs = dT[idx] if dT.ndim == 1 else dT[:, idx]
+        c = _hinge_batch(P, set_name, dTs, np.stack(cols, axis=-1))
+        for j, s in enumerate(names):
+            fits[s] = c[:, :, j]
+    out = {}
+    K1 = fits["K1"][:, 0]
+    for k in ("K0", "K1", "K2", "K3"):
+        out[k] = fits[k][:, 0]
+    out["k0"] = fits["K0"][:, 0] / K1
+    out["k2"] = fits["K2"][:, 0] / K1
+    out["k3"] = fits["K3"][:, 0] / K1
+    out["lambdaT1"], out["lambdaT2"] = fits["k0"][:, 1], fits["k0"][:, 2]
+    out["betaT1"] = fits["K1"][:, 1] * 1e6 / K1
+    out["betaT2"] = fits["K1"][:, 2] * 1e6 / K1
+    if "MO" in fits:
+        out["MO"], out["MiP"] = fits["MO"][:, 0], fits["MiP"][:, 0]
+        out["deltaO"] = fits["MO"][:, 0] / K1
+        out["deltaIP"] = fits["MiP"][:, 0] / K1
+        out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][:, 1], fits["deltaO"][:, 2]
+    if "MP" in fits:
+        out["MP"] = fits["MP"][:, 0]
+        out["deltaP"] = fits["MP"][:, 0] / K1
+        out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][:, 1], fits["deltaP"][:, 2]
+    if per_run:
+        out["_series"] = series
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# the sources: elementary inputs, their distributions and their effects
+# --------------------------------------------------------------------------------------
+
+class Source:
+    """One error source: elementary inputs x of ``shape``, each with std ``std``.
+
+    ``sample(rng, n)`` draws x (n, *shape) from the assigned distribution;
+    ``effects(x)`` maps x to :class:`Effects`.
+    """
+
+    def __init__(self, key, shape, std, sample, effects, distribution, model_text):
+        self.key, self.shape, self.std = key, shape, np.broadcast_to(std, shape).astype(float)
+        self.sample, self.effects = sample, effects
+        self.distribution, self.model_text = distribution, model_text
+
+
+def build_sources(P, inp, lof_std=None):
+    """The error sources of one serial (zero-width ones are left out).
+
+    Parameters
+    ----------
+    P : Problem
+    inp : dict
+        From :func:`stand_inputs`.
+    lof_std : dict, optional
+        {series: (std, dof)} of the hinge lack of fit (series units).
+
+    Returns
+    -------
+    dict {key: Source} in SOURCES order.
+    """
+    dist = inp["distribution"]
+    R_ = P.R_ohm
+    src = {}
+
+    # Type A: normal scaled by sqrt(nu / chi2_nu) per run and attitude class
+    nu = P.nuA
+    infl = np.where(nu > 2, np.sqrt(nu / np.maximum(nu - 2, 1e-9)), np.nan)
+    small = ~np.isfinite(infl)
+    p95 = coverage_probability(2.0)
+    if small.any():  # too few dof for a finite variance: t-quantile inflation instead
+        for (i, j) in zip(*np.nonzero(small)):
+            infl[i, j] = t_quantile(0.5 + p95 / 2, nu[i, j]) / 2.0
+
+    def sampleA(rng, n):
+        z = rng.standard_normal((n, P.R, 9))
+        chi = rng.chisquare(np.broadcast_to(np.maximum(nu[:, [0, 1, 2]], 1.0), (n, P.R, 3)))
+        scale = np.sqrt(np.maximum(nu[:, [0, 1, 2]], 1.0) / chi)[:, :, ATTITUDE_CLASS]
+        scale = np.where(small[None], infl[None], scale)
+        return z * P.sigA[None] * scale
+
+    src["typeA"] = Source("typeA", (P.R, 9), P.sigA * infl, sampleA,
+                          lambda x: Effects(x.shape[0], dY=x), "normal (scaled t)",
+                          "pure-error scatter of the strokes per position, pooled per "
+                          "attitude class")
+
+    if inp["head_g"] > 0:
+        a = inp["head_g"]
+        pos = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0])
+
+        def head_eff(x):
+            return Effects(x.shape[0], dY=x[:, :, pos] * P.dYda[None])
+
+        src["head"] = Source("head", (P.R, 8), half_width(a, dist),
+                             lambda rng, n: _draw(rng, dist, a, (n, P.R, 8)), head_eff, dist,
+                             f"+-{a:g} g along IA per position and run")
+    e = inp["volt_offset_V"]
+    if e > 0:
+        src["volt_offset"] = Source(
+            "volt_offset", (1,), half_width(e, dist),
+            lambda rng, n: _draw(rng, dist, e, (n, 1)),
+            lambda x: Effects(x.shape[0], dY=np.broadcast_to(x[:, :, None] / R_ * 1e3,
+                                                             (x.shape[0], P.R, 9))),
+            dist, f"+-{e:.3g} V on every reading")
+    gmax = inp["volt_gain"]
+    if gmax > 0:
+        src["volt_gain"] = Source(
+            "volt_gain", (1,), half_width(gmax, dist),
+            lambda rng, n: _draw(rng, dist, gmax, (n, 1)),
+            lambda x: Effects(x.shape[0], scale=1.0 / (1.0 + x[:, 0])),
+            dist, f"+-{gmax * 1e6:.3g} ppm of reading")
+    hr = inp["resolution_V"]
+    if hr > 0:
+        src["resolution"] = Source(
+            "resolution", (P.R, 9), hr / math.sqrt(3.0),
+            lambda rng, n: rng.uniform(-hr, hr, (n, P.R, 9)),
+            lambda x: Effects(x.shape[0], dY=x / R_ * 1e3), "rectangular",
+            f"+-{hr:.3g} V on each position mean")
+    tl = inp["temperature_C"]
+    if tl > 0:
+        ns = len(P.sp_unique)
+        src["temperature"] = Source(
+            "temperature", (ns,), half_width(tl, dist),
+            lambda rng, n: _draw(rng, dist, tl, (n, ns)),
+            lambda x: Effects(x.shape[0], dT=x[:, P.sp_index]), dist,
+            f"+-{tl:g} degC per setpoint")
+    lv = inp["level_rad"]
+    if lv > 0:
+        # first order in the rotation eps (the second-order term, ~eps^2 * 1 mA, is
+        # below 1e-9 mA for arcsecond errors)
+        h = 1e-4
+        dYdth = np.array([(P.output_at(i, P.theta + h) - P.output_at(i, P.theta - h)) / (2 * h)
+                          for i in range(P.R)])
+
+        def level_eff(x):
+            return Effects(x.shape[0], dY=x[:, :, None] * dYdth[None])
+
+        src["level"] = Source("level", (P.R,), half_width(lv, dist),
+                              lambda rng, n: _draw(rng, dist, lv, (n, P.R)), level_eff, dist,
+                              f"+-{lv / ARCSEC_RAD:g} arcsec rotation per run")
+    rl = inp["resistor_ohm"]
+    if rl > 0:
+        src["resistor"] = Source(
+            "resistor", (1,), half_width(rl, dist),
+            lambda rng, n: _draw(rng, dist, rl, (n, 1)),
+            lambda x: Effects(x.shape[0], scale=R_ / (R_ + x[:, 0])), dist,
+            f"+-{rl:.3g} ohm of {R_:g} ohm")
+    gl = inp["g_local_m_s2"]
+    if gl > 0:
+        g0 = P.gamma * G_N
+        src["g_local"] = Source(
+            "g_local", (1,), half_width(gl, dist),
+            lambda rng, n: _draw(rng, dist, gl, (n, 1)),
+            lambda x: Effects(x.shape[0], gamma_ratio=(g0 + x[:, 0]) / g0), dist,
+            f"+-{gl:.3g} m/s^2")
+    if lof_std:
+        names = sorted(lof_std)
+        sizes = [P.sets[SERIES[s][0]].size for s in names]
+        offs = np.cumsum([0] + sizes)
+        std = np.concatenate([np.full(sz, lof_std[s][0]) for s, sz in zip(names, sizes)])
+        dofs = np.concatenate([np.full(sz, lof_std[s][1]) for s, sz in zip(names, sizes)])
+        linfl = np.sqrt(np.where(dofs > 2, dofs / np.maximum(dofs - 2, 1e-9), 3.0))
+
+        def lof_sample(rng, n):
+            z = rng.standard_normal((n, offs[-1]))
+            chi = rng.chisquare(np.broadcast_to(dofs, (n, offs[-1])))
+            return z * std * np.sqrt(dofs / chi)
+
+        def lof_eff(x):
+            return Effects(x.shape[0], lof={s: x[:, offs[j]:offs[j + 1]]
+                                            for j, s in enumerate(names)})
+
+        src["hinge"] = Source("hinge", (int(offs[-1]),), std * linfl, lof_sample, lof_eff,
+                              "normal (scaled t)", "hinge residual in excess of the per-run "
+                              "sources, per run")
+    return {k: src[k] for k in SOURCES if k in src}
+
+
+def lack_of_fit(P, sources, rng, n=2000):
+    """Std (series units) and dof of the hinge lack of fit, where runs exceed parameters.
+
+    The residual variance of the nominal hinge fit (rss/dof) minus the mean
+    variance the per-run sources (Type A, head, resolution, level and
+    temperature through the slope) predict for a run's value; clipped at 0.
+    """
+    out = {}
+    indep = [sources[k] for k in ("typeA", "head", "resolution", "level") if k in sources]
+    if not indep or all(P.sets[st].size <= len(P.use.get(st, [0, 1, 2]))
+                        for st in ("all", "OA", "PA")):
+        return out
+    E = Effects.combine([s.effects(s.sample(rng, n)) for s in indep])
+    ser = propagate(P, E, per_run=True)["_series"]
+    nom = propagate(P, Effects(1), per_run=True)
+    uT = sources["temperature"].std[0] if "temperature" in sources else 0.0
+    for s, (set_name, _) in SERIES.items():
+        idx = P.sets[set_name]
+        if idx.size == 0 or s not in ser:
+            continue
+        dof = idx.size - len(P.use[set_name])
+        if dof <= 0:
+            continue
+        y = nom["_series"][s][0]
+        H = P.H[set_name]
+        c = np.nan_to_num(H @ y)
+        X = temperature.hinge_design(P.dT[idx])
+        r = y - X @ c
+        rss_dof = float(r @ r) / dof
+        slope = np.where(P.dT[idx] > 0, c[1], c[2])
+        pred = float(np.mean(np.var(ser[s], axis=0, ddof=1) + (slope * uT) ** 2))
+        excess = rss_dof - pred
+        if excess > 0:
+            out[s] = (math.sqrt(excess), dof)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# first-order GUM (law of propagation of uncertainty), for the cross-check
+# --------------------------------------------------------------------------------------
+
+def gum_first_order(P, sources, keys=MC_KEYS):
+    """First-order GUM standard uncertainties, per source and combined.
+
+    Sensitivity coefficients by central differences of the same model,
+    perturbing one elementary input at a time by +-1 standard deviation;
+    u^2 = sum (c_i u_i)^2 (inputs independent).
+
+    Returns
+    -------
+    (u, u_by_source) : {key: float}, {key: {source: float}} in results units.
+    """
+    blocks, rows = [], []
+    for sk, s in sources.items():
+        m = int(np.prod(s.shape))
+        x = np.zeros((2 * m,) + s.shape)
+        flat = x.reshape(2 * m, m)
+        sd = s.std.reshape(m)
+        flat[np.arange(m), np.arange(m)] = sd
+        flat[m + np.arange(m), np.arange(m)] = -sd
+        blocks.append(s.effects(x))
+        rows.append((sk, m))
+    # evaluate each source's block separately (effects differ in kind)
+    u_src = {k: {} for k in keys}
+    for (sk, m), E in zip(rows, blocks):
+        out = propagate(P, E)
+        for k in keys:
+            if k in out:
+                d = (out[k][:m] - out[k][m:]) / 2.0
+                u_src[k][sk] = float(np.sqrt(np.sum(d * d)))
+    u = {k: float(np.sqrt(sum(v * v for v in u_src[k].values()))) for k in keys if u_src[k]}
+    return u, {k: v for k, v in u_src.items() if v}
+
+
+# --------------------------------------------------------------------------------------
+# Monte Carlo
+# --------------------------------------------------------------------------------------
+
+def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
+    """GUM S1 Monte Carlo: all sources together and each source alone (same draws).
+
+    ``per_source=False`` skips the one-source-at-a-time passes (budget).
+
+    Returns
+    -------
+    dict
+        ``u`` {key: std of the values with all sources}, ``interval`` {key:
+        (lo, hi) probabilistically symmetric at p = erf(k/sqrt2)},
+        ``u_source`` {key: {source: std with that source alone}}, ``mean``.
+    """
+    xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
+    effs = {sk: sources[sk].effects(x) for sk, x in xs.items()}
+    p = coverage_probability(k)
+    res = {"u": {}, "interval": {}, "mean": {}, "u_source": {}}
+    if not effs:
+        return res
+    tot = propagate(P, Effects.combine(list(effs.values())))
+    for key in keys:
+        if key in tot and np.all(np.isfinite(tot[key])):
+            v = tot[key]
+            res["u"][key] = float(np.std(v, ddof=1))
+            res["mean"][key] = float(np.mean(v))
+            lo, hi = np.quantile(v, [(1 - p) / 2, (1 + p) / 2])
+            res["interval"][key] = (float(lo), float(hi))
+            res["u_source"][key] = {}
+    for sk, E in effs.items() if per_source else ():
+        out = propagate(P, E)
+        for key in res["u"]:
+            res["u_source"][key][sk] = float(np.std(out[key], ddof=1))
+    return res
+
+
+# --------------------------------------------------------------------------------------
+# random components: statistics of few launches / strokes
+# --------------------------------------------------------------------------------------
+
+def _upper_U(value, s, nu, p, factor):
+    """U (upper side) and interval of ``value = factor * s`` from a chi-square interval."""
+    lo, hi = sigma_interval(s, nu, p)
+    return factor * (hi - s), (factor * lo, factor * hi)
+
+
+def random_uncertainties(out, cfg, k):
+    """U of the random components from the statistics of their estimates.
+
+    Parameters
+    ----------
+    out : dict
+        :func:`accelcal.pipeline.process_serial` result.
+    cfg : dict
+        Configuration (``random`` section: tP, horizon_h, window_s, eq3_factor).
+    k : float
+        Coverage factor; intervals are at p = erf(k/sqrt2).
+
+    Returns
+    -------
+    dict {key: {"U", "k", "interval", "U_basis", "budget": [entries]}}
+    """
+    res = out["results"]["coefficients"]
+    p = coverage_probability(k)
+    rc = cfg["random"]
+    tP = rc["tP"]
+    T0 = out["results"]["reference_temperature_C"]
+    got = {}
+
+    def put(key, U, interval, basis, source):
+        if key in res and res[key].get("value") is not None and np.isfinite(U):
+            got[key] = {"U": float(U), "k": float(k),
+                        "interval": [float(interval[0]), float(interval[1])],
+                        "U_basis": basis,
+                        "budget": [{"source": source, "u": float(U) / k,
+                                    "distribution": basis}]}
+
+    t0_runs = [r for r in out["runs"] if abs(r["setpoint_C"] - T0) < 0.5]
+    # k1 = tP * sigma of K1 between strokes (ppm)
+    if "k1" in res and res["k1"].get("value") is not None and t0_runs:
+        nu = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
+        s = res["k1"]["value"] / tP
+        U, iv = _upper_U(res["k1"]["value"], s, nu, p, tP)
+        put("k1", U, iv, f"upper side of the chi-square interval, nu = {nu}",
+            "scatter of K1 between strokes at T0")
+    # p = tP * reading-to-reading noise
+    if "p" in res and res["p"].get("value") is not None and t0_runs:
+        nu = int(sum(int(np.sum(np.asarray(r["n_readings"]) - 1)) for r in t0_runs))
+        s = res["p"]["value"] / tP
+        U, iv = _upper_U(res["p"]["value"], s, nu, p, tP)
+        put("p", U, iv, f"upper side of the chi-square interval, nu = {nu}",
+            "reading-to-reading noise statistics")
+    st = out.get("stability") or {}
+    det = st.get("details", {})
+    L = out.get("launches_g") or []
+    UL = UD = UF = None
+    if "k0L" in res and res["k0L"].get("value") is not None and det.get("launch_means_g"):
+        nu = len(det["launch_means_g"]) - 1
+        s = float(np.std(det["launch_means_g"], ddof=1))
+        UL, iv = _upper_U(res["k0L"]["value"], s, nu, p, tP)
+        put("k0L", UL, iv, f"upper side of the chi-square interval, nu = {nu}",
+            f"statistics of {nu + 1} launch means")
+    if L and "gammaD" in res and res["gammaD"].get("value") is not None:
+        i = det.get("longest_launch", 0)
+        t, b = np.asarray(L[i][0], float), np.asarray(L[i][1], float)
+        d = drift_slope_uncertainty(t, b, rc["window_s"])
+        if d is not None:
+            kt = t_quantile(0.5 + p / 2, d["nu_eff"])
+            Ug = kt * d["u_g_per_h"]
+            g = res["gammaD"]["value"]
+            basis = (f"Student t, nu_eff = {d['nu_eff']:.1f} (window means, lag-1 "
+                     f"autocorrelation {d['rho']:.2f})")
+            put("gammaD", Ug, (g - Ug, g + Ug), basis, "drift-line fit of the longest launch")
+            if "k0D" in res and res["k0D"].get("value") is not None:
+                UD = Ug * rc["horizon_h"]
+                v = res["k0D"]["value"]
+                put("k0D", UD, (max(v - UD, 0.0), v + UD), basis + f", times {rc['horizon_h']:g} h",
+                    "drift-line fit of the longest launch")
+            if "k0F" in res and res["k0F"].get("value") is not None and d["nu_F"] >= 1:
+                sF = res["k0F"]["value"] / tP
+                UF, iv = _upper_U(res["k0F"]["value"], sF, d["nu_F"], p, tP)
+                put("k0F", UF, iv, f"upper side of the chi-square interval, nu_eff = "
+                    f"{d['nu_F']:.1f}", "statistics of the window means")
+    if "k0_random" in res and res["k0_random"].get("value") is not None and all(
+            x is not None for x in (UL, UD, UF)):
+        f = rc["eq3_factor"]
+        parts = [(res[c]["value"], U) for c, U in (("k0L", UL), ("k0D", UD), ("k0F", UF))]
+        v = res["k0_random"]["value"]
+        if v > 0:
+            U = f * f / v * math.sqrt(sum((x * u) ** 2 for x, u in parts))
+            put("k0_random", U, (max(v - U, 0.0), v + U),
+                "first-order combination of the U of k0L, k0D, k0F (eq. 3)",
+                "k0L, k0D and k0F")
+    al = out["results"].get("allan") or st.get("allan")
+    if al and "bias_instability" in res and res["bias_instability"].get("value") is not None:
+        ad = np.asarray(al["adev_g"], float)
+        j = int(np.argmin(ad))
+        edf = (al.get("edf") or [None] * ad.size)[j]
+        if edf is None or not np.isfinite(edf):
+            n = int(al.get("n_samples", 0)) or None
+            m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
+            edf = max((n - 2 * m) / m, 1.0) if n else None
+        if edf:
+            lo, hi = sigma_interval(float(ad[j]), float(edf), p)
+            v = res["bias_instability"]["value"]
+            scale = v / float(ad[j])
+            put("bias_instability", (hi - ad[j]) * scale, (lo * scale, hi * scale),
+                f"upper side of the chi-square interval of the Allan deviation, "
+                f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
+    hy = out.get("hysteresis") or {}
+    if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
+        U = k * float(hy["noise_g"])
+        v = res["hT"]["value"]
+        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference",
+            "readout noise of the ramp's bin means")
+    return got
+
+
+def drift_slope_uncertainty(time_s, bias_g, window_s):
+    """Standard uncertainty of the drift slope of one launch with correlated noise.
+
+    The residuals about the least-squares line are averaged over windows of
+    ``window_s``; their lag-1 autocorrelation rho (clipped to 0..0.95)
+    inflates the ordinary least-squares slope variance by (1+rho)/(1-rho)
+    (AR(1) approximation) and deflates the degrees of freedom likewise.
+
+    Returns
+    -------
+    dict or None
+        ``u_g_per_h`` (g/h), ``nu_eff``, ``rho``, ``nu_F`` (effective dof of
+        the window-mean scatter about the line); None with < 4 windows.
+    """
+    t = np.asarray(time_s, float)
+    y = np.asarray(bias_g, float)
+    th = (t - t[0]) / 3600.0
+    A = np.column_stack([np.ones_like(th), th])
+    c, *_ = np.linalg.lstsq(A, y, rcond=None)
+    r = y - A @ c
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    nw = int((t[-1] - t[0] + dt) // window_s)
+    if nw < 4:
+        return None
+    idx = np.floor((t - t[0]) / window_s).astype(int)
+    keep = idx < nw
+    cnt = np.bincount(idx[keep], minlength=nw)
+    ok = cnt > 0
+    wm = np.bincount(idx[keep], weights=r[keep], minlength=nw)[ok] / cnt[ok]
+    wt = np.bincount(idx[keep], weights=th[keep], minlength=nw)[ok] / cnt[ok]
+    n = wm.size
+    if n < 4:
+        return None
+    e = wm - wm.mean()
+    rho = float(np.sum(e[1:] * e[:-1]) / np.sum(e * e)) if np.sum(e * e) > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.95)
+    f = (1 + rho) / (1 - rho)
+    s2 = float(np.sum(wm**2)) / (n - 2)
+    Sxx = float(np.sum((wt - wt.mean()) ** 2))
+    nu_eff = max(n / f - 2.0, 1.0)
+    return {"u_g_per_h": math.sqrt(s2 / Sxx * f), "nu_eff": nu_eff, "rho": rho,
+            "nu_F": max((n - 2) / f, 1.0)}
+
+
+# --------------------------------------------------------------------------------------
+# entry point used by runner.finish_results
+# --------------------------------------------------------------------------------------
+
+def evaluate(out, meta, cfg, n_draws=None):
+    """Expanded uncertainties and budgets of every coefficient of one serial.
+
+    Parameters
+    ----------
+    out : dict
+        :func:`accelcal.pipeline.process_serial` result (``runs``, ``gamma``,
+        ``R_ohm``, ``results`` ...).
+    meta : dict
+        Validated lot.yaml (``stand.uncertainty``).
+    cfg : dict
+        Configuration (``uncertainty``: coverage_factor, mc_draws, seed,
+        optional voltmeter_error, g_local_limit_m_s2,
+        sense_resistor_resolution_ohm).
+    n_draws : int, optional
+        Override of ``mc_draws`` (tests).
+
+    Returns
+    -------
+    dict
+        ``coefficients`` {key: {"U", "k", "coverage_interval", "U_basis"}};
+        ``budget`` {key: [{"source", "u", "u_gum", "distribution",
+        "model"}]} with u in the coefficient's unit; ``u`` and ``u_gum``
+        {key: combined standard uncertainty}; ``inputs`` (stand limits);
+        ``draws``, ``seed``; ``tables`` (certificate budget tables);
+        ``missing`` (non-null coefficients without U).
+    """
+    ucfg = cfg.get("uncertainty", {})
+    k = float(ucfg.get("coverage_factor", 2.0))
+    n = int(n_draws or ucfg.get("mc_draws", 10000))
+    res = out["results"]
+    coeffs = res["coefficients"]
+    serial = res["serial"]
+    seed = serial_seed(ucfg.get("seed", 0), serial)
+    rng = np.random.default_rng(seed)
+    P = Problem(out["runs"], out["gamma"], out["R_ohm"], res["reference_temperature_C"])
+    inp = stand_inputs(meta, cfg, out["R_ohm"])
+    sources = build_sources(P, inp)
+    lof = lack_of_fit(P, sources, rng)
+    if lof:
+        sources = build_sources(P, inp, lof)
+    mc = monte_carlo(P, sources, n, rng, k)
+    u_gum, u_gum_src = gum_first_order(P, sources)
+    result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
+              "seed": seed, "coverage_probability": coverage_probability(k),
+              "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
+    for key in MC_KEYS:
+        e = coeffs.get(key)
+        if e is None or e.get("value") is None or key not in mc["u"]:
+            continue
+        u = mc["u"][key]
+        lo, hi = mc["interval"][key]
+        result["coefficients"][key] = {
+            "U": k * u, "k": k, "coverage_interval": [lo, hi],
+            "U_basis": f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"}
+        result["u"][key] = u
+        result["u_gum"][key] = u_gum.get(key)
+        result["budget"][key] = [
+            {"source": SOURCES[sk], "key": sk, "u": mc["u_source"][key][sk],
+             "u_gum": u_gum_src.get(key, {}).get(sk), "distribution": sources[sk].distribution,
+             "model": sources[sk].model_text} for sk in sources]
+    for key, v in random_uncertainties(out, cfg, k).items():
+        result["coefficients"][key] = {"U": v["U"], "k": v["k"],
+                                       "coverage_interval": v["interval"],
+                                       "U_basis": v["U_basis"]}
+        result["budget"][key] = v["budget"]
+        result["u"][key] = v["U"] / k
+    for key, e in coeffs.items():
+        if e.get("value") is not None and key not in result["coefficients"]:
+            result["missing"].append(key)
+    result["tables"] = budget_tables(result, coeffs)
+    return result
+
+
+# --------------------------------------------------------------------------------------
+# certificate tables
+# --------------------------------------------------------------------------------------
+
+def fmt2(x):
+    """A standard uncertainty for the budget table: two significant digits."""
+    if x is None or not np.isfinite(x):
+        return "–"
+    if x == 0:
+        return "0"
+    e = int(math.floor(math.log10(abs(x))))
+    dec = max(0, 1 - e)
+    s = f"{x:.{dec}f}"
+    if float(s) >= 10 ** (e + 2) and dec > 0:  # rounding carried a digit (9.96 -> 10.0)
+        s = f"{x:.{dec - 1}f}"
+    return s
+
+
+def budget_tables(ub, coeffs):
+    """Uncertainty-budget tables for the certificate (standard uncertainties per source).
+
+    Returns
+    -------
+    list of dict
+        ``title``, ``columns`` [{key, symbol, unit}], ``rows`` [{source,
+        cells}] (u of each source, two significant digits, in the column's
+        display unit), ``uc`` (combined, Monte Carlo), ``ugum`` (combined,
+        first-order GUM), ``U`` and ``k``.
+    """
+    tables = []
+    for title, cols in BUDGET_TABLES:
+        present = [c for c in cols if c[0] in ub["budget"] and c[0] in ub["u_gum"]]
+        if not present:
+            continue
+
+        def conv(key, scale, x):
+            if x is None:
+                return None
+            if scale == "rel":
+                return x / abs(coeffs[key]["value"]) * 1e6
+            return x * scale
+
+        srcs = []
+        for c in present:
+            for b in ub["budget"][c[0]]:
+                if b["key"] not in srcs:
+                    srcs.append(b["key"])
+        rows = []
+        for sk in srcs:
+            cells = []
+            for key, _, _, scale in present:
+                b = {x["key"]: x for x in ub["budget"][key]}.get(sk)
+                if b is None:
+                    cells.append("–")
+                elif b["u"] <= 1e-6 * ub["u"][key]:
+                    cells.append("0")  # cancels in the model (e.g. a gain in a ratio)
+                else:
+                    cells.append(fmt2(conv(key, scale, b["u"])))
+            rows.append({"source": SOURCES[sk], "cells": cells})
+        tables.append({
+            "title": title,
+            "columns": [{"key": c[0], "symbol": c[1], "unit": c[2]} for c in present],
+            "rows": rows,
+            "uc": [fmt2(conv(c[0], c[3], ub["u"][c[0]])) for c in present],
+            "ugum": [fmt2(conv(c[0], c[3], ub["u_gum"][c[0]])) for c in present],
+            "U": [fmt2(conv(c[0], c[3], ub["coefficients"][c[0]]["U"])) for c in present],
+            "k": ub["coefficients"][present[0][0]]["k"],
+        })
+    return tables

@@ -63,6 +63,9 @@ properties:
       coverage_factor: {type: number, minimum: 1}
       mc_draws: {type: integer, minimum: 100}
       seed: {type: integer}
+      voltmeter_error: {enum: [offset, gain, both]}
+      g_local_limit_m_s2: {type: number, minimum: 0}
+      sense_resistor_resolution_ohm: {type: number, minimum: 0}
   decision_rule:
     type: object
     required: [name, statement]
@@ -80,6 +83,7 @@ properties:
         abs: {type: boolean}
         min: {type: number}
         max: {type: number}
+        covers: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
   laboratory:
     type: object
     required: [name, authoriser]
