@@ -228,7 +228,13 @@ def test_cut_at_a_line_end():
     text = cycle_text()
     ln, _ = block_rows(text, "FS", 9)[-1]
     (r,) = reasons_of("\n".join(text.split("\n")[:ln]) + "\n")
-    assert r["line"] == ln and "BS position 9" in r["message"] and "cut short" in r["message"]
+    assert r["line"] == ln and "back stroke BS (all positions) missing" in r["message"]
+    assert "cut short" in r["message"]
+    (r,) = reasons_of("\n".join(text.split("\n")[:ln + N]) + "\n")  # BS position 9 complete
+    assert r["line"] == ln + N
+    assert r["message"].endswith("with BS position 8, BS position 7, BS position 6, BS position "
+                                 "5, BS position 4, BS position 3, BS position 2, BS position 1 "
+                                 "missing (file cut short?)")
 
 
 # --- structure -----------------------------------------------------------------------------

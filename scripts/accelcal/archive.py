@@ -282,16 +282,24 @@ def serial_checks(meta, lot_dir):
     return bad, warnings
 
 
-def equipment_overdue(meta):
+def equipment_overdue(meta, lot_dir=None):
     """Reasons for equipment whose calibration was due before the test date.
 
     Such a lot's data may be fine, but no certificate can be issued on
-    equipment out of calibration (traceability is broken).
+    equipment out of calibration (traceability is broken).  With ``lot_dir``
+    each reason names the line of the equipment in lot.yaml.
     """
     out = []
-    for e in meta["stand"]["equipment"]:
+    index = {}
+    if lot_dir is not None:
+        try:
+            index = _line_index((Path(lot_dir) / "lot.yaml").read_bytes().decode("utf-8-sig"))
+        except (OSError, UnicodeDecodeError):
+            index = {}
+    for i, e in enumerate(meta["stand"]["equipment"]):
         if e["calibration_due"] < meta["test_date"]:
-            out.append(_r(None, f"{e['role']} {e['model']} s/n {e['serial']}: calibration "
+            line = index.get(("stand", "equipment", i, "calibration_due"))
+            out.append(_r(line, f"{e['role']} {e['model']} s/n {e['serial']}: calibration "
                               f"was due {e['calibration_due']}, before the test date "
                               f"{meta['test_date']}; no certificate can be issued until it "
                               "is recalibrated and the serial retested"))

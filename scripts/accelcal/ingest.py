@@ -329,6 +329,8 @@ def _block_order_reasons(rel, seq, ln):
     if missing:
         if got and got == expected[:len(got)]:
             names = ", ".join(f"{s} position {j}" for s, j in missing)
+            if len(missing) == 9 and all(s == "BS" for s, _ in missing):
+                names = "the back stroke BS (all positions)"
             return [reason(rel, ln[-1], f"file ends after line {ln[-1]} with {names} missing "
                            "(file cut short?)")]
         strokes = {s for s, _ in missing}

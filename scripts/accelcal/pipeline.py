@@ -324,7 +324,7 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
                                  "in lot.yaml")])
     ing = cfg["ingest"]
     # equipment out of calibration blocks the certificate; report it with the rest
-    reasons = list(archive.equipment_overdue(meta))
+    reasons = list(archive.equipment_overdue(meta, lot_dir))
     found, more = discover_runs(inp, cfg, T0)
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
