@@ -1,0 +1,542 @@
+"""Acceptance test of issue 6: a test archive with every kind of bad input.
+
+One Snakemake run (module-scoped fixture) on an archive built from simulator
+output plus targeted corruptions.  Each case is one serial (or one lot); its
+expected outcome is written down here from the corruption made, with the
+file and line the corruption is on (the line numbers are found by the test in
+the file it changed, not taken from the pipeline):
+
+* accepted serials get results.json + certificate.pdf with the exclusions
+  counted;
+* rejected serials are in rejected.json (validated against the spec's schema)
+  and in the lot summary, with every reason, and have no results.json or
+  certificate.pdf;
+* a lot whose lot.yaml is bad is reported as a whole; the other lots go on.
+"""
+import csv
+import hashlib
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from accelcal import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT.parent / "shared" / "spec"
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
+LOT = "LBAD-1"
+OVERLOAD = "9.90000000E+37"
+
+
+def spec_schema(name):
+    for base in (SPEC, ROOT / "docs" / "spec"):
+        if (base / name).exists():
+            return json.loads((base / name).read_text())
+    raise FileNotFoundError(name)
+
+
+# --- editing helpers (independent of accelcal.ingest) ---------------------------------------
+
+class CSVFile:
+    """A cycle file as a list of lines; ``rows(stroke, pos)`` gives (1-based line, fields)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.lines = self.path.read_text().split("\n")
+
+    def data(self):
+        hdr = next(i for i, s in enumerate(self.lines) if not s.startswith("#"))
+        return [(i + 1, self.lines[i].split(",")) for i in range(hdr + 1, len(self.lines))
+                if self.lines[i]]
+
+    def rows(self, stroke, pos):
+        return [(ln, f) for ln, f in self.data() if f[2] == stroke and f[1] == str(pos)]
+
+    def set(self, line, col, value):
+        f = self.lines[line - 1].split(",")
+        f[col] = value
+        self.lines[line - 1] = ",".join(f)
+
+    def get(self, line, col):
+        return self.lines[line - 1].split(",")[col]
+
+    def save(self, text=None):
+        self.path.write_text("\n".join(self.lines) if text is None else text)
+
+
+def rel(serial, *parts):
+    return "/".join((serial,) + parts)
+
+
+# --- the cases ------------------------------------------------------------------------------
+# each returns the expected reasons [(file, line, substring)] or "accepted" (+ checks)
+
+def c_cut_inside_number(d, s):
+    f = CSVFile(d / "tumble/OA/T+80/cycle2.csv")
+    ln, _ = f.rows("BS", 4)[7]
+    lines = f.lines[:ln]
+    lines[-1] = lines[-1][:-2]              # temp_C loses its last digits, still parses
+    assert len(lines[-1].split(",")) == 5
+    f.save("\n".join(lines))
+    fr = rel(s, "tumble/OA/T+80/cycle2.csv")
+    return [(fr, ln, "no line end"),
+            (fr, ln, "BS position 3, BS position 2, BS position 1 missing")]
+
+
+def c_cut_inside_field(d, s):
+    f = CSVFile(d / "tumble/OA/T-40/cycle1.csv")
+    ln, _ = f.rows("FS", 6)[2]
+    lines = f.lines[:ln]
+    lines[-1] = ",".join(lines[-1].split(",")[:3]) + ",1.2"
+    f.save("\n".join(lines))
+    return [(rel(s, "tumble/OA/T-40/cycle1.csv"), ln, "row has 4 fields, expected 5 (file cut "
+             "short?)"), (rel(s, "tumble/OA/T-40/cycle1.csv"), ln - 1, "FS position 7")]
+
+
+def c_cut_at_line_end(d, s):
+    f = CSVFile(d / "tumble/PA/T+20/cycle3.csv")
+    ln, _ = f.rows("FS", 9)[-1]
+    f.save("\n".join(f.lines[:ln]) + "\n")
+    return [(rel(s, "tumble/PA/T+20/cycle3.csv"), ln, f"file ends after line {ln}")]
+
+
+def c_header_names(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle1.csv")
+    hdr = next(i for i, x in enumerate(f.lines) if not x.startswith("#"))
+    f.lines[hdr] = f.lines[hdr].replace("voltage_V", "volts")
+    f.save()
+    return [(rel(s, "tumble/OA/T+20/cycle1.csv"), hdr + 1, "header is")]
+
+
+def c_column_count(d, s):
+    f = CSVFile(d / "tumble/PA/T+80/cycle2.csv")
+    ln, _ = f.data()[123]
+    f.lines[ln - 1] += ",0"
+    f.save()
+    return [(rel(s, "tumble/PA/T+80/cycle2.csv"), ln, "row has 6 fields, expected 5")]
+
+
+def c_non_numeric(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle3.csv")
+    ln, _ = f.data()[77]
+    f.set(ln, 3, "1.23O")
+    f.save()
+    return [(rel(s, "tumble/OA/T+20/cycle3.csv"), ln, "voltage_V value '1.23O' is not a finite")]
+
+
+def c_nan_value(d, s):
+    f = CSVFile(d / "tumble/OA/T-40/cycle3.csv")
+    ln, _ = f.data()[200]
+    f.set(ln, 4, "NaN")
+    f.save()
+    return [(rel(s, "tumble/OA/T-40/cycle3.csv"), ln, "temp_C value 'NaN' is not a finite")]
+
+
+def c_duplicated_row(d, s):
+    f = CSVFile(d / "tumble/OA/T+80/cycle1.csv")
+    ln, _ = f.data()[55]
+    f.lines.insert(ln, f.lines[ln - 1])
+    f.save()
+    return [(rel(s, "tumble/OA/T+80/cycle1.csv"), ln + 1, "duplicated row")]
+
+
+def c_rows_out_of_order(d, s):
+    f = CSVFile(d / "tumble/PA/T-40/cycle2.csv")
+    ln, _ = f.data()[150]
+    f.lines[ln - 1], f.lines[ln] = f.lines[ln], f.lines[ln - 1]
+    f.save()
+    return [(rel(s, "tumble/PA/T-40/cycle2.csv"), ln + 1, "time goes backwards")]
+
+
+def c_time_backwards(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle2.csv")
+    ln, _ = f.data()[260]
+    f.set(ln, 0, "12.0")
+    f.save()
+    return [(rel(s, "tumble/OA/T+20/cycle2.csv"), ln, "time goes backwards")]
+
+
+def c_missing_stroke(d, s):
+    f = CSVFile(d / "tumble/OA/T+80/cycle3.csv")
+    drop = {ln for ln, x in f.data() if x[2] == "BS"}
+    f.save("\n".join(x for i, x in enumerate(f.lines, 1) if i not in drop))
+    last = CSVFile(f.path).data()[-1][0]
+    f2 = CSVFile(d / "tumble/PA/T+80/cycle3.csv")
+    drop = {ln for ln, x in f2.data() if x[2] == "FS"}
+    f2.save("\n".join(x for i, x in enumerate(f2.lines, 1) if i not in drop))
+    return [(rel(s, "tumble/OA/T+80/cycle3.csv"), last, f"file ends after line {last} with "
+             "the back stroke BS (all positions) missing"),
+            (rel(s, "tumble/PA/T+80/cycle3.csv"), None, "forward stroke FS is missing")]
+
+
+def c_missing_position(d, s):
+    f = CSVFile(d / "tumble/OA/T-40/cycle2.csv")
+    rows5, rows6 = f.rows("FS", 5), f.rows("FS", 6)
+    drop = {ln for ln, _ in rows5}
+    f.save("\n".join(x for i, x in enumerate(f.lines, 1) if i not in drop))
+    return [(rel(s, "tumble/OA/T-40/cycle2.csv"), rows6[0][0] - len(rows5),
+             "FS position 5 is missing")]
+
+
+def c_few_readings(d, s):
+    f = CSVFile(d / "tumble/PA/T+20/cycle1.csv")
+    rows = f.rows("BS", 3)
+    drop = {ln for ln, _ in rows[3:]}
+    f.save("\n".join(x for i, x in enumerate(f.lines, 1) if i not in drop))
+    return [(rel(s, "tumble/PA/T+20/cycle1.csv"), rows[0][0],
+             "BS position 3 (lines")]
+
+
+def c_missing_required_run(d, s):
+    shutil.rmtree(d / "tumble/OA/T-40")
+    return [(rel(s, "tumble/OA/T-40"), None, "missing run tumble/OA/T-40 required by the test "
+             "programme")]
+
+
+def c_pa_incomplete(d, s):
+    shutil.rmtree(d / "tumble/PA/T-40")
+    return [(rel(s, "tumble/PA/T-40"), None, "missing run tumble/PA/T-40 required because mount "
+             "PA was tested")]
+
+
+def c_few_cycles(d, s):
+    (d / "tumble/OA/T+80/cycle3.csv").unlink()
+    return [(rel(s, "tumble/OA/T+80"), None, "run tumble/OA/T+80 has 2 cycle files, 3 required")]
+
+
+def c_overload_too_many(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle2.csv")
+    rows = f.rows("FS", 7)
+    for ln, _ in rows[:len(rows) - 3]:
+        f.set(ln, 3, OVERLOAD)
+    f.save()
+    return [(rel(s, "tumble/OA/T+20/cycle2.csv"), rows[0][0],
+             f"3 valid readings after excluding {len(rows) - 3} overload")]
+
+
+def c_unstable_temperature(d, s):
+    f = CSVFile(d / "tumble/OA/T+80/cycle3.csv")
+    data = f.data()
+    for k, (ln, x) in enumerate(data):  # the chamber drifts by 2 degC during the cycle
+        f.set(ln, 4, f"{float(x[4]) + 2.0 * k / len(data):.3f}")
+    f.save()
+    return [(rel(s, "tumble/OA/T+80"), None, "temperature not stable in run tumble/OA/T+80")]
+
+
+def c_reversed_mount(d, s):
+    """Mounted IA down: the attitude at position J is that of position J + 4."""
+    for c in (1, 2, 3):
+        f = CSVFile(d / f"tumble/OA/T+20/cycle{c}.csv")
+        for st in ("FS", "BS"):
+            volts = {j: [x[3] for _, x in f.rows(st, j)] for j in range(1, 10)}
+            for j in range(1, 10):
+                src = (j - 1 + 4) % 8 + 1
+                for (ln, _), v in zip(f.rows(st, j), volts[src]):
+                    f.set(ln, 3, v)
+        f.save()
+    return [(rel(s, "tumble/OA/T+20"), None, "mounted reversed")]
+
+
+def c_residual(d, s):
+    f = CSVFile(d / "tumble/OA/T+80/cycle1.csv")
+    for ln, x in f.rows("FS", 3):  # the head slipped: one block off by ~8 mg
+        f.set(ln, 3, f"{float(x[3]) + 0.01:.8f}")
+    f.save()
+    return [(rel(s, "tumble/OA/T+80"), None, "do not fit the calibration model")]
+
+
+def c_absurd_resistor(d, s):
+    return [(rel(s, f"tumble/{m}/T{t:+d}"), None, "far outside the plausible range")
+            for m in ("OA", "PA") for t in (-40, 20, 80)]
+
+
+def c_launch_gap(d, s):
+    (d / "stability/launch2.csv").unlink()
+    return [(rel(s, "stability"), None, "launch2.csv missing")]
+
+
+def c_several_problems(d, s):
+    out = c_nan_value(d, s) + c_pa_incomplete(d, s)
+    f = CSVFile(d / "stability/launch1.csv")
+    ln, _ = f.data()[10]
+    f.set(ln, 1, "--")
+    f.save()
+    return out + [(rel(s, "stability/launch1.csv"), ln, "voltage_V value '--'")]
+
+
+# accepted, with what must be counted in results.json (mount, setpoint) -> counts
+def a_good(d, s):
+    return {}
+
+
+def a_oa_only(d, s):
+    shutil.rmtree(d / "tumble/PA")
+    return {}
+
+
+def a_overload_counted(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle1.csv")
+    for ln, _ in f.rows("FS", 2)[:3]:
+        f.set(ln, 3, OVERLOAD)
+    for ln, _ in f.rows("BS", 6)[4:6]:
+        f.set(ln, 3, "11.5")                 # beyond the 10 V voltmeter range
+    f.save()
+    return {("OA", 20): {"n_overload": 3, "n_out_of_range": 2, "n_spikes": 0}}
+
+
+def a_spikes_counted(d, s):
+    f = CSVFile(d / "tumble/OA/T-40/cycle2.csv")
+    for st, j, k in (("FS", 2, 3), ("FS", 8, 10), ("BS", 5, 0), ("BS", 1, 17)):
+        ln, x = f.rows(st, j)[k]
+        f.set(ln, 3, f"{float(x[3]) + 0.005:.8f}")
+    f.save()
+    return {("OA", -40): {"n_overload": 0, "n_out_of_range": 0, "n_spikes": 4}}
+
+
+def a_unsettled_flagged(d, s):
+    f = CSVFile(d / "tumble/OA/T+20/cycle2.csv")
+    rows = f.rows("BS", 6)
+    t0 = float(rows[0][1][0])
+    for ln, x in rows:
+        f.set(ln, 3, f"{float(x[3]) + 2e-3 * np.exp(-(float(x[0]) - t0) / 3.0):.8f}")
+    f.save()
+    return {("OA", 20): {"n_unsettled_blocks": 1}}
+
+
+REJECT = {
+    "CUT-NUMBER": c_cut_inside_number, "CUT-FIELD": c_cut_inside_field,
+    "CUT-LINE": c_cut_at_line_end, "HEADER": c_header_names, "COLUMNS": c_column_count,
+    "NONNUMERIC": c_non_numeric, "NAN": c_nan_value, "DUPROW": c_duplicated_row,
+    "ORDER": c_rows_out_of_order, "TIMEBACK": c_time_backwards,
+    "NOSTROKE": c_missing_stroke, "NOPOSITION": c_missing_position,
+    "FEWREADINGS": c_few_readings, "NORUN": c_missing_required_run,
+    "PA-INCOMPLETE": c_pa_incomplete, "FEWCYCLES": c_few_cycles,
+    "OVERLOADED": c_overload_too_many, "TEMP-UNSTABLE": c_unstable_temperature,
+    "REVERSED": c_reversed_mount, "RESIDUAL": c_residual, "ABSURD": c_absurd_resistor,
+    "LAUNCHGAP": c_launch_gap, "SEVERAL": c_several_problems,
+}
+ACCEPT = {"GOOD": a_good, "OA-ONLY": a_oa_only, "OVERLOAD": a_overload_counted,
+          "SPIKES": a_spikes_counted, "UNSETTLED": a_unsettled_flagged}
+PREFIX = "AL15-"
+
+
+def lot_yaml(lot, entries, test_date="2026-12-01", voltmeter_due="2027-05-30"):
+    txt = simulate.lot_yaml_text(lot, entries, {**simulate.DEFAULT_STAND, **FAST_STAND},
+                                 test_date=test_date)
+    return txt.replace("calibration_due: 2027-05-30", f"calibration_due: {voltmeter_due}")
+
+
+def yaml_line(text, needle):
+    return next(i for i, s in enumerate(text.split("\n"), 1) if needle in s)
+
+
+def tree_hashes(root):
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(root).rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("bad")
+    scratch, arch = base / "scratch", base / "archive"
+    truths = simulate.write_lot(scratch, "BASE", n_serials=1, seed=61, stand=FAST_STAND)
+    (src_name, tr), = truths.items()
+    src = scratch / "BASE" / src_name
+    R = tr["sense_resistor_ohm"]
+    lot_dir = arch / LOT
+    expected, entries = {}, []
+    for name, fn in {**REJECT, **ACCEPT}.items():
+        s = PREFIX + name
+        shutil.copytree(src, lot_dir / s)
+        expected[s] = fn(lot_dir / s, s)
+        entries.append((s, 10.0 if name == "ABSURD" else R))
+    # lot.yaml-level cases of this lot
+    shutil.copytree(src, lot_dir / (PREFIX + "TWICE"))
+    shutil.copytree(src, lot_dir / (PREFIX + "STRAY"))            # not listed: a warning
+    entries += [(PREFIX + "TWICE", R), (PREFIX + "TWICE", R), ("../" + PREFIX + "GOOD", R),
+                (PREFIX + "NOFOLDER", R)]
+    text = lot_yaml(LOT, entries)
+    (lot_dir / "lot.yaml").write_text(text)
+    lines = [i for i, x in enumerate(text.split("\n"), 1) if "serial: " in x and "{" in x
+             and "role" not in x]
+    idx = {n: lines[i] for i, (n, _) in enumerate(entries)}  # last line of each name
+    expected[PREFIX + "TWICE"] = [("lot.yaml", idx[PREFIX + "TWICE"], "listed twice")]
+    expected["../" + PREFIX + "GOOD"] = [("lot.yaml", idx["../" + PREFIX + "GOOD"],
+                                         "is not allowed")]
+    expected[PREFIX + "NOFOLDER"] = [(PREFIX + "NOFOLDER", None, "no data folder")]
+
+    # other lots: bad lot.yaml (whole lot reported), equipment overdue
+    good = lot_yaml("X", [(PREFIX + "00001", R)])
+    bad_lots = {
+        "LOT-SCHEMA": good.replace("operator: I. Petrenko\n", "")
+                          .replace("g_local_m_s2: 9.8106", 'g_local_m_s2: "9.8106"'),
+        "LOT-VERSION": good.replace("format_version: 1", "format_version: 2"),
+        "LOT-PYTAG": good.replace("product: AL-15", "product: !!python/object/apply:os.system "
+                                  f"['touch {base}/pwned']"),
+    }
+    for lot, txt in bad_lots.items():
+        (arch / lot).mkdir(parents=True)
+        (arch / lot / "lot.yaml").write_text(txt.replace("lot: X", f"lot: {lot}"))
+        shutil.copytree(src, arch / lot / (PREFIX + "00001"))
+    od = arch / "LOT-OVERDUE"
+    od.mkdir()
+    (od / "lot.yaml").write_text(lot_yaml("LOT-OVERDUE", [(PREFIX + "00001", R)],
+                                          voltmeter_due="2026-11-15"))
+    shutil.copytree(src, od / (PREFIX + "00001"))
+
+    before = tree_hashes(arch)
+    subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
+    res = base / "results"
+    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
+                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=900)
+    subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
+    assert p.returncode == 0, p.stderr[-4000:]
+    return {"base": base, "arch": arch, "res": res, "expected": expected, "before": before,
+            "lot_yaml": text}
+
+
+def rejected(run, lot=LOT):
+    rej = json.loads((run["res"] / lot / "rejected.json").read_text())
+    jsonschema.validate(rej, spec_schema("rejected.schema.json"))
+    return {r["serial"]: r["reasons"] for r in rej}
+
+
+def summary_rows(run, lot=LOT):
+    return list(csv.DictReader(open(run["res"] / lot / "lot-summary.csv")))
+
+
+@pytest.mark.parametrize("name", sorted(REJECT) + ["TWICE", "NOFOLDER", "../AL15-GOOD"])
+def test_rejected_serial_with_its_reasons(run, name):
+    s = name if name.startswith("..") else PREFIX + name
+    rej = rejected(run)
+    assert s in rej, f"{s} not rejected"
+    got = rej[s]
+    for file, line, text in run["expected"][s]:
+        assert any(r["file"] == file and r["line"] == line and text in r["message"]
+                   for r in got), f"missing reason {(file, line, text)} in {got}"
+    # nothing else was wrong with the serial: every reason is about an expected file
+    assert {r["file"] for r in got} == {f for f, _, _ in run["expected"][s]}, got
+    # no results and no certificate for it, wherever the name would point
+    out = run["res"] / LOT / s
+    assert not (out / "results.json").exists() and not (out / "certificate.pdf").exists()
+    row = [r for r in summary_rows(run) if r["serial"] == s]
+    assert len(row) == 1 and row[0]["status"] == "rejected"
+    assert got[0]["message"] in row[0]["reasons"]
+
+
+@pytest.mark.parametrize("name", sorted(ACCEPT))
+def test_accepted_serial_certified_with_counts(run, name):
+    s = PREFIX + name
+    assert s not in rejected(run)
+    d = run["res"] / LOT / s
+    r = json.loads((d / "results.json").read_text())
+    jsonschema.Draft202012Validator(spec_schema("results.schema.json")).validate(r)
+    pdf = (d / "certificate.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
+    per = {(p["mount"], p["setpoint_C"]): p["excluded_readings"] for p in r["per_temperature"]}
+    for key, counts in run["expected"][s].items():
+        for k, v in counts.items():
+            assert per[key][k] == v, (key, k, per[key])
+    others = [c for key, c in per.items() if key not in run["expected"][s]]
+    assert all(c["n_overload"] == c["n_out_of_range"] == c["n_spikes"] == 0 for c in others)
+
+
+def test_spike_counts_appear_on_the_certificate(run):
+    from pypdf import PdfReader
+
+    text = " ".join(p.extract_text() for p in
+                    PdfReader(run["res"] / LOT / (PREFIX + "SPIKES") / "certificate.pdf").pages)
+    assert "spikes" in text
+    # the run table row of OA -40 carries the 4 removed spikes as its last number
+    # (mount, setpoint, temperatures..., cycles 3, strokes 6, overloads 0, out of range 0, 4)
+    assert re.search(r"^OA\s+[-−]40\s.*\s3\s+6\s+0\s+0\s+4\s*$", text, re.M), text[:3000]
+
+
+def test_absent_pa_mount_is_not_tested(run):
+    r = json.loads((run["res"] / LOT / (PREFIX + "OA-ONLY") / "results.json").read_text())
+    c = r["coefficients"]
+    for k in ("MP", "deltaP", "gammaPT1", "gammaPT2"):
+        assert c[k]["value"] is None and "PA not tested" in c[k]["reason"], (k, c[k])
+    for k in ("K1", "MO", "deltaO", "deltaIP"):
+        assert c[k]["value"] is not None
+    assert {p["mount"] for p in r["per_temperature"]} == {"OA"}
+
+
+def test_unsettled_block_is_noted(run):
+    notes = []
+    for p in (run["res"] / LOT / ".chunks").glob("chunk*.json"):
+        for st in json.loads(p.read_text())["serials"]:
+            if st["serial"] == PREFIX + "UNSETTLED":
+                notes = st["notes"]
+    assert len(notes) == 1 and "tumble/OA/T+20/cycle2.csv: BS position 6 had not settled" \
+        in notes[0] and "flagged" in notes[0]
+
+
+def test_every_listed_serial_is_in_the_summary_once(run):
+    rows = summary_rows(run)
+    names = [r["serial"] for r in rows]
+    listed = list(dict.fromkeys(n for n, _ in [(s, 0) for s in run["expected"]]))
+    assert sorted(names) == sorted(listed)
+    acc = {r["serial"] for r in rows if r["status"] == "accepted"}
+    assert acc == {PREFIX + n for n in ACCEPT}
+    assert set(rejected(run)) == set(listed) - acc
+
+
+def test_unlisted_data_folder_is_a_summary_warning_only(run):
+    html = (run["res"] / LOT / "lot-summary.html").read_text()
+    assert "data folder AL15-STRAY/ is not listed in lot.yaml" in html
+    assert PREFIX + "STRAY" not in rejected(run)
+    assert not (run["res"] / LOT / (PREFIX + "STRAY")).exists()
+
+
+def test_bad_name_never_became_a_path(run):
+    # "../AL15-GOOD" would point at results/AL15-GOOD, next to the lot folders
+    assert not (run["res"] / (PREFIX + "GOOD")).exists()
+    assert sorted(p.name for p in run["res"].iterdir() if p.is_dir()) == sorted(
+        [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-VERSION"])
+
+
+@pytest.mark.parametrize("lot, expect", [
+    ("LOT-SCHEMA", [(None, "'operator' is a required property"),
+                    ("g_local_m_s2: ", "stand/g_local_m_s2: '9.8106' is not of type 'number'")]),
+    ("LOT-VERSION", [("format_version", "unknown format_version 2")]),
+    ("LOT-PYTAG", [("product:", "python/object/apply:os.system")]),
+])
+def test_bad_lot_yaml_reports_the_whole_lot(run, lot, expect):
+    rej = json.loads((run["res"] / lot / "rejected.json").read_text())
+    jsonschema.validate(rej, spec_schema("rejected.schema.json"))
+    assert len(rej) == 1 and rej[0]["serial"] == "(whole lot)"
+    text = (run["arch"] / lot / "lot.yaml").read_text()
+    for needle, msg in expect:
+        line = None if needle is None else yaml_line(text, needle)
+        assert any(r["file"] == "lot.yaml" and msg in r["message"]
+                   and (needle is None or r["line"] == line) for r in rej[0]["reasons"]), rej
+    assert not list((run["res"] / lot).rglob("results.json"))
+    assert "rejected" in (run["res"] / lot / "lot-summary.csv").read_text()
+
+
+def test_python_tag_was_not_executed(run):
+    assert not (run["base"] / "pwned").exists()
+
+
+def test_overdue_equipment_blocks_the_certificate(run):
+    rej = rejected(run, "LOT-OVERDUE")
+    (reason,) = rej[PREFIX + "00001"]
+    text = (run["arch"] / "LOT-OVERDUE" / "lot.yaml").read_text()
+    assert reason["file"] == "lot.yaml" and reason["line"] == yaml_line(text, "2026-11-15")
+    assert "voltmeter Agilent 34401A" in reason["message"]
+    assert "calibration was due 2026-11-15, before the test date 2026-12-01" in reason["message"]
+    assert not (run["res"] / "LOT-OVERDUE" / (PREFIX + "00001") / "certificate.pdf").exists()
+
+
+def test_archive_unchanged(run):
+    assert tree_hashes(run["arch"]) == run["before"]
