@@ -127,6 +127,23 @@ def test_schema_is_plain_sql_with_the_required_columns(tmp_path):
         register.Register("postgresql://localhost/register")
 
 
+def test_register_of_an_earlier_version_is_upgraded_in_place(tmp_path):
+    """A register created with the first schema (fewer columns) keeps its rows and works."""
+    db = sqlite3.connect(tmp_path / "old.sqlite")
+    db.execute("CREATE TABLE certificates (certificate_id TEXT PRIMARY KEY, lot TEXT NOT NULL, "
+               "serial TEXT NOT NULL, revision INTEGER NOT NULL, content_sha256 TEXT NOT NULL, "
+               "issue_date TEXT NOT NULL, supersedes TEXT, UNIQUE (lot, serial, revision))")
+    db.execute("INSERT INTO certificates VALUES ('CAL/L1/S1/R1', 'L1', 'S1', 1, ?, "
+               "'2026-11-01', NULL)", ("a" * 64,))
+    db.commit()
+    db.close()
+    with register.Register(tmp_path / "old.sqlite") as reg:
+        cid, pdf, state = issue(reg, fake_results())
+        assert (cid, state) == ("CAL/L1/S1/R2", "issued")
+        assert reg.get("CAL/L1/S1/R1")["superseded_by"] == cid
+        assert reg.verify_pdf(pdf)["ok"]
+
+
 def test_default_location_is_under_the_results_root(tmp_path):
     cfg = {"register": {"path": "register.sqlite"}}
     assert register.register_location(cfg, tmp_path / "res") == str(tmp_path / "res" /

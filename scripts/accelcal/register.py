@@ -50,12 +50,16 @@ SCHEMA = [
     recorded_utc     VARCHAR(32) NOT NULL,
     UNIQUE (lot, serial, revision)
 )""",
-    "CREATE INDEX IF NOT EXISTS certificates_pdf ON certificates (pdf_sha256)",
     """CREATE TABLE IF NOT EXISTS register_info (
     name  VARCHAR(60) PRIMARY KEY,
     value VARCHAR(200) NOT NULL
 )""",
 ]
+# columns added after the first register version: (name, declaration for ALTER TABLE)
+MIGRATIONS = (("pdf_sha256", "CHAR(64) NOT NULL DEFAULT ''"),
+              ("superseded_by", "VARCHAR(300)"),
+              ("software_version", "VARCHAR(200)"),
+              ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"))
 COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
            "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc")
 
@@ -139,10 +143,19 @@ class Register:
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
         self.db.execute("PRAGMA busy_timeout = 60000")
-        self._tx(lambda: [self._x(s) for s in SCHEMA]
+        self._tx(lambda: [self._x(s) for s in SCHEMA] + [self._migrate()]
                  + [self._x("INSERT INTO register_info (name, value) SELECT ?, ? WHERE NOT "
                             "EXISTS (SELECT 1 FROM register_info WHERE name = ?)",
                             ("schema_version", SCHEMA_VERSION, "schema_version"))])
+
+    def _migrate(self):
+        """Add columns missing from a register created by an earlier version (kept rows)."""
+        cur = self._x("SELECT * FROM certificates WHERE 1 = 0")   # portable: DB-API description
+        have = {d[0] for d in cur.description}
+        for col, decl in MIGRATIONS:
+            if col not in have:
+                self._x(f"ALTER TABLE certificates ADD COLUMN {col} {decl}")
+        self._x("CREATE INDEX IF NOT EXISTS certificates_pdf ON certificates (pdf_sha256)")
 
     # -- plumbing ---------------------------------------------------------------------------
     def _x(self, sql, params=()):
