@@ -1,0 +1,265 @@
+"""Faults: the archive is never written, a bad serial never stops the others, a killed run
+leaves no half-written output and the next run completes.
+
+We run as root, so permission bits prove nothing: the archive tests compare the
+sha256 of every file (and the list of files and folders) before and after, and
+an audit hook records every write-type file operation of the process.
+"""
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+import yaml
+
+from accelcal import pipeline, runner, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT.parent / "shared" / "spec"
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
+
+
+def spec_schema(name):
+    for base in (SPEC, ROOT / "docs" / "spec"):
+        if (base / name).exists():
+            return json.loads((base / name).read_text())
+    raise FileNotFoundError(name)
+
+
+def load_cfg():
+    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def snakemake_cmd(arch, res, *extra):
+    return [SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config", f"archive={arch}",
+            f"results={res}", *extra]
+
+
+def tree_state(root):
+    """{relative path: sha256 or 'dir'} of everything under root."""
+    out = {}
+    for p in sorted(Path(root).rglob("*")):
+        rel = p.relative_to(root).as_posix()
+        out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def corrupt_first_cycle(lot_dir, serial):
+    p = lot_dir / serial / "tumble" / "OA" / "T+20" / "cycle1.csv"
+    lines = p.read_text().split("\n")
+    lines[10] = lines[10].replace(",FS,", ",FS,x")
+    p.write_text("\n".join(lines))
+
+
+# --- archive never written -------------------------------------------------------------------
+
+_WRITES = []
+_RECORD = [None]  # archive root being watched
+_WRITE_EVENTS = {"os.remove", "os.rename", "os.replace", "os.mkdir", "os.rmdir", "os.chmod",
+                 "os.chown", "os.utime", "os.truncate", "os.link", "os.symlink", "shutil.rmtree",
+                 "shutil.copyfile", "shutil.move", "os.chflags", "os.lchmod"}
+
+
+def _audit(event, args):
+    root = _RECORD[0]
+    if root is None:
+        return
+    if event == "open":
+        path, mode, flags = (list(args) + [None, None, None])[:3]
+        writing = (isinstance(mode, str) and any(c in mode for c in "wax+")) or \
+            (isinstance(flags, int) and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT |
+                                                 os.O_TRUNC | os.O_APPEND))
+        if writing and isinstance(path, (str, bytes, os.PathLike)):
+            _WRITES.append((event, os.fsdecode(path)))
+    elif event in _WRITE_EVENTS:
+        for a in args:
+            if isinstance(a, (str, bytes, os.PathLike)):
+                _WRITES.append((event, os.fsdecode(a)))
+
+
+sys.addaudithook(_audit)
+
+
+def test_pipeline_on_read_only_archive_changes_nothing(tmp_path):
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LRO-1", n_serials=2, seed=41, stand=FAST_STAND)
+    corrupt_first_cycle(arch / "LRO-1", list(truths)[1])
+    before = tree_state(arch)
+    subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
+    try:
+        p = subprocess.run(snakemake_cmd(arch, tmp_path / "results"), cwd=ROOT,
+                           capture_output=True, text=True, timeout=600)
+    finally:
+        subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert tree_state(arch) == before          # same files, same bytes, nothing added
+    res = tmp_path / "results" / "LRO-1"
+    s_good, s_bad = list(truths)
+    assert (res / s_good / "certificate.pdf").exists()
+    assert [r["serial"] for r in json.loads((res / "rejected.json").read_text())] == [s_bad]
+
+
+# --- one bad serial never stops the others ---------------------------------------------------
+
+def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_path,
+                                                                          monkeypatch):
+    """A software fault in one serial and bad data in another: the third is certified."""
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LF-1", n_serials=3, seed=43, stand=FAST_STAND)
+    names = list(truths)
+    real = pipeline.process_serial
+
+    def flaky(lot_dir, meta, entry, cfg):
+        if entry["serial"] == names[1]:
+            raise ZeroDivisionError("simulated software fault")
+        return real(lot_dir, meta, entry, cfg)
+
+    monkeypatch.setattr(pipeline, "process_serial", flaky)
+    corrupt_first_cycle(arch / "LF-1", names[2])
+    out = tmp_path / "results" / "LF-1"
+    _WRITES.clear()
+    _RECORD[0] = arch  # every write-type file operation is recorded from here
+    try:
+        runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
+        runner.lot_summary(arch / "LF-1", out, [tmp_path / "st.json"], load_cfg())
+    finally:
+        _RECORD[0] = None
+    # the archive is never written, even in-process
+    writes = list(_WRITES)
+    assert any(str(out) in p for _, p in writes), "detector saw no output writes"
+    a = str(arch.resolve())
+    assert [w for w in writes if str(Path(w[1]).resolve()).startswith(a)] == []
+    st = {s["serial"]: s for s in json.loads((tmp_path / "st.json").read_text())["serials"]}
+    assert [st[n]["status"] for n in names] == ["accepted", "rejected", "rejected"]
+    rej = json.loads((out / "rejected.json").read_text())
+    jsonschema.validate(rej, spec_schema("rejected.schema.json"))
+    assert [r["serial"] for r in rej] == names[1:]
+    assert "simulated software fault" in rej[0]["reasons"][0]["message"]
+    assert rej[1]["reasons"][0]["file"] == f"{names[2]}/tumble/OA/T+20/cycle1.csv"
+    for n in names[1:]:
+        assert not (out / n / "results.json").exists()
+        assert not (out / n / "certificate.pdf").exists()
+    assert (out / names[0] / "certificate.pdf").exists()
+
+
+def test_serial_rejected_on_rerun_loses_its_old_certificate(tmp_path):
+    """Data corrected the wrong way: an earlier certificate must not survive a rejection."""
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LF-2", n_serials=1, seed=44, stand=FAST_STAND)
+    (s,) = truths
+    out = tmp_path / "results" / "LF-2"
+    runner.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
+    assert (out / s / "certificate.pdf").exists()
+    corrupt_first_cycle(arch / "LF-2", s)
+    runner.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
+    assert json.loads((tmp_path / "st.json").read_text())["serials"][0]["status"] == "rejected"
+    assert not (out / s / "certificate.pdf").exists() and not (out / s / "results.json").exists()
+
+
+# --- a killed run leaves nothing half-written; the next run completes -------------------------
+
+def outputs_are_whole(res):
+    """Every certificate.pdf and results.json present is complete and valid."""
+    from pypdf import PdfReader
+
+    n = 0
+    schema = jsonschema.Draft202012Validator(spec_schema("results.schema.json"))
+    for p in res.rglob("certificate.pdf"):
+        data = p.read_bytes()
+        assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF"), p
+        assert len(PdfReader(p).pages) >= 1
+        n += 1
+    for p in res.rglob("results.json"):
+        schema.validate(json.loads(p.read_text()))
+    for name in ("rejected.json",):
+        for p in res.rglob(name):
+            json.loads(p.read_text())
+    return n
+
+
+def remove_own_stale_locks(res):
+    """What ``snakemake --unlock`` does after a kill, limited to this run's lock files
+    (other Snakemake runs in the same checkout keep theirs)."""
+    lockdir = ROOT / ".snakemake" / "locks"
+    for f in lockdir.glob("*.lock") if lockdir.is_dir() else []:
+        try:
+            if str(res) in f.read_text():
+                f.unlink()
+        except FileNotFoundError:
+            pass
+
+
+def run_and_kill(arch, res, when):
+    """Start Snakemake in its own process group; SIGKILL the whole group when ``when()``."""
+    p = subprocess.Popen(snakemake_cmd(arch, res), cwd=ROOT, start_new_session=True,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    try:
+        while time.time() - t0 < 300 and p.poll() is None and not when():
+            time.sleep(0.02)
+        finished = p.poll() is not None
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        finished = True
+    p.wait()
+    return finished
+
+
+def test_killed_run_leaves_no_half_written_output_and_next_run_completes(tmp_path):
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LK-1", n_serials=4, seed=45, stand=FAST_STAND)
+    res = tmp_path / "results"
+    lot_res = res / "LK-1"
+
+    def first_certificate():
+        return any(lot_res.glob("*/certificate.pdf"))
+
+    assert not run_and_kill(arch, res, first_certificate), "run ended before it was killed"
+    n1 = outputs_are_whole(res)
+    assert 1 <= n1 < len(truths)
+    assert not (lot_res / "rejected.json").exists()   # the summary never ran
+    remove_own_stale_locks(res)
+
+    # second kill: mid-way through the rerun, right after one more certificate
+    def one_more():
+        return len(list(lot_res.glob("*/certificate.pdf"))) > n1
+
+    run_and_kill(arch, res, one_more)
+    outputs_are_whole(res)
+    remove_own_stale_locks(res)
+
+    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert outputs_are_whole(res) == len(truths)
+    assert json.loads((lot_res / "rejected.json").read_text()) == []
+    for s in truths:
+        r = json.loads((lot_res / s / "results.json").read_text())
+        assert r["serial"] == s
+
+
+def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
+    """SIGKILL while a new version is being written (here: stuck in fsync, i.e. a slow
+    disk): the old file stays whole and the new bytes exist only in a temporary file."""
+    target = tmp_path / "certificate.pdf"
+    target.write_bytes(b"%PDF-1.7 old complete file %%EOF\n")
+    old = target.read_bytes()
+    code = ("import os, sys, time; sys.path.insert(0, sys.argv[1]);"
+            "from accelcal.runner import atomic_write;"
+            "os.fsync = lambda fd: (print('syncing', flush=True), time.sleep(120));"
+            "atomic_write(sys.argv[2], b'%PDF-1.7 new' + b'x' * (1 << 22))")
+    p = subprocess.Popen([sys.executable, "-c", code, str(ROOT / "scripts"), str(target)],
+                         stdout=subprocess.PIPE, start_new_session=True)
+    assert p.stdout.readline() == b"syncing\n"
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    assert target.read_bytes() == old
+    (tmp,) = tmp_path.glob(".certificate.pdf.*.tmp")
+    assert tmp.read_bytes().startswith(b"%PDF-1.7 new")
