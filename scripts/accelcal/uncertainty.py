@@ -646,7 +646,10 @@ def lack_of_fit(P, sources, rng, n=2000):
 
     The residual variance of the nominal hinge fit (rss/dof) minus the mean
     variance the per-run sources (Type A, head, resolution, level and
-    temperature through the slope) predict for a run's value; clipped at 0.
+    temperature through the slope) predict for a run's value, included only
+    where the excess is significant (rss/dof above the predicted variance
+    times the 95 % point of chi2_dof/dof): with dof = 2 an insignificant excess
+    is mostly the scatter of the residual itself.
     """
     out = {}
     indep = [sources[k] for k in ("typeA", "head", "resolution", "level") if k in sources]
@@ -672,9 +675,9 @@ def lack_of_fit(P, sources, rng, n=2000):
         rss_dof = float(r @ r) / dof
         slope = np.where(P.dT[idx] > 0, c[1], c[2])
         pred = float(np.mean(np.var(ser[s], axis=0, ddof=1) + (slope * uT) ** 2))
-        excess = rss_dof - pred
-        if excess > 0:
-            out[s] = (math.sqrt(excess), dof)
+        # only a significant lack of fit (5 % F test against the predicted run scatter)
+        if rss_dof > pred * chi2_quantile(0.95, dof) / dof:
+            out[s] = (math.sqrt(rss_dof - pred), dof)
     return out
 
 
@@ -879,15 +882,24 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     """Standard uncertainty of the drift slope of one launch with correlated noise.
 
     The residuals about the least-squares line are averaged over windows of
-    ``window_s``; their lag-1 autocorrelation rho (clipped to 0..0.95)
-    inflates the ordinary least-squares slope variance by (1+rho)/(1-rho)
-    (AR(1) approximation) and deflates the degrees of freedom likewise.
+    ``window_s`` and modelled as AR(1), correlation rho^|i-j| between window
+    means.  rho is the moment estimate that accounts for the fitted line:
+    the lag-1 autocorrelation the residuals of such a process would show,
+    tr(M R D) / tr(M R) with M = I - hat matrix and D the lag-1 pairing, is
+    matched to the observed one (the plain lag-1 estimate is strongly biased
+    low for a few dozen windows).  Then sigma^2 = rss / tr(M R) and
+    var(slope) = sigma^2 w' R w, w the least-squares weights of the slope.
 
     Returns
     -------
     dict or None
-        ``u_g_per_h`` (g/h), ``nu_eff``, ``rho``, ``nu_F`` (effective dof of
-        the window-mean scatter about the line); None with < 4 windows.
+        ``u_g_per_h`` (g/h), ``nu_eff`` (n / f - 2, f = w'Rw / w'w the
+        variance inflation of the slope, at least 1), ``rho``, ``nu_F``
+        ((n - 2) / f, effective dof of the window-mean scatter about the line,
+        for k0F); None with fewer than 4 windows.  With a record of only a few
+        correlation times the slope's own uncertainty is poorly known: the
+        coverage measured on the simulator's launches (1 h, tau = 300 s) is
+        about 92 % at k = 2 (tests/test_uncertainty.py).
     """
     t = np.asarray(time_s, float)
     y = np.asarray(bias_g, float)
@@ -908,15 +920,45 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     n = wm.size
     if n < 4:
         return None
-    e = wm - wm.mean()
-    rho = float(np.sum(e[1:] * e[:-1]) / np.sum(e * e)) if np.sum(e * e) > 0 else 0.0
-    rho = min(max(rho, 0.0), 0.95)
-    f = (1 + rho) / (1 - rho)
-    s2 = float(np.sum(wm**2)) / (n - 2)
-    Sxx = float(np.sum((wt - wt.mean()) ** 2))
-    nu_eff = max(n / f - 2.0, 1.0)
-    return {"u_g_per_h": math.sqrt(s2 / Sxx * f), "nu_eff": nu_eff, "rho": rho,
-            "nu_F": max((n - 2) / f, 1.0)}
+    Aw = np.column_stack([np.ones(n), wt])
+    pinv = np.linalg.pinv(Aw)
+    M = np.eye(n) - Aw @ pinv
+    e = M @ wm
+    ee = float(e @ e)
+    if ee <= 0:
+        return {"u_g_per_h": 0.0, "nu_eff": float(n - 2), "rho": 0.0, "nu_F": float(n - 2)}
+    obs = float(np.sum(e[1:] * e[:-1])) / ee
+    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+    D = (lag == 1) * 0.5
+
+    def expected(rho):
+        R = rho ** lag
+        MR = M @ R @ M
+        return float(np.sum(MR * D)) / float(np.trace(MR)), R
+
+    lo_, hi_ = 0.0, 0.99
+    if expected(lo_)[0] >= obs:
+        rho = 0.0
+    elif expected(hi_)[0] <= obs:
+        rho = hi_
+    else:
+        for _ in range(50):
+            mid = 0.5 * (lo_ + hi_)
+            if expected(mid)[0] < obs:
+                lo_ = mid
+            else:
+                hi_ = mid
+        rho = 0.5 * (lo_ + hi_)
+    R = rho ** lag
+    MRM = M @ R @ M
+    trMR = float(np.trace(MRM))
+    sigma2 = ee / trMR
+    w = pinv[1]
+    var = sigma2 * float(w @ R @ w)
+    f = float(w @ R @ w) / float(w @ w)
+    nu = n / f - 2.0
+    return {"u_g_per_h": math.sqrt(var), "nu_eff": max(nu, 1.0), "rho": rho,
+            "nu_F": max((n - 2.0) / f, 1.0)}
 
 
 # --------------------------------------------------------------------------------------

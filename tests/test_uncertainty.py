@@ -1,0 +1,435 @@
+"""Uncertainty evaluation (issue 4): Monte Carlo over the solve, GUM cross-check, coverage.
+
+The coverage tests simulate position means directly (fast) with a stand whose
+errors follow exactly the model the budget assumes; the budget must then
+cover the truth about 95 % of the time at k = 2 without inflating u beyond
+the spread of the actual errors.
+"""
+import copy
+import json
+import math
+import pathlib
+
+import jsonschema
+import numpy as np
+import pytest
+import yaml
+
+from accelcal import archive, model, pipeline, runner, simulate
+from accelcal import uncertainty as unc
+from accelcal.report import round_to_U
+
+ROOT = __file__.rsplit("/tests/", 1)[0]
+CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+FAST_STAND = {"launches_s": [300, 300, 300, 1800], "ramp": False}
+T0 = 20.0
+DEMO_U = {"acceleration_setting_g": 2e-5, "voltmeter_pct_of_range": 0.003,
+          "voltmeter_range_V": 10, "temperature_C": 0.1, "level_arcsec": 2}
+
+
+# ------------------------------------------------------------------------------------
+# fixtures: serials through the real pipeline
+# ------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def lot(tmp_path_factory):
+    d = tmp_path_factory.mktemp("unc")
+    truths = simulate.write_lot(d, "LUNC", n_serials=2, seed=41, stand=FAST_STAND)
+    meta = archive.load_lot(d / "LUNC")
+    outs = {s["serial"]: pipeline.process_serial(d / "LUNC", meta, s, CFG)
+            for s in meta["serials"]}
+    return truths, outs, meta
+
+
+@pytest.fixture(scope="module")
+def evaluated(lot):
+    _, outs, meta = lot
+    return {s: unc.evaluate(o, meta, CFG) for s, o in outs.items()}
+
+
+def spec_schema(name):
+    for base in (pathlib.Path("/work/shared/spec"), pathlib.Path(ROOT) / "docs" / "spec"):
+        if (base / name).exists():
+            return json.loads((base / name).read_text())
+    raise FileNotFoundError(name)
+
+
+def _problem(out):
+    return unc.Problem(out["runs"], out["gamma"], out["R_ohm"],
+                       out["results"]["reference_temperature_C"])
+
+
+def test_nominal_model_reproduces_the_pipeline(lot):
+    """The Monte Carlo re-runs the pipeline's own solve: unperturbed it gives its values."""
+    _, outs, _ = lot
+    for out in outs.values():
+        nom = unc.propagate(_problem(out), unc.Effects(1))
+        c = out["results"]["coefficients"]
+        n = 0
+        for k in unc.MC_KEYS:
+            if c[k]["value"] is not None:
+                assert nom[k][0] == pytest.approx(c[k]["value"], rel=1e-9, abs=1e-15), k
+                n += 1
+        assert n == len(unc.MC_KEYS)
+
+
+def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
+    truths, outs, meta = lot
+    schema = spec_schema("results.schema.json")
+    for s, out in outs.items():
+        ub = evaluated[s]
+        assert ub["missing"] == []
+        for k, e in out["results"]["coefficients"].items():
+            if e["value"] is None:
+                continue
+            u = ub["coefficients"][k]
+            assert u["U"] > 0 and np.isfinite(u["U"]), k
+            assert u["k"] == CFG["uncertainty"]["coverage_factor"]
+            lo, hi = u["coverage_interval"]
+            assert lo <= e["value"] <= hi, k
+        assert ub["draws"] >= 10_000
+    out = copy.deepcopy(outs[next(iter(outs))])
+    res = runner.finish_results(out, meta, CFG, meta["serials"][0], "test", "0" * 64)
+    for k, e in res["coefficients"].items():
+        assert (e["U"] is None) == (e["value"] is None), k
+    res["certificate_id"] = "X"
+    jsonschema.Draft202012Validator(schema).validate(res)
+    # the conformity statement travels in results.json with the verdicts
+    assert res["conformity_statement"]["verdict"] in ("pass", "fail", "inconclusive")
+
+
+def test_same_archive_gives_bit_identical_U(lot, evaluated):
+    _, outs, meta = lot
+    s = next(iter(outs))
+    again = unc.evaluate(outs[s], meta, CFG)
+    for k, u in evaluated[s]["coefficients"].items():
+        assert again["coefficients"][k]["U"] == u["U"], k  # exact, not approx
+    assert unc.serial_seed(CFG["uncertainty"]["seed"], "A") != unc.serial_seed(
+        CFG["uncertainty"]["seed"], "B")
+    assert unc.serial_seed(1, "A") != unc.serial_seed(2, "A")
+
+
+def test_monte_carlo_agrees_with_first_order_gum(evaluated):
+    """GUM S1 validation in the spirit of its clause 8: MC and the law of propagation agree."""
+    for ub in evaluated.values():
+        for k, u in ub["u"].items():
+            if k in unc.MC_KEYS:
+                assert u == pytest.approx(ub["u_gum"][k], rel=0.03), k
+                # and every source's contribution separately (where it is not ~0)
+                for b in ub["budget"][k]:
+                    if b["u_gum"] > 0.05 * u:
+                        assert b["u"] == pytest.approx(b["u_gum"], rel=0.05), (k, b["key"])
+
+
+def test_budget_adds_up_in_quadrature(evaluated):
+    for ub in evaluated.values():
+        for k in unc.MC_KEYS:
+            if k in ub["u"]:
+                rss = math.sqrt(sum(b["u"] ** 2 for b in ub["budget"][k]))
+                assert rss == pytest.approx(ub["u"][k], rel=0.03), k
+
+
+def test_each_source_enters_as_the_physics_says(lot):
+    """Analytic sensitivities of the simplest paths through the solve."""
+    _, outs, meta = lot
+    out = next(iter(outs.values()))
+    P = _problem(out)
+    inp = unc.stand_inputs(meta, CFG, out["R_ohm"])
+    src = unc.build_sources(P, inp)
+    _, by = unc.gum_first_order(P, src)
+    c = out["results"]["coefficients"]
+    r3 = math.sqrt(3.0)
+    # spindle level: a rotation about the spindle goes one to one into delta
+    assert by["deltaO"]["level"] == pytest.approx(inp["level_rad"] / r3, rel=0.02)
+    assert by["deltaP"]["level"] == pytest.approx(inp["level_rad"] / r3, rel=0.02)
+    # voltmeter offset: a constant current error e/R, all of it in K0, none in K1
+    e_mA = 0.003 / 100 * 10 / out["R_ohm"] * 1e3
+    assert by["K0"]["volt_offset"] == pytest.approx(e_mA / r3, rel=1e-6)
+    assert by["K1"]["volt_offset"] < 1e-9 * c["K1"]["value"]
+    # voltmeter gain and sense resistor: pure scale factors, cancel in every ratio
+    assert by["K1"]["volt_gain"] / c["K1"]["value"] == pytest.approx(0.003 / 100 / r3, rel=1e-3)
+    assert by["k0"]["volt_gain"] < 1e-9 * abs(c["k0"]["value"])
+    assert by["deltaO"]["resistor"] < 1e-9 * abs(c["deltaO"]["value"])
+    # g_local: K1 scales as 1/g_local
+    g = meta["stand"]["g_local_m_s2"]
+    assert by["K1"]["g_local"] / c["K1"]["value"] == pytest.approx(5e-5 / r3 / g, rel=1e-3)
+    # temperature: the T0 run's error moves K1 at T0 along the K1 slope of its side
+    h = out["tmodels"]["K1"]
+    i0 = int(np.argmin(np.abs(h["dT_C"])))
+    slope = h["slope_above"] if h["dT_C"][i0] > 0 else h["slope_below"]
+    assert by["K1"]["temperature"] == pytest.approx(abs(slope) * 0.1 / r3, rel=0.05)
+    # head: an error along IA at every position is like readout noise of that size, so
+    # through the exact fit of each run it can never add more than a/sqrt3 * |row of pinv|
+    for key, col in (("K1", 1), ("K0", 0)):
+        i0 = [i for i, r in enumerate(out["runs"]) if r["setpoint_C"] == 20][0]
+        w = P.Xp[i0][col] * P.dYda[i0]
+        w8 = np.r_[w[0] + w[8], w[1:8]]
+        bound = 2e-5 / r3 * np.sqrt(np.sum(w8**2)) * 1.1  # the hinge weights the T0 run ~1
+        assert 0 < by[key]["head"] < bound, key
+
+
+def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
+    _, outs, _ = lot
+    for s, out in outs.items():
+        ub = evaluated[s]["coefficients"]
+        c = out["results"]["coefficients"]
+        nL = len(out["stability"]["details"]["launch_means_g"])
+        # k0L from nL launches: the 95.45 % chi-square upper bound of sigma_L, times tP
+        p = unc.coverage_probability(2.0)
+        from scipy.stats import chi2
+        hi = math.sqrt((nL - 1) / chi2.ppf((1 - p) / 2, nL - 1))
+        assert ub["k0L"]["U"] == pytest.approx(c["k0L"]["value"] * (hi - 1), rel=1e-9)
+        assert ub["k0L"]["coverage_interval"][1] == pytest.approx(c["k0L"]["value"] * hi)
+        assert ub["k0D"]["U"] == pytest.approx(ub["gammaD"]["U"] * CFG["random"]["horizon_h"])
+        for k in ("k1", "p", "k0F", "k0_random", "bias_instability"):
+            assert ub[k]["U"] > 0, k
+
+
+def test_sigma_interval_has_its_coverage():
+    rng = np.random.default_rng(3)
+    p = unc.coverage_probability(2.0)
+    hits = 0
+    n = 4000
+    x = rng.normal(0, 1.0, (n, 5))
+    s = x.std(axis=1, ddof=1)
+    for si in s:
+        lo, hi = unc.sigma_interval(float(si), 4, p)
+        hits += lo <= 1.0 <= hi
+    assert hits / n == pytest.approx(p, abs=0.012)  # binomial 3-sigma: 0.010
+
+
+def test_drift_slope_uncertainty_covers_the_true_drift():
+    """Launches with a Gauss-Markov fluctuation (the simulator's model) and a known drift.
+
+    A 1 h record holds only ~6 correlation times (tau = 300 s) of the fluctuation, so
+    the drift's uncertainty is itself poorly known; the AR(1) model of the window
+    means (with the regression-aware rho) reaches ~92 %.  Tolerance: 88..99 % of
+    400 launches (binomial 3-sigma ~ +-4 %).
+    """
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(5)
+    tr = simulate.DEFAULT_TRUTH
+    n, dt, tau, sig = 3600, 1.0, tr["fluct_tau_s"], tr["fluct_sigma_g"]
+    a = math.exp(-dt / tau)
+    t = np.arange(n) * dt
+    k = 2.0
+    p = unc.coverage_probability(k)
+    hits, N = 0, 400
+    for _ in range(N):
+        w = rng.normal(0, sig * math.sqrt(1 - a * a), n)
+        x = lfilter([1.0], [1.0, -a], w, zi=[a * rng.normal(0, sig)])[0]
+        b = 3e-3 + tr["gammaD_g_per_h"] * t / 3600 + x + rng.normal(0, 5e-6, n)
+        d = unc.drift_slope_uncertainty(t, b, 100.0)
+        g = np.polyfit(t / 3600, b, 1)[0]
+        U = unc.t_quantile(0.5 + p / 2, d["nu_eff"]) * d["u_g_per_h"]
+        hits += abs(g - tr["gammaD_g_per_h"]) <= U
+    assert 0.88 <= hits / N <= 0.99
+
+
+# ------------------------------------------------------------------------------------
+# coverage: simulated stands whose errors follow the budget's model
+# ------------------------------------------------------------------------------------
+
+def truth_coefficients(tr):
+    """results.json values of a simulator truth (units of the results format)."""
+    K1 = tr["K1_mA_per_g"]
+    t = {"K1": K1, "K0": tr["k0_g"] * K1, "K2": tr["k2_g_per_g2"] * K1,
+         "K3": tr["k3_g_per_g3"] * K1, "MO": tr["deltaO_rad"] * K1, "MP": tr["deltaP_rad"] * K1,
+         "MiP": tr["deltaIP_g_per_g2"] * K1, "k0": tr["k0_g"], "k2": tr["k2_g_per_g2"],
+         "k3": tr["k3_g_per_g3"], "deltaO": tr["deltaO_rad"], "deltaP": tr["deltaP_rad"],
+         "deltaIP": tr["deltaIP_g_per_g2"]}
+    for key in ("lambdaT1", "lambdaT2", "gammaOT1", "gammaOT2", "gammaPT1", "gammaPT2"):
+        t[key] = tr[key + ("_g_per_degC" if key.startswith("lambda") else "_rad_per_degC")]
+    t["betaT1"], t["betaT2"] = tr["betaT1_ppm_per_degC"], tr["betaT2_ppm_per_degC"]
+    return t
+
+
+def simulate_runs(rng, su, g_lim, r_res, setpoints=(-40, 20, 80), mounts=("OA", "PA"),
+                  strokes=6, curvature_ppm_per_degC2=0.0):
+    """Position means of one serial from a stand with every error of the budget's model.
+
+    Random per visit: dividing-head angle (std head_error_rad) and readout noise
+    (mean of readings_per_position readings).  Systematic, drawn once within the
+    stated limits (rectangular): acceleration setting per position and run,
+    spindle level per run, temperature per setpoint, voltmeter offset and gain,
+    sense resistor, g_local.
+    """
+    st = simulate.DEFAULT_STAND
+    tr = simulate.serial_truth(simulate.DEFAULT_TRUTH, rng)
+    g_st, R_st = st["g_local_m_s2"], 1000.02
+    gam_true = (g_st + rng.uniform(-1, 1) * g_lim) / model.G_N_M_S2
+    off = rng.uniform(-1, 1) * su["voltmeter_pct_of_range"] / 100 * su["voltmeter_range_V"]
+    gain = rng.uniform(-1, 1) * su["voltmeter_pct_of_range"] / 100
+    R_true = R_st + rng.uniform(-0.5, 0.5) * r_res
+    dTm = {sp: rng.uniform(-1, 1) * su["temperature_C"] for sp in setpoints}
+    th = model.position_angles_rad()
+    runs = []
+    for m in mounts:
+        for sp in setpoints:
+            T_true = sp + rng.normal(0, st["chamber_offset_C"])
+            c = simulate.coefficients_at(tr, T_true, T0, m)
+            if curvature_ppm_per_degC2:
+                f = 1 + curvature_ppm_per_degC2 * 1e-6 * (T_true - T0) ** 2
+                c = {k: v * f for k, v in c.items()}
+            da = (rng.uniform(-1, 1, 8) * su["acceleration_setting_g"])[[0, 1, 2, 3, 4, 5, 6, 7, 0]]
+            eps = rng.uniform(-1, 1) * su["level_arcsec"] * unc.ARCSEC_RAD
+            e = rng.normal(0, st["head_error_rad"], (strokes, 9))
+            current = simulate.output_mA(c, gam_true, m, th[None, :] + eps + e) + c["K1"] * da
+            current = current + rng.normal(0, st["noise_g"] * c["K1"]
+                                           / math.sqrt(st["readings_per_position"]), (strokes, 9))
+            V = (current * 1e-3 * R_true) * (1 + gain) + off
+            runs.append({"mount": m, "setpoint_C": sp, "temperature_C": T_true + dTm[sp],
+                         "Y_mA": V / R_st * 1e3})
+    return tr, runs, R_st
+
+
+def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw):
+    rng = np.random.default_rng(seed)
+    meta = {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"],
+                      "g_local_uncertainty_m_s2": g_lim,
+                      "uncertainty": {**su, "resolution_V": res_V}}}
+    cfg = {"uncertainty": {"sense_resistor_resolution_ohm": r_res}}
+    gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
+    err = {k: [] for k in unc.MC_KEYS}
+    us = {k: [] for k in unc.MC_KEYS}
+    for _ in range(n_serials):
+        tr, runs, R = simulate_runs(rng, su, g_lim, r_res, **kw)
+        P = unc.Problem(runs, gamma, R, T0)
+        nom = unc.propagate(P, unc.Effects(1))
+        src = unc.build_sources(P, unc.stand_inputs(meta, cfg, R))
+        mc = unc.monte_carlo(P, src, draws, rng, per_source=False)
+        t = truth_coefficients(tr)
+        for k in unc.MC_KEYS:
+            err[k].append(nom[k][0] - t[k])
+            us[k].append(mc["u"][k])
+    out = {}
+    for k in unc.MC_KEYS:
+        e, u = np.array(err[k]), np.array(us[k])
+        out[k] = {"coverage": float(np.mean(np.abs(e) <= 2.0 * u)),
+                  "ratio": float(np.mean(u) / np.sqrt(np.mean(e**2)))}
+    return out
+
+
+def test_coverage_with_the_declared_stand_errors():
+    """Stand errors drawn within the lot.yaml limits (rectangular) plus the random errors.
+
+    Tolerance: each coefficient's k = 2 interval holds the truth in at least 92 %
+    of 300 serials (binomial 3-sigma below 95 % is 91.2 %); rectangular-dominated
+    coefficients (k0: voltmeter offset) legitimately reach ~100 %.  Pooled over
+    all coefficients the coverage is 95 % +- 3 %.  Not inflated: the mean u is
+    within 0.85..1.20 of the rms of the actual errors (sampling of 300 serials
+    ~ +-4 %, and the t-scaling of Type A variances from 6 strokes allows ~+12 %).
+    """
+    cov = coverage_run(300, DEMO_U, 5e-5, 0.01, seed=101, res_V=1e-7)
+    pooled = np.mean([v["coverage"] for v in cov.values()])
+    for k, v in cov.items():
+        assert v["coverage"] >= 0.92, (k, v)
+        assert 0.85 <= v["ratio"] <= 1.20, (k, v)
+    assert 0.92 <= pooled <= 0.98, pooled
+
+
+def test_coverage_of_the_simulator_stand_without_type_b():
+    """The repository simulator's stand (random head angle + readout noise only).
+
+    With the Type B limits set to zero only the stroke scatter remains, and the
+    k = 2 intervals must contain the truth about 95 % of the time: every
+    coefficient within 92..99 % of 300 serials, pooled 93..97.5 %, and u not above
+    1.25 x the actual rms error (t-scaling of 10..20 dof variances: <= 1.12).
+    """
+    zero = {k: 0.0 for k in DEMO_U}
+    zero["voltmeter_range_V"] = 10
+    cov = coverage_run(300, zero, 0.0, 0.0, seed=202, res_V=0.0)
+    pooled = np.mean([v["coverage"] for v in cov.values()])
+    for k, v in cov.items():
+        assert 0.92 <= v["coverage"] <= 0.99, (k, v)
+        assert 0.85 <= v["ratio"] <= 1.25, (k, v)
+    assert 0.93 <= pooled <= 0.975, pooled
+
+
+def test_more_setpoints_and_hinge_lack_of_fit():
+    """Five setpoints work; a curved temperature dependence adds the hinge source."""
+    rng = np.random.default_rng(9)
+    meta = {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"],
+                      "uncertainty": DEMO_U}}
+    gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
+    sps = (-40, -10, 20, 50, 80)
+    _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps)
+    P = unc.Problem(runs, gamma, R, T0)
+    src = unc.build_sources(P, unc.stand_inputs(meta, CFG, R))
+    straight = unc.lack_of_fit(P, src, np.random.default_rng(1))
+    _, runs_c, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps,
+                                 curvature_ppm_per_degC2=0.2)
+    Pc = unc.Problem(runs_c, gamma, R, T0)
+    srcc = unc.build_sources(Pc, unc.stand_inputs(meta, CFG, R))
+    curved = unc.lack_of_fit(Pc, srcc, np.random.default_rng(1))
+    # 0.2 ppm/degC^2 bends K1 by up to 720 ppm at the ends, far beyond the run noise
+    # (a few ppm): a significant lack of fit of the K1 hinge, absent for the straight one
+    assert "K1" not in straight
+    assert curved["K1"][1] == 5 * 2 - 3 and curved["K1"][0] > 5e-5  # mA, ~40 ppm of K1
+    full = unc.build_sources(Pc, unc.stand_inputs(meta, CFG, R), curved)
+    assert "hinge" in full
+    u1 = unc.monte_carlo(Pc, srcc, 2000, np.random.default_rng(2), per_source=False)["u"]
+    u2 = unc.monte_carlo(Pc, full, 2000, np.random.default_rng(2), per_source=False)["u"]
+    assert u2["betaT1"] > 2 * u1["betaT1"]
+
+
+def test_mount_pa_absent_leaves_its_coefficients_null():
+    rng = np.random.default_rng(4)
+    meta = {"stand": {"g_local_m_s2": 9.8106, "uncertainty": DEMO_U}}
+    _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, mounts=("OA",))
+    P = unc.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
+    src = unc.build_sources(P, unc.stand_inputs(meta, CFG, R))
+    mc = unc.monte_carlo(P, src, 500, rng)
+    assert "deltaP" not in mc["u"] and "MP" not in mc["u"] and "gammaPT1" not in mc["u"]
+    assert mc["u"]["deltaO"] > 0 and mc["u"]["K1"] > 0
+
+
+def test_runtime_per_serial_is_small(lot):
+    import time
+
+    _, outs, meta = lot
+    out = next(iter(outs.values()))
+    unc.evaluate(out, meta, CFG)
+    t = time.perf_counter()
+    unc.evaluate(out, meta, CFG)
+    assert time.perf_counter() - t < 0.6  # target 0.3 s; margin for a loaded CI machine
+
+
+# ------------------------------------------------------------------------------------
+# rounding for the certificate (GUM 7.2.6)
+# ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("value,U,expect", [
+    (1.2655602862043387, 6.8e-5, ("1.265560", "0.000068")),
+    (0.0031980377, 2.73e-4, ("0.00320", "0.00027")),
+    (1.2345, 0.0996, ("1.23", "0.10")),          # carry: still two significant digits
+    (1.0, 9.96, ("1", "10")),
+    (2.5, 0.125, ("2.50", "0.13")),              # half-up, as the usual rounding rules
+    (522.24, 1.54, ("522.2", "1.5")),
+    (12345.6, 150.0, ("12350", "150")),
+    (9.144e-5, 1.2e-6, ("9.14e-5", "0.12e-5")),  # shared exponent
+    (3e-6, 5.6e-6, ("3.0e-6", "5.6e-6")),        # U larger than the value
+    (-3.9e-5, 3.1e-7, ("-3.900e-5", "0.031e-5")),
+    (0.5, None, ("0.5", "–")),
+    (None, 0.1, ("–", "–")),
+])
+def test_round_to_U(value, U, expect):
+    assert round_to_U(value, U) == expect
+
+
+def test_round_to_U_two_significant_digits_and_value_matches():
+    rng = np.random.default_rng(0)
+    for _ in range(3000):
+        U = 10 ** rng.uniform(-7, 4)
+        v = rng.normal(0, 10 ** rng.uniform(-5, 5))
+        vs, us = round_to_U(v, U)
+        (vm, vex), (um, uex) = [(x.split("e") + ["0"])[:2] for x in (vs, us)]
+        assert vex == uex                                # one exponent for both
+        dec = len(um.split(".")[1]) if "." in um else 0
+        assert (len(vm.split(".")[1]) if "." in vm else 0) == dec   # same last place
+        Ur, vr = float(us), float(vs)
+        last = 10.0 ** (math.floor(math.log10(Ur) + 1e-12) - 1)   # place of the 2nd digit
+        assert 10 <= round(Ur / last) < 100 and Ur / last == pytest.approx(round(Ur / last))
+        assert abs(Ur - U) <= 0.05 * U                   # two significant digits ...
+        assert abs(vr - v) <= 0.5 * last * 1.0001        # ... and the value rounded to match
