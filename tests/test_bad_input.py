@@ -540,3 +540,83 @@ def test_overdue_equipment_blocks_the_certificate(run):
 
 def test_archive_unchanged(run):
     assert tree_hashes(run["arch"]) == run["before"]
+
+
+# --- lot.yaml unit cases (no Snakemake): always a LotError with a line, never a crash ---------
+
+def good_lot_text():
+    return lot_yaml("LU-1", [("AL15-00001", 1000.0)])
+
+
+@pytest.mark.parametrize("edit, needle, message", [
+    (lambda t: t.replace("test_date: 2026-12-01", "test_date: 2026-13-45"), None,
+     "invalid value"),
+    (lambda t: t.replace("test_date: 2026-12-01", 'test_date: "2026-02-30"'), "test_date",
+     "'2026-02-30' is not a valid date"),
+    (lambda t: t.replace("calibration_due: 2027-01-15", 'calibration_due: "soon"'), "soon",
+     "does not match"),
+    (lambda t: t.replace("g_local_m_s2: 9.8106", "g_local_m_s2: 98.106"), "g_local_m_s2",
+     "98.106 is greater than the maximum of 9.9"),
+    (lambda t: t.replace("sense_resistor_ohm: 1000.00", "sense_resistor_ohm: -5"),
+     "sense_resistor_ohm", "-5 is less than or equal to the minimum of 0"),
+    (lambda t: t.replace("format_version: 1\n", ""), None, "missing format_version"),
+    (lambda t: t.replace("format_version: 1", 'format_version: "1"'), "format_version",
+     "unknown format_version '1'"),
+    (lambda t: t.replace("format_version: 1", "format_version: true"), "format_version",
+     "unknown format_version True"),
+    (lambda t: t.replace("lot: LU-1", "lot: 'LU 1/x'"), "lot:", "does not match"),
+    (lambda t: t.replace("  uncertainty:", "  uncertainty: 3\n  x:"), "uncertainty: 3",
+     "3 is not of type 'object'"),
+    (lambda t: t.replace("serials:\n", "serials: []\n").split("  - {serial")[0],
+     "serials: []", "should be non-empty"),
+    (lambda t: t + "  - [unclosed\n", None, "not valid YAML"),
+    (lambda t: "- just\n- a list\n", None, "not a mapping"),
+    (lambda t: "", None, "not a mapping"),
+])
+def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, message):
+    from accelcal import archive
+
+    text = edit(good_lot_text())
+    d = tmp_path / "LU-1"
+    d.mkdir()
+    (d / "lot.yaml").write_text(text)
+    with pytest.raises(archive.LotError) as e:
+        archive.load_lot(d)
+    rs = e.value.reasons
+    hit = [r for r in rs if message in r["message"]]
+    assert hit, rs
+    assert all(r["file"] == "lot.yaml" for r in rs)
+    if needle is not None:
+        assert hit[0]["line"] == yaml_line(text, needle), (hit, text)
+
+
+def test_non_utf8_lot_yaml(tmp_path):
+    from accelcal import archive
+
+    d = tmp_path / "LU-1"
+    d.mkdir()
+    (d / "lot.yaml").write_bytes(good_lot_text().encode().replace(b"I. Petrenko", b"I. P\xe9tr"))
+    with pytest.raises(archive.LotError) as e:
+        archive.load_lot(d)
+    assert "not UTF-8" in e.value.reasons[0]["message"]
+    assert e.value.reasons[0]["line"] == yaml_line(good_lot_text(), "operator")
+
+
+def test_good_lot_yaml_loads_and_dates_are_iso(tmp_path):
+    from accelcal import archive
+
+    d = tmp_path / "LU-1"
+    d.mkdir()
+    (d / "lot.yaml").write_text(good_lot_text())
+    meta = archive.load_lot(d)
+    assert meta["test_date"] == "2026-12-01"
+    assert meta["stand"]["equipment"][0]["calibration_due"] == "2027-03-01"
+
+
+def test_programme_requires_setpoints_spanning_the_operating_range():
+    from accelcal import pipeline
+
+    cfg = {"programme": {"setpoints_C": [20], "operating_range_C": [-40, 80]}}
+    assert pipeline.required_setpoints(cfg, 20.0) == [-40, 20, 80]
+    cfg = {"programme": {"setpoints_C": [-40, 80], "operating_range_C": [-40, 80]}}
+    assert pipeline.required_setpoints(cfg, 25.0) == [-40, 25, 80]
