@@ -479,6 +479,11 @@ def test_unsettled_block_is_noted(run):
                 notes = st["notes"]
     assert len(notes) == 1 and "tumble/OA/T+20/cycle2.csv: BS position 6 had not settled" \
         in notes[0] and "flagged" in notes[0]
+    from pypdf import PdfReader
+
+    pdf = PdfReader(run["res"] / LOT / (PREFIX + "UNSETTLED") / "certificate.pdf")
+    text = re.sub(r"\s+", " ", " ".join(p.extract_text() for p in pdf.pages))
+    assert "BS position 6 had not settled" in text   # shown on the certificate too
 
 
 def test_every_listed_serial_is_in_the_summary_once(run):

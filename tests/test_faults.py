@@ -263,3 +263,20 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
     assert target.read_bytes() == old
     (tmp,) = tmp_path.glob(".certificate.pdf.*.tmp")
     assert tmp.read_bytes().startswith(b"%PDF-1.7 new")
+
+
+def test_oversized_input_is_a_reason_not_a_crash(tmp_path, monkeypatch):
+    from accelcal import archive
+
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LF-3", n_serials=1, seed=46, stand=FAST_STAND)
+    (s,) = truths
+    lot = arch / "LF-3"
+    monkeypatch.setattr(pipeline.SerialInputs, "max_file_bytes", 20_000)
+    big = lot / s / "stability" / "launch3.csv"      # the 900 s launch is the largest file
+    assert big.stat().st_size > 20_000
+    meta = archive.load_lot(lot)
+    with pytest.raises(pipeline.InputError) as e:
+        pipeline.process_serial(lot, meta, meta["serials"][0], load_cfg())
+    (r,) = e.value.reasons
+    assert r["file"] == f"{s}/stability/launch3.csv" and "MiB limit" in r["message"]

@@ -57,8 +57,23 @@ class SerialInputs:
     def rel(self, p):
         return Path(p).relative_to(self.lot_dir).as_posix()
 
+    #: largest input file read, bytes (a stand file is a few MB; anything far larger is not one)
+    max_file_bytes = 256 * 2**20
+
     def read(self, p):
-        raw = Path(p).read_bytes()
+        """Bytes of ``p`` (regular files only, at most ``max_file_bytes``); raises InputError."""
+        p = Path(p)
+        try:
+            size = p.stat().st_size
+            if not p.is_file():
+                raise InputError([reason(self.rel(p), None, "not a regular file")])
+            if size > self.max_file_bytes:
+                raise InputError([reason(self.rel(p), None, f"file is {size / 2**20:.0f} MiB, "
+                                         f"larger than any stand file can be "
+                                         f"({self.max_file_bytes / 2**20:.0f} MiB limit)")])
+            raw = p.read_bytes()
+        except OSError as e:
+            raise InputError([reason(self.rel(p), None, f"file cannot be read: {e.strerror}")])
         self.hashes[self.rel(p)] = hashlib.sha256(raw).hexdigest()
         return raw
 
