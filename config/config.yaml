@@ -2,8 +2,9 @@
 archive: demo/archive          # folder whose sub-folders with lot.yaml are lots (read only)
 results: results               # output root: results/<lot>/...
 
-batch:
+batch:                         # see docs/performance.md
   serials_per_job: 25          # serials per Snakemake job (one interpreter each)
+  min_jobs: 2                  # small lots are split into at least this many jobs
 
 programme:                     # the required test programme
   required_mounts: [OA]        # PA optional, but complete when present

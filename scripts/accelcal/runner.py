@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 import traceback
 from pathlib import Path
 
@@ -164,10 +165,19 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "notes": out.get("notes", [])}
 
 
-def run_chunk(lot_dir, out_dir, serials, cfg, status_path):
-    """Process ``serials`` (names) of one lot and write the chunk status JSON."""
+def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
+    """Process ``serials`` (names) of one lot and write the chunk status JSON.
+
+    A serial whose stamp (:mod:`accelcal.stamps`: inputs, lot.yaml entry and
+    lot fields, config, code) matches the one recorded with its outputs is not
+    processed again: its recorded status is reused.  ``progress``, when given,
+    is called as ``progress(i, n, name, status, skipped)`` after each serial.
+    """
+    from . import fastrender, stamps
     from . import register as reg
 
+    t_start = time.perf_counter()
+    fastrender.install()
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     version = software_version()
     cfg_sha = config_sha256(cfg)
@@ -184,11 +194,19 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path):
     register = reg.open_register(cfg, out_dir) if cfg.get("register", {}).get("enabled", True) \
         else None
     n = len(serials)
+    n_skipped, cfg_fp = 0, stamps.config_fingerprint(cfg)
     for i, name in enumerate(serials, 1):
-        st = None
+        st, stamp, skipped = None, None, False
         if name in bad:
             st = {"serial": name, "status": "rejected", "reasons": bad[name]}
         else:
+            stamp = stamps.serial_stamp(lot_dir, meta, entries[name], cfg_fp, version)
+            st = stamps.load_current(out_dir, name, stamp)
+            skipped = st is not None
+            n_skipped += skipped
+            if not skipped:
+                stamps.clear(out_dir, name)
+        if st is None:
             try:
                 st = process_one(lot_dir, out_dir, meta, entries[name], cfg, version, cfg_sha,
                                  register)
@@ -199,17 +217,27 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path):
                 st = {"serial": name, "status": "rejected",
                       "reasons": [{"file": None, "line": None,
                                    "message": f"internal error while processing: {e!r} ({tb})"}]}
-        if st["status"] == "rejected":
+                stamp = None  # a software fault is retried on the next run
+        if st["status"] == "rejected" and not skipped:
             # a rejected serial has no results.json and no certificate
             for f in ("results.json", "certificate.pdf"):
                 p = out_dir / name / f if archive.SERIAL_RE.match(name) else None
                 if p is not None and p.exists():
                     p.unlink()
+        if stamp is not None and not skipped:
+            stamps.record(out_dir, name, stamp, _clean(st), atomic_write)
         statuses.append(st)
-        print(f"[{meta['lot']}] {i}/{n} {name}: {st['status']}", file=sys.stderr, flush=True)
+        print(f"[{meta['lot']}] {i}/{n} {name}: {st['status']}"
+              + (" (unchanged, not reprocessed)" if skipped else ""), file=sys.stderr, flush=True)
+        if progress is not None:
+            progress(i, n, name, st["status"], skipped)
     if register is not None:
         register.close()
     atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
+    n_rej = sum(st["status"] == "rejected" for st in statuses)
+    print(f"[{meta['lot']}] chunk done: {n} serials ({n - n_skipped} processed, {n_skipped} "
+          f"unchanged, {n_rej} rejected) in {time.perf_counter() - t_start:.1f} s",
+          file=sys.stderr, flush=True)
 
 
 def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):

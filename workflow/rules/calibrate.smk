@@ -1,4 +1,7 @@
 # One job per chunk of serials: ingest -> solve -> uncertainty -> certificate.
+# params carry what decides a rerun besides the files: the chunk's lot.yaml entries,
+# the lot-level fields of lot.yaml and the configuration fingerprint.  Inside a rerun
+# chunk, serials whose stamp is unchanged are skipped (scripts/accelcal/stamps.py).
 
 
 rule calibrate_chunk:
@@ -10,7 +13,9 @@ rule calibrate_chunk:
         lot_dir=get_lot_dir,
         serials=get_chunk_entries,
         lot_fingerprint=get_lot_fingerprint,
+        config_fingerprint=get_config_fingerprint,
         out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
+        progress=get_progress_file,
     log:
         RESULTS / "{lot}" / ".chunks" / "chunk{chunk}.log",
     conda:

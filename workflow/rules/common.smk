@@ -7,14 +7,22 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir) / "scripts"))
 from accelcal import archive as _archive  # noqa: E402
+from accelcal import stamps as _stamps  # noqa: E402
 
 ARCHIVE = Path(config["archive"])
 RESULTS = Path(config["results"])
 
 
 def _chunks_of(meta):
+    """Consecutive chunks of lot.yaml's serials, one Snakemake job each.
+
+    batch.serials_per_job serials a chunk (an appended serial reruns only the
+    last chunk), fewer when the lot is too small to give batch.min_jobs chunks
+    (so a small lot still keeps every core busy).
+    """
     names = list(dict.fromkeys(s["serial"] for s in meta["serials"]))
-    n = config["batch"]["serials_per_job"]
+    b = config["batch"]
+    n = max(1, min(b["serials_per_job"], -(-len(names) // b.get("min_jobs", 2))))
     return [names[i : i + n] for i in range(0, len(names), n)]
 
 
@@ -34,6 +42,8 @@ def _lot_table():
 
 
 LOTS = _lot_table()
+# settings that change results (not paths, not job sizes): a change reruns every chunk
+CONFIG_FP = _stamps.config_fingerprint(config)
 
 
 wildcard_constraints:
@@ -79,6 +89,27 @@ def get_lot_dir(wildcards):
 
 def get_lot_fingerprint(wildcards):
     return LOTS[wildcards.lot]["fp"]
+
+
+def get_config_fingerprint(wildcards):
+    return CONFIG_FP
+
+
+def progress_file(lot):
+    """Serials finished by the chunk jobs of the current run (one name a line)."""
+    return RESULTS / lot / ".chunks" / "progress.log"
+
+
+def get_progress_file(wildcards):
+    return str(progress_file(wildcards.lot))
+
+
+onstart:
+    # a new run counts its serials from zero (see scripts/run_chunk.py)
+    for _lot in LOTS:
+        _p = progress_file(_lot)
+        if _p.parent.is_dir():
+            _p.write_text("")
 
 
 def get_chunk_statuses(wildcards):

@@ -8,7 +8,9 @@ properties:
   batch:
     type: object
     required: [serials_per_job]
-    properties: {serials_per_job: {type: integer, minimum: 1}}
+    properties:
+      serials_per_job: {type: integer, minimum: 1}
+      min_jobs: {type: integer, minimum: 1, default: 2}
   programme:
     type: object
     required: [required_mounts, setpoints_C, operating_range_C, min_cycles, min_launches]
