@@ -1,0 +1,427 @@
+"""Benchmark of the batch pipeline (issue 7): lots of N serials on ``--cores 2``.
+
+For every lot size N this
+
+1. simulates N serials with the full test programme (2 mounts x 3 setpoints x
+   3 cycles, 5 stability launches of which one long, a thermal ramp) with
+   :func:`accelcal.simulate.write_lot` -- once, into a pool under the work
+   folder (default ``bench-work/``, gitignored), in 2 processes; each lot of
+   the benchmark hard-links its serials from the pool;
+2. runs the pipeline (``snakemake --cores 2``) on a fresh results folder and
+   measures wall time, CPU time of the whole process tree, the peak resident
+   set size of the largest single process of the tree (``ru_maxrss`` from
+   ``wait4``) and the peak of the tree's summed RSS (psutil sampling, 0.1 s);
+3. reruns it unchanged (the no-op rerun);
+4. appends one serial to lot.yaml and reruns, twice (the second lands in the
+   chunk job of the first, so the per-serial stamps are exercised), counting
+   the serials whose results were rewritten;
+5. measures the **reference render** just before the run, in a separate warm
+   process: WeasyPrint renders a 3-page A4 HTML document with a 40-row table
+   twice and four SVG line plots of 2,000 points each; the median of 3 renders
+   (after one warm-up) is the reference.
+
+Ratios to the reference render are the figures that count (shared machines are
+noisy).  Usage::
+
+    make bench                               # N = 100 200 500
+    BENCH_N="20 40" make bench               # quick mode
+    .venv/bin/python scripts/benchmark.py --sizes 50 100 --json out.json
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+DEFAULT_SIZES = (100, 200, 500)
+POOL_PARTS = 2          # simulation processes
+SEED = 20261207
+LOT_PREFIX = "LBENCH"
+
+TARGETS = {
+    "per_serial_over_ref": 0.7,     # per-serial wall <= 0.7 x reference render
+    "noop_s": 5.0,                  # no-op rerun of the 500-serial lot
+    "scaling": 2.1,                 # T(2N)/T(N)
+    "peak_rss_MB": 600.0,           # largest single process, N = 500
+}
+
+
+# --------------------------------------------------------------------------- reference
+REF_CSS = ("@page { size: A4; margin: 20mm } body { font-family: sans-serif; font-size: 8pt } "
+           "table { border-collapse: collapse; width: 100% } "
+           "td, th { border-bottom: 0.4pt solid #bbb; padding: 0.8mm; text-align: left } "
+           ".n { text-align: right; font-family: monospace } h1 { break-before: page } "
+           ".plots svg { width: 49%; height: auto }")
+
+
+def _ref_svg(k, n=2000):
+    import math as m
+
+    pts = " ".join(f"{20 + 440 * i / (n - 1):.2f},"
+                   f"{130 + 90 * m.sin(i / (60 + 7 * k)) * m.cos(i / 400):.2f}" for i in range(n))
+    return ('<svg xmlns="http://www.w3.org/2000/svg" width="480" height="260" '
+            'viewBox="0 0 480 260"><rect x="20" y="10" width="440" height="240" fill="none" '
+            f'stroke="#444"/><polyline points="{pts}" fill="none" stroke="#1f4e79" '
+            f'stroke-width="1"/><text x="24" y="24" font-size="10">plot {k + 1}</text></svg>')
+
+
+def _ref_table(tag, rows=40):
+    body = "".join(f"<tr><td>{tag}-{i + 1}</td><td>coefficient {i + 1}</td>"
+                   f"<td class=n>{1.234567e-3 * (i + 1):.6e}</td>"
+                   f"<td class=n>{2.5e-6 * (i + 1):.2e}</td><td>g</td></tr>" for i in range(rows))
+    return ("<table><thead><tr><th>#</th><th>name</th><th>value</th><th>U</th><th>unit</th>"
+            f"</tr></thead><tbody>{body}</tbody></table>")
+
+
+def reference_html():
+    """The reference document: 3 A4 pages, a 40-row table twice, 4 plots of 2,000 points."""
+    return (f"<html><head><style>{REF_CSS}</style></head><body><h2>Reference document</h2>"
+            f"<p>{'Lorem ipsum dolor sit amet. ' * 4}</p>{_ref_table('A')}"
+            f"<h1>Second table</h1>{_ref_table('B')}<h1>Plots</h1><div class=plots>"
+            + "".join(_ref_svg(k) for k in range(4)) + "</div></body></html>")
+
+
+def reference_render(repeats=3):
+    """Median wall time (s) of ``repeats`` warm renders of the reference document."""
+    import io
+
+    import weasyprint
+    from weasyprint.text.fonts import FontConfiguration
+
+    html = reference_html()
+    fonts = FontConfiguration()
+
+    def once():
+        t = time.perf_counter()
+        pdf = weasyprint.HTML(string=html).write_pdf(font_config=fonts)
+        return time.perf_counter() - t, pdf
+
+    _, pdf = once()                       # warm-up (fonts, caches)
+    times = [once()[0] for _ in range(repeats)]
+    pages = None
+    try:
+        from pypdf import PdfReader
+
+        pages = len(PdfReader(io.BytesIO(pdf)).pages)
+    except Exception:  # pragma: no cover - pypdf is pinned, but the count is informative only
+        pass
+    return {"median_s": statistics.median(times), "times_s": times, "pages": pages}
+
+
+def measure_reference():
+    """Run :func:`reference_render` in a fresh interpreter (no state shared with us)."""
+    out = subprocess.run([sys.executable, __file__, "--reference-only"], capture_output=True,
+                         text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------- simulation
+def _sim_sources_sha():
+    h = hashlib.sha256()
+    for f in ("simulate.py", "model.py"):
+        h.update((ROOT / "scripts" / "accelcal" / f).read_bytes())
+    return h.hexdigest()
+
+
+def _simulate_part(args):
+    pool, part, n, seed = args
+    from accelcal import simulate
+
+    simulate.write_lot(pool, f"part{part}", n, seed=seed, serial_prefix=f"AL15-{part}")
+    return part
+
+
+def ensure_pool(work, n_needed):
+    """Simulated serials for every lot of the benchmark; reused when still valid."""
+    import yaml
+
+    pool = work / "pool"
+    manifest = pool / "manifest.json"
+    per_part = int(math.ceil(n_needed / POOL_PARTS))
+    want = {"sources_sha256": _sim_sources_sha(), "per_part": per_part, "seed": SEED}
+    if manifest.is_file():
+        have = json.loads(manifest.read_text())
+        if have.get("sources_sha256") == want["sources_sha256"] and have.get("seed") == SEED \
+                and have.get("per_part", 0) >= per_part:
+            return pool, have["serials"], 0.0
+    if pool.exists():
+        shutil.rmtree(pool)
+    pool.mkdir(parents=True)
+    t = time.perf_counter()
+    with ProcessPoolExecutor(POOL_PARTS) as ex:
+        list(ex.map(_simulate_part, [(pool, p, per_part, SEED + p) for p in range(POOL_PARTS)]))
+    dt = time.perf_counter() - t
+    serials = []
+    # interleave the parts so every prefix of the list is a mix of both
+    parts = [yaml.safe_load((pool / f"part{p}" / "lot.yaml").read_text())["serials"]
+             for p in range(POOL_PARTS)]
+    for i in range(per_part):
+        for p in range(POOL_PARTS):
+            s = parts[p][i]
+            serials.append({"part": p, "serial": s["serial"],
+                            "sense_resistor_ohm": s["sense_resistor_ohm"]})
+    manifest.write_text(json.dumps({**want, "serials": serials, "simulate_s": dt}, indent=1))
+    return pool, serials, dt
+
+
+def build_lot(pool, serials, archive, lot):
+    """Lot folder of ``serials`` (hard links into the pool) and its lot.yaml."""
+    from accelcal import simulate
+
+    lot_dir = archive / lot
+    lot_dir.mkdir(parents=True, exist_ok=True)
+    for s in serials:
+        dst = lot_dir / s["serial"]
+        if dst.exists():
+            continue
+        src = pool / f"part{s['part']}" / s["serial"]
+        shutil.copytree(src, dst, copy_function=os.link)
+    write_lot_yaml(lot_dir, lot, serials)
+    return lot_dir
+
+
+def write_lot_yaml(lot_dir, lot, serials):
+    from accelcal import simulate
+
+    text = simulate.lot_yaml_text(lot, [(s["serial"], s["sense_resistor_ohm"]) for s in serials],
+                                  simulate.DEFAULT_STAND)
+    tmp = lot_dir / ".lot.yaml.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, lot_dir / "lot.yaml")
+
+
+# --------------------------------------------------------------------------- measuring
+def run_measured(cmd, cwd, sample_s=0.1):
+    """Run ``cmd``; wall, CPU (user+sys of the tree), peak RSS of one process and of the tree."""
+    import psutil
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    peak_tree = [0]
+    stop = threading.Event()
+    lines = []
+
+    def sampler():
+        try:
+            root = psutil.Process(proc.pid)
+        except psutil.NoSuchProcess:
+            return
+        while not stop.is_set():
+            tot = 0
+            try:
+                procs = [root] + root.children(recursive=True)
+            except psutil.NoSuchProcess:
+                break
+            for p in procs:
+                try:
+                    tot += p.memory_info().rss
+                except psutil.Error:
+                    pass
+            peak_tree[0] = max(peak_tree[0], tot)
+            stop.wait(sample_s)
+
+    def reader():
+        for line in proc.stdout:
+            lines.append(line)
+            if os.environ.get("BENCH_VERBOSE"):
+                sys.stderr.write("    | " + line)
+
+    th = threading.Thread(target=sampler, daemon=True)
+    rd = threading.Thread(target=reader, daemon=True)
+    th.start()
+    rd.start()
+    _, status, ru = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    stop.set()
+    th.join()
+    rd.join()
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
+            "peak_rss_MB": ru.ru_maxrss / 1024.0, "peak_tree_rss_MB": peak_tree[0] / 2**20,
+            "returncode": proc.returncode, "output": "".join(lines)}
+
+
+def snakemake_cmd(archive, results, cores):
+    smk = Path(sys.executable).with_name("snakemake")
+    return [str(smk), "--cores", str(cores), "--quiet", "rules",
+            "--config", f"archive={archive}", f"results={results}"]
+
+
+def output_mtimes(results, lot):
+    d = results / lot
+    return {p.parent.name: p.stat().st_mtime_ns for p in d.glob("*/results.json")}
+
+
+def changed(before, after):
+    return sorted(s for s, m in after.items() if before.get(s) != m)
+
+
+def bench_size(n, pool, serials, work, cores, log):
+    lot = f"{LOT_PREFIX}-{n:04d}"
+    base = work / f"N{n:04d}"
+    if base.exists():
+        shutil.rmtree(base)
+    archive, results = base / "archive", base / "results"
+    lot_dir = build_lot(pool, serials[:n], archive, lot)
+    cmd = snakemake_cmd(archive, results, cores)
+    ref = measure_reference()
+    log(f"N={n}: reference render {ref['median_s']:.3f} s ({ref['pages']} pages); "
+        "running the pipeline ...")
+    full = run_measured(cmd, ROOT)
+    if full["returncode"] != 0:
+        raise SystemExit(f"pipeline failed at N={n}:\n{full['output'][-4000:]}")
+    done = output_mtimes(results, lot)
+    n_ok = len(done)
+    log(f"N={n}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU, "
+        f"{n_ok} results.json; no-op rerun ...")
+    noop = run_measured(cmd, ROOT)
+    after = output_mtimes(results, lot)
+    noop_changed = changed(done, after)
+    adds = []
+    for k in (1, 2):  # append one serial, twice
+        before = after
+        build_lot(pool, serials[:n + k], archive, lot)
+        add = run_measured(cmd, ROOT)
+        after = output_mtimes(results, lot)
+        add["reprocessed"] = changed(before, after)
+        add.pop("output")
+        adds.append(add)
+        log(f"N={n}: +1 serial ({n + k}) rerun {add['wall_s']:.1f} s, reprocessed "
+            f"{len(add['reprocessed'])}: {', '.join(add['reprocessed'])}")
+    for r in (full, noop):
+        r.pop("output")
+    row = {"N": n, "n_results": n_ok, "reference": ref, "full": full, "noop": noop,
+           "noop_changed": noop_changed, "add_one": adds,
+           "per_serial_wall_s": full["wall_s"] / n}
+    row["per_serial_over_ref"] = row["per_serial_wall_s"] / ref["median_s"]
+    return row
+
+
+def machine_facts():
+    model = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import weasyprint
+
+    mem = None
+    try:
+        import psutil
+
+        mem = round(psutil.virtual_memory().total / 2**30, 1)
+    except Exception:
+        pass
+    return {"date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+            "nproc": os.cpu_count(), "cpu": model, "mem_GiB": mem,
+            "python": platform.python_version(), "weasyprint": weasyprint.__version__,
+            "load_avg": os.getloadavg(), "platform": platform.platform()}
+
+
+def table(rows):
+    hdr = ("| N | wall s | CPU s | per-serial wall s | reference render s | per-serial / ref "
+           "| peak RSS MB (1 process) | peak RSS MB (tree) | no-op rerun s | +1 serial rerun s "
+           "(reprocessed) |")
+    out = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
+    for r in rows:
+        adds = " / ".join(f"{a['wall_s']:.1f} ({len(a['reprocessed'])})" for a in r["add_one"])
+        out.append(f"| {r['N']} | {r['full']['wall_s']:.1f} | {r['full']['cpu_s']:.1f} | "
+                   f"{r['per_serial_wall_s']:.3f} | {r['reference']['median_s']:.3f} | "
+                   f"{r['per_serial_over_ref']:.2f} | {r['full']['peak_rss_MB']:.0f} | "
+                   f"{r['full']['peak_tree_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} |")
+    return "\n".join(out)
+
+
+def verdicts(rows):
+    """(description, measured, target, ok) for each target of issue 7."""
+    out = []
+    by = {r["N"]: r for r in rows}
+    for r in rows:
+        out.append((f"per-serial wall / reference render, N={r['N']}",
+                    r["per_serial_over_ref"], TARGETS["per_serial_over_ref"],
+                    r["per_serial_over_ref"] <= TARGETS["per_serial_over_ref"]))
+    big = max(by)
+    out.append((f"no-op rerun, N={big} (s)", by[big]["noop"]["wall_s"], TARGETS["noop_s"],
+                by[big]["noop"]["wall_s"] <= TARGETS["noop_s"] and not by[big]["noop_changed"]))
+    for r in rows:
+        ok = all(len(a["reprocessed"]) == 1 for a in r["add_one"])
+        out.append((f"+1 serial reprocesses only that serial, N={r['N']}",
+                    max(len(a["reprocessed"]) for a in r["add_one"]), 1, ok))
+    for n in sorted(by):
+        if 2 * n in by:
+            q = by[2 * n]["full"]["wall_s"] / by[n]["full"]["wall_s"]
+            out.append((f"T({2 * n})/T({n})", q, TARGETS["scaling"], q <= TARGETS["scaling"]))
+    out.append((f"peak RSS of any one process, N={big} (MB)", by[big]["full"]["peak_rss_MB"],
+                TARGETS["peak_rss_MB"], by[big]["full"]["peak_rss_MB"] <= TARGETS["peak_rss_MB"]))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    env_n = os.environ.get("BENCH_N", "").split()
+    ap.add_argument("--sizes", type=int, nargs="+",
+                    default=[int(x) for x in env_n] or list(DEFAULT_SIZES),
+                    help="lot sizes N (default: $BENCH_N or 100 200 500)")
+    ap.add_argument("--cores", type=int, default=int(os.environ.get("BENCH_CORES", 2)))
+    ap.add_argument("--workdir", default=os.environ.get("BENCH_WORK", str(ROOT / "bench-work")))
+    ap.add_argument("--json", default=None, help="write all measurements to this file "
+                    "(default: WORKDIR/bench.json)")
+    ap.add_argument("--reference-only", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.reference_only:
+        print(json.dumps(reference_render()))
+        return 0
+
+    work = Path(a.workdir).resolve()
+    work.mkdir(parents=True, exist_ok=True)
+
+    def log(msg):
+        print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+    facts = machine_facts()
+    log(f"{facts['nproc']} CPUs ({facts['cpu']}), load {facts['load_avg']}; sizes {a.sizes}")
+    sizes = sorted(set(a.sizes))
+    pool, serials, sim_s = ensure_pool(work, max(sizes) + 2)
+    log(f"simulated pool of {len(serials)} serials "
+        + (f"in {sim_s:.1f} s ({POOL_PARTS} processes)" if sim_s else "(reused)"))
+    rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
+    facts["load_avg_end"] = os.getloadavg()
+    report = {"machine": facts, "cores": a.cores, "simulate_s": sim_s, "rows": rows,
+              "targets": TARGETS}
+    vs = verdicts(rows)
+    report["verdicts"] = [{"what": w, "measured": m, "target": t, "ok": ok} for w, m, t, ok in vs]
+    Path(a.json or work / "bench.json").write_text(json.dumps(report, indent=1))
+    print()
+    print(f"Machine: {facts['nproc']} x {facts['cpu']}, {facts['mem_GiB']} GiB, "
+          f"Python {facts['python']}, WeasyPrint {facts['weasyprint']}, {facts['date']}; "
+          f"pipeline run with --cores {a.cores}; load average at start "
+          f"{', '.join(f'{x:.2f}' for x in facts['load_avg'])}")
+    print()
+    print(table(rows))
+    print()
+    for w, m, t, ok in vs:
+        print(f"{'PASS' if ok else 'FAIL'}  {w}: {m:.3g} (target <= {t:g})")
+    return 0 if all(ok for *_, ok in vs) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
