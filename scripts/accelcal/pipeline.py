@@ -29,14 +29,15 @@ COEFF_UNITS = {
 
 
 def entry(key, value, reason_text=None, U=None, k=None):
-    """One coefficient entry of results.json."""
+    """One coefficient entry of results.json.
+
+    ``reason_text`` is used only when ``value`` is missing (null with reason).
+    """
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return {"value": None, "unit": COEFF_UNITS[key], "U": None, "k": None,
                 "reason": reason_text or "not determined"}
     e = {"value": float(value), "unit": COEFF_UNITS[key],
          "U": None if U is None else float(U), "k": None if k is None else float(k)}
-    if reason_text:
-        e["note"] = reason_text
     return e
 
 
