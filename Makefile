@@ -27,8 +27,10 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(SMK) --lint
 
+# make bench                 N = 100 200 500 (about half an hour on 2 cores)
+# BENCH_N="20 40" make bench  quick mode; BENCH_ARGS="--breakdown 0" for more options
 bench: $(STAMP)
-	$(PY) scripts/benchmark.py
+	$(PY) scripts/benchmark.py $(BENCH_ARGS)
 
 clean:
 	rm -rf results .snakemake

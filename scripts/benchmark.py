@@ -15,10 +15,11 @@ For every lot size N this
 4. appends one serial to lot.yaml and reruns, twice (the second lands in the
    chunk job of the first, so the per-serial stamps are exercised), counting
    the serials whose results were rewritten;
-5. measures the **reference render** just before the run, in a separate warm
-   process: WeasyPrint renders a 3-page A4 HTML document with a 40-row table
-   twice and four SVG line plots of 2,000 points each; the median of 3 renders
-   (after one warm-up) is the reference.
+5. measures the **reference render** just before and just after the run, each
+   time in a separate warm process: WeasyPrint renders a 3-page A4 HTML
+   document with a 40-row table twice and four SVG line plots of 2,000 points
+   each; the median of 3 renders (after one warm-up) is taken, and the mean of
+   the before and after medians is the reference of that row.
 
 Ratios to the reference render are the figures that count (shared machines are
 noisy).  Usage::
@@ -107,12 +108,13 @@ def reference_render(repeats=3):
     fonts = FontConfiguration()
 
     def once():
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         pdf = weasyprint.HTML(string=html).write_pdf(font_config=fonts)
-        return time.perf_counter() - t, pdf
+        return time.perf_counter() - t, time.process_time() - c, pdf
 
-    _, pdf = once()                       # warm-up (fonts, caches)
-    times = [once()[0] for _ in range(repeats)]
+    pdf = once()[2]                       # warm-up (fonts, caches)
+    runs = [once()[:2] for _ in range(repeats)]
+    times = [w for w, _ in runs]
     pages = None
     try:
         from pypdf import PdfReader
@@ -120,13 +122,70 @@ def reference_render(repeats=3):
         pages = len(PdfReader(io.BytesIO(pdf)).pages)
     except Exception:  # pragma: no cover - pypdf is pinned, but the count is informative only
         pass
-    return {"median_s": statistics.median(times), "times_s": times, "pages": pages}
+    return {"median_s": statistics.median(times), "times_s": times,
+            "cpu_median_s": statistics.median(c for _, c in runs), "pages": pages}
 
 
 def measure_reference():
     """Run :func:`reference_render` in a fresh interpreter (no state shared with us)."""
     out = subprocess.run([sys.executable, __file__, "--reference-only"], capture_output=True,
                          text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------- breakdown
+STAGES = (("accelcal.pipeline", "process_serial", "ingest + solve + T-models + stability"),
+          ("accelcal.runner", "finish_results", "uncertainty + conformity + provenance"),
+          ("accelcal.report", "certificate_context", "certificate context + plots"),
+          ("accelcal.certificate", "render_certificate", "Jinja2 HTML"),
+          ("accelcal.certificate", "html_to_pdf", "WeasyPrint PDF"))
+
+
+def breakdown(lot_dir, k):
+    """CPU seconds per serial of each stage, in one warm process (like a chunk job)."""
+    import importlib
+    import tempfile
+
+    import yaml
+
+    from accelcal import runner
+
+    cpu = {}
+
+    def wrap(mod, name):
+        f = getattr(mod, name)
+
+        def timed(*args, **kw):
+            c = time.process_time()
+            try:
+                return f(*args, **kw)
+            finally:
+                cpu[name] = cpu.get(name, 0.0) + time.process_time() - c
+        setattr(mod, name, timed)
+
+    for modname, name, _ in STAGES:
+        mod = importlib.import_module(modname)
+        if hasattr(mod, name):
+            wrap(mod, name)
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg.setdefault("register", {})["enabled"] = False
+    names = [s["serial"] for s in yaml.safe_load((Path(lot_dir) / "lot.yaml").read_text())
+             ["serials"]][:k + 1]
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / Path(lot_dir).name
+        runner.run_chunk(lot_dir, out, names[:1], cfg, Path(tmp) / "warm.json")  # warm-up
+        cpu.clear()
+        c = time.process_time()
+        runner.run_chunk(lot_dir, out, names[1:], cfg, Path(tmp) / "st.json")
+        total = time.process_time() - c
+    n = len(names) - 1
+    return {"serials": n, "total_cpu_s": total / n,
+            "stages": {name: cpu.get(name, 0.0) / n for _, name, _ in STAGES}}
+
+
+def measure_breakdown(lot_dir, k):
+    out = subprocess.run([sys.executable, __file__, "--breakdown-only", str(lot_dir), str(k)],
+                         capture_output=True, text=True, check=True, cwd=ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -286,10 +345,16 @@ def bench_size(n, pool, serials, work, cores, log):
     full = run_measured(cmd, ROOT)
     if full["returncode"] != 0:
         raise SystemExit(f"pipeline failed at N={n}:\n{full['output'][-4000:]}")
+    # the load of a shared machine drifts: the reference is the mean of before and after
+    after_ref = measure_reference()
+    ref = {"median_s": (ref["median_s"] + after_ref["median_s"]) / 2,
+           "cpu_median_s": (ref["cpu_median_s"] + after_ref["cpu_median_s"]) / 2,
+           "pages": ref["pages"], "before": ref, "after": after_ref}
     done = output_mtimes(results, lot)
     n_ok = len(done)
     log(f"N={n}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU, "
-        f"{n_ok} results.json; no-op rerun ...")
+        f"{n_ok} results.json; reference after the run {after_ref['median_s']:.3f} s; "
+        "no-op rerun ...")
     noop = run_measured(cmd, ROOT)
     after = output_mtimes(results, lot)
     noop_changed = changed(done, after)
@@ -310,6 +375,9 @@ def bench_size(n, pool, serials, work, cores, log):
            "noop_changed": noop_changed, "add_one": adds,
            "per_serial_wall_s": full["wall_s"] / n}
     row["per_serial_over_ref"] = row["per_serial_wall_s"] / ref["median_s"]
+    # load-robust companion: CPU per serial spread over the cores, over the reference's CPU
+    row["per_serial_cpu_s"] = full["cpu_s"] / n
+    row["cpu_estimate_over_ref"] = row["per_serial_cpu_s"] / cores / ref["cpu_median_s"]
     return row
 
 
@@ -337,16 +405,19 @@ def machine_facts():
             "load_avg": os.getloadavg(), "platform": platform.platform()}
 
 
-def table(rows):
-    hdr = ("| N | wall s | CPU s | per-serial wall s | reference render s | per-serial / ref "
-           "| peak RSS MB (1 process) | peak RSS MB (tree) | no-op rerun s | +1 serial rerun s "
-           "(reprocessed) |")
+def table(rows, cores):
+    hdr = ("| N | wall s | CPU s | per-serial wall s | reference render s (CPU s) "
+           "| **per-serial wall / ref** "
+           f"| per-serial CPU / ({cores} x ref CPU) | peak RSS MB, largest process "
+           "| peak RSS MB, whole tree | no-op rerun s | +1 serial rerun s (serials reprocessed) |")
     out = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
     for r in rows:
         adds = " / ".join(f"{a['wall_s']:.1f} ({len(a['reprocessed'])})" for a in r["add_one"])
+        ref = r["reference"]
         out.append(f"| {r['N']} | {r['full']['wall_s']:.1f} | {r['full']['cpu_s']:.1f} | "
-                   f"{r['per_serial_wall_s']:.3f} | {r['reference']['median_s']:.3f} | "
-                   f"{r['per_serial_over_ref']:.2f} | {r['full']['peak_rss_MB']:.0f} | "
+                   f"{r['per_serial_wall_s']:.3f} | {ref['median_s']:.3f} "
+                   f"({ref['cpu_median_s']:.3f}) | **{r['per_serial_over_ref']:.2f}** | "
+                   f"{r['cpu_estimate_over_ref']:.2f} | {r['full']['peak_rss_MB']:.0f} | "
                    f"{r['full']['peak_tree_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} |")
     return "\n".join(out)
 
@@ -369,7 +440,9 @@ def verdicts(rows):
     for n in sorted(by):
         if 2 * n in by:
             q = by[2 * n]["full"]["wall_s"] / by[n]["full"]["wall_s"]
-            out.append((f"T({2 * n})/T({n})", q, TARGETS["scaling"], q <= TARGETS["scaling"]))
+            qc = by[2 * n]["full"]["cpu_s"] / by[n]["full"]["cpu_s"]
+            out.append((f"T({2 * n})/T({n}), wall (CPU time ratio {qc:.2f})", q,
+                        TARGETS["scaling"], q <= TARGETS["scaling"]))
     out.append((f"peak RSS of any one process, N={big} (MB)", by[big]["full"]["peak_rss_MB"],
                 TARGETS["peak_rss_MB"], by[big]["full"]["peak_rss_MB"] <= TARGETS["peak_rss_MB"]))
     return out
@@ -385,10 +458,16 @@ def main(argv=None):
     ap.add_argument("--workdir", default=os.environ.get("BENCH_WORK", str(ROOT / "bench-work")))
     ap.add_argument("--json", default=None, help="write all measurements to this file "
                     "(default: WORKDIR/bench.json)")
+    ap.add_argument("--breakdown", type=int, default=4, metavar="K",
+                    help="serials timed stage by stage in one process (0: skip)")
     ap.add_argument("--reference-only", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--breakdown-only", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.reference_only:
         print(json.dumps(reference_render()))
+        return 0
+    if a.breakdown_only:
+        print(json.dumps(breakdown(a.breakdown_only[0], int(a.breakdown_only[1]))))
         return 0
 
     work = Path(a.workdir).resolve()
@@ -403,10 +482,19 @@ def main(argv=None):
     pool, serials, sim_s = ensure_pool(work, max(sizes) + 2)
     log(f"simulated pool of {len(serials)} serials "
         + (f"in {sim_s:.1f} s ({POOL_PARTS} processes)" if sim_s else "(reused)"))
+    bd = None
+    if a.breakdown > 0:
+        lot_dir = build_lot(pool, serials[:a.breakdown + 1], work / "breakdown" / "archive",
+                            f"{LOT_PREFIX}-BD")
+        ref = measure_reference()
+        bd = measure_breakdown(lot_dir, a.breakdown)
+        bd["reference"] = ref
+        log(f"breakdown: {bd['total_cpu_s']:.3f} CPU s per serial in one process; reference "
+            f"render {ref['cpu_median_s']:.3f} CPU s")
     rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
     facts["load_avg_end"] = os.getloadavg()
     report = {"machine": facts, "cores": a.cores, "simulate_s": sim_s, "rows": rows,
-              "targets": TARGETS}
+              "targets": TARGETS, "breakdown": bd}
     vs = verdicts(rows)
     report["verdicts"] = [{"what": w, "measured": m, "target": t, "ok": ok} for w, m, t, ok in vs]
     Path(a.json or work / "bench.json").write_text(json.dumps(report, indent=1))
@@ -416,7 +504,24 @@ def main(argv=None):
           f"pipeline run with --cores {a.cores}; load average at start "
           f"{', '.join(f'{x:.2f}' for x in facts['load_avg'])}")
     print()
-    print(table(rows))
+    print(table(rows, a.cores))
+    if bd:
+        ref_cpu = bd["reference"]["cpu_median_s"]
+        print()
+        print(f"Where a serial's time goes (CPU s per serial, one warm process, "
+              f"{bd['serials']} serials; reference render {ref_cpu:.3f} CPU s):")
+        print()
+        print("| stage | CPU s per serial | x reference render |")
+        print("|---|---|---|")
+        rest = bd["total_cpu_s"]
+        for _, name, what in STAGES:
+            v = bd["stages"][name]
+            rest -= v
+            print(f"| {what} (`{name}`) | {v:.3f} | {v / ref_cpu:.2f} |")
+        print(f"| rest (file hashing, stamps, register, writes) | {rest:.3f} | "
+              f"{rest / ref_cpu:.2f} |")
+        print(f"| **total** | **{bd['total_cpu_s']:.3f}** | **{bd['total_cpu_s'] / ref_cpu:.2f}**"
+              " |")
     print()
     for w, m, t, ok in vs:
         print(f"{'PASS' if ok else 'FAIL'}  {w}: {m:.3g} (target <= {t:g})")
