@@ -36,6 +36,7 @@ random:
   window_s: 100.0              # window of the fluctuation means
   eq3_factor: 0.5              # factor of eq. 3 (paper's 0.5; see docs/error-model.md)
   allan_ci: 0.6827             # confidence level of the Allan intervals (1 sigma)
+  launch_window_s: null        # launch means over this initial window (s); null: shortest launch
   allan_max_fraction: 0.25     # longest Allan tau as a fraction of the record
 
 hysteresis:

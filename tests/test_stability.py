@@ -234,7 +234,9 @@ def _launches_from_csv(sv):
 def test_pipeline_k0L_equals_tP_std_of_launch_means(serial):
     L = _launches_from_csv(serial)
     tP = serial["cfg"]["random"]["tP"]
-    means = [float(np.mean(b)) for _, b in L]
+    # each launch averaged over the same initial window: the shortest launch
+    w = min(t[-1] - t[0] for t, _ in L)
+    means = [float(np.mean(b[(t - t[0]) <= w])) for t, b in L]
     k0L = serial["out"]["results"]["coefficients"]["k0L"]
     assert k0L["unit"] == "g"
     assert k0L["value"] == pytest.approx(tP * np.std(means, ddof=1), rel=1e-12)

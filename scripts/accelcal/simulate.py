@@ -32,7 +32,9 @@ if __package__ in (None, ""):
 
 from accelcal.model import G_N_M_S2, inputs_g, position_angles_rad  # noqa: E402
 
-#: Typical AL-15 values (paper, "estimations model") used as the default truth.
+#: Typical AL-15 values (paper, "estimations model") used as the default truth;
+#: betaT and sigmaL are set inside the product limits (the paper's own 520 ppm/degC
+#: exceeds its 500 ppm/degC limit) so that a demo lot is mostly conforming.
 DEFAULT_TRUTH = {
     "K1_mA_per_g": 1.30,
     "k0_g": 3.324e-3,
@@ -43,15 +45,15 @@ DEFAULT_TRUTH = {
     "deltaIP_g_per_g2": 30e-6,
     "lambdaT1_g_per_degC": -3.9e-5,
     "lambdaT2_g_per_degC": -4.5e-5,
-    "betaT1_ppm_per_degC": 520.0,
-    "betaT2_ppm_per_degC": 480.0,
+    "betaT1_ppm_per_degC": 460.0,
+    "betaT2_ppm_per_degC": 430.0,
     "gammaOT1_rad_per_degC": 2.0e-6,
     "gammaOT2_rad_per_degC": -1.5e-6,
     "gammaPT1_rad_per_degC": 1.0e-6,
     "gammaPT2_rad_per_degC": -2.0e-6,
     "hT_g": 3.0e-4,
     # random bias components (stability launches)
-    "sigmaL_g": 7e-6,
+    "sigmaL_g": 4e-6,
     "gammaD_g_per_h": 3e-6,
     "fluct_sigma_g": 2e-6,
     "fluct_tau_s": 300.0,
@@ -68,7 +70,7 @@ DEFAULT_STAND = {
     "head_error_rad": 1e-5,       # dividing-head setting error per visit (std), rad
     "chamber_offset_C": 0.3,      # std of the run's mean temperature about the setpoint
     "temp_noise_C": 0.01,
-    "launches_s": [600, 600, 600, 600, 3600],
+    "launches_s": [600, 600, 600, 600, 21600],  # one 6 h launch
     "launch_rate_Hz": 1.0,
     "ramp": True,
     "ramp_rate_C_per_min": 1.0,

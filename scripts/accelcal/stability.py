@@ -282,6 +282,27 @@ def noise_terms(allan):
     }
 
 
+def launch_means(launches, window_s=None):
+    """Mean bias of each launch over a common initial window (g).
+
+    Every launch is averaged over the same time after power-on, ``window_s``
+    (s; None: the shortest launch's duration), so that the drift within the
+    long launch does not masquerade as launch-to-launch non-repeatability.
+
+    Returns
+    -------
+    (list of float, float)
+        The means (g) and the window used (s).
+    """
+    if window_s is None:
+        window_s = min(float(t[-1] - t[0]) for t, _, _ in launches)
+    means = []
+    for t, b, _ in launches:
+        sel = (t - t[0]) <= window_s
+        means.append(float(np.mean(np.asarray(b)[sel])))
+    return means, float(window_s)
+
+
 def longest_launch(launches):
     """Index of the longest launch (by time span; the first on ties)."""
     return max(range(len(launches)),
@@ -314,7 +335,7 @@ def random_components(launches, cfg):
         for k in ("k0L", "gammaD", "k0D", "k0F", "k0_random", "bias_instability"):
             coeffs[k] = _entry(units.get(k, "g"), None, "no stability launches")
         return {"coefficients": coeffs, "allan": None, "details": det}
-    means = [float(np.mean(b)) for _, b, _ in launches]
+    means, window = launch_means(launches, cfg.get("launch_window_s"))
     k0L, sL = launch_repeatability(means, tP)
     coeffs["k0L"] = _entry("g", k0L, "fewer than two launches")
     longest = longest_launch(launches)
@@ -343,7 +364,7 @@ def random_components(launches, cfg):
         note = None if nt["floor_resolved"] else (
             "Allan deviation still falling at the longest averaging time: upper bound")
         coeffs["bias_instability"] = _entry("g", nt["bias_instability_g"], note=note)
-    det.update(launch_means_g=means, sigmaL_g=sL, longest_launch=longest,
+    det.update(launch_means_g=means, launch_window_s=window, sigmaL_g=sL, longest_launch=longest,
                drift_intercept_g=icpt, sigmaF_g=sF, horizon_h=cfg["horizon_h"],
                window_s=cfg["window_s"], eq3_factor=f, tP=tP,
                window_means_g=window_means(t, b - (icpt + gD * (np.asarray(t) - t[0])

@@ -50,6 +50,7 @@ properties:
       window_s: {type: number, exclusiveMinimum: 0}
       eq3_factor: {type: number, exclusiveMinimum: 0}
       allan_ci: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+      launch_window_s: {type: [number, "null"], exclusiveMinimum: 0}
       allan_max_fraction: {type: number, exclusiveMinimum: 0, maximum: 0.5}
   hysteresis:
     type: object

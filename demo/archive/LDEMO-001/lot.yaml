@@ -19,6 +19,6 @@ stand:
     level_arcsec: 2
 serials:
   - {serial: AL15-00001, sense_resistor_ohm: 1000.02}
-  - {serial: AL15-00002, sense_resistor_ohm: 1000.01}
-  - {serial: AL15-00003, sense_resistor_ohm: 999.99}
-  - {serial: AL15-00004, sense_resistor_ohm: 999.94}
+  - {serial: AL15-00002, sense_resistor_ohm: 999.96}
+  - {serial: AL15-00003, sense_resistor_ohm: 1000.04}
+  - {serial: AL15-00004, sense_resistor_ohm: 1000.08}
