@@ -5,6 +5,7 @@ results: results               # output root: results/<lot>/...
 batch:                         # see docs/performance.md
   serials_per_job: 25          # serials per Snakemake job (one interpreter each)
   min_jobs: 2                  # small lots are split into at least this many jobs
+  reuse_unchanged: true        # a rerun job skips serials whose stamp is unchanged
 
 programme:                     # the required test programme
   required_mounts: [OA]        # PA optional, but complete when present
@@ -35,8 +36,8 @@ random:
   horizon_h: 6.0               # drift horizon t of k0D = gammaD * t
   window_s: 100.0              # window of the fluctuation means
   eq3_factor: 0.5              # factor of eq. 3 (paper's 0.5; see docs/error-model.md)
-  allan_ci: 0.6827             # confidence level of the Allan intervals (1 sigma)
   launch_window_s: null        # launch means over this initial window (s); null: shortest launch
+  allan_ci: 0.6827             # confidence level of the Allan intervals (1 sigma)
   allan_max_fraction: 0.25     # longest Allan tau as a fraction of the record
 
 hysteresis:

@@ -91,6 +91,10 @@ def test_stamps_skip_exactly_the_unchanged_serials(lot, capsys):
             "batch": {"serials_per_job": 1, "min_jobs": 7}}
     calls, _ = run(arch, out, names, cfg3, st, capsys)
     assert [c[3] for c in calls] == [True, True]
+    # reuse switched off (with --forcerun): everything is processed again
+    cfg4 = {**cfg2, "batch": {**cfg2["batch"], "reuse_unchanged": False}}
+    calls, _ = run(arch, out, names, cfg4, st, capsys)
+    assert [c[3] for c in calls] == [False, False]
 
 
 def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
@@ -185,3 +189,15 @@ def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
     assert n_chunks({"serials_per_job": 3, "min_jobs": 2}) == 3
     assert n_chunks({"serials_per_job": 25, "min_jobs": 2}) == 2
     assert n_chunks({"serials_per_job": 25, "min_jobs": 1}) == 1
+
+
+def test_atomic_write_gives_ordinary_file_mode(tmp_path):
+    import os
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    p = tmp_path / "x" / "f.json"
+    runner.atomic_write(p, b"{}")
+    assert p.read_bytes() == b"{}"
+    assert (p.stat().st_mode & 0o777) == (0o666 & ~mask)
+    assert [q.name for q in p.parent.iterdir()] == ["f.json"]      # no temporary left

@@ -40,12 +40,26 @@ def software_version():
     return "accelcal " + (ROOT / "VERSION").read_text().strip()
 
 
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()
+
+
 def atomic_write(path, data: bytes):
-    """Write ``data`` to ``path`` via a temporary file and rename."""
+    """Write ``data`` to ``path`` via a temporary file and rename.
+
+    The file gets the mode of an ordinarily created file (0666 less the umask),
+    not mkstemp's 0600: certificates are meant to be read by others.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -195,13 +209,14 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
         else None
     n = len(serials)
     n_skipped, cfg_fp = 0, stamps.config_fingerprint(cfg)
+    reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
     for i, name in enumerate(serials, 1):
         st, stamp, skipped = None, None, False
         if name in bad:
             st = {"serial": name, "status": "rejected", "reasons": bad[name]}
         else:
             stamp = stamps.serial_stamp(lot_dir, meta, entries[name], cfg_fp, version)
-            st = stamps.load_current(out_dir, name, stamp)
+            st = stamps.load_current(out_dir, name, stamp) if reuse else None
             skipped = st is not None
             n_skipped += skipped
             if not skipped:

@@ -11,6 +11,7 @@ properties:
     properties:
       serials_per_job: {type: integer, minimum: 1}
       min_jobs: {type: integer, minimum: 1, default: 2}
+      reuse_unchanged: {type: boolean, default: true}
   programme:
     type: object
     required: [required_mounts, setpoints_C, operating_range_C, min_cycles, min_launches]
@@ -49,8 +50,8 @@ properties:
       horizon_h: {type: number, exclusiveMinimum: 0}
       window_s: {type: number, exclusiveMinimum: 0}
       eq3_factor: {type: number, exclusiveMinimum: 0}
-      allan_ci: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       launch_window_s: {type: [number, "null"], exclusiveMinimum: 0}
+      allan_ci: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       allan_max_fraction: {type: number, exclusiveMinimum: 0, maximum: 0.5}
   hysteresis:
     type: object
