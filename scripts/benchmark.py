@@ -71,10 +71,9 @@ REF_CSS = ("@page { size: A4; margin: 20mm } body { font-family: sans-serif; fon
 
 
 def _ref_svg(k, n=2000):
-    import math as m
-
     pts = " ".join(f"{20 + 440 * i / (n - 1):.2f},"
-                   f"{130 + 90 * m.sin(i / (60 + 7 * k)) * m.cos(i / 400):.2f}" for i in range(n))
+                   f"{130 + 90 * math.sin(i / (60 + 7 * k)) * math.cos(i / 400):.2f}"
+                   for i in range(n))
     return ('<svg xmlns="http://www.w3.org/2000/svg" width="480" height="260" '
             'viewBox="0 0 480 260"><rect x="20" y="10" width="440" height="240" fill="none" '
             f'stroke="#444"/><polyline points="{pts}" fill="none" stroke="#1f4e79" '
@@ -240,8 +239,6 @@ def ensure_pool(work, n_needed):
 
 def build_lot(pool, serials, archive, lot):
     """Lot folder of ``serials`` (hard links into the pool) and its lot.yaml."""
-    from accelcal import simulate
-
     lot_dir = archive / lot
     lot_dir.mkdir(parents=True, exist_ok=True)
     for s in serials:
@@ -265,10 +262,28 @@ def write_lot_yaml(lot_dir, lot, serials):
 
 
 # --------------------------------------------------------------------------- measuring
+def _proc_stat():
+    """(busy, steal) CPU seconds of the whole machine since boot (Linux /proc/stat)."""
+    try:
+        f = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return None
+    v = [int(x) / os.sysconf("SC_CLK_TCK") for x in f]
+    user, nice, system, idle, iowait, irq, softirq = v[:7]
+    steal = v[7] if len(v) > 7 else 0.0
+    return user + nice + system + irq + softirq, steal
+
+
 def run_measured(cmd, cwd, sample_s=0.1):
-    """Run ``cmd``; wall, CPU (user+sys of the tree), peak RSS of one process and of the tree."""
+    """Run ``cmd``; wall, CPU (user+sys of the tree), peak RSS of one process and of the tree.
+
+    Also the CPU time the *other* processes of the machine used meanwhile
+    (``others_cpu_s``, from /proc/stat) and the hypervisor's steal time: the
+    load a shared machine put on the measurement.
+    """
     import psutil
 
+    st0 = _proc_stat()
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
@@ -311,7 +326,13 @@ def run_measured(cmd, cwd, sample_s=0.1):
     stop.set()
     th.join()
     rd.join()
-    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
+    st1 = _proc_stat()
+    cpu = ru.ru_utime + ru.ru_stime
+    others = steal = None
+    if st0 and st1:
+        others = max(0.0, (st1[0] - st0[0]) - cpu)
+        steal = st1[1] - st0[1]
+    return {"wall_s": wall, "cpu_s": cpu, "others_cpu_s": others, "steal_s": steal,
             "peak_rss_MB": ru.ru_maxrss / 1024.0, "peak_tree_rss_MB": peak_tree[0] / 2**20,
             "returncode": proc.returncode, "output": "".join(lines)}
 
@@ -409,7 +430,8 @@ def table(rows, cores):
     hdr = ("| N | wall s | CPU s | per-serial wall s | reference render s (CPU s) "
            "| **per-serial wall / ref** "
            f"| per-serial CPU / ({cores} x ref CPU) | peak RSS MB, largest process "
-           "| peak RSS MB, whole tree | no-op rerun s | +1 serial rerun s (serials reprocessed) |")
+           "| peak RSS MB, whole tree | no-op rerun s | +1 serial rerun s (serials reprocessed) "
+           "| other processes' CPU during the run, cores |")
     out = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
     for r in rows:
         adds = " / ".join(f"{a['wall_s']:.1f} ({len(a['reprocessed'])})" for a in r["add_one"])
@@ -418,7 +440,9 @@ def table(rows, cores):
                    f"{r['per_serial_wall_s']:.3f} | {ref['median_s']:.3f} "
                    f"({ref['cpu_median_s']:.3f}) | **{r['per_serial_over_ref']:.2f}** | "
                    f"{r['cpu_estimate_over_ref']:.2f} | {r['full']['peak_rss_MB']:.0f} | "
-                   f"{r['full']['peak_tree_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} |")
+                   f"{r['full']['peak_tree_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} | "
+                   + ("–" if r["full"]["others_cpu_s"] is None else
+                      f"{r['full']['others_cpu_s'] / r['full']['wall_s']:.2f}") + " |")
     return "\n".join(out)
 
 
