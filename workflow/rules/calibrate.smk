@@ -13,6 +13,7 @@ rule calibrate_chunk:
         lot_dir=get_lot_dir,
         serials=get_chunk_entries,
         lot_fingerprint=get_lot_fingerprint,
+        code_fingerprint=get_code_fingerprint,
         config_fingerprint=get_config_fingerprint,
         out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
         progress=get_progress_file,

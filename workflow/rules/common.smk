@@ -44,6 +44,9 @@ def _lot_table():
 LOTS = _lot_table()
 # settings that change results (not paths, not job sizes): a change reruns every chunk
 CONFIG_FP = _stamps.config_fingerprint(config)
+# the package sources and templates: new software reruns every chunk (a new revision
+# is issued only where the results actually change)
+CODE_FP = _stamps.code_sha256()
 
 
 wildcard_constraints:
@@ -93,6 +96,10 @@ def get_lot_fingerprint(wildcards):
 
 def get_config_fingerprint(wildcards):
     return CONFIG_FP
+
+
+def get_code_fingerprint(wildcards):
+    return CODE_FP
 
 
 def progress_file(lot):

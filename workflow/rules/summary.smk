@@ -11,6 +11,7 @@ rule lot_summary:
     params:
         lot_dir=get_lot_dir,
         lot_fingerprint=get_lot_fingerprint,
+        code_fingerprint=get_code_fingerprint,
         out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
     log:
         RESULTS / "{lot}" / "lot-summary.log",
