@@ -7,7 +7,14 @@ SMK    := $(VENV)/bin/snakemake
 CORES  ?= 2
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test lint bench demo-archive clean
+ARCHIVE ?= demo/archive
+RESULTS ?= results
+
+# A lock left by a killed run is stale when no snakemake runs in this checkout:
+# clear it, so that the next run completes (outputs are atomic, jobs rerun as needed).
+UNLOCK = $(PY) scripts/unlock_stale.py
+
+.PHONY: run batch test lint bench clean
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,11 +22,17 @@ $(STAMP): requirements.txt
 	touch $(STAMP)
 
 run: $(STAMP)
+	@$(UNLOCK)
 	$(SMK) --cores $(CORES) --quiet rules
 	@echo
 	@echo "Certificates of the demo lot:"
 	@find results -name certificate.pdf | sort
 	@echo "Lot summary: results/*/lot-summary.html  (rejections: results/*/rejected.json)"
+
+# nightly: make batch ARCHIVE=/data/archive RESULTS=/data/results
+batch: $(STAMP)
+	@$(UNLOCK)
+	$(SMK) --cores $(CORES) --quiet rules --config archive=$(ARCHIVE) results=$(RESULTS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
