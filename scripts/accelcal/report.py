@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import certificate, plots, temperature
+from . import certificate, conformity, plots, temperature
 
 COEFF_ROWS = [
     ("K0", "bias of the conversion function"), ("K1", "scale factor"),
@@ -326,15 +326,11 @@ def limit_text(entry, cfg):
     lim = next((x for x in cfg.get("limits", []) if x["characteristic"] == key), None)
     if lim is None:
         return f"{entry.get('limit')} {unit}".strip()
-    if "covers" in lim:  # test-programme span (conformity.operating_range)
-        return f"setpoints span {lim['covers'][0]:g} … {lim['covers'][1]:g} °C"
-    sym = f"|{key}|" if lim.get("abs") else key
-    lo, hi = lim.get("min"), lim.get("max")
-    if lo is not None and hi is not None:
-        return f"{lo:g} ≤ {sym} ≤ {hi:g} {unit}"
-    if hi is not None:
-        return f"{sym} ≤ {hi:g} {unit}"
-    return f"{sym} ≥ {lo:g} {unit}"
+    # the same wording as conformity.requirement_text, typeset for print
+    txt = conformity.requirement_text(lim, unit)
+    for a, b in (("<=", "≤"), (">=", "≥"), (" .. ", " … "), ("degC", "°C")):
+        txt = txt.replace(a, b)
+    return txt
 
 
 def conformity_rows(res, cfg):

@@ -27,19 +27,13 @@ import json
 import os
 from pathlib import Path
 
+from .archive import sha256_file
+
 STAMP_NAME = ".stamp.json"
 OUTPUTS = ("results.json", "certificate.pdf")
 ROOT = Path(__file__).resolve().parents[2]
 
 _CODE_SHA = None
-
-
-def _sha256_file(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def code_sha256():
@@ -51,7 +45,7 @@ def code_sha256():
         files += sorted(p for p in (ROOT / "templates").rglob("*") if p.is_file())
         for p in files:
             rel = p.relative_to(ROOT).as_posix()
-            h.update(f"{rel}\0{_sha256_file(p)}\n".encode())
+            h.update(f"{rel}\0{sha256_file(p)}\n".encode())
         _CODE_SHA = h.hexdigest()
     return _CODE_SHA
 
@@ -74,7 +68,7 @@ def serial_files(lot_dir, serial):
         dirs.sort()
         for f in sorted(files):
             p = Path(d) / f
-            out.append((p.relative_to(lot_dir).as_posix(), _sha256_file(p)))
+            out.append((p.relative_to(lot_dir).as_posix(), sha256_file(p)))
     return out
 
 
@@ -106,7 +100,7 @@ def load_current(out_dir, serial, stamp):
     for name in OUTPUTS:
         p = sdir / name
         if name in outputs:
-            if not p.is_file() or _sha256_file(p) != outputs[name]:
+            if not p.is_file() or sha256_file(p) != outputs[name]:
                 return None
         elif p.exists():
             return None
@@ -124,7 +118,7 @@ def clear(out_dir, serial):
 def record(out_dir, serial, stamp, status, write):
     """Write the stamp after the outputs; ``write(path, bytes)`` writes atomically."""
     sdir = Path(out_dir) / serial
-    outputs = {name: _sha256_file(sdir / name) for name in OUTPUTS if (sdir / name).is_file()}
+    outputs = {name: sha256_file(sdir / name) for name in OUTPUTS if (sdir / name).is_file()}
     rec = {"stamp": stamp, "status": status, "outputs": outputs}
     write(sdir / STAMP_NAME, (json.dumps(rec, indent=1, sort_keys=True, default=str)
                               + "\n").encode())
