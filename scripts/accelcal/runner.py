@@ -190,7 +190,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     from . import fastrender, stamps
     from . import register as reg
 
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     fastrender.install()
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     version = software_version()
@@ -251,7 +251,8 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
     n_rej = sum(st["status"] == "rejected" for st in statuses)
     print(f"[{meta['lot']}] chunk done: {n} serials ({n - n_skipped} processed, {n_skipped} "
-          f"unchanged, {n_rej} rejected) in {time.perf_counter() - t_start:.1f} s",
+          f"unchanged, {n_rej} rejected) in {time.perf_counter() - t_start:.1f} s "
+          f"({time.process_time() - c_start:.1f} s CPU)",
           file=sys.stderr, flush=True)
 
 
