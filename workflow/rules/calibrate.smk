@@ -1,7 +1,8 @@
 # One job per chunk of serials: ingest -> solve -> uncertainty -> certificate.
-# params carry what decides a rerun besides the files: the chunk's lot.yaml entries,
-# the lot-level fields of lot.yaml and the configuration fingerprint.  Inside a rerun
-# chunk, serials whose stamp is unchanged are skipped (scripts/accelcal/stamps.py).
+# input: the chunk's serial folders; params carry what decides a rerun: the name, size
+# and mtime of every file of those folders, the chunk's lot.yaml entries, the lot-level
+# fields of lot.yaml, the configuration and the code.  Inside a rerun chunk, serials
+# whose stamp is unchanged are skipped (scripts/accelcal/stamps.py).
 
 
 rule calibrate_chunk:
@@ -12,6 +13,7 @@ rule calibrate_chunk:
     params:
         lot_dir=get_lot_dir,
         serials=get_chunk_entries,
+        files_fingerprint=get_chunk_files_fingerprint,
         lot_fingerprint=get_lot_fingerprint,
         code_fingerprint=get_code_fingerprint,
         config_fingerprint=get_config_fingerprint,

@@ -73,17 +73,42 @@ def get_chunk_entries(wildcards):
     return [s for s in meta["serials"] if s["serial"] in names]
 
 
-def get_chunk_inputs(wildcards):
-    """Every archive file of the chunk's serials (names checked before use as paths)."""
+def _chunk_serial_dirs(wildcards):
+    """The chunk's serial folders that exist (names checked before use as paths)."""
     lot_dir = LOTS[wildcards.lot]["dir"]
-    files = []
-    for name in get_chunk_serials(wildcards):
-        if not _archive.SERIAL_RE.match(name):
-            continue
-        root = lot_dir / name
-        for d, _, fs in os.walk(root):
-            files.extend(os.path.join(d, f) for f in fs)
-    return sorted(files)
+    names = [n for n in get_chunk_serials(wildcards) if _archive.SERIAL_RE.match(n)]
+    return [lot_dir / n for n in names if (lot_dir / n).is_dir()]
+
+
+def get_chunk_inputs(wildcards):
+    """The chunk's serial folders; their content is tracked by get_chunk_files_fingerprint.
+
+    Not every file: Snakemake's scheduler stats every input of every ready job
+    at each scheduling round, which with 24 files a serial cost the main
+    process ~0.3 CPU s per serial at N = 200, growing with N (docs/performance.md).
+    """
+    return [str(d) for d in _chunk_serial_dirs(wildcards)]
+
+
+def get_chunk_files_fingerprint(wildcards):
+    """sha256 over name, size and mtime of every file of the chunk's serials.
+
+    Any edit, addition, removal or touch of a file reruns the chunk job; the
+    per-serial stamps (content hashes) then decide which serials are processed.
+    """
+    h = hashlib.sha256()
+    for root in _chunk_serial_dirs(wildcards):
+        for d, dirs, fs in os.walk(root):
+            dirs.sort()
+            for f in sorted(fs):
+                p = os.path.join(d, f)
+                try:
+                    st = os.stat(p)
+                except OSError:
+                    continue
+                rel = os.path.relpath(p, root.parent)
+                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
 
 
 def get_lot_dir(wildcards):
