@@ -544,7 +544,7 @@ def main(argv=None):
             v = bd["stages"][name]
             rest -= v
             print(f"| {what} (`{name}`) | {v:.3f} | {v / ref_cpu:.2f} |")
-        print(f"| rest (file hashing, stamps, register, writes) | {rest:.3f} | "
+        print(f"| rest (file hashing, stamps, writes; register off) | {rest:.3f} | "
               f"{rest / ref_cpu:.2f} |")
         print(f"| **total** | **{bd['total_cpu_s']:.3f}** | **{bd['total_cpu_s'] / ref_cpu:.2f}**"
               " |")
