@@ -120,9 +120,10 @@ def certificate_id(lot, serial, revision):
     return _cid(lot, serial, revision)
 
 
-# configuration keys that only locate files: they do not enter the config hash, so a
-# rerun into another results folder gives byte-identical results.json and certificate.pdf
-CONFIG_LOCATION_KEYS = ("archive", "results")
+# configuration keys that only locate files or size jobs: they do not enter the config
+# hash, so a rerun into another results folder (or with other job sizes) gives
+# byte-identical results.json and certificate.pdf
+CONFIG_LOCATION_KEYS = ("archive", "results", "batch")
 
 
 def config_sha256(cfg):
