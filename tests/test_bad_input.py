@@ -27,20 +27,13 @@ import numpy as np
 import pytest
 
 from accelcal import simulate
+from _contracts import spec_schema  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT.parent / "shared" / "spec"
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 LOT = "LBAD-1"
 OVERLOAD = "9.90000000E+37"
-
-
-def spec_schema(name):
-    for base in (SPEC, ROOT / "docs" / "spec"):
-        if (base / name).exists():
-            return json.loads((base / name).read_text())
-    raise FileNotFoundError(name)
 
 
 # --- editing helpers (independent of accelcal.ingest) ---------------------------------------

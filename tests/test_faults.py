@@ -19,18 +19,11 @@ import pytest
 import yaml
 
 from accelcal import pipeline, runner, simulate
+from _contracts import spec_schema  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT.parent / "shared" / "spec"
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
-
-
-def spec_schema(name):
-    for base in (SPEC, ROOT / "docs" / "spec"):
-        if (base / name).exists():
-            return json.loads((base / name).read_text())
-    raise FileNotFoundError(name)
 
 
 def load_cfg():

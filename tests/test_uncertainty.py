@@ -18,6 +18,7 @@ import yaml
 from accelcal import archive, model, pipeline, runner, simulate
 from accelcal import uncertainty as unc
 from accelcal.report import round_to_U
+from _contracts import spec_schema  # noqa: E402
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -45,13 +46,6 @@ def lot(tmp_path_factory):
 def evaluated(lot):
     _, outs, meta = lot
     return {s: unc.evaluate(o, meta, CFG) for s, o in outs.items()}
-
-
-def spec_schema(name):
-    for base in (pathlib.Path("/work/shared/spec"), pathlib.Path(ROOT) / "docs" / "spec"):
-        if (base / name).exists():
-            return json.loads((base / name).read_text())
-    raise FileNotFoundError(name)
 
 
 def _problem(out):

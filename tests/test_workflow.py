@@ -9,19 +9,11 @@ import jsonschema
 import pytest
 
 from accelcal import simulate
+from _contracts import spec_schema  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEC = ROOT.parent / "shared" / "spec"
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
-
-
-def spec_schema(name):
-    for base in (SPEC, ROOT / "docs" / "spec"):
-        p = base / name
-        if p.exists():
-            return json.loads(p.read_text())
-    raise FileNotFoundError(name)
 
 
 def run_snakemake(archive, results, *extra):
