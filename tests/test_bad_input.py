@@ -449,9 +449,10 @@ def test_spike_counts_appear_on_the_certificate(run):
     text = " ".join(p.extract_text() for p in
                     PdfReader(run["res"] / LOT / (PREFIX + "SPIKES") / "certificate.pdf").pages)
     assert "spikes" in text
-    # the run table row of OA -40 carries the 4 removed spikes as its last number
-    # (mount, setpoint, temperatures..., cycles 3, strokes 6, overloads 0, out of range 0, 4)
-    assert re.search(r"^OA\s+[-−]40\s.*\s3\s+6\s+0\s+0\s+4\s*$", text, re.M), text[:3000]
+    # the run table row of OA -40 carries the 4 removed spikes: (run, temperatures...,
+    # cycles 3 · strokes 6, excluded overload 0 · out of range 0 · spikes 4, rms residual)
+    assert re.search(r"^OA\s+[-−]40\s.*\s3\s*·\s*6\s+0\s*·\s*0\s*·\s*4\s+[\d.]+\s*$", text,
+                     re.M), text[:3000]
 
 
 def test_absent_pa_mount_is_not_tested(run):

@@ -92,6 +92,28 @@ def test_required_content_is_on_the_certificate(issued):
         assert re.search(rf"\b{re.escape(k)}\b", text), k
 
 
+def test_results_json_keeps_what_the_page_leaves_out(issued):
+    """Per-position residuals and the budget of every coefficient are in results.json."""
+    res = issued["res"]
+    for p in res["per_temperature"]:
+        r = p["position_residuals_mA"]
+        assert len(r) == 9
+        # least-squares residuals are orthogonal to the constant column of the design
+        assert abs(sum(r)) <= 1e-9 * 9 * max(p["rms_residual_mA"], 1e-15)
+        assert max(abs(x) for x in r) <= 3.0 * p["rms_residual_mA"] + 1e-15
+    ub = res["uncertainty_budget"]
+    assert int(ub["seed"]) >= 0 and ub["draws"] >= 1000
+    with_U = {k for k, e in res["coefficients"].items() if e.get("U") is not None}
+    assert with_U <= set(ub["coefficients"])
+    for k in with_U:
+        b, e = ub["coefficients"][k], res["coefficients"][k]
+        assert b["unit"] == e["unit"]
+        assert e["U"] == pytest.approx(e["k"] * b["u"], rel=1e-12), k
+        if b["u_first_order"] is not None:   # Monte Carlo keys: sources add in quadrature
+            rss = sum(x["u"] ** 2 for x in b["sources"]) ** 0.5
+            assert rss == pytest.approx(b["u"], rel=0.03), k
+
+
 def test_results_json_is_embedded_as_associated_data_file(issued):
     att = certificate.pdf_attachments(issued["pdf"])
     assert set(att) == {"results.json"}
@@ -168,7 +190,8 @@ def _ctx_stub(res, cfg):
     return {"r": res, "meta": meta, "cfg": cfg, "lab": cfg["laboratory"],
             "issue_date": "2026-12-01", "sense_resistor_ohm": 1000.0,
             "coeff_rows": report.table_rows(res["coefficients"], report.COEFF_ROWS),
-            "temp_rows": [], "random_rows": [], "residual_rows": [], "temp_plots": [],
+            "temp_rows": [], "random_rows": [], "temp_plots": [],
+            "coeff_k": "2", "temp_k": None, "random_k": None,
             "stab_plots": [], "runs": [], "stab_env": None, "n_launches": 0, "notes": [],
             "conformity_rows": report.conformity_rows(res, cfg),
             "conformity_counts": {"total": 0, "pass": 0, "fail": 0, "inconclusive": 0},

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 
 import allantools
 import numpy as np
@@ -292,12 +293,14 @@ def test_pipeline_k1_and_p_definitions(serial):
 
 def test_stability_plots(serial):
     figs = report.stability_plots(serial["out"])
-    assert len(figs) == 4
-    allan_svg = figs[2]
+    assert len(figs) == 2
+    allan_svg = figs[1]
     assert "white noise" in allan_svg and "0.664 B" in allan_svg
     n = len(serial["out"]["results"]["allan"]["tau_s"])
-    assert allan_svg.count('stroke="#333" stroke-width="0.8"') == n   # one bar per tau
-    assert "drift line" in figs[0]
+    bars = re.search(r'<path d="([^"]*)" stroke="#333" stroke-width="0.8" class="eb"/>',
+                     allan_svg).group(1)
+    assert bars.count("M") == n and bars.count("V") == n   # one bar per tau
+    assert "drift line" in figs[0] and "temperature" in figs[0]
 
 
 def test_no_allan_for_short_launch():

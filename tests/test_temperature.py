@@ -184,8 +184,8 @@ def test_five_setpoints_without_code_change(tmp_path):
         assert tm[name]["residual_sd"] < 2.0 * sd_run, (name, tm[name]["residual_sd"], sd_run)
     # certificate plots show every run
     figs = report.temperature_plots(out)
-    assert len(figs) == 4
-    assert figs[0].count("<circle") >= 10
+    assert len(figs) == 2
+    assert figs[0].count("h4v4h-4z") >= 10   # one square marker per run
 
 
 def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):

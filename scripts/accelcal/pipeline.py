@@ -484,6 +484,8 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             "MiP": float(c["MiP"]) if "MiP" in c else None,
             "closed_form_minus_lsq": {k: float(r["cf"][k] - c[k]) for k in c},
             "rms_residual_mA": float(r["lsq"]["rms_residual_mA"]),
+            # mean residual of each position J = 1..9 over the strokes (model adequacy)
+            "position_residuals_mA": [float(x) for x in r["lsq"]["residuals_mA"].mean(axis=0)],
             "n_strokes": int(r["Y_mA"].shape[0]),
             "excluded_readings": r["counts"],
         })

@@ -60,56 +60,75 @@ def _fmt(v):
     return f"{v:.1e}".replace("e-0", "e-").replace("e+0", "e")
 
 
-def svg_plot(series, xlabel, ylabel, title="", width=480, height=260, logx=False, logy=False,
-             errorbars=None, legend="tl"):
+def _axis(lo, hi, log, n):
+    """(lo, hi, ticks) of one axis in plot coordinates (log10 when ``log``)."""
+    if log:
+        lo, hi = math.floor(lo), math.ceil(hi)
+        return lo, hi, list(range(int(lo), int(hi) + 1))
+    pad = (hi - lo) * 0.05 or abs(lo) * 1e-3 or 1e-9
+    t = nice_ticks(lo - pad, hi + pad, n)
+    return t[0], t[-1], t
+
+
+def svg_plot(series, xlabel, ylabel, title="", width=480, height=240, logx=False, logy=False,
+             errorbars=None, y2label=None):
     """One SVG chart.
+
+    Cheap to render by construction (WeasyPrint draws every SVG node in
+    Python, about 1 ms per text and 0.5 ms per circle): the grid is one path,
+    the markers of a series are one path of small squares, the error bars are
+    one path, and there are about five ticks per axis.
 
     Parameters
     ----------
     series : list of dict
         Each with ``x``, ``y``, optional ``label``, ``dash`` (bool: dashed
-        line), ``style`` ("line",
-        "points" or "both"), ``color``.
+        line), ``style`` ("line", "points", "both" or "none": only widens the
+        axes), ``color``, ``axis`` (1, default, or 2: the right-hand axis).
     errorbars : list of (x, lo, hi), optional
-        Vertical bars (e.g. Allan confidence intervals).
-    legend : {"tl", "tr", "ml", "mr", "bl", "br"}
-        Corner (top/middle/bottom, left/right) of the legend; default top-left.
+        Vertical bars (e.g. Allan confidence intervals), on the left axis.
+    y2label : str, optional
+        Label of the right-hand axis (linear), used by series with ``axis=2``.
 
     Returns
     -------
     str
-        ``<svg>`` element text (inline in HTML).
+        ``<svg>`` element text (inline in HTML).  The legend (series with a
+        ``label``) is drawn below the axes, two entries per row, so it never
+        hides data: the SVG is ``height`` plus 12 px per row of the legend.
     """
-    L, R, T, B = 64, 12, 22 if title else 10, 40
+    L, R, T, B = 64, (46 if y2label else 12), 22 if title else 10, 40
     pw, ph = width - L - R, height - T - B
     tx = (lambda v: np.log10(v)) if logx else (lambda v: np.asarray(v, dtype=float))
     ty = (lambda v: np.log10(v)) if logy else (lambda v: np.asarray(v, dtype=float))
+    s1 = [s for s in series if s.get("axis", 1) == 1]
+    s2 = [s for s in series if s.get("axis", 1) == 2]
     xs = np.concatenate([tx(np.asarray(s["x"], float)) for s in series if len(s["x"])])
-    ys = np.concatenate([ty(np.asarray(s["y"], float)) for s in series if len(s["y"])])
+    ys = np.concatenate([ty(np.asarray(s["y"], float)) for s in s1 if len(s["y"])])
     if errorbars:
         ys = np.concatenate([ys, ty(np.array([e[1] for e in errorbars])),
                              ty(np.array([e[2] for e in errorbars]))])
     fin = np.isfinite(xs)
     x0, x1 = float(xs[fin].min()), float(xs[fin].max())
-    fin = np.isfinite(ys)
-    y0, y1 = float(ys[fin].min()), float(ys[fin].max())
     if logx:
         x0, x1 = math.floor(x0), math.ceil(x1)
         xt = list(range(int(x0), int(x1) + 1))
     else:
-        xt = nice_ticks(x0, x1)
+        xt = nice_ticks(x0, x1, 5)
         x0, x1 = min(xt[0], x0), max(xt[-1], x1)
-    if logy:
-        y0, y1 = math.floor(y0), math.ceil(y1)
-        yt = list(range(int(y0), int(y1) + 1))
-    else:
-        pad = (y1 - y0) * 0.05 or abs(y0) * 1e-3 or 1e-9
-        yt = nice_ticks(y0 - pad, y1 + pad)
-        y0, y1 = yt[0], yt[-1]
+    fin = np.isfinite(ys)
+    y0, y1, yt = _axis(float(ys[fin].min()), float(ys[fin].max()), logy, 4)
     if x1 == x0:
         x1 = x0 + 1
     if y1 == y0:
         y1 = y0 + 1
+    z0 = z1 = zt = None
+    if s2:
+        zs = np.concatenate([np.asarray(s["y"], float) for s in s2 if len(s["y"])])
+        zs = zs[np.isfinite(zs)]
+        z0, z1, zt = _axis(float(zs.min()), float(zs.max()), False, 3)
+        if z1 == z0:
+            z1 = z0 + 1
 
     def px(v):
         return L + (v - x0) / (x1 - x0) * pw
@@ -117,63 +136,73 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=260, logx=False
     def py(v):
         return T + ph - (v - y0) / (y1 - y0) * ph
 
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
-           f'viewBox="0 0 {width} {height}" class="plot">']
+    def pz(v):
+        return T + ph - (v - z0) / (z1 - z0) * ph
+
+    labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
+              for i, s in enumerate(series) if s.get("label")]
+    full_h = height + 12 * ((len(labels) + 1) // 2)
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{full_h}" '
+           f'viewBox="0 0 {width} {full_h}" class="plot">']
     if title:
         out.append(f'<text x="{L}" y="14" class="pt">{escape(title)}</text>')
-    out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
-               'stroke="#444" stroke-width="0.6"/>')
+    grid, labels_ = [], []
     for v in xt:
         if x0 <= v <= x1:
             X = px(v)
+            grid.append(f"M{X:.1f},{T}V{T + ph}")
             lab = f"1e{v}" if logx else _fmt(v)
-            out.append(f'<line x1="{X:.1f}" y1="{T}" x2="{X:.1f}" y2="{T + ph}" class="grid"/>')
-            out.append(f'<text x="{X:.1f}" y="{T + ph + 13}" text-anchor="middle" '
-                       f'class="tk">{lab}</text>')
+            labels_.append(f'<text x="{X:.1f}" y="{T + ph + 13}" text-anchor="middle" '
+                           f'class="tk">{lab}</text>')
     for v in yt:
         if y0 <= v <= y1:
             Y = py(v)
+            grid.append(f"M{L},{Y:.1f}H{L + pw}")
             lab = f"1e{v}" if logy else _fmt(v)
-            out.append(f'<line x1="{L}" y1="{Y:.1f}" x2="{L + pw}" y2="{Y:.1f}" class="grid"/>')
-            out.append(f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
-                       f'class="tk">{lab}</text>')
+            labels_.append(f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
+                           f'class="tk">{lab}</text>')
+    out.append(f'<path d="{"".join(grid)}" class="grid"/>')
+    out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
+               'stroke="#444" stroke-width="0.6"/>')
+    out.extend(labels_)
     out.append(f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
                f'class="al">{escape(xlabel)}</text>')
     out.append(f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
                f'text-anchor="middle" class="al">{escape(ylabel)}</text>')
+    if s2:
+        for v in zt:
+            if z0 <= v <= z1:
+                out.append(f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" class="tk">'
+                           f'{_fmt(v)}</text>')
+        out.append(f'<text transform="translate({width - 8},{T + ph / 2:.1f}) rotate(90)" '
+                   f'text-anchor="middle" class="al">{escape(y2label)}</text>')
     for i, s in enumerate(series):
         c = s.get("color", COLORS[i % len(COLORS)])
+        style = s.get("style", "line")
+        if style == "none":
+            continue
         x, y = decimate(s["x"], s["y"])
-        X, Y = px(tx(x)), py(ty(y))
+        X = px(tx(x))
+        Y = pz(np.asarray(y, float)) if s.get("axis", 1) == 2 else py(ty(y))
         ok = np.isfinite(X) & np.isfinite(Y)
         X, Y = X[ok], Y[ok]
-        style = s.get("style", "line")
         if style in ("line", "both") and X.size > 1:
             pts = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(X, Y))
             dash = ' stroke-dasharray="4,3"' if s.get("dash") else ""
             out.append(f'<polyline points="{pts}" fill="none" stroke="{c}" '
                        f'stroke-width="1"{dash}/>')
-        if style in ("points", "both"):
-            out.extend(f'<circle cx="{a:.1f}" cy="{b:.1f}" r="2.2" fill="{c}"/>'
-                       for a, b in zip(X, Y))
+        if style in ("points", "both") and X.size:
+            d = "".join(f"M{a - 2:.1f},{b - 2:.1f}h4v4h-4z" for a, b in zip(X, Y))
+            out.append(f'<path d="{d}" fill="{c}" class="mk"/>')
     if errorbars:
-        for x, lo, hi in errorbars:
-            X = float(px(tx(x)))
-            out.append(f'<line x1="{X:.1f}" y1="{float(py(ty(lo))):.1f}" x2="{X:.1f}" '
-                       f'y2="{float(py(ty(hi))):.1f}" stroke="#333" stroke-width="0.8"/>')
-    labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
-              for i, s in enumerate(series) if s.get("label")]
-    top = {"t": T + 10, "m": T + (ph - 11 * (len(labels) - 1)) // 2,
-           "b": T + ph - 5 - 11 * (len(labels) - 1)}.get(legend[:1], T + 10)
+        d = "".join(f"M{float(px(tx(x))):.1f},{float(py(ty(lo))):.1f}V{float(py(ty(hi))):.1f}"
+                    for x, lo, hi in errorbars)
+        out.append(f'<path d="{d}" stroke="#333" stroke-width="0.8" class="eb"/>')
+    # legend below the axes, two entries per row: it never hides data
     for j, (lab, c) in enumerate(labels):
-        yy = top + 11 * j
-        if legend[1:] == "r":
-            out.append(f'<rect x="{L + pw - 14}" y="{yy - 6}" width="8" height="3" '
-                       f'fill="{c}"/>')
-            out.append(f'<text x="{L + pw - 18}" y="{yy}" text-anchor="end" '
-                       f'class="lg">{escape(lab)}</text>')
-            continue
-        out.append(f'<rect x="{L + 6}" y="{yy - 6}" width="8" height="3" fill="{c}"/>')
-        out.append(f'<text x="{L + 18}" y="{yy}" class="lg">{escape(lab)}</text>')
+        xx = L + (pw // 2) * (j % 2)
+        yy = height + 12 * (j // 2) + 2
+        out.append(f'<rect x="{xx}" y="{yy - 6}" width="10" height="3" fill="{c}"/>')
+        out.append(f'<text x="{xx + 14}" y="{yy}" class="lg">{escape(lab)}</text>')
     out.append("</svg>")
     return "\n".join(out)

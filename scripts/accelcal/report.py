@@ -71,6 +71,14 @@ def round_to_U(value, U):
     return f"{vr:.{dec}f}", f"{Ur:.{dec}f}"
 
 
+def common_k(coeffs, rows):
+    """The coverage factor shared by every row with a U (as printed), else None."""
+    ks = {f"{coeffs[key]['k']:g}" for key, _ in rows
+          if key in coeffs and coeffs[key].get("U") is not None
+          and coeffs[key].get("k") is not None}
+    return ks.pop() if len(ks) == 1 else None
+
+
 def table_rows(coeffs, rows):
     out = []
     for key, label in rows:
@@ -90,34 +98,32 @@ def temperature_plots(out):
     """Certificate plots in the spirit of the paper's Fig. 3.
 
     1. bias k0 (mg) vs dT with the hinge fit, the tumble runs and the
-       thermal-ramp hysteresis loop (heating and cooling legs);
-    2. scale factor K1 (mA/g) vs dT with the hinge fit;
-    3. the hysteresis loop about the hinge model (ug), where its full width hT
-       is read;
-    4. base-plane errors deltaO / deltaP (urad) vs dT with their hinge fits.
+       thermal-ramp hysteresis loop (heating and cooling legs), hT in the title;
+    2. scale factor K1 (mA/g) vs dT with the hinge fit and the runs.
 
     The ramp is recorded in position 3 of mount OA, which reads
     k0(T) + deltaO(T) * g_local/g_n: the deltaO hinge model is subtracted so
-    the loop sits on the k0 scale.
+    the loop sits on the k0 scale.  The base-plane errors' models are in the
+    temperature-model table (and in results.json ``temperature_models``).
     """
-    def _hinge_curve(h, pad_C=0.0):
-        """(x, y) of a hinge fit across its runs and T0 (degC, unit of the fit)."""
+    def _hinge_curve(h):
+        """(x, y) of a hinge fit: its two segments through T0 (degC, unit of the fit)."""
         dT = np.asarray(h["dT_C"], dtype=float)
-        xs = np.linspace(min(dT.min(), 0.0) - pad_C, max(dT.max(), 0.0) + pad_C, 121)
+        xs = np.array([min(dT.min(), 0.0), 0.0, max(dT.max(), 0.0)])
         return xs, temperature.hinge_eval(xs, h["value_at_T0"], h["slope_above"],
                                           h["slope_below"])
 
-    def _mount_points(h, scale, label_fmt="tumble runs, mount {}"):
+    def _mount_points(h, scale, label_fmt="runs, mount {}"):
         """Run values of a hinge fit as point series, one per mount."""
         dT = np.asarray(h["dT_C"], dtype=float)
         y = np.asarray(h["y"], dtype=float) * scale
         mounts = [m for m, _ in h.get("runs", [])] or ["OA"] * dT.size
         pts = []
-        for m in ("OA", "PA"):
+        for m, col in (("OA", "#c0392b"), ("PA", "#2e7d32")):
             sel = np.array([x == m for x in mounts])
             if sel.any():
                 pts.append({"x": dT[sel], "y": y[sel], "label": label_fmt.format(m),
-                            "style": "points"})
+                            "style": "points", "color": col})
         return pts
 
     tm = out["tmodels"]
@@ -132,68 +138,37 @@ def temperature_plots(out):
 
     hy = out.get("hysteresis") or {}
     legs = [lg for lg in hy.get("legs", []) if lg.get("T_C")]
-    ramp_k0 = []
-    if legs:
-        for lg in legs:
-            x = np.asarray(lg["T_C"], dtype=float) - T0
-            y = np.asarray(lg["bias_g"], dtype=float)
-            if "deltaO" in tm:
-                d = tm["deltaO"]
-                y = y - out["gamma"] * temperature.hinge_eval(
-                    x, d["value_at_T0"], d["slope_above"], d["slope_below"])
-            ramp_k0.append((lg["direction"], x, y))
-    # 1. k0 vs dT
+    # 1. k0 vs dT with the ramp's loop
     h = tm["k0"]
     xs, ys = _hinge_curve(h)
-    series = [{"x": xs, "y": ys * 1e3, "label": "hinge fit", "style": "line"}]
+    series = [{"x": xs, "y": ys * 1e3, "label": "hinge fit", "style": "line",
+               "color": "#1f4e79"}]
     series += _mount_points(h, 1e3)
     done = set()
-    for direction, x, y in ramp_k0:
+    for lg in legs:
+        x = np.asarray(lg["T_C"], dtype=float) - T0
+        y = np.asarray(lg["bias_g"], dtype=float)
+        if "deltaO" in tm:
+            d = tm["deltaO"]
+            y = y - out["gamma"] * temperature.hinge_eval(
+                x, d["value_at_T0"], d["slope_above"], d["slope_below"])
+        direction = lg["direction"]
         series.append({"x": x, "y": y * 1e3, "style": "line", "dash": direction == "cooling",
                        "color": "#b9770e" if direction == "heating" else "#8e44ad",
-                       "label": None if direction in done else f"thermal ramp, {direction}"})
+                       "label": None if direction in done else f"ramp, {direction}"})
         done.add(direction)
-    figs.append(plots.svg_plot(
-        series, "dT = T - T0, degC", "bias k0, mg",
-        f"k0: lambdaT1 = {val('lambdaT1', 1e6)}, lambdaT2 = {val('lambdaT2', 1e6)} ug/degC",
-        legend="tr"))
+    title = f"k₀: λT1 = {val('lambdaT1', 1e6)}, λT2 = {val('lambdaT2', 1e6)} µg/°C"
+    if legs:
+        title += f"; hT = {val('hT', 1e6)} µg"
+    figs.append(plots.svg_plot(series, "ΔT = T − T₀, °C", "bias k₀, mg", title))
     # 2. K1 vs dT
     h = tm["K1"]
     xs, ys = _hinge_curve(h)
     figs.append(plots.svg_plot(
-        [{"x": xs, "y": ys, "label": "hinge fit", "style": "line"}] + _mount_points(h, 1.0),
-        "dT = T - T0, degC", "scale factor K1, mA/g",
-        f"K1: betaT1 = {val('betaT1', 1, '{:.1f}')}, "
-        f"betaT2 = {val('betaT2', 1, '{:.1f}')} ppm/degC"))
-    # 3. hysteresis loop about the hinge model of k0
-    if ramp_k0:
-        k = tm["k0"]
-        series, done = [], set()
-        for direction, x, y in ramp_k0:
-            r = y - temperature.hinge_eval(x, k["value_at_T0"], k["slope_above"],
-                                           k["slope_below"])
-            series.append({"x": x, "y": r * 1e6, "style": "both",
-                           "dash": direction == "cooling",
-                           "color": "#b9770e" if direction == "heating" else "#8e44ad",
-                           "label": None if direction in done else f"ramp, {direction}"})
-            done.add(direction)
-        at = hy.get("at_C")
-        title = f"hysteresis: hT = {val('hT', 1e6)} ug"
-        title += f" (widest at dT = {at - T0:+.0f} degC)" if at is not None else ""
-        figs.append(plots.svg_plot(series, "dT = T - T0, degC",
-                                   "ramp bias - k0 model, ug", title, legend="ml"))
-    # 4. base-plane errors
-    series = []
-    for name, col in (("deltaO", "#1f4e79"), ("deltaP", "#2e7d32")):
-        if name in tm:
-            xs, ys = _hinge_curve(tm[name])
-            series.append({"x": xs, "y": ys * 1e6, "label": f"{name} hinge fit",
-                           "style": "line", "color": col})
-            series.append({"x": tm[name]["dT_C"], "y": np.asarray(tm[name]["y"]) * 1e6,
-                           "style": "points", "color": col})
-    if series:
-        figs.append(plots.svg_plot(series, "dT = T - T0, degC", "base-plane error, urad",
-                                   "base-plane errors vs temperature", legend="bl"))
+        [{"x": xs, "y": ys, "label": "hinge fit", "style": "line", "color": "#1f4e79"}]
+        + _mount_points(h, 1.0),
+        "ΔT = T − T₀, °C", "scale factor K₁, mA/g",
+        f"K₁: βT1 = {val('betaT1', 1, '{:.1f}')}, βT2 = {val('betaT2', 1, '{:.1f}')} ppm/°C"))
     return figs
 
 
@@ -201,12 +176,14 @@ def stability_plots(out):
     """Certificate plots in the spirit of the paper's Fig. 4.
 
     1. bias record of the longest launch (deviation from its mean, ug) with
-       the drift line and the window means used for sigma_F;
-    2. its temperature record (degC);
-    3. overlapping Allan deviation (g) on log-log axes with confidence bars,
+       the drift line, the window means used for sigma_F and, on the right
+       axis, the temperature record (degC);
+    2. overlapping Allan deviation (g) on log-log axes with confidence bars,
        the white-noise line N/sqrt(tau), the flicker floor 0.664*B and the
-       minimum marked;
-    4. the launch means (ug about their mean) behind k0L.
+       minimum marked.
+
+    The launch means behind k0L are in the random-components table (and in
+    results.json).
     """
     figs = []
     st = out["stability"]
@@ -223,24 +200,29 @@ def stability_plots(out):
     series = [{"x": th, "y": (b - mean) * 1e6, "label": "bias", "style": "line",
                "color": "#9bb0c8"},
               {"x": th[[0, -1]], "y": (c0 + g * th[[0, -1]] - mean) * 1e6,
-               "label": f"drift line, gammaD = {g * 1e6:.2f} ug/h", "style": "line",
+               "label": f"drift line, γD = {g * 1e6:.2f} µg/h", "style": "line",
                "color": "#c0392b"}]
     wm = np.asarray(det.get("window_means_g", []), dtype=float)
     if wm.size:
         w_h = det["window_s"] / 3600.0
         tw = (np.arange(wm.size) + 0.5) * w_h
-        series.append({"x": tw, "y": (wm + c0 + g * tw - mean) * 1e6, "style": "points",
-                       "color": "#2e7d32",
-                       "label": f"{det['window_s']:g} s window means (sigmaF)"})
-    # headroom for the legend: an undrawn point above the record
-    d = (b - mean) * 1e6
-    series.append({"x": [th[0]], "y": [d.max() + 0.5 * (d.max() - d.min())], "style": "none"})
+        series.append({"x": tw, "y": (wm + c0 + g * tw - mean) * 1e6, "style": "line",
+                       "color": "#2e7d32", "label": f"{det['window_s']:g} s window means"})
+    # temperature as 60 bin means (the record's own resolution steps are noise here), in
+    # the lower part of the frame (an undrawn point widens the right-hand axis upwards)
+    nb = min(60, T.size)
+    edges = np.linspace(0, T.size, nb + 1).astype(int)
+    tb = np.array([th[a:b_].mean() for a, b_ in zip(edges[:-1], edges[1:])])
+    Tb = np.array([T[a:b_].mean() for a, b_ in zip(edges[:-1], edges[1:])])
+    series.append({"x": tb, "y": Tb, "style": "line", "axis": 2, "color": "#b9770e",
+                   "label": "temperature, 60 bin means (right axis)"})
+    span = max(float(Tb.max() - Tb.min()), 0.01)
+    series.append({"x": [tb[0]], "y": [float(Tb.max()) + 1.5 * span], "style": "none",
+                   "axis": 2})
     figs.append(plots.svg_plot(series, "time in launch, h",
-                               f"bias - {mean * 1e3:.4f} mg, ug",
-                               f"longest stability launch (launch {i + 1})"))
-    figs.append(plots.svg_plot([{"x": th, "y": T, "style": "line"}],
-                               "time in launch, h", "temperature, degC",
-                               f"temperature during launch {i + 1}"))
+                               f"bias − {mean * 1e3:.4f} mg, µg",
+                               f"longest stability launch (launch {i + 1})",
+                               y2label="temperature, °C"))
     al = out["results"].get("allan")
     if al:
         tau = np.asarray(al["tau_s"], dtype=float)
@@ -252,43 +234,18 @@ def stability_plots(out):
         N = al.get("white_noise_g_per_sqrt_Hz")
         if N:
             series.append({"x": tau, "y": N / np.sqrt(tau), "style": "line", "dash": True,
-                           "label": f"white noise N/sqrt(tau), N = {N * 1e6:.2f} ug/sqrt(Hz)"})
+                           "label": f"white noise N/√τ, N = {N * 1e6:.2f} µg/√Hz"})
         B = al.get("bias_instability_g")
         if B:
             series.append({"x": tau[[0, -1]], "y": [0.664 * B] * 2, "style": "line",
-                           "dash": True, "label": f"floor 0.664 B, B = {B * 1e6:.2f} ug"
+                           "dash": True, "label": f"floor 0.664 B, B = {B * 1e6:.2f} µg"
                            + ("" if al.get("floor_resolved", True) else " (upper bound)")})
             series.append({"x": [al["adev_min_tau_s"]], "y": [al["adev_min_g"]],
                            "style": "points", "color": "#000000"})
-        figs.append(plots.svg_plot(series, "averaging time tau, s", "Allan deviation, g",
+        figs.append(plots.svg_plot(series, "averaging time τ, s", "Allan deviation, g",
                                    f"Allan deviation of launch {i + 1}",
-                                   logx=True, logy=True, errorbars=eb, legend="bl"))
-    means = np.asarray(det.get("launch_means_g", []), dtype=float)
-    if means.size >= 2:
-        mm = float(means.mean())
-        k0L = st["coefficients"]["k0L"]["value"]
-        n = np.arange(1, means.size + 1)
-        series = [{"x": n, "y": (means - mm) * 1e6, "style": "points", "label": "launch mean"}]
-        if k0L:
-            for sgn in (1, -1):
-                series.append({"x": [0.5, means.size + 0.5], "y": [sgn * k0L * 1e6] * 2,
-                               "style": "line", "dash": True, "color": "#c0392b",
-                               "label": f"+/- k0L = {k0L * 1e6:.1f} ug" if sgn > 0 else None})
-            series.append({"x": [1], "y": [1.6 * k0L * 1e6], "style": "none"})
-        figs.append(plots.svg_plot(series, "launch", f"mean - {mm * 1e3:.4f} mg, ug",
-                                   "launch-to-launch repeatability"))
+                                   logx=True, logy=True, errorbars=eb))
     return figs
-
-
-def residual_rows(out):
-    rows = []
-    for r in out["runs"]:
-        res_mean = r["lsq"]["residuals_mA"].mean(axis=0) / float(r["lsq"]["coeffs"]["K1"])
-        rows.append({"run": f"{r['mount']} T{r['setpoint_C']:+d}",
-                     "T": f"{r['temperature_C']:.2f}",
-                     "res": [f"{x * 1e6:.1f}" for x in res_mean],
-                     "rms": f"{float(r['lsq']['rms_residual_mA']) / float(r['lsq']['coeffs']['K1']) * 1e6:.1f}"})
-    return rows
 
 
 def embed_font(svg):
@@ -306,7 +263,9 @@ def run_rows(out):
     return [{"mount": r["mount"], "setpoint": r["setpoint_C"],
              "T": f"{r['temperature_C']:.2f}", "Tmin": f"{r['temp_min_C']:.2f}",
              "Tmax": f"{r['temp_max_C']:.2f}", "cycles": len(r["files"]),
-             "strokes": int(r["Y_mA"].shape[0]), **r["counts"]} for r in out["runs"]]
+             "strokes": int(r["Y_mA"].shape[0]),
+             "rms_ug": f"{float(r['lsq']['rms_residual_mA']) / float(r['lsq']['coeffs']['K1']) * 1e6:.1f}",
+             **r["counts"]} for r in out["runs"]]
 
 
 def stability_conditions(out):
@@ -386,7 +345,8 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "coeff_rows": table_rows(c, COEFF_ROWS),
         "temp_rows": table_rows(c, TEMP_ROWS),
         "random_rows": table_rows(c, RANDOM_ROWS),
-        "residual_rows": residual_rows(out),
+        "coeff_k": common_k(c, COEFF_ROWS), "temp_k": common_k(c, TEMP_ROWS),
+        "random_k": common_k(c, RANDOM_ROWS),
         "temp_plots": [embed_font(f) for f in temperature_plots(out)],
         "stab_plots": [embed_font(f) for f in stability_plots(out)],
         "runs": run_rows(out),

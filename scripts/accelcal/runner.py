@@ -102,6 +102,7 @@ def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
             e["U"], e["k"] = u["U"], u["k"]
             e.update({x: u[x] for x in ("coverage_interval", "U_basis") if x in u})
     out["budget"] = ub
+    res["uncertainty_budget"] = budget_record(ub, res["coefficients"])
     res["conformity"] = conformity.judge(res["coefficients"], out, cfg)
     res["conformity_statement"] = conformity.statement(res, cfg)
     res["provenance"] = {
@@ -111,6 +112,27 @@ def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
         "config_sha256": cfg_sha,
     }
     return _clean(res)
+
+
+def budget_record(ub, coeffs):
+    """The uncertainty budget of every coefficient for results.json (audits).
+
+    ``u`` values are standard uncertainties in the coefficient's unit; the
+    certificate prints the main coefficients' budget, this holds all of them,
+    with the first-order (JCGM 100) cross-check where evaluated.
+    """
+    keep = ("source", "key", "u", "u_gum", "distribution", "model")
+    per = {}
+    for key, rows in ub["budget"].items():
+        e = coeffs.get(key, {})
+        per[key] = {"unit": e.get("unit"), "u": ub["u"].get(key),
+                    "u_first_order": ub["u_gum"].get(key),
+                    "sources": [{("u_first_order" if k == "u_gum" else k): b[k]
+                                 for k in keep if k in b} for b in rows]}
+    return {"method": "Monte Carlo propagation through the whole solve (JCGM 101:2008); "
+                      "random components: chi-square / Student-t intervals",
+            "draws": ub["draws"], "seed": str(ub["seed"]),  # > 2**63: a string for JSON readers
+            "coverage_probability": ub["coverage_probability"], "coefficients": per}
 
 
 def certificate_id(lot, serial, revision):
