@@ -233,6 +233,22 @@ def test_control_same_html_inside_templates_is_loaded(tmp_path):
     assert certificate.pdf_attachments(pdf)["a.txt"][0] == b"INSIDE"
 
 
+def test_generated_plots_are_served_to_their_render_only():
+    """Plots are <img> of in-memory SVG: served while their document renders, never after."""
+    svg = ('<svg xmlns="http://www.w3.org/2000/svg" width="200" height="40" '
+           'font-family="CertSans"><text x="5" y="20" font-size="12">PLOT-TEXT-42</text></svg>')
+    name, data = certificate.svg_asset(svg)
+    assert name == certificate.svg_asset(svg)[0] and name.endswith(".svg")
+    html = f'<html><body><p>x</p><img src="{certificate.GENERATED}/{name}"></body></html>'
+    with_plot = certificate.html_to_pdf(html, variant=None, assets={name: data})
+    assert "PLOT-TEXT-42" in " ".join(certificate.pdf_page_texts(with_plot))
+    url = (certificate.TEMPLATES / certificate.GENERATED / name).as_uri()
+    with pytest.raises(certificate.FetchRefused):      # the render is over: nothing is served
+        certificate.safe_url_fetcher(url)
+    without = certificate.html_to_pdf(html, variant=None)
+    assert "PLOT-TEXT-42" not in " ".join(certificate.pdf_page_texts(without))
+
+
 def test_round_to_U_two_significant_digits_and_matching_value():
     v, u = report.round_to_U(1.3213640693571493, 2.1e-5)
     assert (v, u) == ("1.321364", "0.000021")
@@ -246,9 +262,19 @@ def test_bundled_fonts_only(issued):
     """The PDF uses only the fonts shipped in templates/fonts (no machine-dependent font)."""
     from pypdf import PdfReader
     import io
-    names = set()
-    for page in PdfReader(io.BytesIO(issued["pdf"])).pages:
-        for f in page["/Resources"].get("/Font", {}).values():
+    names, seen = set(), set()
+
+    def walk(resources):          # page resources and those of form XObjects (the plots)
+        resources = resources.get_object()
+        for f in resources.get("/Font", {}).values():
             names.add(str(f.get_object()["/BaseFont"]).split("+")[-1])
+        for x in resources.get("/XObject", {}).values():
+            x = x.get_object()
+            if "/Resources" in x and id(x) not in seen:
+                seen.add(id(x))
+                walk(x["/Resources"])
+
+    for page in PdfReader(io.BytesIO(issued["pdf"])).pages:
+        walk(page["/Resources"])
     assert names and names <= {"CertSans", "CertSans-Bold", "CertSans-Oblique", "CertMono",
                                "CertMono-Bold"}, names

@@ -3,8 +3,12 @@
 * Jinja2 autoescaping is on for every template: text from the archive
   (serials, operator, customer) is inert.
 * WeasyPrint fetches only files inside ``templates/`` (the stylesheet and the
-  bundled fonts); every other URL (http, https, data, file outside templates,
-  anything from the archive) is refused.
+  bundled fonts) and the plots generated for the document being rendered
+  (``templates/generated/<name>``, served from memory, never from disk);
+  every other URL (http, https, data, file outside templates, anything from
+  the archive) is refused.
+* Plots are ``<img>`` of in-memory SVG rather than inline ``<svg>``: the
+  HTML parser and the CSS cascade then skip their nodes (~10 % of a render).
 * One process keeps one parsed stylesheet and one FontConfiguration.
 * Output is byte-reproducible: fonts are bundled (``templates/fonts``), the
   PDF dates are the issue date, ``SOURCE_DATE_EPOCH`` is pinned to the issue
@@ -30,6 +34,8 @@ _ENV = None
 _CSS = None
 _FONTS = None
 _FETCHER = None
+_ASSETS = {}       # name -> bytes: generated images of the render in progress
+GENERATED = "generated"
 
 
 class FetchRefused(ValueError):
@@ -58,6 +64,11 @@ def _fetcher():
         class SafeURLFetcher(URLFetcher):
             def fetch(self, url, headers=None):
                 path = _check_url(url)
+                if path.parent == TEMPLATES.resolve() / GENERATED:
+                    if path.name not in _ASSETS:
+                        raise FetchRefused(f"refused to fetch {url!r}: no such generated asset")
+                    return URLFetcherResponse(path.as_uri(), _ASSETS[path.name], status=200,
+                                              headers={"Content-Type": "image/svg+xml"})
                 return URLFetcherResponse(path.as_uri(), path.read_bytes(), status=200)
 
         _FETCHER = SafeURLFetcher(allowed_protocols=("file",))
@@ -151,7 +162,17 @@ def _source_date_epoch(epoch):
             os.environ["SOURCE_DATE_EPOCH"] = old
 
 
-def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT):
+def svg_asset(svg):
+    """(name, bytes) of a generated SVG image; its ``src`` is ``generated/<name>``.
+
+    The name is the sha256 of the bytes, so equal plots share a name and a
+    name always means the same content.
+    """
+    data = svg.encode("utf-8")
+    return f"plot-{hashlib.sha256(data).hexdigest()[:32]}.svg", data
+
+
+def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT, assets=None):
     """Render HTML to PDF bytes with the project's stylesheet, fonts and safe fetcher.
 
     Parameters
@@ -166,6 +187,9 @@ def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT):
         default 1970-01-01.  Never the wall clock.
     variant : str or None
         WeasyPrint ``pdf_variant`` (default PDF/A-3b).
+    assets : dict, optional
+        ``{name: bytes}`` of generated SVG images (:func:`svg_asset`), served
+        to this render only as ``generated/<name>``.
 
     Returns
     -------
@@ -180,12 +204,17 @@ def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT):
                                  modified=when, relationship=a.get("relationship", "Data"),
                                  url_fetcher=_fetcher())
            for a in attachments or []]
-    with _source_date_epoch(epoch):
-        doc = weasyprint.HTML(string=html, base_url=TEMPLATES.as_uri() + "/",
-                              url_fetcher=_fetcher())
-        return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=att,
-                             pdf_variant=variant, uncompressed_pdf=False,
-                             finisher=_dedupe_af)
+    _ASSETS.clear()
+    _ASSETS.update(assets or {})
+    try:
+        with _source_date_epoch(epoch):
+            doc = weasyprint.HTML(string=html, base_url=TEMPLATES.as_uri() + "/",
+                                  url_fetcher=_fetcher())
+            return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=att,
+                                 pdf_variant=variant, uncompressed_pdf=False,
+                                 finisher=_dedupe_af)
+    finally:
+        _ASSETS.clear()
 
 
 def _dedupe_af(document, pdf):

@@ -19,7 +19,12 @@ The memo is bounded (least recently used entries are dropped).
    lang="en">``), and each call rebuilds a dict of every hyphenation language.
    It is a pure function of its argument: memoised with ``functools.lru_cache``.
 
-:func:`install` applies both, once per process (idempotent).
+3. ``pydyf.PDF.write`` serialises (and deflates, level 9) every stream twice:
+   once to hash the document for the ``/ID`` and once to write it.  Nothing
+   changes a stream in between, so during one ``write`` call the bytes of
+   each stream are computed once and reused (about 10 % of a certificate).
+
+:func:`install` applies all three, once per process (idempotent).
 """
 from __future__ import annotations
 
@@ -78,8 +83,36 @@ def install():
 
     subset.__wrapped__ = original
     wfonts.Font.subset = subset
+    _install_stream_memo()
     _INSTALLED = True
     return True
+
+
+def _install_stream_memo():
+    import pydyf
+
+    stream_data = pydyf.Stream.data
+    original_write = pydyf.PDF.write
+
+    def write(self, *args, **kwargs):
+        memo = {}
+
+        def data(obj):
+            hit = memo.get(id(obj))
+            if hit is not None and hit[0] is obj:
+                return hit[1]
+            value = stream_data.fget(obj)
+            memo[id(obj)] = (obj, value)   # obj kept alive: its id cannot be reused
+            return value
+
+        pydyf.Stream.data = property(data)
+        try:
+            return original_write(self, *args, **kwargs)
+        finally:
+            pydyf.Stream.data = stream_data
+
+    write.__wrapped__ = original_write
+    pydyf.PDF.write = write
 
 
 def uninstall():
@@ -91,7 +124,10 @@ def uninstall():
 
     from weasyprint.text import line_break
 
+    import pydyf
+
     wfonts.Font.subset = wfonts.Font.subset.__wrapped__
+    pydyf.PDF.write = pydyf.PDF.write.__wrapped__
     fb = line_break.pyphen.language_fallback
     if hasattr(fb, "__wrapped__"):
         line_break.pyphen.language_fallback = fb.__wrapped__

@@ -1,7 +1,9 @@
 """Small deterministic SVG plots for the certificate and the lot summary.
 
 Hand-written SVG (no matplotlib): byte-stable output, fast to render in
-WeasyPrint, and series are decimated to what a printed page can show.
+WeasyPrint, and series are decimated to what a printed page can show.  Styles
+are presentation attributes, so a plot looks the same inline in HTML and as an
+``<img>`` (the certificate), where no page CSS reaches it.
 """
 from __future__ import annotations
 
@@ -11,6 +13,9 @@ from html import escape
 import numpy as np
 
 MAX_POINTS = 400
+#: Font of the plot text: the certificate's bundled face (an @font-face of its stylesheet),
+#: then what a browser showing the lot summary has.
+FONT = "CertSans, DejaVu Sans, sans-serif"
 COLORS = ["#1f4e79", "#c0392b", "#2e7d32", "#8e44ad", "#b9770e", "#555555"]
 
 
@@ -70,7 +75,7 @@ def _axis(lo, hi, log, n):
     return t[0], t[-1], t
 
 
-def svg_plot(series, xlabel, ylabel, title="", width=480, height=240, logx=False, logy=False,
+def svg_plot(series, xlabel, ylabel, title="", width=400, height=230, logx=False, logy=False,
              errorbars=None, y2label=None):
     """One SVG chart.
 
@@ -95,9 +100,9 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=240, logx=False
     str
         ``<svg>`` element text (inline in HTML).  The legend (series with a
         ``label``) is drawn below the axes, two entries per row, so it never
-        hides data: the SVG is ``height`` plus 12 px per row of the legend.
+        hides data: the SVG is ``height`` plus 13 px per row of the legend.
     """
-    L, R, T, B = 64, (46 if y2label else 12), 22 if title else 10, 40
+    L, R, T, B = 58, (48 if y2label else 12), 24 if title else 10, 40
     pw, ph = width - L - R, height - T - B
     tx = (lambda v: np.log10(v)) if logx else (lambda v: np.asarray(v, dtype=float))
     ty = (lambda v: np.log10(v)) if logy else (lambda v: np.asarray(v, dtype=float))
@@ -141,41 +146,42 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=240, logx=False
 
     labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
               for i, s in enumerate(series) if s.get("label")]
-    full_h = height + 12 * ((len(labels) + 1) // 2)
+    cols = 2 if all(len(lab) <= 28 for lab, _ in labels) else 1
+    full_h = height + 13 * ((len(labels) + cols - 1) // cols) + (4 if labels else 0)
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{full_h}" '
-           f'viewBox="0 0 {width} {full_h}" class="plot">']
+           f'viewBox="0 0 {width} {full_h}" font-family="{FONT}" class="plot">']
     if title:
-        out.append(f'<text x="{L}" y="14" class="pt">{escape(title)}</text>')
+        out.append(f'<text x="{L}" y="14" font-size="11" font-weight="bold">{escape(title)}</text>')
     grid, labels_ = [], []
     for v in xt:
         if x0 <= v <= x1:
             X = px(v)
             grid.append(f"M{X:.1f},{T}V{T + ph}")
             lab = f"1e{v}" if logx else _fmt(v)
-            labels_.append(f'<text x="{X:.1f}" y="{T + ph + 13}" text-anchor="middle" '
-                           f'class="tk">{lab}</text>')
+            labels_.append(f'<text x="{X:.1f}" y="{T + ph + 14}" text-anchor="middle" '
+                           f'font-size="10" fill="#333">{lab}</text>')
     for v in yt:
         if y0 <= v <= y1:
             Y = py(v)
             grid.append(f"M{L},{Y:.1f}H{L + pw}")
             lab = f"1e{v}" if logy else _fmt(v)
             labels_.append(f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
-                           f'class="tk">{lab}</text>')
-    out.append(f'<path d="{"".join(grid)}" class="grid"/>')
+                           f'font-size="10" fill="#333">{lab}</text>')
+    out.append(f'<path d="{"".join(grid)}" fill="none" stroke="#ddd" stroke-width="0.5"/>')
     out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
                'stroke="#444" stroke-width="0.6"/>')
     out.extend(labels_)
     out.append(f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
-               f'class="al">{escape(xlabel)}</text>')
+               f'font-size="11" fill="#111">{escape(xlabel)}</text>')
     out.append(f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
-               f'text-anchor="middle" class="al">{escape(ylabel)}</text>')
+               f'text-anchor="middle" font-size="11" fill="#111">{escape(ylabel)}</text>')
     if s2:
         for v in zt:
             if z0 <= v <= z1:
-                out.append(f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" class="tk">'
+                out.append(f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" font-size="10" fill="#333">'
                            f'{_fmt(v)}</text>')
         out.append(f'<text transform="translate({width - 8},{T + ph / 2:.1f}) rotate(90)" '
-                   f'text-anchor="middle" class="al">{escape(y2label)}</text>')
+                   f'text-anchor="middle" font-size="11" fill="#111">{escape(y2label)}</text>')
     for i, s in enumerate(series):
         c = s.get("color", COLORS[i % len(COLORS)])
         style = s.get("style", "line")
@@ -198,11 +204,11 @@ def svg_plot(series, xlabel, ylabel, title="", width=480, height=240, logx=False
         d = "".join(f"M{float(px(tx(x))):.1f},{float(py(ty(lo))):.1f}V{float(py(ty(hi))):.1f}"
                     for x, lo, hi in errorbars)
         out.append(f'<path d="{d}" stroke="#333" stroke-width="0.8" class="eb"/>')
-    # legend below the axes, two entries per row: it never hides data
+    # legend below the axes (two entries per row when they fit): it never hides data
     for j, (lab, c) in enumerate(labels):
-        xx = L + (pw // 2) * (j % 2)
-        yy = height + 12 * (j // 2) + 2
+        xx = L + (pw // 2) * (j % cols)
+        yy = height + 13 * (j // cols) + 10
         out.append(f'<rect x="{xx}" y="{yy - 6}" width="10" height="3" fill="{c}"/>')
-        out.append(f'<text x="{xx + 14}" y="{yy}" class="lg">{escape(lab)}</text>')
+        out.append(f'<text x="{xx + 14}" y="{yy}" font-size="10">{escape(lab)}</text>')
     out.append("</svg>")
     return "\n".join(out)

@@ -215,7 +215,7 @@ def stability_plots(out):
     tb = np.array([th[a:b_].mean() for a, b_ in zip(edges[:-1], edges[1:])])
     Tb = np.array([T[a:b_].mean() for a, b_ in zip(edges[:-1], edges[1:])])
     series.append({"x": tb, "y": Tb, "style": "line", "axis": 2, "color": "#b9770e",
-                   "label": "temperature, 60 bin means (right axis)"})
+                   "label": "temperature (right axis)"})
     span = max(float(Tb.max() - Tb.min()), 0.01)
     series.append({"x": [tb[0]], "y": [float(Tb.max()) + 1.5 * span], "style": "none",
                    "axis": 2})
@@ -248,9 +248,13 @@ def stability_plots(out):
     return figs
 
 
-def embed_font(svg):
-    """Give an inline SVG plot the bundled font (WeasyPrint's SVG text ignores page CSS)."""
-    return svg.replace("<svg ", '<svg font-family="CertSans" ', 1)
+def plot_images(figs):
+    """``[{"src", "name", "data"}]`` of SVG plots served to the render from memory."""
+    out = []
+    for f in figs:
+        name, data = certificate.svg_asset(f)
+        out.append({"src": f"{certificate.GENERATED}/{name}", "name": name, "data": data})
+    return out
 
 
 def pretty_unit(unit):
@@ -347,8 +351,8 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "random_rows": table_rows(c, RANDOM_ROWS),
         "coeff_k": common_k(c, COEFF_ROWS), "temp_k": common_k(c, TEMP_ROWS),
         "random_k": common_k(c, RANDOM_ROWS),
-        "temp_plots": [embed_font(f) for f in temperature_plots(out)],
-        "stab_plots": [embed_font(f) for f in stability_plots(out)],
+        "temp_plots": plot_images(temperature_plots(out)),
+        "stab_plots": plot_images(stability_plots(out)),
         "runs": run_rows(out),
         "stab_env": stability_conditions(out),
         "n_launches": len(out.get("launches_g") or []),
@@ -402,7 +406,9 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
                     "description": f"machine-readable results of certificate "
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
-    return certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"])
+    assets = {p["name"]: p["data"] for p in ctx["temp_plots"] + ctx["stab_plots"]}
+    return certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
+                                   assets=assets)
 
 
 SUMMARY_DISTS = (("K1", "scale factor K1", "mA/g", 1.0), ("k0", "bias k0", "mg", 1e3),
