@@ -290,19 +290,20 @@ def equipment_overdue(meta, lot_dir=None):
     each reason names the line of the equipment in lot.yaml.
     """
     out = []
+    overdue = [(i, e) for i, e in enumerate(meta["stand"]["equipment"])
+               if e["calibration_due"] < meta["test_date"]]
     index = {}
-    if lot_dir is not None:
+    if lot_dir is not None and overdue:  # lines are looked up only when there is news
         try:
             index = _line_index((Path(lot_dir) / "lot.yaml").read_bytes().decode("utf-8-sig"))
         except (OSError, UnicodeDecodeError):
             index = {}
-    for i, e in enumerate(meta["stand"]["equipment"]):
-        if e["calibration_due"] < meta["test_date"]:
-            line = index.get(("stand", "equipment", i, "calibration_due"))
-            out.append(_r(line, f"{e['role']} {e['model']} s/n {e['serial']}: calibration "
-                              f"was due {e['calibration_due']}, before the test date "
-                              f"{meta['test_date']}; no certificate can be issued until it "
-                              "is recalibrated and the serial retested"))
+    for i, e in overdue:
+        line = index.get(("stand", "equipment", i, "calibration_due"))
+        out.append(_r(line, f"{e['role']} {e['model']} s/n {e['serial']}: calibration "
+                          f"was due {e['calibration_due']}, before the test date "
+                          f"{meta['test_date']}; no certificate can be issued until it "
+                          "is recalibrated and the serial retested"))
     return out
 
 

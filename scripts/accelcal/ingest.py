@@ -164,7 +164,8 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     if not body_lines:
         raise InputError(soft + [reason(rel, first, "no data rows")])
     # field count, vectorised: commas per line
-    commas = np.char.count(np.array(body_lines, dtype=str), ",")
+    body = "\n".join(body_lines)
+    commas = _commas_per_line(body, len(body_lines))
     bad = np.flatnonzero(commas != ncol - 1)
     reasons = []
 
@@ -180,23 +181,27 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     _capped(reasons, bad, field_reason, rel, "rows with a wrong field count")
     if reasons:
         raise InputError(soft + reasons)
-    df = pd.read_csv(io.StringIO("\n".join(body_lines)), header=None, names=list(columns),
-                     dtype=str, skip_blank_lines=False, engine="c", na_filter=False)
-    out = {}
-    line_no = np.arange(first, first + len(df))
-    for c in columns:
-        col = df[c].str.strip()
-        if c in text_columns:
-            out[c] = col.to_numpy()
-            continue
-        vals = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
-        badv = np.flatnonzero(~np.isfinite(vals))
-        _capped(reasons, badv, lambda i, c=c, col=col: reason(
-            rel, line_no[i], f"{c} value '{col.iloc[i]}' is not a finite number"),
-            rel, f"non-numeric {c} values")
-        out[c] = vals
-    if reasons:
-        raise InputError(soft + reasons)
+    out = _parse_plain(body, len(body_lines), columns, text_columns)
+    if out is not None:
+        line_no = np.arange(first, first + len(body_lines))
+    else:  # anything unusual: the careful path, which names every bad value
+        df = pd.read_csv(io.StringIO(body), header=None, names=list(columns),
+                         dtype=str, skip_blank_lines=False, engine="c", na_filter=False)
+        out = {}
+        line_no = np.arange(first, first + len(df))
+        for c in columns:
+            col = df[c].str.strip()
+            if c in text_columns:
+                out[c] = col.to_numpy()
+                continue
+            vals = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+            badv = np.flatnonzero(~np.isfinite(vals))
+            _capped(reasons, badv, lambda i, c=c, col=col: reason(
+                rel, line_no[i], f"{c} value '{col.iloc[i]}' is not a finite number"),
+                rel, f"non-numeric {c} values")
+            out[c] = vals
+        if reasons:
+            raise InputError(soft + reasons)
     t = out["time_s"]
     dt = np.diff(t)
     back = np.flatnonzero(dt <= 0)
@@ -212,6 +217,54 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     if reasons:
         raise InputError(soft + reasons)
     return Table(rel, out, line_no, n_comment, reasons=soft)
+
+
+def _commas_per_line(body, n_lines):
+    """Number of ',' on each of the ``n_lines`` lines of ``body`` (joined by '\\n')."""
+    b = np.frombuffer(body.encode("utf-8", "surrogatepass"), np.uint8)
+    nl = np.flatnonzero(b == 10)
+    assert nl.size == n_lines - 1
+    bounds = np.concatenate(([0], nl, [b.size]))
+    return np.diff(np.searchsorted(np.flatnonzero(b == 44), bounds))
+
+
+def _parse_plain(body, n_rows, columns, text_columns):
+    """Columns of a well-formed CSV body in one pass of the C reader, or None.
+
+    The numeric columns are converted by the reader itself, which gives the
+    same values as the careful path's text columns + ``pd.to_numeric`` for
+    the values let through here (tests/test_fast_paths.py compares the two
+    on random files).  None (the caller then takes the careful path, which
+    names every bad value) when the reader fails, the shape differs, a value
+    is not finite, a text value has surrounding whitespace, or a value is
+    one the two conversions treat differently: a leading '+' (to_numeric
+    rounds some such strings differently), an integer beyond 2^53 or a
+    negative zero (to_numeric converts all-integer columns as integers).
+    """
+    if "+" in body and body.count("+") != body.count("e+") + body.count("E+"):
+        return None
+    try:  # columns by position (no column index of names to build)
+        df = pd.read_csv(io.StringIO(body), header=None,
+                         dtype={i: (object if c in text_columns else np.float64)
+                                for i, c in enumerate(columns)},
+                         skip_blank_lines=False, engine="c", na_filter=False)
+    except (ValueError, TypeError, OverflowError, pd.errors.ParserError):
+        return None
+    if df.shape != (n_rows, len(columns)):
+        return None
+    out = {}
+    for i, c in enumerate(columns):
+        if c in text_columns:
+            col = df[i].to_numpy()
+            if not all(isinstance(x, str) and x == x.strip() for x in set(col)):
+                return None                         # leave any stripping to the careful path
+            out[c] = col
+            continue
+        v = df[i].to_numpy(dtype=float)
+        if not np.all(np.abs(v) < 2.0 ** 53) or np.any(np.signbit(v) & (v == 0.0)):
+            return None
+        out[c] = v
+    return out
 
 
 @dataclass
@@ -270,25 +323,49 @@ def robust_keep(x, k_mad, floor):
         happens to be small does not lose honest readings, and a block of
         identical readings does not flag its last digit as a spike).
     """
-    med = np.median(x)
-    mad = 1.4826 * np.median(np.abs(x - med))
-    return np.abs(x - med) <= k_mad * max(mad, floor)
+    return _keep_within(np.abs(x - _median(x)), k_mad, floor)
+
+
+def _keep_within(dev, k_mad, floor):
+    """:func:`robust_keep` from the absolute deviations from the median."""
+    return dev <= k_mad * max(1.4826 * _median(dev), floor)
+
+
+def _median(x):
+    """``np.median`` of a non-empty 1-D array without NaN: the same value, less overhead."""
+    s = np.sort(x)
+    h = s.size // 2
+    return s[h] if s.size % 2 else (s[h - 1] + s[h]) / 2.0
 
 
 def pooled_robust_sigma(blocks):
     """1.4826 * median |x - block median| over every reading of every block, V."""
-    dev = [np.abs(x - np.median(x)) for x in blocks if x.size >= 3]
+    return _pooled_sigma(_deviations(blocks))
+
+
+def _deviations(blocks):
+    """|x - median(x)| of each block (None for blocks of fewer than 3 readings)."""
+    return [np.abs(x - _median(x)) if x.size >= 3 else None for x in blocks]
+
+
+def _pooled_sigma(devs):
+    dev = [d for d in devs if d is not None]
     if not dev:
         return 0.0
-    return float(1.4826 * np.median(np.concatenate(dev)))
+    return float(1.4826 * _median(np.concatenate(dev)))
 
 
 def block_trend(t, x):
     """Change of the least-squares line across the block, V (slope * duration)."""
-    if x.size < 3 or np.ptp(t) <= 0:
+    if x.size < 3:
         return 0.0
-    slope = np.polyfit(t - t.mean(), x, 1)[0]
-    return float(slope * np.ptp(t))
+    span = t.max() - t.min()
+    if span <= 0:
+        return 0.0
+    # closed-form least-squares slope on centred data (what np.polyfit(tc, x, 1) solves)
+    tc = t - t.mean()
+    slope = float(np.sum(tc * (x - x.mean()))) / float(np.sum(tc * tc))
+    return float(slope * span)
 
 
 def settle(t, x, threshold_V, min_keep):
@@ -409,38 +486,45 @@ def parse_cycle(raw, rel, cfg, range_V):
         raise InputError(reasons + order)
     strokes = {}
     over_all = v >= 0.99 * OVERLOAD_V
-    valid = ~over_all & (np.abs(v) <= range_V)
-    res_floor = max(cfg.get("resolution_V", 1e-8),
-                    pooled_robust_sigma([v[s:e][valid[s:e]] for _, _, s, e in seq]))
+    oor_all = (~over_all) & (np.abs(v) > range_V)
+    valid = ~(over_all | oor_all)
+    t_all = c["time_s"]
+    # the valid readings of each block (views where nothing is excluded) and their
+    # deviations from the block median, shared by the pooled floor and the spike rule
+    xs = [v[s:e] if valid[s:e].all() else v[s:e][valid[s:e]] for _, _, s, e in seq]
+    devs = _deviations(xs)
+    res_floor = max(cfg.get("resolution_V", 1e-8), _pooled_sigma(devs))
     action = cfg.get("settle_action", "flag")
     thr = cfg.get("settle_threshold_V", np.inf)
     nmin = cfg["min_readings"]
+    k_mad = cfg.get("spike_k_mad", 6.0)
     for st in ("FS", "BS"):
         means = np.full(9, np.nan)
         n_used = np.zeros(9, int)
         bs = BlockStats(means, n_used)
         ss, nn = 0.0, 0
-        for a, j, s, e in seq:
+        for (a, j, s, e), x, dev in zip(seq, xs, devs):
             if a != st:
                 continue
-            x = v[s:e]
-            tt = c["time_s"][s:e]
-            over = x >= 0.99 * OVERLOAD_V
-            oor = (~over) & (np.abs(x) > range_V)
-            bs.n_overload += int(over.sum())
-            bs.n_out_of_range += int(oor.sum())
-            x, tt = x[~(over | oor)], tt[~(over | oor)]
+            tt = t_all[s:e]
+            n_over = int(np.count_nonzero(over_all[s:e]))
+            n_oor = int(np.count_nonzero(oor_all[s:e]))
+            bs.n_overload += n_over
+            bs.n_out_of_range += n_oor
             excl = []
-            if over.any():
-                excl.append(f"{int(over.sum())} overload")
-            if oor.any():
-                excl.append(f"{int(oor.sum())} out of range")
+            if n_over or n_oor:
+                tt = tt[valid[s:e]]
+            if n_over:
+                excl.append(f"{n_over} overload")
+            if n_oor:
+                excl.append(f"{n_oor} out of range")
             if x.size >= 3:
-                keep = robust_keep(x, cfg.get("spike_k_mad", 6.0), res_floor)
-                if (~keep).any():
-                    excl.append(f"{int((~keep).sum())} spikes")
-                bs.n_spikes += int((~keep).sum())
-                x, tt = x[keep], tt[keep]
+                keep = _keep_within(dev, k_mad, res_floor)
+                n_sp = x.size - int(np.count_nonzero(keep))
+                if n_sp:
+                    excl.append(f"{n_sp} spikes")
+                    x, tt = x[keep], tt[keep]
+                bs.n_spikes += n_sp
             where = f"{st} position {j} (lines {ln[s]}-{ln[e - 1]})"
             if x.size < nmin:
                 why = f" after excluding {', '.join(excl)}" if excl else ""
@@ -465,9 +549,10 @@ def parse_cycle(raw, rel, cfg, range_V):
                     bs.n_trimmed += k
                     x, tt = x[k:], tt[k:]
                 bs.unsettled.append(int(j))
-            means[j - 1] = x.mean()
+            m = x.mean()
+            means[j - 1] = m
             n_used[j - 1] = x.size
-            ss += float(np.sum((x - x.mean()) ** 2))
+            ss += float(np.sum((x - m) ** 2))
             nn += x.size - 1
         bs.noise_V = np.sqrt(ss / nn) if nn > 0 else float("nan")
         strokes[st] = bs

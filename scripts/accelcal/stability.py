@@ -172,15 +172,63 @@ def _noise_alpha(y, m, last):
     2004) where at least MIN_NOISE_ID_POINTS averages exist, else the last
     identified value (white FM, alpha = 0, when none); clipped to -2..2.
     """
-    import allantools
-
     if y.size // m < MIN_NOISE_ID_POINTS:
         return last
     try:
-        a = int(allantools.autocorr_noise_id(y, int(m), data_type="freq", dmin=0, dmax=2)[0])
+        a = int(autocorr_noise_id_freq(y, int(m), dmin=0, dmax=2))
     except Exception:  # noqa: BLE001 - identification failure: keep the last
         return last
     return int(min(2, max(-2, a)))
+
+
+def lag1_acf(x):
+    """Lag-1 autocorrelation as ``allantools.ci.lag1_acf`` (Riley 2004, eq. 2), vectorised.
+
+    The same arithmetic in the same order, so the same bits: the library's
+    loops sum left to right (here ``np.cumsum``, which is sequential) and
+    square with ``pow`` (here ``np.float_power``, the C ``pow`` per element).
+    """
+    x = np.asarray(x, dtype=float)
+    mu = np.mean(x)
+    d = x - mu
+    a = np.cumsum(d[:-1] * d[1:])[-1] if d.size > 1 else 0
+    b = np.cumsum(np.float_power(d, 2))[-1]
+    return a / b
+
+
+def autocorr_noise_id_freq(x, af, dmin=0, dmax=2):
+    """``allantools.autocorr_noise_id(x, af, data_type="freq", dmin, dmax)[0]``.
+
+    The library's algorithm step by step (average by ``af``, remove the
+    linear drift, difference until the lag-1 rho < 0.25), with its pure-Python
+    lag-1 autocorrelation replaced by the identical vectorised :func:`lag1_acf`
+    (tests/test_fast_paths.py compares the two).
+
+    Returns
+    -------
+    int
+        Power-law exponent alpha of the frequency noise.
+
+    Raises
+    ------
+    NotImplementedError
+        Fewer than 30 averages (as the library).
+    """
+    from allantools.ci import detrend
+
+    y_cut = np.array(x[:len(x) - (len(x) % af)])
+    x = np.average(y_cut.reshape((len(y_cut) // af, af)), axis=1)
+    x = detrend(x, deg=1)
+    if len(x) < 30:
+        raise NotImplementedError
+    d = 0
+    while True:
+        r1 = lag1_acf(x)
+        rho = r1 / (1.0 + r1)
+        if d >= dmin and (rho < 0.25 or d >= dmax):
+            return int(-1.0 * np.round(2 * rho) - 2.0 * d)
+        x = np.diff(x)
+        d = d + 1
 
 
 def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0.25):

@@ -92,6 +92,27 @@ SERIES = {"K0": ("all", "K0"), "K1": ("all", "K1"), "K2": ("all", "K2"), "K3": (
           "k0": ("all", "k0"), "MO": ("OA", "M"), "MiP": ("OA", "MiP"),
           "deltaO": ("OA", "delta"), "MP": ("PA", "M"), "deltaP": ("PA", "delta")}
 
+#: Per-run quantities as stacked by :func:`propagate`: the coefficients
+#: (``COEF_ROWS``, the rows of ``Problem.Xs`` and of ``Effects.dB``) between the
+#: two ratios, so that the series of each run set are adjacent.
+COEF_ROWS = ("K0", "K1", "K2", "K3", "MiP", "M")
+QUANTITIES = ("k0",) + COEF_ROWS + ("delta",)
+
+
+def _set_layout():
+    """run set -> (slice of QUANTITIES, the set's series names in that order)."""
+    out = {}
+    for set_name in ("all", "OA", "PA"):
+        names = sorted((s for s, (st, _) in SERIES.items() if st == set_name),
+                       key=lambda s: QUANTITIES.index(SERIES[s][1]))
+        rows = [QUANTITIES.index(SERIES[s][1]) for s in names]
+        assert rows == list(range(rows[0], rows[-1] + 1)), set_name
+        out[set_name] = (slice(rows[0], rows[-1] + 1), names)
+    return out
+
+
+SET_LAYOUT = _set_layout()
+
 #: Main coefficients of the certificate's budget tables: (key, symbol, display unit, scale).
 #: ``scale`` multiplies u in the coefficient's unit; "rel" means relative to the value, ppm.
 BUDGET_TABLES = (
@@ -240,6 +261,10 @@ def stand_inputs(meta, cfg, R_ohm):
 # --------------------------------------------------------------------------------------
 
 ATTITUDE_CLASS = np.array([0, 1, 2, 1, 0, 1, 2, 1, 0])  # |sin theta| = 0, 1/sqrt2, 1
+#: the positions of each attitude class as slices
+CLASS_SLICES = (slice(0, 9, 4), slice(1, 9, 2), slice(2, 9, 4))
+assert all(np.array_equal(np.arange(9)[sl], np.flatnonzero(ATTITUDE_CLASS == c))
+           for c, sl in enumerate(CLASS_SLICES))
 
 
 def typeA_sigma(Y_mA, fallback=None):
@@ -284,7 +309,10 @@ class Problem:
     ``S`` strokes per run, ``Xp`` list of pinv(design) (p, 9), ``powers``
     list of the powers of gamma per column, ``mounts``, ``setpoints``,
     ``dT`` (R,) degC, ``gamma``, ``R_ohm``, ``beta`` nominal per-run
-    coefficients, ``sets`` {name: run indices}, ``H`` static hinge operators.
+    coefficients, ``sets`` {name: run indices}, ``H`` static hinge operators;
+    ``Xs`` (R, 6, 9), ``beta_s`` (R, 6) and ``powers_s`` (R, 6): Xp, beta and
+    powers stacked over runs with rows in ``COEF_ROWS`` order (zeros where a
+    mount has no such coefficient).
     """
 
     POWERS = {"OA": np.array([0, 1, 2, 3, 1, 2]), "PA": np.array([0, 1, 2, 3, 1])}
@@ -306,6 +334,16 @@ class Problem:
         self.Xp = [np.linalg.pinv(model.design_matrix(self.gamma, m)) for m in self.mounts]
         self.powers = [self.POWERS[m] for m in self.mounts]
         self.beta = [xp @ y for xp, y in zip(self.Xp, self.Ybar)]
+        # the same, stacked over runs in COEF_ROWS order for the vectorised solve (PA
+        # has no MiP: a row of zeros)
+        self.Xs = np.zeros((self.R, 6, 9))
+        self.beta_s = np.zeros((self.R, 6))
+        self.powers_s = np.zeros((self.R, 6), int)
+        for i, (m, xp, b, pw) in enumerate(zip(self.mounts, self.Xp, self.beta, self.powers)):
+            rows = [COEF_ROWS.index(q) for q in model.PARAMS[m]]
+            self.Xs[i, rows] = xp
+            self.beta_s[i, rows] = b
+            self.powers_s[i, rows] = pw
         self.sets = {"all": np.arange(self.R),
                      "OA": np.array([i for i, m in enumerate(self.mounts) if m == "OA"], int),
                      "PA": np.array([i for i, m in enumerate(self.mounts) if m == "PA"], int)}
@@ -356,15 +394,20 @@ class Problem:
 class Effects:
     """Perturbations of the model inputs for ``n`` draws.
 
-    ``dY`` (n, R, 9) additive on the position means (mA); ``scale`` (n,)
+    ``dY`` (n, R, 9) additive on the position means (mA); ``dB`` (R, 6, n)
+    the same kind of perturbation already mapped through each run's
+    least-squares solve, additive on the per-run coefficients (pinv(design) @
+    dY, rows in ``COEF_ROWS`` order, draws last; sources whose dY is
+    a fixed pattern per draw give it in this form); ``scale`` (n,)
     multiplying every current; ``gamma_ratio`` (n,) true/assumed g_local;
     ``dT`` (n, R) added to the run temperatures (degC); ``lof`` {series:
     (n, runs of its set)} added to per-run series before the hinge fit.
     ``None`` means no perturbation.
     """
 
-    def __init__(self, n, dY=None, scale=None, gamma_ratio=None, dT=None, lof=None):
+    def __init__(self, n, dY=None, scale=None, gamma_ratio=None, dT=None, lof=None, dB=None):
         self.n, self.dY, self.scale, self.gamma_ratio, self.dT = n, dY, scale, gamma_ratio, dT
+        self.dB = dB
         self.lof = lof or {}
 
     @staticmethod
@@ -373,7 +416,7 @@ class Effects:
         n = effects[0].n
         out = Effects(n)
         for e in effects:
-            for a in ("dY", "dT"):
+            for a in ("dY", "dB", "dT"):
                 v = getattr(e, a)
                 if v is not None:
                     cur = getattr(out, a)
@@ -387,34 +430,84 @@ class Effects:
                 out.lof[k] = v if k not in out.lof else out.lof[k] + v
         return out
 
+    def in_coefficients(self, P):
+        """The same Effects with ``dY`` mapped into ``dB`` (done once, reused by sums)."""
+        if self.dY is None:
+            return self
+        return Effects(self.n, scale=self.scale, gamma_ratio=self.gamma_ratio, dT=self.dT,
+                       lof=self.lof, dB=_coefficient_shift(P, self))
+
+
+def _coefficient_shift(P, E):
+    """Perturbation (R, 6, n) of the per-run coefficients by ``E.dY`` and ``E.dB``, or None."""
+    dB = E.dB
+    if E.dY is not None:
+        # draws last: the contraction runs over contiguous rows of draws
+        dYt = np.ascontiguousarray(np.transpose(E.dY, (1, 2, 0)))
+        img = np.einsum("rpj,rjn->rpn", P.Xs, dYt)
+        dB = img if dB is None else dB + img
+    return dB
+
 
 def _hinge_batch(P, set_name, dT, Y):
-    """Hinge fits of several series at once.
+    """Hinge fits of several per-run series at once, vectorised over draws.
 
     Parameters
     ----------
     dT : ndarray (m,) or (n, m)
-        Run temperature offsets from T0, degC.
-    Y : ndarray (n, m, q)
-        Per-run values of q series.
+        Run temperature offsets from T0, degC (fixed, or per draw).
+    Y : ndarray (m, q, n) or (m, q, 1)
+        Per-run values of q series (draws last).
 
     Returns
     -------
-    ndarray (n, 3, q): value at T0, slope above, slope below (NaN unsupported).
+    ndarray (3, q, n): value at T0, slope above, slope below (NaN where the
+    nominal run set does not support the slope).
     """
-    n, m, q = Y.shape
     use = P.use[set_name]
-    out = np.full((n, 3, q), np.nan)
     if dT.ndim == 1:
-        H = P.H[set_name][use]                      # (u, m)
-        out[:, use, :] = np.einsum("um,nmq->nuq", H, Y)
-        return out
+        c = np.full((3,) + Y.shape[1:], np.nan)
+        c[use] = np.einsum("um,mqn->uqn", P.H[set_name][use], Y)
+        return c
+    # per-draw normal equations.  The slope columns max(dT, 0) and min(dT, 0) never
+    # overlap, so X'X = [[m, b1, b2], [b1, d1, 0], [b2, 0, d2]]: eliminating the
+    # slopes first leaves one equation for the value at T0 (the least-squares
+    # solution of a general solver, in a few vector operations)
+    d = dT.T                                        # (m, n)
+    X = {1: np.maximum(d, 0.0), 2: np.minimum(d, 0.0)}
+    slopes = [j for j in use if j != 0]
+    bj = {j: X[j].sum(axis=0) for j in slopes}
+    dj = {j: np.einsum("mn,mn->n", X[j], X[j]) for j in slopes}
+    if not all(np.all(dj[j] > 0) for j in slopes):
+        return _hinge_solve(P, set_name, dT, Y)     # a slope lost its support in a draw
+    den = float(d.shape[0])
+    for j in slopes:
+        den = den - bj[j] * bj[j] / dj[j]
+    if not np.all(den > 0):
+        return _hinge_solve(P, set_name, dT, Y)
+    yj = {j: np.einsum("mn,mqn->qn", X[j], Y) for j in slopes}
+    num = Y.sum(axis=0)
+    for j in slopes:
+        num = num - bj[j] * yj[j] / dj[j]
+    c = np.full((3, Y.shape[1], d.shape[1]), np.nan)
+    c[0] = num / den
+    for j in slopes:
+        c[j] = (yj[j] - bj[j] * c[0]) / dj[j]
+    return c
+
+
+def _hinge_solve(P, set_name, dT, Y):
+    """:func:`_hinge_batch` for per-draw ``dT`` by a general solver (raises when singular)."""
+    use = P.use[set_name]
+    n = dT.shape[0]
+    Yn = np.transpose(np.broadcast_to(Y, Y.shape[:2] + (n,)), (2, 0, 1))   # (n, m, q)
     X = np.stack([np.ones_like(dT), np.maximum(dT, 0.0), np.minimum(dT, 0.0)], axis=-1)
     X = X[..., use]                                 # (n, m, u)
     XtX = np.einsum("nmu,nmv->nuv", X, X)
-    XtY = np.einsum("nmu,nmq->nuq", X, Y)
-    out[:, use, :] = np.linalg.solve(XtX, XtY)
-    return out
+    XtY = np.einsum("nmu,nmq->nuq", X, Yn)
+    c = np.full((3, Y.shape[1], n), np.nan)
+    c[use] = np.transpose(np.linalg.solve(XtX, XtY), (1, 2, 0))
+    return c
 
 
 def propagate(P, E, per_run=False):
@@ -434,61 +527,67 @@ def propagate(P, E, per_run=False):
         (MC_KEYS; keys whose run set is empty are absent).  With
         ``per_run``, also ``"_series"``: {series name: ndarray (n, m)}.
     """
-    # einsum (no BLAS) for the small products: deterministic bits, no thread pools
+    # einsum (no BLAS) for the small products: deterministic bits, no thread pools.
+    # Internally the draws are the last axis (contiguous inner loops).  The eq. 1
+    # solve is linear: the per-run coefficients are the nominal ones plus the image
+    # of the perturbation, beta + pinv(X) dY, times the scale.
     n = E.n
-    Y = np.broadcast_to(P.Ybar, (n, P.R, 9))
-    if E.dY is not None:
-        Y = Y + E.dY
+    dB = _coefficient_shift(P, E)
+    perturbed = dB is not None or E.scale is not None or E.gamma_ratio is not None
+    S = np.empty((P.R, len(QUANTITIES), n if perturbed else 1))
+    C = S[:, 1:7]                                   # COEF_ROWS
+    if dB is not None:
+        np.add(P.beta_s[:, :, None], dB, out=C)
+    else:
+        C[...] = P.beta_s[:, :, None]
     if E.scale is not None:
-        Y = Y * E.scale[:, None, None]
-    per = {q: np.full((n, P.R), np.nan) for q in ("K0", "K1", "K2", "K3", "M", "MiP")}
-    for i in range(P.R):
-        b = np.einsum("nj,pj->np", Y[:, i, :], P.Xp[i])
-        if E.gamma_ratio is not None:
-            b = b / E.gamma_ratio[:, None] ** P.powers[i][None, :]
-        for j, q in enumerate(model.PARAMS[P.mounts[i]]):
-            per[q][:, i] = b[:, j]
-    per["k0"] = per["K0"] / per["K1"]
-    per["delta"] = per["M"] / per["K1"]
+        C *= E.scale
+    if E.gamma_ratio is not None:
+        C /= E.gamma_ratio ** P.powers_s[:, :, None]
+    np.divide(S[:, 1], S[:, 2], out=S[:, 0])       # k0 = K0 / K1
+    np.divide(S[:, 6], S[:, 2], out=S[:, 7])       # delta = M / K1
     dT = P.dT if E.dT is None else P.dT[None, :] + E.dT
     fits, series = {}, {}
-    for set_name in ("all", "OA", "PA"):
+    for set_name, (rows, names) in SET_LAYOUT.items():
         idx = P.sets[set_name]
         if idx.size == 0:
             continue
-        names = [s for s, (st, _) in SERIES.items() if st == set_name]
-        cols = []
-        for s in names:
-            y = per[SERIES[s][1]][:, idx]
-            if s in E.lof:
-                y = y + E.lof[s]
-            series[s] = y
-            cols.append(y)
+        Y = S[:, rows] if idx.size == P.R and np.all(idx == np.arange(P.R)) else S[idx, rows]
+        if any(s in E.lof for s in names):
+            Y = np.array(np.broadcast_to(Y, Y.shape[:2] + (n,)))
+            for j, s in enumerate(names):
+                if s in E.lof:
+                    Y[:, j] += E.lof[s].T
         dTs = dT[idx] if dT.ndim == 1 else dT[:, idx]
-        c = _hinge_batch(P, set_name, dTs, np.stack(cols, axis=-1))
+        c = _hinge_batch(P, set_name, dTs, Y)
         for j, s in enumerate(names):
-            fits[s] = c[:, :, j]
+            fits[s] = c[:, j]
+            series[s] = Y[:, j]
     out = {}
-    K1 = fits["K1"][:, 0]
+    K1 = fits["K1"][0]
     for k in ("K0", "K1", "K2", "K3"):
-        out[k] = fits[k][:, 0]
-    out["k0"] = fits["K0"][:, 0] / K1
-    out["k2"] = fits["K2"][:, 0] / K1
-    out["k3"] = fits["K3"][:, 0] / K1
-    out["lambdaT1"], out["lambdaT2"] = fits["k0"][:, 1], fits["k0"][:, 2]
-    out["betaT1"] = fits["K1"][:, 1] * 1e6 / K1
-    out["betaT2"] = fits["K1"][:, 2] * 1e6 / K1
+        out[k] = fits[k][0]
+    out["k0"] = fits["K0"][0] / K1
+    out["k2"] = fits["K2"][0] / K1
+    out["k3"] = fits["K3"][0] / K1
+    out["lambdaT1"], out["lambdaT2"] = fits["k0"][1], fits["k0"][2]
+    out["betaT1"] = fits["K1"][1] * 1e6 / K1
+    out["betaT2"] = fits["K1"][2] * 1e6 / K1
     if "MO" in fits:
-        out["MO"], out["MiP"] = fits["MO"][:, 0], fits["MiP"][:, 0]
-        out["deltaO"] = fits["MO"][:, 0] / K1
-        out["deltaIP"] = fits["MiP"][:, 0] / K1
-        out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][:, 1], fits["deltaO"][:, 2]
+        out["MO"], out["MiP"] = fits["MO"][0], fits["MiP"][0]
+        out["deltaO"] = fits["MO"][0] / K1
+        out["deltaIP"] = fits["MiP"][0] / K1
+        out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][1], fits["deltaO"][2]
     if "MP" in fits:
-        out["MP"] = fits["MP"][:, 0]
-        out["deltaP"] = fits["MP"][:, 0] / K1
-        out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][:, 1], fits["deltaP"][:, 2]
+        out["MP"] = fits["MP"][0]
+        out["deltaP"] = fits["MP"][0] / K1
+        out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][1], fits["deltaP"][2]
+    for k, v in out.items():
+        if v.shape != (n,):
+            out[k] = np.broadcast_to(v, (n,))
     if per_run:
-        out["_series"] = series
+        out["_series"] = {s: np.ascontiguousarray(np.broadcast_to(y, (y.shape[0], n)).T)
+                          for s, y in series.items()}
     return out
 
 
@@ -537,12 +636,19 @@ def build_sources(P, inp, lof_std=None):
         for (i, j) in zip(*np.nonzero(small)):
             infl[i, j] = t_quantile(0.5 + p95 / 2, nu[i, j]) / 2.0
 
+    nu3 = np.maximum(nu[:, [0, 1, 2]], 1.0)        # dof per run and attitude class
+
     def sampleA(rng, n):
         z = rng.standard_normal((n, P.R, 9))
-        chi = rng.chisquare(np.broadcast_to(np.maximum(nu[:, [0, 1, 2]], 1.0), (n, P.R, 3)))
-        scale = np.sqrt(np.maximum(nu[:, [0, 1, 2]], 1.0) / chi)[:, :, ATTITUDE_CLASS]
-        scale = np.where(small[None], infl[None], scale)
-        return z * P.sigA[None] * scale
+        chi = rng.chisquare(np.broadcast_to(nu3, (n, P.R, 3)))
+        s3 = np.sqrt(nu3 / chi)
+        x = z * P.sigA[None]
+        if small.any():
+            x *= np.where(small[None], infl[None], s3[:, :, ATTITUDE_CLASS])
+        else:  # the same products, class by class on strided views (no gather)
+            for c, sl in enumerate(CLASS_SLICES):
+                x[:, :, sl] *= s3[:, :, c, None]
+        return x
 
     src["typeA"] = Source("typeA", (P.R, 9), P.sigA * infl, sampleA,
                           lambda x: Effects(x.shape[0], dY=x), "normal (scaled t)",
@@ -553,8 +659,14 @@ def build_sources(P, inp, lof_std=None):
         a = inp["head_g"]
         pos = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0])
 
+        # dY = x[:, :, pos] * dYda, mapped through each run's solve
+        G = np.zeros((P.R, 6, 8))
+        for j, k in enumerate(pos):
+            G[:, :, k] += P.Xs[:, :, j] * P.dYda[:, None, j]
+
         def head_eff(x):
-            return Effects(x.shape[0], dY=x[:, :, pos] * P.dYda[None])
+            xt = np.ascontiguousarray(np.transpose(x, (1, 2, 0)))
+            return Effects(x.shape[0], dB=np.einsum("rpk,rkn->rpn", G, xt))
 
         src["head"] = Source("head", (P.R, 8), half_width(a, dist),
                              lambda rng, n: _draw(rng, dist, a, (n, P.R, 8)), head_eff, dist,
@@ -564,8 +676,9 @@ def build_sources(P, inp, lof_std=None):
         src["volt_offset"] = Source(
             "volt_offset", (1,), half_width(e, dist),
             lambda rng, n: _draw(rng, dist, e, (n, 1)),
-            lambda x: Effects(x.shape[0], dY=np.broadcast_to(x[:, :, None] / R_ * 1e3,
-                                                             (x.shape[0], P.R, 9))),
+            # dY = x / R on every position mean, mapped through each run's solve
+            lambda x: Effects(x.shape[0], dB=P.Xs.sum(axis=2)[:, :, None]
+                              * (x[:, 0] / R_ * 1e3)),
             dist, f"+-{e:.3g} V on every reading")
     gmax = inp["volt_gain"]
     if gmax > 0:
@@ -597,8 +710,10 @@ def build_sources(P, inp, lof_std=None):
         dYdth = np.array([(P.output_at(i, P.theta + h) - P.output_at(i, P.theta - h)) / (2 * h)
                           for i in range(P.R)])
 
+        dBdth = np.einsum("rpj,rj->rp", P.Xs, dYdth)   # dY = x * dYdth, through the solve
+
         def level_eff(x):
-            return Effects(x.shape[0], dY=x[:, :, None] * dYdth[None])
+            return Effects(x.shape[0], dB=dBdth[:, :, None] * x.T[:, None, :])
 
         src["level"] = Source("level", (P.R,), half_width(lv, dist),
                               lambda rng, n: _draw(rng, dist, lv, (n, P.R)), level_eff, dist,
@@ -735,24 +850,29 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
         ``u_source`` {key: {source: std with that source alone}}, ``mean``.
     """
     xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
-    effs = {sk: sources[sk].effects(x) for sk, x in xs.items()}
+    # each source's perturbation mapped through the solve once, reused by the sum
+    effs = {sk: sources[sk].effects(x).in_coefficients(P) for sk, x in xs.items()}
     p = coverage_probability(k)
     res = {"u": {}, "interval": {}, "mean": {}, "u_source": {}}
     if not effs:
         return res
     tot = propagate(P, Effects.combine(list(effs.values())))
-    for key in keys:
-        if key in tot and np.all(np.isfinite(tot[key])):
-            v = tot[key]
-            res["u"][key] = float(np.std(v, ddof=1))
-            res["mean"][key] = float(np.mean(v))
-            lo, hi = np.quantile(v, [(1 - p) / 2, (1 + p) / 2])
-            res["interval"][key] = (float(lo), float(hi))
-            res["u_source"][key] = {}
-    for sk, E in effs.items() if per_source else ():
+    got = [key for key in keys if key in tot and np.all(np.isfinite(tot[key]))]
+    if got:
+        V = np.stack([tot[key] for key in got])     # row-wise: the same bits as per key
+        u = np.std(V, axis=1, ddof=1)
+        mean = np.mean(V, axis=1)
+        q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
+    for i, key in enumerate(got):
+        res["u"][key] = float(u[i])
+        res["mean"][key] = float(mean[i])
+        res["interval"][key] = (float(q[0, i]), float(q[1, i]))
+        res["u_source"][key] = {}
+    for sk, E in effs.items() if per_source and got else ():
         out = propagate(P, E)
-        for key in res["u"]:
-            res["u_source"][key][sk] = float(np.std(out[key], ddof=1))
+        us = np.std(np.stack([out[key] for key in got]), axis=1, ddof=1)
+        for i, key in enumerate(got):
+            res["u_source"][key][sk] = float(us[i])
     return res
 
 
@@ -885,10 +1005,19 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     ``window_s`` and modelled as AR(1), correlation rho^|i-j| between window
     means.  rho is the moment estimate that accounts for the fitted line:
     the lag-1 autocorrelation the residuals of such a process would show,
-    tr(M R D) / tr(M R) with M = I - hat matrix and D the lag-1 pairing, is
-    matched to the observed one (the plain lag-1 estimate is strongly biased
-    low for a few dozen windows).  Then sigma^2 = rss / tr(M R) and
-    var(slope) = sigma^2 w' R w, w the least-squares weights of the slope.
+    tr(M R M D) / tr(M R M) with M = I - hat matrix and D the lag-1 pairing
+    (0.5 on the two off-diagonals), is matched to the observed one (the plain
+    lag-1 estimate is strongly biased low for a few dozen windows); rho is
+    found by 50 bisections of [0, 0.99] (0 when even rho = 0 explains the
+    observed autocorrelation, 0.99 when no rho up to 0.99 does).  Then
+    sigma^2 = rss / tr(M R M) and var(slope) = sigma^2 w' R w, w the
+    least-squares weights of the slope.
+
+    The traces are evaluated without forming M R M: the hat matrix is
+    H = A P (A the window design, P its pseudo-inverse, rank 2), so
+    M R M = R - A (P R) - (R A) P + A (P R A) P and both traces reduce to
+    sums over products of n x 2 and 2 x n factors (O(n^2) per rho, for the
+    one product of R with [A, P']).
 
     Returns
     -------
@@ -900,6 +1029,56 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
         correlation times the slope's own uncertainty is poorly known: the
         coverage measured on the simulator's launches (1 h, tau = 300 s) is
         about 92 % at k = 2 (tests/test_uncertainty.py).
+    """
+    win = _drift_windows(time_s, bias_g, window_s)
+    if win is None:
+        return None
+    wm, Aw, pinv = win
+    n = wm.size
+    e = wm - Aw @ (pinv @ wm)                       # M @ wm
+    ee = float(e @ e)
+    if ee <= 0:
+        return {"u_g_per_h": 0.0, "nu_eff": float(n - 2), "rho": 0.0, "nu_F": float(n - 2)}
+    obs = float(np.sum(e[1:] * e[:-1])) / ee
+    k = np.arange(n)
+    lag = np.abs(np.subtract.outer(k, k))
+    V = np.column_stack([Aw, pinv.T])               # R @ V = [R A, (P R)']
+    Pt = pinv.T
+
+    def lag1(L, Rt):
+        """0.5 * (sum of the super- and sub-diagonal) of L @ Rt.T (L, Rt: n x 2)."""
+        return 0.5 * (float(np.sum(L[:-1] * Rt[1:])) + float(np.sum(L[1:] * Rt[:-1])))
+
+    def traces(rho):
+        """tr(M R M D), tr(M R M) and R for correlation rho."""
+        R = (rho ** k)[lag]                         # rho ** lag
+        RV = R @ V
+        RA, PRt = RV[:, :2], RV[:, 2:]              # R A and (P R)'
+        AG = Aw @ (pinv @ RA)                       # A (P R A)
+        tr = float(n) - float(np.sum(Aw * PRt)) - float(np.sum(RA * Pt)) \
+            + float(np.sum(AG * Pt))
+        pairs = (n - 1) * float(R[0, 1]) - lag1(Aw, PRt) - lag1(RA, Pt) + lag1(AG, Pt)
+        return pairs, tr, R
+
+    def expected(rho):
+        pairs, tr, _ = traces(rho)
+        return pairs / tr
+
+    rho = _ar1_match(expected, obs)
+    _, trMRM, R = traces(rho)
+    return _slope_uncertainty(ee, trMRM, R, pinv, rho)
+
+
+def _drift_windows(time_s, bias_g, window_s):
+    """Window means of a launch's residuals about its drift line, and their line fit.
+
+    Returns
+    -------
+    (means, A, pinv) : ndarrays or None
+        Mean residual (g) of every non-empty full window of ``window_s`` s,
+        the design A = [1, mean time of the window since the first reading
+        (h)] of the window means and its pseudo-inverse; None with fewer than
+        4 windows.
     """
     t = np.asarray(time_s, float)
     y = np.asarray(bias_g, float)
@@ -917,47 +1096,40 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     ok = cnt > 0
     wm = np.bincount(idx[keep], weights=r[keep], minlength=nw)[ok] / cnt[ok]
     wt = np.bincount(idx[keep], weights=th[keep], minlength=nw)[ok] / cnt[ok]
-    n = wm.size
-    if n < 4:
+    if wm.size < 4:
         return None
-    Aw = np.column_stack([np.ones(n), wt])
-    pinv = np.linalg.pinv(Aw)
-    M = np.eye(n) - Aw @ pinv
-    e = M @ wm
-    ee = float(e @ e)
-    if ee <= 0:
-        return {"u_g_per_h": 0.0, "nu_eff": float(n - 2), "rho": 0.0, "nu_F": float(n - 2)}
-    obs = float(np.sum(e[1:] * e[:-1])) / ee
-    lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
-    D = (lag == 1) * 0.5
+    Aw = np.column_stack([np.ones(wm.size), wt])
+    return wm, Aw, np.linalg.pinv(Aw)
 
-    def expected(rho):
-        R = rho ** lag
-        MR = M @ R @ M
-        return float(np.sum(MR * D)) / float(np.trace(MR)), R
 
-    lo_, hi_ = 0.0, 0.99
-    if expected(lo_)[0] >= obs:
-        rho = 0.0
-    elif expected(hi_)[0] <= obs:
-        rho = hi_
-    else:
-        for _ in range(50):
-            mid = 0.5 * (lo_ + hi_)
-            if expected(mid)[0] < obs:
-                lo_ = mid
-            else:
-                hi_ = mid
-        rho = 0.5 * (lo_ + hi_)
-    R = rho ** lag
-    MRM = M @ R @ M
-    trMR = float(np.trace(MRM))
-    sigma2 = ee / trMR
+def _ar1_match(expected, obs, lo=0.0, hi=0.99, iterations=50):
+    """rho in [lo, hi] whose ``expected(rho)`` matches ``obs``, by bisection.
+
+    ``lo`` when even expected(lo) >= obs, ``hi`` when expected(hi) <= obs;
+    otherwise the midpoint of the bracket after ``iterations`` halvings
+    (expected(lo) < obs <= expected(hi) kept throughout).
+    """
+    if expected(lo) >= obs:
+        return lo
+    if expected(hi) <= obs:
+        return hi
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if expected(mid) < obs:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _slope_uncertainty(ee, trMRM, R, pinv, rho):
+    """The result of :func:`drift_slope_uncertainty` from rss, tr(M R M), R and pinv(A)."""
+    n = R.shape[0]
+    sigma2 = ee / trMRM
     w = pinv[1]
-    var = sigma2 * float(w @ R @ w)
-    f = float(w @ R @ w) / float(w @ w)
-    nu = n / f - 2.0
-    return {"u_g_per_h": math.sqrt(var), "nu_eff": max(nu, 1.0), "rho": rho,
+    wRw = float(w @ R @ w)
+    f = wRw / float(w @ w)
+    return {"u_g_per_h": math.sqrt(sigma2 * wRw), "nu_eff": max(n / f - 2.0, 1.0), "rho": rho,
             "nu_F": max((n - 2.0) / f, 1.0)}
 
 
