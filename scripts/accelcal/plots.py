@@ -75,7 +75,7 @@ def _axis(lo, hi, log, n):
     return t[0], t[-1], t
 
 
-def svg_plot(series, xlabel, ylabel, title="", width=400, height=230, logx=False, logy=False,
+def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False, logy=False,
              errorbars=None, y2label=None):
     """One SVG chart.
 

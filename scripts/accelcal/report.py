@@ -263,12 +263,18 @@ def pretty_unit(unit):
 
 
 def run_rows(out):
-    """Tumble runs for the certificate's conditions table (temperatures in degC)."""
+    """Tumble runs for the certificate's conditions table (temperatures in degC).
+
+    ``rms_ug`` is the rms residual of the run's least-squares fit in ug
+    (mA divided by the run's K1).
+    """
+    def rms_ug(r):
+        return float(r["lsq"]["rms_residual_mA"]) / float(r["lsq"]["coeffs"]["K1"]) * 1e6
+
     return [{"mount": r["mount"], "setpoint": r["setpoint_C"],
              "T": f"{r['temperature_C']:.2f}", "Tmin": f"{r['temp_min_C']:.2f}",
              "Tmax": f"{r['temp_max_C']:.2f}", "cycles": len(r["files"]),
-             "strokes": int(r["Y_mA"].shape[0]),
-             "rms_ug": f"{float(r['lsq']['rms_residual_mA']) / float(r['lsq']['coeffs']['K1']) * 1e6:.1f}",
+             "strokes": int(r["Y_mA"].shape[0]), "rms_ug": f"{rms_ug(r):.1f}",
              **r["counts"]} for r in out["runs"]]
 
 

@@ -113,17 +113,15 @@ def _set_layout():
 
 SET_LAYOUT = _set_layout()
 
-#: Main coefficients of the certificate's budget tables: (key, symbol, display unit, scale).
+#: Main coefficients of the certificate's budget table: (key, symbol, display unit, scale).
 #: ``scale`` multiplies u in the coefficient's unit; "rel" means relative to the value, ppm.
+#: One table (the coefficients at T0) keeps the certificate at about one reference render
+#: (issue 7); every coefficient's budget is in results.json ``uncertainty_budget``.
 BUDGET_TABLES = (
     ("Values at the reference temperature",
      (("K1", "K1", "ppm of K1", "rel"), ("k0", "k0", "µg", 1e6), ("k2", "k2", "µg/g²", 1e6),
       ("k3", "k3", "µg/g³", 1e6), ("deltaO", "δO", "µrad", 1e6),
       ("deltaP", "δP", "µrad", 1e6))),
-    ("Temperature coefficients",
-     (("lambdaT1", "λT1", "µg/°C", 1e6), ("lambdaT2", "λT2", "µg/°C", 1e6),
-      ("betaT1", "βT1", "ppm/°C", 1.0), ("betaT2", "βT2", "ppm/°C", 1.0),
-      ("gammaOT1", "γOT1", "µrad/°C", 1e6), ("gammaOT2", "γOT2", "µrad/°C", 1e6))),
 )
 
 
