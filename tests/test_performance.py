@@ -133,6 +133,27 @@ def test_software_fault_is_not_stamped(lot, tmp_path, monkeypatch, capsys):
     assert calls[0][3] is False and (out / names[0] / "certificate.pdf").exists()
 
 
+def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monkeypatch, capsys):
+    """The cyclic GC is off while a serial is processed and on again after it, also on a fault."""
+    import gc
+
+    _, arch, names = lot
+    from accelcal import pipeline
+
+    seen = []
+
+    def broken(*a, **k):
+        seen.append(gc.isenabled())
+        raise ZeroDivisionError("simulated software fault")
+
+    assert gc.isenabled()
+    with monkeypatch.context() as m:
+        m.setattr(pipeline, "process_serial", broken)
+        run(arch, tmp_path / LOT, names[:2], load_cfg(), tmp_path / "st.json", capsys)
+    assert seen == [False, False]
+    assert gc.isenabled()
+
+
 def test_config_fingerprint_ignores_paths_and_batch_only():
     cfg = load_cfg()
     fp = stamps.config_fingerprint(cfg)

@@ -119,7 +119,7 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
         x0, x1 = math.floor(x0), math.ceil(x1)
         xt = list(range(int(x0), int(x1) + 1))
     else:
-        xt = nice_ticks(x0, x1, 5)
+        xt = nice_ticks(x0, x1, 4)
         x0, x1 = min(xt[0], x0), max(xt[-1], x1)
     fin = np.isfinite(ys)
     y0, y1, yt = _axis(float(ys[fin].min()), float(ys[fin].max()), logy, 4)

@@ -8,7 +8,9 @@ only ever read.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import gc
 import hashlib
 import io
 import json
@@ -202,6 +204,33 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "notes": out.get("notes", [])}
 
 
+_GC_FROZEN = False
+
+
+@contextlib.contextmanager
+def _gc_paused():
+    """Cyclic GC off while one serial is processed, on again after it.
+
+    A certificate render allocates ~10^6 long-lived objects (boxes, styles);
+    the generational collector kept re-scanning them (~9 % of a serial).
+    Reference cycles made during the serial are collected once it is done.
+    After the first serial the objects alive then (modules, caches, fonts) are
+    moved out of the collector's sight with ``gc.freeze``, once per process.
+    """
+    global _GC_FROZEN
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+        if not _GC_FROZEN:
+            gc.collect()
+            gc.freeze()
+            _GC_FROZEN = True
+
+
 def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     """Process ``serials`` (names) of one lot and write the chunk status JSON.
 
@@ -246,8 +275,9 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
                 stamps.clear(out_dir, name)
         if st is None:
             try:
-                st = process_one(lot_dir, out_dir, meta, entries[name], cfg, version, cfg_sha,
-                                 register)
+                with _gc_paused():
+                    st = process_one(lot_dir, out_dir, meta, entries[name], cfg, version,
+                                     cfg_sha, register)
             except InputError as e:
                 st = {"serial": name, "status": "rejected", "reasons": e.reasons}
             except Exception as e:  # never let one serial stop the lot
