@@ -40,7 +40,7 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(SMK) --lint
 
-# make bench                 N = 100 200 500 (about half an hour on 2 cores)
+# make bench                 N = 100 200 500 (about 10 minutes on 2 cores)
 # BENCH_N="20 40" make bench  quick mode; BENCH_ARGS="--breakdown 0" for more options
 bench: $(STAMP)
 	$(PY) scripts/benchmark.py $(BENCH_ARGS)

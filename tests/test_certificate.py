@@ -101,6 +101,12 @@ def test_results_json_keeps_what_the_page_leaves_out(issued):
         # least-squares residuals are orthogonal to the constant column of the design
         assert abs(sum(r)) <= 1e-9 * 9 * max(p["rms_residual_mA"], 1e-15)
         assert max(abs(x) for x in r) <= 3.0 * p["rms_residual_mA"] + 1e-15
+    sl = res["stability_launches"]      # k0L = tP * sample std of the launch means
+    m = sl["launch_means_g"]
+    mean = sum(m) / len(m)
+    sd = (sum((x - mean) ** 2 for x in m) / (len(m) - 1)) ** 0.5
+    assert res["coefficients"]["k0L"]["value"] == pytest.approx(
+        issued["cfg"]["random"]["tP"] * sd, rel=1e-9)
     ub = res["uncertainty_budget"]
     assert int(ub["seed"]) >= 0 and ub["draws"] >= 1000
     with_U = {k for k, e in res["coefficients"].items() if e.get("U") is not None}

@@ -500,6 +500,15 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     }
     if stab.get("allan"):
         results["allan"] = stab["allan"]
+    det = stab.get("details") or {}
+    if det.get("launch_means_g") is not None:
+        # behind k0L = tP * std(launch means): plotted on earlier certificates, kept here
+        results["stability_launches"] = {
+            "launch_means_g": [float(x) for x in det["launch_means_g"]],
+            "launch_window_s": (None if det.get("launch_window_s") is None
+                                else float(det["launch_window_s"])),
+            "longest_launch": int(det["longest_launch"]) + 1,   # 1-based, as printed
+        }
     return {"results": results, "runs": runs, "tmodels": tm, "stability": stab,
             "hysteresis": hyst, "inputs": inp, "launches_g": to_g, "gamma": gamma,
             "R_ohm": R, "notes": notes}
