@@ -179,6 +179,39 @@ def test_nav_block_has_every_coefficient_and_a_valid_crc(issued):
     assert zlib.crc32(bad.encode()) & 0xFFFFFFFF != crc
 
 
+def _nav_line_boxes(html):
+    """(pre box, [(text, line box)]) of the certificate's coefficient block, laid out."""
+    wp, css, fonts = certificate._weasy()
+    doc = wp.HTML(string=html, base_url=certificate.TEMPLATES.as_uri() + "/",
+                  url_fetcher=certificate._fetcher()).render(stylesheets=[css],
+                                                             font_config=fonts)
+    for page in doc.pages:
+        for box in page._page_box.descendants():
+            if getattr(box, "element_tag", None) == "pre" and \
+                    "nav" in (box.element.get("class") or ""):
+                lines = [(" ".join(getattr(t, "text", "") for t in d.descendants()), d)
+                         for d in box.descendants() if type(d).__name__ == "LineBox"]
+                return box, lines
+    raise AssertionError("no coefficient block")
+
+
+@pytest.mark.parametrize("serial", ["AL15-00001", "S" * 40 + "-" + "9" * 40, "T" * 90])
+def test_printed_coefficient_block_keeps_every_line_in_its_box(issued, serial):
+    """The two-column block is filled to a fixed height (report.nav_rows): a wrapped
+    comment line (long lot or serial names) must not push the CRC line out of the box."""
+    res = copy.deepcopy(issued["res"])
+    res["serial"] = serial
+    block = report.nav_block(res)
+    ctx = _ctx_stub(res, issued["cfg"])
+    ctx.update(nav_block=block, nav_rows=report.nav_rows(block))
+    pre, lines = _nav_line_boxes(certificate.render_certificate(ctx))
+    x1 = pre.content_box_x() + pre.width + 0.5
+    y1 = pre.content_box_y() + pre.height + 0.5
+    assert any("crc32" in t for t, _ in lines)
+    for text, ln in lines:
+        assert ln.position_x + ln.width <= x1 and ln.position_y + ln.height <= y1, text
+
+
 def test_superseding_certificate_names_the_replaced_one(issued):
     """A revision-2 certificate states which certificate it replaces (§7.8.8)."""
     res = copy.deepcopy(issued["res"])
@@ -202,7 +235,7 @@ def _ctx_stub(res, cfg):
             "conformity_rows": report.conformity_rows(res, cfg),
             "conformity_counts": {"total": 0, "pass": 0, "fail": 0, "inconclusive": 0},
             "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
-            "content_sha256": "0" * 64, "nav_block": "", "budget": {}}
+            "content_sha256": "0" * 64, "nav_block": "", "nav_rows": 1, "budget": {}}
 
 
 def test_fetcher_refuses_network_and_files_outside_templates(tmp_path):

@@ -371,8 +371,27 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "headline": headline(res),
         "content_sha256": content_sha256 or _csha(res),
         "nav_block": nav_block(res),
+        "nav_rows": nav_rows(nav_block(res)),
         "budget": out.get("budget", {}),
     }
+
+
+NAV_CHARS_PER_LINE = 60   # a column of the certificate's block holds 63 characters
+
+
+def nav_rows(block):
+    """Lines per column of the two-column coefficient block on the certificate.
+
+    The columns are filled in order up to a fixed height (no balancing
+    passes); the height holds half of the printed lines, counting a line
+    longer than a column (a long lot or serial name in the comment) as the
+    lines it wraps to, so the last line (the CRC) is never pushed out.
+    """
+    def wrapped(line):  # + 1 for a line that wraps: breaks fall at spaces, not at the edge
+        n = -(-len(line) // NAV_CHARS_PER_LINE)
+        return 1 if n <= 1 else n + 1
+
+    return -(-sum(wrapped(line) for line in block.splitlines()) // 2)
 
 
 def nav_block(res):
