@@ -65,18 +65,24 @@ def _fmt(v):
     return f"{v:.1e}".replace("e-0", "e-").replace("e+0", "e")
 
 
-def _axis(lo, hi, log, n):
-    """(lo, hi, ticks) of one axis in plot coordinates (log10 when ``log``)."""
+def _axis(lo, hi, log, n, floor=None):
+    """(lo, hi, ticks) of one axis in plot coordinates (log10 when ``log``).
+
+    ``floor``: the axis starts exactly there (no padding below), e.g. 0 for counts.
+    """
     if log:
         lo, hi = math.floor(lo), math.ceil(hi)
         return lo, hi, list(range(int(lo), int(hi) + 1))
     pad = (hi - lo) * 0.05 or abs(lo) * 1e-3 or 1e-9
-    t = nice_ticks(lo - pad, hi + pad, n)
-    return t[0], t[-1], t
+    t = nice_ticks(lo - pad if floor is None else floor, hi + pad, n)
+    if floor is not None:
+        t = [v for v in t if v >= floor]
+    # the frame ends at the last tick or just above the data, whichever is higher
+    return (t[0] if floor is None else floor), max(t[-1], hi + pad), t
 
 
 def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False, logy=False,
-             errorbars=None, y2label=None):
+             errorbars=None, y2label=None, ymin=None):
     """One SVG chart.
 
     Cheap to render by construction (WeasyPrint draws every SVG node in
@@ -94,6 +100,9 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
         Vertical bars (e.g. Allan confidence intervals), on the left axis.
     y2label : str, optional
         Label of the right-hand axis (linear), used by series with ``axis=2``.
+    ymin : float, optional
+        Start of the left axis (linear), e.g. 0 for counts; default: the data
+        minimum less 5 %, rounded to a tick.
 
     Returns
     -------
@@ -122,7 +131,8 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
         xt = nice_ticks(x0, x1, 4)
         x0, x1 = min(xt[0], x0), max(xt[-1], x1)
     fin = np.isfinite(ys)
-    y0, y1, yt = _axis(float(ys[fin].min()), float(ys[fin].max()), logy, 4)
+    y0, y1, yt = _axis(float(ys[fin].min()), float(ys[fin].max()), logy, 4,
+                       None if logy else ymin)
     if x1 == x0:
         x1 = x0 + 1
     if y1 == y0:

@@ -455,7 +455,7 @@ def histogram_svg(values, label, unit):
     return plots.svg_plot([{"x": x, "y": y, "style": "line", "label": f"{v.size} serials"},
                            {"x": v, "y": np.zeros_like(v), "style": "points"}],
                           f"{label}, {unit}", "serials", f"distribution of {label}",
-                          width=340, height=210)
+                          width=340, height=210, ymin=0.0)
 
 
 def lot_statistics(rows):
