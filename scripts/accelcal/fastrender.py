@@ -22,7 +22,7 @@ The memo is bounded (least recently used entries are dropped).
 3. ``pydyf.PDF.write`` serialises (and deflates, level 9) every stream twice:
    once to hash the document for the ``/ID`` and once to write it.  Nothing
    changes a stream in between, so during one ``write`` call the bytes of
-   each stream are computed once and reused (about 10 % of a certificate).
+   each stream are computed once and reused (about 5 % of a certificate).
 
 :func:`install` applies all three, once per process (idempotent).
 """
@@ -120,11 +120,9 @@ def uninstall():
     global _INSTALLED
     if not _INSTALLED:
         return
-    from weasyprint.pdf import fonts as wfonts
-
-    from weasyprint.text import line_break
-
     import pydyf
+    from weasyprint.pdf import fonts as wfonts
+    from weasyprint.text import line_break
 
     wfonts.Font.subset = wfonts.Font.subset.__wrapped__
     pydyf.PDF.write = pydyf.PDF.write.__wrapped__

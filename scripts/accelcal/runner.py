@@ -213,7 +213,8 @@ def _gc_paused():
 
     A certificate render allocates ~10^6 long-lived objects (boxes, styles);
     the generational collector kept re-scanning them (~9 % of a serial).
-    Reference cycles made during the serial are collected once it is done.
+    Reference cycles made during the serial are left to the collector, which
+    runs again as soon as allocations resume after it.
     After the first serial the objects alive then (modules, caches, fonts) are
     moved out of the collector's sight with ``gc.freeze``, once per process.
     """
