@@ -348,6 +348,7 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
     c = res["coefficients"]
     verdicts = [x["verdict"] for x in res.get("conformity", [])]
     entry = next((s for s in meta["serials"] if s["serial"] == res["serial"]), {})
+    nav = nav_block(res)
     return {
         "r": res, "meta": meta, "cfg": cfg, "lab": cfg["laboratory"],
         "issue_date": issue_date(meta, cfg),
@@ -370,8 +371,8 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "overall_verdict": overall_verdict(res),
         "headline": headline(res),
         "content_sha256": content_sha256 or _csha(res),
-        "nav_block": nav_block(res),
-        "nav_rows": nav_rows(nav_block(res)),
+        "nav_block": nav,
+        "nav_rows": nav_rows(nav),
         "budget": out.get("budget", {}),
     }
 
