@@ -16,3 +16,20 @@ def spec_schema(name):
         if (base / name).exists():
             return json.loads((base / name).read_text())
     raise FileNotFoundError(name)
+
+
+def spec_schema_with_additions(name):
+    """The schema ``name`` with the documented additions after version 1 applied.
+
+    ``results-format.md`` ("Additions after version 1") adds the conformity
+    verdict ``not assessed``, which the version-1 ``results.schema.json`` does not
+    list yet.  Ordinary serials are checked against the plain schema
+    (:func:`spec_schema`); a serial with a characteristic that could not be
+    assessed is checked against this one (docs/certificates.md, contract choices).
+    """
+    schema = spec_schema(name)
+    if name == "results.schema.json":
+        verdict = schema["properties"]["conformity"]["items"]["properties"]["verdict"]
+        if "not assessed" not in verdict["enum"]:
+            verdict["enum"] = [*verdict["enum"], "not assessed"]
+    return schema
