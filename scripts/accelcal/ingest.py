@@ -285,6 +285,10 @@ class BlockStats:
         trimmed (``trim``).
     noise_V : float
         Pooled within-block standard deviation, V.
+    temp_C, time_s : ndarray, shape (9,)
+        Median temperature (degC) and median time (s) of each position block,
+        over all its rows (a median: one bad temperature reading does not move
+        it); the drift correction and the drift rate of a run use them.
     """
 
     mean_V: np.ndarray
@@ -295,6 +299,8 @@ class BlockStats:
     n_trimmed: int = 0
     unsettled: list = field(default_factory=list)
     noise_V: float = float("nan")
+    temp_C: np.ndarray = None
+    time_s: np.ndarray = None
 
 
 @dataclass
@@ -502,10 +508,13 @@ def parse_cycle(raw, rel, cfg, range_V):
         means = np.full(9, np.nan)
         n_used = np.zeros(9, int)
         bs = BlockStats(means, n_used)
+        bs.temp_C, bs.time_s = np.full(9, np.nan), np.full(9, np.nan)
         ss, nn = 0.0, 0
         for (a, j, s, e), x, dev in zip(seq, xs, devs):
             if a != st:
                 continue
+            bs.temp_C[j - 1] = np.median(c["temp_C"][s:e])
+            bs.time_s[j - 1] = np.median(t_all[s:e])
             tt = t_all[s:e]
             n_over = int(np.count_nonzero(over_all[s:e]))
             n_oor = int(np.count_nonzero(oor_all[s:e]))

@@ -166,6 +166,63 @@ def check_programme(runs, cfg, inp, T0):
     return reasons
 
 
+def block_temperatures(cycles):
+    """Smoothed temperature of every position block of a run, and the run's drift rate.
+
+    The block medians of ``temp_C`` (one bad reading does not move a median)
+    are fitted with one common slope and an intercept per cycle file,
+    T = a_c + b * t (the clock may restart in each file and the pause between
+    files is not recorded, so a step between cycles goes into a_c).  The
+    least-squares slope of some 18 block medians per cycle is the drift rate:
+    robust to single readings and to the sensor's resolution steps, unlike
+    the max - min span of the raw readings.
+
+    Returns
+    -------
+    dict
+        ``T_C`` (n_strokes, 9) smoothed block temperatures, degC, in the
+        stroke order of :func:`solve_run`; ``raw_C`` the block medians;
+        ``rate_C_per_s`` the common slope (degC/s, 0 with too few blocks);
+        ``resid_sd_C`` scatter of the block medians about the fit, degC.
+    """
+    Tm, tm, cyc = [], [], []
+    for c, cd in enumerate(cycles):
+        for st in ("FS", "BS"):
+            bs = cd.strokes[st]
+            Tm.append(np.asarray(bs.temp_C, float))
+            tm.append(np.asarray(bs.time_s, float))
+            cyc.append(c)
+    Tm, tm = np.array(Tm), np.array(tm)
+    cyc = np.repeat(np.array(cyc), 9).reshape(Tm.shape)
+    ok = np.isfinite(Tm) & np.isfinite(tm)
+    num = den = 0.0
+    for c in range(len(cycles)):
+        m = ok & (cyc == c)
+        if m.sum() >= 3:
+            dt = tm[m] - tm[m].mean()
+            num += float(dt @ (Tm[m] - Tm[m].mean()))
+            den += float(dt @ dt)
+    rate = num / den if den > 0 else 0.0
+    fit = np.array(Tm)
+    for c in range(len(cycles)):
+        m = ok & (cyc == c)
+        if m.any():
+            a = float(np.mean(Tm[m] - rate * tm[m]))
+            fit[cyc == c] = a + rate * tm[cyc == c]
+    fit = np.where(np.isfinite(fit), fit, np.nanmean(Tm))
+    r = (Tm - fit)[ok]
+    return {"T_C": fit, "raw_C": Tm, "rate_C_per_s": float(rate),
+            "resid_sd_C": float(np.sqrt(np.mean(r**2))) if r.size else 0.0}
+
+
+def _solve(run, Y, gamma):
+    """(Re)solve a run from position means ``Y`` (n_strokes, 9) mA, in place."""
+    run["Y_mA"] = Y
+    run["lsq"] = model.solve_lsq(Y, gamma, run["mount"])
+    run["cf"] = model.solve_closed_form(Y, gamma, run["mount"])
+    run["per_stroke"] = model.solve_per_stroke(Y, gamma, run["mount"])
+
+
 def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     """Solve one tumble run (all cycles and strokes together)."""
     Y = []
@@ -176,16 +233,19 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     lsq = model.solve_lsq(Y, gamma, mount)
     cf = model.solve_closed_form(Y, gamma, mount)
     per_stroke = model.solve_per_stroke(Y, gamma, mount)
+    bt = block_temperatures(cycles)
     noise_V = np.sqrt(np.nanmean([cd.strokes[s].noise_V ** 2 for cd in cycles
                                   for s in ("FS", "BS")]))
     n_read = np.array([cd.strokes[s].n_used for cd in cycles for s in ("FS", "BS")])
-    T = np.array([cd.temp_mean_C for cd in cycles])
     return {
         "mount": mount, "setpoint_C": setpoint,
-        "temperature_C": float(T.mean()),
+        # mean of the block medians: one bad temperature reading does not move it
+        "temperature_C": float(np.nanmean(bt["raw_C"])),
         "temp_min_C": float(min(cd.temp_min_C for cd in cycles)),
         "temp_max_C": float(max(cd.temp_max_C for cd in cycles)),
-        "Y_mA": Y, "lsq": lsq, "cf": cf, "per_stroke": per_stroke,
+        "Y_mA": Y, "Y_raw_mA": Y, "lsq": lsq, "cf": cf, "per_stroke": per_stroke,
+        "block_T_C": bt["T_C"], "drift_rate_C_per_s": bt["rate_C_per_s"],
+        "block_T_resid_sd_C": bt["resid_sd_C"],
         "noise_mA": float(noise_V / R_ohm * 1e3), "n_readings": n_read,
         "counts": {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
                    for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")},
@@ -286,14 +346,226 @@ def temperature_models(runs, T0):
     fit("MO", oa, lambda r: c(r)["M"])
     fit("MiP", oa, lambda r: c(r)["MiP"])
     fit("MP", pa, lambda r: c(r)["M"])
+    # the reported ratios are fitted per run (issue 11): K0 = k0*K1 has a dT^2 term
+    # (lambdaT*betaT) that a hinge of K0 cannot follow, so K0(T0)/K1(T0) from hinges
+    # of K0 and K1 is biased with more than three setpoints; k0 per run is not
     fit("k0", allr, lambda r: c(r)["K0"] / c(r)["K1"])
+    fit("k2", allr, lambda r: c(r)["K2"] / c(r)["K1"])
+    fit("k3", allr, lambda r: c(r)["K3"] / c(r)["K1"])
     fit("deltaO", oa, lambda r: c(r)["M"] / c(r)["K1"])
+    fit("deltaIP", oa, lambda r: c(r)["MiP"] / c(r)["K1"])
     fit("deltaP", pa, lambda r: c(r)["M"] / c(r)["K1"])
     return det
 
 
+def correct_drift(runs, tm, T0, gamma):
+    """Correct every position block of every run to the run's mean temperature.
+
+    With the fitted hinge models of K1 and k0 (c(T) = K1(T) * (k0(T) + f(a)),
+    eq. 1 in g units), a block read at T_b is moved to the run temperature
+    T_r: Y_c = Y * K1(T_r)/K1(T_b) + K1(T_r) * (k0(T_r) - k0(T_b)).  The
+    base-plane slopes (gammaT, ~1e-6 rad/degC) are not corrected.  Always from
+    the raw position means (``Y_raw_mA``), so calling it again with refitted
+    models iterates; every run is re-solved in place.
+    """
+    h1, hk = tm["K1"], tm["k0"]
+
+    def K1(dT):
+        return temperature.hinge_eval(dT, h1["value_at_T0"], h1["slope_above"],
+                                      h1["slope_below"])
+
+    def k0(dT):
+        return temperature.hinge_eval(dT, hk["value_at_T0"], hk["slope_above"],
+                                      hk["slope_below"])
+
+    for r in runs:
+        dTr = r["temperature_C"] - T0
+        dTb = np.asarray(r["block_T_C"], float) - T0
+        Y = np.asarray(r["Y_raw_mA"], float)
+        Yc = Y * (K1(dTr) / K1(dTb)) + K1(dTr) * (k0(dTr) - k0(dTb))
+        _solve(r, Yc, gamma)
+
+
 def run_key(r):
     return f"{r['mount']}/T{r['setpoint_C']:+d}"
+
+
+# --------------------------------------------------------------------------------------
+# data-quality flags (results.json quality_flags; docs/error-model.md section 6)
+# --------------------------------------------------------------------------------------
+
+#: The flag codes (results-format.md, additions after version 1), in certificate order.
+FLAG_CODES = ("temperature_drift", "temperature_model_lack_of_fit",
+              "temperature_model_unchecked", "drift_extrapolated", "settling")
+
+
+def flag(code, message, file=None, line=None):
+    """One quality flag: ``{code, message, file, line}`` (file relative to the lot folder)."""
+    assert code in FLAG_CODES, code
+    return {"code": code, "message": message, "file": file, "line": line}
+
+
+def settling_flags(unsettled, threshold_V, action):
+    """One ``settling`` flag per cycle file with blocks that had not settled.
+
+    ``unsettled`` lists (file, stroke, position) of one run.
+    """
+    by_file = {}
+    for f, st, j in unsettled:
+        by_file.setdefault(f, {}).setdefault(st, []).append(j)
+    out = []
+    for f, per in by_file.items():
+        where = "; ".join(f"{st} position{'s' if len(js) > 1 else ''} "
+                          + ", ".join(str(j) for j in sorted(js)) for st, js in per.items())
+        out.append(flag("settling", f"readings still settling at the start of {where} "
+                        f"(trend across the block above {threshold_V:g} V); {action}", f))
+    return out
+
+
+def launches_at_T0(launches, R_ohm, K1, h_k0, T0):
+    """Stability launches in g, each corrected to T0 with the bias temperature model.
+
+    Each launch is moved by lambdaT * (T_L - T0), T_L its median temperature
+    (hinge of the per-run k0, slope of the side T_L lies on): the launch
+    means behind k0L then differ by the bias's non-repeatability, not by the
+    chamber's temperature at each launch.  One constant per launch, not a
+    correction per reading: the launches are taken at T0, where the
+    correction is small, and a per-reading correction would add the
+    temperature sensor's noise (and every bad reading) to the bias record.
+
+    Returns
+    -------
+    (list of (time_s, bias_g, temp_C), list of the corrections in g)
+    """
+    out, corr = [], []
+    for L in launches:
+        dT = float(np.median(L["temp_C"])) - T0
+        c = float(temperature.hinge_eval(dT, 0.0, h_k0["slope_above"], h_k0["slope_below"]))
+        out.append((L["time_s"], L["voltage_V"] / R_ohm * 1e3 / K1 - c, L["temp_C"]))
+        corr.append(c)
+    return out, corr
+
+
+def programme_flags(runs, launches, cfg, serial):
+    """Flags known before the uncertainty evaluation: temperature_model_unchecked and
+    drift_extrapolated."""
+    out = []
+    sps = sorted({int(r["setpoint_C"]) for r in runs})
+    if len(sps) <= 3:
+        out.append(flag("temperature_model_unchecked",
+                        f"{len(sps)} setpoints ({', '.join(f'{x:+d}' for x in sps)} degC): the "
+                        "piecewise-linear temperature model (two slopes and the value at T0) "
+                        "has no freedom left to be checked against the runs; a curvature of "
+                        "the temperature response would go unnoticed (four or more setpoints "
+                        "test it)", f"{serial}/tumble"))
+    rc = cfg["random"]
+    frac = float(rc.get("drift_min_launch_fraction", 0.5))
+    if launches:
+        longest = max(float(L["time_s"][-1] - L["time_s"][0]) for L in launches) / 3600.0
+        if longest < frac * rc["horizon_h"]:
+            out.append(flag("drift_extrapolated",
+                            f"the longest stability launch lasts {longest:.2g} h, shorter than "
+                            f"{frac:g} x the drift horizon of {rc['horizon_h']:g} h: "
+                            f"k0D = |gammaD| x {rc['horizon_h']:g} h extrapolates the drift "
+                            "rate far beyond the record and gets no pass verdict",
+                            f"{serial}/stability"))
+    return out
+
+
+def finish_flags(out, ub, cfg):
+    """Flags that need the uncertainty evaluation; rejects a run whose drift exceeds U.
+
+    ``temperature_drift``: a drift rate r (degC/s, :func:`block_temperatures`)
+    leaves the item behind the chamber sensor by about r * tau (tau =
+    ``ingest.thermal_lag_s``), an error of betaT * r * tau in K1 and of
+    lambdaT * r * tau in k0 that no correction to the sensor's reading
+    removes.  The larger of the two ratios effect / U (K1 relative, k0 in g)
+    is flagged above ``ingest.drift_flag_fraction_of_U`` (1/3) and the run is
+    rejected (InputError) above ``ingest.drift_reject_fraction_of_U`` (1).
+
+    ``temperature_model_lack_of_fit`` (four or more setpoints): the hinge
+    residual of a reported quantity (k0, K1, k2, k3, deltaO, deltaP) fails
+    the chi-square test against the variance the runs' own uncertainties
+    predict; the excess is then in U (uncertainty source "hinge").
+
+    Parameters
+    ----------
+    out : dict
+        :func:`process_serial` result.
+    ub : dict
+        :func:`accelcal.uncertainty.evaluate` result.
+    cfg : dict
+
+    Returns
+    -------
+    list of dict
+        Every flag of the serial (also stored in ``out['results']``).
+    """
+    res = out["results"]
+    c = res["coefficients"]
+    ing = cfg["ingest"]
+    tau = float(ing.get("thermal_lag_s", 120.0))
+    f_flag = float(ing.get("drift_flag_fraction_of_U", 1.0 / 3.0))
+    f_rej = float(ing.get("drift_reject_fraction_of_U", 1.0))
+    T0 = res["reference_temperature_C"]
+    K1 = c["K1"]["value"]
+    UK1 = (ub["coefficients"].get("K1") or {}).get("U")
+    Uk0 = (ub["coefficients"].get("k0") or {}).get("U")
+    flags = list(out.get("quality_flags", []))
+    reasons = []
+    for r in out["runs"]:
+        rate = abs(float(r["drift_rate_C_per_s"]))
+        dT = r["temperature_C"] - T0
+        side = [("1", dT >= 0), ("2", dT <= 0)]
+        beta = max((abs(c[f"betaT{i}"]["value"]) for i, on in side
+                    if on and c[f"betaT{i}"]["value"] is not None), default=0.0)
+        lam = max((abs(c[f"lambdaT{i}"]["value"]) for i, on in side
+                   if on and c[f"lambdaT{i}"]["value"] is not None), default=0.0)
+        eK1 = beta * 1e-6 * rate * tau                    # relative
+        ek0 = lam * rate * tau                            # g
+        ratios = []
+        if UK1:
+            ratios.append((eK1 / (UK1 / K1), f"{eK1 * 1e6:.2g} ppm in K1 against "
+                           f"U(K1) = {UK1 / K1 * 1e6:.2g} ppm"))
+        if Uk0:
+            ratios.append((ek0 / Uk0, f"{ek0 * 1e6:.2g} ug in k0 against "
+                           f"U(k0) = {Uk0 * 1e6:.2g} ug"))
+        if not ratios:
+            continue
+        worst, txt = max(ratios)
+        rel = f"{res['serial']}/tumble/{r['mount']}/T{r['setpoint_C']:+d}"
+        what = (f"run tumble/{r['mount']}/T{r['setpoint_C']:+d}: the chamber temperature "
+                f"drifted at {rate * 3600:.2g} degC/h during the run (slope of the block "
+                f"medians); with the item lagging the sensor by {tau:g} s that is an error of "
+                f"{txt}")
+        if worst > f_rej:
+            reasons.append(reason(rel, None, f"{what}: larger than the uncertainty "
+                                  f"(limit {f_rej:g} x U). Let the chamber settle and repeat "
+                                  "the run"))
+        elif worst > f_flag:
+            flags.append(flag("temperature_drift", f"{what} (above {f_flag:.2g} x U); the "
+                              "position means were corrected to the run's mean temperature",
+                              rel))
+    if reasons:
+        raise InputError(reasons)
+    n_sp = len({int(r["setpoint_C"]) for r in out["runs"]})
+    lof = ub.get("lack_of_fit") or {}
+    if n_sp >= 4:
+        for name in ("k0", "K1", "k2", "k3", "deltaO", "deltaP"):
+            if name in lof:
+                sd, dof = lof[name]
+                unit = temperature.MODEL_UNITS.get(name, "")
+                flags.append(flag("temperature_model_lack_of_fit",
+                                  f"{name}: the piecewise-linear temperature model does not "
+                                  f"explain the runs within their uncertainty "
+                                  f"(chi-square test at 5 %, {dof} degrees of freedom); the "
+                                  f"excess scatter, {sd:.3g} {unit} per run, is included in U",
+                                  f"{res['serial']}/tumble"))
+    order = {k: i for i, k in enumerate(FLAG_CODES)}
+    flags.sort(key=lambda x: order[x["code"]])
+    res["quality_flags"] = flags
+    out["quality_flags"] = flags
+    return flags
 
 
 def process_serial(lot_dir, meta, serial_entry, cfg):
@@ -344,7 +616,7 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     found, more = discover_runs(inp, cfg, T0)
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
-    runs, notes = [], []
+    runs, notes, flags = [], [], []
     for (mount, sp), paths in sorted(found.items()):
         cycles, bad = [], False
         for p in paths:
@@ -357,17 +629,9 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             continue
         r = solve_run(mount, sp, cycles, R, gamma)
         rel = f"{serial}/tumble/{mount}/T{sp:+d}"
-        span = r["temp_max_C"] - r["temp_min_C"]
-        if span > ing["max_temp_span_C"]:
-            cold = min(cycles, key=lambda cd: cd.temp_min_C)
-            warm = max(cycles, key=lambda cd: cd.temp_max_C)
-            reasons.append(reason(rel, None, f"temperature not stable in run tumble/{mount}/"
-                                  f"T{sp:+d}: {span:.2f} degC between the coldest reading "
-                                  f"({cold.temp_min_C:.2f} degC, {cold.file}) and the warmest "
-                                  f"({warm.temp_max_C:.2f} degC, {warm.file}); limit "
-                                  f"{ing['max_temp_span_C']} degC. Let the chamber settle "
-                                  "and repeat the run"))
-            continue
+        # a temperature drift inside the run is corrected (below) and judged by its
+        # effect on the result after the uncertainty evaluation (finish_flags): no
+        # rejection for a span of raw readings, which one bad reading trips (issue 11)
         if abs(r["temperature_C"] - sp) > ing["max_setpoint_offset_C"]:
             reasons.append(reason(rel, None, f"run tumble/{mount}/T{sp:+d} was measured at "
                                   f"{r['temperature_C']:.2f} degC, not near its setpoint "
@@ -376,10 +640,11 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             continue
         reasons += physics_checks(r, cfg, rel)
         r["counts"]["n_unsettled_blocks"] = len(r["unsettled"])
+        act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
         for f, st, j in r["unsettled"]:
-            act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
             notes.append(f"{f}: {st} position {j} had not settled (trend above "
                          f"{ing['settle_threshold_V']:g} V); {act}")
+        flags += settling_flags(r["unsettled"], ing["settle_threshold_V"], act)
         runs.append(r)
     # stability launches
     launches = []
@@ -415,23 +680,25 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     if not any(abs(r["setpoint_C"] - T0) < 0.5 for r in runs):
         raise InputError([reason(serial, None, "no tumble run at the reference temperature")])
 
-    # temperature models and values at T0
+    # temperature models and values at T0: fit, correct every block to its run's mean
+    # temperature with the fitted models, refit; once more with the refitted models
     tm = temperature_models(runs, T0)
+    for _ in range(2):
+        correct_drift(runs, tm, T0, gamma)
+        tm = temperature_models(runs, T0)
     at = {k: float(h["value_at_T0"]) for k, h in tm.items()}
     K1 = at["K1"]
     coeffs = {}
-    for k in ("K0", "K1", "K2", "K3", "MO", "MP", "MiP"):
-        if k in at:
-            coeffs[k] = entry(k, at[k])
-        else:
-            coeffs[k] = entry(k, None, f"mount {'PA' if k == 'MP' else 'OA'} not tested")
-    coeffs["k0"] = entry("k0", at["K0"] / K1)
-    coeffs["k2"] = entry("k2", at["K2"] / K1)
-    coeffs["k3"] = entry("k3", at["K3"] / K1)
-    coeffs["deltaO"] = entry("deltaO", at["MO"] / K1 if "MO" in at else None, "mount OA not tested")
-    coeffs["deltaP"] = entry("deltaP", at["MP"] / K1 if "MP" in at else None, "mount PA not tested")
-    coeffs["deltaIP"] = entry("deltaIP", at["MiP"] / K1 if "MiP" in at else None,
-                              "mount OA not tested")
+    # the ratios are the fitted quantities; the mA coefficients at T0 are their products
+    # with K1(T0), so K0/K1 = k0 etc. hold exactly at T0
+    coeffs["K1"] = entry("K1", K1)
+    for big, small, absent in (("K0", "k0", None), ("K2", "k2", None), ("K3", "k3", None),
+                               ("MO", "deltaO", "mount OA not tested"),
+                               ("MP", "deltaP", "mount PA not tested"),
+                               ("MiP", "deltaIP", "mount OA not tested")):
+        v = at.get(small)
+        coeffs[small] = entry(small, v, absent)
+        coeffs[big] = entry(big, None if v is None else v * K1, absent)
 
     def slopes(name, k1, k2, scale=1.0, absent="not tested"):
         h = tm.get(name)
@@ -458,7 +725,7 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     coeffs["k1"] = entry("k1", tP * sigma_k1 * 1e6)
     noise_g = float(np.sqrt(np.mean([r["noise_mA"] ** 2 for r in t0_runs]))) / K1
     coeffs["p"] = entry("p", tP * noise_g)
-    to_g = [(L["time_s"], L["voltage_V"] / R * 1e3 / K1, L["temp_C"]) for L in launches]
+    to_g, launch_corr = launches_at_T0(launches, R, K1, tm["k0"], T0)
     stab = stability.random_components(to_g, cfg["random"])
     for k, v in stab["coefficients"].items():
         coeffs[k] = v
@@ -489,6 +756,7 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             "n_strokes": int(r["Y_mA"].shape[0]),
             "excluded_readings": r["counts"],
         })
+    flags += programme_flags(runs, launches, cfg, serial)
     results = {
         "format_version": 1,
         "lot": meta["lot"], "serial": serial, "product": meta["product"],
@@ -497,6 +765,13 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         "per_temperature": per_t,
         # hinge fits with their residuals, so a non-hinge T dependence is visible
         "temperature_models": temperature.model_summary(tm),
+        # completed after the uncertainty evaluation (finish_flags)
+        "quality_flags": flags,
+        "drift_correction": [
+            {"mount": r["mount"], "setpoint_C": int(r["setpoint_C"]),
+             "rate_C_per_h": float(r["drift_rate_C_per_s"] * 3600.0),
+             "block_T_resid_sd_C": float(r["block_T_resid_sd_C"]),
+             "block_T_span_C": float(np.ptp(r["block_T_C"]))} for r in runs],
     }
     if stab.get("allan"):
         results["allan"] = stab["allan"]
@@ -508,7 +783,9 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             "launch_window_s": (None if det.get("launch_window_s") is None
                                 else float(det["launch_window_s"])),
             "longest_launch": int(det["longest_launch"]) + 1,   # 1-based, as printed
+            # lambdaT * (median launch temperature - T0) removed from each launch
+            "T0_correction_g": [float(x) for x in launch_corr],
         }
     return {"results": results, "runs": runs, "tmodels": tm, "stability": stab,
             "hysteresis": hyst, "inputs": inp, "launches_g": to_g, "gamma": gamma,
-            "R_ohm": R, "notes": notes}
+            "R_ohm": R, "notes": notes, "quality_flags": flags}

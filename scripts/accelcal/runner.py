@@ -94,10 +94,11 @@ def _clean(o):
 
 def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
     """Add uncertainty, conformity, certificate id and provenance to the results."""
-    from . import conformity, uncertainty
+    from . import conformity, pipeline, uncertainty
 
     res = out["results"]
     ub = uncertainty.evaluate(out, meta, cfg)
+    pipeline.finish_flags(out, ub, cfg)   # quality_flags; InputError for a run beyond U
     for k, u in ub["coefficients"].items():
         e = res["coefficients"].get(k)
         if e is not None and e.get("value") is not None:

@@ -82,7 +82,8 @@ def hinge_eval(dT_C, value_at_T0, slope_above, slope_below):
 
 #: Units of the fitted quantities of :func:`accelcal.pipeline.temperature_models`.
 MODEL_UNITS = {"K0": "mA", "K1": "mA/g", "K2": "mA/g^2", "K3": "mA/g^3", "MO": "mA/g",
-               "MP": "mA/g", "MiP": "mA/g^2", "k0": "g", "deltaO": "rad", "deltaP": "rad"}
+               "MP": "mA/g", "MiP": "mA/g^2", "k0": "g", "k2": "g/g^2", "k3": "g/g^3",
+               "deltaO": "rad", "deltaP": "rad", "deltaIP": "g/g^2"}
 
 
 def model_summary(fits, units=None):

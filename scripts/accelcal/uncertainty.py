@@ -561,24 +561,31 @@ def propagate(P, E, per_run=False):
         for j, s in enumerate(names):
             fits[s] = c[:, j]
             series[s] = Y[:, j]
+    # as the pipeline (issue 11): the reported ratios are hinge fits of the per-run
+    # ratios (k0 and delta above; k2, k3, deltaIP here), the mA values their products
+    # with K1(T0)
+    for key, set_name, row in (("k2", "all", 3), ("k3", "all", 4), ("deltaIP", "OA", 5)):
+        idx = P.sets[set_name]
+        if idx.size:
+            Y = (S[idx, row] / S[idx, 2])[:, None, :]
+            fits[key] = _hinge_batch(P, set_name, dT[idx] if dT.ndim == 1 else dT[:, idx],
+                                     Y)[:, 0]
     out = {}
     K1 = fits["K1"][0]
-    for k in ("K0", "K1", "K2", "K3"):
-        out[k] = fits[k][0]
-    out["k0"] = fits["K0"][0] / K1
-    out["k2"] = fits["K2"][0] / K1
-    out["k3"] = fits["K3"][0] / K1
+    out["K1"] = K1
+    for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3")):
+        out[small] = fits[small][0]
+        out[big] = fits[small][0] * K1
     out["lambdaT1"], out["lambdaT2"] = fits["k0"][1], fits["k0"][2]
     out["betaT1"] = fits["K1"][1] * 1e6 / K1
     out["betaT2"] = fits["K1"][2] * 1e6 / K1
     if "MO" in fits:
-        out["MO"], out["MiP"] = fits["MO"][0], fits["MiP"][0]
-        out["deltaO"] = fits["MO"][0] / K1
-        out["deltaIP"] = fits["MiP"][0] / K1
+        out["deltaO"], out["deltaIP"] = fits["deltaO"][0], fits["deltaIP"][0]
+        out["MO"], out["MiP"] = out["deltaO"] * K1, out["deltaIP"] * K1
         out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][1], fits["deltaO"][2]
     if "MP" in fits:
-        out["MP"] = fits["MP"][0]
-        out["deltaP"] = fits["MP"][0] / K1
+        out["deltaP"] = fits["deltaP"][0]
+        out["MP"] = out["deltaP"] * K1
         out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][1], fits["deltaP"][2]
     for k, v in out.items():
         if v.shape != (n,):
@@ -1181,6 +1188,7 @@ def evaluate(out, meta, cfg, n_draws=None):
     result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
               "seed": seed, "coverage_probability": coverage_probability(k),
               "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
+    result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
     for key in MC_KEYS:
         e = coeffs.get(key)
         if e is None or e.get("value") is None or key not in mc["u"]:
