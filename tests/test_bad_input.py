@@ -218,10 +218,17 @@ def c_overload_too_many(d, s):
 def c_unstable_temperature(d, s):
     f = CSVFile(d / "tumble/OA/T+80/cycle3.csv")
     data = f.data()
-    for k, (ln, x) in enumerate(data):  # the chamber drifts by 2 degC during the cycle
-        f.set(ln, 4, f"{float(x[4]) + 2.0 * k / len(data):.3f}")
+    # the chamber drifts by 8 degC during the cycle and the item's output follows it (the
+    # simulator's betaT1 and lambdaT1): an effect on K1 far beyond U, so the run is rejected
+    # (a drift whose effect stays below U is corrected and flagged: tests/test_drift.py)
+    beta, lam, K1, R = 460e-6, -3.9e-5, 1.3, 1000.0
+    for k, (ln, x) in enumerate(data):
+        dT = 8.0 * k / len(data)
+        f.set(ln, 4, f"{float(x[4]) + dT:.3f}")
+        f.set(ln, 3, f"{float(x[3]) * (1 + beta * dT) + K1 * lam * dT * R * 1e-3:.8f}")
     f.save()
-    return [(rel(s, "tumble/OA/T+80"), None, "temperature not stable in run tumble/OA/T+80")]
+    return [(rel(s, "tumble/OA/T+80"), None, "run tumble/OA/T+80: the chamber temperature "
+             "drifted at")]
 
 
 def c_reversed_mount(d, s):

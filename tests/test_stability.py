@@ -235,9 +235,18 @@ def _launches_from_csv(sv):
 def test_pipeline_k0L_equals_tP_std_of_launch_means(serial):
     L = _launches_from_csv(serial)
     tP = serial["cfg"]["random"]["tP"]
+    res = serial["out"]["results"]
+    c, T0 = res["coefficients"], res["reference_temperature_C"]
+    s = serial["serial"]
+    files = sorted((serial["lot"] / s["serial"] / "stability").glob("launch*.csv"),
+                   key=lambda p: int(p.stem[6:]))
+    # each launch corrected to T0 with lambdaT at its median temperature (issue 11)
+    dT = [float(np.median(np.loadtxt(f, delimiter=",", skiprows=1)[:, 2])) - T0 for f in files]
+    corr = [d * (c["lambdaT1"]["value"] if d > 0 else c["lambdaT2"]["value"]) for d in dT]
+    assert res["stability_launches"]["T0_correction_g"] == pytest.approx(corr, rel=1e-9)
     # each launch averaged over the same initial window: the shortest launch
     w = min(t[-1] - t[0] for t, _ in L)
-    means = [float(np.mean(b[(t - t[0]) <= w])) for t, b in L]
+    means = [float(np.mean(b[(t - t[0]) <= w])) - k for (t, b), k in zip(L, corr)]
     k0L = serial["out"]["results"]["coefficients"]["k0L"]
     assert k0L["unit"] == "g"
     assert k0L["value"] == pytest.approx(tP * np.std(means, ddof=1), rel=1e-12)

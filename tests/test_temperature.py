@@ -204,3 +204,35 @@ def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):
     res = out["results"]
     sd_run = slope_sd(res, truth, stand, "k0", ("OA", "PA"))[2]
     assert res["temperature_models"]["k0"]["residual_sd"] > 10 * sd_run
+
+
+def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
+    """k0 (and delta) at T0 from a hinge of the per-run ratio: no bias with five setpoints.
+
+    The truth's K0 = k0(T)*K1(T) carries lambdaT*betaT*dT^2, which a hinge of K0 cannot
+    follow: K0(T0)/K1(T0) from the hinges of K0 and K1 comes out ~10 ug high (control).
+    Over four seeds the mean error must stay within 1.5 u_A (u_A/2 is the standard error of
+    a mean of four; u_A the stand noise propagated to k0 at T0).
+    """
+    st = {"setpoints_C": [-40, -10, 20, 50, 80], "launches_s": [300, 300, 900], "ramp": False}
+    stand = {**simulate.DEFAULT_STAND, **st}
+    err, err_ratio, err_d, uA, uAd = [], [], [], [], []
+    for seed in (1, 2, 3, 4):
+        out, truth, _ = process(tmp_path / f"s{seed}", stand=st, seed=seed, lot="LBIAS")
+        tm, c = out["tmodels"], out["results"]["coefficients"]
+        err.append(c["k0"]["value"] - truth["k0_g"])
+        err_ratio.append(tm["K0"]["value_at_T0"] / tm["K1"]["value_at_T0"] - truth["k0_g"])
+        err_d.append(c["deltaO"]["value"] - truth["deltaO_rad"])
+        for name, q, lst in (("k0", "k0", uA), ("deltaO", "delta", uAd)):
+            H = temperature.hinge_operator(tm[name]["dT_C"])
+            sd = np.array([run_sd(truth, stand, m)[q] for m, _ in tm[name]["runs"]])
+            lst.append(float(np.sqrt(H[0] ** 2 @ sd**2)))
+        # identities at T0: the mA coefficients are the ratios times K1(T0)
+        assert c["K0"]["value"] == pytest.approx(c["k0"]["value"] * c["K1"]["value"], rel=1e-14)
+        assert c["MO"]["value"] == pytest.approx(c["deltaO"]["value"] * c["K1"]["value"],
+                                                 rel=1e-14)
+    u = np.mean(uA)
+    assert abs(np.mean(err)) < 1.5 * u, (np.array(err) * 1e6, u * 1e6)
+    assert max(abs(e) for e in err) < 4 * u
+    assert np.mean(err_ratio) > 4 * u                      # the old estimator's bias
+    assert abs(np.mean(err_d)) < 1.5 * np.mean(uAd)

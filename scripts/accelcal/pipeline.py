@@ -170,48 +170,43 @@ def block_temperatures(cycles):
     """Smoothed temperature of every position block of a run, and the run's drift rate.
 
     The block medians of ``temp_C`` (one bad reading does not move a median)
-    are fitted with one common slope and an intercept per cycle file,
-    T = a_c + b * t (the clock may restart in each file and the pause between
-    files is not recorded, so a step between cycles goes into a_c).  The
-    least-squares slope of some 18 block medians per cycle is the drift rate:
-    robust to single readings and to the sensor's resolution steps, unlike
-    the max - min span of the raw readings.
+    of each cycle file are fitted with a straight line in time, T = a_c +
+    b_c * t (the clock may restart in each file and the pause between files
+    is not recorded).  The least-squares slope of the 18 block medians of a
+    cycle is robust to single readings and to the sensor's resolution steps,
+    unlike the max - min span of the raw readings; the run's drift rate is the
+    largest |b_c| of its cycles.
 
     Returns
     -------
     dict
         ``T_C`` (n_strokes, 9) smoothed block temperatures, degC, in the
         stroke order of :func:`solve_run`; ``raw_C`` the block medians;
-        ``rate_C_per_s`` the common slope (degC/s, 0 with too few blocks);
-        ``resid_sd_C`` scatter of the block medians about the fit, degC.
+        ``rate_C_per_s`` the signed slope of the cycle with the largest |b_c|
+        (degC/s, 0 with fewer than 3 blocks); ``resid_sd_C`` rms scatter of the
+        block medians about the lines, degC.
     """
-    Tm, tm, cyc = [], [], []
-    for c, cd in enumerate(cycles):
-        for st in ("FS", "BS"):
-            bs = cd.strokes[st]
-            Tm.append(np.asarray(bs.temp_C, float))
-            tm.append(np.asarray(bs.time_s, float))
-            cyc.append(c)
-    Tm, tm = np.array(Tm), np.array(tm)
-    cyc = np.repeat(np.array(cyc), 9).reshape(Tm.shape)
-    ok = np.isfinite(Tm) & np.isfinite(tm)
-    num = den = 0.0
-    for c in range(len(cycles)):
-        m = ok & (cyc == c)
-        if m.sum() >= 3:
-            dt = tm[m] - tm[m].mean()
-            num += float(dt @ (Tm[m] - Tm[m].mean()))
-            den += float(dt @ dt)
-    rate = num / den if den > 0 else 0.0
-    fit = np.array(Tm)
-    for c in range(len(cycles)):
-        m = ok & (cyc == c)
-        if m.any():
-            a = float(np.mean(Tm[m] - rate * tm[m]))
-            fit[cyc == c] = a + rate * tm[cyc == c]
-    fit = np.where(np.isfinite(fit), fit, np.nanmean(Tm))
-    r = (Tm - fit)[ok]
-    return {"T_C": fit, "raw_C": Tm, "rate_C_per_s": float(rate),
+    Tm, tm = [], []
+    for cd in cycles:
+        Tm.append(np.concatenate([np.asarray(cd.strokes[st].temp_C, float)
+                                  for st in ("FS", "BS")]))
+        tm.append(np.concatenate([np.asarray(cd.strokes[st].time_s, float)
+                                  for st in ("FS", "BS")]))
+    fit, rate, res = [], 0.0, []
+    for T, t in zip(Tm, tm):
+        ok = np.isfinite(T) & np.isfinite(t)
+        f = np.full(T.shape, np.nanmean(T) if ok.any() else np.nan)
+        if ok.sum() >= 3 and np.ptp(t[ok]) > 0:
+            b, a = np.polyfit(t[ok], T[ok], 1)
+            f = a + b * np.where(np.isfinite(t), t, np.nanmean(t))
+            if abs(b) > abs(rate):
+                rate = float(b)
+        res.append((T - f)[ok])
+        fit.append(f)
+    r = np.concatenate(res) if res else np.zeros(0)
+    shape = (2 * len(cycles), 9)
+    return {"T_C": np.concatenate(fit).reshape(shape),
+            "raw_C": np.concatenate(Tm).reshape(shape), "rate_C_per_s": rate,
             "resid_sd_C": float(np.sqrt(np.mean(r**2))) if r.size else 0.0}
 
 
@@ -255,8 +250,12 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     }
 
 
-def physics_checks(run, cfg, rel):
+def physics_checks(run, cfg, rel, parts=("values", "residual")):
     """Reasons a line operator understands, for a run whose solution is implausible.
+
+    ``parts`` selects the checks: "values" (K1, k0, k2, k3, delta ranges) and
+    "residual" (rms of the eq. 1 fit), which the pipeline applies after the
+    drift correction (a drift inside the run is not a bad fit).
 
     Parameters
     ----------
@@ -290,7 +289,9 @@ def physics_checks(run, cfg, rel):
                           "resistor in lot.yaml, or wiring?)"))
         return out
     k0 = float(c["K0"]) / K1
-    if abs(k0) > s["abs_k0_g"]:
+    if "values" not in parts:
+        pass
+    elif abs(k0) > s["abs_k0_g"]:
         out.append(reason(rel, None, f"{where}: bias {k0 * 1e3:.3g} mg is far outside the "
                           f"plausible range (|k0| <= {s['abs_k0_g'] * 1e3:g} mg): wrong "
                           "voltmeter zero or a damaged accelerometer?"))
@@ -299,7 +300,7 @@ def physics_checks(run, cfg, rel):
             ("K3", "abs_k3_g_per_g3", "ug/g^3", 1e6, "third-order nonlinearity k3"),
             ("M", "abs_delta_rad", "mrad", 1e3, "base-plane error (cross-axis) delta")):
         lim = s.get(lim_key)
-        if lim is None or key not in c:
+        if lim is None or key not in c or "values" not in parts:
             continue
         val = float(c[key]) / K1
         if not abs(val) <= lim:
@@ -308,7 +309,7 @@ def physics_checks(run, cfg, rel):
                               " check the mounting of the accelerometer on the fixture and "
                               "the dividing-head positions"))
     rms_g = float(run["lsq"]["rms_residual_mA"]) / K1
-    if not rms_g <= s["max_residual_g"]:
+    if "residual" in parts and not rms_g <= s["max_residual_g"]:
         noise_g = float(run.get("noise_mA", float("nan"))) / K1
         noise_txt = (f", while the readings themselves scatter by only {noise_g * 1e6:.1f} ug"
                      if np.isfinite(noise_g) else "")
@@ -638,7 +639,7 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
                                   f"(limit {ing['max_setpoint_offset_C']} degC): wrong folder "
                                   "or chamber fault?"))
             continue
-        reasons += physics_checks(r, cfg, rel)
+        reasons += physics_checks(r, cfg, rel, parts=("values",))
         r["counts"]["n_unsettled_blocks"] = len(r["unsettled"])
         act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
         for f, st, j in r["unsettled"]:
@@ -686,6 +687,10 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     for _ in range(2):
         correct_drift(runs, tm, T0, gamma)
         tm = temperature_models(runs, T0)
+    reasons = [x for r in runs for x in physics_checks(
+        r, cfg, f"{serial}/tumble/{r['mount']}/T{r['setpoint_C']:+d}", parts=("residual",))]
+    if reasons:
+        raise InputError(reasons)
     at = {k: float(h["value_at_T0"]) for k, h in tm.items()}
     K1 = at["K1"]
     coeffs = {}
