@@ -19,9 +19,14 @@ ingest:
   spike_k_mad: 6.0             # robust spike rule: |x - median| > k * 1.4826 MAD
   resolution_V: 1.0e-7         # floor of the robust scale (voltmeter resolution)
   settle_threshold_V: 5.0e-5   # trend across a block above this: not settled
-  settle_action: flag          # flag (keep, note) | trim (drop leading readings) | reject
-  max_temp_span_C: 1.0         # run rejected if its readings span more than this
+  settle_action: flag          # flag (keep; quality flag 'settling') | trim (drop leading readings) | reject
   max_setpoint_offset_C: 3.0   # run rejected if its mean is this far from the setpoint
+  # temperature drift inside a run (docs/error-model.md section 6): blocks are corrected to
+  # the run's mean temperature; the drift rate r counts by its effect betaT*r*tau (and
+  # lambdaT*r*tau) that the item's lag tau behind the chamber sensor leaves in the result
+  thermal_lag_s: 120.0         # tau: lag of the item behind the chamber sensor, s
+  drift_flag_fraction_of_U: 0.3333   # flag 'temperature_drift' when the effect exceeds this x U
+  drift_reject_fraction_of_U: 1.0    # reject the run when the effect exceeds this x U
 
 sanity:
   K1_mA_per_g: [0.3, 5.0]      # plausible scale factor range (absurd outside)
@@ -37,6 +42,8 @@ random:
   window_s: 100.0              # window of the fluctuation means
   eq3_factor: 0.5              # factor of eq. 3 (paper's 0.5; see docs/error-model.md)
   launch_window_s: null        # launch means over this initial window (s); null: shortest launch
+  drift_min_launch_fraction: 0.5   # longest launch shorter than this x horizon_h: flag
+                                   # 'drift_extrapolated', k0D gets no pass verdict
   allan_ci: 0.6827             # confidence level of the Allan intervals (1 sigma)
   allan_max_fraction: 0.25     # longest Allan tau as a fraction of the record
 
@@ -61,18 +68,21 @@ decision_rule:
     lies inside the limit by at least U, fail when outside by more than U, otherwise
     inconclusive.
 
+# limits of the product; values at T0 (k0, K1, deltaO, deltaP), slopes over their side of
+# T0, random components at T0.  required: true -> "not assessed" makes the verdict
+# inconclusive (otherwise: "conforms for the assessed characteristics", verdict partial)
 limits:
-  - {characteristic: k0, abs: true, max: 0.005}
-  - {characteristic: k0L, max: 5.0e-5}
-  - {characteristic: k0D, max: 5.0e-5}
-  - {characteristic: lambdaT1, abs: true, max: 5.0e-5}
-  - {characteristic: lambdaT2, abs: true, max: 5.0e-5}
-  - {characteristic: K1, min: 1.2, max: 1.5}
-  - {characteristic: k1, max: 100}
-  - {characteristic: betaT1, abs: true, max: 500}
-  - {characteristic: betaT2, abs: true, max: 500}
-  - {characteristic: deltaO, abs: true, max: 0.002}
-  - {characteristic: deltaP, abs: true, max: 0.002}
+  - {characteristic: k0, abs: true, max: 0.005, required: true}
+  - {characteristic: k0L, max: 5.0e-5, required: true}
+  - {characteristic: k0D, max: 5.0e-5, required: true}
+  - {characteristic: lambdaT1, abs: true, max: 5.0e-5, required: true}
+  - {characteristic: lambdaT2, abs: true, max: 5.0e-5, required: true}
+  - {characteristic: K1, min: 1.2, max: 1.5, required: true}
+  - {characteristic: k1, max: 100, required: true}
+  - {characteristic: betaT1, abs: true, max: 500, required: true}
+  - {characteristic: betaT2, abs: true, max: 500, required: true}
+  - {characteristic: deltaO, abs: true, max: 0.002, required: true}
+  - {characteristic: deltaP, abs: true, max: 0.002}          # mount PA is optional
   - {characteristic: operating_range_C, covers: [-40, 80]}   # setpoints span -40..+80 degC
 
 laboratory:

@@ -455,10 +455,9 @@ def programme_flags(runs, launches, cfg, serial):
     if len(sps) <= 3:
         out.append(flag("temperature_model_unchecked",
                         f"{len(sps)} setpoints ({', '.join(f'{x:+d}' for x in sps)} degC): the "
-                        "piecewise-linear temperature model (two slopes and the value at T0) "
-                        "has no freedom left to be checked against the runs; a curvature of "
-                        "the temperature response would go unnoticed (four or more setpoints "
-                        "test it)", f"{serial}/tumble"))
+                        "piecewise-linear temperature model has no freedom left to be checked; "
+                        "a curvature would go unnoticed (four or more setpoints test it)",
+                        f"{serial}/tumble"))
     rc = cfg["random"]
     frac = float(rc.get("drift_min_launch_fraction", 0.5))
     if launches:

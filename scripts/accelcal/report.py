@@ -79,6 +79,15 @@ def common_k(coeffs, rows):
     return ks.pop() if len(ks) == 1 else None
 
 
+def interval_text(value, iv):
+    """An asymmetric coverage interval printed as 'low … high' (the value's digits)."""
+    a, b = float(iv[0]), float(iv[1])
+    w = max(b - a, 1e-300)
+    lo_s, _ = round_to_U(a, w / 2)
+    hi_s, _ = round_to_U(b, w / 2)
+    return f"{lo_s} … {hi_s}"
+
+
 def table_rows(coeffs, rows):
     out = []
     for key, label in rows:
@@ -87,6 +96,11 @@ def table_rows(coeffs, rows):
             continue
         v, u = round_to_U(e.get("value"), e.get("U"))
         k = e.get("k")
+        iv = e.get("coverage_interval")
+        if e.get("U") is None and e.get("value") is not None and iv and None not in iv:
+            # asymmetric interval (U null): printed as the interval, never "± U"
+            v, _ = round_to_U(e["value"], (float(iv[1]) - float(iv[0])) / 2)
+            u, k = "[" + interval_text(e["value"], iv) + "]", None
         out.append({"key": key, "label": label, "value": v, "U": u,
                     "unit": pretty_unit(e["unit"]),
                     "k": "" if k is None or u == "–" else f"{k:g}",
@@ -311,18 +325,75 @@ def conformity_rows(res, cfg):
             v = " … ".join("–" if a is None else f"{a:g}" for a in val) + " " + \
                 pretty_unit(x.get("unit", ""))
             u = "–"
+        elif val is None:
+            v, u = "–", "–"
+        elif x.get("U") is None and x.get("coverage_interval"):
+            iv = x["coverage_interval"]
+            v, _ = round_to_U(val, (iv[1] - iv[0]) / 2)
+            u = "[" + interval_text(val, iv) + "]"
         else:
             v, u = round_to_U(val, x.get("U"))
         req = x.get("requirement")
         req = pretty_unit(req).replace("<=", "≤").replace(">=", "≥").replace(" .. ", " … ") \
             if req else limit_text(x, cfg)
+        cond = pretty_unit(x.get("conditions") or "").replace("T0 = ", "T₀ = ")
+        cond = cond.replace(f"at T₀ = {res['reference_temperature_C']:g} °C", "at T₀") \
+            .replace("T0", "T₀")
         rows.append({"characteristic": x["characteristic"], "value": v, "U": u,
-                     "limit": req, "verdict": x["verdict"]})
+                     "limit": req + (f", {cond}" if cond else ""), "verdict": x["verdict"],
+                     "reason": x.get("reason") if x["verdict"] == "not assessed" else None,
+                     "note": x.get("note")})
     return rows
 
 
+def k0_range_text(res):
+    """'k0 over the tested range −39.8 … +80.2 °C: 0.95 … 5.84 mg' or None."""
+    e = next((x for x in res.get("conformity", []) if x["characteristic"] == "k0"), None)
+    r = (e or {}).get("over_tested_range")
+    if not r:
+        return None
+    return (f"k₀ over the tested range {r['range_C'][0]:+.1f} … {r['range_C'][1]:+.1f} °C "
+            f"(temperature model): {r['min_g'] * 1e3:.3f} … {r['max_g'] * 1e3:.3f} mg, "
+            f"|k₀| at most {r['max_abs_g'] * 1e3:.3f} mg")
+
+
+#: Flag codes in words for the certificate (results-format.md, additions after version 1).
+FLAG_TITLES = {
+    "temperature_drift": "Temperature drift during a run",
+    "temperature_model_lack_of_fit": "Temperature model does not fit",
+    "temperature_model_unchecked": "Temperature model not checked",
+    "drift_extrapolated": "Drift extrapolated",
+    "settling": "Readings still settling",
+}
+
+
+def flag_rows(res, max_rows=8):
+    """Quality flags in words: [{title, text}], several of one code merged into one row."""
+    by = {}
+    for f in res.get("quality_flags", []):
+        by.setdefault(f["code"], []).append(f)
+    rows = []
+    for code, fs in by.items():
+        msgs = [(f"{f['file']}: " if f.get("file") and f["code"] == "settling" else "")
+                + f["message"] for f in fs]
+        if len(msgs) > max_rows:
+            msgs = msgs[:max_rows] + [f"and {len(msgs) - max_rows} more (results.json "
+                                      "quality_flags)"]
+        rows.append({"code": code, "title": FLAG_TITLES.get(code, code), "text": "; ".join(msgs)})
+    return rows
+
+
+def conventions(res):
+    """Numbers for the 'Model and conventions' block: the K1 first-harmonic difference."""
+    c = res["coefficients"]
+    g = res["g_local_m_s2"] / 9.80665
+    k3 = c.get("k3", {}).get("value")
+    return {"harmonic_ppm": None if k3 is None else 0.75 * k3 * g * g * 1e6}
+
+
 def overall_verdict(res):
-    """'fail' if any characteristic fails, else 'inconclusive' if any is, else 'pass'."""
+    """The statement's verdict; without one: 'fail' if any characteristic fails, else
+    'inconclusive' if any is, else 'pass'."""
     st = res.get("conformity_statement")
     if isinstance(st, dict) and st.get("verdict"):
         return st["verdict"]
@@ -367,7 +438,14 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "conformity_rows": conformity_rows(res, cfg),
         "conformity_counts": {"total": len(verdicts), "pass": verdicts.count("pass"),
                               "fail": verdicts.count("fail"),
-                              "inconclusive": verdicts.count("inconclusive")},
+                              "inconclusive": verdicts.count("inconclusive"),
+                              "not_assessed": verdicts.count("not assessed")},
+        "flags": flag_rows(res),
+        "k0_range": k0_range_text(res),
+        "conv": conventions(res),
+        "drift": {"lag_s": cfg["ingest"].get("thermal_lag_s", 120.0),
+                  "flag": cfg["ingest"].get("drift_flag_fraction_of_U", 1 / 3),
+                  "reject": cfg["ingest"].get("drift_reject_fraction_of_U", 1.0)},
         "overall_verdict": overall_verdict(res),
         "headline": headline(res),
         "content_sha256": content_sha256 or _csha(res),
@@ -482,9 +560,15 @@ def summary_html(ctx, cfg):
     stats = lot_statistics(rows)
     figs = [histogram_svg(s["values"], s["label"], s["unit"]) for s in stats]
     verdicts = [r.get("verdict") for r in acc]
+    flag_counts = {}
+    for r in acc:
+        for code in dict.fromkeys(r.get("flags") or []):
+            flag_counts[code] = flag_counts.get(code, 0) + 1
     ctx = {**ctx, "figs": figs, "stats": stats, "n_total": len(rows), "n_accepted": len(acc),
            "n_pass": verdicts.count("pass"), "n_fail": verdicts.count("fail"),
            "n_inconclusive": verdicts.count("inconclusive"),
+           "n_partial": verdicts.count("partial"),
+           "flag_counts": sorted(flag_counts.items()),
            "n_rejected": len(rows) - len(acc),
            "yield_pct": (100.0 * verdicts.count("pass") / len(rows)) if rows else 0.0,
            "lab": cfg.get("laboratory", {})}

@@ -194,11 +194,10 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     atomic_write(sdir / "results.json", rbytes)
     atomic_write(sdir / "certificate.pdf", pdf)
     c = res["coefficients"]
-    verdicts = [v["verdict"] for v in res.get("conformity", [])]
-    overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
-        else "pass"
+    overall = res["conformity_statement"]["verdict"]
     return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
             "supersedes": supersedes, "verdict": overall,
+            "flags": [f["code"] for f in res.get("quality_flags", [])],
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
@@ -355,12 +354,13 @@ def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
     # coefficient columns carry their unit: K1_mA_per_g, k2_g_per_g2, betaT1_ppm_per_degC
     w.writerow(["serial", "status", "certificate_id", "revision", "verdict"]
                + [f"{x}_{units[x].replace('/', '_per_').replace('^', '')}" for x in keys]
-               + ["reasons"])
+               + ["flags", "reasons"])
     for st in rows:
         k = st.get("key", {})
         w.writerow([st["serial"], st["status"], st.get("certificate_id", ""),
                     st.get("revision", ""), st.get("verdict", "")]
                    + ["" if k.get(x) is None else repr(k[x]) for x in keys]
+                   + [";".join(dict.fromkeys(st.get("flags", [])))]   # codes, issue 11
                    + ["; ".join(f"{r['file'] or ''}:{r['line'] or ''} {r['message']}"
                                 for r in st.get("reasons", []))])
     atomic_write(out_dir / "lot-summary.csv", buf.getvalue().encode())

@@ -23,14 +23,17 @@ properties:
       min_launches: {type: integer, minimum: 0}
   ingest:
     type: object
-    required: [min_readings, spike_k_mad, settle_threshold_V, settle_action, max_temp_span_C, max_setpoint_offset_C]
+    required: [min_readings, spike_k_mad, settle_threshold_V, settle_action, max_setpoint_offset_C]
     properties:
       min_readings: {type: integer, minimum: 1}
       spike_k_mad: {type: number, exclusiveMinimum: 0}
       resolution_V: {type: number, minimum: 0}
       settle_threshold_V: {type: number, exclusiveMinimum: 0}
       settle_action: {enum: [flag, trim, reject]}
-      max_temp_span_C: {type: number, exclusiveMinimum: 0}
+      max_temp_span_C: {type: number, exclusiveMinimum: 0, description: "ignored since issue 11 (temperature drift is judged by its effect: thermal_lag_s, drift_*_fraction_of_U)"}
+      thermal_lag_s: {type: number, minimum: 0}
+      drift_flag_fraction_of_U: {type: number, exclusiveMinimum: 0}
+      drift_reject_fraction_of_U: {type: number, exclusiveMinimum: 0}
       max_setpoint_offset_C: {type: number, exclusiveMinimum: 0}
   sanity:
     type: object
@@ -51,6 +54,7 @@ properties:
       window_s: {type: number, exclusiveMinimum: 0}
       eq3_factor: {type: number, exclusiveMinimum: 0}
       launch_window_s: {type: [number, "null"], exclusiveMinimum: 0}
+      drift_min_launch_fraction: {type: number, minimum: 0}
       allan_ci: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
       allan_max_fraction: {type: number, exclusiveMinimum: 0, maximum: 0.5}
   hysteresis:
@@ -88,6 +92,7 @@ properties:
         min: {type: number}
         max: {type: number}
         covers: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+        required: {type: boolean}
   laboratory:
     type: object
     required: [name, authoriser]
