@@ -233,7 +233,10 @@ def _ctx_stub(res, cfg):
             "coeff_k": "2", "temp_k": None, "random_k": None,
             "stab_plots": [], "runs": [], "stab_env": None, "n_launches": 0, "notes": [],
             "conformity_rows": report.conformity_rows(res, cfg),
-            "conformity_counts": {"total": 0, "pass": 0, "fail": 0, "inconclusive": 0},
+            "conformity_counts": {"total": 0, "pass": 0, "fail": 0, "inconclusive": 0,
+                                  "not_assessed": 0},
+            "flags": report.flag_rows(res), "k0_range": None, "conv": report.conventions(res),
+            "drift": {"lag_s": 120.0, "flag": 1 / 3, "reject": 1.0},
             "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
             "content_sha256": "0" * 64, "nav_block": "", "nav_rows": 1, "budget": {}}
 

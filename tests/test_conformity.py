@@ -76,9 +76,12 @@ def test_absolute_limits_and_entries():
     assert by["lambdaT1"]["verdict"] == "inconclusive"   # |-45| within U of 50
     assert by["lambdaT2"]["verdict"] == "pass"
     assert by["betaT1"]["verdict"] == "fail"             # |-515| beyond 500 + U
-    assert "deltaP" not in by                             # null: not assessed ...
+    # null: "not assessed", with its reason, never a pass (issue 11)
+    assert by["deltaP"]["verdict"] == "not assessed" and by["deltaP"]["value"] is None
+    assert by["deltaP"]["reason"] == "mount PA not tested"
     na = conformity.not_assessed(coeffs, cfg)
-    assert na == [{"characteristic": "deltaP", "reason": "mount PA not tested"}]  # ... said why
+    assert na == [{"characteristic": "deltaP", "reason": "mount PA not tested",
+                   "required": False}]
     e = by["lambdaT1"]
     assert e["value"] == -45.0 and e["U"] == 10.0 and e["limit"] == 50.0  # signed value kept
     assert e["abs"] is True and e["margin"] == 5.0 and e["guard_band"] == 10.0
@@ -112,9 +115,82 @@ def test_operating_range_is_a_characteristic(spec, verdict):
 
 def test_overall_verdict():
     P, F, I = ({"verdict": v} for v in ("pass", "fail", "inconclusive"))
+    N = {"verdict": "not assessed", "required": False}
+    R = {"verdict": "not assessed", "required": True}
     assert conformity.overall([P, P]) == "pass"
     assert conformity.overall([P, I]) == "inconclusive"
     assert conformity.overall([I, F, P]) == "fail"
+    # a characteristic not assessed: no plain pass
+    assert conformity.overall([P, N]) == "partial"
+    assert conformity.overall([P, R]) == "inconclusive"      # required
+    assert conformity.overall([P, N, I]) == "inconclusive"
+    assert conformity.overall([F, N]) == "fail"
+
+
+def test_statement_names_what_was_not_assessed():
+    coeffs = {"K1": {"value": 1.3, "unit": "mA/g", "U": 1e-4, "k": 2.0},
+              "deltaP": {"value": None, "unit": "rad", "U": None, "k": None,
+                         "reason": "mount PA not tested"}}
+    for required, verdict in ((False, "partial"), (True, "inconclusive")):
+        cfg = _cfg([{"characteristic": "K1", "min": 1.2, "max": 1.5},
+                    {"characteristic": "deltaP", "abs": True, "max": 0.002,
+                     "required": required}])
+        res = {"coefficients": coeffs, "conformity": conformity.judge(coeffs, {"runs": []}, cfg)}
+        st = conformity.statement(res, cfg)
+        assert st["verdict"] == verdict
+        assert st["covers"] == ["K1"]
+        assert "not assessed: deltaP" in st["text"]
+        if not required:
+            assert st["text"] == ("conforms for the assessed characteristics; "
+                                  "not assessed: deltaP")
+        assert st["required_not_assessed"] == (["deltaP"] if required else [])
+
+
+@pytest.mark.parametrize("iv,verdict", [
+    ((20.0, 90.0), "pass"),          # upper end inside the limit
+    ((20.0, 100.0), "pass"),         # on it
+    ((20.0, 100.5), "inconclusive"),  # value inside, upper end outside
+    ((99.0, 130.0), "inconclusive"),
+    ((100.5, 130.0), "fail"),        # the whole interval outside
+])
+def test_asymmetric_interval_decided_on_its_ends(iv, verdict):
+    """A random component with U null and a chi-square interval: the upper end decides."""
+    coeffs = {"k1": {"value": 0.5 * (iv[0] + iv[1]), "unit": "ppm", "U": None, "k": None,
+                     "coverage_interval": list(iv), "coverage_probability": 0.9545}}
+    conf = conformity.judge(coeffs, {"runs": []}, _cfg([{"characteristic": "k1", "max": 100}]))
+    assert conf[0]["verdict"] == verdict
+    assert conf[0]["decided_on"] == "coverage_interval"
+    # the value alone would pass the simple rule wherever it is inside
+    assert conformity.decide_interval(iv, None, 100.0, SIMPLE, 50.0) == "pass"
+
+
+def test_drift_extrapolated_gives_k0D_no_pass():
+    coeffs = {"k0D": {"value": 1e-5, "unit": "g", "U": 1e-6, "k": 2.0}}
+    cfg = _cfg([{"characteristic": "k0D", "max": 5e-5}])
+    assert conformity.judge(coeffs, {"runs": []}, cfg)[0]["verdict"] == "pass"
+    out = {"runs": [], "quality_flags": [{"code": "drift_extrapolated", "message": "",
+                                          "file": None, "line": None}]}
+    e = conformity.judge(coeffs, out, cfg)[0]
+    assert e["verdict"] == "inconclusive" and "drift_extrapolated" in e["note"]
+    coeffs["k0D"]["value"] = 1e-4                       # a fail stays a fail
+    assert conformity.judge(coeffs, out, cfg)[0]["verdict"] == "fail"
+
+
+def test_k0_over_the_tested_range_from_its_model():
+    tm = {"k0": {"value_at_T0": 3e-3, "slope_above": 4e-5, "slope_below": -1e-5}}
+    runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": T}
+            for sp, T in ((-40, -40.5), (20, 20.25), (80, 79.5))]
+    out = {"tmodels": tm, "runs": runs, "results": {"reference_temperature_C": 20.0}}
+    r = conformity.k0_over_range(out)
+    assert r["range_C"] == [-40.5, 79.5]
+    # hinge: 3e-3 + 4e-5 * 59.5 at the warm end, 3e-3 + (-1e-5) * (-60.5) at the cold end
+    assert r["max_g"] == pytest.approx(3e-3 + 4e-5 * 59.5, rel=1e-12)
+    assert r["min_g"] == pytest.approx(3e-3, rel=1e-12)
+    coeffs = {"k0": {"value": 3e-3, "unit": "g", "U": 1e-4, "k": 2.0}}
+    e = conformity.judge(coeffs, out, _cfg([{"characteristic": "k0", "abs": True,
+                                              "max": 5e-3}]))[0]
+    assert e["conditions"] == "at T0 = 20 degC" and e["over_tested_range"] == r
+    assert e["verdict"] == "pass"      # the limit applies at T0 (5.38 mg at +79.5 degC)
 
 
 def test_config_limits_are_the_products():
@@ -190,3 +266,45 @@ def test_lot_summary_counts_verdicts_and_yield():
                                 "warnings": [], "keys": [], "lot_error": None}, CFG)
     assert "pass" in html and "fail" in html and "inconclusive" in html
     assert "40.0 %" in html  # yield: 2 pass of 5 serials listed (the rejected one counts)
+
+
+def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
+    """Mount PA not tested: deltaP 'not assessed', overall 'partial' (deltaP is not required),
+    results.json valid against the schema with the documented additions, certificate says so."""
+    import jsonschema
+    from _contracts import spec_schema, spec_schema_with_additions
+
+    from accelcal import certificate, report
+
+    stand = {"launches_s": [300, 300, 3 * 3600], "ramp": False, "mounts": ["OA"]}
+    simulate.write_lot(tmp_path, "LNA", n_serials=1, seed=21, stand=stand)
+    meta = archive.load_lot(tmp_path / "LNA")
+    s = meta["serials"][0]
+    cfg = copy.deepcopy(CFG)
+    cfg["uncertainty"]["mc_draws"] = 2000
+    out = pipeline.process_serial(tmp_path / "LNA", meta, s, cfg)
+    res = runner.finish_results(out, meta, cfg, s, "test", "0" * 64)
+    res["certificate_id"] = "CAL/LNA/X/R1"
+    by = {c["characteristic"]: c for c in res["conformity"]}
+    assert by["deltaP"]["verdict"] == "not assessed"
+    assert all(c["verdict"] != "not assessed" for k, c in by.items() if k != "deltaP")
+    st = res["conformity_statement"]
+    if {c["verdict"] for c in res["conformity"]} <= {"pass", "not assessed"}:
+        assert st["verdict"] == "partial"
+    assert st["verdict"] != "pass"
+    jsonschema.validate(res, spec_schema_with_additions("results.schema.json"))
+    with pytest.raises(jsonschema.ValidationError):   # the v1 schema lacks the verdict
+        jsonschema.validate(res, spec_schema("results.schema.json"))
+    # a required characteristic missing makes it inconclusive
+    cfg2 = copy.deepcopy(cfg)
+    next(x for x in cfg2["limits"] if x["characteristic"] == "deltaP")["required"] = True
+    assert conformity.statement({**res, "conformity": conformity.judge(
+        res["coefficients"], out, cfg2)}, cfg2)["verdict"] == "inconclusive"
+    res.update(revision=1, supersedes=None)
+    res["provenance"]["templates_sha256"] = "0" * 64
+    pdf = report.certificate_pdf(res, out, meta, cfg, runner.json_bytes(res))
+    text = " ".join(" ".join(certificate.pdf_page_texts(pdf)).split())
+    assert "not assessed" in text and "deltaP (mount PA not tested)" in text
+    if st["verdict"] == "partial":
+        assert "CONFORMS FOR THE ASSESSED CHARACTERISTICS" in text
+        assert "conforms for the assessed characteristics; not assessed: deltaP" in text
