@@ -112,14 +112,23 @@ def reference_propagate(P, dY, scale, gamma_ratio, dT, lof):
             idx = P.sets[set_name]
             h = temperature.hinge_fit(P.dT[idx] + dT[d, idx], per[q][idx] + lof[s][d])
             fit[s] = (h["value_at_T0"], h["slope_above"], h["slope_below"])
+        # issue 11: the reported ratios are hinge fits of the per-run ratios, the mA values
+        # at T0 their products with K1(T0)
+        for s, set_name, q in (("k2", "all", "K2"), ("k3", "all", "K3"),
+                               ("deltaIP", "OA", "MiP")):
+            idx = P.sets[set_name]
+            h = temperature.hinge_fit(P.dT[idx] + dT[d, idx], per[q][idx] / per["K1"][idx])
+            fit[s] = (h["value_at_T0"],)
         K1 = fit["K1"][0]
-        vals = {"K0": fit["K0"][0], "K1": K1, "K2": fit["K2"][0], "K3": fit["K3"][0],
-                "k0": fit["K0"][0] / K1, "k2": fit["K2"][0] / K1, "k3": fit["K3"][0] / K1,
+        vals = {"K0": fit["k0"][0] * K1, "K1": K1, "K2": fit["k2"][0] * K1,
+                "K3": fit["k3"][0] * K1,
+                "k0": fit["k0"][0], "k2": fit["k2"][0], "k3": fit["k3"][0],
                 "lambdaT1": fit["k0"][1], "lambdaT2": fit["k0"][2],
                 "betaT1": fit["K1"][1] * 1e6 / K1, "betaT2": fit["K1"][2] * 1e6 / K1,
-                "MO": fit["MO"][0], "MiP": fit["MiP"][0], "deltaO": fit["MO"][0] / K1,
-                "deltaIP": fit["MiP"][0] / K1, "gammaOT1": fit["deltaO"][1],
-                "gammaOT2": fit["deltaO"][2], "MP": fit["MP"][0], "deltaP": fit["MP"][0] / K1,
+                "MO": fit["deltaO"][0] * K1, "MiP": fit["deltaIP"][0] * K1,
+                "deltaO": fit["deltaO"][0], "deltaIP": fit["deltaIP"][0],
+                "gammaOT1": fit["deltaO"][1], "gammaOT2": fit["deltaO"][2],
+                "MP": fit["deltaP"][0] * K1, "deltaP": fit["deltaP"][0],
                 "gammaPT1": fit["deltaP"][1], "gammaPT2": fit["deltaP"][2]}
         for k, v in vals.items():
             out[k][d] = v
