@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from accelcal import simulate
-from _contracts import spec_schema  # noqa: E402
+from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -439,7 +439,10 @@ def test_accepted_serial_certified_with_counts(run, name):
     assert s not in rejected(run)
     d = run["res"] / LOT / s
     r = json.loads((d / "results.json").read_text())
-    jsonschema.Draft202012Validator(spec_schema("results.schema.json")).validate(r)
+    # a characteristic not assessed (mount PA not tested) needs the documented addition
+    na = any(c["verdict"] == "not assessed" for c in r["conformity"])
+    jsonschema.Draft202012Validator(spec_schema_with_additions("results.schema.json") if na
+                                    else spec_schema("results.schema.json")).validate(r)
     pdf = (d / "certificate.pdf").read_bytes()
     assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
     per = {(p["mount"], p["setpoint_C"]): p["excluded_readings"] for p in r["per_temperature"]}
@@ -484,7 +487,15 @@ def test_unsettled_block_is_noted(run):
 
     pdf = PdfReader(run["res"] / LOT / (PREFIX + "UNSETTLED") / "certificate.pdf")
     text = re.sub(r"\s+", " ", " ".join(p.extract_text() for p in pdf.pages))
-    assert "BS position 6 had not settled" in text   # shown on the certificate too
+    # a quality flag (issue 11) in results.json, on the certificate in words, in the summary
+    r = json.loads((run["res"] / LOT / (PREFIX + "UNSETTLED") / "results.json").read_text())
+    fl = [f for f in r["quality_flags"] if f["code"] == "settling"]
+    assert len(fl) == 1 and fl[0]["file"] == rel(PREFIX + "UNSETTLED",
+                                                 "tumble/OA/T+20/cycle2.csv")
+    assert "BS position 6" in fl[0]["message"]
+    assert "Readings still settling" in text and "BS position 6" in text
+    row = [x for x in summary_rows(run) if x["serial"] == PREFIX + "UNSETTLED"][0]
+    assert "settling" in row["flags"].split(";")
 
 
 def test_every_listed_serial_is_in_the_summary_once(run):

@@ -268,6 +268,25 @@ def test_lot_summary_counts_verdicts_and_yield():
     assert "40.0 %" in html  # yield: 2 pass of 5 serials listed (the rejected one counts)
 
 
+def test_lot_summary_counts_flags_and_partial():
+    import re
+
+    from accelcal import report
+
+    rows = [{"serial": "S1", "status": "accepted", "verdict": "partial", "key": {},
+             "flags": ["settling", "settling", "temperature_model_unchecked"]},
+            {"serial": "S2", "status": "accepted", "verdict": "pass", "key": {},
+             "flags": ["temperature_model_unchecked"]},
+            {"serial": "S3", "status": "accepted", "verdict": "pass", "key": {}}]
+    html = report.summary_html({"lot": "L", "meta": {}, "rows": rows, "rejected": [],
+                                "warnings": [], "keys": [], "lot_error": None}, CFG)
+    # serials with each flag (a serial counts once per code), and the partial verdicts
+    assert re.search(r"<code>settling</code></td><td class=\"num\">1<", html)
+    assert re.search(r"<code>temperature_model_unchecked</code></td><td class=\"num\">2<", html)
+    assert re.search(r"some not assessed\)</td><td class=\"num\">1<", html)
+    assert "66.7 %" in html                     # partial is not a pass in the yield
+
+
 def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     """Mount PA not tested: deltaP 'not assessed', overall 'partial' (deltaP is not required),
     results.json valid against the schema with the documented additions, certificate says so."""

@@ -236,3 +236,62 @@ def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
     assert max(abs(e) for e in err) < 4 * u
     assert np.mean(err_ratio) > 4 * u                      # the old estimator's bias
     assert abs(np.mean(err_d)) < 1.5 * np.mean(uAd)
+
+
+def _finished(tmp, stand, seed, lot, draws=2000):
+    from accelcal import runner
+    cfg = load_cfg()
+    cfg["uncertainty"]["mc_draws"] = draws
+    simulate.write_lot(tmp, lot, 1, seed=seed, stand=stand)
+    meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
+    meta["_sha256"] = "0" * 64
+    out = pipeline.process_serial(tmp / lot, meta, meta["serials"][0], cfg)
+    return out, runner.finish_results(out, meta, cfg, meta["serials"][0], "t", "0" * 64)
+
+
+FIVE = {"setpoints_C": [-40, -10, 20, 50, 80], "launches_s": [300, 300, 3 * 3600],
+        "ramp": False}
+
+
+def test_lack_of_fit_flagged_and_U_widened(tmp_path, monkeypatch):
+    """A bias curvature the hinge cannot follow (5 setpoints): flag, and U(k0) includes it;
+    the same stand without curvature: no flag."""
+    _, clean = _finished(tmp_path / "a", FIVE, 8, "LCLEAN")
+    codes = [f["code"] for f in clean["quality_flags"]]
+    assert "temperature_model_lack_of_fit" not in codes
+    assert "temperature_model_unchecked" not in codes          # five setpoints check it
+    q = 5e-8  # g/degC^2
+    orig = simulate.coefficients_at
+
+    def curved(truth, T_C, T0_C, mount):
+        c = orig(truth, T_C, T0_C, mount)
+        c["K0"] += q * (T_C - T0_C) ** 2 * c["K1"]
+        return c
+
+    monkeypatch.setattr(simulate, "coefficients_at", curved)
+    out, res = _finished(tmp_path / "b", FIVE, 8, "LCURV")
+    lof = [f for f in res["quality_flags"] if f["code"] == "temperature_model_lack_of_fit"]
+    assert [f["message"].split(":")[0] for f in lof] == ["k0"]
+    assert "included in U" in lof[0]["message"]
+    assert "k0" in out["budget"]["lack_of_fit"]
+    src = {b["key"]: b["u"] for b in res["uncertainty_budget"]["coefficients"]["k0"]["sources"]}
+    # the excess scatter about the hinge enters U(k0); its size is that of the residuals
+    sd = res["temperature_models"]["k0"]["residual_sd"]
+    assert src["hinge"] > 0.2 * sd
+    assert res["coefficients"]["k0"]["U"] > clean["coefficients"]["k0"]["U"]
+
+
+def test_three_setpoints_unchecked(tmp_path):
+    _, res = _finished(tmp_path, {"launches_s": [300, 300, 3 * 3600], "ramp": False}, 5, "L3")
+    codes = [f["code"] for f in res["quality_flags"]]
+    assert codes.count("temperature_model_unchecked") == 1
+    assert "temperature_model_lack_of_fit" not in codes
+    assert "drift_extrapolated" not in codes          # 3 h launch = 0.5 x the 6 h horizon
+
+
+def test_short_launches_flag_drift_extrapolated(tmp_path):
+    _, res = _finished(tmp_path, {"launches_s": [300, 300, 900], "ramp": False}, 5, "LSH")
+    f = [x for x in res["quality_flags"] if x["code"] == "drift_extrapolated"]
+    assert len(f) == 1 and f[0]["file"].endswith("/stability") and "0.25 h" in f[0]["message"]
+    k0D = next(c for c in res["conformity"] if c["characteristic"] == "k0D")
+    assert k0D["verdict"] != "pass"

@@ -461,7 +461,10 @@ def programme_flags(runs, launches, cfg, serial):
     rc = cfg["random"]
     frac = float(rc.get("drift_min_launch_fraction", 0.5))
     if launches:
-        longest = max(float(L["time_s"][-1] - L["time_s"][0]) for L in launches) / 3600.0
+        # duration = span of the time stamps plus one sample interval (n readings)
+        longest = max(float(L["time_s"][-1] - L["time_s"][0])
+                      + (float(np.median(np.diff(L["time_s"]))) if len(L["time_s"]) > 1 else 0.0)
+                      for L in launches) / 3600.0
         if longest < frac * rc["horizon_h"]:
             out.append(flag("drift_extrapolated",
                             f"the longest stability launch lasts {longest:.2g} h, shorter than "
