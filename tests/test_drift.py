@@ -126,8 +126,9 @@ def test_run_rejected_only_when_the_drift_effect_exceeds_U(tmp_path, monkeypatch
 
 
 def test_one_bad_temperature_reading_neither_rejects_nor_moves_the_run(steady, tmp_path):
-    meta, _, d0, out0 = steady
     import shutil
+
+    meta, _, d0, out0 = steady
     d = tmp_path / d0.name
     shutil.copytree(d0, d)
     f = d / meta["serials"][0]["serial"] / "tumble" / "OA" / "T+20" / "cycle2.csv"
@@ -137,7 +138,8 @@ def test_one_bad_temperature_reading_neither_rejects_nor_moves_the_run(steady, t
     lines[100] = ",".join(parts)
     f.write_text("\n".join(lines) + "\n")
     out = process(meta, d)
-    T = {(r["mount"], r["setpoint_C"]): r["temperature_C"] for r in out["results"]["per_temperature"]}
+    T = {(r["mount"], r["setpoint_C"]): r["temperature_C"]
+         for r in out["results"]["per_temperature"]}
     T_0 = {(r["mount"], r["setpoint_C"]): r["temperature_C"]
            for r in out0["results"]["per_temperature"]}
     assert T[("OA", 20)] == pytest.approx(T_0[("OA", 20)], abs=0.01)

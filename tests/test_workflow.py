@@ -9,7 +9,7 @@ import jsonschema
 import pytest
 
 from accelcal import simulate
-from _contracts import spec_schema  # noqa: E402
+from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -48,7 +48,11 @@ def test_every_lot_and_serial_has_its_outputs(done):
         assert (d / "lot-summary.html").read_text().count("<tr>") >= len(tr)
         for s in tr:
             r = json.loads((d / s / "results.json").read_text())
-            jsonschema.Draft202012Validator(res_schema).validate(r)
+            # an OA-only lot leaves deltaP "not assessed": the documented addition to v1
+            na = any(c["verdict"] == "not assessed" for c in r["conformity"])
+            jsonschema.Draft202012Validator(
+                spec_schema_with_additions("results.schema.json") if na else res_schema
+            ).validate(r)
             assert r["serial"] == s and r["lot"] == lot
             pdf = (d / s / "certificate.pdf").read_bytes()
             assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
