@@ -79,15 +79,6 @@ def common_k(coeffs, rows):
     return ks.pop() if len(ks) == 1 else None
 
 
-def interval_text(value, iv):
-    """An asymmetric coverage interval printed as 'low … high' (the value's digits)."""
-    a, b = float(iv[0]), float(iv[1])
-    w = max(b - a, 1e-300)
-    lo_s, _ = round_to_U(a, w / 2)
-    hi_s, _ = round_to_U(b, w / 2)
-    return f"{lo_s} … {hi_s}"
-
-
 def table_rows(coeffs, rows):
     out = []
     for key, label in rows:
@@ -96,11 +87,6 @@ def table_rows(coeffs, rows):
             continue
         v, u = round_to_U(e.get("value"), e.get("U"))
         k = e.get("k")
-        iv = e.get("coverage_interval")
-        if e.get("U") is None and e.get("value") is not None and iv and None not in iv:
-            # asymmetric interval (U null): printed as the interval, never "± U"
-            v, _ = round_to_U(e["value"], (float(iv[1]) - float(iv[0])) / 2)
-            u, k = "[" + interval_text(e["value"], iv) + "]", None
         out.append({"key": key, "label": label, "value": v, "U": u,
                     "unit": pretty_unit(e["unit"]),
                     "k": "" if k is None or u == "–" else f"{k:g}",
@@ -314,6 +300,15 @@ def limit_text(entry, cfg):
     for a, b in (("<=", "≤"), (">=", "≥"), (" .. ", " … "), ("degC", "°C")):
         txt = txt.replace(a, b)
     return txt
+
+
+def interval_text(value, iv):
+    """An asymmetric coverage interval printed as 'low … high' (the value's digits)."""
+    a, b = float(iv[0]), float(iv[1])
+    w = max(b - a, 1e-300)
+    lo_s, _ = round_to_U(a, w / 2)
+    hi_s, _ = round_to_U(b, w / 2)
+    return f"{lo_s} … {hi_s}"
 
 
 def conformity_rows(res, cfg):
