@@ -194,9 +194,13 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     atomic_write(sdir / "results.json", rbytes)
     atomic_write(sdir / "certificate.pdf", pdf)
     c = res["coefficients"]
-    overall = res["conformity_statement"]["verdict"]
+    verdicts = [v["verdict"] for v in res.get("conformity", [])]
+    overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
+        else "pass"
     return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
-            "supersedes": supersedes, "verdict": overall,
+            # the statement's verdict (issue 11: "partial" when something is not assessed)
+            "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
+                "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
