@@ -145,3 +145,17 @@ def test_one_bad_temperature_reading_neither_rejects_nor_moves_the_run(steady, t
     assert T[("OA", 20)] == pytest.approx(T_0[("OA", 20)], abs=0.01)
     codes = [x["code"] for x in finish(out, meta)]
     assert "temperature_drift" not in codes
+
+
+def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
+    """A flag added by another step (a code this module does not make) survives."""
+    from accelcal import report
+
+    meta, _, _, out = steady
+    out = copy.copy(out)
+    out["quality_flags"] = [{"code": "identical_data", "message": "two files are identical",
+                             "file": None, "line": None}] + list(out["quality_flags"])
+    flags = finish(out, meta)
+    assert flags[-1]["code"] == "identical_data"
+    assert flags[0]["code"] == "temperature_model_unchecked"
+    assert report.flag_rows({"quality_flags": flags})[-1]["title"] == "Identical data"

@@ -564,8 +564,8 @@ def finish_flags(out, ub, cfg):
                                   f"(chi-square test at 5 %, {dof} degrees of freedom); the "
                                   f"excess scatter, {sd:.3g} {unit} per run, is included in U",
                                   f"{res['serial']}/tumble"))
-    order = {k: i for i, k in enumerate(FLAG_CODES)}
-    flags.sort(key=lambda x: order[x["code"]])
+    order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
+    flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
     res["quality_flags"] = flags
     out["quality_flags"] = flags
     return flags

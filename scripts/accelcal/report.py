@@ -374,7 +374,8 @@ def flag_rows(res, max_rows=8):
         if len(msgs) > max_rows:
             msgs = msgs[:max_rows] + [f"and {len(msgs) - max_rows} more (results.json "
                                       "quality_flags)"]
-        rows.append({"code": code, "title": FLAG_TITLES.get(code, code), "text": "; ".join(msgs)})
+        title = FLAG_TITLES.get(code, code.replace("_", " ").capitalize())
+        rows.append({"code": code, "title": title, "text": "; ".join(msgs)})
     return rows
 
 
