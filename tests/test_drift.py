@@ -20,7 +20,7 @@ def drifting_cycle(drift_C):
     """A tumble_cycle_csv whose chamber (and item) temperature rises by ``drift_C`` over
     the run's cycles, linearly in block order; the output follows the true coefficients at
     each block's temperature (the simulator's own model, eq. 1)."""
-    def cycle(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=None):
+    def cycle(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=None, **_):
         c_idx = int(header_comment[1].rsplit(" ", 1)[1])     # "setpoint +20 C, cycle 2"
         n_cyc = stand["cycles"]
         T0 = stand["reference_temperature_C"]
