@@ -159,3 +159,24 @@ def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
     assert flags[-1]["code"] == "identical_data"
     assert flags[0]["code"] == "temperature_model_unchecked"
     assert report.flag_rows({"quality_flags": flags})[-1]["title"] == "Identical data"
+
+
+def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
+    """Six drift flags are printed once each, in words, without a fifth page."""
+    from accelcal import certificate, report
+
+    meta, _, _, out = drift1
+    cfg = copy.deepcopy(CFG)
+    cfg["uncertainty"]["mc_draws"] = 2000
+    res = runner.finish_results(out, meta, cfg, meta["serials"][0], "t", "0" * 64)
+    res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)
+    res["provenance"]["templates_sha256"] = "0" * 64
+    pdf = report.certificate_pdf(res, out, meta, cfg, runner.json_bytes(res))
+    pages = certificate.pdf_page_texts(pdf)
+    text = " ".join(" ".join(pages).split())
+    assert "Temperature drift during a run (temperature_drift)" in text
+    for m in ("OA", "PA"):
+        for sp in (-40, 20, 80):
+            assert f"run tumble/{m}/T{sp:+d}: 2." in text
+    assert text.count("item lagging the sensor by 120 s") == 1
+    assert len(pages) == 4

@@ -538,17 +538,17 @@ def finish_flags(out, ub, cfg):
         worst, txt = max(ratios)
         rel = f"{res['serial']}/tumble/{r['mount']}/T{r['setpoint_C']:+d}"
         what = (f"run tumble/{r['mount']}/T{r['setpoint_C']:+d}: the chamber temperature "
-                f"drifted at {rate * 3600:.2g} degC/h during the run (slope of the block "
-                f"medians); with the item lagging the sensor by {tau:g} s that is an error of "
-                f"{txt}")
+                f"drifted at {rate * 3600:.2g} degC/h, an error of {txt}")
+        why = (f"item lagging the sensor by {tau:g} s; rate from the block medians")
         if worst > f_rej:
-            reasons.append(reason(rel, None, f"{what}: larger than the uncertainty "
+            reasons.append(reason(rel, None, f"{what} ({why}): larger than the uncertainty "
                                   f"(limit {f_rej:g} x U). Let the chamber settle and repeat "
                                   "the run"))
         elif worst > f_flag:
-            flags.append(flag("temperature_drift", f"{what} (above {f_flag:.2g} x U); the "
-                              "position means were corrected to the run's mean temperature",
-                              rel))
+            # report.flag_rows prints the part in parentheses once for all runs
+            flags.append(flag("temperature_drift", f"{what} ({why}; flagged above "
+                              f"{f_flag:.2g} x U; position means corrected to the run's "
+                              "mean temperature)", rel))
     if reasons:
         raise InputError(reasons)
     n_sp = len({int(r["setpoint_C"]) for r in out["runs"]})

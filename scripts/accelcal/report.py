@@ -371,6 +371,12 @@ def flag_rows(res, max_rows=8):
     for code, fs in by.items():
         msgs = [(f"{f['file']}: " if f.get("file") and f["code"] == "settling" else "")
                 + f["message"] for f in fs]
+        tails = {m.split(" (", 1)[1] for m in msgs if " (" in m}
+        if code == "temperature_drift" and len(msgs) > 1 and len(tails) == 1:
+            # one run per flag: the common explanation once, after the runs
+            msgs = [m.split(" (", 1)[0].replace("the chamber temperature drifted at ", "")
+                    for m in msgs]
+            msgs[-1] += " (" + tails.pop()
         if len(msgs) > max_rows:
             msgs = msgs[:max_rows] + [f"and {len(msgs) - max_rows} more (results.json "
                                       "quality_flags)"]
