@@ -331,6 +331,13 @@ def yaml_line(text, needle):
     return next(i for i, s in enumerate(text.split("\n"), 1) if needle in s)
 
 
+def make_own_copy(d, serial):
+    """A comment line naming the serial atop every CSV of a copied serial: the copies are
+    then not byte-identical (which the pipeline flags as a copy error on the stand)."""
+    for p in sorted(Path(d).rglob("*.csv")):
+        p.write_text(f"# copy for {serial}\n" + p.read_text())
+
+
 def tree_hashes(root):
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(Path(root).rglob("*")) if p.is_file()}
@@ -349,6 +356,7 @@ def run(tmp_path_factory):
     for name, fn in {**REJECT, **ACCEPT}.items():
         s = PREFIX + name
         shutil.copytree(src, lot_dir / s)
+        make_own_copy(lot_dir / s, s)
         expected[s] = fn(lot_dir / s, s)
         entries.append((s, 10.0 if name == "ABSURD" else R))
     # lot.yaml-level cases of this lot
@@ -556,8 +564,6 @@ def good_lot_text():
      "does not match"),
     (lambda t: t.replace("g_local_m_s2: 9.8106", "g_local_m_s2: 98.106"), "g_local_m_s2",
      "98.106 is greater than the maximum of 9.9"),
-    (lambda t: t.replace("sense_resistor_ohm: 1000.00", "sense_resistor_ohm: -5"),
-     "sense_resistor_ohm", "-5 is less than or equal to the minimum of 0"),
     (lambda t: t.replace("format_version: 1\n", ""), None, "missing format_version"),
     (lambda t: t.replace("format_version: 1", 'format_version: "1"'), "format_version",
      "unknown format_version '1'"),
@@ -587,6 +593,20 @@ def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, 
     assert all(r["file"] == "lot.yaml" for r in rs)
     if needle is not None:
         assert hit[0]["line"] == yaml_line(text, needle), (hit, text)
+
+
+def test_bad_entry_of_one_serial_rejects_that_serial_only(tmp_path):
+    from accelcal import archive
+
+    text = good_lot_text().replace("sense_resistor_ohm: 1000.00", "sense_resistor_ohm: -5")
+    d = tmp_path / "LU-1"
+    d.mkdir()
+    (d / "lot.yaml").write_text(text)
+    meta = archive.load_lot(d)                      # the lot itself is fine
+    bad, _ = archive.serial_checks(meta, d)
+    (r,) = bad["AL15-00001"]
+    assert r["line"] == yaml_line(text, "sense_resistor_ohm: -5")
+    assert "serials/0/sense_resistor_ohm: -5 is less than the minimum of 1" in r["message"]
 
 
 def test_non_utf8_lot_yaml(tmp_path):

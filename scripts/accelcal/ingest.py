@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from .archive import refusal, show
+
 OVERLOAD_V = 9.9e37
 CYCLE_COLUMNS = ("time_s", "position", "stroke", "voltage_V", "temp_C")
 RECORD_COLUMNS = ("time_s", "voltage_V", "temp_C")
@@ -52,7 +54,11 @@ def reason(file, line, message):
     message : str
         Text a line operator understands.
     """
-    return {"file": file, "line": None if line is None else int(line), "message": message}
+    # text from the archive (file names, values) is shown escaped and bounded, so that
+    # rejected.json and the lot summary never carry control characters, bidi overrides or
+    # lone surrogates (from undecodable file names)
+    return {"file": None if file is None else show(file, 300),
+            "line": None if line is None else int(line), "message": show(message, 2000)}
 
 
 class InputError(Exception):
@@ -119,8 +125,17 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise InputError([reason(rel, None, f"file is not UTF-8 text ({e.reason} at byte "
-                                 f"{e.start})")])
+        raise InputError([_not_utf8(raw, e, rel)])
+    cr = text.find("\r")
+    while cr >= 0 and text.startswith("\r\n", cr):
+        cr = text.find("\r", cr + 2)
+    if cr >= 0:
+        line = text[:cr].count("\n") + 1
+        what = ("the file's lines end with CR only (old Mac format): lines must end with LF "
+                "(or CR LF); re-export the file" if "\n" not in text else
+                "carriage return (CR) without a line feed inside the line: lines must end with "
+                "LF (or CR LF)")
+        raise InputError([reason(rel, line, what)])
     if "\x00" in text:
         line = text[:text.index("\x00")].count("\n") + 1
         raise InputError([reason(rel, line, "file contains NUL bytes (not a text file, or "
@@ -134,23 +149,23 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
                                  f"'{','.join(columns)}' (empty or cut-short file?)")])
     header = [h.strip() for h in lines[n_comment].rstrip("\r").split(",")]
     if header != list(columns):
-        extra = sorted(set(header) - set(columns))
-        missing = [c for c in columns if c not in header]
-        detail = []
-        if missing:
-            detail.append("missing " + ", ".join(missing))
-        if extra:
-            detail.append("unexpected " + ", ".join(extra))
-        if not detail:
-            detail.append("columns in the wrong order")
-        raise InputError([reason(rel, n_comment + 1, f"header is '{','.join(header)}', "
-                                 f"expected '{','.join(columns)}' ({'; '.join(detail)})")])
+        raise InputError([reason(rel, n_comment + 1, _header_message(header, columns))])
     first = n_comment + 2  # file line of the first data row
     body_lines = lines[n_comment + 1:]
     soft = []
     ncol = len(columns)
     if body_lines and body_lines[-1] == "":
         body_lines = body_lines[:-1]
+        n_blank = 0
+        while n_blank < len(body_lines) and not body_lines[-1 - n_blank].strip():
+            n_blank += 1
+        if n_blank:
+            # named once, as what it is (not as an empty line "inside the data")
+            at = first + len(body_lines) - n_blank
+            soft.append(reason(rel, at, f"{n_blank} empty line{'s' if n_blank > 1 else ''} at "
+                               f"the end of the file (from line {at}): the stand writes none; "
+                               "was the file edited?"))
+            body_lines = body_lines[:len(body_lines) - n_blank]
     elif body_lines:
         last = first + len(body_lines) - 1
         if body_lines[-1].count(",") != ncol - 1:
@@ -197,7 +212,8 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
             vals = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
             badv = np.flatnonzero(~np.isfinite(vals))
             _capped(reasons, badv, lambda i, c=c, col=col: reason(
-                rel, line_no[i], f"{c} value '{col.iloc[i]}' is not a finite number"),
+                rel, line_no[i], f"{c} value '{show(col.iloc[i], 40)}' is not a finite "
+                "number"),
                 rel, f"non-numeric {c} values")
             out[c] = vals
         if reasons:
@@ -386,9 +402,24 @@ def settle(t, x, threshold_V, min_keep):
         Number of leading readings to drop (0 if settled), None if no trimming
         that keeps ``min_keep`` readings settles the block.
     """
-    for k in range(0, max(x.size - min_keep, 0) + 1):
+    n_k = max(x.size - min_keep, 0) + 1
+    if x.size < 3 or n_k == 1:
+        return 0 if abs(block_trend(t, x)) <= threshold_V else None
+    # the trend of every suffix from suffix sums (O(n), not a refit per k: a block of
+    # 10^5 readings must not take minutes), then the exact trend of the candidates in order
+    tt = np.asarray(t, float) - t[0]
+    xx = np.asarray(x, float) - np.median(x)
+    m = np.arange(x.size, 0, -1, dtype=float)
+    S = lambda v: np.cumsum(v[::-1])[::-1]  # noqa: E731 - suffix sums
+    st, sx = S(tt), S(xx)
+    sxx = S(tt * tt) - st * st / m
+    sxy = S(tt * xx) - st * sx / m
+    span = tt[-1] - tt
+    with np.errstate(divide="ignore", invalid="ignore"):
+        approx = np.where((m >= 3) & (sxx > 0), sxy / sxx * span, 0.0)[:n_k]
+    for k in np.flatnonzero(np.abs(approx) <= threshold_V * 1.01 + 1e-15):
         if abs(block_trend(t[k:], x[k:])) <= threshold_V:
-            return k
+            return int(k)
     return None
 
 
@@ -399,7 +430,8 @@ def _block_order_reasons(rel, seq, ln):
     if got == expected:
         return []
     out = []
-    missing = [e for e in expected if e not in got]
+    got_set = set(got)
+    missing = [e for e in expected if e not in got_set]
     counts = {}
     for g in got:
         counts[g] = counts.get(g, 0) + 1
@@ -418,17 +450,19 @@ def _block_order_reasons(rel, seq, ln):
         for s, j in missing:
             if any(s2 == s for s2, _ in got):
                 # the line where it should have started: the next expected block present
-                after = [e for e in expected[expected.index((s, j)) + 1:] if e in got]
+                after = [e for e in expected[expected.index((s, j)) + 1:] if e in got_set]
                 line = ln[seq[got.index(after[0])][2]] if after else None
                 out.append(reason(rel, line, f"{s} position {j} is missing"
                                   + (f" (expected before line {line})" if line else "")))
-    for k, (a, b, s0, _) in enumerate(seq):
-        if counts[(a, b)] > 1 and (a, b) in got[:k]:
+    seen = set()
+    for a, b, s0, _ in seq:     # one pass (a file of a million blocks must not take hours)
+        if (a, b) in seen and len(out) <= MAX_REASONS_PER_FILE:
             out.append(reason(rel, ln[s0], f"block {a} position {b} recorded a second time "
                               "(repeated block)"))
+        seen.add((a, b))
     if not out:
         # same blocks, wrong order: name the first departure
-        present = [e for e in expected if e in got]
+        present = [e for e in expected if e in got_set]
         for k, exp in enumerate(present):
             if got[k] != exp:
                 out.append(reason(rel, ln[seq[k][2]], f"block {got[k][0]} position {got[k][1]}"
@@ -471,8 +505,8 @@ def parse_cycle(raw, rel, cfg, range_V):
     _capped(reasons, badpos, lambda i: reason(rel, ln[i], f"position {pos[i]:g} is not an "
                                               "integer 1..9"), rel, "bad positions")
     badst = np.flatnonzero(~np.isin(stroke, ("FS", "BS")))
-    _capped(reasons, badst, lambda i: reason(rel, ln[i], f"stroke '{stroke[i]}' is not FS or "
-                                             "BS"), rel, "bad strokes")
+    _capped(reasons, badst, lambda i: reason(rel, ln[i], f"stroke '{show(stroke[i], 40)}' is "
+                                             "not FS or BS"), rel, "bad strokes")
     if len(reasons) > len(tab.reasons):
         raise InputError(reasons)
     pos = pos.astype(int)
@@ -603,6 +637,211 @@ def parse_record(raw, rel, range_V, min_readings=10):
             "n_overload": int(over.sum()), "n_out_of_range": int(oor.sum()), "file": rel}
 
 
-SETPOINT_DIR = re.compile(r"\AT([+-]\d+)\Z")
-CYCLE_FILE = re.compile(r"\Acycle([1-9]\d*)\.csv\Z")
-LAUNCH_FILE = re.compile(r"\Alaunch([1-9]\d*)\.csv\Z")
+#: Setpoint folders exactly as the contract writes them: sign, whole degC in ASCII digits
+#: without leading zeros (T+20, T-40, T+0).  T+020, T20, T-0 or full-width digits are
+#: refused, not guessed (re.ASCII: \d would match any script's digits).
+SETPOINT_DIR = re.compile(r"\AT(\+0|[+-][1-9][0-9]{0,2})\Z", re.ASCII)
+CYCLE_FILE = re.compile(r"\Acycle([1-9][0-9]{0,3})\.csv\Z", re.ASCII)
+LAUNCH_FILE = re.compile(r"\Alaunch([1-9][0-9]{0,3})\.csv\Z", re.ASCII)
+#: Entries a serial folder may hold (thermal is optional).
+SERIAL_ENTRIES = ("stability", "thermal", "tumble")
+#: Longest time span of a stability launch or thermal ramp, s (30 days; a stand's
+#: longest launch is hours): bounds the memory of the window and Allan grids.
+MAX_RECORD_SPAN_S = 30 * 86400.0
+#: A launch's time grid (span / median step) may be at most this many times its
+#: number of readings: holes left by excluded readings are filled for the Allan
+#: deviation, a record mostly made of holes is not a launch.
+MAX_GRID_FACTOR = 2.0
+
+
+def _not_utf8(raw, e, rel):
+    """The reason for a file that is not UTF-8: the line and the byte."""
+    line = raw[:e.start].count(b"\n") + 1
+    byte = raw[e.start]
+    hint = ""
+    if byte >= 0xA0:
+        hint = f"; in Latin-1 it would be '{show(bytes([byte]).decode('latin-1'))}'"
+    return reason(rel, line, f"line {line} is not UTF-8 text: byte 0x{byte:02X} ({e.reason}"
+                  f"{hint}); the archive's files are UTF-8: re-export the file as UTF-8")
+
+
+def _header_message(header, columns):
+    """What is wrong with a header, in words."""
+    shown = show(",".join(header), 200)
+    expected = ",".join(columns)
+    if header[-1] == "" and header[:-1] == list(columns):
+        return (f"header '{shown}' ends with a comma (an empty column name after "
+                f"{columns[-1]}); expected '{expected}'")
+    extra = sorted(set(header) - set(columns))
+    missing = [c for c in columns if c not in header]
+    detail = []
+    if missing:
+        detail.append("missing " + ", ".join(missing))
+    if "" in extra:
+        detail.append("an empty column name (a stray comma?)")
+        extra.remove("")
+    if extra:
+        detail.append("unexpected " + ", ".join(show(x, 40) for x in extra[:10]))
+    if not detail:
+        detail.append("columns in the wrong order")
+    return f"header is '{shown}', expected '{expected}' ({'; '.join(detail)})"
+
+
+_LOOSE_SETPOINT = re.compile(r"\A[Tt]\s*([+-]?)\s*(\d+)\Z")   # \d: any script's digits
+
+
+def setpoint_dir_problem(name, kind):
+    """Why an entry of a mount folder is not a run folder (message)."""
+    if SETPOINT_DIR.match(name):
+        return f"'{name}' {refusal(kind, 'a setpoint folder')}"
+    m = _LOOSE_SETPOINT.match(name)
+    if m:
+        t = int(m.group(2))        # int() reads full-width digits too: only for the hint
+        canon = f"T{'-' if m.group(1) == '-' and t else '+'}{t}"
+        why = ("its digits are not ASCII digits" if not m.group(2).isascii() else
+               "it has no sign" if not m.group(1) else "it has leading zeros"
+               if m.group(2).startswith("0") and m.group(2) != "0" else "not the canonical form")
+        return (f"'{show(name, 40)}' is not a setpoint folder name as the archive format writes "
+                f"them (T+20, T-40, T+0): {why}; not guessed (rename it {canon} if "
+                f"{canon[1:]} degC is meant)")
+    return f"'{show(name, 60)}' is not a setpoint folder like T+20 or T-40"
+
+
+def _file_name_hint(name, regex, pattern):
+    """Why ``name`` is not a ``pattern`` file, when it nearly is one (else None)."""
+    stem = pattern.split("<")[0]
+    if regex.match(name.lower()):
+        return (f"'{show(name, 60)}' is not a {pattern} file: file names are case-sensitive "
+                f"(expected '{name.lower()}')")
+    m = re.match(rf"\A{stem}\s*(\d+)\.csv\Z", name, re.IGNORECASE)
+    if m:
+        return (f"'{show(name, 60)}' is not a {pattern} file: numbers are written in ASCII "
+                "digits without leading zeros, counting from 1 (cycle1.csv); not guessed")
+    return None
+
+
+def run_files(entries, rel_dir, regex, pattern):
+    """Numbered data files of a folder (cycles of a run, launches) and the reasons for the rest.
+
+    Parameters
+    ----------
+    entries : list of (name, kind)
+        :func:`accelcal.archive.list_dir` of the folder (hidden entries left out).
+    rel_dir : str
+        The folder relative to the lot folder.
+    regex : re.Pattern
+        ``CYCLE_FILE`` or ``LAUNCH_FILE``.
+    pattern : str
+        'cycle<c>.csv' or 'launch<n>.csv', for messages.
+
+    Returns
+    -------
+    ({number: name}, reasons)
+        Every entry with a data file's name is taken (the reader refuses a link,
+        FIFO, socket, device or folder by name, never opening it); a near miss
+        (``cycle1.CSV``, ``cycle01.csv``) is named with what it should be; anything
+        else is an unexpected entry.
+    """
+    files, reasons = {}, []
+    for name, kind in entries:
+        rel = f"{rel_dir}/{name}"
+        m = regex.match(name)
+        if m:
+            # taken whatever it is: SerialInputs.read refuses a link, FIFO, device or
+            # folder by name without opening it (and the numbering has no false gap)
+            files[int(m.group(1))] = name
+        else:
+            reasons.append(reason(rel, None, _file_name_hint(name, regex, pattern) or (
+                f"unexpected {kind} '{show(name, 60)}' in {rel_dir.split('/', 1)[-1]} (only "
+                f"{pattern} files belong there)")))
+    return files, reasons
+
+
+def serial_folder_reasons(entries, serial):
+    """Reasons for entries of a serial's folder other than tumble/, stability/, thermal/."""
+    out = []
+    for name, kind in entries:
+        if name in SERIAL_ENTRIES:
+            continue                       # their kind is checked where they are used
+        hint = (f" (names are case-sensitive: '{name.lower()}'?)"
+                if name.lower() in SERIAL_ENTRIES else "")
+        out.append(reason(f"{serial}/{name}", None, f"unexpected {kind} '{show(name, 60)}' in "
+                          f"the serial's folder (only tumble/, stability/ and thermal/ belong "
+                          f"there){hint}"))
+    return out
+
+
+def thermal_reasons(tdir, rel_dir):
+    """(reasons, path of ramp.csv or None) of the optional thermal/ folder."""
+    from .archive import list_dir, lstat_kind
+
+    kind, _ = lstat_kind(tdir)
+    if kind is None:
+        return [], None
+    if kind != "folder":
+        return [reason(rel_dir, None, f"thermal {refusal(kind, 'a folder')}")], None
+    out, ramp = [], None
+    for name, k in list_dir(tdir):
+        if name == "ramp.csv" and k == "regular file":
+            ramp = tdir / name
+        elif name == "ramp.csv":
+            out.append(reason(f"{rel_dir}/{name}", None, f"ramp.csv {refusal(k)}"))
+        else:
+            hint = " (file names are case-sensitive: 'ramp.csv'?)" if name.lower() == \
+                "ramp.csv" else ""
+            out.append(reason(f"{rel_dir}/{name}", None, f"unexpected {k} '{show(name, 60)}' "
+                              f"in thermal/ (only ramp.csv belongs there){hint}"))
+    return out, ramp
+
+
+def launch_reasons(launches, T0, max_offset_C):
+    """Reasons against stability launches that parsed but cannot be used as launches.
+
+    * mean temperature further than ``max_offset_C`` from the reference temperature
+      T0: the random components are characteristics at T0 (refused, not flagged: a
+      launch at another temperature measures another bias, and its k0L / k0D would
+      be certified against the limits at T0);
+    * longer than MAX_RECORD_SPAN_S;
+    * not on a regular time grid (the Allan deviation needs one: readings at
+      multiples of the median step, within a quarter step) or mostly holes (the grid
+      longer than MAX_GRID_FACTOR times the readings).
+
+    Parameters
+    ----------
+    launches : list of dict
+        :func:`parse_record` results (``time_s`` s, ``temp_C`` degC, ``file``).
+    T0, max_offset_C : float
+        Reference temperature and the largest offset of a launch's mean from it, degC.
+    """
+    out = []
+    for L in launches:
+        t, T, rel = L["time_s"], L["temp_C"], L["file"]
+        mean_T = float(np.mean(T))
+        if abs(mean_T - T0) > max_offset_C:
+            out.append(reason(rel, None, f"stability launch recorded at {mean_T:.2f} degC mean, "
+                              f"{mean_T - T0:+.2f} degC from the reference temperature "
+                              f"{T0:g} degC (limit {max_offset_C:g} degC): the random "
+                              "components are certified at the reference temperature; "
+                              "chamber not at T0, or the file of another run?"))
+        span = float(t[-1] - t[0])
+        if span > MAX_RECORD_SPAN_S:
+            out.append(reason(rel, None, f"launch spans {span / 86400:.1f} days, more than any "
+                              f"launch can ({MAX_RECORD_SPAN_S / 86400:.0f} days limit): "
+                              "time_s in another unit, or damaged?"))
+            continue
+        if t.size < 2:
+            continue
+        d = np.diff(t)
+        dt = float(np.median(d))
+        k = (t - t[0]) / dt
+        ki = np.rint(k)
+        if np.any(np.abs(k - ki) > 0.25) or np.any(np.diff(ki) <= 0):
+            i = int(np.flatnonzero((np.abs(k - ki) > 0.25)[1:] | (np.diff(ki) <= 0))[0]) + 1
+            out.append(reason(rel, None, f"readings are not on a regular time grid (step "
+                              f"{dt:g} s; time_s {t[i]:g} is off it): the Allan deviation "
+                              "needs evenly spaced readings"))
+        elif ki[-1] + 1 > MAX_GRID_FACTOR * t.size:
+            out.append(reason(rel, None, f"launch has {t.size} valid readings over "
+                              f"{int(ki[-1]) + 1} sample steps of {dt:g} s: more holes than "
+                              "readings (gaps in the record)"))
+    return out

@@ -59,22 +59,18 @@ class SerialInputs:
         return Path(p).relative_to(self.lot_dir).as_posix()
 
     #: largest input file read, bytes (a stand file is a few MB; anything far larger is not one)
-    max_file_bytes = 256 * 2**20
+    max_file_bytes = archive.MAX_FILE_BYTES
 
     def read(self, p):
-        """Bytes of ``p`` (regular files only, at most ``max_file_bytes``); raises InputError."""
-        p = Path(p)
+        """Bytes of ``p`` (regular files only, at most ``max_file_bytes``); raises InputError.
+
+        :func:`accelcal.archive.read_regular`: never follows a link, never opens a
+        FIFO, socket or device, the size is checked before reading.
+        """
         try:
-            size = p.stat().st_size
-            if not p.is_file():
-                raise InputError([reason(self.rel(p), None, "not a regular file")])
-            if size > self.max_file_bytes:
-                raise InputError([reason(self.rel(p), None, f"file is {size / 2**20:.0f} MiB, "
-                                         f"larger than any stand file can be "
-                                         f"({self.max_file_bytes / 2**20:.0f} MiB limit)")])
-            raw = p.read_bytes()
-        except OSError as e:
-            raise InputError([reason(self.rel(p), None, f"file cannot be read: {e.strerror}")])
+            raw = archive.read_regular(p, self.max_file_bytes)
+        except archive.Refused as e:
+            raise InputError([reason(self.rel(p), None, f"{Path(p).name} {e}")])
         self.hashes[self.rel(p)] = hashlib.sha256(raw).hexdigest()
         return raw
 
@@ -86,37 +82,37 @@ def discover_runs(inp, cfg, T0):
     -------
     (runs, reasons)
         ``runs`` maps (mount, setpoint in degC) to the cycle files in cycle
-        order; ``reasons`` lists badly named folders and gaps in the cycle
-        numbering (cycle files count from 1 without gaps).
+        order; ``reasons`` lists badly named folders and files, entries that
+        are not folders / regular files (:func:`accelcal.ingest.entry_reasons`)
+        and gaps in the cycle numbering (cycle files count from 1 without gaps).
     """
     runs, reasons = {}, []
     tdir = inp.root / "tumble"
-    if not tdir.is_dir():
+    kind, _ = archive.lstat_kind(tdir)
+    if kind != "folder":
         return runs, [reason(inp.rel(tdir), None, "no tumble folder: no tumble run was "
-                             "recorded for this serial")]
-    for mdir in sorted(tdir.iterdir()):
-        if mdir.name not in ("OA", "PA") or not mdir.is_dir():
-            if not mdir.name.startswith("."):
-                reasons.append(reason(inp.rel(mdir), None, f"unknown mount folder "
-                                      f"'{mdir.name}' (expected OA or PA)"))
+                             "recorded for this serial" if kind is None else
+                             f"tumble {archive.refusal(kind, 'a folder')}")]
+    for mname, mkind in archive.list_dir(tdir):
+        mdir = tdir / mname
+        if mname not in ("OA", "PA") or mkind != "folder":
+            reasons.append(reason(inp.rel(mdir), None, f"'{mname}' "
+                                  + (archive.refusal(mkind, "a mount folder")
+                                     if mname in ("OA", "PA") else
+                                     f"is an unknown mount folder (expected OA or PA)")))
             continue
-        for sdir in sorted(mdir.iterdir()):
-            m = ingest.SETPOINT_DIR.match(sdir.name)
-            if not m or not sdir.is_dir():
-                if not sdir.name.startswith("."):
-                    reasons.append(reason(inp.rel(sdir), None, f"'{sdir.name}' is not a "
-                                          "setpoint folder like T+20 or T-40"))
+        for sname, skind in archive.list_dir(mdir):
+            sdir = mdir / sname
+            m = ingest.SETPOINT_DIR.match(sname)
+            if not m or skind != "folder":
+                reasons.append(reason(inp.rel(sdir), None, ingest.setpoint_dir_problem(
+                    sname, skind)))
                 continue
-            cyc = {}
-            for f in sorted(sdir.iterdir()):
-                cm = ingest.CYCLE_FILE.match(f.name)
-                if cm and f.is_file():
-                    cyc[int(cm.group(1))] = f
+            cyc, more = ingest.run_files(archive.list_dir(sdir), inp.rel(sdir),
+                                         ingest.CYCLE_FILE, "cycle<c>.csv")
+            reasons += more
+            cyc = {n: sdir / name for n, name in cyc.items()}
             key = (mdir.name, int(m.group(1)))
-            if key in runs:
-                reasons.append(reason(inp.rel(sdir), None, f"setpoint folder '{sdir.name}' "
-                                      f"duplicates T{key[1]:+d} (one folder per setpoint)"))
-                continue
             gaps = [n for n in range(1, max(cyc, default=0) + 1) if n not in cyc]
             if gaps:
                 reasons.append(reason(inp.rel(sdir), None, "cycle file(s) "
@@ -329,18 +325,20 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     g_local = float(meta["stand"]["g_local_m_s2"])
     gamma = g_local / G_N
     range_V = float(meta["stand"]["uncertainty"]["voltmeter_range_V"])
-    if not archive.SERIAL_RE.match(serial):
+    why = archive.serial_name_problem(serial)
+    if why is not None:
         # never let a bad name become a path
-        raise InputError([reason("lot.yaml", None, f"serial name {serial!r} is not allowed "
-                                 "(letters, digits, . _ - only, starting with a letter or "
-                                 "digit)")])
+        raise InputError([reason("lot.yaml", None, why)])
     inp = SerialInputs(lot_dir, serial)
-    if not inp.root.is_dir():
+    kind, _ = archive.lstat_kind(inp.root)
+    if kind != "folder":
         raise InputError([reason(serial, None, f"no data folder {serial}/ for a serial listed "
-                                 "in lot.yaml")])
+                                 "in lot.yaml" if kind is None else
+                                 f"the data folder {serial}/ {archive.refusal(kind, 'a folder')}")])
+    reasons = ingest.serial_folder_reasons(archive.list_dir(inp.root), serial)
     ing = cfg["ingest"]
     # equipment out of calibration blocks the certificate; report it with the rest
-    reasons = list(archive.equipment_overdue(meta, lot_dir))
+    reasons += archive.equipment_overdue(meta, lot_dir)
     found, more = discover_runs(inp, cfg, T0)
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
@@ -385,11 +383,14 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     launches = []
     sdir = inp.root / "stability"
     lfiles = {}
-    if sdir.is_dir():
-        for f in sdir.iterdir():
-            m = ingest.LAUNCH_FILE.match(f.name)
-            if m and f.is_file():
-                lfiles[int(m.group(1))] = f
+    kind, _ = archive.lstat_kind(sdir)
+    if kind == "folder":
+        lfiles, more = ingest.run_files(archive.list_dir(sdir), inp.rel(sdir),
+                                        ingest.LAUNCH_FILE, "launch<n>.csv")
+        lfiles = {n: sdir / name for n, name in lfiles.items()}
+        reasons += more
+    elif kind is not None:
+        reasons.append(reason(inp.rel(sdir), None, f"stability {archive.refusal(kind, 'a folder')}"))
     if len(lfiles) < cfg["programme"]["min_launches"]:
         reasons.append(reason(f"{serial}/stability", None, f"{len(lfiles)} stability launches, "
                               f"{cfg['programme']['min_launches']} required"))
@@ -403,9 +404,11 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             launches.append(ingest.parse_record(inp.read(lfiles[n]), inp.rel(lfiles[n]), range_V))
         except InputError as e:
             reasons += e.reasons
+    reasons += ingest.launch_reasons(launches, T0, ing["max_setpoint_offset_C"])
     ramp = None
-    rp = inp.root / "thermal" / "ramp.csv"
-    if rp.is_file():
+    more, rp = ingest.thermal_reasons(inp.root / "thermal", inp.rel(inp.root / "thermal"))
+    reasons += more
+    if rp is not None:
         try:
             ramp = ingest.parse_record(inp.read(rp), inp.rel(rp), range_V)
         except InputError as e:
@@ -498,6 +501,11 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         # hinge fits with their residuals, so a non-hinge T dependence is visible
         "temperature_models": temperature.model_summary(tm),
     }
+    # byte-identical data files (a copy error on the stand): flagged, see docs/validation.md
+    same = archive.identical_data_flags(lot_dir, meta, serial)
+    if same:
+        results.setdefault("quality_flags", []).extend(same)
+        notes += [f["message"] for f in same]
     if stab.get("allan"):
         results["allan"] = stab["allan"]
     det = stab.get("details") or {}

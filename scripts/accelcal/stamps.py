@@ -27,6 +27,7 @@ import json
 import os
 from pathlib import Path
 
+from .archive import serial_files as archive_serial_files
 from .archive import sha256_file
 
 STAMP_NAME = ".stamp.json"
@@ -61,15 +62,13 @@ def config_fingerprint(cfg):
 
 
 def serial_files(lot_dir, serial):
-    """Every file under the serial's archive folder: sorted [(relative name, sha256)]."""
-    root = Path(lot_dir) / serial
-    out = []
-    for d, dirs, files in os.walk(root):
-        dirs.sort()
-        for f in sorted(files):
-            p = Path(d) / f
-            out.append((p.relative_to(lot_dir).as_posix(), sha256_file(p)))
-    return out
+    """Every entry under the serial's archive folder: sorted [(relative name, sha256 or kind)].
+
+    :func:`accelcal.archive.serial_files`: links are not followed and only regular
+    files within the size limit are opened, so a FIFO or a link to /dev/zero in the
+    archive cannot hang the stamp.
+    """
+    return archive_serial_files(lot_dir, serial)
 
 
 def serial_stamp(lot_dir, meta, entry, cfg_sha, version):

@@ -1014,8 +1014,9 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     The traces are evaluated without forming M R M: the hat matrix is
     H = A P (A the window design, P its pseudo-inverse, rank 2), so
     M R M = R - A (P R) - (R A) P + A (P R A) P and both traces reduce to
-    sums over products of n x 2 and 2 x n factors (O(n^2) per rho, for the
-    one product of R with [A, P']).
+    sums over products of n x 2 and 2 x n factors, and the product of R with
+    [A, P'] is two first-order recursions (:func:`ar1_product`): O(n) time and
+    memory per rho, never an n x n matrix.
 
     Returns
     -------
@@ -1038,8 +1039,6 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     if ee <= 0:
         return {"u_g_per_h": 0.0, "nu_eff": float(n - 2), "rho": 0.0, "nu_F": float(n - 2)}
     obs = float(np.sum(e[1:] * e[:-1])) / ee
-    k = np.arange(n)
-    lag = np.abs(np.subtract.outer(k, k))
     V = np.column_stack([Aw, pinv.T])               # R @ V = [R A, (P R)']
     Pt = pinv.T
 
@@ -1048,14 +1047,15 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
         return 0.5 * (float(np.sum(L[:-1] * Rt[1:])) + float(np.sum(L[1:] * Rt[:-1])))
 
     def traces(rho):
-        """tr(M R M D), tr(M R M) and R for correlation rho."""
-        R = (rho ** k)[lag]                         # rho ** lag
-        RV = R @ V
+        """tr(M R M D), tr(M R M) and the product x -> R x for correlation rho."""
+        R = ar1_product(rho)
+        RV = R(V)
         RA, PRt = RV[:, :2], RV[:, 2:]              # R A and (P R)'
         AG = Aw @ (pinv @ RA)                       # A (P R A)
         tr = float(n) - float(np.sum(Aw * PRt)) - float(np.sum(RA * Pt)) \
             + float(np.sum(AG * Pt))
-        pairs = (n - 1) * float(R[0, 1]) - lag1(Aw, PRt) - lag1(RA, Pt) + lag1(AG, Pt)
+        pairs = (n - 1) * (rho if n > 1 else 0.0) - lag1(Aw, PRt) - lag1(RA, Pt) \
+            + lag1(AG, Pt)
         return pairs, tr, R
 
     def expected(rho):
@@ -1064,7 +1064,28 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
 
     rho = _ar1_match(expected, obs)
     _, trMRM, R = traces(rho)
-    return _slope_uncertainty(ee, trMRM, R, pinv, rho)
+    return _slope_uncertainty(ee, trMRM, R, pinv, rho, n)
+
+
+def ar1_product(rho):
+    """x -> R x for the AR(1) correlation matrix R[i, j] = rho^|i - j|, without forming R.
+
+    R x = f + b - x with the forward recursion f[i] = x[i] + rho f[i-1] and the
+    backward one b[i] = x[i] + rho b[i+1] (both ``scipy.signal.lfilter``): O(n)
+    time and memory for n windows, where the n x n matrix of a month-long launch
+    (26,000 windows of 100 s) would need 5 GB.  ``x``: shape (n,) or (n, m).
+    """
+    from scipy.signal import lfilter
+
+    def prod(x):
+        x = np.asarray(x, float)
+        if rho == 0.0:
+            return x.copy()
+        f = lfilter([1.0], [1.0, -rho], x, axis=0)
+        b = lfilter([1.0], [1.0, -rho], x[::-1], axis=0)[::-1]
+        return f + b - x
+
+    return prod
 
 
 def _drift_windows(time_s, bias_g, window_s):
@@ -1120,12 +1141,13 @@ def _ar1_match(expected, obs, lo=0.0, hi=0.99, iterations=50):
     return 0.5 * (lo + hi)
 
 
-def _slope_uncertainty(ee, trMRM, R, pinv, rho):
-    """The result of :func:`drift_slope_uncertainty` from rss, tr(M R M), R and pinv(A)."""
-    n = R.shape[0]
+def _slope_uncertainty(ee, trMRM, R, pinv, rho, n=None):
+    """The result of :func:`drift_slope_uncertainty` from rss, tr(M R M), R (the matrix,
+    or the product x -> R x of n windows) and pinv(A)."""
+    n = R.shape[0] if n is None else n
     sigma2 = ee / trMRM
     w = pinv[1]
-    wRw = float(w @ R @ w)
+    wRw = float(w @ (R(w) if callable(R) else R @ w))
     f = wRw / float(w @ w)
     return {"u_g_per_h": math.sqrt(sigma2 * wRw), "nu_eff": max(n / f - 2.0, 1.0), "rho": rho,
             "nu_F": max((n - 2.0) / f, 1.0)}

@@ -77,7 +77,7 @@ def _chunk_serial_dirs(wildcards):
     """The chunk's serial folders that exist (names checked before use as paths)."""
     lot_dir = LOTS[wildcards.lot]["dir"]
     names = [n for n in get_chunk_serials(wildcards) if _archive.SERIAL_RE.match(n)]
-    return [lot_dir / n for n in names if (lot_dir / n).is_dir()]
+    return [lot_dir / n for n in names if _archive.is_real_dir(lot_dir / n)]
 
 
 def get_chunk_inputs(wildcards):
@@ -103,11 +103,11 @@ def get_chunk_files_fingerprint(wildcards):
             for f in sorted(fs):
                 p = os.path.join(d, f)
                 try:
-                    st = os.stat(p)
+                    st = os.lstat(p)  # never follows a link out of the archive
                 except OSError:
                     continue
                 rel = os.path.relpath(p, root.parent)
-                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
     return h.hexdigest()
 
 

@@ -5,6 +5,9 @@ description: >-
   constrained here: a bad serial name rejects that serial only (archive.serial_checks),
   not the whole lot.  Dates may be YAML dates or quoted strings (normalised to
   YYYY-MM-DD before validation; impossible dates are refused separately).
+  Every number has a range: a value beyond it is not a stand's (absurd
+  magnitudes such as 1e300 are refused, never propagated); NaN and infinities,
+  which pass any range check, are refused by load_lot before the schema.
 type: object
 required: [format_version, lot, product, test_date, operator, reference_temperature_C, stand, serials]
 properties:
@@ -21,7 +24,7 @@ properties:
     properties:
       id: {type: string, minLength: 1}
       g_local_m_s2: {type: number, minimum: 9.7, maximum: 9.9}
-      g_local_uncertainty_m_s2: {type: number, minimum: 0}
+      g_local_uncertainty_m_s2: {type: number, minimum: 0, maximum: 0.01}
       equipment:
         type: array
         minItems: 1
@@ -37,13 +40,13 @@ properties:
         type: object
         required: [acceleration_setting_g, voltmeter_pct_of_range, voltmeter_range_V, temperature_C, level_arcsec]
         properties:
-          acceleration_setting_g: {type: number, minimum: 0}
-          voltmeter_pct_of_range: {type: number, minimum: 0}
-          voltmeter_range_V: {type: number, exclusiveMinimum: 0}
-          temperature_C: {type: number, minimum: 0}
-          level_arcsec: {type: number, minimum: 0}
-          sense_resistor_ohm: {type: number, minimum: 0}
-          resolution_V: {type: number, minimum: 0}
+          acceleration_setting_g: {type: number, minimum: 0, maximum: 0.01}
+          voltmeter_pct_of_range: {type: number, minimum: 0, maximum: 1}
+          voltmeter_range_V: {type: number, exclusiveMinimum: 0, maximum: 1000}
+          temperature_C: {type: number, minimum: 0, maximum: 10}
+          level_arcsec: {type: number, minimum: 0, maximum: 3600}
+          sense_resistor_ohm: {type: number, minimum: 0, maximum: 100}
+          resolution_V: {type: number, minimum: 0, maximum: 1}
           distribution: {enum: [rectangular, normal]}
   serials:
     type: array
@@ -53,4 +56,4 @@ properties:
       required: [serial, sense_resistor_ohm]
       properties:
         serial: {type: string}
-        sense_resistor_ohm: {type: number, exclusiveMinimum: 0}
+        sense_resistor_ohm: {type: number, minimum: 1, maximum: 1000000}
