@@ -15,6 +15,7 @@ import csv
 import hashlib
 import json
 import os
+import re
 import shutil
 import socket
 import stat
@@ -637,3 +638,45 @@ def test_settle_matches_the_refit_per_start_and_is_linear():
     t0 = time.process_time()
     assert ingest.settle(t, x, 1e-6, 5) is None
     assert time.process_time() - t0 < 5.0
+
+
+def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
+    """A MAX_TEXT_CHARS operator and customer without a space: every line of them stays
+    inside the page's content box (the cell wraps them)."""
+    import yaml
+
+    from accelcal import certificate, runner
+
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["register"] = {**cfg.get("register", {}), "enabled": False}
+    html = []
+    real = certificate.html_to_pdf
+    monkeypatch.setattr(certificate, "html_to_pdf", lambda h, *a, **k: (html.append(h), real(
+        h, *a, **k))[1])
+    who = "W" * archive.MAX_TEXT_CHARS
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LW-1", n_serials=1, seed=9, stand=FAST_STAND)
+    p = arch / "LW-1" / "lot.yaml"
+    p.write_text(p.read_text().replace("operator: I. Petrenko", f"operator: {who}\n"
+                                       f"customer: {who.replace('W', 'C')}"))
+    runner.run_chunk(arch / "LW-1", tmp_path / "res", list(truths), cfg, tmp_path / "st.json")
+    (s,) = truths
+    assert (tmp_path / "res" / s / "certificate.pdf").is_file() and len(html) == 1
+    wp, css, fonts = certificate._weasy()
+    doc = wp.HTML(string=html[0], base_url=certificate.TEMPLATES.as_uri() + "/",
+                  url_fetcher=certificate._fetcher()).render(stylesheets=[css],
+                                                             font_config=fonts)
+    seen = {"W": 0, "C": 0}
+    for page in doc.pages:
+        pb = page._page_box
+        x1 = pb.content_box_x() + pb.width + 0.5
+        for box in pb.descendants():
+            if type(box).__name__ != "LineBox":
+                continue
+            text = "".join(getattr(t, "text", "") for t in box.descendants())
+            for ch in seen:
+                runs = re.findall(f"{ch}{{10,}}", text)
+                if runs:
+                    seen[ch] += sum(map(len, runs))
+                    assert box.position_x + box.width <= x1, (text[:40], box.width)
+    assert seen == {"W": archive.MAX_TEXT_CHARS, "C": archive.MAX_TEXT_CHARS}

@@ -123,11 +123,9 @@ def refusal(kind, wanted="a regular file"):
 
 
 def size_text(n):
-    """Bytes in words: '312 MiB', '1.5 MiB', '20000 bytes'."""
-    if n < 1 << 20:
-        return f"{n} bytes"
+    """A size in MiB: '312 MiB', '1.5 MiB', '0.0191 MiB'."""
     v = n / 2**20
-    return f"{v:.0f} MiB" if v >= 10 else f"{v:.1f} MiB"
+    return f"{v:.0f} MiB" if v >= 10 else f"{v:.1f} MiB" if v >= 1 else f"{v:.3g} MiB"
 
 
 _OPEN_FLAGS = (os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
