@@ -292,6 +292,10 @@ CASES = {
     "AL15-COPYA": c_good, "AL15-COPYB": c_good,
 }
 LONG = "AL15-" + "X" * 295                     # 300 characters: no folder can have it
+HUGE_NAME = "S" * 3000                         # shown cut: 1000 characters and the length
+HUGE_SHOWN = "S" * 1000 + "... (3000 characters)"
+BIDI_NAME = "AL15-\u202e1"                     # shown escaped
+BIDI_SHOWN = "AL15-\\u202e1"
 ENTRY_EDITS = {                                # serial -> (lot.yaml entry text, expected)
     "AL15-NANR": ("{serial: AL15-NANR, sense_resistor_ohm: .nan}",
                   "serials/27/sense_resistor_ohm: .nan is not a number (NaN)"),
@@ -363,19 +367,26 @@ def run(tmp_path_factory):
     shutil.rmtree(lot_dir / "AL15-COPYB")
     shutil.copytree(lot_dir / "AL15-COPYA", lot_dir / "AL15-COPYB")
     os.symlink(out_serial, lot_dir / "AL15-LINKSERIAL")          # a serial folder leaving it
-    entries += [("AL15-LINKSERIAL", 1000.0), (LONG, 1000.0)]
+    entries += [("AL15-LINKSERIAL", 1000.0), (LONG, 1000.0), (HUGE_NAME, 1000.0),
+                (BIDI_NAME, 1000.0)]
     expected["AL15-LINKSERIAL"] = [("AL15-LINKSERIAL", None, "the data folder AL15-LINKSERIAL/ "
                                     "is a symbolic link; links are not followed")]
     expected[LONG] = [("lot.yaml", "LINE", "serial name of 300 characters")]
-    text = lot_text(LOT, entries)
+    expected[HUGE_SHOWN] = [("lot.yaml", "LINE", "serial name of 3000 characters")]
+    expected[BIDI_SHOWN] = [("lot.yaml", "LINE", f"serial name '{BIDI_SHOWN}' contains U+202E "
+                             "RIGHT-TO-LEFT OVERRIDE")]
+    text = lot_text(LOT, entries).replace(BIDI_NAME, '"AL15-\\u202E1"')
+    line_of = {HUGE_SHOWN: text.split("\n").index(f"  - {{serial: {HUGE_NAME}, "
+                                                   "sense_resistor_ohm: 1000.00}") + 1,
+               BIDI_SHOWN: next(i for i, x in enumerate(text.split("\n"), 1)
+                                if "u202E1" in x)}
     for name, (entry, _) in ENTRY_EDITS.items():
         old = next(x for x in text.split("\n") if x.startswith(f"  - {{serial: {name},"))
         text = text.replace(old, "  - " + entry.replace("R}", f"{R[sims[names.index(name)]]}}}"))
     (lot_dir / "lot.yaml").write_text(text)
-    line_of = {}
     for i, x in enumerate(text.split("\n"), 1):
         if x.startswith("  - {serial: "):
-            line_of[x[len("  - {serial: "):].split(",")[0]] = i
+            line_of.setdefault(x[len("  - {serial: "):].split(",")[0], i)
     for name, (_, msg) in ENTRY_EDITS.items():
         expected[name] = [("lot.yaml", line_of[name], msg)]
     for name in list(expected):
@@ -422,7 +433,7 @@ def rejected(run, lot=LOT):
 
 def rejected_cases():
     return sorted(n for n, f in CASES.items() if f is not c_good) + sorted(ENTRY_EDITS) + [
-        "AL15-LINKSERIAL", LONG]
+        "AL15-LINKSERIAL", LONG, HUGE_SHOWN, BIDI_SHOWN]
 
 
 # --- per category ---------------------------------------------------------------------------
@@ -680,3 +691,28 @@ def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
                     seen[ch] += sum(map(len, runs))
                     assert box.position_x + box.width <= x1, (text[:40], box.width)
     assert seen == {"W": archive.MAX_TEXT_CHARS, "C": archive.MAX_TEXT_CHARS}
+
+
+def test_folder_named_like_the_register_is_not_a_lot(tmp_path):
+    for name in ("register.sqlite", "L1"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "lot.yaml").write_text(lot_text(name, [("AL15-00001", 1000.0)]))
+    assert [p.name for p in archive.discover_lots(tmp_path)] == ["L1"]
+    (msg,) = archive.unusable_lot_folders(tmp_path)
+    assert msg.startswith("archive folder register.sqlite/ is named like the register")
+
+
+@pytest.mark.xfail(strict=True, reason="needs i12 workflow (wildcard-hostile lot folder names)")
+def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
+    arch = tmp_path / "archive"
+    simulate.write_lot(arch, "LS-1", n_serials=1, seed=21, stand=FAST_STAND)
+    simulate.write_lot(arch, "LS-2", n_serials=1, seed=22, stand=FAST_STAND)
+    os.rename(arch / "LS-2", arch / "LS 2 [b]")
+    res = tmp_path / "results"
+    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
+                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=RUN_TIMEOUT_S)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for lot in ("LS-1", "LS 2 [b]"):
+        assert json.loads((res / lot / "rejected.json").read_text()) == []
+        assert len(list((res / lot).glob("*/certificate.pdf"))) == 1

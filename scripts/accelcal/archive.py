@@ -38,6 +38,9 @@ SERIAL_RE = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,%d}\Z" % (MAX_NAME_CHARS 
 RESERVED_NAMES = ("rejected.json", "lot-summary.csv", "lot-summary.html", "lot-summary.log",
                   "register.sqlite", "register.sqlite-journal", "register.sqlite-wal",
                   "register.sqlite-shm", "results.json", "certificate.pdf")
+#: The register's file name at the results root (config register.path default): no lot
+#: folder may be called so (nor its -journal/-wal/-shm companions).
+REGISTER_NAME = "register.sqlite"
 #: Largest lot.yaml read, bytes (a 500-serial lot.yaml is ~40 kB); refused before parsing.
 MAX_LOT_YAML_BYTES = 1 << 20
 #: Largest archive data file read, bytes (a stand file is at most a few MB: a 24 h
@@ -865,16 +868,29 @@ def discover_lots(archive):
     that :func:`load_lot` refuses, so it is reported.  A link at the top of the
     archive is reported the same way (as a lot whose folder is refused); it is
     never followed.  Hidden folders (``.snapshot/``, ``.Trash``) are not lots.
+    Nor is a folder named like the register (``register.sqlite``): its outputs
+    would be a folder where the register file of the results root lives, so it
+    cannot even be reported there (:func:`unusable_lot_folders` names it).
     """
     root = Path(archive)
     out = []
     for name, kind in list_dir(root):
+        if name.lower().startswith(REGISTER_NAME):
+            continue
         p = root / name
         if kind == "folder" and lstat_kind(p / "lot.yaml")[0] is not None:
             out.append(p)
         elif kind == "symbolic link":
             out.append(p)
     return out
+
+
+def unusable_lot_folders(archive):
+    """Messages for top-level folders that cannot be lots because of their name."""
+    return [f"archive folder {show(name, 80)}/ is named like the register of issued "
+            "certificates (results/register.sqlite): it cannot be processed or reported; "
+            "rename it" for name, kind in list_dir(archive)
+            if name.lower().startswith(REGISTER_NAME)]
 
 
 def sha256_file(path):
