@@ -135,8 +135,9 @@ _OPEN_FLAGS = (os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBL
                | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0))
 
 
-def read_regular(path, max_bytes=MAX_FILE_BYTES):
-    """Bytes of a regular file of the archive, at most ``max_bytes``.
+def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
+    """Bytes of a regular file of the archive, at most ``max_bytes`` (with ``prefix``:
+    only its first ``prefix`` bytes).
 
     Checked with ``lstat`` first (a link, FIFO, socket, device or folder is refused
     without being opened), then opened with ``O_NOFOLLOW | O_NONBLOCK`` (so a file
@@ -164,8 +165,9 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES):
         if not _stat.S_ISREG(st.st_mode):
             raise Refused(refusal(kind_of(st.st_mode)))
         chunks, n = [], 0
-        while n <= max_bytes:
-            b = os.read(fd, min(1 << 20, max_bytes + 1 - n))
+        stop = max_bytes if prefix is None else min(prefix, max_bytes) - 1
+        while n <= stop:
+            b = os.read(fd, min(1 << 20, stop + 1 - n))
             if not b:
                 break
             chunks.append(b)
@@ -809,11 +811,10 @@ def identical_files(lot_dir, meta, serial):
         k = (p, head)
         if k not in memo:
             try:
-                raw = read_regular(p)
+                raw = read_regular(p, prefix=_HEAD_BYTES if head else None)
             except Refused:
                 raw = None
-            memo[k] = None if raw is None else hashlib.sha256(
-                raw[:_HEAD_BYTES] if head else raw).hexdigest()
+            memo[k] = None if raw is None else hashlib.sha256(raw).hexdigest()
         return memo[k]
 
     out = []
