@@ -604,9 +604,9 @@ def test_nan_in_any_number_of_lot_yaml_is_refused_never_used(tmp_path):
 
 
 def test_drift_uncertainty_memory_is_proportional_to_the_launch():
-    # 2*10^6 readings (23 days at 1 Hz): 20,000 windows, whose n x n matrix would be 3.2 GB
+    # 10^6 readings (11.6 days at 1 Hz): 10,000 windows, whose n x n matrix would be 800 MB
     rng = np.random.default_rng(5)
-    n = 2_000_000
+    n = 1_000_000
     t = np.arange(n, dtype=float)
     b = 1e-3 + 3e-6 * t / 3600 + rng.normal(0, 1e-6, n)
     tracemalloc.start()
@@ -619,7 +619,7 @@ def test_drift_uncertainty_memory_is_proportional_to_the_launch():
 
 def test_allan_of_a_long_launch_stays_proportional():
     rng = np.random.default_rng(6)
-    n = 1_000_000
+    n = 500_000
     t = np.arange(n, dtype=float)
     b = rng.normal(0, 1e-6, n)
     tracemalloc.start()

@@ -139,9 +139,21 @@ def test_serial_names_outside_the_rule_are_rejected(name):
     assert not archive.SERIAL_RE.match(name)
 
 
-@pytest.mark.parametrize("name", ["AL15-00123", "a", "9.x_y-z", "A..B"])
+@pytest.mark.parametrize("name", ["AL15-00123", "a", "9.x_y-z", "A..B", "A" * 64])
 def test_serial_names_inside_the_rule_are_accepted(name):
     assert archive.SERIAL_RE.match(name)
+    assert archive.serial_name_problem(name) is None
+
+
+@pytest.mark.parametrize("name, why", [
+    ("A" * 65, "serial name of 65 characters"), ("A" * 300, "serial name of 300 characters"),
+    ("rejected.json", "is the name of an output file"), ("Lot-Summary.CSV", "output file"),
+    ("register.sqlite", "output file"), ("certificate.pdf", "output file"),
+    ("AL15-1\u202e", "is not allowed"), ("AL15-\ud800", "is not allowed"), (83, "is not text")])
+def test_serial_names_that_cannot_be_paths_are_refused_with_the_cause(name, why):
+    msg = archive.serial_name_problem(name)
+    assert msg is not None and why in msg
+    assert archive.show(msg, 10**4) == msg   # the message itself carries no unsafe character
 
 
 # --- rendering: data text is inert, nothing foreign is fetched --------------------------------
