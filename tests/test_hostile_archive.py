@@ -493,7 +493,7 @@ def test_bad_lot_yaml_value_refuses_the_lot_naming_field_and_line(run, lot):
     assert any(r["file"] == "lot.yaml" and r["line"] == line and msg in r["message"]
                for r in rej["(whole lot)"]), rej
     assert not any("internal error" in r["message"] for r in rej["(whole lot)"])
-    assert not list((run["res"] / lot).rglob("results.json"))   # so no U at all, let alone a smaller one
+    assert not list((run["res"] / lot).rglob("results.json"))   # no U, let alone a smaller one
     # the summary is written, readable UTF-8, and shows unsafe text escaped
     html = (run["res"] / lot / "lot-summary.html").read_bytes().decode("utf-8")
     assert "\u202e" not in html and "\x07" not in html

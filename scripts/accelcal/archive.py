@@ -99,7 +99,7 @@ _KINDS = ((_stat.S_ISREG, "regular file"), (_stat.S_ISDIR, "folder"),
 
 
 def kind_of(mode):
-    """What an ``st_mode`` is: 'regular file', 'folder', 'symbolic link', 'FIFO (named pipe)' ..."""
+    """What an ``st_mode`` is: 'regular file', 'folder', 'symbolic link', 'FIFO (named pipe)'."""
     return next((name for test, name in _KINDS if test(mode)), "special file")
 
 
@@ -440,14 +440,16 @@ def _number_errors(meta, scalars, index):
         except (KeyError, IndexError, TypeError):
             continue
         if tag == _TAG + "int" and not _DECIMAL_INT.match(src):
-            out.append((path, _r(line, f"lot.yaml: {_where(path)}: written as {show(src, 40)}, which "
-                          f"YAML reads as the {_int_form(src)} number {val}; write the number "
-                          "in plain decimal digits (or in quotes if it is text)")))
+            out.append((path, _r(line, f"lot.yaml: {_where(path)}: written as {show(src, 40)}, "
+                                 f"which YAML reads as the {_int_form(src)} number {val}; write "
+                                 "the number in plain decimal digits (or in quotes if it is "
+                                 "text)")))
         elif tag == _TAG + "float" and isinstance(val, float) and not math.isfinite(val):
             what = "not a number (NaN)" if val != val else "infinite"
-            out.append((path, _r(line, f"lot.yaml: {_where(path)}: {show(src, 40)} is {what}: every "
-                          "number of lot.yaml must be a finite value (a stand never measures "
-                          "NaN or infinity; the field is a typing or export error)")))
+            out.append((path, _r(line, f"lot.yaml: {_where(path)}: {show(src, 40)} is {what}: "
+                                 "every number of lot.yaml must be a finite value (a stand never "
+                                 "measures NaN or infinity; the field is a typing or export "
+                                 "error)")))
     return out
 
 
@@ -468,8 +470,9 @@ def _text_errors(meta, index):
             line = _line_of(index, path)
             bad = next((i for i, c in enumerate(v) if unsafe_char(c)), None)
             if bad is not None:
-                out.append((path, _r(line, f"lot.yaml: {_where(path)}: contains {char_name(v[bad])} at "
-                              f"character {bad + 1} ('{show(v, 60)}'): control and invisible "
+                out.append((path, _r(line, f"lot.yaml: {_where(path)}: contains "
+                              f"{char_name(v[bad])} at character {bad + 1} ('{show(v, 60)}'): "
+                              "control and invisible "
                               "characters (bidirectional overrides, zero-width characters, "
                               "lone surrogates) are not allowed in lot.yaml: a certificate "
                               "must print what the file says")))

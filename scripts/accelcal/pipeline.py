@@ -83,7 +83,8 @@ def discover_runs(inp, cfg, T0):
     (runs, reasons)
         ``runs`` maps (mount, setpoint in degC) to the cycle files in cycle
         order; ``reasons`` lists badly named folders and files, entries that
-        are not folders / regular files (:func:`accelcal.ingest.entry_reasons`)
+        are not folders / regular files (:func:`accelcal.ingest.run_files`,
+        :func:`~accelcal.ingest.setpoint_dir_problem`)
         and gaps in the cycle numbering (cycle files count from 1 without gaps).
     """
     runs, reasons = {}, []
@@ -99,7 +100,7 @@ def discover_runs(inp, cfg, T0):
             reasons.append(reason(inp.rel(mdir), None, f"'{mname}' "
                                   + (archive.refusal(mkind, "a mount folder")
                                      if mname in ("OA", "PA") else
-                                     f"is an unknown mount folder (expected OA or PA)")))
+                                     "is an unknown mount folder (expected OA or PA)")))
             continue
         for sname, skind in archive.list_dir(mdir):
             sdir = mdir / sname
@@ -333,8 +334,8 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     kind, _ = archive.lstat_kind(inp.root)
     if kind != "folder":
         raise InputError([reason(serial, None, f"no data folder {serial}/ for a serial listed "
-                                 "in lot.yaml" if kind is None else
-                                 f"the data folder {serial}/ {archive.refusal(kind, 'a folder')}")])
+                                 "in lot.yaml" if kind is None else f"the data folder "
+                                 f"{serial}/ {archive.refusal(kind, 'a folder')}")])
     reasons = ingest.serial_folder_reasons(archive.list_dir(inp.root), serial)
     ing = cfg["ingest"]
     # equipment out of calibration blocks the certificate; report it with the rest
@@ -390,7 +391,8 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         lfiles = {n: sdir / name for n, name in lfiles.items()}
         reasons += more
     elif kind is not None:
-        reasons.append(reason(inp.rel(sdir), None, f"stability {archive.refusal(kind, 'a folder')}"))
+        reasons.append(reason(inp.rel(sdir), None,
+                              f"stability {archive.refusal(kind, 'a folder')}"))
     if len(lfiles) < cfg["programme"]["min_launches"]:
         reasons.append(reason(f"{serial}/stability", None, f"{len(lfiles)} stability launches, "
                               f"{cfg['programme']['min_launches']} required"))
