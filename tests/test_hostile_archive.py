@@ -529,6 +529,7 @@ def test_serial_named_like_an_output_never_touched_the_outputs(run):
 def test_identical_data_is_flagged_on_both_serials(run):
     for s, other in (("AL15-COPYA", "AL15-COPYB"), ("AL15-COPYB", "AL15-COPYA")):
         r = json.loads((run["res"] / LOT / s / "results.json").read_text())
+        jsonschema.validate(r, spec_schema("results.schema.json"))
         flags = [f for f in r["quality_flags"] if f["code"] == "identical_data"]
         assert len(flags) == 1, r["quality_flags"]
         (f,) = flags
@@ -538,7 +539,12 @@ def test_identical_data_is_flagged_on_both_serials(run):
             in f["message"]
     for s in ("AL15-GOOD1", "AL15-GOOD2"):
         r = json.loads((run["res"] / LOT / s / "results.json").read_text())
-        assert not [f for f in r.get("quality_flags", []) if f["code"] == "identical_data"]
+        assert not [f for f in r["quality_flags"] if f["code"] == "identical_data"]
+    # and the certificate says it in words
+    from accelcal import certificate
+    text = " ".join(certificate.pdf_page_texts(
+        (run["res"] / LOT / "AL15-COPYB" / "certificate.pdf").read_bytes()))
+    assert "byte-identical to files of serial" in " ".join(text.split())
 
 
 def test_summary_shows_unsafe_text_escaped(run):

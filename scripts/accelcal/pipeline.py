@@ -505,9 +505,8 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     }
     # byte-identical data files (a copy error on the stand): flagged, see docs/validation.md
     same = archive.identical_data_flags(lot_dir, meta, serial)
-    if same:
-        results.setdefault("quality_flags", []).extend(same)
-        notes += [f["message"] for f in same]
+    results.setdefault("quality_flags", []).extend(same)
+    notes += [f["message"] for f in same]
     if stab.get("allan"):
         results["allan"] = stab["allan"]
     det = stab.get("details") or {}
