@@ -71,10 +71,14 @@ def tree_state(root):
     """Every entry under root, of every kind, without following links or opening FIFOs:
     {relative name: (kind, content sha256 | link text | None)}."""
     out = {}
-    for d, dirs, files in os.walk(root):
-        for name in sorted(dirs + files):
-            p = Path(d) / name
+    stack = [Path(root)]
+    while stack:                            # iterative: os.walk recurses (the deep nest)
+        d = stack.pop()
+        for name in sorted(os.listdir(d)):
+            p = d / name
             st = os.lstat(p)
+            if stat.S_ISDIR(st.st_mode):
+                stack.append(p)
             rel = p.relative_to(root).as_posix()
             if stat.S_ISREG(st.st_mode):
                 if st.st_size > 1 << 24:        # the sparse files: size and blocks suffice
@@ -269,6 +273,28 @@ def c_trailing_empty(d, s):
              f"line {n})")]
 
 
+def nest(d, levels, leaf=None):
+    """``levels`` nested folders 'd' under d (relative mkdirs), a file ``leaf`` at the bottom."""
+    fd = os.open(d, os.O_RDONLY)
+    try:
+        for _ in range(levels):
+            os.mkdir("d", dir_fd=fd)
+            nfd = os.open("d", os.O_RDONLY, dir_fd=fd)
+            os.close(fd)
+            fd = nfd
+        if leaf:
+            os.close(os.open(leaf, os.O_CREAT | os.O_WRONLY, dir_fd=fd))
+    finally:
+        os.close(fd)
+
+
+def c_deep_nest(d, s):
+    # 1,200 nested folders in thermal/: deeper than Python's recursion limit (os.walk)
+    nest(d / "thermal", 1200, "x.csv")
+    return [(f"{s}/thermal/d", None, "unexpected folder 'd' in thermal/ (only ramp.csv "
+             "belongs there)")]
+
+
 def c_output_name(d, s):
     return [("lot.yaml", "LINE", "is the name of an output file of the pipeline")]
 
@@ -283,7 +309,7 @@ CASES = {
     "AL15-NOSIGN": c_setpoint_no_sign, "AL15-BIDI": c_bidi_stroke,
     "AL15-BADNAME": c_undecodable_name, "AL15-LATIN1": c_latin1, "AL15-CRONLY": c_cr_only,
     "AL15-TRAILCOMMA": c_trailing_comma, "AL15-UPPERCSV": c_upper_csv,
-    "AL15-TRAILEMPTY": c_trailing_empty,
+    "AL15-TRAILEMPTY": c_trailing_empty, "AL15-DEEP": c_deep_nest,
     "rejected.json": c_output_name, "lot-summary.csv": c_output_name,
     "register.sqlite": c_output_name,
     # lot.yaml entry cases (their folders are good data)
@@ -298,9 +324,11 @@ BIDI_NAME = "AL15-\u202e1"                     # shown escaped
 BIDI_SHOWN = "AL15-\\u202e1"
 ENTRY_EDITS = {                                # serial -> (lot.yaml entry text, expected)
     "AL15-NANR": ("{serial: AL15-NANR, sense_resistor_ohm: .nan}",
-                  "serials/27/sense_resistor_ohm: .nan is not a number (NaN)"),
+                  f"serials/{list(CASES).index('AL15-NANR')}/sense_resistor_ohm: .nan is not a "
+                  "number (NaN)"),
     "AL15-OCTR": ("{serial: AL15-OCTR, sense_resistor_ohm: 01000}",
-                  "serials/28/sense_resistor_ohm: written as 01000, which YAML reads as the "
+                  f"serials/{list(CASES).index('AL15-OCTR')}/sense_resistor_ohm: written as "
+                  "01000, which YAML reads as the "
                   "octal number 512"),
     "0123": ("{serial: 0123, sense_resistor_ohm: R}",
              "serial 0123 is written without quotes, so YAML reads it as the octal number 83"),
@@ -722,3 +750,13 @@ def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
     for lot in ("LS-1", "LS 2 [b]"):
         assert json.loads((res / lot / "rejected.json").read_text()) == []
         assert len(list((res / lot).glob("*/certificate.pdf"))) == 1
+
+
+def test_deep_folder_nest_neither_recurses_nor_hangs(tmp_path):
+    # 1,500 nested folders under a serial: the stamp's walk is iterative and bounded
+    d = tmp_path / "L" / "AL15-1" / "thermal"
+    d.mkdir(parents=True)
+    nest(d, 1500, "x.csv")
+    files = archive.serial_files(tmp_path / "L", "AL15-1")
+    assert files == []                      # nothing within MAX_DEPTH levels is a file
+    assert [k for _, k in archive.walk_tree(tmp_path / "L" / "AL15-1")] == []

@@ -220,26 +220,39 @@ def serial_files(lot_dir, serial):
     """
     lot_dir = Path(lot_dir)
     out = []
-
-    def walk(d):
-        for name, k in list_dir(d, hidden=True):
-            p = d / name
-            rel = show(p.relative_to(lot_dir).as_posix(), 10**4)  # undecodable names: escaped
-            if k == "folder":
-                walk(p)
+    for p, k in walk_tree(lot_dir / serial, hidden=True):
+        rel = show(p.relative_to(lot_dir).as_posix(), 10**4)  # undecodable names: escaped
+        if k == "regular file":
+            try:
+                out.append((rel, hashlib.sha256(read_regular(p)).hexdigest()))
                 continue
-            if k == "regular file":
-                try:
-                    out.append((rel, hashlib.sha256(read_regular(p)).hexdigest()))
-                    continue
-                except Refused:
-                    _, st = lstat_kind(p)
-                    k = f"not read ({st.st_size if st else '?'} bytes)"
-            out.append((rel, k))
-
-    if is_real_dir(lot_dir / serial):
-        walk(lot_dir / serial)
+            except Refused:
+                _, st = lstat_kind(p)
+                k = f"not read ({st.st_size if st else '?'} bytes)"
+        out.append((rel, k))
     return sorted(out)
+
+
+#: Deepest folder level below a serial's folder that is looked into (the contract has
+#: 3: tumble/OA/T+20/); deeper entries are reported by the checks of each level.
+MAX_DEPTH = 6
+
+
+def walk_tree(root, hidden=False, max_depth=MAX_DEPTH):
+    """(path, kind) of every entry under a real folder, links not followed, iteratively
+    and at most ``max_depth`` folder levels deep (no recursion limit to hit)."""
+    if not is_real_dir(root):
+        return
+    stack = [(Path(root), 0)]
+    while stack:
+        d, depth = stack.pop()
+        for name, k in list_dir(d, hidden=hidden):
+            p = d / name
+            if k == "folder":
+                if depth < max_depth:
+                    stack.append((p, depth + 1))
+                continue
+            yield p, k
 
 
 class LotError(Exception):
@@ -772,22 +785,13 @@ def _lot_data_files(lot_dir, names):
     if key not in _LOT_FILES:
         by_size = {}
         for name in names:
-            root = Path(lot_dir) / name
-            if serial_name_problem(name) is not None or not is_real_dir(root):
+            if serial_name_problem(name) is not None:
                 continue
-
-            def walk(d, name=name):
-                for n, k in list_dir(d):
-                    p = d / n
-                    if k == "folder":
-                        walk(p)
-                    elif k == "regular file":
-                        st = os.lstat(p)
-                        if 0 < st.st_size <= MAX_FILE_BYTES:
-                            by_size.setdefault(st.st_size, []).append(
-                                (name, p.relative_to(lot_dir).as_posix(), p))
-
-            walk(root)
+            for p, k in walk_tree(Path(lot_dir) / name):
+                st = lstat_kind(p)[1] if k == "regular file" else None
+                if st is not None and 0 < st.st_size <= MAX_FILE_BYTES:
+                    by_size.setdefault(st.st_size, []).append(
+                        (name, p.relative_to(lot_dir).as_posix(), p))
         _LOT_FILES.clear()              # one lot at a time: bounded memory
         _LOT_FILES[key] = (by_size, {})
     return _LOT_FILES[key]

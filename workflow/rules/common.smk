@@ -98,16 +98,13 @@ def get_chunk_files_fingerprint(wildcards):
     """
     h = hashlib.sha256()
     for root in _chunk_serial_dirs(wildcards):
-        for d, dirs, fs in os.walk(root):
-            dirs.sort()
-            for f in sorted(fs):
-                p = os.path.join(d, f)
-                try:
-                    st = os.lstat(p)  # never follows a link out of the archive
-                except OSError:
-                    continue
-                rel = os.path.relpath(p, root.parent)
-                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
+        # lstat, iterative, bounded depth: no link followed, no recursion limit to hit
+        for p, _kind in _archive.walk_tree(root, hidden=True):
+            st = _archive.lstat_kind(p)[1]
+            if st is None:
+                continue
+            rel = os.path.relpath(p, root.parent)
+            h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
     return h.hexdigest()
 
 
