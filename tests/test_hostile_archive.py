@@ -21,6 +21,7 @@ import socket
 import stat
 import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -365,8 +366,18 @@ BAD_LOTS = {   # lot -> (edit of a good lot.yaml, needle of the expected line, m
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    base = tmp_path_factory.mktemp("hostile")
+def run():
+    # outside pytest's numbered temporary folders: pytest's clean-up of old ones recurses
+    # and would fail on the 1,200-deep nest (in every later session of the machine);
+    # rm -rf (fts, iterative) removes it here
+    base = Path(tempfile.mkdtemp(prefix="accelcal-hostile-"))
+    try:
+        yield _build_and_run(base)
+    finally:
+        subprocess.run(["rm", "-rf", "--", str(base)], check=False)
+
+
+def _build_and_run(base):
     scratch, arch, outside = base / "scratch", base / "archive", base / "outside"
     names = list(CASES)
     # distinct simulated serials (copies of one would all be "identical data")
@@ -752,11 +763,30 @@ def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
         assert len(list((res / lot).glob("*/certificate.pdf"))) == 1
 
 
-def test_deep_folder_nest_neither_recurses_nor_hangs(tmp_path):
+def test_deep_folder_nest_neither_recurses_nor_hangs():
     # 1,500 nested folders under a serial: the stamp's walk is iterative and bounded
-    d = tmp_path / "L" / "AL15-1" / "thermal"
+    top = Path(tempfile.mkdtemp(prefix="accelcal-deep-"))     # see the fixture: not tmp_path
+    d = top / "L" / "AL15-1" / "thermal"
     d.mkdir(parents=True)
-    nest(d, 1500, "x.csv")
-    files = archive.serial_files(tmp_path / "L", "AL15-1")
-    assert files == []                      # nothing within MAX_DEPTH levels is a file
-    assert [k for _, k in archive.walk_tree(tmp_path / "L" / "AL15-1")] == []
+    try:
+        nest(d, 1500, "x.csv")
+        files = archive.serial_files(top / "L", "AL15-1")
+        assert files == []                  # nothing within MAX_DEPTH levels is a file
+        assert [k for _, k in archive.walk_tree(top / "L" / "AL15-1")] == []
+    finally:
+        subprocess.run(["rm", "-rf", "--", str(top)], check=False)
+
+
+def test_folder_of_many_stray_files_gives_a_bounded_rejection(tmp_path):
+    d = tmp_path / "AL15-1" / "stability"
+    d.mkdir(parents=True)
+    for i in range(5000):
+        (d / f"junk{i:05d}.txt").write_bytes(b"")
+    files, reasons = ingest.run_files(archive.list_dir(d), "AL15-1/stability",
+                                      ingest.LAUNCH_FILE, "launch<n>.csv")
+    assert files == {}
+    assert len(reasons) == ingest.MAX_REASONS_PER_FILE + 1
+    assert reasons[-1] == {"file": "AL15-1/stability", "line": None, "message": "... and 4990 "
+                           "more unexpected entries in this folder"}
+    assert reasons[0]["message"] == ("unexpected regular file 'junk00000.txt' in stability "
+                                     "(only launch<n>.csv files belong there)")

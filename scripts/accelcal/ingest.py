@@ -720,6 +720,16 @@ def _file_name_hint(name, regex, pattern):
     return None
 
 
+def _cap_entries(reasons, rel_dir):
+    """At most MAX_REASONS_PER_FILE reasons about the entries of one folder, then a count
+    (a folder of a million stray files must not make a rejected.json of a million lines)."""
+    if len(reasons) <= MAX_REASONS_PER_FILE:
+        return reasons
+    return reasons[:MAX_REASONS_PER_FILE] + [reason(rel_dir, None, f"... and "
+                                                    f"{len(reasons) - MAX_REASONS_PER_FILE} "
+                                                    "more unexpected entries in this folder")]
+
+
 def run_files(entries, rel_dir, regex, pattern):
     """Numbered data files of a folder (cycles of a run, launches) and the reasons for the rest.
 
@@ -754,7 +764,7 @@ def run_files(entries, rel_dir, regex, pattern):
             reasons.append(reason(rel, None, _file_name_hint(name, regex, pattern) or (
                 f"unexpected {kind} '{show(name, 60)}' in {rel_dir.split('/', 1)[-1]} (only "
                 f"{pattern} files belong there)")))
-    return files, reasons
+    return files, _cap_entries(reasons, rel_dir)
 
 
 def serial_folder_reasons(entries, serial):
@@ -768,7 +778,7 @@ def serial_folder_reasons(entries, serial):
         out.append(reason(f"{serial}/{name}", None, f"unexpected {kind} '{show(name, 60)}' in "
                           f"the serial's folder (only tumble/, stability/ and thermal/ belong "
                           f"there){hint}"))
-    return out
+    return _cap_entries(out, serial)
 
 
 def thermal_reasons(tdir, rel_dir):
@@ -791,7 +801,7 @@ def thermal_reasons(tdir, rel_dir):
                 "ramp.csv" else ""
             out.append(reason(f"{rel_dir}/{name}", None, f"unexpected {k} '{show(name, 60)}' "
                               f"in thermal/ (only ramp.csv belongs there){hint}"))
-    return out, ramp
+    return _cap_entries(out, rel_dir), ramp
 
 
 def launch_reasons(launches, T0, max_offset_C):
