@@ -198,6 +198,84 @@ def test_binary_and_non_utf8_files():
     assert "UTF-8" in e.value.reasons[0]["message"]
 
 
+# --- messages that name the right thing (issue 13) ------------------------------------------
+
+def test_latin1_byte_names_its_line_and_the_byte():
+    text = cycle_text()
+    ln = data_lines(text)[30][0]
+    raw = text.encode().split(b"\n")
+    raw[ln - 1] += b" \xb0C"
+    with pytest.raises(InputError) as e:
+        ingest.parse_cycle(b"\n".join(raw), "f.csv", CFG, RANGE_V)
+    (r,) = e.value.reasons
+    assert r["line"] == ln
+    assert r["message"].startswith(f"line {ln} is not UTF-8 text: byte 0xB0 (invalid start "
+                                   "byte; in Latin-1 it would be '°')")
+
+
+def test_cr_only_line_ends_are_named_as_such():
+    (r,) = reasons_of(cycle_text().replace("\n", "\r"))
+    assert r["line"] == 1 and "lines end with CR only (old Mac format)" in r["message"]
+    text = cycle_text()
+    ln = data_lines(text)[5][0]
+    lines = text.split("\n")
+    lines[ln - 1] = lines[ln - 1].replace(",", ",\r", 1)     # a stray CR inside one line
+    (r,) = reasons_of("\n".join(lines))
+    assert r["line"] == ln and "carriage return (CR) without a line feed" in r["message"]
+
+
+def test_trailing_comma_in_the_header():
+    text = cycle_text()
+    lines = text.split("\n")
+    h = next(i for i, x in enumerate(lines) if not x.startswith("#"))
+    lines[h] += ","
+    (r,) = reasons_of("\n".join(lines))
+    assert r["line"] == h + 1
+    assert r["message"] == ("header 'time_s,position,stroke,voltage_V,temp_C,' ends with a comma "
+                            "(an empty column name after temp_C); expected "
+                            "'time_s,position,stroke,voltage_V,temp_C'")
+    lines[h] = "time_s,,position,stroke,voltage_V,temp_C"
+    (r,) = reasons_of("\n".join(lines))
+    assert "an empty column name (a stray comma?)" in r["message"]
+
+
+@pytest.mark.parametrize("extra", ["\n", "\n\n\n", "  \n"])
+def test_empty_lines_at_the_end_are_one_reason_naming_the_first(extra):
+    text = cycle_text()
+    n_lines = len(text.split("\n")) - 1             # text ends with its final line end
+    rs = reasons_of(text + extra)
+    k = extra.count("\n")
+    assert rs == [{"file": "S/tumble/OA/T+20/cycle1.csv", "line": n_lines + 1, "message":
+                   f"{k} empty line{'s' if k > 1 else ''} at the end of the file (from line "
+                   f"{n_lines + 1}): the stand writes none; was the file edited?"}]
+
+
+def test_unsafe_text_from_the_file_is_escaped_in_messages():
+    text = cycle_text()
+    ln = data_lines(text)[3][0]
+    (r,) = reasons_of(set_field(text, ln, 2, "F\u202eS\x07"))
+    assert r["message"] == "stroke 'F\\u202eS\\x07' is not FS or BS"
+
+
+@pytest.mark.parametrize("name, kind, expect", [
+    ("T+020", "folder", "it has leading zeros; not guessed (rename it T+20 if +20 degC"),
+    ("T20", "folder", "it has no sign"),
+    ("T+\uff12\uff10", "folder", "its digits are not ASCII digits"),
+    ("T-0", "folder", "not the canonical form"),
+    ("T+20", "symbolic link", "'T+20' is a symbolic link; links are not followed"),
+    ("T+20", "regular file", "'T+20' is a regular file, not a setpoint folder"),
+    ("warm", "folder", "'warm' is not a setpoint folder like T+20 or T-40"),
+])
+def test_setpoint_folder_names_are_refused_not_guessed(name, kind, expect):
+    assert ingest.SETPOINT_DIR.match(name) is None or kind != "folder"
+    assert expect in ingest.setpoint_dir_problem(name, kind)
+
+
+@pytest.mark.parametrize("name, ok", [("T+20", 20), ("T-40", -40), ("T+0", 0), ("T+125", 125)])
+def test_canonical_setpoint_folders(name, ok):
+    assert int(ingest.SETPOINT_DIR.match(name).group(1)) == ok
+
+
 # --- cut-short files -----------------------------------------------------------------------
 
 def test_cut_inside_a_number_last_row_parses_but_blocks_are_missing():
