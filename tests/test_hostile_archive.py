@@ -625,6 +625,24 @@ def test_number_yaml_reads_as_text_names_the_fix(tmp_path, written, fix):
     assert r["message"].endswith(f"; write {fix})")
 
 
+@pytest.mark.parametrize("written, reads", [("0123", "octal number 83"),
+                                            ("0x1F", "hexadecimal number 31"),
+                                            ("0b101", "binary number 5"),
+                                            ("1:30", "base-60 number 90"),
+                                            ("1:30.5", "base-60 number 90.5")])
+def test_numbers_yaml_reads_in_another_base_are_refused(tmp_path, written, reads):
+    text = lot_text("LU-1", [("AL15-00001", 1000.0)]).replace(
+        "level_arcsec: 2", f"level_arcsec: {written}")
+    (tmp_path / "lot.yaml").write_text(text)
+    with pytest.raises(archive.LotError) as e:
+        archive.load_lot(tmp_path)
+    (r,) = e.value.reasons
+    assert r["line"] == next(i for i, s in enumerate(text.split("\n"), 1) if "level_arc" in s)
+    assert r["message"] == (f"lot.yaml: stand/uncertainty/level_arcsec: written as {written}, "
+                            f"which YAML reads as the {reads}; write the number in plain "
+                            "decimal digits (or in quotes if it is text)")
+
+
 def test_nan_in_any_number_of_lot_yaml_is_refused_never_used(tmp_path):
     text = lot_text("LU-1", [("AL15-00001", 1000.0)])
     fields = numeric_fields(text)

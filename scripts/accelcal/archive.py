@@ -402,7 +402,7 @@ def _date_errors(meta, index):
 
 
 _TAG = "tag:yaml.org,2002:"
-_DECIMAL_INT = re.compile(r"\A[-+]?(0|[1-9][0-9]*)\Z", re.ASCII)
+_DECIMAL_INT = re.compile(r"\A[-+]?(0|[1-9][0-9_]*)\Z", re.ASCII)   # 1_000 reads as it looks
 
 
 def _where(path):
@@ -456,6 +456,11 @@ def _number_errors(meta, scalars, index):
             out.append((path, _r(line, f"lot.yaml: {_where(path)}: written as {show(src, 40)}, "
                                  f"which YAML reads as the {_int_form(src)} number {val}; write "
                                  "the number in plain decimal digits (or in quotes if it is "
+                                 "text)")))
+        elif tag == _TAG + "float" and ":" in src:          # YAML 1.1: 1:30.5 is 90.5
+            out.append((path, _r(line, f"lot.yaml: {_where(path)}: written as {show(src, 40)}, "
+                                 f"which YAML reads as the base-60 number {val}; write the "
+                                 "number in plain decimal digits (or in quotes if it is "
                                  "text)")))
         elif tag == _TAG + "float" and isinstance(val, float) and not math.isfinite(val):
             what = "not a number (NaN)" if val != val else "infinite"
