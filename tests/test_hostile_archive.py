@@ -610,16 +610,22 @@ def numeric_fields(text):
     return out
 
 
-@pytest.mark.parametrize("written, fix", [("2e-5", "2.0e-5"), ("1.0e300", "1.0e+300"),
-                                          ("5e3", "5.0e+3")])
-def test_number_yaml_reads_as_text_names_the_fix(tmp_path, written, fix):
-    text = lot_text("LU-1", [("AL15-00001", 1000.0)]).replace(
-        "acceleration_setting_g: 2.0e-5", f"acceleration_setting_g: {written}")
+def refused_value(tmp_path, line_start, written):
+    """The one reason of load_lot when the field on the line ``line_start`` (e.g.
+    'level_arcsec: 2') is written as ``written``, and that field's line."""
+    key = line_start.split(": ")[0]
+    text = lot_text("LU-1", [("AL15-00001", 1000.0)]).replace(line_start, f"{key}: {written}")
     (tmp_path / "lot.yaml").write_text(text)
     with pytest.raises(archive.LotError) as e:
         archive.load_lot(tmp_path)
     (r,) = e.value.reasons
-    line = next(i for i, s in enumerate(text.split("\n"), 1) if "acceleration_setting_g" in s)
+    return r, next(i for i, s in enumerate(text.split("\n"), 1) if f"{key}: " in s)
+
+
+@pytest.mark.parametrize("written, fix", [("2e-5", "2.0e-5"), ("1.0e300", "1.0e+300"),
+                                          ("5e3", "5.0e+3")])
+def test_number_yaml_reads_as_text_names_the_fix(tmp_path, written, fix):
+    r, line = refused_value(tmp_path, "acceleration_setting_g: 2.0e-5", written)
     assert r["line"] == line
     assert f"YAML 1.1 reads {written} as text, not as a number" in r["message"]
     assert r["message"].endswith(f"; write {fix})")
@@ -631,13 +637,8 @@ def test_number_yaml_reads_as_text_names_the_fix(tmp_path, written, fix):
                                             ("1:30", "base-60 number 90"),
                                             ("1:30.5", "base-60 number 90.5")])
 def test_numbers_yaml_reads_in_another_base_are_refused(tmp_path, written, reads):
-    text = lot_text("LU-1", [("AL15-00001", 1000.0)]).replace(
-        "level_arcsec: 2", f"level_arcsec: {written}")
-    (tmp_path / "lot.yaml").write_text(text)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(tmp_path)
-    (r,) = e.value.reasons
-    assert r["line"] == next(i for i, s in enumerate(text.split("\n"), 1) if "level_arc" in s)
+    r, line = refused_value(tmp_path, "level_arcsec: 2", written)
+    assert r["line"] == line
     assert r["message"] == (f"lot.yaml: stand/uncertainty/level_arcsec: written as {written}, "
                             f"which YAML reads as the {reads}; write the number in plain "
                             "decimal digits (or in quotes if it is text)")
