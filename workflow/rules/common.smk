@@ -77,7 +77,7 @@ def _chunk_serial_dirs(wildcards):
     """The chunk's serial folders that exist (names checked before use as paths)."""
     lot_dir = LOTS[wildcards.lot]["dir"]
     names = [n for n in get_chunk_serials(wildcards) if _archive.SERIAL_RE.match(n)]
-    return [lot_dir / n for n in names if (lot_dir / n).is_dir()]
+    return [lot_dir / n for n in names if _archive.is_real_dir(lot_dir / n)]
 
 
 def get_chunk_inputs(wildcards):
@@ -98,16 +98,13 @@ def get_chunk_files_fingerprint(wildcards):
     """
     h = hashlib.sha256()
     for root in _chunk_serial_dirs(wildcards):
-        for d, dirs, fs in os.walk(root):
-            dirs.sort()
-            for f in sorted(fs):
-                p = os.path.join(d, f)
-                try:
-                    st = os.stat(p)
-                except OSError:
-                    continue
-                rel = os.path.relpath(p, root.parent)
-                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        # lstat, iterative, bounded depth: no link followed, no recursion limit to hit
+        for p, _kind in _archive.walk_tree(root, hidden=True):
+            st = _archive.lstat_kind(p)[1]
+            if st is None:
+                continue
+            rel = os.path.relpath(p, root.parent)
+            h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
     return h.hexdigest()
 
 
