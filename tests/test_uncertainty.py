@@ -77,14 +77,23 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
             if e["value"] is None:
                 continue
             u = ub["coefficients"][k]
-            assert u["U"] > 0 and np.isfinite(u["U"]), k
-            assert u["k"] == CFG["uncertainty"]["coverage_factor"]
             lo, hi = u["coverage_interval"]
             assert lo <= e["value"] <= hi, k
+            if k in unc.ASYMMETRIC:   # chi-square interval: no U, the interval and its p
+                assert u["U"] is None and u["k"] is None, k
+                assert 0 < lo < e["value"] < hi, k
+                assert u["coverage_probability"] == pytest.approx(unc.coverage_probability(2))
+                continue
+            assert u["U"] > 0 and np.isfinite(u["U"]), k
+            assert u["k"] == CFG["uncertainty"]["coverage_factor"]
         assert ub["draws"] >= 10_000
     out = copy.deepcopy(outs[next(iter(outs))])
     res = runner.finish_results(out, meta, CFG, meta["serials"][0], "test", "0" * 64)
     for k, e in res["coefficients"].items():
+        if k in unc.ASYMMETRIC and e["value"] is not None:
+            assert e["U"] is None and e["k"] is None, k
+            assert len(e["coverage_interval"]) == 2 and 0 < e["coverage_probability"] < 1, k
+            continue
         assert (e["U"] is None) == (e["value"] is None), k
     res["certificate_id"] = "X"
     jsonschema.Draft202012Validator(schema).validate(res)
@@ -172,10 +181,16 @@ def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
         p = unc.coverage_probability(2.0)
         from scipy.stats import chi2
         hi = math.sqrt((nL - 1) / chi2.ppf((1 - p) / 2, nL - 1))
-        assert ub["k0L"]["U"] == pytest.approx(c["k0L"]["value"] * (hi - 1), rel=1e-9)
-        assert ub["k0L"]["coverage_interval"][1] == pytest.approx(c["k0L"]["value"] * hi)
+        lo = math.sqrt((nL - 1) / chi2.ppf((1 + p) / 2, nL - 1))
+        assert ub["k0L"]["U"] is None
+        assert ub["k0L"]["coverage_interval"] == pytest.approx(
+            [c["k0L"]["value"] * lo, c["k0L"]["value"] * hi], rel=1e-9)
+        assert ub["k0L"]["coverage_probability"] == pytest.approx(p)
         assert ub["k0D"]["U"] == pytest.approx(ub["gammaD"]["U"] * CFG["random"]["horizon_h"])
-        for k in ("k1", "p", "k0F", "k0_random", "bias_instability"):
+        for k in ("k1", "p", "k0F"):
+            lo_k, hi_k = ub[k]["coverage_interval"]
+            assert ub[k]["U"] is None and 0 < lo_k < c[k]["value"] < hi_k, k
+        for k in ("k0_random", "bias_instability"):
             assert ub[k]["U"] > 0, k
 
 

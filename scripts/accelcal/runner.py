@@ -102,7 +102,8 @@ def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
         e = res["coefficients"].get(k)
         if e is not None and e.get("value") is not None:
             e["U"], e["k"] = u["U"], u["k"]
-            e.update({x: u[x] for x in ("coverage_interval", "U_basis") if x in u})
+            e.update({x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
+                      if x in u})
     out["budget"] = ub
     res["uncertainty_budget"] = budget_record(ub, res["coefficients"])
     res["conformity"] = conformity.judge(res["coefficients"], out, cfg)

@@ -72,15 +72,23 @@ ARCSEC_RAD = math.pi / 648000.0
 SOURCES = {
     "typeA": "scatter between strokes (Type A)",
     "head": "dividing-head acceleration setting",
+    "head_angle": "dividing-head angle setting (one head, every run)",
     "volt_offset": "voltmeter accuracy (offset)",
     "volt_gain": "voltmeter accuracy (gain)",
     "resolution": "voltmeter resolution",
     "temperature": "temperature measurement",
+    "item_temperature": "item vs chamber-sensor temperature",
     "level": "spindle level (angle zero)",
+    "fixture": "fixture alignment (item on its fixture)",
     "resistor": "sense-resistor value",
     "g_local": "local gravity g_local",
+    "hysteresis": "temperature hysteresis hT (thermal history unknown)",
     "hinge": "hinge-model lack of fit",
 }
+
+#: Random components whose uncertainty is an asymmetric (chi-square) interval: results.json
+#: gives ``coverage_interval`` and ``coverage_probability`` with ``U`` (and ``k``) null.
+ASYMMETRIC = ("k0L", "k0F", "k1", "p")
 
 #: Coefficients produced by the Monte Carlo of the solve.
 MC_KEYS = ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "k2", "k3", "deltaO", "deltaP",
@@ -192,7 +200,7 @@ def _draw(rng, distribution, limit, shape):
 # inputs: what lot.yaml and the config say about the stand
 # --------------------------------------------------------------------------------------
 
-def stand_inputs(meta, cfg, R_ohm):
+def stand_inputs(meta, cfg, R_ohm, hT_g=None):
     """Limits of error of the Type B inputs (half-widths) and their distribution.
 
     Parameters
@@ -203,15 +211,22 @@ def stand_inputs(meta, cfg, R_ohm):
         Pipeline configuration (``uncertainty`` and ``ingest`` sections).
     R_ohm : float
         Stated sense-resistor value, ohm.
+    hT_g : float, optional
+        Measured full width of the temperature-hysteresis loop of the bias, g
+        (results ``hT``); None when no thermal ramp was recorded.
 
     Returns
     -------
     dict
-        ``distribution`` ('rectangular' or 'normal'), ``head_g`` (g),
-        ``volt_offset_V`` (V), ``volt_gain`` (relative), ``resolution_V``
-        (V, half-width), ``temperature_C`` (degC), ``level_rad`` (rad),
-        ``resistor_ohm`` (ohm), ``g_local_m_s2`` (m/s^2) and ``notes`` (how
-        each was obtained).
+        ``distribution`` ('rectangular' or 'normal'), ``head_g`` (g, the
+        older per-position-and-run acceleration-setting limit; 0 when
+        ``head_angle_arcsec`` is given), ``head_angle_rad`` (rad, one head
+        shared by every run), ``volt_offset_V`` (V), ``volt_gain``
+        (relative), ``resolution_V`` (V, half-width), ``temperature_C``
+        (degC), ``item_temperature_C`` (degC), ``level_rad`` (rad),
+        ``fixture_rad`` (rad), ``resistor_ohm`` (ohm), ``g_local_m_s2``
+        (m/s^2), ``hT_g`` (g, full loop width; 0 when not measured) and
+        ``notes`` (how each was obtained).
     """
     su = meta["stand"]["uncertainty"]
     ucfg = cfg.get("uncertainty", {})
@@ -219,12 +234,33 @@ def stand_inputs(meta, cfg, R_ohm):
     notes = {}
     pct = float(su["voltmeter_pct_of_range"])
     rng_V = float(su["voltmeter_range_V"])
-    mode = ucfg.get("voltmeter_error", "both")
     e_V = pct / 100.0 * rng_V
-    notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, acting as "
-                          + {"both": "an offset and, independently, a gain of the same "
-                                     "relative size",
-                             "offset": "an offset", "gain": "a gain"}[mode])
+    if su.get("voltmeter_pct_of_reading") is not None:
+        # "% of reading + % of range": each term once (archive format, optional fields)
+        pr = float(su["voltmeter_pct_of_reading"])
+        volt_offset, volt_gain = e_V, pr / 100.0
+        notes["voltmeter"] = (f"{pr:g} % of reading (a gain) + {pct:g} % of the {rng_V:g} V "
+                              f"range = {e_V:.3g} V (an offset common to every reading)")
+    else:
+        # older files: one combined limit, read as config uncertainty.voltmeter_error says
+        mode = ucfg.get("voltmeter_error", "both")
+        volt_offset = e_V if mode in ("both", "offset") else 0.0
+        volt_gain = pct / 100.0 if mode in ("both", "gain") else 0.0
+        notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, one combined "
+                              "limit acting as "
+                              + {"both": "an offset or a gain (unknown which: each counted, "
+                                         "with the full limit)",
+                                 "offset": "an offset", "gain": "a gain"}[mode])
+    if su.get("head_angle_arcsec") is not None:
+        head_g, head_rad = 0.0, float(su["head_angle_arcsec"]) * ARCSEC_RAD
+        notes["head"] = ("stand.uncertainty.head_angle_arcsec: an angle error per graduation, "
+                         "the same in every run on the head"
+                         + ("; acceleration_setting_g not used (the same error stated twice)"
+                            if "acceleration_setting_g" in su else ""))
+    else:
+        head_g, head_rad = float(su["acceleration_setting_g"]), 0.0
+        notes["head"] = ("stand.uncertainty.acceleration_setting_g (older form): along IA, "
+                         "per position and run")
     res = su.get("resolution_V", cfg.get("ingest", {}).get("resolution_V", 1e-7))
     notes["resolution"] = ("stand.uncertainty.resolution_V" if "resolution_V" in su
                            else "config ingest.resolution_V")
@@ -239,16 +275,24 @@ def stand_inputs(meta, cfg, R_ohm):
     else:
         g_lim = float(ucfg.get("g_local_limit_m_s2", 5e-5))
         notes["g_local"] = "config default (g_local taken as correct to its last stated digit)"
+    hT = float(hT_g) if hT_g is not None and np.isfinite(hT_g) else 0.0
+    notes["hysteresis"] = (f"measured loop width hT = {hT:.3g} g: each run off the mid-curve "
+                           "by up to hT/2" if hT > 0 else
+                           "no measured hysteresis (no thermal ramp): not included")
     return {
         "distribution": dist,
-        "head_g": float(su["acceleration_setting_g"]),
-        "volt_offset_V": e_V if mode in ("both", "offset") else 0.0,
-        "volt_gain": pct / 100.0 if mode in ("both", "gain") else 0.0,
+        "head_g": head_g,
+        "head_angle_rad": head_rad,
+        "volt_offset_V": volt_offset,
+        "volt_gain": volt_gain,
         "resolution_V": float(res) / 2.0,
         "temperature_C": float(su["temperature_C"]),
+        "item_temperature_C": float(su.get("item_temperature_C") or 0.0),
         "level_rad": float(su["level_arcsec"]) * ARCSEC_RAD,
+        "fixture_rad": float(su.get("fixture_alignment_rad") or 0.0),
         "resistor_ohm": r_lim + r_res / 2.0,
         "g_local_m_s2": g_lim,
+        "hT_g": hT,
         "R_ohm": float(R_ohm),
         "notes": notes,
     }
@@ -373,6 +417,14 @@ class Problem:
             if m == "OA":
                 d = d + b[5] * aP
             self.dYda[i] = d
+        # d(output)/d(theta) per run and position (mA/rad), central difference of eq. 1
+        # (the rotations of the level, fixture and head-angle sources are arcseconds: the
+        # second-order term, ~eps^2 * 1 mA, is below 1e-9 mA)
+        h = 1e-4
+        self.dYdth = np.array([(self.output_at(i, self.theta + h)
+                                - self.output_at(i, self.theta - h)) / (2 * h)
+                               for i in range(self.R)])
+        self.mount_index = np.array([("OA", "PA").index(m) for m in self.mounts], int)
 
     def output_at(self, i, theta_rad):
         """Eq. 1 output (mA) of run ``i`` with its nominal coefficients at angles ``theta_rad``."""
@@ -669,6 +721,23 @@ def build_sources(P, inp, lof_std=None):
         src["head"] = Source("head", (P.R, 8), half_width(a, dist),
                              lambda rng, n: _draw(rng, dist, a, (n, P.R, 8)), head_eff, dist,
                              f"+-{a:g} g along IA per position and run")
+    ha = inp.get("head_angle_rad", 0.0)
+    if ha > 0:
+        # one angle error per graduation (positions 1 and 9 share one), the same in every
+        # run on the head: dY_rJ = eps_J * dY_r/dtheta(theta_J), correlated between runs
+        pos = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0])
+        GA = np.zeros((P.R, 6, 8))
+        for j, kk in enumerate(pos):
+            GA[:, :, kk] += P.Xs[:, :, j] * P.dYdth[:, None, j]
+
+        def head_angle_eff(x):
+            return Effects(x.shape[0], dB=np.einsum("rpk,kn->rpn", GA,
+                                                    np.ascontiguousarray(x.T)))
+
+        src["head_angle"] = Source("head_angle", (8,), half_width(ha, dist),
+                                   lambda rng, n: _draw(rng, dist, ha, (n, 8)), head_angle_eff,
+                                   dist, f"+-{ha / ARCSEC_RAD:g} arcsec per graduation, "
+                                   "common to every run")
     e = inp["volt_offset_V"]
     if e > 0:
         src["volt_offset"] = Source(
@@ -700,22 +769,33 @@ def build_sources(P, inp, lof_std=None):
             lambda rng, n: _draw(rng, dist, tl, (n, ns)),
             lambda x: Effects(x.shape[0], dT=x[:, P.sp_index]), dist,
             f"+-{tl:g} degC per setpoint")
+    ti = inp.get("item_temperature_C", 0.0)
+    if ti > 0:
+        # the item is not at the chamber sensor's temperature: an error of each run's
+        # temperature of its own (the gradient differs between mountings and setpoints)
+        src["item_temperature"] = Source(
+            "item_temperature", (P.R,), half_width(ti, dist),
+            lambda rng, n: _draw(rng, dist, ti, (n, P.R)),
+            lambda x: Effects(x.shape[0], dT=x), dist, f"+-{ti:g} degC per run")
     lv = inp["level_rad"]
+    dBdth = np.einsum("rpj,rj->rp", P.Xs, P.dYdth)   # dY = eps * dY/dtheta, through the solve
     if lv > 0:
-        # first order in the rotation eps (the second-order term, ~eps^2 * 1 mA, is
-        # below 1e-9 mA for arcsecond errors)
-        h = 1e-4
-        dYdth = np.array([(P.output_at(i, P.theta + h) - P.output_at(i, P.theta - h)) / (2 * h)
-                          for i in range(P.R)])
-
-        dBdth = np.einsum("rpj,rj->rp", P.Xs, dYdth)   # dY = x * dYdth, through the solve
-
         def level_eff(x):
             return Effects(x.shape[0], dB=dBdth[:, :, None] * x.T[:, None, :])
 
         src["level"] = Source("level", (P.R,), half_width(lv, dist),
                               lambda rng, n: _draw(rng, dist, lv, (n, P.R)), level_eff, dist,
                               f"+-{lv / ARCSEC_RAD:g} arcsec rotation per run")
+    fx = inp.get("fixture_rad", 0.0)
+    if fx > 0:
+        # the item sits on the fixture once per mount: a rotation about the spindle shared
+        # by every run of that mount (one to one into delta at T0, none in the slopes)
+        def fixture_eff(x):
+            return Effects(x.shape[0], dB=dBdth[:, :, None] * x[:, P.mount_index].T[:, None, :])
+
+        src["fixture"] = Source("fixture", (2,), half_width(fx, dist),
+                                lambda rng, n: _draw(rng, dist, fx, (n, 2)), fixture_eff, dist,
+                                f"+-{fx:.3g} rad rotation of the item per mount")
     rl = inp["resistor_ohm"]
     if rl > 0:
         src["resistor"] = Source(
@@ -731,6 +811,23 @@ def build_sources(P, inp, lof_std=None):
             lambda rng, n: _draw(rng, dist, gl, (n, 1)),
             lambda x: Effects(x.shape[0], gamma_ratio=(g0 + x[:, 0]) / g0), dist,
             f"+-{gl:.3g} m/s^2")
+    hT = inp.get("hT_g", 0.0)
+    if hT > 0:
+        # unknown thermal history: each run sits on the heating or the cooling branch of
+        # the loop, off its mid-curve by hT/2 * sin(phi), phi uniform (arcsine distribution,
+        # u = hT / (2 sqrt 2)); a bias shift, K1_r * x on every position mean (all in K0)
+        a_h = hT / 2.0
+        K1r = P.beta_s[:, 1]
+
+        def hyst_eff(x):
+            dB = np.zeros((P.R, 6, x.shape[0]))
+            dB[:, 0, :] = K1r[:, None] * x.T
+            return Effects(x.shape[0], dB=dB)
+
+        src["hysteresis"] = Source(
+            "hysteresis", (P.R,), a_h / math.sqrt(2.0),
+            lambda rng, n: a_h * np.sin(2.0 * math.pi * rng.random((n, P.R))), hyst_eff,
+            "arcsine", f"+-{a_h:.3g} g (hT/2) on the bias, per run")
     if lof_std:
         names = sorted(lof_std)
         sizes = [P.sets[SERIES[s][0]].size for s in names]
@@ -765,14 +862,16 @@ def lack_of_fit(P, sources, rng, n=2000):
     is mostly the scatter of the residual itself.
     """
     out = {}
-    indep = [sources[k] for k in ("typeA", "head", "resolution", "level") if k in sources]
+    indep = [sources[k] for k in ("typeA", "head", "resolution", "level", "hysteresis")
+             if k in sources]
     if not indep or all(P.sets[st].size <= len(P.use.get(st, [0, 1, 2]))
                         for st in ("all", "OA", "PA")):
         return out
     E = Effects.combine([s.effects(s.sample(rng, n)) for s in indep])
     ser = propagate(P, E, per_run=True)["_series"]
     nom = propagate(P, Effects(1), per_run=True)
-    uT = sources["temperature"].std[0] if "temperature" in sources else 0.0
+    uT = math.hypot(*(sources[k].std[0] if k in sources else 0.0
+                      for k in ("temperature", "item_temperature")))
     for s, (set_name, _) in SERIES.items():
         idx = P.sets[set_name]
         if idx.size == 0 or s not in ser:
@@ -909,10 +1008,15 @@ def random_uncertainties(out, cfg, k):
 
     def put(key, U, interval, basis, source):
         if key in res and res[key].get("value") is not None and np.isfinite(U):
-            got[key] = {"U": float(U), "k": float(k),
+            asym = key in ASYMMETRIC
+            got[key] = {"U": None if asym else float(U), "k": None if asym else float(k),
+                        "U_upper": float(U),
                         "interval": [float(interval[0]), float(interval[1])],
-                        "U_basis": basis,
-                        "budget": [{"source": source, "u": float(U) / k,
+                        "coverage_probability": p,
+                        "U_basis": basis.replace("upper side of the chi-square interval",
+                                                 "chi-square interval") if asym else basis,
+                        "budget": [{"source": source,
+                                    "u": None if asym else float(U) / k,
                                     "distribution": basis}]}
 
     t0_runs = [r for r in out["runs"] if abs(r["setpoint_C"] - T0) < 0.5]
@@ -1171,7 +1275,8 @@ def evaluate(out, meta, cfg, n_draws=None):
     seed = serial_seed(ucfg.get("seed", 0), serial)
     rng = np.random.default_rng(seed)
     P = Problem(out["runs"], out["gamma"], out["R_ohm"], res["reference_temperature_C"])
-    inp = stand_inputs(meta, cfg, out["R_ohm"])
+    hT = (coeffs.get("hT") or {}).get("value")
+    inp = stand_inputs(meta, cfg, out["R_ohm"], hT)
     sources = build_sources(P, inp)
     lof = lack_of_fit(P, sources, rng)
     if lof:
@@ -1199,9 +1304,11 @@ def evaluate(out, meta, cfg, n_draws=None):
     for key, v in random_uncertainties(out, cfg, k).items():
         result["coefficients"][key] = {"U": v["U"], "k": v["k"],
                                        "coverage_interval": v["interval"],
+                                       "coverage_probability": v["coverage_probability"],
                                        "U_basis": v["U_basis"]}
         result["budget"][key] = v["budget"]
-        result["u"][key] = v["U"] / k
+        # asymmetric intervals (ASYMMETRIC) have no standard uncertainty to state
+        result["u"][key] = None if v["U"] is None else v["U"] / k
     for key, e in coeffs.items():
         if e.get("value") is not None and key not in result["coefficients"]:
             result["missing"].append(key)

@@ -35,9 +35,20 @@ properties:
             calibration_due: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
       uncertainty:
         type: object
-        required: [acceleration_setting_g, voltmeter_pct_of_range, voltmeter_range_V, temperature_C, level_arcsec]
+        required: [voltmeter_pct_of_range, voltmeter_range_V, temperature_C, level_arcsec]
+        # the dividing head: the older acceleration_setting_g or head_angle_arcsec (optional
+        # field added after version 1, preferred when both are given); one of them
+        anyOf:
+          - required: [acceleration_setting_g]
+          - required: [head_angle_arcsec]
         properties:
           acceleration_setting_g: {type: number, minimum: 0}
+          # optional fields added after version 1 (archive-format.md); bounds: a stand that
+          # states more than these is not a calibration stand (a unit slip, e.g. % as ppm)
+          head_angle_arcsec: {type: number, minimum: 0, maximum: 3600}
+          voltmeter_pct_of_reading: {type: number, minimum: 0, maximum: 10}
+          item_temperature_C: {type: number, minimum: 0, maximum: 20}
+          fixture_alignment_rad: {type: number, minimum: 0, maximum: 0.05}
           voltmeter_pct_of_range: {type: number, minimum: 0}
           voltmeter_range_V: {type: number, exclusiveMinimum: 0}
           temperature_C: {type: number, minimum: 0}

@@ -1,0 +1,219 @@
+"""Issue 11, uncertainty budget: the dividing head's angle error (one head, every run),
+the voltmeter's two terms used once each, item temperature, fixture alignment,
+temperature hysteresis, and the lot.yaml fields that feed them (old files stay valid).
+
+Sensitivities are checked against the physics (exact eq. 1 outputs at perturbed angles,
+one-to-one rotations into delta), not against numbers taken from the code.
+"""
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from accelcal import archive, model, simulate
+from accelcal import uncertainty as unc
+from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
+
+R3 = math.sqrt(3.0)
+GAMMA = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
+
+
+def _meta(su):
+    return {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"], "uncertainty": su}}
+
+
+@pytest.fixture(scope="module")
+def problem():
+    rng = np.random.default_rng(11)
+    tr, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0)
+    return tr, unc.Problem(runs, GAMMA, R, T0), R
+
+
+def _by_source(P, su, R, hT=None):
+    inp = unc.stand_inputs(_meta(su), CFG, R, hT)
+    return inp, unc.gum_first_order(P, unc.build_sources(P, inp))[1]
+
+
+def test_head_angle_effect_is_eq1_at_the_perturbed_angles(problem):
+    """One angle error per graduation, the same in every run: the source's image equals
+    re-solving eq. 1 outputs computed at theta_J + eps_J (positions 1 and 9 share eps_1)."""
+    _, P, R = problem
+    su = {**DEMO_U, "head_angle_arcsec": 3.0}
+    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R))["head_angle"]
+    eps = np.array([[2.0, -1.0, 0.5, 3.0, -2.5, 1.5, -0.5, 1.0]]) * unc.ARCSEC_RAD
+    got = unc.propagate(P, src.effects(eps))
+    th = model.position_angles_rad() + eps[0][[0, 1, 2, 3, 4, 5, 6, 7, 0]]
+    dY = np.array([[P.output_at(i, th) - P.output_at(i, model.position_angles_rad())
+                    for i in range(P.R)]])
+    ref = unc.propagate(P, unc.Effects(1, dY=dY))
+    nom = unc.propagate(P, unc.Effects(1))
+    for k in ("K0", "K1", "k0", "deltaO", "deltaP", "lambdaT1", "betaT2"):
+        d_ref = ref[k][0] - nom[k][0]
+        assert abs(d_ref) > 0, k
+        assert got[k][0] - nom[k][0] == pytest.approx(d_ref, rel=1e-4), k
+
+
+def test_head_angle_is_common_to_every_run(problem):
+    """A shared error moves every run alike: it cancels in the temperature slopes, where
+    the same limit applied per run independently would not (the per-run level rotation
+    is exactly such an independent error with the same sensitivity)."""
+    _, P, R = problem
+    zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
+    inp, by = _by_source(P, {**zero, "head_angle_arcsec": 2.0, "level_arcsec": 2.0}, R)
+    # a constant angle on every graduation is a rotation: delta moves one to one
+    for k in ("deltaO", "deltaP"):
+        assert by[k]["head_angle"] > 0.3 * by[k]["level"], k
+    # slopes: the common error cancels to a small fraction of the independent one
+    for k in ("gammaOT1", "gammaOT2", "gammaPT1", "gammaPT2"):
+        assert by[k]["head_angle"] < 0.2 * by[k]["level"], k
+    # ... and of its own effect on the value at T0 (over the 60 degC of one side)
+    K1 = unc.propagate(P, unc.Effects(1))["K1"][0]
+    for k in ("lambdaT1", "lambdaT2"):
+        assert by[k]["head_angle"] * 60 < 0.05 * by["k0"]["head_angle"], k
+    for k in ("betaT1", "betaT2"):
+        assert by[k]["head_angle"] * 60 < 0.05 * by["K1"]["head_angle"] / K1 * 1e6, k
+
+
+def test_head_angle_replaces_acceleration_setting(problem):
+    _, P, R = problem
+    src_old = unc.build_sources(P, unc.stand_inputs(_meta(DEMO_U), CFG, R))
+    assert "head" in src_old and "head_angle" not in src_old
+    both = unc.build_sources(P, unc.stand_inputs(_meta({**DEMO_U, "head_angle_arcsec": 2}),
+                                                 CFG, R))
+    assert "head_angle" in both and "head" not in both   # never the same error twice
+
+
+def test_voltmeter_two_terms_each_once(problem):
+    _, P, R = problem
+    zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
+    nom = unc.propagate(P, unc.Effects(1))
+    # 34401A, 10 V range: 0.0035 % of reading + 0.0005 % of range
+    inp, by = _by_source(P, {**zero, "voltmeter_pct_of_reading": 0.0035,
+                             "voltmeter_pct_of_range": 0.0005}, R)
+    assert inp["volt_offset_V"] == pytest.approx(0.0005 / 100 * 10)
+    assert inp["volt_gain"] == pytest.approx(0.0035 / 100)
+    assert by["K0"]["volt_offset"] == pytest.approx(0.0005 / 100 * 10 / R * 1e3 / R3, rel=1e-6)
+    assert by["K1"]["volt_gain"] / nom["K1"][0] == pytest.approx(0.0035 / 100 / R3, rel=1e-3)
+    # older files: "% of range" alone keeps its meaning (config voltmeter_error: both)
+    inp_old, by_old = _by_source(P, {**zero, "voltmeter_pct_of_range": 0.003}, R)
+    assert inp_old["volt_offset_V"] == pytest.approx(0.003 / 100 * 10)
+    assert inp_old["volt_gain"] == pytest.approx(0.003 / 100)
+    cfg_off = {**CFG, "uncertainty": {**CFG["uncertainty"], "voltmeter_error": "offset"}}
+    inp_o = unc.stand_inputs(_meta({**zero, "voltmeter_pct_of_range": 0.003}), cfg_off, R)
+    assert inp_o["volt_gain"] == 0.0 and inp_o["volt_offset_V"] > 0
+
+
+def test_item_temperature_fixture_and_hysteresis(problem):
+    _, P, R = problem
+    zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
+    su = {**zero, "item_temperature_C": 0.3, "fixture_alignment_rad": 1e-4}
+    hT = 3e-4
+    inp, by = _by_source(P, su, R, hT)
+    nom = unc.propagate(P, unc.Effects(1))
+    # item temperature: the T0 run's error moves K1(T0) along the K1 slope of its side
+    i0 = int(np.argmin(np.abs(P.dT)))
+    K1s = np.array([P.beta[i][1] for i in range(P.R)])
+    # slope of the side of the T0 run, from the two runs of that side (both mounts)
+    side = np.flatnonzero(np.sign(P.dT) == np.sign(P.dT[i0]))
+    far = side[np.argmax(np.abs(P.dT[side]))]
+    slope = (K1s[far] - K1s[i0]) / (P.dT[far] - P.dT[i0])
+    assert by["K1"]["item_temperature"] == pytest.approx(
+        abs(slope) * 0.3 / R3 / math.sqrt(2), rel=0.25)   # two T0 runs share the weight
+    # fixture: a rotation of the item on its fixture goes one to one into delta at T0,
+    # the same in every run of a mount: nothing into the slopes or K1
+    for k in ("deltaO", "deltaP"):
+        assert by[k]["fixture"] == pytest.approx(1e-4 / R3, rel=0.02), k
+    for k in ("gammaOT1", "gammaOT2", "gammaPT1", "gammaPT2"):
+        assert by[k]["fixture"] < 1e-3 * 1e-4 / R3 / 60, k
+    assert by["K1"]["fixture"] < 1e-6 * nom["K1"][0]
+    # hysteresis: each run off the mid-curve by hT/2 * sin(phi): u = hT / (2 sqrt 2) on the
+    # bias of a run; the two T0 runs share the value at T0
+    assert by["k0"]["hysteresis"] == pytest.approx(hT / 2 / math.sqrt(2) / math.sqrt(2),
+                                                   rel=0.1)
+    assert by["K1"]["hysteresis"] < 1e-9 * nom["K1"][0]
+    assert by["deltaO"]["hysteresis"] < 1e-9
+    x = unc.build_sources(P, inp)["hysteresis"].sample(np.random.default_rng(0), 20000)
+    assert np.max(np.abs(x)) <= hT / 2
+    assert np.std(x) == pytest.approx(hT / 2 / math.sqrt(2), rel=0.02)
+    # not measured (no ramp): no source
+    inp0 = unc.stand_inputs(_meta(su), CFG, R, None)
+    assert "hysteresis" not in unc.build_sources(P, inp0)
+
+
+def test_new_sources_monte_carlo_matches_first_order(problem):
+    _, P, R = problem
+    su = {**DEMO_U, "head_angle_arcsec": 2.0, "voltmeter_pct_of_reading": 0.0035,
+          "voltmeter_pct_of_range": 0.0005, "item_temperature_C": 0.3,
+          "fixture_alignment_rad": 1e-4}
+    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R, 3e-4))
+    assert {"head_angle", "item_temperature", "fixture", "hysteresis"} <= set(src)
+    mc = unc.monte_carlo(P, src, 20000, np.random.default_rng(3))
+    u_gum, by = unc.gum_first_order(P, src)
+    for k in ("K1", "k0", "deltaO", "deltaP", "betaT1", "lambdaT2"):
+        assert mc["u"][k] == pytest.approx(u_gum[k], rel=0.04), k
+        for sk in ("head_angle", "item_temperature", "fixture", "hysteresis"):
+            if by[k][sk] > 0.05 * u_gum[k]:
+                assert mc["u_source"][k][sk] == pytest.approx(by[k][sk], rel=0.05), (k, sk)
+
+
+# ------------------------------------------------------------------------------------
+# lot.yaml schema: the new optional fields, older files
+# ------------------------------------------------------------------------------------
+
+def _write_lot(tmp_path, edit):
+    d = tmp_path / "L1"
+    d.mkdir(parents=True)
+    doc = yaml.safe_load(simulate.lot_yaml_text("L1", [("AL15-00001", 1000.0)],
+                                                simulate.DEFAULT_STAND))
+    edit(doc["stand"]["uncertainty"])
+    (d / "lot.yaml").write_text(yaml.safe_dump(doc, sort_keys=False))
+    return d
+
+
+NEW = {"head_angle_arcsec": 2, "voltmeter_pct_of_reading": 0.0035, "item_temperature_C": 0.3,
+       "fixture_alignment_rad": 1e-4}
+
+
+def test_schema_accepts_old_and_new_files(tmp_path):
+    old = archive.load_lot(_write_lot(tmp_path / "a", lambda u: None))
+    assert "head_angle_arcsec" not in old["stand"]["uncertainty"]
+    new = archive.load_lot(_write_lot(tmp_path / "b", lambda u: u.update(NEW)))
+    assert new["stand"]["uncertainty"]["head_angle_arcsec"] == 2
+    # a new file may drop the older acceleration_setting_g for head_angle_arcsec
+    only = archive.load_lot(_write_lot(tmp_path / "c", lambda u: (
+        u.update(NEW), u.pop("acceleration_setting_g"))))
+    inp = unc.stand_inputs(only, CFG, 1000.0)
+    assert inp["head_g"] == 0 and inp["head_angle_rad"] == pytest.approx(2 * unc.ARCSEC_RAD)
+
+
+@pytest.mark.parametrize("field,value", [
+    ("head_angle_arcsec", -1), ("head_angle_arcsec", 1e5), ("head_angle_arcsec", "2"),
+    ("voltmeter_pct_of_reading", -0.1), ("voltmeter_pct_of_reading", 35),
+    ("item_temperature_C", -0.3), ("item_temperature_C", 300),
+    ("fixture_alignment_rad", -1e-4), ("fixture_alignment_rad", 1.0),
+])
+def test_schema_rejects_bad_new_fields(tmp_path, field, value):
+    d = _write_lot(tmp_path, lambda u: u.update({field: value}))
+    with pytest.raises(archive.LotError) as e:
+        archive.load_lot(d)
+    assert field in str(e.value.reasons)
+
+
+def test_schema_needs_one_head_field(tmp_path):
+    d = _write_lot(tmp_path, lambda u: u.pop("acceleration_setting_g"))
+    with pytest.raises(archive.LotError):
+        archive.load_lot(d)
+
+
+def test_certificate_prints_the_interval_not_plus_minus_U():
+    from accelcal import report
+
+    coeffs = {"k1": {"value": 21.3, "unit": "ppm", "U": None, "k": None,
+                     "coverage_interval": [14.71, 38.27], "coverage_probability": 0.9545},
+              "k0D": {"value": 1.2e-5, "unit": "g", "U": 3.4e-6, "k": 2.0}}
+    rows = {r["key"]: r for r in report.table_rows(coeffs, [("k1", "a"), ("k0D", "b")])}
+    assert rows["k1"]["interval"] and not rows["k0D"]["interval"]
+    assert rows["k1"]["U"] == "14.7 … 38.3 (95.5 %)" and rows["k1"]["value"] == "21.3"
+    assert rows["k1"]["k"] == ""                          # no "(k = 2)" beside an interval
+    assert rows["k0D"]["U"] == "0.34e-5" and rows["k0D"]["k"] == "2"
