@@ -14,7 +14,7 @@ RESULTS ?= results
 # clear it, so that the next run completes (outputs are atomic, jobs rerun as needed).
 UNLOCK = $(PY) scripts/unlock_stale.py
 
-.PHONY: run batch test lint bench clean
+.PHONY: run batch test lint bench clean validation
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -47,3 +47,10 @@ bench: $(STAMP)
 
 clean:
 	rm -rf results .snakemake
+
+# validation study (issue 11, docs/validation-study.md): 200 + 6 x 30 simulated serials,
+# in-process on 2 workers, a few minutes; VALIDATION_ARGS="--serials 50" for a shorter one
+validation: $(STAMP)
+	@mkdir -p results
+	$(PY) scripts/validation_study.py --json results/validation-study.json $(VALIDATION_ARGS) \
+		| tee results/validation-study.md

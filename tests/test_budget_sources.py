@@ -127,15 +127,14 @@ def test_item_temperature_fixture_and_hysteresis(problem):
     for k in ("gammaOT1", "gammaOT2", "gammaPT1", "gammaPT2"):
         assert by[k]["fixture"] < 1e-3 * 1e-4 / R3 / 60, k
     assert by["K1"]["fixture"] < 1e-6 * nom["K1"][0]
-    # hysteresis: each run off the mid-curve by hT/2 * sin(phi): u = hT / (2 sqrt 2) on the
-    # bias of a run; the two T0 runs share the value at T0
-    assert by["k0"]["hysteresis"] == pytest.approx(hT / 2 / math.sqrt(2) / math.sqrt(2),
-                                                   rel=0.1)
+    # hysteresis: the runs of a setpoint on one saturated branch, +-hT/2: u = hT/2 on their
+    # bias, shared by both mounts' T0 runs, so all of it in k0 at T0 (3 setpoints)
+    assert by["k0"]["hysteresis"] == pytest.approx(hT / 2, rel=0.05)
     assert by["K1"]["hysteresis"] < 1e-9 * nom["K1"][0]
     assert by["deltaO"]["hysteresis"] < 1e-9
     x = unc.build_sources(P, inp)["hysteresis"].sample(np.random.default_rng(0), 20000)
-    assert np.max(np.abs(x)) <= hT / 2
-    assert np.std(x) == pytest.approx(hT / 2 / math.sqrt(2), rel=0.02)
+    assert np.allclose(np.abs(x), hT / 2)
+    assert np.std(x) == pytest.approx(hT / 2, rel=0.02)
     # not measured (no ramp): no source
     inp0 = unc.stand_inputs(_meta(su), CFG, R, None)
     assert "hysteresis" not in unc.build_sources(P, inp0)

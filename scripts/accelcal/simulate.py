@@ -12,6 +12,17 @@ with dT = T - T0 and hinge slopes (index 1 for dT > 0, 2 for dT < 0)::
     dP(T)  = deltaP + gammaP(dT) * dT        -> MP = dP(T) * K1(T)
     K2 = k2*K1(T), K3 = k3*K1(T), MiP = deltaIP*K1(T)
 
+Extensions beyond eq. 1 (issue 11, for the validation study,
+``docs/validation-study.md``), every one OFF by default so that the demo lot
+regenerates byte for byte (the extra random draws are made only when an
+extension is on).  Truth keys (``DEFAULT_TRUTH`` does not hold them; 0 when
+absent): ``Kpp_g_per_g2``, ``Kipp_g_per_g3`` (cross-axis a_P^2 and a_i*a_P^2
+terms, mount OA), ``Koo_g_per_g2``, ``Kioo_g_per_g3`` (the same on a_O, mount
+PA), ``betaT_curv_ppm_per_degC2`` (K1 *= 1 + c*dT^2*1e-6) and
+``lambdaT_curv_g_per_degC2`` (k0 += c*dT^2).  Stand keys: see ``EXTENSIONS``.
+:func:`reported_truth` gives what each reported coefficient estimates when
+those terms are present (the composites of an 8-point single-plane tumble).
+
 Command line::
 
     python scripts/accelcal/simulate.py OUT_ARCHIVE --lot LDEMO --serials 4 --seed 1
@@ -78,6 +89,26 @@ DEFAULT_STAND = {
     "hysteresis_width_C": 8.0,    # temperature scale over which the loop saturates
 }
 
+#: Stand extensions (issue 11), all off by default; merged under DEFAULT_STAND.
+EXTENSIONS = {
+    "head_angle_errors_rad": None,   # 8 graduation errors (positions 1..8; 9 = 1), every run
+    "level_limit_rad": 0.0,          # spindle level error per run, uniform +-limit
+    "fixture_errors_rad": None,      # {mount: rotation of the item on its fixture}, rad
+    "voltmeter_offset_V": 0.0,       # reading = (1 + gain) * true + offset
+    "voltmeter_gain": 0.0,
+    "voltmeter_resolution_V": 0.0,   # readings quantised to this step (34401A, 6.5 digits: 1e-6)
+    "temp_sensor_errors_C": None,    # {setpoint: recorded - true sensor temperature}
+    "item_offset_limit_C": 0.0,      # item - chamber sensor per run, uniform +-limit
+    "run_drift_C_per_h": 0.0,        # chamber drift during a run (sign drawn per run)
+    "thermal_lag_s": 0.0,            # the item lags the sensor (first order): -rate * lag
+    "hysteresis_in_runs": False,     # each run on the heating or cooling branch of the hT loop
+    "settling_g": 0.0,               # transient at the start of every position block, g ...
+    "settling_tau_s": 5.0,           # ... decaying with this time constant
+    "sense_resistor_error_ohm": 0.0,  # true - stated resistor value
+    "g_local_error_m_s2": 0.0,       # true - stated local gravity
+    "lot_uncertainty": None,         # stand.uncertainty lines of lot.yaml {key: value}
+}
+
 OVERLOAD = "9.90000000E+37"
 
 
@@ -90,9 +121,13 @@ def hinge(dT, s_above, s_below):
 def coefficients_at(truth, T_C, T0_C, mount):
     """True eq. 1 coefficients (mA units) of ``mount`` at temperature ``T_C``."""
     dT = T_C - T0_C
-    K1 = truth["K1_mA_per_g"] * (1 + 1e-6 * hinge(dT, truth["betaT1_ppm_per_degC"],
-                                                  truth["betaT2_ppm_per_degC"]))
+    rel = hinge(dT, truth["betaT1_ppm_per_degC"], truth["betaT2_ppm_per_degC"])
+    if truth.get("betaT_curv_ppm_per_degC2"):
+        rel = rel + truth["betaT_curv_ppm_per_degC2"] * dT**2
+    K1 = truth["K1_mA_per_g"] * (1 + 1e-6 * rel)
     k0 = truth["k0_g"] + hinge(dT, truth["lambdaT1_g_per_degC"], truth["lambdaT2_g_per_degC"])
+    if truth.get("lambdaT_curv_g_per_degC2"):
+        k0 = k0 + truth["lambdaT_curv_g_per_degC2"] * dT**2
     if mount == "OA":
         d = truth["deltaO_rad"] + hinge(dT, truth["gammaOT1_rad_per_degC"],
                                         truth["gammaOT2_rad_per_degC"])
@@ -103,6 +138,12 @@ def coefficients_at(truth, T_C, T0_C, mount):
          "K3": truth["k3_g_per_g3"] * K1, "M": d * K1}
     if mount == "OA":
         c["MiP"] = truth["deltaIP_g_per_g2"] * K1
+    kc, kic = (("Kpp_g_per_g2", "Kipp_g_per_g3") if mount == "OA"
+               else ("Koo_g_per_g2", "Kioo_g_per_g3"))
+    if truth.get(kc) or truth.get(kic):
+        # cross-axis terms on the mount's cross input (a_P in OA, a_O in PA), mA units
+        c["Kcc"] = truth.get(kc, 0.0) * K1
+        c["Kicc"] = truth.get(kic, 0.0) * K1
     return {k: float(v) for k, v in c.items()}
 
 
@@ -113,6 +154,9 @@ def output_mA(c, gamma, mount, theta_rad):
     y = y + c["M"] * (aP if mount == "OA" else aO)
     if mount == "OA":
         y = y + c["MiP"] * ai * aP
+    if "Kcc" in c:
+        x = aP if mount == "OA" else aO
+        y = y + c["Kcc"] * x**2 + c["Kicc"] * ai * x**2
     return y
 
 
@@ -125,30 +169,87 @@ def _fmt_rows(cols, fmts):
     return "\n".join(out.tolist()) + "\n"
 
 
-def tumble_cycle_csv(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=None):
-    """Text of one cycle file (FS then BS) at mean chamber temperature ``T_run_C``."""
+def tumble_cycle_csv(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=None, ctx=None):
+    """Text of one cycle file (FS then BS) at mean chamber temperature ``T_run_C``.
+
+    ``ctx`` (extensions, :func:`write_serial`): ``dtheta`` (9,) angle errors
+    of the positions (head graduations, level, fixture), ``t0_s`` start of
+    the cycle from the middle of the run, ``drift_C_per_s`` (signed),
+    ``item_offset_C``, ``sensor_error_C``, ``h_state`` (hysteresis branch,
+    -1..1), ``gamma_true`` and ``R_true``; None: eq. 1 exactly as before.
+    """
     T0 = stand["reference_temperature_C"]
     gamma = stand["g_local_m_s2"] / G_N_M_S2
     c = coefficients_at(truth, T_run_C, T0, mount)
     n = stand["readings_per_position"]
     t, pos, stroke, volt, temp = [], [], [], [], []
     clock = 0.0
+    R_true = R_ohm
+    if ctx is not None:
+        gamma, R_true = ctx["gamma_true"], ctx["R_true"]
+        lag = stand.get("thermal_lag_s", 0.0)
     for st, order in (("FS", range(1, 10)), ("BS", range(9, 0, -1))):
         for J in order:
             theta = position_angles_rad([J])[0] + rng.normal(0.0, stand["head_error_rad"])
-            y = output_mA(c, gamma, mount, np.full(n, theta))
+            T_rec = None
+            if ctx is None:
+                y = output_mA(c, gamma, mount, np.full(n, theta))
+            else:
+                theta = theta + ctx["dtheta"][J - 1]
+                # chamber sensor at the middle of the block, the item behind it by rate*lag
+                rate = ctx["drift_C_per_s"]
+                T_s = T_run_C + rate * (ctx["t0_s"] + clock + n / 2.0)
+                cb = c
+                T_item = T_s - rate * lag + ctx["item_offset_C"]
+                if T_item != T_run_C:
+                    cb = coefficients_at(truth, T_item, T0, mount)
+                y = output_mA(cb, gamma, mount, np.full(n, theta))
+                if ctx["h_state"]:
+                    y = y + 0.5 * truth["hT_g"] * ctx["h_state"] * cb["K1"]
+                if stand.get("settling_g"):
+                    y = y + stand["settling_g"] * cb["K1"] * np.exp(
+                        -np.arange(n, dtype=float) / stand["settling_tau_s"])
+                T_rec = T_run_C + rate * (ctx["t0_s"] + clock + np.arange(n, dtype=float)) \
+                    + ctx["sensor_error_C"]
             y = y + rng.normal(0.0, stand["noise_g"] * c["K1"], n)
             t.append(clock + np.arange(n, dtype=float))
             clock += n + 10.0
             pos.append(np.full(n, J))
             stroke.append(np.full(n, st))
-            volt.append(y * 1e-3 * R_ohm)
-            temp.append(T_run_C + rng.normal(0.0, stand["temp_noise_C"], n))
+            volt.append(y * 1e-3 * R_true)
+            temp.append((T_run_C if T_rec is None else T_rec)
+                        + rng.normal(0.0, stand["temp_noise_C"], n))
+    v = np.concatenate(volt)
+    if ctx is not None:
+        v = voltmeter_reading(v, stand)
     body = _fmt_rows([np.concatenate(t), np.concatenate(pos), np.concatenate(stroke),
-                      np.concatenate(volt), np.concatenate(temp)],
+                      v, np.concatenate(temp)],
                      ["%.1f", "%d", None, "%.8f", "%.3f"])
     head = "".join(f"# {line}\n" for line in (header_comment or []))
     return head + "time_s,position,stroke,voltage_V,temp_C\n" + body
+
+
+def cycle_duration_s(stand):
+    """Duration of one cycle file (18 position blocks, readings + 10 s to move), s."""
+    return 18 * (stand["readings_per_position"] + 10.0)
+
+
+def voltmeter_reading(volt_V, stand):
+    """What a voltmeter with offset, gain and resolution (EXTENSIONS) shows for ``volt_V``."""
+    v = np.asarray(volt_V, dtype=float)
+    if stand.get("voltmeter_gain"):
+        v = v * (1.0 + stand["voltmeter_gain"])
+    if stand.get("voltmeter_offset_V"):
+        v = v + stand["voltmeter_offset_V"]
+    q = stand.get("voltmeter_resolution_V")
+    if q:
+        v = np.round(v / q) * q
+    return v
+
+
+def extensions_on(stand):
+    """True when any stand extension of EXTENSIONS differs from its default."""
+    return any(stand.get(k, d) != d for k, d in EXTENSIONS.items() if k != "lot_uncertainty")
 
 
 def _gauss_markov(n, dt, sigma, tau, rng):
@@ -172,10 +273,14 @@ def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng):
     T = T0 + rng.normal(0.0, stand["temp_noise_C"], n)
     c = coefficients_at(truth, T0, T0, "OA")
     bias_g = (c["K0"] + c["M"] * gamma) / c["K1"] + launch_offset_g
+    if "Kcc" in c:   # position 3 of mount OA: a_P = gamma
+        bias_g = bias_g + c["Kcc"] * gamma**2 / c["K1"]
     bias_g = bias_g + truth["gammaD_g_per_h"] * t / 3600.0
     bias_g = bias_g + _gauss_markov(n, dt, truth["fluct_sigma_g"], truth["fluct_tau_s"], rng)
     bias_g = bias_g + rng.normal(0.0, stand["noise_g"], n)
     volt = bias_g * c["K1"] * 1e-3 * R_ohm
+    if extensions_on(stand):
+        volt = voltmeter_reading(volt, stand)
     return "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, T], ["%.1f", "%.8f", "%.3f"])
 
 
@@ -210,7 +315,11 @@ def thermal_ramp_csv(truth, stand, R_ohm, rng):
     for i, Ti in enumerate(T):  # coefficients per sample: few thousand samples
         c = coefficients_at(truth, Ti, T0, "OA")
         volt[i] = (c["K0"] + c["M"] * gamma + 0.5 * truth["hT_g"] * h[i] * c["K1"]) * 1e-3 * R_ohm
+        if "Kcc" in c:
+            volt[i] += c["Kcc"] * gamma**2 * 1e-3 * R_ohm
     volt += rng.normal(0.0, stand["noise_g"], T.size) * truth["K1_mA_per_g"] * 1e-3 * R_ohm
+    if extensions_on(stand):
+        volt = voltmeter_reading(volt, stand)
     Tm = T + rng.normal(0.0, stand["temp_noise_C"], T.size)
     return "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, Tm], ["%.1f", "%.8f", "%.3f"])
 
@@ -226,6 +335,12 @@ def serial_truth(base_truth, rng, spread=True):
         for k in ("betaT1_ppm_per_degC", "betaT2_ppm_per_degC"):
             tr[k] += rng.normal(0, 20)
     return tr
+
+
+def _yaml_number(v):
+    """A number as YAML reads it back as one (PyYAML needs a '.' in 2.0e-05)."""
+    t = repr(v)
+    return t.replace("e", ".0e") if "e" in t and "." not in t else t
 
 
 def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petrenko"):
@@ -246,11 +361,18 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
         "    - {role: voltmeter, model: Agilent 34401A, serial: MY41001234, "
         "calibration_due: 2027-05-30}",
         "  uncertainty:",
-        "    acceleration_setting_g: 2.0e-5",
-        "    voltmeter_pct_of_range: 0.003",
-        "    voltmeter_range_V: 10",
-        "    temperature_C: 0.1",
-        "    level_arcsec: 2",
+    ]
+    if stand.get("lot_uncertainty"):
+        lines += [f"    {k}: {_yaml_number(v)}" for k, v in stand["lot_uncertainty"].items()]
+    else:
+        lines += [
+            "    acceleration_setting_g: 2.0e-5",
+            "    voltmeter_pct_of_range: 0.003",
+            "    voltmeter_range_V: 10",
+            "    temperature_C: 0.1",
+            "    level_arcsec: 2",
+        ]
+    lines += [
         "serials:",
     ]
     for s, r in serials:
@@ -258,31 +380,86 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
     return "\n".join(lines) + "\n"
 
 
+def thermal_history(stand):
+    """Hysteresis branch of each run, {(mount, setpoint): -1 heating, +1 cooling, 0}.
+
+    Each mount visits its setpoints in ``stand['setpoint_order']`` (default the
+    listed order) starting at the reference temperature; a run reached by
+    heating sits on the heating branch of the loop (-1, as in the ramp).
+    """
+    order = stand.get("setpoint_order") or stand["setpoints_C"]
+    out = {}
+    for mount in stand["mounts"]:
+        prev = stand["reference_temperature_C"]
+        for sp in order:
+            out[(mount, sp)] = -1.0 if sp > prev else 1.0 if sp < prev else 0.0
+            prev = sp
+    return out
+
+
+def _run_context(stand, mount, sp, rng, R_ohm, head, fixture):
+    """Per-run extension state (angles, drift, item temperature, branch), see EXTENSIONS."""
+    dth = np.zeros(9)
+    if head is not None:
+        dth += np.asarray(head, float)[[0, 1, 2, 3, 4, 5, 6, 7, 0]]
+    if stand.get("level_limit_rad"):
+        dth += rng.uniform(-1.0, 1.0) * stand["level_limit_rad"]
+    if fixture:
+        dth += fixture.get(mount, 0.0)
+    rate = stand.get("run_drift_C_per_h", 0.0) / 3600.0
+    if rate:
+        rate *= rng.choice([-1.0, 1.0])
+    item = rng.uniform(-1.0, 1.0) * stand["item_offset_limit_C"] \
+        if stand.get("item_offset_limit_C") else 0.0
+    sens = (stand.get("temp_sensor_errors_C") or {}).get(sp, 0.0)
+    h = thermal_history(stand)[(mount, sp)] if stand.get("hysteresis_in_runs") else 0.0
+    return {"dtheta": dth, "drift_C_per_s": rate, "item_offset_C": item,
+            "sensor_error_C": sens, "h_state": h,
+            "gamma_true": (stand["g_local_m_s2"] + stand.get("g_local_error_m_s2", 0.0))
+            / G_N_M_S2,
+            "R_true": R_ohm + stand.get("sense_resistor_error_ohm", 0.0)}
+
+
 def write_serial(serial_dir, truth, stand, R_ohm, rng):
     """Write every file of one serial; returns the run temperatures used (for tests)."""
     serial_dir = Path(serial_dir)
     runs = {}
+    ext = extensions_on(stand)
+    ctxs = {}
     for mount in stand["mounts"]:
         for sp in stand["setpoints_C"]:
             T_run = sp + rng.normal(0.0, stand["chamber_offset_C"])
             runs[(mount, sp)] = T_run
             d = serial_dir / "tumble" / mount / f"T{sp:+d}"
             d.mkdir(parents=True, exist_ok=True)
+            ctx = None
+            if ext:
+                ctx = _run_context(stand, mount, sp, rng, R_ohm,
+                                   stand.get("head_angle_errors_rad"),
+                                   stand.get("fixture_errors_rad"))
+                ctxs[(mount, sp)] = ctx
             for c in range(1, stand["cycles"] + 1):
+                if ctx is not None:   # time of the cycle's start from the run's middle
+                    ctx["t0_s"] = (c - 1 - stand["cycles"] / 2.0) * cycle_duration_s(stand)
                 txt = tumble_cycle_csv(truth, stand, mount, T_run, rng, R_ohm,
                                        header_comment=[f"stand simulator, mount {mount}",
-                                                       f"setpoint {sp:+d} C, cycle {c}"])
+                                                       f"setpoint {sp:+d} C, cycle {c}"],
+                                       ctx=ctx)
                 (d / f"cycle{c}.csv").write_text(txt)
+    R_w = R_ohm + stand.get("sense_resistor_error_ohm", 0.0) if ext else R_ohm
     d = serial_dir / "stability"
     d.mkdir(parents=True, exist_ok=True)
     offsets = rng.normal(0.0, truth["sigmaL_g"], len(stand["launches_s"]))
     for n, (dur, off) in enumerate(zip(stand["launches_s"], offsets), start=1):
-        (d / f"launch{n}.csv").write_text(stability_launch_csv(truth, stand, R_ohm, dur, off, rng))
+        (d / f"launch{n}.csv").write_text(stability_launch_csv(truth, stand, R_w, dur, off, rng))
     if stand.get("ramp"):
         d = serial_dir / "thermal"
         d.mkdir(parents=True, exist_ok=True)
-        (d / "ramp.csv").write_text(thermal_ramp_csv(truth, stand, R_ohm, rng))
-    return {"run_temperatures_C": runs, "launch_offsets_g": offsets.tolist()}
+        (d / "ramp.csv").write_text(thermal_ramp_csv(truth, stand, R_w, rng))
+    info = {"run_temperatures_C": runs, "launch_offsets_g": offsets.tolist()}
+    if ext:
+        info["run_context"] = ctxs
+    return info
 
 
 def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=None,
@@ -297,7 +474,7 @@ def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=N
         Overrides of DEFAULT_TRUTH / DEFAULT_STAND.
     """
     base = {**DEFAULT_TRUTH, **(truth or {})}
-    st = {**DEFAULT_STAND, **(stand or {})}
+    st = {**EXTENSIONS, **DEFAULT_STAND, **(stand or {})}
     rng = np.random.default_rng(seed)
     lot_dir = Path(archive) / lot
     lot_dir.mkdir(parents=True, exist_ok=True)
@@ -311,6 +488,79 @@ def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=N
         truths[s] = {**tr, **info, "sense_resistor_ohm": R}
     (lot_dir / "lot.yaml").write_text(lot_yaml_text(lot, serials, st))
     return truths
+
+
+def reported_truth(truth, stand=None):
+    """What each coefficient the pipeline reports estimates, for a simulator truth.
+
+    An 8-point single-plane tumble cannot separate the cross-axis terms from
+    eq. 1's: with x the mount's cross input (a_P in OA, a_O in PA) and
+    x^2 = gamma^2 - a_i^2, a term Kcc*x^2 + Kicc*a_i*x^2 is exactly
+    Kcc*gamma^2 + Kicc*gamma^2*a_i - Kcc*a_i^2 - Kicc*a_i^3.  So each mount's
+    least-squares run coefficients (mA units) are the composites
+
+        K0' = K0 + Kcc*g^2,  K1' = K1 + Kicc*g^2,  K2' = K2 - Kcc,  K3' = K3 - Kicc
+
+    (g = g_local/g_n; M, MiP unchanged).  The reported values follow the
+    pipeline's definitions from them: K0..K3 at T0 are fitted over the runs of
+    both mounts, so their truth is the mean of the tested mounts' composites
+    (equal run sets), k0 = K0/K1, k2, k3 the ratios of those means, delta =
+    M/K1 (M of the mount, K1 the joint mean).  The values at T0 are the true
+    composites at exactly T0.  A temperature slope's truth is the slope of the
+    least-squares hinge fit of the noise-free composite per-run series at the
+    nominal setpoints (the hinge's best description of a curved response; the
+    true slope when the response is piecewise linear); betaT is relative to
+    the true K1(T0).
+
+    Returns
+    -------
+    dict
+        {key: value} in results.json units for the MC_KEYS coefficients.
+    """
+    from accelcal import temperature
+
+    st = {**EXTENSIONS, **DEFAULT_STAND, **(stand or {})}
+    T0 = float(st["reference_temperature_C"])
+    g2 = (st["g_local_m_s2"] / G_N_M_S2) ** 2
+
+    def composite(mount, T):
+        c = coefficients_at(truth, T, T0, mount)
+        kc, kic = c.get("Kcc", 0.0), c.get("Kicc", 0.0)
+        out = {"K0": c["K0"] + kc * g2, "K1": c["K1"] + kic * g2, "K2": c["K2"] - kc,
+               "K3": c["K3"] - kic, "M": c["M"]}
+        if mount == "OA":
+            out["MiP"] = c["MiP"]
+        return out
+
+    mounts = list(st["mounts"])
+    at = {m: composite(m, T0) for m in mounts}
+    t = {k: float(np.mean([at[m][k] for m in mounts])) for k in ("K0", "K1", "K2", "K3")}
+    K1 = t["K1"]
+    t.update(k0=t["K0"] / K1, k2=t["K2"] / K1, k3=t["K3"] / K1)
+    if "OA" in at:
+        t.update(MO=at["OA"]["M"], MiP=at["OA"]["MiP"], deltaO=at["OA"]["M"] / K1,
+                 deltaIP=at["OA"]["MiP"] / K1)
+    if "PA" in at:
+        t.update(MP=at["PA"]["M"], deltaP=at["PA"]["M"] / K1)
+    sps = [float(x) for x in st["setpoints_C"]]
+
+    def slopes(mset, f):
+        dT, y = [], []
+        for m in mset:
+            for sp in sps:
+                dT.append(sp - T0)
+                y.append(f(composite(m, sp)))
+        h = temperature.hinge_fit(np.array(dT), np.array(y))
+        return float(h["slope_above"]), float(h["slope_below"])
+
+    t["lambdaT1"], t["lambdaT2"] = slopes(mounts, lambda c: c["K0"] / c["K1"])
+    b1, b2 = slopes(mounts, lambda c: c["K1"])
+    t["betaT1"], t["betaT2"] = b1 * 1e6 / K1, b2 * 1e6 / K1
+    if "OA" in at:
+        t["gammaOT1"], t["gammaOT2"] = slopes(["OA"], lambda c: c["M"] / c["K1"])
+    if "PA" in at:
+        t["gammaPT1"], t["gammaPT2"] = slopes(["PA"], lambda c: c["M"] / c["K1"])
+    return t
 
 
 def main(argv=None):

@@ -813,21 +813,26 @@ def build_sources(P, inp, lof_std=None):
             f"+-{gl:.3g} m/s^2")
     hT = inp.get("hT_g", 0.0)
     if hT > 0:
-        # unknown thermal history: each run sits on the heating or the cooling branch of
-        # the loop, off its mid-curve by hT/2 * sin(phi), phi uniform (arcsine distribution,
-        # u = hT / (2 sqrt 2)); a bias shift, K1_r * x on every position mean (all in K0)
+        # unknown thermal history: the runs at a setpoint sit on the heating or the cooling
+        # branch of the loop, saturated after the programme's excursions of tens of degC
+        # (loop width ~8 degC): +-hT/2 with equal probability (two-point, u = hT/2, the
+        # largest variance any distribution within +-hT/2 has).  Shared by the runs of
+        # both mounts at one setpoint (a chamber programme repeats its path for each
+        # mount), independent between setpoints; a bias shift, K1_r * x on every position
+        # mean (all in K0)
         a_h = hT / 2.0
         K1r = P.beta_s[:, 1]
+        ns = len(P.sp_unique)
 
         def hyst_eff(x):
             dB = np.zeros((P.R, 6, x.shape[0]))
-            dB[:, 0, :] = K1r[:, None] * x.T
+            dB[:, 0, :] = K1r[:, None] * x[:, P.sp_index].T
             return Effects(x.shape[0], dB=dB)
 
         src["hysteresis"] = Source(
-            "hysteresis", (P.R,), a_h / math.sqrt(2.0),
-            lambda rng, n: a_h * np.sin(2.0 * math.pi * rng.random((n, P.R))), hyst_eff,
-            "arcsine", f"+-{a_h:.3g} g (hT/2) on the bias, per run")
+            "hysteresis", (ns,), a_h,
+            lambda rng, n: a_h * (2.0 * rng.integers(0, 2, (n, ns)) - 1.0), hyst_eff,
+            "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
     if lof_std:
         names = sorted(lof_std)
         sizes = [P.sets[SERIES[s][0]].size for s in names]

@@ -1,0 +1,315 @@
+"""Validation study (issue 11): the pipeline on simulated data richer than its own model.
+
+Simulates serials with every simulator extension of ``accelcal.simulate``
+(cross-axis terms, curved temperature response, hysteresis in the tumble runs,
+temperature drift and lag inside runs, voltmeter offset and gain, a 34401A-type
+voltmeter, dividing-head angle errors shared by all runs, five setpoints, stand
+errors drawn within the lot.yaml limits), runs the science in-process
+(ingest -> solve -> uncertainty -> conformity, no certificate, no Snakemake) and
+reports per coefficient the bias (absolute and in units of u), the coverage of U
+(or of the coverage interval) and how often each quality flag fires, per
+scenario.  Method and the definition of "truth": docs/validation-study.md.
+
+    .venv/bin/python scripts/validation_study.py                 # 200 + 6 x 30 serials
+    .venv/bin/python scripts/validation_study.py --serials 20 --flag-serials 0 --quick
+
+Writes the report (markdown tables) to stdout and, with ``--json``, every
+figure to a file.  Deterministic for a given ``--seed``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from accelcal import archive, model, pipeline, runner, simulate  # noqa: E402
+from accelcal import uncertainty as unc  # noqa: E402
+from accelcal.ingest import InputError  # noqa: E402
+
+ARCSEC = math.pi / 648000.0
+
+#: lot.yaml stand.uncertainty of the simulated stand: a 34401A (10 V range, 1 year:
+#: 0.0035 % of reading + 0.0005 % of range), the head stated as an angle, the new fields.
+LOT_U = {"head_angle_arcsec": 2.0, "voltmeter_pct_of_reading": 0.0035,
+         "voltmeter_pct_of_range": 0.0005, "voltmeter_range_V": 10, "temperature_C": 0.1,
+         "item_temperature_C": 0.3, "fixture_alignment_rad": 1.0e-4, "level_arcsec": 2.0}
+
+FIVE = [-40, -10, 20, 50, 80]
+THREE = [-40, 20, 80]
+LAUNCHES_6H = [600, 600, 600, 600, 21600]
+
+#: Scenarios: name -> (description, truth extensions, stand extensions, flags that
+#: should fire).  "main" is the coverage study; the others isolate one effect each so
+#: that every flag is seen on data that should and should not trigger it.
+SCENARIOS = {
+    "main": ("everything on at typical sizes: five setpoints, cross-axis Kpp/Kipp "
+             "(Koo/Kioo), mild curvature, hysteresis in the runs, 0.3 degC/h drift and 60 s "
+             "lag, 34401A, stand errors within the lot.yaml limits",
+             {"cross": True, "betaT_curv_ppm_per_degC2": 0.005,
+              "lambdaT_curv_g_per_degC2": 2e-9},
+             {"setpoints_C": FIVE, "hysteresis_in_runs": True, "run_drift_C_per_h": 0.3,
+              "thermal_lag_s": 60.0},
+             ()),
+    "linear3": ("eq. 1 truth, three setpoints, no drift, no hysteresis in the runs; stand "
+                "errors within the limits", {}, {"setpoints_C": THREE},
+                ("temperature_model_unchecked",)),
+    "linear5": ("as linear3 with five setpoints", {}, {"setpoints_C": FIVE}, ()),
+    "curved5": ("five setpoints, strongly curved response (0.1 ppm/degC^2 on K1, "
+                "5e-8 g/degC^2 on k0)",
+                {"betaT_curv_ppm_per_degC2": 0.1, "lambdaT_curv_g_per_degC2": 5e-8},
+                {"setpoints_C": FIVE}, ("temperature_model_lack_of_fit",)),
+    "drift": ("five setpoints, chamber drifting 2 degC/h inside every run, 120 s lag", {},
+              {"setpoints_C": FIVE, "run_drift_C_per_h": 2.0, "thermal_lag_s": 120.0},
+              ("temperature_drift",)),
+    "short_launch": ("five setpoints, longest stability launch 1 h (drift horizon 6 h)", {},
+                     {"setpoints_C": FIVE, "launches_s": [600, 600, 600, 600, 3600]},
+                     ("drift_extrapolated",)),
+    "settling": ("five setpoints, a 60 ug transient (tau 5 s) at the start of every "
+                 "position block", {}, {"setpoints_C": FIVE, "settling_g": 60e-6,
+                                        "settling_tau_s": 5.0},
+                 ("settling",)),
+}
+
+KNOWN_FLAGS = ("temperature_drift", "temperature_model_lack_of_fit",
+               "temperature_model_unchecked", "drift_extrapolated", "settling")
+
+
+def load_config():
+    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def draw_case(scenario, seed, quick=False):
+    """Truth and stand of one simulated serial (stand errors drawn within LOT_U)."""
+    _, tr_ext, st_ext, _ = SCENARIOS[scenario]
+    rng = np.random.default_rng([seed, 11])
+    truth = {k: v for k, v in tr_ext.items() if k != "cross"}
+    if tr_ext.get("cross"):
+        # cross-axis coupling of a pendulous accelerometer, tens of ug/g^2 (IEEE 1293 range)
+        truth["Kpp_g_per_g2"] = float(rng.normal(0, 30e-6))
+        truth["Kipp_g_per_g3"] = float(rng.normal(0, 20e-6))
+        truth["Koo_g_per_g2"] = float(rng.normal(0, 30e-6))
+        truth["Kioo_g_per_g3"] = float(rng.normal(0, 20e-6))
+    u = LOT_U
+    q = 1e-6                                      # 34401A, 6.5 digits on the 10 V range
+    stand = {
+        "launches_s": LAUNCHES_6H,
+        "head_angle_errors_rad": (rng.uniform(-1, 1, 8) * u["head_angle_arcsec"]
+                                  * ARCSEC).tolist(),
+        "level_limit_rad": u["level_arcsec"] * ARCSEC,
+        "fixture_errors_rad": {m: float(rng.uniform(-1, 1) * u["fixture_alignment_rad"])
+                               for m in ("OA", "PA")},
+        "voltmeter_offset_V": float(rng.uniform(-1, 1) * u["voltmeter_pct_of_range"] / 100
+                                    * u["voltmeter_range_V"]),
+        "voltmeter_gain": float(rng.uniform(-1, 1) * u["voltmeter_pct_of_reading"] / 100),
+        "voltmeter_resolution_V": q,
+        "item_offset_limit_C": u["item_temperature_C"],
+        "sense_resistor_error_ohm": float(rng.uniform(-0.005, 0.005)),
+        "g_local_error_m_s2": float(rng.uniform(-5e-5, 5e-5)),
+        "lot_uncertainty": {**u, "resolution_V": q},
+        **st_ext,
+    }
+    sps = stand.get("setpoints_C", simulate.DEFAULT_STAND["setpoints_C"])
+    stand["temp_sensor_errors_C"] = {sp: float(rng.uniform(-1, 1) * u["temperature_C"])
+                                     for sp in sps}
+    if quick:   # the test's small version: shorter long launch, no ramp
+        stand["launches_s"] = [600, 600, 600, 600, 3600] if scenario != "short_launch" \
+            else stand["launches_s"]
+    return truth, stand
+
+
+def random_truth(truth, stand, cfg, R_ohm):
+    """True values of the random components the simulator's model defines."""
+    st = {**simulate.DEFAULT_STAND, **stand}
+    tP = cfg["random"]["tP"]
+    T = float(min(st["launches_s"]))              # launch means over the shortest launch
+    s, tau = truth["fluct_sigma_g"], truth["fluct_tau_s"]
+    var_gm = s * s * 2 * tau / T * (1 - tau / T * (1 - math.exp(-T / tau)))
+    K1 = truth["K1_mA_per_g"]
+    q_g = st.get("voltmeter_resolution_V", 0.0) / R_ohm * 1e3 / K1
+    out = {"k0L": tP * math.sqrt(truth["sigmaL_g"] ** 2 + var_gm
+                                 + st["noise_g"] ** 2 * st["launch_rate_Hz"] / T),
+           "p": tP * math.sqrt(st["noise_g"] ** 2 + q_g ** 2 / 12.0),
+           "gammaD": truth["gammaD_g_per_h"],
+           "k0D": abs(truth["gammaD_g_per_h"]) * cfg["random"]["horizon_h"]}
+    # k1: tP x std of one stroke's K1 from the random head angle and the readout noise
+    gamma = st["g_local_m_s2"] / model.G_N_M_S2
+    w = np.linalg.pinv(model.design_matrix(gamma, "OA"))[1]
+    th = model.position_angles_rad()
+    var = np.sum(w ** 2 * ((K1 * st["noise_g"]) ** 2 / st["readings_per_position"]
+                           + (K1 * gamma * np.sin(th) * st["head_error_rad"]) ** 2))
+    out["k1"] = tP * math.sqrt(var) / K1 * 1e6
+    return out
+
+
+def run_case(args):
+    """Simulate, process and score one serial; returns a small dict (picklable)."""
+    scenario, i, seed, quick = args
+    cfg = load_config()
+    truth_ext, stand = draw_case(scenario, seed, quick)
+    work = Path(tempfile.mkdtemp(prefix="accelcal-val-"))
+    try:
+        truths = simulate.write_lot(work, "LVAL", 1, seed=seed, truth=truth_ext, stand=stand)
+        serial, tr = next(iter(truths.items()))
+        meta = archive.load_lot(work / "LVAL")
+        entry = meta["serials"][0]
+        try:
+            out = pipeline.process_serial(work / "LVAL", meta, entry, cfg)
+        except InputError as e:
+            return {"scenario": scenario, "i": i, "rejected": [r["message"] for r in e.reasons]}
+        res = runner.finish_results(out, meta, cfg, entry, "validation", "0" * 64)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    st_full = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
+    t = simulate.reported_truth(tr, st_full)
+    t.update(random_truth(tr, st_full, cfg, tr["sense_resistor_ohm"]))
+    rows = {}
+    for k, e in res["coefficients"].items():
+        if k not in t or e.get("value") is None:
+            continue
+        err = e["value"] - t[k]
+        U, iv = e.get("U"), e.get("coverage_interval")
+        if U is not None:
+            covered = abs(err) <= U
+            u = U / e["k"]
+        elif iv:
+            covered = iv[0] <= t[k] <= iv[1]
+            u = (iv[1] - iv[0]) / 4.0             # for the bias in units of u only
+        else:
+            continue
+        rows[k] = {"err": err, "u": u, "covered": bool(covered), "truth": t[k]}
+    flags = [f.get("code") for f in res.get("quality_flags", []) or []]
+    return {"scenario": scenario, "i": i, "rows": rows, "flags": flags,
+            "notes": len(out.get("notes", []))}
+
+
+def aggregate(results):
+    """Per scenario: coefficient statistics and flag rates."""
+    by = {}
+    for r in results:
+        by.setdefault(r["scenario"], []).append(r)
+    out = {}
+    for sc, rs in by.items():
+        ok = [r for r in rs if "rows" in r]
+        rej = Counter(m.split(":")[0][:60] for r in rs if "rejected" in r
+                      for m in r["rejected"][:1])
+        coef = {}
+        keys = sorted({k for r in ok for k in r["rows"]})
+        for k in keys:
+            e = np.array([r["rows"][k]["err"] for r in ok if k in r["rows"]])
+            u = np.array([r["rows"][k]["u"] for r in ok if k in r["rows"]])
+            cov = np.array([r["rows"][k]["covered"] for r in ok if k in r["rows"]])
+            n = e.size
+            coef[k] = {"n": n, "bias": float(e.mean()), "bias_se": float(e.std(ddof=1) / math.sqrt(n))
+                       if n > 1 else None,
+                       "bias_in_u": float(e.mean() / np.mean(u)), "rms_err": float(np.sqrt(np.mean(e ** 2))),
+                       "mean_u": float(np.mean(u)), "coverage": float(cov.mean()),
+                       "interval": k in unc.ASYMMETRIC}
+        fl = Counter(c for r in ok for c in set(r["flags"]))
+        out[sc] = {"n": len(rs), "accepted": len(ok), "rejected": len(rs) - len(ok),
+                   "rejection_reasons": dict(rej), "coefficients": coef,
+                   "flags": {c: fl.get(c, 0) / max(len(ok), 1)
+                             for c in sorted(set(KNOWN_FLAGS) | set(fl))},
+                   "expected_flags": list(SCENARIOS[sc][3])}
+    return out
+
+
+UNITS = {"K0": ("µA", 1e3), "K1": ("ppm", "rel"), "K2": ("nA", 1e6), "K3": ("nA", 1e6),
+         "MO": ("nA/g", 1e6), "MP": ("nA/g", 1e6), "MiP": ("nA", 1e6), "k0": ("µg", 1e6),
+         "k2": ("µg/g²", 1e6), "k3": ("µg/g³", 1e6), "deltaO": ("µrad", 1e6),
+         "deltaP": ("µrad", 1e6), "deltaIP": ("µg/g²", 1e6), "lambdaT1": ("µg/°C", 1e6),
+         "lambdaT2": ("µg/°C", 1e6), "betaT1": ("ppm/°C", 1), "betaT2": ("ppm/°C", 1),
+         "gammaOT1": ("µrad/°C", 1e6), "gammaOT2": ("µrad/°C", 1e6),
+         "gammaPT1": ("µrad/°C", 1e6), "gammaPT2": ("µrad/°C", 1e6), "k0L": ("µg", 1e6),
+         "p": ("µg", 1e6), "k1": ("ppm", 1), "gammaD": ("µg/h", 1e6), "k0D": ("µg", 1e6)}
+
+
+def markdown(agg, meta):
+    lines = [f"Study run: {meta['when']}, commit {meta['commit']}, seed {meta['seed']}, "
+             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s).", ""]
+    for sc, a in agg.items():
+        lines += [f"### Scenario `{sc}` — {a['accepted']} of {a['n']} serials accepted", "",
+                  SCENARIOS[sc][0] + ".", ""]
+        if a["rejected"]:
+            lines += ["Rejected: " + "; ".join(f"{v} × {k}" for k, v in
+                                               a["rejection_reasons"].items()), ""]
+        if sc == "main" or len(agg) == 1:
+            lines += ["| coefficient | n | bias | ± s.e. | bias / u | rms error | mean u | "
+                      "coverage |", "|---|---|---|---|---|---|---|---|"]
+            for k, c in a["coefficients"].items():
+                unit, sc_ = UNITS.get(k, ("", 1))
+                if sc_ == "rel":
+                    tr = 1e6 / 1.30
+                    f = lambda x: x * tr  # noqa: E731
+                else:
+                    f = lambda x, s=sc_: x * s  # noqa: E731
+                cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")
+                lines.append(f"| {k} | {c['n']} | {f(c['bias']):.3g} {unit} | "
+                             f"{f(c['bias_se']):.2g} | {c['bias_in_u']:+.2f} | "
+                             f"{f(c['rms_err']):.3g} | {f(c['mean_u']):.3g} | {cv} |")
+            lines.append("")
+        fl = ", ".join(f"`{c}` {100 * v:.0f} %" for c, v in a["flags"].items())
+        lines += [f"Flags fired (share of accepted serials): {fl}. Expected to fire: "
+                  + (", ".join(f"`{c}`" for c in a["expected_flags"]) or "none") + ".", ""]
+    return "\n".join(lines)
+
+
+def commit_id():
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None):
+    """Run the study; returns (aggregate, per-serial results)."""
+    tasks = []
+    for sc in scenarios or SCENARIOS:
+        n = n_main if sc == "main" else n_flag
+        tasks += [(sc, i, seed * 100003 + 1000 * list(SCENARIOS).index(sc) + i, quick)
+                  for i in range(n)]
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, 2)) as pool:
+            results = pool.map(run_case, tasks, chunksize=4)
+    else:
+        results = [run_case(t) for t in tasks]
+    return aggregate(results), results
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--serials", type=int, default=200, help="serials of the main scenario")
+    ap.add_argument("--flag-serials", type=int, default=30, help="serials per flag scenario")
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
+    ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
+    ap.add_argument("--json", help="write every figure to this file")
+    a = ap.parse_args(argv)
+    t = time.time()
+    scen = ["main"] + ([s for s in SCENARIOS if s != "main"] if a.flag_serials > 0 else [])
+    agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen)
+    meta = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit_id(),
+            "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2)}
+    print(markdown(agg, meta))
+    if a.json:
+        Path(a.json).write_text(json.dumps({"meta": meta, "scenarios": agg}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

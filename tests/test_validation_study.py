@@ -1,0 +1,132 @@
+"""Issue 11 validation study: the simulator's extensions and a small version of the study.
+
+The full study is ``make validation`` (docs/validation-study.md); this keeps a small
+one (20 serials, both workers) whose bounds fail on a real regression: a budget
+missing a source the data carry, or a value biased against its reported truth.
+"""
+import hashlib
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from accelcal import archive, pipeline, simulate
+from accelcal import uncertainty as unc
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import validation_study as vs  # noqa: E402
+
+CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+QUIET = {"launches_s": [300, 300, 300, 1800], "ramp": False, "noise_g": 0.0,
+         "head_error_rad": 0.0, "chamber_offset_C": 0.0, "temp_noise_C": 0.0}
+CROSS = {"Kpp_g_per_g2": 40e-6, "Kipp_g_per_g3": 30e-6, "Koo_g_per_g2": -25e-6,
+         "Kioo_g_per_g3": 15e-6}
+
+
+def _solve(tmp_path, truth=None, stand=None, seed=5):
+    truths = simulate.write_lot(tmp_path, "L", 1, seed=seed, stand={**QUIET, **(stand or {})},
+                                truth=truth)
+    meta = archive.load_lot(tmp_path / "L")
+    out = pipeline.process_serial(tmp_path / "L", meta, meta["serials"][0], CFG)
+    return truths[meta["serials"][0]["serial"]], out
+
+
+def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
+    """Kpp/Kipp (mount OA) and Koo/Kioo (PA) alias into K0..K3 as reported_truth says.
+
+    Noise-free data, three setpoints: the hinge passes through every run, so the solve
+    must return the composite truth to the 10 nV digit of the files (~1e-8 g), while the
+    cross-axis terms move k0, k2, k3 and K1 by 15..40 ug/g^n.
+    """
+    tr, out = _solve(tmp_path, CROSS)
+    t = simulate.reported_truth(tr, QUIET)
+    c = out["results"]["coefficients"]
+    plain = simulate.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
+    for k in unc.MC_KEYS:
+        scale = {"K1": 1e-8, "betaT1": 1e-4, "betaT2": 1e-4}.get(k, 1e-8)
+        if k.startswith(("lambda", "gamma")):
+            scale = 1e-10
+        assert c[k]["value"] == pytest.approx(t[k], abs=scale), k
+    # the composites are not the plain eq. 1 values: k0 = (k0 + mean Kcc g^2) / (1 + mean Kicc g^2)
+    g2 = (simulate.DEFAULT_STAND["g_local_m_s2"] / 9.80665) ** 2
+    kcc = (CROSS["Kpp_g_per_g2"] + CROSS["Koo_g_per_g2"]) / 2
+    kicc = (CROSS["Kipp_g_per_g3"] + CROSS["Kioo_g_per_g3"]) / 2
+    assert t["k0"] == pytest.approx((plain["k0"] + kcc * g2) / (1 + kicc * g2), rel=1e-9)
+    assert t["K1"] == pytest.approx(plain["K1"] * (1 + kicc * g2), rel=1e-12)
+    assert abs(c["k2"]["value"] - plain["k2"]) > 5e-6
+    assert abs(c["K1"]["value"] / plain["K1"] - 1) > 1e-5
+
+
+def test_voltmeter_head_and_hysteresis_extensions_act_as_specified(tmp_path):
+    """Voltmeter offset goes into k0 as offset/R/K1, a shared head angle on every graduation
+    is a rotation (one to one into delta), hysteresis in the runs shifts each run's bias
+    by hT/2 on the branch its thermal history gives."""
+    off = 2e-5
+    st = {"voltmeter_offset_V": off}
+    tr, base = _solve(tmp_path / "a", stand={"voltmeter_offset_V": 1e-12})
+    _, o = _solve(tmp_path / "b", stand=st)
+    c0, c1 = base["results"]["coefficients"], o["results"]["coefficients"]
+    R = tr["sense_resistor_ohm"]
+    assert c1["k0"]["value"] - c0["k0"]["value"] == pytest.approx(
+        off / R * 1e3 / c0["K1"]["value"], rel=1e-3)
+    eps = 5e-6
+    _, o = _solve(tmp_path / "c", stand={"head_angle_errors_rad": [eps] * 8})
+    for k in ("deltaO", "deltaP"):
+        assert abs(o["results"]["coefficients"][k]["value"] - c0[k]["value"]) == pytest.approx(
+            eps, rel=1e-3)
+    st = {"hysteresis_in_runs": True, "setpoints_C": [-40, 20, 80]}
+    hist = simulate.thermal_history({**simulate.DEFAULT_STAND, **st})
+    assert hist[("OA", -40)] == 1.0 and hist[("OA", 20)] == -1.0 and hist[("PA", 80)] == -1.0
+    _, o = _solve(tmp_path / "d", stand=st)
+    # the T0 runs came up from -40 C: heating branch, -hT/2 on the bias
+    assert o["results"]["coefficients"]["k0"]["value"] - c0["k0"]["value"] == pytest.approx(
+        -tr["hT_g"] / 2, rel=1e-3)
+
+
+def test_extensions_off_keep_the_demo_bytes(tmp_path):
+    """Every extension at its default value writes exactly the pre-extension lot."""
+    st = dict(simulate.EXTENSIONS)
+    simulate.write_lot(tmp_path / "a", "LDEMO-001", 1, seed=1, stand=st)
+    demo = ROOT / "demo/archive/LDEMO-001/AL15-00001"
+    for p in sorted(demo.rglob("*.csv")):
+        q = tmp_path / "a/LDEMO-001/AL15-00001" / p.relative_to(demo)
+        assert hashlib.sha256(q.read_bytes()).digest() == hashlib.sha256(p.read_bytes()).digest()
+
+
+@pytest.fixture(scope="module")
+def small_study():
+    agg, results = vs.study(n_main=20, n_flag=0, seed=7, workers=2, quick=True,
+                            scenarios=["main"])
+    return agg["main"], results
+
+
+def test_small_study_coverage_and_bias(small_study):
+    """20 serials of the rich scenario (all extensions on).
+
+    Loose bounds that still fail: every systematic coefficient (values at T0, slopes)
+    covered in >= 16/20 serials (a budget missing hysteresis, item temperature or the
+    shared head gives about 12/20 for k0 or lambdaT2), and bias within 2.5 u for
+    every coefficient except k1 (drift inside the runs inflates the stroke scatter
+    until the per-stroke temperature correction of issue 11 is merged).
+    """
+    a, _ = small_study
+    assert a["accepted"] == 20
+    c = a["coefficients"]
+    for k in unc.MC_KEYS:
+        assert c[k]["coverage"] >= 16 / 20, (k, c[k])
+        assert abs(c[k]["bias_in_u"]) < 2.5, (k, c[k])
+    for k in ("k0L", "p", "gammaD", "k0D"):
+        assert c[k]["coverage"] >= 16 / 20, (k, c[k])
+    # the rich data do carry a real, covered error: k0 at T0 sits on the heating branch
+    assert c["k0"]["bias"] < -50e-6
+
+
+def test_small_study_counts_flag_codes(small_study):
+    a, results = small_study
+    assert set(vs.KNOWN_FLAGS) <= set(a["flags"])
+    counted = {f for r in results if "flags" in r for f in r["flags"]}
+    assert counted <= set(a["flags"])
+    assert all(0.0 <= v <= 1.0 for v in a["flags"].values())
