@@ -160,7 +160,9 @@ def run_case(args):
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-val-"))
     try:
-        truths = simulate.write_lot(work, "LVAL", 1, seed=seed, truth=truth_ext, stand=stand)
+        # a serial name of its own: independent Monte Carlo streams (seeded by the name)
+        truths = simulate.write_lot(work, "LVAL", 1, seed=seed, truth=truth_ext, stand=stand,
+                                    serial_prefix=f"V{scenario[:2].upper()}{i:04d}-")
         serial, tr = next(iter(truths.items()))
         meta = archive.load_lot(work / "LVAL")
         entry = meta["serials"][0]
@@ -218,6 +220,8 @@ def aggregate(results):
                        "interval": k in unc.ASYMMETRIC}
         fl = Counter(c for r in ok for c in set(r["flags"]))
         out[sc] = {"n": len(rs), "accepted": len(ok), "rejected": len(rs) - len(ok),
+                   # today's form of `settling`: a note ("had not settled ... flagged")
+                   "with_notes": sum(1 for r in ok if r.get("notes")) / max(len(ok), 1),
                    "rejection_reasons": dict(rej), "coefficients": coef,
                    "flags": {c: fl.get(c, 0) / max(len(ok), 1)
                              for c in sorted(set(KNOWN_FLAGS) | set(fl))},
@@ -260,7 +264,8 @@ def markdown(agg, meta):
                              f"{f(c['rms_err']):.3g} | {f(c['mean_u']):.3g} | {cv} |")
             lines.append("")
         fl = ", ".join(f"`{c}` {100 * v:.0f} %" for c, v in a["flags"].items())
-        lines += [f"Flags fired (share of accepted serials): {fl}. Expected to fire: "
+        lines += [f"Flags fired (share of accepted serials): {fl}; serials with a "
+                  f"deviation note: {100 * a['with_notes']:.0f} %. Expected to fire: "
                   + (", ".join(f"`{c}`" for c in a["expected_flags"]) or "none") + ".", ""]
     return "\n".join(lines)
 

@@ -20,9 +20,10 @@ Systematic coefficients (values at T0 and temperature slopes)
 
 Random components (k0L, k1, p, gammaD, k0D, k0F, k0_random,
 bias_instability, hT)
-    Statistics of few launches/strokes: U is the upper side of the
-    chi-square (or Student t) interval at coverage p on the underlying
-    standard deviation (or slope), multiplied like the value by tP etc.
+    Statistics of few launches/strokes: the chi-square (or Student t)
+    interval at coverage p on the underlying standard deviation (or slope),
+    multiplied like the value by tP etc.  k0L, k0F, k1, p (``ASYMMETRIC``)
+    report that interval with U null; the others U = its upper side.
 
 Error sources of the systematic coefficients (``SOURCES``), all per serial:
 
@@ -30,25 +31,37 @@ Error sources of the systematic coefficients (``SOURCES``), all per serial:
                 position, pooled over the three attitude classes |sin theta| =
                 0, 1/sqrt 2, 1), normal scaled by sqrt(nu/chi2_nu) (GUM S1
                 6.4.9: the variance itself is estimated from few strokes);
-``head``        dividing-head acceleration-setting error: rectangular
+``head``        dividing-head acceleration-setting error (older lot files,
+                only without head_angle_arcsec): rectangular
                 +-acceleration_setting_g along IA, systematic per position
                 (positions 1 and 9 share the graduation) and per run;
-``volt_offset`` voltmeter accuracy acting as an offset: rectangular
-                +-pct/100*range V, common to every reading of the serial;
-``volt_gain``   voltmeter accuracy acting as a gain: rectangular +-pct/100,
-                common to every reading of the serial;
+``head_angle``  dividing-head angle error: rectangular +-head_angle_arcsec per
+                graduation, the same in every run on the head (correlated),
+                through d(eq. 1)/d(theta) at each position and run;
+``volt_offset`` voltmeter range term as an offset: rectangular
+                +-pct_of_range/100*range V, common to every reading of the serial;
+``volt_gain``   voltmeter reading term as a gain: rectangular
+                +-pct_of_reading/100, common to every reading (older files with
+                the range term only: that one limit as config voltmeter_error says);
 ``resolution``  voltmeter resolution: rectangular +-resolution/2 V on each
                 position mean;
 ``temperature`` temperature measurement: rectangular +-temperature_C per
                 setpoint (shared by the runs of both mounts at a setpoint),
                 entering through the hinge fit (values at T0 and slopes);
+``item_temperature`` item vs chamber-sensor temperature: rectangular
+                +-item_temperature_C per run, on the run temperatures;
 ``level``       spindle level (zero of the dividing-head angle): rectangular
                 +-level_arcsec per run, a rotation of every position about the
                 spindle (goes one to one into delta);
+``fixture``     fixture alignment: rectangular +-fixture_alignment_rad, a
+                rotation of every run of a mount (one to one into delta at T0);
 ``resistor``    sense resistor: rectangular +-(limit + resolution/2) ohm of
                 the stated value, a scale on every current;
 ``g_local``     local gravity: rectangular +-g_local limit, scales the inputs
                 a = g_local/g_n * cos(theta);
+``hysteresis``  temperature hysteresis (thermal history unknown): two-point
+                +-hT/2 on the bias of the runs of a setpoint (both mounts),
+                independent between setpoints; only when hT was measured;
 ``hinge``       lack of fit of the hinge model (only with more runs than
                 hinge parameters): normal per run, std from the hinge residual
                 in excess of what the per-run sources explain.
