@@ -267,6 +267,20 @@ def markdown(agg, meta):
         lines += [f"Flags fired (share of accepted serials): {fl}; serials with a "
                   f"deviation note: {100 * a['with_notes']:.0f} %. Expected to fire: "
                   + (", ".join(f"`{c}`" for c in a["expected_flags"]) or "none") + ".", ""]
+    if len(agg) > 1:
+        names = list(agg)
+        keys = [k for k in UNITS if any(k in agg[n]["coefficients"] for n in names)]
+        lines += ["### Coverage (bias / u) of every coefficient in every scenario", "",
+                  "| coefficient | " + " | ".join(f"`{n}`" for n in names) + " |",
+                  "|---|" + "---|" * len(names)]
+        for k in keys:
+            cells = []
+            for n in names:
+                c = agg[n]["coefficients"].get(k)
+                cells.append("–" if c is None else
+                             f"{100 * c['coverage']:.0f} % ({c['bias_in_u']:+.1f})")
+            lines.append(f"| {k} | " + " | ".join(cells) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 
