@@ -87,19 +87,10 @@ def table_rows(coeffs, rows):
             continue
         v, u = round_to_U(e.get("value"), e.get("U"))
         k = e.get("k")
-        iv = e.get("coverage_interval")
-        interval = bool(e.get("U") is None and iv and e.get("coverage_probability")
-                        and v != "–")
-        if interval:
-            # asymmetric (chi-square) interval: printed as the interval, never "± U"
-            w = min(e["value"] - iv[0], iv[1] - e["value"])
-            v = round_to_U(e["value"], w)[0]
-            u = (f"{round_to_U(iv[0], w)[0]} … {round_to_U(iv[1], w)[0]} "
-                 f"({100 * e['coverage_probability']:.3g} %)")
         out.append({"key": key, "label": label, "value": v, "U": u,
                     "unit": pretty_unit(e["unit"]),
                     "k": "" if k is None or u == "–" else f"{k:g}",
-                    "reason": e.get("reason"), "interval": interval})
+                    "reason": e.get("reason")})
     return out
 
 
