@@ -93,7 +93,9 @@ def test_voltmeter_two_terms_each_once(problem):
                              "voltmeter_pct_of_range": 0.0005}, R)
     assert inp["volt_offset_V"] == pytest.approx(0.0005 / 100 * 10)
     assert inp["volt_gain"] == pytest.approx(0.0035 / 100)
-    assert by["K0"]["volt_offset"] == pytest.approx(0.0005 / 100 * 10 / R * 1e3 / R3, rel=1e-6)
+    # (rel 1e-4: with k0 hinge-fitted per run, K0 = k0 * K1(T0) carries the offset divided
+    # and multiplied by K1 of slightly different temperatures)
+    assert by["K0"]["volt_offset"] == pytest.approx(0.0005 / 100 * 10 / R * 1e3 / R3, rel=1e-4)
     assert by["K1"]["volt_gain"] / nom["K1"][0] == pytest.approx(0.0035 / 100 / R3, rel=1e-3)
     # older files: "% of range" alone keeps its meaning (config voltmeter_error: both)
     inp_old, by_old = _by_source(P, {**zero, "voltmeter_pct_of_range": 0.003}, R)

@@ -22,8 +22,10 @@ import validation_study as vs  # noqa: E402
 CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
 QUIET = {"launches_s": [300, 300, 300, 1800], "ramp": False, "noise_g": 0.0,
          "head_error_rad": 0.0, "chamber_offset_C": 0.0, "temp_noise_C": 0.0}
+# Kipp = Kioo: both mounts have the same composite K1, so the truth does not depend on
+# whether the pipeline reports ratios of the mA fits or fits of per-run ratios (issue 11)
 CROSS = {"Kpp_g_per_g2": 40e-6, "Kipp_g_per_g3": 30e-6, "Koo_g_per_g2": -25e-6,
-         "Kioo_g_per_g3": 15e-6}
+         "Kioo_g_per_g3": 30e-6}
 
 
 def _solve(tmp_path, truth=None, stand=None, seed=5):
@@ -55,6 +57,7 @@ def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
     kcc = (CROSS["Kpp_g_per_g2"] + CROSS["Koo_g_per_g2"]) / 2
     kicc = (CROSS["Kipp_g_per_g3"] + CROSS["Kioo_g_per_g3"]) / 2
     assert t["k0"] == pytest.approx((plain["k0"] + kcc * g2) / (1 + kicc * g2), rel=1e-9)
+    assert t["k2"] == pytest.approx((plain["k2"] - kcc) / (1 + kicc * g2), rel=1e-9)
     assert t["K1"] == pytest.approx(plain["K1"] * (1 + kicc * g2), rel=1e-12)
     assert abs(c["k2"]["value"] - plain["k2"]) > 5e-6
     assert abs(c["K1"]["value"] / plain["K1"] - 1) > 1e-5

@@ -502,10 +502,15 @@ def reported_truth(truth, stand=None):
         K0' = K0 + Kcc*g^2,  K1' = K1 + Kicc*g^2,  K2' = K2 - Kcc,  K3' = K3 - Kicc
 
     (g = g_local/g_n; M, MiP unchanged).  The reported values follow the
-    pipeline's definitions from them: K0..K3 at T0 are fitted over the runs of
-    both mounts, so their truth is the mean of the tested mounts' composites
-    (equal run sets), k0 = K0/K1, k2, k3 the ratios of those means, delta =
-    M/K1 (M of the mount, K1 the joint mean).  The values at T0 are the true
+    pipeline's definitions from them (issue 11: the reported ratios are fitted
+    per run): K1 at T0 is fitted over the runs of both mounts, so its truth is
+    the mean of the tested mounts' composite K1' (equal run sets); k0, k2, k3
+    the mean over the mounts of each mount's composite ratio K0'/K1', K2'/K1',
+    K3'/K1'; deltaO, deltaIP, deltaP the mount's M/K1', MiP/K1'; and the mA
+    values K0, K2, K3, MO, MiP, MP those ratios times the joint K1.  (The
+    older definition, ratios of the mA fits, differs from this only by
+    products of the mounts' differences, < 1e-9 relative for tens of ug/g^n,
+    and not at all when Kipp = Kioo.)  The values at T0 are the true
     composites at exactly T0.  A temperature slope's truth is the slope of the
     least-squares hinge fit of the noise-free composite per-run series at the
     nominal setpoints (the hinge's best description of a curved response; the
@@ -534,14 +539,17 @@ def reported_truth(truth, stand=None):
 
     mounts = list(st["mounts"])
     at = {m: composite(m, T0) for m in mounts}
-    t = {k: float(np.mean([at[m][k] for m in mounts])) for k in ("K0", "K1", "K2", "K3")}
-    K1 = t["K1"]
-    t.update(k0=t["K0"] / K1, k2=t["K2"] / K1, k3=t["K3"] / K1)
+    K1 = float(np.mean([at[m]["K1"] for m in mounts]))
+    t = {"K1": K1}
+    for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3")):
+        t[small] = float(np.mean([at[m][big] / at[m]["K1"] for m in mounts]))
+        t[big] = t[small] * K1
     if "OA" in at:
-        t.update(MO=at["OA"]["M"], MiP=at["OA"]["MiP"], deltaO=at["OA"]["M"] / K1,
-                 deltaIP=at["OA"]["MiP"] / K1)
+        t.update(deltaO=at["OA"]["M"] / at["OA"]["K1"], deltaIP=at["OA"]["MiP"] / at["OA"]["K1"])
+        t.update(MO=t["deltaO"] * K1, MiP=t["deltaIP"] * K1)
     if "PA" in at:
-        t.update(MP=at["PA"]["M"], deltaP=at["PA"]["M"] / K1)
+        t["deltaP"] = at["PA"]["M"] / at["PA"]["K1"]
+        t["MP"] = t["deltaP"] * K1
     sps = [float(x) for x in st["setpoints_C"]]
 
     def slopes(mset, f):
