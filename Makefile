@@ -48,7 +48,7 @@ bench: $(STAMP)
 clean:
 	rm -rf results .snakemake
 
-# validation study (issue 11, docs/validation-study.md): 200 + 6 x 30 simulated serials,
+# validation study (issue 11, docs/validation-study.md): 200 + 8 x 30 simulated serials,
 # in-process on 2 workers, a few minutes; VALIDATION_ARGS="--serials 50" for a shorter one
 validation: $(STAMP)
 	@mkdir -p results

@@ -10,7 +10,7 @@ reports per coefficient the bias (absolute and in units of u), the coverage of U
 (or of the coverage interval) and how often each quality flag fires, per
 scenario.  Method and the definition of "truth": docs/validation-study.md.
 
-    .venv/bin/python scripts/validation_study.py                 # 200 + 6 x 30 serials
+    .venv/bin/python scripts/validation_study.py                 # 200 + 8 x 30 serials
     .venv/bin/python scripts/validation_study.py --serials 20 --flag-serials 0 --quick
 
 Writes the report (markdown tables) to stdout and, with ``--json``, every
@@ -70,9 +70,18 @@ SCENARIOS = {
                 "5e-8 g/degC^2 on k0)",
                 {"betaT_curv_ppm_per_degC2": 0.1, "lambdaT_curv_g_per_degC2": 5e-8},
                 {"setpoints_C": FIVE}, ("temperature_model_lack_of_fit",)),
-    "drift": ("five setpoints, chamber drifting 2 degC/h inside every run, 120 s lag", {},
-              {"setpoints_C": FIVE, "run_drift_C_per_h": 2.0, "thermal_lag_s": 120.0},
+    "curved5_strong": ("five setpoints, curvature 0.5 ppm/degC^2 on K1 and 2e-7 g/degC^2 on "
+                       "k0 (1800 ppm and 720 ug at +-60 degC)",
+                       {"betaT_curv_ppm_per_degC2": 0.5, "lambdaT_curv_g_per_degC2": 2e-7},
+                       {"setpoints_C": FIVE}, ("temperature_model_lack_of_fit",)),
+    "drift": ("five setpoints, chamber drifting 5 degC/h inside every run (2.3 degC over a "
+              "run), 120 s lag: betaT*r*lag = 77 ppm, between U(K1)/3 and U(K1)", {},
+              {"setpoints_C": FIVE, "run_drift_C_per_h": 5.0, "thermal_lag_s": 120.0},
               ("temperature_drift",)),
+    "drift_reject": ("five setpoints, 10 degC/h inside every run, 120 s lag: betaT*r*lag = "
+                     "150 ppm, above U(K1) (runs to be rejected)", {},
+                     {"setpoints_C": FIVE, "run_drift_C_per_h": 10.0, "thermal_lag_s": 120.0},
+                     ("temperature_drift",)),
     "short_launch": ("five setpoints, longest stability launch 1 h (drift horizon 6 h)", {},
                      {"setpoints_C": FIVE, "launches_s": [600, 600, 600, 600, 3600]},
                      ("drift_extrapolated",)),

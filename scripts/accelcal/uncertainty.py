@@ -289,8 +289,8 @@ def stand_inputs(meta, cfg, R_ohm, hT_g=None):
         g_lim = float(ucfg.get("g_local_limit_m_s2", 5e-5))
         notes["g_local"] = "config default (g_local taken as correct to its last stated digit)"
     hT = float(hT_g) if hT_g is not None and np.isfinite(hT_g) else 0.0
-    notes["hysteresis"] = (f"measured loop width hT = {hT:.3g} g: each run off the mid-curve "
-                           "by up to hT/2" if hT > 0 else
+    notes["hysteresis"] = (f"measured loop width hT = {hT:.3g} g: the runs of a setpoint on "
+                           "one branch of the loop, hT/2 off its mid-curve" if hT > 0 else
                            "no measured hysteresis (no thermal ramp): not included")
     return {
         "distribution": dist,
