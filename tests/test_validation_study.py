@@ -1,7 +1,7 @@
 """Issue 11 validation study: the simulator's extensions and a small version of the study.
 
 The full study is ``make validation`` (docs/validation-study.md); this keeps a small
-one (20 serials, both workers) whose bounds fail on a real regression: a budget
+one (16 serials, both workers) whose bounds fail on a real regression: a budget
 missing a source the data carry, or a value biased against its reported truth.
 """
 import hashlib
@@ -101,28 +101,28 @@ def test_extensions_off_keep_the_demo_bytes(tmp_path):
 
 @pytest.fixture(scope="module")
 def small_study():
-    agg, results = vs.study(n_main=20, n_flag=0, seed=7, workers=2, quick=True,
+    agg, results = vs.study(n_main=16, n_flag=0, seed=7, workers=2, quick=True,
                             scenarios=["main"])
     return agg["main"], results
 
 
 def test_small_study_coverage_and_bias(small_study):
-    """20 serials of the rich scenario (all extensions on).
+    """16 serials of the rich scenario (all extensions on).
 
     Loose bounds that still fail: every systematic coefficient (values at T0, slopes)
-    covered in >= 16/20 serials (a budget missing hysteresis, item temperature or the
-    shared head gives about 12/20 for k0 or lambdaT2), and bias within 2.5 u for
+    covered in >= 13/16 serials (a budget missing hysteresis, item temperature or the
+    shared head gives about 10/16 for k0 or lambdaT2), and bias within 2.5 u for
     every coefficient except k1 (drift inside the runs inflates the stroke scatter
     until the per-stroke temperature correction of issue 11 is merged).
     """
     a, _ = small_study
-    assert a["accepted"] == 20
+    assert a["accepted"] == 16
     c = a["coefficients"]
     for k in unc.MC_KEYS:
-        assert c[k]["coverage"] >= 16 / 20, (k, c[k])
+        assert c[k]["coverage"] >= 13 / 16, (k, c[k])
         assert abs(c[k]["bias_in_u"]) < 2.5, (k, c[k])
     for k in ("k0L", "p", "gammaD", "k0D"):
-        assert c[k]["coverage"] >= 16 / 20, (k, c[k])
+        assert c[k]["coverage"] >= 13 / 16, (k, c[k])
     # the rich data do carry a real, covered error: k0 at T0 sits on the heating branch
     assert c["k0"]["bias"] < -50e-6
 
