@@ -206,3 +206,17 @@ def test_schema_needs_one_head_field(tmp_path):
     with pytest.raises(archive.LotError):
         archive.load_lot(d)
 
+
+def test_certificate_prints_the_interval_not_plus_minus_U():
+    from accelcal import report
+
+    coeffs = {"k1": {"value": 21.3, "unit": "ppm", "U": None, "k": None,
+                     "coverage_interval": [14.71, 38.27], "coverage_probability": 0.9545},
+              "k0D": {"value": 1.2e-5, "unit": "g", "U": 3.4e-6, "k": 2.0}}
+    rows = {r["key"]: r for r in report.table_rows(coeffs, [("k1", "a"), ("k0D", "b")])}
+    assert rows["k1"]["interval"] and not rows["k0D"]["interval"]
+    # half width 11.8 -> two significant digits, the last place 1 ppm
+    assert rows["k1"]["U"] == "[15 … 38]" and rows["k1"]["value"] == "21"
+    assert "±" not in rows["k1"]["U"] and rows["k1"]["k"] == ""   # no "(k = 2)"
+    assert rows["k0D"]["U"] == "0.34e-5" and rows["k0D"]["k"] == "2"
+

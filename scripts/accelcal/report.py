@@ -87,10 +87,20 @@ def table_rows(coeffs, rows):
             continue
         v, u = round_to_U(e.get("value"), e.get("U"))
         k = e.get("k")
+        iv = e.get("coverage_interval")
+        interval = bool(e.get("U") is None and e.get("value") is not None and iv
+                        and None not in iv)
+        if interval:
+            # asymmetric (chi-square) interval, U null: printed as the interval, never "± U"
+            # (the digits as the conformity rows': half the width as the rounding step)
+            a, b = float(iv[0]), float(iv[1])
+            w = max(b - a, 1e-300) / 2
+            v = round_to_U(e["value"], w)[0]
+            u = f"[{round_to_U(a, w)[0]} … {round_to_U(b, w)[0]}]"
         out.append({"key": key, "label": label, "value": v, "U": u,
                     "unit": pretty_unit(e["unit"]),
                     "k": "" if k is None or u == "–" else f"{k:g}",
-                    "reason": e.get("reason")})
+                    "reason": e.get("reason"), "interval": interval})
     return out
 
 
