@@ -511,7 +511,10 @@ def finish_flags(out, ub, cfg):
     K1 = c["K1"]["value"]
     UK1 = (ub["coefficients"].get("K1") or {}).get("U")
     Uk0 = (ub["coefficients"].get("k0") or {}).get("U")
-    flags = list(out.get("quality_flags", []))
+    # the codes made here are made anew: a second evaluation of the same serial (same
+    # ``out``) must not list them twice
+    flags = [f for f in out.get("quality_flags", [])
+             if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
     reasons = []
     for r in out["runs"]:
         rate = abs(float(r["drift_rate_C_per_s"]))
