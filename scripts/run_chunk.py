@@ -1,46 +1,56 @@
-"""Snakemake entry point of rule calibrate_chunk (thin: see accelcal.runner)."""
+"""Snakemake entry point of rule calibrate_batch (thin: see accelcal.runner.run_batch).
+
+The job's log gets every line of the run and, on a fault, the traceback
+(written before the log is closed); the job then exits non-zero.
+"""
 import os
 import sys
+import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accelcal.runner import run_chunk  # noqa: E402
+from accelcal.runner import atomic_write, json_bytes, run_batch  # noqa: E402
 
 sm = snakemake  # noqa: F821
-serials = [s["serial"] for s in sm.params.serials]
 progress_path = Path(sm.params.progress)
 
 
-def lot_size():
-    import yaml
-
+def run_total():
+    """Serials of the whole run (first line of the progress file, written at start)."""
     try:
-        meta = yaml.safe_load((Path(sm.params.lot_dir) / "lot.yaml").read_text())
-        return len({s["serial"] for s in meta["serials"]})
-    except Exception:
+        with open(progress_path, "rb") as f:
+            return int(f.readline().split()[1])
+    except (OSError, ValueError, IndexError):
         return None
 
 
-N_LOT = lot_size()
-EVERY = max(1, (N_LOT or 0) // 20)
+N_RUN = run_total()
+EVERY = max(1, (N_RUN or 0) // 20)
 
 
 def progress(i, n, name, status, skipped):
-    """Per-lot count on the terminal: serials done by every chunk job of this run."""
-    progress_path.parent.mkdir(parents=True, exist_ok=True)
+    """Count on the terminal: serials done by every batch job of this run."""
     fd = os.open(progress_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, f"{name}\n".encode())
     finally:
         os.close(fd)
-    done = progress_path.read_bytes().count(b"\n")
+    done = progress_path.read_bytes().count(b"\n") - (N_RUN is not None)
     if done % EVERY == 0 or i == n:
-        total = f"/{N_LOT}" if N_LOT else ""
-        print(f"[{Path(sm.params.out_dir).name}] {done}{total} serials done in this run",
-              file=sys.__stderr__, flush=True)
+        total = f"/{N_RUN}" if N_RUN else ""
+        print(f"[accelcal] {done}{total} serials done in this run", file=sys.__stderr__,
+              flush=True)
 
 
 with open(sm.log[0], "w") as log:
     sys.stderr = log
-    run_chunk(sm.params.lot_dir, sm.params.out_dir, serials, dict(sm.config), sm.output[0],
-              progress=progress)
+    try:
+        manifest = run_batch(sm.params.groups, dict(sm.config), sm.params.results,
+                             progress=progress, log=log)
+        atomic_write(sm.output[0], json_bytes(manifest))
+    except BaseException:
+        traceback.print_exc(file=log)
+        raise
+    finally:
+        log.flush()
+        sys.stderr = sys.__stderr__

@@ -1,11 +1,26 @@
-"""Snakemake entry point of rule lot_summary (thin: see accelcal.runner)."""
+"""Snakemake entry point of rule issue (thin: see accelcal.runner.issue_run).
+
+The run's one writer of the register, then every lot's summary files.  A
+fault is written with its traceback to the job's log before it is closed;
+the job then exits non-zero and nothing of the transaction is kept.
+"""
 import sys
+import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accelcal.runner import lot_summary  # noqa: E402
+from accelcal.runner import issue_run  # noqa: E402
 
-with open(snakemake.log[0], "w") as log:  # noqa: F821
+sm = snakemake  # noqa: F821
+with open(sm.log[0], "w") as log:
     sys.stderr = log
-    lot_summary(snakemake.params.lot_dir, snakemake.params.out_dir,  # noqa: F821
-                list(snakemake.input.statuses), dict(snakemake.config))  # noqa: F821
+    try:
+        counts = issue_run(sm.params.archive, sm.params.results, list(sm.input.manifests),
+                           dict(sm.config), sm.output.receipt)
+        print(f"register: {counts}", file=log)
+    except BaseException:
+        traceback.print_exc(file=log)
+        raise
+    finally:
+        log.flush()
+        sys.stderr = sys.__stderr__

@@ -10,14 +10,23 @@ Rules (ISO/IEC 17025 §7.8.8):
 * Ids are deterministic, ``CAL/<lot>/<serial>/R<revision>``. Lot and serial
   names can never contain "/" (archive format), so the id is unique and can
   be parsed back.
-* The *content hash* is the sha256 of the canonical JSON of results.json
-  without the fields that name the certificate itself (certificate_id,
-  revision, supersedes). Rerunning unchanged data gives the same hash and
-  therefore the same id: nothing new is issued.
-* Changed results (new data, new software version, changed configuration or
-  templates, which all enter the provenance) give a new revision with a new
-  id; the new row names the id it supersedes and the old row is kept, marked
+* The *content hash* (column ``content_sha256``) is the hash of what the
+  certificate **states** (:func:`content_sha256`): the canonical JSON of
+  results.json without the fields that name the certificate itself
+  (certificate_id, revision, supersedes) and without the fields that only say
+  which software made it (``provenance.software_version``,
+  ``provenance.templates_sha256``).  Rerunning unchanged data -- with the same
+  or with a new software version -- gives the same hash and therefore the same
+  id: nothing new is issued; a new software version is recorded in the table
+  ``verifications`` (the certificate was re-verified with it).
+* A changed statement (values, uncertainties, verdicts, flags, inputs, the
+  configuration that defines the method) gives a new revision with a new id;
+  the new row names the id it supersedes and the old row is kept, marked
   ``superseded_by``.
+* One writer per run: chunk jobs only read the register (to pick revisions);
+  the pipeline's ``issue`` job enters every certificate of the run in one
+  transaction, after checking that each file exists with the hash it enters
+  (docs/certificates.md, "One writer").
 
 The register is addressed by a path or URL (``sqlite:///abs/path``,
 ``sqlite:relative/path``; ``postgresql://...`` is reserved: the SQL below uses
@@ -33,7 +42,9 @@ import sqlite3
 from pathlib import Path
 
 ID_KEYS = ("certificate_id", "revision", "supersedes")
-SCHEMA_VERSION = "1"
+#: provenance fields that name the software, not the statement (excluded from the hash)
+SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
+SCHEMA_VERSION = "2"
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS certificates (
@@ -49,6 +60,13 @@ SCHEMA = [
     software_version VARCHAR(200),
     recorded_utc     VARCHAR(32) NOT NULL,
     UNIQUE (lot, serial, revision)
+)""",
+    """CREATE TABLE IF NOT EXISTS verifications (
+    certificate_id   VARCHAR(300) NOT NULL,
+    software_version VARCHAR(200) NOT NULL,
+    code_sha256      CHAR(64) NOT NULL,
+    recorded_utc     VARCHAR(32) NOT NULL,
+    PRIMARY KEY (certificate_id, software_version, code_sha256)
 )""",
     """CREATE TABLE IF NOT EXISTS register_info (
     name  VARCHAR(60) PRIMARY KEY,
@@ -73,13 +91,29 @@ def certificate_id(lot, serial, revision):
     return f"CAL/{lot}/{serial}/R{int(revision)}"
 
 
+def statement(res):
+    """What a certificate states: results.json without its id and software fields.
+
+    Kept: values, uncertainties, verdicts, flags and notes, the inputs (names
+    and sha256), the configuration hash (test programme, limits, decision rule,
+    uncertainty settings: the method), the method texts.  Removed: ``certificate_id``,
+    ``revision``, ``supersedes`` and ``provenance.software_version`` /
+    ``templates_sha256`` / ``code_sha256`` (docs/certificates.md, "The statement").
+    """
+    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    prov = body.get("provenance")
+    if isinstance(prov, dict):
+        body["provenance"] = {k: v for k, v in prov.items() if k not in SOFTWARE_KEYS}
+    return body
+
+
 def content_sha256(res):
-    """sha256 (hex) of results.json content without the certificate's own id fields.
+    """sha256 (hex) of the statement of a results.json (:func:`statement`).
 
     Canonical JSON (sorted keys, no whitespace, NaN forbidden), so the hash
     does not depend on the formatting of results.json.
     """
-    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    body = statement(res)
     text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -127,7 +161,7 @@ class Register:
         SQLite file path, ``sqlite:`` URL, or (reserved) ``postgresql://`` URL.
     """
 
-    def __init__(self, location):
+    def __init__(self, location, readonly=False):
         kind, target = parse_location(location)
         if kind == "postgresql":
             try:
@@ -140,6 +174,12 @@ class Register:
             raise RegisterError("PostgreSQL registers are not wired up yet")
         self.dialect = Dialect()
         self.location = target
+        self.readonly = readonly
+        if readonly:  # chunk jobs: read to pick revisions, never write (one writer per run)
+            uri = Path(target).resolve().as_uri() + "?mode=ro"
+            self.db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
+            self.db.execute("PRAGMA busy_timeout = 60000")
+            return
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
         self.db.execute("PRAGMA busy_timeout = 60000")
@@ -161,8 +201,14 @@ class Register:
     def _x(self, sql, params=()):
         return self.db.execute(self.dialect.sql(sql), params)
 
+    _depth = 0
+
     def _tx(self, fn):
+        """``fn()`` in a write transaction; nested calls join the outer one."""
+        if self._depth:
+            return fn()
         self.db.execute(self.dialect.begin)
+        self._depth += 1
         try:
             out = fn()
             self.db.execute("COMMIT")
@@ -170,6 +216,8 @@ class Register:
         except BaseException:
             self.db.execute("ROLLBACK")
             raise
+        finally:
+            self._depth -= 1
 
     def _row(self, r):
         return None if r is None else dict(zip(COLUMNS, r))
@@ -267,6 +315,33 @@ class Register:
 
         return self._tx(work)
 
+    def reverified(self, cid, software_version, code_sha256=""):
+        """Record that ``cid`` was re-verified (same statement) with this software."""
+        def work():
+            have = self._x("SELECT 1 FROM verifications WHERE certificate_id = ? AND "
+                           "software_version = ? AND code_sha256 = ?",
+                           (cid, software_version, code_sha256)).fetchone()
+            if have is None:
+                self._x("INSERT INTO verifications (certificate_id, software_version, "
+                        "code_sha256, recorded_utc) VALUES (?, ?, ?, ?)",
+                        (cid, software_version, code_sha256, _utc_now()))
+                return True
+            return False
+
+        return self._tx(work)
+
+    def verifications(self, cid=None):
+        """Re-verifications recorded (all, or of one certificate), oldest first."""
+        sql = ("SELECT certificate_id, software_version, code_sha256, recorded_utc FROM "
+               "verifications" + (" WHERE certificate_id = ?" if cid else "")
+               + " ORDER BY recorded_utc, certificate_id, software_version")
+        cols = ("certificate_id", "software_version", "code_sha256", "recorded_utc")
+        return [dict(zip(cols, r)) for r in self._x(sql, (cid,) if cid else ()).fetchall()]
+
+    def transaction(self, fn):
+        """Run ``fn()`` in one write transaction (all or nothing)."""
+        return self._tx(fn)
+
     # -- verification -----------------------------------------------------------------------
     def verify_pdf(self, pdf):
         """Check a certificate PDF against the register.
@@ -354,6 +429,14 @@ def register_location(cfg, results_root):
     return str(Path(results_root) / target)
 
 
-def open_register(cfg, results_dir):
-    """Open the register named in config; ``results_dir`` is a lot's output folder."""
-    return Register(register_location(cfg, Path(results_dir).parent))
+def open_register(cfg, results_dir, readonly=False):
+    """Open the register named in config; ``results_dir`` is a lot's output folder.
+
+    ``readonly``: for reading only; None when the register does not exist yet
+    (nothing issued: every serial starts at revision 1).
+    """
+    loc = register_location(cfg, Path(results_dir).parent)
+    kind, target = parse_location(loc)
+    if readonly and kind == "sqlite" and not Path(target).is_file():
+        return None
+    return Register(loc, readonly=readonly)

@@ -15,7 +15,6 @@ import hashlib
 import io
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -31,15 +30,17 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def software_version():
-    """git describe of the checkout, else the package version file."""
-    try:
-        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty",
-                              "--tags"], capture_output=True, text=True, timeout=10)
-        if out.returncode == 0 and out.stdout.strip():
-            return "accelcal " + out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
+    """``accelcal <VERSION>``: the version file of the package (never ``git describe``).
+
+    What the checkout looks like (a commit that changes README.md, uncommitted
+    edits) does not enter results or certificates; the code that ran is
+    identified by :func:`accelcal.stamps.code_sha256`, recorded in the register.
+    """
     return "accelcal " + (ROOT / "VERSION").read_text().strip()
+
+
+class SoftwareFault(RuntimeError):
+    """A fault of the software or the machine (not of the data): the job must fail."""
 
 
 def _umask():
@@ -158,42 +159,91 @@ def config_sha256(cfg):
     return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 
 
+def _with_ids(res, lot, serial, rev, supersedes, version=None):
+    """results.json with its id fields in place (and, if given, the issuing version)."""
+    cid = certificate_id(lot, serial, rev)
+    if version is not None:
+        res = {**res, "provenance": {**res["provenance"], "software_version": version}}
+    return {**{k: res[k] for k in ("format_version", "lot", "serial", "product")},
+            "certificate_id": cid, "revision": rev, "supersedes": supersedes,
+            **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
+                                                           "product")}}
+
+
+def _embedded_results(pdf_bytes):
+    from . import certificate
+
+    try:
+        return certificate.pdf_attachments(pdf_bytes).get("results.json", (None,))[0]
+    except Exception:  # noqa: BLE001 - unreadable PDF: it is not the issued one anyway
+        return None
+
+
 def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, register=None):
-    """Process one serial; returns its status dict for the chunk manifest."""
+    """Process one serial; returns its status dict for the batch manifest.
+
+    The revision is chosen against the register's current entry of the serial
+    (``register`` read-only, or None: revision 1):
+
+    * same statement (:func:`accelcal.register.content_sha256`) as the current
+      entry: the issued certificate is kept -- left as it is when the file on
+      disk has the registered sha256 (results.json restored from the copy
+      embedded in it), remade byte-identically otherwise (rendered as the
+      issuing software version); ``issue.action`` "kept" / "restored".  Only
+      when the remade file cannot be byte-identical (another renderer) is a new
+      revision issued ("reissued");
+    * another statement (or no entry): the next revision, "issued".
+
+    Nothing is written to the register here (one writer per run:
+    :func:`register_statuses`).
+    """
     from . import certificate, pipeline, report
     from .register import content_sha256
 
-    serial = serial_entry["serial"]
+    serial, lot = serial_entry["serial"], meta["lot"]
     out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
     blocked = archive.equipment_overdue(meta)
     if blocked:
         raise InputError(blocked)
-    res = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
-    # templates and fonts shape the certificate: a change of them is a new revision
-    res["provenance"]["templates_sha256"] = certificate.templates_sha256()
-    # content hash without the id: decides whether a new revision is due
-    content_sha = content_sha256(res)
-    rev, supersedes = (1, None) if register is None else register.revision_for(
-        meta["lot"], serial, content_sha)
-    cid = certificate_id(meta["lot"], serial, rev)
-    res = {**{k: res[k] for k in ("format_version", "lot", "serial", "product")},
-           "certificate_id": cid, "revision": rev, "supersedes": supersedes,
-           **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
-                                                          "product")}}
-    rbytes = json_bytes(res)
-    pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
-    if register is not None:  # entered before the files are written: no unregistered PDF
-        state = register.record(meta["lot"], serial, rev, cid, content_sha,
-                                hashlib.sha256(pdf).hexdigest(), report.issue_date(meta, cfg),
-                                supersedes, version)
-        if state == "pdf-differs":
-            print(f"warning: {cid}: same content but other PDF bytes than the registered "
-                  "certificate (was the renderer changed?)", file=sys.stderr, flush=True)
+    res0 = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
+    res0["provenance"]["templates_sha256"] = certificate.templates_sha256()
+    content_sha = content_sha256(res0)
+    cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
-    atomic_write(sdir / "results.json", rbytes)
-    atomic_write(sdir / "certificate.pdf", pdf)
-    c = res["coefficients"]
-    verdicts = [v["verdict"] for v in res.get("conformity", [])]
+    pdf_path, res_path = sdir / "certificate.pdf", sdir / "results.json"
+    action, pdf, rbytes = None, None, None
+    if cur is not None and cur["content_sha256"] == content_sha:
+        rev, supersedes = cur["revision"], cur["supersedes"]
+        issued_by = cur.get("software_version") or version
+        res = _with_ids(res0, lot, serial, rev, supersedes, issued_by)
+        on_disk = pdf_path.read_bytes() if pdf_path.is_file() else None
+        if on_disk is not None and hashlib.sha256(on_disk).hexdigest() == cur["pdf_sha256"]:
+            action, pdf = "kept", on_disk
+            rbytes = _embedded_results(on_disk) or json_bytes(res)
+        else:
+            rbytes = json_bytes(res)
+            pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
+            if hashlib.sha256(pdf).hexdigest() == cur["pdf_sha256"]:
+                action = "restored"
+            else:  # the issued file is gone and this software cannot remake it
+                action = "reissued"
+                rev, supersedes = cur["revision"] + 1, cur["certificate_id"]
+    else:
+        rev, supersedes = (1, None) if cur is None else (cur["revision"] + 1,
+                                                          cur["certificate_id"])
+        action = "issued"
+    if pdf is None or action == "reissued":
+        res = _with_ids(res0, lot, serial, rev, supersedes)
+        rbytes = json_bytes(res)
+        pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
+    cid = certificate_id(lot, serial, rev)
+    if not res_path.is_file() or res_path.read_bytes() != rbytes:
+        atomic_write(res_path, rbytes)
+    if action != "kept":
+        atomic_write(pdf_path, pdf)
+    issued = json.loads(rbytes)
+    c = issued["coefficients"]
+    verdicts = [v["verdict"] for v in issued.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
     return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
@@ -201,7 +251,12 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
-            "notes": out.get("notes", [])}
+            "notes": out.get("notes", []),
+            "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
+                      "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
+                      "issue_date": report.issue_date(meta, cfg),
+                      "software_version": issued["provenance"]["software_version"],
+                      "verified_with": version}}
 
 
 _GC_FROZEN = False
@@ -232,23 +287,174 @@ def _gc_paused():
             _GC_FROZEN = True
 
 
-def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
-    """Process ``serials`` (names) of one lot and write the chunk status JSON.
-
-    A serial whose stamp (:mod:`accelcal.stamps`: inputs, lot.yaml entry and
-    lot fields, config, code) matches the one recorded with its outputs is not
-    processed again: its recorded status is reused.  ``progress``, when given,
-    is called as ``progress(i, n, name, status, skipped)`` after each serial.
-    """
-    from . import fastrender, stamps
+def _open_read_only(cfg, results_root):
+    """The register for reading (revisions), or None when disabled or not yet created."""
     from . import register as reg
 
+    if not cfg.get("register", {}).get("enabled", True):
+        return None
+    return reg.open_register(cfg, Path(results_root) / "_", readonly=True)
+
+
+def run_batch(groups, cfg, results_root, progress=None, log=None):
+    """Process the serials of a batch (possibly of several lots); return the manifest.
+
+    ``groups``: list of ``{"lot_dir", "out_dir", "fields", "entries"}`` (the
+    lot-level fields of lot.yaml and this batch's serial entries of the lot,
+    from :func:`accelcal.batches.batch_groups`): lot.yaml is not read again.
+
+    A serial whose stamp (:mod:`accelcal.stamps`: inputs, lot.yaml entry and
+    lot fields, config, version and code) matches the one recorded with its
+    outputs is not processed again.  Bad data rejects the serial (its reasons in
+    its status).  Any other exception -- a software or machine fault, a full
+    disk included -- is written with its traceback to ``log`` (default stderr),
+    the other serials are still processed, and :class:`SoftwareFault` is raised
+    at the end: no manifest, nothing registered, the job fails and the next run
+    retries the serial (it has no stamp).
+
+    Returns
+    -------
+    dict
+        ``groups`` (per lot: ``out_dir`` relative to the results root and the
+        serials' statuses) and ``files`` ({path relative to the results root:
+        :func:`accelcal.batches.file_record`} of every output vouched for).
+    """
+    from . import batches, fastrender, stamps
+
+    log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
     fastrender.install()
-    lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     version = software_version()
     cfg_sha = config_sha256(cfg)
-    statuses = []
+    cfg_fp = stamps.config_fingerprint(cfg)
+    reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
+    results_root = Path(results_root)
+    register = _open_read_only(cfg, results_root)
+    faults, manifest = [], {"groups": [], "files": {}}
+    n = sum(len(g["entries"]) for g in groups)
+    i = n_skipped = 0
+    try:
+        for g in groups:
+            lot_dir, out_dir = Path(g["lot_dir"]), Path(g["out_dir"])
+            sha = archive.sha256_file(lot_dir / "lot.yaml")
+            meta = {**g["fields"], "serials": g["entries"], "_sha256": sha}
+            statuses = []
+            for entry in g["entries"]:
+                i += 1
+                name = entry["serial"]
+                stamp = stamps.serial_stamp(lot_dir, meta, entry, cfg_fp, version)
+                st = stamps.load_current(out_dir, name, stamp) if reuse else None
+                skipped = st is not None
+                n_skipped += skipped
+                if not skipped:
+                    stamps.clear(out_dir, name)
+                    try:
+                        with _gc_paused():
+                            st = process_one(lot_dir, out_dir, meta, entry, cfg, version,
+                                             cfg_sha, register)
+                    except InputError as e:
+                        st = {"serial": name, "status": "rejected", "reasons": e.reasons}
+                    except Exception:  # noqa: BLE001 - a fault: reported, job fails below
+                        tb = traceback.format_exc()
+                        print(f"[{meta['lot']}] {name}: SOFTWARE FAULT (not a data problem; "
+                              f"retried by the next run):\n{tb}", file=log, flush=True)
+                        faults.append(f"{meta['lot']}/{name}: {tb.strip().splitlines()[-1]}")
+                        continue
+                    if st["status"] == "rejected":
+                        # a rejected serial has no results.json and no certificate
+                        for f in stamps.OUTPUTS:
+                            (out_dir / name / f).unlink(missing_ok=True)
+                    stamps.record(out_dir, name, stamp, _clean(st), atomic_write)
+                statuses.append(st)
+                if st["status"] == "accepted":
+                    for f in stamps.OUTPUTS:
+                        p = out_dir / name / f
+                        manifest["files"][p.relative_to(results_root).as_posix()] = \
+                            batches.file_record(p)
+                print(f"[{meta['lot']}] {i}/{n} {name}: {st['status']}"
+                      + (" (unchanged, not reprocessed)" if skipped else ""), file=log,
+                      flush=True)
+                if progress is not None:
+                    progress(i, n, name, st["status"], skipped)
+            manifest["groups"].append({"lot_dir": str(lot_dir),
+                                       "out_dir": out_dir.relative_to(results_root).as_posix(),
+                                       "serials": _clean(statuses)})
+    finally:
+        if register is not None:
+            register.close()
+    print(f"batch done: {n} serials ({n - n_skipped} processed, {n_skipped} unchanged, "
+          f"{len(faults)} software faults) in {time.perf_counter() - t_start:.1f} s "
+          f"({time.process_time() - c_start:.1f} s CPU)", file=log, flush=True)
+    if faults:
+        raise SoftwareFault(f"{len(faults)} serial(s) hit a software fault (tracebacks above; "
+                            "nothing of this job is registered, the next run retries): "
+                            + "; ".join(faults))
+    return manifest
+
+
+def register_statuses(register, results_root, manifests, version=None):
+    """Enter the accepted serials of ``manifests`` in the register: one transaction.
+
+    The only writer of the register in a run.  Every certificate is checked
+    first: its file must exist with the sha256 that is entered, else nothing
+    is entered (a register never lists a certificate that does not exist).
+    A statement already registered is re-verified: the software version (and
+    code fingerprint) that found it unchanged is recorded.
+
+    Returns
+    -------
+    dict
+        counts per action ("issued", "unchanged", "reverified").
+    """
+    from . import stamps
+    from .register import RegisterError
+
+    results_root = Path(results_root)
+    todo = []
+    for m in manifests:
+        for g in m["groups"]:
+            for st in g["serials"]:
+                if st["status"] != "accepted":
+                    continue
+                p = results_root / g["out_dir"] / st["serial"] / "certificate.pdf"
+                iss = st["issue"]
+                if not p.is_file() or archive.sha256_file(p) != iss["pdf_sha256"]:
+                    raise SoftwareFault(f"{p} is missing or is not the file the job made; "
+                                        f"{st['certificate_id']} is not registered")
+                todo.append((st, iss))
+    code = stamps.code_sha256()
+    counts = {"issued": 0, "unchanged": 0, "reverified": 0}
+
+    def work():
+        for st, iss in todo:
+            state = register.record(iss["lot"], st["serial"], st["revision"],
+                                    st["certificate_id"], iss["content_sha256"],
+                                    iss["pdf_sha256"], iss["issue_date"], st["supersedes"],
+                                    iss["software_version"])
+            if state == "pdf-differs":
+                raise RegisterError(f"{st['certificate_id']} is registered with other PDF "
+                                    "bytes; not entered again")
+            counts[state] += 1
+            counts["reverified"] += register.reverified(st["certificate_id"],
+                                                        iss["verified_with"], code)
+
+    register.transaction(work)
+    return counts
+
+
+def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
+    """In-process runner of ``serials`` (names) of one lot: process, register, status JSON.
+
+    What the workflow does for one lot in one process (tests, tools): reads
+    lot.yaml, rejects what lot.yaml alone shows bad, processes the rest with
+    :func:`run_batch`, enters the certificates in the register
+    (:func:`register_statuses`) and writes ``{"serials": [...]}`` to
+    ``status_path``.  A software fault raises :class:`SoftwareFault` (nothing
+    registered, no status written).
+    """
+    from . import register as reg
+
+    lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     try:
         meta = archive.load_lot(lot_dir)
     except archive.LotError as e:
@@ -258,79 +464,72 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     entries = {}
     for s in meta["serials"]:
         entries.setdefault(s["serial"], s)
-    register = reg.open_register(cfg, out_dir) if cfg.get("register", {}).get("enabled", True) \
-        else None
-    n = len(serials)
-    n_skipped, cfg_fp = 0, stamps.config_fingerprint(cfg)
-    reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
-    for i, name in enumerate(serials, 1):
-        st, stamp, skipped = None, None, False
-        if name in bad:
-            st = {"serial": name, "status": "rejected", "reasons": bad[name]}
-        else:
-            stamp = stamps.serial_stamp(lot_dir, meta, entries[name], cfg_fp, version)
-            st = stamps.load_current(out_dir, name, stamp) if reuse else None
-            skipped = st is not None
-            n_skipped += skipped
-            if not skipped:
-                stamps.clear(out_dir, name)
-        if st is None:
-            try:
-                with _gc_paused():
-                    st = process_one(lot_dir, out_dir, meta, entries[name], cfg, version,
-                                     cfg_sha, register)
-            except InputError as e:
-                st = {"serial": name, "status": "rejected", "reasons": e.reasons}
-            except Exception as e:  # never let one serial stop the lot
-                tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
-                st = {"serial": name, "status": "rejected",
-                      "reasons": [{"file": None, "line": None,
-                                   "message": f"internal error while processing: {e!r} ({tb})"}]}
-                stamp = None  # a software fault is retried on the next run
-        if st["status"] == "rejected" and not skipped:
-            # a rejected serial has no results.json and no certificate
+    good = [entries[n] for n in serials if n not in bad]
+    group = {"lot_dir": str(lot_dir), "out_dir": str(out_dir), "fields":
+             {k: v for k, v in meta.items() if k not in ("serials", "_sha256")},
+             "entries": good}
+    man = run_batch([group], cfg, out_dir.parent, progress=progress)
+    done = {st["serial"]: st for st in man["groups"][0]["serials"]} if man["groups"] else {}
+    statuses = [{"serial": n, "status": "rejected", "reasons": bad[n]} if n in bad else done[n]
+                for n in serials]
+    for n in serials:
+        if n in bad and archive.SERIAL_RE.match(n):
             for f in ("results.json", "certificate.pdf"):
-                p = out_dir / name / f if archive.SERIAL_RE.match(name) else None
-                if p is not None and p.exists():
-                    p.unlink()
-        if stamp is not None and not skipped:
-            stamps.record(out_dir, name, stamp, _clean(st), atomic_write)
-        statuses.append(st)
-        print(f"[{meta['lot']}] {i}/{n} {name}: {st['status']}"
-              + (" (unchanged, not reprocessed)" if skipped else ""), file=sys.stderr, flush=True)
-        if progress is not None:
-            progress(i, n, name, st["status"], skipped)
-    if register is not None:
-        register.close()
+                (out_dir / n / f).unlink(missing_ok=True)
+    if cfg.get("register", {}).get("enabled", True):
+        with reg.open_register(cfg, out_dir) as r:
+            register_statuses(r, out_dir.parent, [man])
     atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
-    n_rej = sum(st["status"] == "rejected" for st in statuses)
-    print(f"[{meta['lot']}] chunk done: {n} serials ({n - n_skipped} processed, {n_skipped} "
-          f"unchanged, {n_rej} rejected) in {time.perf_counter() - t_start:.1f} s "
-          f"({time.process_time() - c_start:.1f} s CPU)",
-          file=sys.stderr, flush=True)
+
+
+def write_if_changed(path, data: bytes):
+    """atomic_write unless the file already holds exactly ``data`` (its mtime is kept)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size == len(data) and path.read_bytes() == data:
+            return False
+    except OSError:
+        pass
+    atomic_write(path, data)
+    return True
 
 
 def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
-    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot."""
-    from . import report
-
+    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot (in-process)."""
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     try:
         meta = archive.load_lot(lot_dir)
     except archive.LotError as e:
-        rej = [{"serial": "(whole lot)", "reasons": e.reasons}]
-        atomic_write(out_dir / "rejected.json", json_bytes(rej))
-        atomic_write(out_dir / "lot-summary.csv", b"serial,status,reason\n(whole lot),rejected,"
-                     + json.dumps(e.reasons[0]["message"]).encode() + b"\n")
-        atomic_write(out_dir / "lot-summary.html", report.summary_html(
-            {"lot": lot_dir.name, "rows": [], "rejected": rej, "warnings": [],
-             "lot_error": e.reasons}, cfg).encode())
-        return
+        return write_lot_summary(lot_dir, out_dir, None, {}, [], cfg, lot_error=e.reasons)
     statuses = {}
     for p in chunk_status_paths:
         for st in json.loads(Path(p).read_text())["serials"]:
             statuses[st["serial"]] = st
     _, warnings = archive.serial_checks(meta, lot_dir)
+    return write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg)
+
+
+def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error=None):
+    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot.
+
+    ``meta``: lot.yaml (its ``serials`` give the rows, in order; None with
+    ``lot_error``, the whole-lot reasons); ``statuses``: {serial: status}.
+    Files whose bytes are unchanged are not rewritten.  Returns the paths written.
+    """
+    from . import report
+
+    lot_dir, out_dir = Path(lot_dir), Path(out_dir)
+    atomic_write = write_if_changed  # unchanged summaries keep their mtime
+    paths = [out_dir / n for n in ("rejected.json", "lot-summary.csv", "lot-summary.html")]
+    if lot_error is not None:
+        rej = [{"serial": "(whole lot)", "reasons": lot_error}]
+        atomic_write(out_dir / "rejected.json", json_bytes(rej))
+        atomic_write(out_dir / "lot-summary.csv", b"serial,status,reason\n(whole lot),rejected,"
+                     + json.dumps(lot_error[0]["message"]).encode() + b"\n")
+        atomic_write(out_dir / "lot-summary.html", report.summary_html(
+            {"lot": lot_dir.name, "rows": [], "rejected": rej, "warnings": [],
+             "lot_error": lot_error}, cfg).encode())
+        return paths
     rows, rejected, seen = [], [], set()
     for s in meta["serials"]:
         name = s["serial"]
@@ -366,3 +565,49 @@ def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
     ctx = {"lot": meta["lot"], "meta": meta, "rows": rows, "rejected": rejected,
            "warnings": warnings, "keys": keys, "units": units, "lot_error": None}
     atomic_write(out_dir / "lot-summary.html", report.summary_html(ctx, cfg).encode())
+    return paths
+
+
+def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
+    """The run's one writer: register every certificate of the run, then the lot summaries.
+
+    Called by the workflow's ``issue`` job after every batch job.  The plan
+    (:func:`accelcal.batches.plan`) is recomputed from the archive, so the
+    summaries list every serial of lot.yaml, also those rejected from lot.yaml
+    alone.  Writes ``receipt`` (JSON: the register counts and every summary
+    file with its sha256, checked when the next run builds its DAG).
+    """
+    from . import batches
+    from . import register as reg
+
+    results_root = Path(results_root)
+    manifests = [json.loads(Path(p).read_text()) for p in manifest_paths]
+    counts = None
+    if cfg.get("register", {}).get("enabled", True):
+        with reg.open_register(cfg, results_root / "_") as r:
+            counts = register_statuses(r, results_root, manifests)
+    p = batches.plan(archive_dir, results_root, cfg, reg.register_location(cfg, results_root))
+    by_out = {}
+    for m in manifests:
+        for g in m["groups"]:
+            d = by_out.setdefault(g["out_dir"], {})
+            for st in g["serials"]:
+                d[st["serial"]] = st
+    files = {}
+    for lot in p["lots"]:
+        out = Path(lot["out"])
+        if lot["error"] is not None:
+            paths = write_lot_summary(lot["dir"], out, None, {}, [], cfg, lot_error=lot["error"])
+        else:
+            statuses = dict(by_out.get(out.relative_to(results_root).as_posix(), {}))
+            for name, reasons in lot["rejects"].items():
+                statuses[name] = {"serial": name, "status": "rejected", "reasons": reasons}
+                if archive.SERIAL_RE.match(name):
+                    for f in ("results.json", "certificate.pdf"):
+                        (out / name / f).unlink(missing_ok=True)
+            meta = {**lot["fields"], "serials": [{"serial": n} for n in lot["names"]]}
+            paths = write_lot_summary(lot["dir"], out, meta, statuses, lot["warnings"], cfg)
+        for q in paths:
+            files[Path(q).relative_to(results_root).as_posix()] = batches.file_record(q)
+    atomic_write(receipt, json_bytes({"register": counts, "files": files}))
+    return counts

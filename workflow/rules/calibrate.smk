@@ -1,26 +1,24 @@
-# One job per chunk of serials: ingest -> solve -> uncertainty -> certificate.
-# input: the chunk's serial folders; params carry what decides a rerun: the name, size
-# and mtime of every file of those folders, the chunk's lot.yaml entries, the lot-level
-# fields of lot.yaml, the configuration and the code.  Inside a rerun chunk, serials
-# whose stamp is unchanged are skipped (scripts/accelcal/stamps.py).
+# One job per batch of serials (across lots): ingest -> solve -> uncertainty -> certificate.
+# No inputs: params carry what decides a rerun -- the name, size and mtime of every file of
+# the batch's serials, their lot.yaml entries and lot-level fields, the configuration, the
+# code and the version.  Inside a rerun batch, serials whose stamp is unchanged are skipped
+# (scripts/accelcal/stamps.py).  The output is a manifest of every file the job vouches for,
+# checked when the next run builds its DAG (scripts/accelcal/batches.py).
 
 
-rule calibrate_chunk:
-    input:
-        get_chunk_inputs,
+rule calibrate_batch:
     output:
-        RESULTS / "{lot}" / ".chunks" / "chunk{chunk}.json",
+        state("batches") + "/batch{batch}.json",
     params:
-        lot_dir=get_lot_dir,
-        serials=get_chunk_entries,
-        files_fingerprint=get_chunk_files_fingerprint,
-        lot_fingerprint=get_lot_fingerprint,
-        code_fingerprint=get_code_fingerprint,
-        config_fingerprint=get_config_fingerprint,
-        out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
-        progress=get_progress_file,
+        groups=get_batch_groups,
+        files_fingerprint=get_batch_files_fingerprint,
+        config_fingerprint=CONFIG_FP,
+        code_fingerprint=CODE_FP,
+        version=VERSION,
+        results=str(RESULTS),
+        progress=str(_batches.state_dir(RESULTS) / "progress.log"),
     log:
-        RESULTS / "{lot}" / ".chunks" / "chunk{chunk}.log",
+        state("logs") + "/batch{batch}.log",
     conda:
         "../envs/accelcal.yaml"
     script:

@@ -1,149 +1,100 @@
-# Lots, chunks of serials and the input functions of every rule.
-import hashlib
-import json
-import os
+# The plan of a run (lots, batches of serials across lots), input functions, the run lock.
+# Jobs are keyed by a batch index only: no lot or serial name is ever a wildcard value or
+# part of a path pattern (folder names may hold spaces, brackets, unicode).
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(workflow.basedir) / "scripts"))
-from accelcal import archive as _archive  # noqa: E402
+from accelcal import batches as _batches  # noqa: E402
+from accelcal import register as _register  # noqa: E402
+from accelcal import runner as _runner  # noqa: E402
 from accelcal import stamps as _stamps  # noqa: E402
+from snakemake.exceptions import WorkflowError  # noqa: E402
 
 ARCHIVE = Path(config["archive"])
 RESULTS = Path(config["results"])
-
-
-def _chunks_of(meta):
-    """Consecutive chunks of lot.yaml's serials, one Snakemake job each.
-
-    batch.serials_per_job serials a chunk (an appended serial reruns only the
-    last chunk), fewer when the lot is too small to give batch.min_jobs chunks
-    (so a small lot still keeps every core busy).
-    """
-    names = list(dict.fromkeys(s["serial"] for s in meta["serials"]))
-    b = config["batch"]
-    n = max(1, min(b["serials_per_job"], -(-len(names) // b.get("min_jobs", 2))))
-    return [names[i : i + n] for i in range(0, len(names), n)]
-
-
-def _lot_table():
-    lots = {}
-    for lot_dir in _archive.discover_lots(ARCHIVE):
-        try:
-            meta = _archive.load_lot(lot_dir)
-            chunks = _chunks_of(meta)
-            # lot-level fields (not the serial list) decide whether every chunk reruns
-            common = {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
-            fp = hashlib.sha256(json.dumps(common, sort_keys=True).encode()).hexdigest()
-        except _archive.LotError:
-            meta, chunks, fp = None, [], ""
-        lots[lot_dir.name] = {"dir": lot_dir, "meta": meta, "chunks": chunks, "fp": fp}
-    return lots
-
-
-LOTS = _lot_table()
-# settings that change results (not paths, not job sizes): a change reruns every chunk
+REGISTER_ON = config["register"].get("enabled", True)
+REGISTER = _register.register_location(config, RESULTS)
+_REG_KIND, _REG_FILE = _register.parse_location(REGISTER)
+# lot.yaml of every lot read once here (O(N)); jobs get their serials' entries as params
+PLAN = _batches.plan(ARCHIVE, RESULTS, config, _REG_FILE if _REG_KIND == "sqlite" else None)
+N_BATCHES = len(PLAN["batches"])
+# settings that change results (not paths, not job sizes): a change reruns every batch
 CONFIG_FP = _stamps.config_fingerprint(config)
-# the package sources and templates: new software reruns every chunk (a new revision
-# is issued only where the results actually change)
+# the package sources and templates; the version file: new software reruns every batch
+# (a new revision is issued only where the statement of a certificate changes)
 CODE_FP = _stamps.code_sha256()
+VERSION = _runner.software_version()
+
+
+def _esc(path):
+    """A path as a Snakemake pattern: braces in the results root are literal."""
+    return str(path).replace("{", "{{").replace("}", "}}")
+
+
+def state(*parts):
+    return _esc(_batches.state_dir(RESULTS).joinpath(*parts))
+
+
+def _register_gone(_receipt):
+    if REGISTER_ON and _REG_KIND == "sqlite" and not Path(_REG_FILE).is_file():
+        return [(_REG_FILE, "(the register) is missing")]
+    return []
+
+
+if workflow.is_main_process:
+    # a manifest vouching for a deleted or altered output is set aside: its batch is redone
+    # (and the receipt with it: Snakemake redoes a job whose output is missing only when a
+    # job after it needs to run)
+    _redo = [_i for _i in range(N_BATCHES)
+             if _batches.check_manifest(_batches.manifest_path(RESULTS, _i), RESULTS)
+             or not _batches.manifest_path(RESULTS, _i).is_file()]
+    _batches.check_manifest(_batches.receipt_path(RESULTS), RESULTS,
+                            extra=lambda _r: _register_gone(_r) or
+                            [(f"batch{_i}.json", "set aside") for _i in _redo])
 
 
 wildcard_constraints:
-    lot="|".join(LOTS) if LOTS else "(?!)",
-    chunk=r"\d+",
+    batch=r"\d+",
 
 
 def get_all_outputs():
-    return [
-        RESULTS / lot / name
-        for lot in LOTS
-        for name in ("lot-summary.csv", "lot-summary.html", "rejected.json")
-    ]
+    return [state("issued.json")]
 
 
-def get_chunk_serials(wildcards):
-    return LOTS[wildcards.lot]["chunks"][int(wildcards.chunk)]
+def get_batch_groups(wildcards):
+    """Per lot of the batch: folder, results folder, lot-level fields, serial entries."""
+    return _batches.batch_groups(PLAN, int(wildcards.batch))
 
 
-def get_chunk_entries(wildcards):
-    """Serial entries of lot.yaml in this chunk: a change reruns only this chunk."""
-    names = set(get_chunk_serials(wildcards))
-    meta = LOTS[wildcards.lot]["meta"]
-    return [s for s in meta["serials"] if s["serial"] in names]
+def get_batch_files_fingerprint(wildcards):
+    return _batches.files_fingerprint(get_batch_groups(wildcards))
 
 
-def _chunk_serial_dirs(wildcards):
-    """The chunk's serial folders that exist (names checked before use as paths)."""
-    lot_dir = LOTS[wildcards.lot]["dir"]
-    names = [n for n in get_chunk_serials(wildcards) if _archive.SERIAL_RE.match(n)]
-    return [lot_dir / n for n in names if (lot_dir / n).is_dir()]
+def get_manifests(wildcards):
+    return [state("batches", f"batch{i}.json") for i in range(N_BATCHES)]
 
 
-def get_chunk_inputs(wildcards):
-    """The chunk's serial folders; their content is tracked by get_chunk_files_fingerprint.
-
-    Not every file: Snakemake's scheduler stats every input of every ready job
-    at each scheduling round, which with 24 files a serial cost the main
-    process ~0.3 CPU s per serial at N = 200, growing with N (docs/performance.md).
-    """
-    return [str(d) for d in _chunk_serial_dirs(wildcards)]
-
-
-def get_chunk_files_fingerprint(wildcards):
-    """sha256 over name, size and mtime of every file of the chunk's serials.
-
-    Any edit, addition, removal or touch of a file reruns the chunk job; the
-    per-serial stamps (content hashes) then decide which serials are processed.
-    """
-    h = hashlib.sha256()
-    for root in _chunk_serial_dirs(wildcards):
-        for d, dirs, fs in os.walk(root):
-            dirs.sort()
-            for f in sorted(fs):
-                p = os.path.join(d, f)
-                try:
-                    st = os.stat(p)
-                except OSError:
-                    continue
-                rel = os.path.relpath(p, root.parent)
-                h.update(f"{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()
-
-
-def get_lot_dir(wildcards):
-    return str(LOTS[wildcards.lot]["dir"])
-
-
-def get_lot_fingerprint(wildcards):
-    return LOTS[wildcards.lot]["fp"]
-
-
-def get_config_fingerprint(wildcards):
-    return CONFIG_FP
-
-
-def get_code_fingerprint(wildcards):
-    return CODE_FP
-
-
-def progress_file(lot):
-    """Serials finished by the chunk jobs of the current run (one name a line)."""
-    return RESULTS / lot / ".chunks" / "progress.log"
-
-
-def get_progress_file(wildcards):
-    return str(progress_file(wildcards.lot))
+def get_plan_fingerprint(wildcards):
+    return _batches.plan_fingerprint(PLAN)
 
 
 onstart:
-    # a new run counts its serials from zero (see scripts/run_chunk.py)
-    for _lot in LOTS:
-        _p = progress_file(_lot)
-        if _p.parent.is_dir():
-            _p.write_text("")
-
-
-def get_chunk_statuses(wildcards):
-    n = len(LOTS[wildcards.lot]["chunks"])
-    return [RESULTS / wildcards.lot / ".chunks" / f"chunk{i}.json" for i in range(n)]
+    # one run at a time on a results folder and on a register (kernel locks: a killed
+    # run leaves none behind); taken before any job starts
+    _locks = [_batches.state_dir(RESULTS) / "run.lock"]
+    _what = ["the results folder"]
+    if REGISTER_ON and _REG_KIND == "sqlite":
+        _locks.append(Path(_REG_FILE + ".lock"))
+        _what.append("the register of issued certificates at")
+    try:
+        _batches.lock_run(_locks, _what)
+    except _batches.RunLocked as _e:
+        raise WorkflowError(str(_e)) from None
+    if REGISTER_ON:  # created or upgraded before the batch jobs read it
+        _register.Register(REGISTER).close()
+    _n = sum(len(PLAN["batches"][int(j.wildcards.batch)]) for j in
+             workflow.dag.needrun_jobs() if j.rule.name == "calibrate_batch")
+    _p = _batches.state_dir(RESULTS) / "progress.log"
+    _p.parent.mkdir(parents=True, exist_ok=True)
+    _p.write_text(f"total {_n}\n")

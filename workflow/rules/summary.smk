@@ -1,20 +1,29 @@
-# Lot summary: rejected.json, lot-summary.csv and lot-summary.html.
+# After every batch: the run's one writer of the register, then every lot's rejected.json,
+# lot-summary.csv and lot-summary.html.  A local job (on SLURM it runs beside the Snakemake
+# process, never on several nodes at once).  Its receipt lists the summary files with their
+# sha256 (checked when the next run builds its DAG).  A rule over every lot's summaries
+# (e.g. trends) takes get_all_outputs() / the receipt as its input.
 
 
-rule lot_summary:
+localrules:
+    issue,
+
+
+rule issue:
     input:
-        statuses=get_chunk_statuses,
+        manifests=get_manifests,
     output:
-        csv=RESULTS / "{lot}" / "lot-summary.csv",
-        html=RESULTS / "{lot}" / "lot-summary.html",
-        rejected=RESULTS / "{lot}" / "rejected.json",
+        receipt=state("issued.json"),
     params:
-        lot_dir=get_lot_dir,
-        lot_fingerprint=get_lot_fingerprint,
-        code_fingerprint=get_code_fingerprint,
-        out_dir=lambda wildcards: str(RESULTS / wildcards.lot),
+        archive=str(ARCHIVE),
+        results=str(RESULTS),
+        register=REGISTER if REGISTER_ON else "",
+        plan_fingerprint=get_plan_fingerprint,
+        config_fingerprint=CONFIG_FP,
+        code_fingerprint=CODE_FP,
+        version=VERSION,
     log:
-        RESULTS / "{lot}" / "lot-summary.log",
+        state("logs", "issue.log"),
     conda:
         "../envs/accelcal.yaml"
     script:

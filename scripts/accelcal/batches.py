@@ -1,0 +1,272 @@
+"""The plan of a run: lots, batches of serials across lots, checked manifests, the run lock.
+
+Used by the workflow (workflow/rules/common.smk) in the Snakemake process and by
+the ``issue`` job; no Snakemake import, so every function is testable alone.
+
+* **Lots** are the direct, non-hidden sub-folders of the archive holding a
+  ``lot.yaml`` (``.snapshot/`` and other hidden folders are not lots).  Each
+  lot.yaml is read once per run here (O(N) in its serials); jobs never read it.
+* **Duplicate lot ids**: two folders whose lot.yaml name the same ``lot`` are
+  both refused, each with a reason naming both folders.
+* **Batches**: the serials of every lot (in lot order, then lot.yaml order)
+  are cut into consecutive batches of ``batch.serials_per_job`` -- a job takes
+  serials across lots, so the cost per serial does not depend on how serials
+  are grouped into lots.  Jobs are keyed by the batch index only: no lot or
+  serial name is ever a Snakemake wildcard or path pattern.
+* **Manifests**: a batch job writes ``<results>/.accelcal/batches/batchK.json``
+  listing the statuses and every output file it vouches for (sha256, size,
+  mtime).  :func:`check_manifest` (run when the DAG is built) sets aside a
+  manifest whose files are missing or differ, so Snakemake redoes that batch.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import hashlib
+import json
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+from . import archive
+
+STATE_DIR = ".accelcal"          # under the results root; hidden: never a lot folder
+NO_FOLDER = "no data folder {serial}/ for a serial listed in lot.yaml"
+
+
+def state_dir(results_root):
+    return Path(results_root) / STATE_DIR
+
+
+def manifest_path(results_root, index):
+    return state_dir(results_root) / "batches" / f"batch{index}.json"
+
+
+def receipt_path(results_root):
+    return state_dir(results_root) / "issued.json"
+
+
+def discover(archive_dir):
+    """Lot folders of an archive: direct, non-hidden sub-folders with a lot.yaml, sorted."""
+    return [d for d in archive.discover_lots(archive_dir) if not d.name.startswith(".")]
+
+
+def _reason(message, file="lot.yaml", line=None):
+    return {"file": file, "line": line, "message": message}
+
+
+def lot_fields(meta):
+    """lot.yaml without its serial list and file hash (what every serial of the lot shares)."""
+    return {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
+
+
+def plan(archive_dir, results_root, cfg, register_path=None):
+    """Lots and batches of one run.
+
+    Returns
+    -------
+    dict
+        ``lots``: list (archive order) of dicts ``dir`` (str), ``folder``
+        (folder name, also the results folder name), ``out`` (results folder),
+        ``error`` (whole-lot reasons or None), ``fields`` (lot-level fields),
+        ``names`` (unique serial names in lot.yaml order), ``rejects``
+        ({serial: reasons} known from lot.yaml and the folder listing alone),
+        ``warnings``; ``batches``: list of lists of ``(lot index, serial entry)``.
+    """
+    results_root = Path(results_root)
+    lots, by_id = [], {}
+    for d in discover(archive_dir):
+        lot = {"dir": str(d), "folder": d.name, "out": str(results_root / d.name),
+               "error": None, "fields": None, "names": [], "rejects": {}, "warnings": [],
+               "entries": []}
+        lots.append(lot)
+        if register_path is not None and Path(lot["out"]).resolve() == \
+                Path(register_path).resolve():
+            lot["error"] = [_reason(f"the lot folder {d.name}/ has the name of the register "
+                                    f"of issued certificates ({register_path}); rename the "
+                                    "folder or set register.path")]
+            continue
+        try:
+            meta = archive.load_lot(d)
+        except archive.LotError as e:
+            lot["error"] = e.reasons
+            continue
+        lot["fields"] = lot_fields(meta)
+        by_id.setdefault(meta["lot"], []).append(lot)
+        bad, lot["warnings"] = archive.serial_checks(meta, d)
+        seen = set()
+        for s in meta["serials"]:
+            name = s["serial"]
+            if name in seen:
+                continue
+            seen.add(name)
+            lot["names"].append(name)
+            if name in bad:
+                lot["rejects"][name] = bad[name]
+            elif not (d / name).is_dir():
+                lot["rejects"][name] = [_reason(NO_FOLDER.format(serial=name), file=name)]
+            else:
+                lot["entries"].append(s)
+    for lot_id, same in by_id.items():
+        if len(same) > 1:
+            folders = ", ".join(f"{x['folder']}/" for x in same)
+            for x in same:
+                x["error"] = [_reason(f"lot id {lot_id!r} is used by {len(same)} archive "
+                                      f"folders ({folders}); none of them is processed until "
+                                      "each lot id appears once")]
+                x["entries"] = []
+    items = [(i, e) for i, lot in enumerate(lots) if lot["error"] is None
+             for e in lot["entries"]]
+    b = cfg.get("batch", {})
+    n = max(1, min(b.get("serials_per_job", 50), -(-len(items) // b.get("min_jobs", 2))))
+    batches = [items[i:i + n] for i in range(0, len(items), n)]
+    for lot in lots:
+        del lot["entries"]
+    return {"lots": lots, "batches": batches}
+
+
+def batch_groups(p, index):
+    """The params of batch ``index``: per lot, its folder, lot-level fields and entries."""
+    groups = []
+    for li, entry in p["batches"][index]:
+        lot = p["lots"][li]
+        if not groups or groups[-1]["lot_index"] != li:
+            groups.append({"lot_index": li, "lot_dir": lot["dir"], "out_dir": lot["out"],
+                           "fields": lot["fields"], "entries": []})
+        groups[-1]["entries"].append(entry)
+    return groups
+
+
+def files_fingerprint(groups):
+    """sha256 over name, size and mtime of every file of the serials of a batch.
+
+    Any edit, addition, removal or touch of a file reruns the batch job; the
+    per-serial stamps (content hashes) then decide which serials are processed.
+    """
+    h = hashlib.sha256()
+    for g in groups:
+        lot_dir = Path(g["lot_dir"])
+        for e in g["entries"]:
+            root = lot_dir / e["serial"]
+            for d, dirs, fs in os.walk(root):
+                dirs.sort()
+                for f in sorted(fs):
+                    p = os.path.join(d, f)
+                    try:
+                        st = os.stat(p)
+                    except OSError:
+                        continue
+                    rel = os.path.relpath(p, lot_dir)
+                    h.update(f"{g['lot_index']}\0{rel}\0{st.st_size}\0{st.st_mtime_ns}\n"
+                             .encode())
+    return h.hexdigest()
+
+
+def plan_fingerprint(p):
+    """sha256 of what the lot summaries depend on besides the batch manifests."""
+    body = [{k: lot[k] for k in ("dir", "folder", "error", "fields", "names", "rejects",
+                                 "warnings")} for lot in p["lots"]]
+    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- manifests
+def file_record(path):
+    """{sha256, size, mtime_ns} of a file (what a manifest vouches for)."""
+    st = os.stat(path)
+    return {"sha256": archive.sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def files_differ(results_root, files):
+    """Files of a manifest (relative to the results root) that are missing or differ.
+
+    Size and mtime equal to the recorded ones: taken as unchanged; otherwise the
+    sha256 decides (a copy or a touch with the same bytes is not a change).
+    """
+    bad = []
+    for rel, rec in files.items():
+        p = Path(results_root) / rel
+        try:
+            st = os.stat(p)
+        except OSError:
+            bad.append((rel, "missing"))
+            continue
+        if st.st_size == rec["size"] and st.st_mtime_ns == rec["mtime_ns"]:
+            continue
+        if st.st_size != rec["size"] or archive.sha256_file(p) != rec["sha256"]:
+            bad.append((rel, "differs from what was issued"))
+    return bad
+
+
+def check_manifest(path, results_root, extra=None):
+    """Set aside the manifest ``path`` when a file it vouches for is missing or differs.
+
+    The manifest is renamed to ``*.stale`` (kept for inspection), so Snakemake
+    sees its output missing and redoes the job, which remakes those files.
+    ``extra()`` may return more problems (e.g. a register that is gone).
+
+    Returns
+    -------
+    list of (file, problem)
+    """
+    path = Path(path)
+    try:
+        rec = json.loads(path.read_text())
+        bad = files_differ(results_root, rec.get("files", {}))
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        bad = [(path.name, "unreadable manifest")]
+    if extra is not None and not bad:
+        bad = extra(rec)
+    if bad:
+        os.replace(path, path.with_name(path.name + ".stale"))
+        for rel, why in bad[:5]:
+            print(f"accelcal: {rel} {why}; redoing the job that made it", file=sys.stderr)
+        if len(bad) > 5:
+            print(f"accelcal: ... and {len(bad) - 5} more files", file=sys.stderr)
+    return bad
+
+
+# --------------------------------------------------------------------------- run lock
+class RunLocked(RuntimeError):
+    """Another run holds the results folder or the register."""
+
+
+_HELD = {}
+
+
+def lock_run(paths, what):
+    """Take an exclusive lock on each lock file in ``paths`` for the life of this process.
+
+    POSIX record locks (``fcntl.lockf``): released by the kernel when the
+    process ends, however it ends (no stale lock after a kill), and honoured
+    over NFS.  A lock held by another run raises :class:`RunLocked` naming it.
+    """
+    for p, label in zip(paths, what):
+        p = Path(p)
+        if str(p) in _HELD:
+            continue
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(p, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.lockf(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = ""
+            try:
+                holder = os.pread(fd, 500, 0).decode(errors="replace").strip()
+            except OSError:
+                pass
+            os.close(fd)
+            if e.errno in (errno.EACCES, errno.EAGAIN):
+                raise RunLocked(f"{label} {p.parent} is in use by another run ({holder or 'unknown'}"
+                                f"); this run is refused: wait until it ends, then start "
+                                "again") from None
+            raise
+        info = f"pid {os.getpid()} on {socket.gethostname()} since " \
+               f"{time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, info.encode(), 0)
+        _HELD[str(p)] = fd
+    return list(_HELD)
