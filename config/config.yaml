@@ -86,4 +86,4 @@ certificate:
 
 register:
   enabled: true
-  path: register.sqlite        # relative: next to the results root's lots
+  path: .accelcal/register.sqlite   # relative: under the results root (hidden: never a lot folder)

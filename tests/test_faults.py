@@ -103,7 +103,9 @@ def test_pipeline_on_read_only_archive_changes_nothing(tmp_path):
 
 def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_path,
                                                                           monkeypatch):
-    """A software fault in one serial and bad data in another: the third is certified."""
+    """A software fault in one serial and bad data in another: the third is certified, the
+    fault fails the run (nothing registered) and is retried by the next run; only the bad
+    data is rejected."""
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LF-1", n_serials=3, seed=43, stand=FAST_STAND)
     names = list(truths)
@@ -114,32 +116,40 @@ def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_pa
             raise ZeroDivisionError("simulated software fault")
         return real(lot_dir, meta, entry, cfg)
 
-    monkeypatch.setattr(pipeline, "process_serial", flaky)
     corrupt_first_cycle(arch / "LF-1", names[2])
     out = tmp_path / "results" / "LF-1"
     _WRITES.clear()
     _RECORD[0] = arch  # every write-type file operation is recorded from here
     try:
+        with monkeypatch.context() as m:
+            m.setattr(pipeline, "process_serial", flaky)
+            with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
+                runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
+        assert not (tmp_path / "st.json").exists()
+        assert not (tmp_path / "results" / "register.sqlite").exists()   # nothing registered
+        assert (out / names[0] / "certificate.pdf").exists()
+        assert not (out / names[1] / "certificate.pdf").exists()
+        # the next run (fault gone) retries the faulty serial; the good one is not redone
+        t0 = (out / names[0] / "certificate.pdf").stat().st_mtime_ns
         runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
         runner.lot_summary(arch / "LF-1", out, [tmp_path / "st.json"], load_cfg())
     finally:
         _RECORD[0] = None
+    assert (out / names[0] / "certificate.pdf").stat().st_mtime_ns == t0
     # the archive is never written, even in-process
     writes = list(_WRITES)
     assert any(str(out) in p for _, p in writes), "detector saw no output writes"
     a = str(arch.resolve())
     assert [w for w in writes if str(Path(w[1]).resolve()).startswith(a)] == []
     st = {s["serial"]: s for s in json.loads((tmp_path / "st.json").read_text())["serials"]}
-    assert [st[n]["status"] for n in names] == ["accepted", "rejected", "rejected"]
+    assert [st[n]["status"] for n in names] == ["accepted", "accepted", "rejected"]
     rej = json.loads((out / "rejected.json").read_text())
     jsonschema.validate(rej, spec_schema("rejected.schema.json"))
-    assert [r["serial"] for r in rej] == names[1:]
-    assert "simulated software fault" in rej[0]["reasons"][0]["message"]
-    assert rej[1]["reasons"][0]["file"] == f"{names[2]}/tumble/OA/T+20/cycle1.csv"
-    for n in names[1:]:
-        assert not (out / n / "results.json").exists()
-        assert not (out / n / "certificate.pdf").exists()
-    assert (out / names[0] / "certificate.pdf").exists()
+    assert [r["serial"] for r in rej] == names[2:]
+    assert rej[0]["reasons"][0]["file"] == f"{names[2]}/tumble/OA/T+20/cycle1.csv"
+    assert not (out / names[2] / "results.json").exists()
+    assert not (out / names[2] / "certificate.pdf").exists()
+    assert (out / names[1] / "certificate.pdf").exists()
 
 
 def test_serial_rejected_on_rerun_loses_its_old_certificate(tmp_path):

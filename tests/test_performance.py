@@ -53,7 +53,7 @@ def test_stamps_skip_exactly_the_unchanged_serials(lot, capsys):
     calls, err = run(arch, out, names, cfg, st, capsys)
     assert [c[3] for c in calls] == [False, False]          # first run processes both
     assert [c[:3] for c in calls] == [(1, 2, names[0]), (2, 2, names[1])]
-    assert "chunk done: 2 serials (2 processed, 0 unchanged" in err
+    assert "batch done: 2 serials (2 processed, 0 unchanged" in err
     first_status = json.loads(st.read_text())
     t1 = mtimes(out)
     assert len(t1) == 4
@@ -127,8 +127,10 @@ def test_software_fault_is_not_stamped(lot, tmp_path, monkeypatch, capsys):
     out = tmp_path / LOT
     with monkeypatch.context() as m:
         m.setattr(pipeline, "process_serial", broken)
-        run(arch, out, names[:1], load_cfg(), tmp_path / "st.json", capsys)
+        with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
+            run(arch, out, names[:1], load_cfg(), tmp_path / "st.json", capsys)
     assert not (out / names[0] / stamps.STAMP_NAME).exists()
+    assert not (tmp_path / "st.json").exists()
     calls, _ = run(arch, out, names[:1], load_cfg(), tmp_path / "st.json", capsys)
     assert calls[0][3] is False and (out / names[0] / "certificate.pdf").exists()
 
@@ -149,7 +151,8 @@ def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monke
     assert gc.isenabled()
     with monkeypatch.context() as m:
         m.setattr(pipeline, "process_serial", broken)
-        run(arch, tmp_path / LOT, names[:2], load_cfg(), tmp_path / "st.json", capsys)
+        with pytest.raises(runner.SoftwareFault):
+            run(arch, tmp_path / LOT, names[:2], load_cfg(), tmp_path / "st.json", capsys)
     assert seen == [False, False]
     assert gc.isenabled()
 
@@ -204,7 +207,7 @@ def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
             cwd=ROOT, capture_output=True, text=True)
         assert out.returncode == 0, out.stderr[-2000:]
         text = out.stdout + out.stderr
-        line = next(ln for ln in text.splitlines() if ln.startswith("calibrate_chunk"))
+        line = next(ln for ln in text.splitlines() if ln.startswith("calibrate_batch"))
         return int(line.split()[1])
 
     assert n_chunks({"serials_per_job": 3, "min_jobs": 2}) == 3

@@ -422,7 +422,7 @@ def register_location(cfg, results_root):
     next to its lots. For production set an absolute path or URL shared by all
     runs: the register is the laboratory's record, results folders are not.
     """
-    p = cfg.get("register", {}).get("path", "register.sqlite")
+    p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
     kind, target = parse_location(p)
     if kind != "sqlite" or Path(target).is_absolute():
         return p

@@ -74,6 +74,33 @@ def atomic_write(path, data: bytes):
         raise
 
 
+def atomic_write_all(items):
+    """Write every ``(path, bytes)`` to a temporary file first, then rename them all.
+
+    A full disk (or any write error) shows before any target is replaced: a
+    certificate and its results.json are never left from two different runs.
+    """
+    staged = []
+    try:
+        for path, data in items:
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            staged.append((tmp, path))
+            os.fchmod(fd, _FILE_MODE)
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in staged:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+
+
 def json_bytes(obj):
     return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
 
@@ -237,10 +264,10 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         rbytes = json_bytes(res)
         pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
     cid = certificate_id(lot, serial, rev)
+    writes = [] if action == "kept" else [(pdf_path, pdf)]
     if not res_path.is_file() or res_path.read_bytes() != rbytes:
-        atomic_write(res_path, rbytes)
-    if action != "kept":
-        atomic_write(pdf_path, pdf)
+        writes.append((res_path, rbytes))
+    atomic_write_all(writes)
     issued = json.loads(rbytes)
     c = issued["coefficients"]
     verdicts = [v["verdict"] for v in issued.get("conformity", [])]
@@ -596,6 +623,10 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     files = {}
     for lot in p["lots"]:
         out = Path(lot["out"])
+        if out.exists() and not out.is_dir():  # e.g. a lot folder named like the register
+            print(f"lot folder {lot['folder']}/ not processed: {lot['error'][0]['message']}",
+                  file=sys.stderr)
+            continue
         if lot["error"] is not None:
             paths = write_lot_summary(lot["dir"], out, None, {}, [], cfg, lot_error=lot["error"])
         else:

@@ -8,17 +8,17 @@
 
 rule calibrate_batch:
     output:
-        state("batches") + "/batch{batch}.json",
+        state_pattern("batches", "batch{batch}.json"),
     params:
         groups=get_batch_groups,
         files_fingerprint=get_batch_files_fingerprint,
         config_fingerprint=CONFIG_FP,
         code_fingerprint=CODE_FP,
         version=VERSION,
-        results=str(RESULTS),
-        progress=str(_batches.state_dir(RESULTS) / "progress.log"),
+        results=get_results_root,
+        progress=get_progress_file,
     log:
-        state("logs") + "/batch{batch}.log",
+        state_pattern("logs", "batch{batch}.log"),
     conda:
         "../envs/accelcal.yaml"
     script:

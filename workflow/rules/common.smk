@@ -36,6 +36,19 @@ def state(*parts):
     return _esc(_batches.state_dir(RESULTS).joinpath(*parts))
 
 
+def state_pattern(folder, name):
+    """A pattern under the state folder: the root escaped, ``name``'s wildcards kept."""
+    return f"{state(folder)}/{name}"
+
+
+def get_results_root(wildcards):
+    return str(RESULTS)
+
+
+def get_progress_file(wildcards):
+    return str(_batches.state_dir(RESULTS) / "progress.log")
+
+
 def _register_gone(_receipt):
     if REGISTER_ON and _REG_KIND == "sqlite" and not Path(_REG_FILE).is_file():
         return [(_REG_FILE, "(the register) is missing")]
@@ -85,7 +98,7 @@ onstart:
     _locks = [_batches.state_dir(RESULTS) / "run.lock"]
     _what = ["the results folder"]
     if REGISTER_ON and _REG_KIND == "sqlite":
-        _locks.append(Path(_REG_FILE + ".lock"))
+        _locks.append(Path(f"{_REG_FILE}.lock"))
         _what.append("the register of issued certificates at")
     try:
         _batches.lock_run(_locks, _what)

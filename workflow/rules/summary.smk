@@ -16,7 +16,7 @@ rule issue:
         receipt=state("issued.json"),
     params:
         archive=str(ARCHIVE),
-        results=str(RESULTS),
+        results=get_results_root,
         register=REGISTER if REGISTER_ON else "",
         plan_fingerprint=get_plan_fingerprint,
         config_fingerprint=CONFIG_FP,

@@ -1,0 +1,401 @@
+"""Issue 12 through Snakemake: remade outputs, honest revisions, loud faults, one run at a
+time, duplicate lot ids, names that are not wildcard-safe, batches across lots.
+
+Each module fixture runs the real workflow (``snakemake --cores 2``) on small simulated
+lots; the steps of one scenario run in order on the same results folder.
+"""
+import hashlib
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from accelcal import batches, certificate, register, runner, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
+FAULTS = Path(__file__).resolve().parent / "_faultinject"
+
+
+def smk(arch, res, *extra, cwd=ROOT, env=None, configfile=None, wait=True):
+    cmd = [SNAKEMAKE, "--cores", "2", "--quiet", "rules"]
+    if configfile:
+        cmd += ["--configfile", str(Path(cwd) / "config" / "config.yaml"), str(configfile)]
+    cmd += ["--config", f"archive={arch}", f"results={res}", *extra]
+    if not wait:
+        return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, env={**os.environ, **(env or {})})
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **(env or {})})
+
+
+def sha(p):
+    return hashlib.sha256(Path(p).read_bytes()).hexdigest()
+
+
+def reg_rows(path):
+    with register.Register(path) as r:
+        return [(e["certificate_id"], e["content_sha256"], e["pdf_sha256"], e["superseded_by"])
+                for e in r.entries()]
+
+
+def snapshot(res, lot, serials):
+    out = {}
+    for s in serials:
+        for f in ("results.json", "certificate.pdf"):
+            out[f"{s}/{f}"] = (res / lot / s / f).read_bytes()
+    for f in ("lot-summary.csv", "lot-summary.html", "rejected.json"):
+        out[f] = (res / lot / f).read_bytes()
+    return out
+
+
+def bump_one_reading(cycle_csv):
+    lines = cycle_csv.read_text().splitlines()
+    for i, ln in enumerate(lines):
+        parts = ln.split(",")
+        if len(parts) == 5 and parts[1] == "1" and parts[2] == "FS":
+            parts[3] = parts[3][:-1] + ("1" if parts[3][-1] != "1" else "2")
+            lines[i] = ",".join(parts)
+            break
+    cycle_csv.write_text("\n".join(lines) + "\n")
+
+
+def repo_copy(dst, version):
+    """A copy of the repository (what runs), with another VERSION."""
+    dst.mkdir(parents=True)
+    for name in ("Snakefile", "scripts", "workflow", "templates", "config", "profiles",
+                 "README.md"):
+        src = ROOT / name
+        if src.is_dir():
+            shutil.copytree(src, dst / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy2(src, dst / name)
+    (dst / "VERSION").write_text(version + "\n")
+    return dst
+
+
+LOT = "LI-1"
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    base = tmp_path_factory.mktemp("issue")
+    arch, res = base / "archive", base / "results"
+    truths = simulate.write_lot(arch, LOT, n_serials=2, seed=12, stand=FAST_STAND)
+    reg_path = base / "lab" / "register.sqlite"
+    extra = base / "register.yaml"
+    extra.write_text(yaml.safe_dump({"register": {"enabled": True, "path": str(reg_path)}}))
+    p = smk(arch, res, configfile=extra)
+    assert p.returncode == 0, p.stderr[-3000:]
+    serials = sorted(truths)
+    return {"base": base, "arch": arch, "res": res, "reg": reg_path, "extra": extra,
+            "serials": serials, "first": snapshot(res, LOT, serials),
+            "rows": reg_rows(reg_path)}
+
+
+def test_deleted_truncated_or_edited_outputs_are_remade_identically_without_new_revision(world):
+    res, (s0, s1) = world["res"], world["serials"]
+    assert [r[0] for r in world["rows"]] == [f"CAL/{LOT}/{s0}/R1", f"CAL/{LOT}/{s1}/R1"]
+    d = res / LOT
+    (d / s0 / "certificate.pdf").unlink()                                    # deleted
+    pdf1 = d / s1 / "certificate.pdf"
+    pdf1.write_bytes(pdf1.read_bytes()[: pdf1.stat().st_size // 2])          # truncated
+    r0 = json.loads((d / s0 / "results.json").read_text())
+    r0["coefficients"]["K1"]["value"] *= 1.001                               # edited by hand
+    (d / s0 / "results.json").write_text(json.dumps(r0, indent=1) + "\n")
+    (d / "lot-summary.csv").write_text("serial,status\n")                   # summary edited
+    p = smk(world["arch"], res, configfile=world["extra"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert snapshot(res, LOT, world["serials"]) == world["first"]           # byte-identical
+    assert reg_rows(world["reg"]) == world["rows"]                           # no new revision
+    with register.Register(world["reg"]) as r:
+        assert r.verify_pdf(d / s0 / "certificate.pdf")["ok"]
+        assert r.verify_pdf(d / s1 / "certificate.pdf")["ok"]
+    p = smk(world["arch"], res, "--dry-run", configfile=world["extra"])
+    assert p.returncode == 0 and "Nothing to be done" in p.stdout + p.stderr
+
+
+def test_touched_input_issues_nothing_and_version_comes_from_the_version_file(world):
+    res, (s0, _) = world["res"], world["serials"]
+    f = world["arch"] / LOT / s0 / "tumble" / "OA" / "T+20" / "cycle1.csv"
+    os.utime(f, ns=(time.time_ns(), time.time_ns() + 10**9))                # touched, same bytes
+    before = (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns
+    p = smk(world["arch"], res, configfile=world["extra"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before
+    assert reg_rows(world["reg"]) == world["rows"]
+    version = (ROOT / "VERSION").read_text().strip()
+    assert runner.software_version() == f"accelcal {version}"
+    got = json.loads((res / LOT / s0 / "results.json").read_text())["provenance"]
+    assert got["software_version"] == f"accelcal {version}"
+    import inspect
+
+    src = inspect.getsource(runner.software_version).split('"""')[2]   # the code, not the doc
+    assert "subprocess" not in src and "git" not in src
+
+
+def test_new_version_same_statement_keeps_the_certificate_and_records_reverification(world):
+    res, (s0, s1) = world["res"], world["serials"]
+    copy = repo_copy(world["base"] / "repo-next", "9.9.9-test")
+    # a new software version reruns every batch (its version is a param; a fresh copy has
+    # no Snakemake metadata, so the rerun is asked for explicitly)
+    p = smk(world["arch"], res, "--forcerun", "calibrate_batch", cwd=copy,
+            configfile=world["extra"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert snapshot(res, LOT, world["serials"]) == world["first"]           # kept, as issued
+    assert reg_rows(world["reg"]) == world["rows"]
+    with register.Register(world["reg"]) as r:
+        seen = {(v["certificate_id"], v["software_version"]) for v in r.verifications()}
+    for s in world["serials"]:
+        assert (f"CAL/{LOT}/{s}/R1", "accelcal 9.9.9-test") in seen
+    log = (res / ".accelcal" / "logs" / "batch0.log").read_text()
+    assert "(unchanged, not reprocessed)" not in log                         # really re-checked
+    # the issued file lost: the new version remakes it byte-identically (as issued)
+    (res / LOT / s1 / "certificate.pdf").unlink()
+    p = smk(world["arch"], res, cwd=copy, configfile=world["extra"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert snapshot(res, LOT, world["serials"]) == world["first"]
+    assert reg_rows(world["reg"]) == world["rows"]
+
+
+def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
+    res, (s0, s1) = world["res"], world["serials"]
+    bump_one_reading(world["arch"] / LOT / s1 / "tumble" / "OA" / "T+20" / "cycle1.csv")
+    env = {"PYTHONPATH": str(FAULTS), "ACCELCAL_TEST_FAULT": "enospc"}
+    p = smk(world["arch"], res, configfile=world["extra"], env=env)
+    assert p.returncode != 0
+    logs = "".join(q.read_text() for q in (res / ".accelcal" / "logs").glob("batch*.log"))
+    assert "Traceback (most recent call last)" in logs and "No space left on device" in logs
+    assert "SOFTWARE FAULT" in logs
+    assert reg_rows(world["reg"]) == world["rows"]                           # nothing registered
+    assert (res / LOT / s1 / "certificate.pdf").read_bytes() == world["first"][f"{s1}/certificate.pdf"]
+    assert (res / LOT / s1 / "results.json").read_bytes() == world["first"][f"{s1}/results.json"]
+    rej = json.loads((res / LOT / "rejected.json").read_text())
+    assert rej == []                                                          # not "bad data"
+    # the next run (disk space back) retries and issues the new revision
+    p = smk(world["arch"], res, configfile=world["extra"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = reg_rows(world["reg"])
+    assert [r[0] for r in rows] == [f"CAL/{LOT}/{s0}/R1", f"CAL/{LOT}/{s1}/R1",
+                                    f"CAL/{LOT}/{s1}/R2"]
+    assert rows[1][3] == f"CAL/{LOT}/{s1}/R2"
+    new = json.loads((res / LOT / s1 / "results.json").read_text())
+    assert new["certificate_id"] == f"CAL/{LOT}/{s1}/R2"
+    assert new["supersedes"] == f"CAL/{LOT}/{s1}/R1"
+    assert sha(res / LOT / s1 / "certificate.pdf") == rows[2][2]
+    assert (res / LOT / s0 / "certificate.pdf").read_bytes() == world["first"][f"{s0}/certificate.pdf"]
+
+
+def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
+    """One register shared by two results folders, and one results folder run twice."""
+    arch = tmp_path / "archive"
+    simulate.write_lot(arch, "LC-1", n_serials=2, seed=13, stand=FAST_STAND)
+    first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False)
+    try:
+        t0 = time.time()
+        logs = tmp_path / "res-a" / ".accelcal" / "logs"
+        while time.time() - t0 < 120 and first.poll() is None and not any(
+                logs.glob("batch*.log")):
+            time.sleep(0.1)
+        assert first.poll() is None, "the first run ended before the second started"
+        other = smk(arch, tmp_path / "res-b", configfile=world["extra"])    # same register
+        same = smk(arch, tmp_path / "res-a", "--nolock", configfile=world["extra"])
+        out, err = first.communicate(timeout=300)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    assert first.returncode == 0, err[-3000:]
+    assert other.returncode != 0 and "in use by another run" in other.stderr
+    assert "register of issued certificates" in other.stderr
+    assert same.returncode != 0 and "in use by another run" in same.stderr
+    assert not (tmp_path / "res-b" / "LC-1").exists()
+    # the register lists only certificates that exist, with their hashes
+    with register.Register(world["reg"]) as r:
+        for e in r.entries(lot="LC-1"):
+            p = tmp_path / "res-a" / "LC-1" / e["serial"] / "certificate.pdf"
+            assert sha(p) == e["pdf_sha256"]
+        assert len(r.entries(lot="LC-1")) == 2
+
+
+@pytest.fixture(scope="module")
+def odd_archive(tmp_path_factory):
+    """Duplicate lot ids, names Snakemake wildcards dislike, a hidden snapshot, a folder
+    named like the register, three small lots in one run."""
+    base = tmp_path_factory.mktemp("odd")
+    arch, res = base / "archive", base / "results"
+    simulate.write_lot(arch, "LD-X", n_serials=1, seed=14, stand=FAST_STAND)
+    shutil.copytree(arch / "LD-X", arch / "LD-X (copy)")
+    simulate.write_lot(arch, "LQ-7", n_serials=1, seed=15, stand=FAST_STAND)
+    os.rename(arch / "LQ-7", arch / "Lot [7] {x} é")
+    shutil.copytree(arch / "Lot [7] {x} é", arch / ".snapshot" / "hourly.0")
+    shutil.copytree(arch / "Lot [7] {x} é", arch / ".hidden-lot")
+    simulate.write_lot(arch, "LR-8", n_serials=1, seed=16, stand=FAST_STAND)
+    os.rename(arch / "LR-8", arch / "register.sqlite")
+    simulate.write_lot(arch, "LS-9", n_serials=1, seed=17, stand=FAST_STAND)
+    dry = smk(arch, res, "--dry-run")
+    p = smk(arch, res)
+    return base, arch, res, dry, p
+
+
+def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
+    base, arch, res, dry, p = odd_archive
+    assert p.returncode == 0, p.stderr[-3000:]
+    for folder in ("LD-X", "LD-X (copy)"):
+        rej = json.loads((res / folder / "rejected.json").read_text())
+        (entry,) = rej
+        assert entry["serial"] == "(whole lot)"
+        msg = entry["reasons"][0]["message"]
+        assert "'LD-X'" in msg and "LD-X/" in msg and "LD-X (copy)/" in msg
+        assert not list((res / folder).glob("*/certificate.pdf"))
+    with register.Register(res / ".accelcal" / "register.sqlite") as r:
+        assert r.entries(lot="LD-X") == []
+
+
+def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive):
+    base, arch, res, dry, p = odd_archive
+    assert p.returncode == 0, p.stderr[-3000:]
+    lot = res / "Lot [7] {x} é"
+    (pdf,) = lot.glob("*/certificate.pdf")
+    assert json.loads((pdf.parent / "results.json").read_text())["lot"] == "LQ-7"
+    assert json.loads((lot / "rejected.json").read_text()) == []
+    assert not (res / ".snapshot").exists() and not (res / ".hidden-lot").exists()
+    # a lot folder named like a register file is a lot like any other
+    (cert,) = (res / "register.sqlite").glob("*/certificate.pdf")
+    with register.Register(res / ".accelcal" / "register.sqlite") as r:
+        lots = {e["lot"] for e in r.entries()}
+        assert lots == {"LQ-7", "LR-8", "LS-9"}
+        assert r.verify_pdf(cert)["ok"]
+    # three lots of one serial: two batch jobs for the whole archive (min_jobs 2), one issue job
+    jobs = dict(ln.split()[:2] for ln in (dry.stdout + dry.stderr).splitlines()
+                if ln.split()[:1] and ln.split()[0] in ("calibrate_batch", "issue"))
+    assert jobs == {"calibrate_batch": "2", "issue": "1"}
+    again = smk(arch, res, "--dry-run")
+    assert "Nothing to be done" in again.stdout + again.stderr
+
+
+def test_lot_grouping_does_not_change_the_jobs(tmp_path):
+    """20 lots x 3 serials and 1 lot x 60 serials give the same batches of 30 (50 per job,
+    at least 2 jobs); no lot.yaml is read by a batch job."""
+    def lot_yaml(d, lot, names):
+        d.mkdir(parents=True)
+        (d / "lot.yaml").write_text(simulate.lot_yaml_text(
+            lot, [(n, 1000.0) for n in names], simulate.DEFAULT_STAND))
+        for n in names:
+            (d / n).mkdir()
+
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    many, one = tmp_path / "many", tmp_path / "one"
+    for k in range(20):
+        lot_yaml(many / f"L{k:02d}", f"L{k:02d}", [f"S{k:02d}-{j}" for j in range(3)])
+    lot_yaml(one / "L", "L", [f"S{k:02d}-{j}" for k in range(20) for j in range(3)])
+    pm, po = batches.plan(many, tmp_path / "r", cfg), batches.plan(one, tmp_path / "r", cfg)
+    assert [len(b) for b in pm["batches"]] == [len(b) for b in po["batches"]] == [30, 30]
+    assert [e["serial"] for b in pm["batches"] for _, e in b] == \
+        [e["serial"] for b in po["batches"] for _, e in b]
+    groups = batches.batch_groups(pm, 0)
+    assert len(groups) == 10 and all(len(g["entries"]) == 3 for g in groups)
+    assert all("serials" not in g["fields"] for g in groups)
+
+
+def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
+    from accelcal import archive
+
+    arch = tmp_path / "archive"
+    simulate.write_lot(arch, "LY-1", n_serials=1, seed=18, stand=FAST_STAND)
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    p = batches.plan(arch, tmp_path / "res", cfg)
+
+    def no(*a, **k):
+        raise AssertionError("lot.yaml parsed in a batch job")
+
+    monkeypatch.setattr(archive, "load_lot", no)
+    monkeypatch.setattr(archive, "serial_checks", no)
+    man = runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res")
+    (g,) = man["groups"]
+    assert [s["status"] for s in g["serials"]] == ["accepted"]
+    assert set(man["files"]) == {f"LY-1/{s['serial']}/{f}" for s in g["serials"]
+                                 for f in ("results.json", "certificate.pdf")}
+
+
+@pytest.mark.parametrize("exc", [AttributeError("module 'weasyprint' has no attribute 'HTML'"),
+                                 OSError(28, "No space left on device"),
+                                 __import__("jinja2").TemplateSyntaxError("broken", 3)])
+def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
+    """A renamed library attribute, a full disk, a broken template: the batch raises with
+    the traceback in its log; no status, no stamp, nothing registered."""
+    import io
+
+    from accelcal import pipeline, stamps
+
+    arch = tmp_path / "archive"
+    truths = simulate.write_lot(arch, "LZ-1", n_serials=1, seed=19, stand=FAST_STAND)
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+    def broken(*a, **k):
+        raise exc
+
+    monkeypatch.setattr(pipeline, "process_serial", broken)
+    p = batches.plan(arch, tmp_path / "res", cfg)
+    log = io.StringIO()
+    with pytest.raises(runner.SoftwareFault):
+        runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res", log=log)
+    assert "Traceback (most recent call last)" in log.getvalue()
+    assert type(exc).__name__ in log.getvalue()
+    (s,) = truths
+    assert not (tmp_path / "res" / "LZ-1" / s / stamps.STAMP_NAME).exists()
+    assert not (tmp_path / "res" / ".accelcal" / "register.sqlite").exists()
+
+
+def test_statement_excludes_software_fields_only():
+    res = {"format_version": 1, "lot": "L", "serial": "S", "product": "AL-15",
+           "certificate_id": "CAL/L/S/R1", "revision": 1, "supersedes": None,
+           "coefficients": {"K1": {"value": 1.3, "U": 1e-6}},
+           "conformity": [{"characteristic": "K1", "verdict": "pass"}],
+           "provenance": {"inputs": [{"file": "a.csv", "sha256": "0" * 64}],
+                          "software_version": "accelcal 1", "templates_sha256": "t" * 64,
+                          "config_sha256": "c" * 64}}
+    h = register.content_sha256(res)
+    other_sw = json.loads(json.dumps(res))
+    other_sw["provenance"].update(software_version="accelcal 2", templates_sha256="u" * 64)
+    assert register.content_sha256(other_sw) == h
+    for path, value in ((("coefficients", "K1", "U"), 2e-6),
+                        (("conformity", 0, "verdict"), "fail"),
+                        (("provenance", "inputs", 0, "sha256"), "1" * 64),
+                        (("provenance", "config_sha256"), "d" * 64)):
+        changed = json.loads(json.dumps(res))
+        node = changed
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+        assert register.content_sha256(changed) != h, path
+
+
+def test_lock_is_released_when_the_holder_dies(tmp_path):
+    lock = tmp_path / "run.lock"
+    code = ("import sys, time; sys.path.insert(0, sys.argv[1]);"
+            "from accelcal import batches; batches.lock_run([sys.argv[2]], ['the results folder']);"
+            "print('locked', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(ROOT / "scripts"), str(lock)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        probe = ("import sys; sys.path.insert(0, sys.argv[1]); from accelcal import batches\n"
+                 "try:\n batches.lock_run([sys.argv[2]], ['the results folder'])\n"
+                 "except batches.RunLocked as e:\n print(e); sys.exit(3)")
+        p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 3 and f"pid {holder.pid}" in p.stdout
+    finally:
+        holder.kill()
+        holder.wait()
+    p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stdout + p.stderr
