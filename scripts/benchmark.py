@@ -59,6 +59,8 @@ TARGETS = {
     "noop_s": 5.0,                  # no-op rerun of the 500-serial lot
     "scaling": 2.1,                 # T(2N)/T(N)
     "peak_rss_MB": 600.0,           # largest single process, N = 500
+    "grouping": 1.15,               # T(20 lots x 3) / T(1 lot x 60)   (issue 12)
+    "lotyaml_linear": 1.5,          # slope ratio of T(listed serials): 1 linear, ~2.5 quadratic
 }
 
 
@@ -402,6 +404,89 @@ def bench_size(n, pool, serials, work, cores, log):
     return row
 
 
+def bench_grouping(pool, serials, work, cores, log, lots=20, per_lot=3):
+    """T(``lots`` lots of ``per_lot`` serials) / T(1 lot of the same serials) (issue 12)."""
+    n = lots * per_lot
+    out = {}
+    for kind in ("one_lot", "many_lots"):
+        base = work / f"grouping-{kind}"
+        if base.exists():
+            shutil.rmtree(base)
+        archive, results = base / "archive", base / "results"
+        if kind == "one_lot":
+            build_lot(pool, serials[:n], archive, f"{LOT_PREFIX}-G1")
+        else:
+            for k in range(lots):
+                build_lot(pool, serials[k * per_lot:(k + 1) * per_lot], archive,
+                          f"{LOT_PREFIX}-G{k + 1:02d}")
+        r = run_measured(snakemake_cmd(archive, results, cores), ROOT)
+        if r["returncode"] != 0:
+            raise SystemExit(f"pipeline failed ({kind}):\n{r['output'][-4000:]}")
+        r["n_results"] = len(list(results.glob("*/*/results.json")))
+        r["jobs"] = r["output"].count("Rule: calibrate_batch")
+        r.pop("output")
+        out[kind] = r
+        log(f"grouping: {kind}: {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU, "
+            f"{r['jobs']} batch jobs, {r['n_results']} results.json")
+    out["ratio"] = out["many_lots"]["wall_s"] / out["one_lot"]["wall_s"]
+    out["cpu_ratio"] = out["many_lots"]["cpu_s"] / out["one_lot"]["cpu_s"]
+    out["lots"], out["per_lot"] = lots, per_lot
+    return out
+
+
+def bench_lotyaml(pool, serials, work, cores, log, sizes=(1000, 5000, 10000), with_data=4):
+    """A lot.yaml listing N serials of which ``with_data`` have data folders (issue 12).
+
+    The others are rejected from lot.yaml alone ("no data folder"), so the
+    run's work is the same; what grows with N is reading and checking lot.yaml
+    (once per run) and the lot's summary.  Measured: the full run, the no-op
+    rerun (DAG only), and the batch jobs' own time from their logs.
+    """
+    from accelcal import simulate
+
+    out = {"with_data": with_data, "rows": []}
+    for n in sizes:
+        base = work / f"lotyaml-{n}"
+        if base.exists():
+            shutil.rmtree(base)
+        archive, results = base / "archive", base / "results"
+        lot_dir = build_lot(pool, serials[:with_data], archive, f"{LOT_PREFIX}-Y")
+        names = [(s["serial"], s["sense_resistor_ohm"]) for s in serials[:with_data]]
+        names += [(f"AL15-X{i:06d}", 1000.0) for i in range(n - with_data)]
+        (lot_dir / "lot.yaml").write_text(simulate.lot_yaml_text(f"{LOT_PREFIX}-Y", names,
+                                                                 simulate.DEFAULT_STAND))
+        cmd = snakemake_cmd(archive, results, cores)
+        full = run_measured(cmd, ROOT)
+        if full["returncode"] != 0:
+            raise SystemExit(f"pipeline failed (lot.yaml {n}):\n{full['output'][-4000:]}")
+        noop = run_measured(cmd, ROOT)
+        jobs = []
+        for lg in sorted((results / ".accelcal" / "logs").glob("batch*.log")):
+            for line in lg.read_text().splitlines():
+                if line.startswith("batch done:"):
+                    jobs.append(float(line.split(" in ")[1].split()[0]))
+        for r in (full, noop):
+            r.pop("output")
+        out["rows"].append({"listed": n, "full": full, "noop": noop, "batch_job_s": jobs})
+        log(f"lot.yaml of {n} serials ({with_data} with data): {full['wall_s']:.1f} s, no-op "
+            f"{noop['wall_s']:.1f} s, batch jobs {', '.join(f'{j:.1f}' for j in jobs)} s")
+    rows = out["rows"]
+    a, b = rows[0], rows[-1]
+    # CPU time of the process tree (robust on a shared machine; wall time is reported too)
+    # cost of a listed serial: the growth of the run with N, per serial listed
+    out["per_listed_ms"] = 1e3 * (b["full"]["cpu_s"] - a["full"]["cpu_s"]) / (
+        b["listed"] - a["listed"])
+    # linearity: slope of the upper interval over slope of the lower one (1 for O(N); a cost
+    # growing as N^2 gives (N3 + N2) / (N2 + N1), 2.5 for 1,000 / 5,000 / 10,000)
+    out["slope_ratio"] = None
+    if len(rows) >= 3:
+        x1, x2, x3 = (r["listed"] for r in rows[-3:])
+        t1, t2, t3 = (r["full"]["cpu_s"] for r in rows[-3:])
+        out["slope_ratio"] = ((t3 - t2) / (x3 - x2)) / max(1e-9, (t2 - t1) / (x2 - x1))
+    out["batch_job_ratio"] = (sum(b["batch_job_s"]) / max(1e-9, sum(a["batch_job_s"])))
+    return out
+
+
 def machine_facts():
     model = platform.processor()
     try:
@@ -484,6 +569,11 @@ def main(argv=None):
                     "(default: WORKDIR/bench.json)")
     ap.add_argument("--breakdown", type=int, default=4, metavar="K",
                     help="serials timed stage by stage in one process (0: skip)")
+    ap.add_argument("--grouping", type=int, default=20, metavar="LOTS",
+                    help="lots of 3 serials against one lot of the same serials (0: skip)")
+    ap.add_argument("--lotyaml", type=int, nargs="*", default=[1000, 5000, 10000], metavar="N",
+                    help="lot.yaml sizes (serials listed, 4 with data; 3 sizes test "
+                         "linearity); none: skip")
     ap.add_argument("--strict", action="store_true",
                     help="exit with status 1 when a target does not hold")
     ap.add_argument("--reference-only", action="store_true", help=argparse.SUPPRESS)
@@ -505,7 +595,8 @@ def main(argv=None):
     facts = machine_facts()
     log(f"{facts['nproc']} CPUs ({facts['cpu']}), load {facts['load_avg']}; sizes {a.sizes}")
     sizes = sorted(set(a.sizes))
-    pool, serials, sim_s = ensure_pool(work, max(sizes) + 2)
+    need = max(max(sizes) + 2, 3 * a.grouping, 4 if a.lotyaml else 0)
+    pool, serials, sim_s = ensure_pool(work, need)
     log(f"simulated pool of {len(serials)} serials "
         + (f"in {sim_s:.1f} s ({POOL_PARTS} processes)" if sim_s else "(reused)"))
     bd = None
@@ -518,12 +609,29 @@ def main(argv=None):
         log(f"breakdown: {bd['total_cpu_s']:.3f} CPU s per serial in one process; reference "
             f"render {ref['cpu_median_s']:.3f} CPU s")
     rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
+    grouping = bench_grouping(pool, serials, work, a.cores, log, a.grouping) \
+        if a.grouping > 0 else None
+    lotyaml = bench_lotyaml(pool, serials, work, a.cores, log, sorted(a.lotyaml)) \
+        if len(a.lotyaml) >= 2 else None
     facts["load_avg_end"] = os.getloadavg()
     report = {"machine": facts, "cores": a.cores, "simulate_s": sim_s, "rows": rows,
-              "targets": TARGETS, "breakdown": bd}
+              "targets": TARGETS, "breakdown": bd, "grouping": grouping, "lotyaml": lotyaml}
     vs = verdicts(rows)
-    report["verdicts"] = [{"what": w, "measured": m, "target": t, "ok": ok} for w, m, t, ok in vs]
-    Path(a.json or work / "bench.json").write_text(json.dumps(report, indent=1))
+    if grouping:
+        vs.append((f"T({grouping['lots']} lots x {grouping['per_lot']}) / T(1 lot x "
+                   f"{grouping['lots'] * grouping['per_lot']}), wall (CPU ratio "
+                   f"{grouping['cpu_ratio']:.2f})", grouping["ratio"], TARGETS["grouping"],
+                   grouping["ratio"] <= TARGETS["grouping"]))
+    if lotyaml and lotyaml["slope_ratio"] is not None:
+        x = [r["listed"] for r in lotyaml["rows"][-3:]]
+        vs.append((f"lot.yaml of {x[0]} / {x[1]} / {x[2]} serials: slope ratio of the run's CPU time "
+                   f"({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
+                   f"{lotyaml['batch_job_ratio']:.2f})", lotyaml["slope_ratio"],
+                   TARGETS["lotyaml_linear"],
+                   lotyaml["slope_ratio"] <= TARGETS["lotyaml_linear"]))
+    Path(a.json or work / "bench.json").write_text(json.dumps(
+        {**report, "verdicts": [{"what": w, "measured": m, "target": t, "ok": ok}
+                                for w, m, t, ok in vs]}, indent=1))
     print()
     print(f"Machine: {facts['nproc']} x {facts['cpu']}, {facts['mem_GiB']} GiB, "
           f"Python {facts['python']}, WeasyPrint {facts['weasyprint']}, {facts['date']}; "
@@ -548,6 +656,35 @@ def main(argv=None):
               f"{rest / ref_cpu:.2f} |")
         print(f"| **total** | **{bd['total_cpu_s']:.3f}** | **{bd['total_cpu_s'] / ref_cpu:.2f}**"
               " |")
+    if grouping:
+        g = grouping
+        print()
+        print(f"Grouping into lots (issue 12): {g['lots']} lots x {g['per_lot']} serials vs "
+              f"1 lot x {g['lots'] * g['per_lot']}, --cores {a.cores}:")
+        print()
+        print("| archive | wall s | CPU s | batch jobs |")
+        print("|---|---|---|---|")
+        for k, label in (("one_lot", f"1 lot x {g['lots'] * g['per_lot']}"),
+                         ("many_lots", f"{g['lots']} lots x {g['per_lot']}")):
+            print(f"| {label} | {g[k]['wall_s']:.1f} | {g[k]['cpu_s']:.1f} | {g[k]['jobs']} |")
+        print(f"\n**T({g['lots']} x {g['per_lot']}) / T(1 x {g['lots'] * g['per_lot']}) = "
+              f"{g['ratio']:.2f}** (CPU {g['cpu_ratio']:.2f}; target <= {TARGETS['grouping']})")
+    if lotyaml:
+        print()
+        print(f"lot.yaml size (issue 12): one lot, {lotyaml['with_data']} serials with data, "
+              "the rest listed without a data folder:")
+        print()
+        print("| serials listed | full run s (CPU s) | no-op rerun s (CPU s) "
+              "| batch jobs s (from their logs) |")
+        print("|---|---|---|---|")
+        for r in lotyaml["rows"]:
+            print(f"| {r['listed']} | {r['full']['wall_s']:.1f} ({r['full']['cpu_s']:.1f}) | "
+                  f"{r['noop']['wall_s']:.1f} ({r['noop']['cpu_s']:.1f}) | "
+                  f"{' + '.join(f'{j:.1f}' for j in r['batch_job_s'])} |")
+        sr = lotyaml["slope_ratio"]
+        print(f"\nper listed serial: {lotyaml['per_listed_ms']:.2f} CPU ms of the run; slope ratio "
+              + ("-" if sr is None else f"{sr:.2f}") + " (1: linear; 2.5: quadratic); "
+              f"batch jobs x{lotyaml['batch_job_ratio']:.2f} from the smallest to the largest")
     print()
     for w, m, t, ok in vs:
         print(f"{'PASS' if ok else 'FAIL'}  {w}: {m:.3g} (target <= {t:g})")
