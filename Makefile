@@ -40,8 +40,9 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(SMK) --lint
 
-# make bench                 N = 100 200 500 (about 10 minutes on 2 cores)
-# BENCH_N="20 40" make bench  quick mode; BENCH_ARGS="--breakdown 0" for more options
+# make bench                 N = 100 200 500, lots grouping (20 lots x 3 vs 1 x 60), lot.yaml of
+#                            1,000 / 5,000 / 10,000 serials (about 15 minutes on 2 cores)
+# BENCH_N="20 40" make bench  quick mode; BENCH_ARGS="--breakdown 0 --grouping 0 --lotyaml" skips
 bench: $(STAMP)
 	$(PY) scripts/benchmark.py $(BENCH_ARGS)
 

@@ -86,4 +86,4 @@ certificate:
 
 register:
   enabled: true
-  path: .accelcal/register.sqlite   # relative: under the results root (hidden: never a lot folder)
+  path: .accelcal/register.sqlite   # relative: under the results root (hidden: never a lot)

@@ -467,10 +467,11 @@ def test_absent_pa_mount_is_not_tested(run):
 
 def test_unsettled_block_is_noted(run):
     notes = []
-    for p in (run["res"] / LOT / ".chunks").glob("chunk*.json"):
-        for st in json.loads(p.read_text())["serials"]:
-            if st["serial"] == PREFIX + "UNSETTLED":
-                notes = st["notes"]
+    for p in (run["res"] / ".accelcal" / "batches").glob("batch*.json"):   # batch manifests
+        for g in json.loads(p.read_text())["groups"]:
+            for st in g["serials"]:
+                if st["serial"] == PREFIX + "UNSETTLED":
+                    notes = st["notes"]
     assert len(notes) == 1 and "tumble/OA/T+20/cycle2.csv: BS position 6 had not settled" \
         in notes[0] and "flagged" in notes[0]
     from pypdf import PdfReader
@@ -500,7 +501,8 @@ def test_unlisted_data_folder_is_a_summary_warning_only(run):
 def test_bad_name_never_became_a_path(run):
     # "../AL15-GOOD" would point at results/AL15-GOOD, next to the lot folders
     assert not (run["res"] / (PREFIX + "GOOD")).exists()
-    assert sorted(p.name for p in run["res"].iterdir() if p.is_dir()) == sorted(
+    assert sorted(p.name for p in run["res"].iterdir()
+                  if p.is_dir() and not p.name.startswith(".")) == sorted(
         [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-VERSION"])
 
 

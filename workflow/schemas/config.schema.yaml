@@ -92,4 +92,8 @@ properties:
     type: object
     required: [name, authoriser]
   certificate: {type: object}
-  register: {type: object}
+  register:
+    type: object
+    properties:
+      enabled: {type: boolean, default: true}
+      path: {type: string, minLength: 1, description: "file path or URL; relative: under the results root"}
