@@ -399,3 +399,33 @@ def test_lock_is_released_when_the_holder_dies(tmp_path):
     p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypatch):
+    from accelcal import archive
+
+    arch = tmp_path / "archive"
+    d = arch / "LP-1"
+    d.mkdir(parents=True)
+
+    def write(names):
+        (d / "lot.yaml").write_text(simulate.lot_yaml_text("LP-1", [(n, 1000.0) for n in names],
+                                                           simulate.DEFAULT_STAND))
+        for n in names:
+            (d / n).mkdir(exist_ok=True)
+
+    write(["S-1", "S-2"])
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    res = tmp_path / "res"
+    first = batches.plan(arch, res, cfg, cache=True, write_cache=True)
+    real = archive.load_lot
+    with monkeypatch.context() as m:       # the cache is used: lot.yaml is not parsed again
+        m.setattr(archive, "load_lot", lambda *a: (_ for _ in ()).throw(AssertionError("parsed")))
+        assert batches.plan(arch, res, cfg, cache=True) == first
+    assert archive.load_lot is real
+    write(["S-1", "S-2", "S-3"])           # a serial appended: seen
+    p = batches.plan(arch, res, cfg, cache=True, write_cache=True)
+    assert p["lots"][0]["names"] == ["S-1", "S-2", "S-3"]
+    (d / "S-3").rmdir()                    # its folder removed: rejected from the listing
+    p = batches.plan(arch, res, cfg, cache=True)
+    assert "no data folder S-3/" in p["lots"][0]["rejects"]["S-3"][0]["message"]

@@ -62,7 +62,64 @@ def lot_fields(meta):
     return {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
 
 
-def plan(archive_dir, results_root, cfg, register_path=None):
+def _lot_key(d):
+    """What the reading of one lot depends on: lot.yaml's and the folder's stat, the code."""
+    a, b = os.stat(d / "lot.yaml"), os.stat(d)
+    return [str(d), a.st_size, a.st_mtime_ns, a.st_ino, b.st_mtime_ns, b.st_ino, _code_sha()]
+
+
+_CODE = None
+
+
+def _code_sha():
+    global _CODE
+    if _CODE is None:
+        h = hashlib.sha256()
+        for m in ("archive.py", "batches.py"):
+            h.update((Path(__file__).parent / m).read_bytes())
+        _CODE = h.hexdigest()
+    return _CODE
+
+
+def read_lot(d, cache_dir=None, write_cache=False):
+    """(meta or LotError reasons, {serial: reasons} of serial_checks, warnings) of one lot.
+
+    With ``cache_dir`` the result is memoised per lot folder, keyed by the stat of
+    lot.yaml and of the folder (a serial folder added or removed changes the
+    folder's mtime) and by the code: processes that only need the plan (Snakemake
+    jobs on other nodes re-read the workflow) do not parse lot.yaml again.
+    Only the main Snakemake process writes the cache (``write_cache``).
+    """
+    key = _lot_key(d)
+    cp = None
+    if cache_dir is not None:
+        cp = Path(cache_dir) / (hashlib.sha256(str(d).encode()).hexdigest()[:32] + ".json")
+        try:
+            rec = json.loads(cp.read_text())
+            if rec.get("key") == key:
+                return rec["meta"], rec["error"], rec["bad"], rec["warnings"]
+        except (OSError, ValueError, AttributeError):
+            pass
+    meta = error = None
+    bad, warnings = {}, []
+    try:
+        meta = archive.load_lot(d)
+        bad, warnings = archive.serial_checks(meta, d)
+    except archive.LotError as e:
+        error = e.reasons
+    if cp is not None and write_cache:
+        try:
+            cp.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cp.with_name(f".{cp.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps({"key": key, "meta": meta, "error": error, "bad": bad,
+                                       "warnings": warnings}))
+            os.replace(tmp, cp)
+        except OSError:
+            pass  # a cache only
+    return meta, error, bad, warnings
+
+
+def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_cache=False):
     """Lots and batches of one run.
 
     Returns
@@ -88,14 +145,13 @@ def plan(archive_dir, results_root, cfg, register_path=None):
                                     f"of issued certificates ({register_path}); rename the "
                                     "folder or set register.path")]
             continue
-        try:
-            meta = archive.load_lot(d)
-        except archive.LotError as e:
-            lot["error"] = e.reasons
+        meta, error, bad, lot["warnings"] = read_lot(
+            d, state_dir(results_root) / "plan-cache" if cache else None, write_cache)
+        if error is not None:
+            lot["error"] = error
             continue
         lot["fields"] = lot_fields(meta)
         by_id.setdefault(meta["lot"], []).append(lot)
-        bad, lot["warnings"] = archive.serial_checks(meta, d)
         seen = set()
         for s in meta["serials"]:
             name = s["serial"]

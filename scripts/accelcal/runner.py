@@ -613,7 +613,9 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, results_root / "_") as r:
             counts = register_statuses(r, results_root, manifests)
-    p = batches.plan(archive_dir, results_root, cfg, reg.register_location(cfg, results_root))
+    kind, target = reg.parse_location(reg.register_location(cfg, results_root))
+    p = batches.plan(archive_dir, results_root, cfg, target if kind == "sqlite" else None,
+                     cache=True)
     by_out = {}
     for m in manifests:
         for g in m["groups"]:

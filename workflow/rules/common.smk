@@ -17,7 +17,10 @@ REGISTER_ON = config["register"].get("enabled", True)
 REGISTER = _register.register_location(config, RESULTS)
 _REG_KIND, _REG_FILE = _register.parse_location(REGISTER)
 # lot.yaml of every lot read once here (O(N)); jobs get their serials' entries as params
-PLAN = _batches.plan(ARCHIVE, RESULTS, config, _REG_FILE if _REG_KIND == "sqlite" else None)
+# (memoised per lot in <results>/.accelcal/plan-cache, written by the main process only: a
+# job that re-reads the workflow on another node does not parse lot.yaml again)
+PLAN = _batches.plan(ARCHIVE, RESULTS, config, _REG_FILE if _REG_KIND == "sqlite" else None,
+                     cache=True, write_cache=workflow.is_main_process)
 N_BATCHES = len(PLAN["batches"])
 # settings that change results (not paths, not job sizes): a change reruns every batch
 CONFIG_FP = _stamps.config_fingerprint(config)
