@@ -3,7 +3,7 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current]
+    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current] [--verifications]
     .venv/bin/python scripts/register_cli.py verify results/LDEMO-001/AL15-00001/certificate.pdf
 
 The register is found as the pipeline finds it: ``register.path`` of the
@@ -57,6 +57,15 @@ def cmd_list(r, args):
     for t in table:
         print("  ".join(str(t[c]).ljust(w[c]) for c in cols))
     print(f"{len(rows)} entries")
+    if args.verifications:
+        ver = [v for v in r.verifications() if v["certificate_id"] in
+               {e["certificate_id"] for e in rows}]
+        print()
+        print("re-verified (same statement) with:")
+        for v in ver:
+            print(f"  {v['certificate_id']}  {v['software_version']}  code "
+                  f"{v['code_sha256'][:16]}  {v['recorded_utc']}")
+        print(f"{len(ver)} verifications")
     return 0
 
 
@@ -83,6 +92,8 @@ def main(argv=None):
     p.add_argument("--serial")
     p.add_argument("--current", action="store_true", help="only entries not superseded")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--verifications", action="store_true",
+                   help="also list the software versions that re-verified each certificate")
     p = sub.add_parser("verify", help="verify certificate PDFs against the register")
     p.add_argument("pdf", nargs="+")
     args = ap.parse_args(argv)

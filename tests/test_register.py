@@ -224,3 +224,62 @@ def test_cli_list_and_verify(two_runs):
     p = subprocess.run(cli + ["verify", str(base / "first.pdf")], capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 1 and "superseded by" in p.stdout, p.stdout + p.stderr
+
+
+def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
+    """Same statement, file lost, and the registered PDF bytes cannot be reproduced (as
+    after a renderer change): the next revision is issued, superseding the lost one."""
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["register"] = {"enabled": True, "path": str(tmp_path / "reg.sqlite")}
+    arch = tmp_path / "archive"
+    (s,) = simulate.write_lot(arch, "LR-2", n_serials=1, seed=9, stand=FAST_STAND)
+    out = tmp_path / "results" / "LR-2"
+    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    first = json.loads((out / s / "results.json").read_text())
+    # unchanged rerun with the file intact: kept, nothing new
+    (out / s / ".stamp.json").unlink()
+    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
+    assert st["issue"]["action"] == "kept" and st["certificate_id"] == first["certificate_id"]
+    db = sqlite3.connect(tmp_path / "reg.sqlite")
+    db.execute("UPDATE certificates SET pdf_sha256 = ? WHERE certificate_id = ?",
+               ("0" * 64, first["certificate_id"]))   # the registered bytes: not reproducible
+    db.commit()
+    db.close()
+    (out / s / "certificate.pdf").unlink()
+    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
+    assert st["issue"]["action"] == "reissued"
+    assert st["certificate_id"] == f"CAL/LR-2/{s}/R2" and st["supersedes"] == f"CAL/LR-2/{s}/R1"
+    with register.Register(tmp_path / "reg.sqlite") as reg:
+        rows = reg.entries(serial=s)
+        assert [r["content_sha256"] for r in rows] == [rows[0]["content_sha256"]] * 2
+        assert rows[0]["superseded_by"] == rows[1]["certificate_id"]
+        assert reg.verify_pdf(out / s / "certificate.pdf")["ok"]
+
+
+def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp_path):
+    """Registers before schema 2 hashed the software version too: the same statement found
+    again keeps the certificate and the entry's hash becomes the statement hash."""
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["register"] = {"enabled": True, "path": str(tmp_path / "reg.sqlite")}
+    arch = tmp_path / "archive"
+    (s,) = simulate.write_lot(arch, "LR-3", n_serials=1, seed=10, stand=FAST_STAND)
+    out = tmp_path / "results" / "LR-3"
+    runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
+    res = json.loads((out / s / "results.json").read_text())
+    statement = register.content_sha256(res)
+    old = register.legacy_content_sha256(res, "accelcal 208f052")
+    assert old != statement
+    db = sqlite3.connect(tmp_path / "reg.sqlite")
+    db.execute("UPDATE certificates SET content_sha256 = ?, software_version = ?",
+               (old, "accelcal 208f052"))
+    db.commit()
+    db.close()
+    # what the old version wrote: its version in the provenance (the PDF stays the one issued)
+    (out / s / ".stamp.json").unlink()
+    runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
+    with register.Register(tmp_path / "reg.sqlite") as reg:
+        (row,) = reg.entries(serial=s)
+        assert row["certificate_id"] == res["certificate_id"]
+        assert row["content_sha256"] == statement

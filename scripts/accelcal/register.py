@@ -107,6 +107,15 @@ def statement(res):
     return body
 
 
+def legacy_content_sha256(res, software_version):
+    """The content hash of registers before schema 2 (whole provenance, version included)
+    of ``res`` as version ``software_version`` would have written it."""
+    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    body["provenance"] = {**body["provenance"], "software_version": software_version}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def content_sha256(res):
     """sha256 (hex) of the statement of a results.json (:func:`statement`).
 
@@ -273,7 +282,7 @@ class Register:
         return cur["revision"] + 1, cur["certificate_id"]
 
     def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
-               software_version=None):
+               software_version=None, legacy_sha=None):
         """Enter an issued certificate (idempotent for an unchanged rerun).
 
         Returns
@@ -296,6 +305,11 @@ class Register:
         def work():
             row = self.get(cid)
             if row is not None:
+                if legacy_sha is not None and row["content_sha256"] == legacy_sha:
+                    # entered by a version that hashed the whole provenance: same statement
+                    self._x("UPDATE certificates SET content_sha256 = ? WHERE certificate_id "
+                            "= ?", (content_sha, cid))
+                    row["content_sha256"] = content_sha
                 if row["content_sha256"] != content_sha:
                     raise RegisterError(f"{cid} is already registered with other content; "
                                         "rerun to issue a new revision")

@@ -225,7 +225,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     :func:`register_statuses`).
     """
     from . import certificate, pipeline, report
-    from .register import content_sha256
+    from .register import content_sha256, legacy_content_sha256
 
     serial, lot = serial_entry["serial"], meta["lot"]
     out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
@@ -238,7 +238,12 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
     pdf_path, res_path = sdir / "certificate.pdf", sdir / "results.json"
-    action, pdf, rbytes = None, None, None
+    action, pdf, rbytes, legacy = None, None, None, None
+    if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
+            and legacy_content_sha256(res0, cur["software_version"]) == cur["content_sha256"]:
+        # registered by a version whose hash covered the software fields: same statement
+        legacy = cur["content_sha256"]
+        cur = {**cur, "content_sha256": content_sha}
     if cur is not None and cur["content_sha256"] == content_sha:
         rev, supersedes = cur["revision"], cur["supersedes"]
         issued_by = cur.get("software_version") or version
@@ -283,7 +288,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
                       "issue_date": report.issue_date(meta, cfg),
                       "software_version": issued["provenance"]["software_version"],
-                      "verified_with": version}}
+                      "verified_with": version, "legacy_content_sha256": legacy}}
 
 
 _GC_FROZEN = False
@@ -457,7 +462,7 @@ def register_statuses(register, results_root, manifests, version=None):
             state = register.record(iss["lot"], st["serial"], st["revision"],
                                     st["certificate_id"], iss["content_sha256"],
                                     iss["pdf_sha256"], iss["issue_date"], st["supersedes"],
-                                    iss["software_version"])
+                                    iss["software_version"], iss.get("legacy_content_sha256"))
             if state == "pdf-differs":
                 raise RegisterError(f"{st['certificate_id']} is registered with other PDF "
                                     "bytes; not entered again")
