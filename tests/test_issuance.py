@@ -145,25 +145,27 @@ def test_touched_input_issues_nothing_and_version_comes_from_the_version_file(wo
 def test_new_version_same_statement_keeps_the_certificate_and_records_reverification(world):
     res, (s0, s1) = world["res"], world["serials"]
     copy = repo_copy(world["base"] / "repo-next", "9.9.9-test")
+    # s0's certificate is intact: kept as it is; s1's was lost: the new version remakes it
+    # byte-identically (rendered as the version that issued it)
+    (res / LOT / s1 / "certificate.pdf").unlink()
+    before = (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns
     # a new software version reruns every batch (its version is a param; a fresh copy has
     # no Snakemake metadata, so the rerun is asked for explicitly)
     p = smk(world["arch"], res, "--forcerun", "calibrate_batch", cwd=copy,
             configfile=world["extra"])
     assert p.returncode == 0, p.stderr[-3000:]
-    assert snapshot(res, LOT, world["serials"]) == world["first"]           # kept, as issued
-    assert reg_rows(world["reg"]) == world["rows"]
+    assert snapshot(res, LOT, world["serials"]) == world["first"]           # as issued
+    assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before
+    assert reg_rows(world["reg"]) == world["rows"]                           # no new revision
     with register.Register(world["reg"]) as r:
         seen = {(v["certificate_id"], v["software_version"]) for v in r.verifications()}
     for s in world["serials"]:
         assert (f"CAL/{LOT}/{s}/R1", "accelcal 9.9.9-test") in seen
-    log = (res / ".accelcal" / "logs" / "batch0.log").read_text()
-    assert "(unchanged, not reprocessed)" not in log                         # really re-checked
-    # the issued file lost: the new version remakes it byte-identically (as issued)
-    (res / LOT / s1 / "certificate.pdf").unlink()
-    p = smk(world["arch"], res, cwd=copy, configfile=world["extra"])
-    assert p.returncode == 0, p.stderr[-3000:]
-    assert snapshot(res, LOT, world["serials"]) == world["first"]
-    assert reg_rows(world["reg"]) == world["rows"]
+    manifests = [json.loads(q.read_text()) for q in (res / ".accelcal" / "batches").glob(
+        "batch*.json")]
+    actions = {st["serial"]: st["issue"]["action"] for m in manifests for g in m["groups"]
+               for st in g["serials"]}
+    assert actions == {s0: "kept", s1: "restored"}                           # really re-checked
 
 
 def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
@@ -240,13 +242,12 @@ def odd_archive(tmp_path_factory):
     simulate.write_lot(arch, "LR-8", n_serials=1, seed=16, stand=FAST_STAND)
     os.rename(arch / "LR-8", arch / "register.sqlite")
     simulate.write_lot(arch, "LS-9", n_serials=1, seed=17, stand=FAST_STAND)
-    dry = smk(arch, res, "--dry-run")
     p = smk(arch, res)
-    return base, arch, res, dry, p
+    return base, arch, res, p
 
 
 def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
-    base, arch, res, dry, p = odd_archive
+    base, arch, res, p = odd_archive
     assert p.returncode == 0, p.stderr[-3000:]
     for folder in ("LD-X", "LD-X (copy)"):
         rej = json.loads((res / folder / "rejected.json").read_text())
@@ -260,7 +261,7 @@ def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
 
 
 def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive):
-    base, arch, res, dry, p = odd_archive
+    base, arch, res, p = odd_archive
     assert p.returncode == 0, p.stderr[-3000:]
     lot = res / "Lot [7] {x} é"
     (pdf,) = lot.glob("*/certificate.pdf")
@@ -274,9 +275,8 @@ def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(o
         assert lots == {"LQ-7", "LR-8", "LS-9"}
         assert r.verify_pdf(cert)["ok"]
     # three lots of one serial: two batch jobs for the whole archive (min_jobs 2), one issue job
-    jobs = dict(ln.split()[:2] for ln in (dry.stdout + dry.stderr).splitlines()
-                if ln.split()[:1] and ln.split()[0] in ("calibrate_batch", "issue"))
-    assert jobs == {"calibrate_batch": "2", "issue": "1"}
+    log = p.stdout + p.stderr
+    assert log.count("(Rule: calibrate_batch)") == 2 and log.count("(Rule: issue)") == 1
     again = smk(arch, res, "--dry-run")
     assert "Nothing to be done" in again.stdout + again.stderr
 

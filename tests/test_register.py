@@ -226,15 +226,22 @@ def test_cli_list_and_verify(two_runs):
     assert p.returncode == 1 and "superseded by" in p.stdout, p.stdout + p.stderr
 
 
-def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
-    """Same statement, file lost, and the registered PDF bytes cannot be reproduced (as
-    after a renderer change): the next revision is issued, superseding the lost one."""
+def issued_once(tmp_path, lot, seed):
+    """A one-serial lot run once in-process with its own register: (cfg, archive, serial,
+    lot results folder)."""
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     cfg["register"] = {"enabled": True, "path": str(tmp_path / "reg.sqlite")}
     arch = tmp_path / "archive"
-    (s,) = simulate.write_lot(arch, "LR-2", n_serials=1, seed=9, stand=FAST_STAND)
-    out = tmp_path / "results" / "LR-2"
-    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    (s,) = simulate.write_lot(arch, lot, n_serials=1, seed=seed, stand=FAST_STAND)
+    out = tmp_path / "results" / lot
+    runner.run_chunk(arch / lot, out, [s], cfg, tmp_path / "st.json")
+    return cfg, arch, s, out
+
+
+def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
+    """Same statement, file lost, and the registered PDF bytes cannot be reproduced (as
+    after a renderer change): the next revision is issued, superseding the lost one."""
+    cfg, arch, s, out = issued_once(tmp_path, "LR-2", 9)
     first = json.loads((out / s / "results.json").read_text())
     # unchanged rerun with the file intact: kept, nothing new
     (out / s / ".stamp.json").unlink()
@@ -261,12 +268,7 @@ def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
 def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp_path):
     """Registers before schema 2 hashed the software version too: the same statement found
     again keeps the certificate and the entry's hash becomes the statement hash."""
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    cfg["register"] = {"enabled": True, "path": str(tmp_path / "reg.sqlite")}
-    arch = tmp_path / "archive"
-    (s,) = simulate.write_lot(arch, "LR-3", n_serials=1, seed=10, stand=FAST_STAND)
-    out = tmp_path / "results" / "LR-3"
-    runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
+    cfg, arch, s, out = issued_once(tmp_path, "LR-3", 10)
     res = json.loads((out / s / "results.json").read_text())
     statement = register.content_sha256(res)
     old = register.legacy_content_sha256(res, "accelcal 208f052")
