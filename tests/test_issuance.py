@@ -105,12 +105,12 @@ def test_deleted_truncated_or_edited_outputs_are_remade_identically_without_new_
     res, (s0, s1) = world["res"], world["serials"]
     assert [r[0] for r in world["rows"]] == [f"CAL/{LOT}/{s0}/R1", f"CAL/{LOT}/{s1}/R1"]
     d = res / LOT
-    (d / s0 / "certificate.pdf").unlink()                                    # deleted
-    pdf1 = d / s1 / "certificate.pdf"
-    pdf1.write_bytes(pdf1.read_bytes()[: pdf1.stat().st_size // 2])          # truncated
-    r0 = json.loads((d / s0 / "results.json").read_text())
-    r0["coefficients"]["K1"]["value"] *= 1.001                               # edited by hand
-    (d / s0 / "results.json").write_text(json.dumps(r0, indent=1) + "\n")
+    pdf0 = d / s0 / "certificate.pdf"
+    pdf0.write_bytes(pdf0.read_bytes()[: pdf0.stat().st_size // 2])          # truncated
+    (d / s0 / "results.json").unlink()                                       # deleted
+    r1 = json.loads((d / s1 / "results.json").read_text())
+    r1["coefficients"]["K1"]["value"] *= 1.001                               # edited by hand
+    (d / s1 / "results.json").write_text(json.dumps(r1, indent=1) + "\n")  # (its PDF intact)
     (d / "lot-summary.csv").write_text("serial,status\n")                   # summary edited
     p = smk(world["arch"], res, configfile=world["extra"])
     assert p.returncode == 0, p.stderr[-3000:]
