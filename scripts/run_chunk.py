@@ -35,7 +35,7 @@ def progress(i, n, name, status, skipped):
         os.write(fd, f"{name}\n".encode())
     finally:
         os.close(fd)
-    done = progress_path.read_bytes().count(b"\n") - (N_RUN is not None)
+    done = max(0, progress_path.read_bytes().count(b"\n") - 1)   # less the "total" line
     if done % EVERY == 0 or i == n:
         total = f"/{N_RUN}" if N_RUN else ""
         print(f"[accelcal] {done}{total} serials done in this run", file=sys.__stderr__,

@@ -90,7 +90,10 @@ def read_lot(d, cache_dir=None, write_cache=False):
     jobs on other nodes re-read the workflow) do not parse lot.yaml again.
     Only the main Snakemake process writes the cache (``write_cache``).
     """
-    key = _lot_key(d)
+    try:
+        key = _lot_key(d)
+    except OSError:  # lot.yaml unreadable (e.g. a dangling link): no cache, load_lot says why
+        key, cache_dir = None, None
     cp = None
     if cache_dir is not None:
         cp = Path(cache_dir) / (hashlib.sha256(str(d).encode()).hexdigest()[:32] + ".json")

@@ -109,8 +109,12 @@ onstart:
         raise WorkflowError(str(_e)) from None
     if REGISTER_ON:  # created or upgraded before the batch jobs read it
         _register.Register(REGISTER).close()
-    _n = sum(len(PLAN["batches"][int(j.wildcards.batch)]) for j in
-             workflow.dag.needrun_jobs() if j.rule.name == "calibrate_batch")
+    try:  # serials of the batch jobs this run will run (for the progress count)
+        _n = sum(len(PLAN["batches"][int(j.wildcards.batch)]) for j in
+                 workflow.dag.needrun_jobs() if j.rule.name == "calibrate_batch")
+        _head = f"total {_n}\n"
+    except Exception:  # noqa: BLE001 - a count only; Snakemake's DAG API may change
+        _head = "total ?\n"
     _p = _batches.state_dir(RESULTS) / "progress.log"
     _p.parent.mkdir(parents=True, exist_ok=True)
-    _p.write_text(f"total {_n}\n")
+    _p.write_text(_head)
