@@ -376,6 +376,8 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                 name = entry["serial"]
                 stamp = stamps.serial_stamp(lot_dir, meta, entry, cfg_fp, version)
                 st = stamps.load_current(out_dir, name, stamp) if reuse else None
+                if st is not None and st["status"] == "accepted" and "issue" not in st:
+                    st = None  # recorded by a version without the register fields
                 skipped = st is not None
                 n_skipped += skipped
                 if not skipped:
