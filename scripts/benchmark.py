@@ -463,8 +463,8 @@ def bench_lotyaml(pool, serials, work, cores, log, sizes=(1000, 5000, 10000), wi
         jobs = []
         for lg in sorted((results / ".accelcal" / "logs").glob("batch*.log")):
             for line in lg.read_text().splitlines():
-                if line.startswith("batch done:"):
-                    jobs.append(float(line.split(" in ")[1].split()[0]))
+                if line.startswith("batch done:"):   # "... in 2.6 s (2.3 s CPU)": CPU s
+                    jobs.append(float(line.split(" in ")[1].split("(")[1].split()[0]))
         for r in (full, noop):
             r.pop("output")
         out["rows"].append({"listed": n, "full": full, "noop": noop, "batch_job_s": jobs})
@@ -675,7 +675,7 @@ def main(argv=None):
               "the rest listed without a data folder:")
         print()
         print("| serials listed | full run s (CPU s) | no-op rerun s (CPU s) "
-              "| batch jobs s (from their logs) |")
+              "| batch jobs CPU s (from their logs) |")
         print("|---|---|---|---|")
         for r in lotyaml["rows"]:
             print(f"| {r['listed']} | {r['full']['wall_s']:.1f} ({r['full']['cpu_s']:.1f}) | "
