@@ -1,10 +1,14 @@
-"""Batch driver: a chunk of serials per process, then the lot summary.
+"""Batch driver: a batch of serials (across lots) per process, then the run's issue job.
 
-Snakemake calls :func:`run_chunk` once per chunk of serials (so a 500-serial
-lot starts ~20 interpreters, not thousands) and :func:`lot_summary` once per
-lot.  Each serial is independent: an error in one is recorded in its status
-and never stops the others.  Outputs are written atomically; the archive is
-only ever read.
+Snakemake calls :func:`run_batch` once per batch of ``batch.serials_per_job``
+serials, possibly of several lots (so a 500-serial archive starts ~10
+interpreters, not thousands, however it is grouped into lots), and
+:func:`issue_run` once per run: the one writer of the register, then every
+lot's summary.  Each serial is independent: bad data rejects it (reasons in its
+status) and never stops the others; a software or machine fault fails the job
+after the other serials (:class:`SoftwareFault`).  Outputs are written
+atomically; the archive is only ever read.  :func:`run_chunk` and
+:func:`lot_summary` do the same for one lot in one process (tests, tools).
 """
 from __future__ import annotations
 

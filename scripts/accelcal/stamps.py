@@ -1,9 +1,10 @@
 """Per-serial stamps: skip a serial whose inputs, settings and software are unchanged.
 
-Snakemake reruns a whole chunk job (``batch.serials_per_job`` serials) when
-anything of the chunk changes -- a serial appended to lot.yaml, a touched
-file.  The stamp lets the rerun chunk skip, for the cost of hashing its files,
-every serial that would come out the same:
+Snakemake reruns a whole batch job (``batch.serials_per_job`` serials) when
+anything of the batch changes -- a serial appended to lot.yaml, a touched
+file, an output set aside by its manifest check.  The stamp lets the rerun
+batch skip, for the cost of hashing its files, every serial that would come
+out the same:
 
 ``results/<lot>/<serial>/.stamp.json`` holds
 
