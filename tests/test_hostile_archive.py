@@ -757,16 +757,15 @@ def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
     assert seen == {"W": archive.MAX_TEXT_CHARS, "C": archive.MAX_TEXT_CHARS}
 
 
-def test_folder_named_like_the_register_is_not_a_lot(tmp_path):
+def test_folder_named_like_the_register_is_a_lot(tmp_path):
+    """The register is in <results>/.accelcal/: a lot folder of that name collides with nothing
+    (processed end to end through Snakemake in test_issuance)."""
     for name in ("register.sqlite", "L1"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "lot.yaml").write_text(lot_text(name, [("AL15-00001", 1000.0)]))
-    assert [p.name for p in archive.discover_lots(tmp_path)] == ["L1"]
-    (msg,) = archive.unusable_lot_folders(tmp_path)
-    assert msg.startswith("archive folder register.sqlite/ is named like the register")
+    assert [p.name for p in archive.discover_lots(tmp_path)] == ["L1", "register.sqlite"]
 
 
-@pytest.mark.xfail(strict=True, reason="needs i12 workflow (wildcard-hostile lot folder names)")
 def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LS-1", n_serials=1, seed=21, stand=FAST_STAND)
