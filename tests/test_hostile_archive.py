@@ -553,7 +553,7 @@ def test_good_lot_next_to_the_bad_ones_is_certified(run):
 
 def test_hidden_folder_is_not_a_lot(run):
     assert not (run["res"] / ".snapshot").exists()
-    lots = sorted(p.name for p in run["res"].iterdir() if p.is_dir())
+    lots = sorted(p.name for p in run["res"].iterdir() if p.is_dir() and p.name != ".accelcal")
     assert lots == sorted([LOT, GOOD_LOT, "LH-FIFO", "LH-LINK", "LH-BIG", "LH-LINKLOT",
                            *BAD_LOTS])
 

@@ -199,7 +199,8 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
 def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
     """One register shared by two results folders, and one results folder run twice."""
     arch = tmp_path / "archive"
-    simulate.write_lot(arch, "LC-1", n_serials=2, seed=13, stand=FAST_STAND)
+    # enough serials that the first run is still working when the other two have been refused
+    simulate.write_lot(arch, "LC-1", n_serials=6, seed=13, stand=FAST_STAND)
     first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False)
     try:
         t0 = time.time()
@@ -224,7 +225,7 @@ def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
         for e in r.entries(lot="LC-1"):
             p = tmp_path / "res-a" / "LC-1" / e["serial"] / "certificate.pdf"
             assert sha(p) == e["pdf_sha256"]
-        assert len(r.entries(lot="LC-1")) == 2
+        assert len(r.entries(lot="LC-1")) == 6
 
 
 @pytest.fixture(scope="module")

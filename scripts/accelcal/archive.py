@@ -124,6 +124,19 @@ def refusal(kind, wanted="a regular file"):
     return f"is {article} {kind}, not {wanted}; not read"
 
 
+def serial_folder_problem(lot_dir, serial):
+    """Why ``lot_dir/serial`` is not a serial's data folder (a message), None when it is one.
+
+    Used where the run is planned and where a serial is processed: one message for both.
+    """
+    kind, _ = lstat_kind(Path(lot_dir) / serial)
+    if kind == "folder":
+        return None
+    if kind is None:
+        return f"no data folder {serial}/ for a serial listed in lot.yaml"
+    return f"the data folder {serial}/ {refusal(kind, 'a folder')}"
+
+
 def size_text(n):
     """A size in MiB: '312 MiB', '1.5 MiB', '0.0191 MiB'."""
     v = n / 2**20

@@ -33,7 +33,6 @@ from pathlib import Path
 from . import archive
 
 STATE_DIR = ".accelcal"          # under the results root; hidden: never a lot folder
-NO_FOLDER = "no data folder {serial}/ for a serial listed in lot.yaml"
 
 
 def state_dir(results_root):
@@ -165,8 +164,8 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
             lot["names"].append(name)
             if name in bad:
                 lot["rejects"][name] = bad[name]
-            elif not archive.is_real_dir(d / name):   # a link to a folder is not one
-                lot["rejects"][name] = [_reason(NO_FOLDER.format(serial=name), file=name)]
+            elif (why := archive.serial_folder_problem(d, name)) is not None:
+                lot["rejects"][name] = [_reason(why, file=name)]   # a link is not a folder
             else:
                 lot["entries"].append(s)
     for lot_id, same in by_id.items():

@@ -609,11 +609,9 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
         # never let a bad name become a path
         raise InputError([reason("lot.yaml", None, why)])
     inp = SerialInputs(lot_dir, serial)
-    kind, _ = archive.lstat_kind(inp.root)
-    if kind != "folder":
-        raise InputError([reason(serial, None, f"no data folder {serial}/ for a serial listed "
-                                 "in lot.yaml" if kind is None else f"the data folder "
-                                 f"{serial}/ {archive.refusal(kind, 'a folder')}")])
+    why = archive.serial_folder_problem(lot_dir, serial)
+    if why is not None:
+        raise InputError([reason(serial, None, why)])
     reasons = ingest.serial_folder_reasons(archive.list_dir(inp.root), serial)
     ing = cfg["ingest"]
     # equipment out of calibration blocks the certificate; report it with the rest
