@@ -84,6 +84,11 @@ certificate:
   issue_date: null             # null: the lot's test date (never the wall clock)
   attach_results: true
 
+signing:                       # PAdES signature of every certificate (docs/certificates.md)
+  pkcs12: null                 # path of the PKCS#12 key file; null: certificates are unsigned drafts
+  passphrase_env: null         # NAME of the environment variable holding its passphrase (never the passphrase)
+  timestamp_url: null          # RFC 3161 timestamp server: PAdES B-T; null: PAdES B-B
+
 register:
   enabled: true
   path: register.sqlite        # relative: next to the results root's lots

@@ -13,7 +13,9 @@ results root (``--results``, default the configuration's ``results``).
 
 ``verify`` exits 0 when every PDF given is registered, byte-identical to the
 registered file, carries the registered results (content hash of the
-embedded results.json) and is not superseded; 1 otherwise.
+embedded results.json), has the registered revision, carries a valid PAdES
+signature by the signer certificate recorded in results.json when that says
+"signed" (an unsigned draft is reported as such), and is not superseded; 1 otherwise.
 """
 from __future__ import annotations
 
@@ -65,8 +67,11 @@ def cmd_verify(r, args):
     for p in args.pdf:
         out = r.verify_pdf(Path(p))
         ok_all &= out["ok"]
+        draft = any(c["check"] == "signature" and c["detail"].startswith("no signature")
+                    for c in out["checks"])
         print(f"{p}: {'VALID' if out['ok'] else 'NOT VALID'}"
-              + (f" ({out['certificate_id']})" if out["certificate_id"] else ""))
+              + (f" ({out['certificate_id']})" if out["certificate_id"] else "")
+              + (" UNSIGNED DRAFT" if draft else ""))
         for c in out["checks"]:
             print(f"  [{'ok' if c['ok'] else 'FAIL'}] {c['check']}: {c['detail']}")
     return 0 if ok_all else 1

@@ -96,7 +96,8 @@ def test_verify_pdf(tmp_path):
         old = reg.verify_pdf(p1)
         assert not old["ok"]
         assert {c["check"]: c["ok"] for c in old["checks"]} == {
-            "registered": True, "PDF hash": True, "embedded results": True, "current": False}
+            "registered": True, "PDF hash": True, "embedded results": True, "revision": True,
+            "signature": True, "current": False}
         assert reg.verify_pdf(p2)["ok"]
         # a certificate from another register is unknown here
     with register.Register(tmp_path / "other.sqlite") as other:

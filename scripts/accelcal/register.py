@@ -323,6 +323,12 @@ class Register:
                   f"registered {entry['content_sha256']}")
         else:
             check("embedded results", False, "no results.json embedded in the PDF")
+        if isinstance(res, dict):
+            rev_ok = res.get("revision") == entry["revision"]
+            check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
+                  f"embedded revision {res.get('revision')} differs from the registered "
+                  f"{entry['revision']}")
+        check(*_signature_check(data, res))
         sup = entry["superseded_by"]
         check("current", sup is None, "not superseded" if sup is None
               else f"superseded by {sup}; this certificate is withdrawn")
@@ -337,6 +343,46 @@ class Register:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _signature_check(data, res):
+    """("signature", ok, detail): the PDF signature against results.json ``signature``.
+
+    Signed: exactly the PAdES signature(s) pyHanko validates as intact, valid and
+    covering the whole file, made with the signer certificate whose sha256
+    results.json records.  Unsigned draft: no signature in the file (reported as
+    such; a draft is not an issued, signed certificate).
+    """
+    from . import certificate as cert
+
+    rec = (res or {}).get("signature") if isinstance(res, dict) else None
+    status = (rec or {}).get("status")
+    try:
+        sigs = cert.validate_signatures(data)
+    except Exception as e:  # damaged signature dictionary, unreadable CMS
+        return "signature", False, f"cannot validate the signature: {e}"
+    if status == cert.SIGNED:
+        if not sigs:
+            return "signature", False, "results.json says signed, but the PDF has no signature"
+        bad = [s for s in sigs if not s["ok"]]
+        if bad:
+            b = bad[0]
+            return "signature", False, (f"signature {b['field']} not valid (intact "
+                                        f"{b['intact']}, valid {b['valid']}, coverage "
+                                        f"{b['coverage']})")
+        want = rec.get("certificate_sha256")
+        last = sigs[-1]
+        if last["signer"]["certificate_sha256"] != want:
+            return "signature", False, (f"signed by {last['signer']['subject']} (certificate "
+                                        f"sha256 {last['signer']['certificate_sha256']}), "
+                                        f"not the recorded signer certificate {want}")
+        return "signature", True, (f"{rec.get('level')} by {last['signer']['subject']}, "
+                                   f"signed {last['signing_time']}, covers the whole file"
+                                   + (", timestamped" if last["timestamp"] else ""))
+    if sigs:
+        return "signature", False, "the PDF carries a signature but results.json has no " \
+                                   "signed status"
+    return "signature", True, f"no signature: {status or 'no signature status'} (not signed)"
 
 
 def register_location(cfg, results_root):

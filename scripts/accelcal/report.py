@@ -433,8 +433,12 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
     assets = {p["name"]: p["data"] for p in ctx["temp_plots"] + ctx["stab_plots"]}
-    return certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
-                                   assets=assets)
+    pdf = certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
+                                  assets=assets)
+    if (res.get("signature") or {}).get("status") == certificate.SIGNED:
+        pdf = certificate.sign_pdf(pdf, cfg, reason=f"calibration certificate "
+                                                    f"{res['certificate_id']} issued")
+    return pdf
 
 
 SUMMARY_DISTS = (("K1", "scale factor K1", "mA/g", 1.0), ("k0", "bias k0", "mg", 1e3),

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import archive
+from .certificate import SigningError
 from .ingest import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -171,6 +172,8 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     res = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
     # templates and fonts shape the certificate: a change of them is a new revision
     res["provenance"]["templates_sha256"] = certificate.templates_sha256()
+    # signed or unsigned draft (and by whom): part of the content, known before signing
+    res["signature"] = certificate.signature_record(cfg)
     # content hash without the id: decides whether a new revision is due
     content_sha = content_sha256(res)
     rev, supersedes = (1, None) if register is None else register.revision_for(
@@ -186,6 +189,13 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         state = register.record(meta["lot"], serial, rev, cid, content_sha,
                                 hashlib.sha256(pdf).hexdigest(), report.issue_date(meta, cfg),
                                 supersedes, version)
+        if state == "pdf-differs" and res["signature"]["status"] == "signed":
+            # a signed file differs on every signing (its time): an unchanged rerun keeps
+            # the issued, registered file when it is still there
+            kept = Path(out_dir) / serial / "certificate.pdf"
+            reg_sha = register.get(cid)["pdf_sha256"]
+            if kept.is_file() and hashlib.sha256(kept.read_bytes()).hexdigest() == reg_sha:
+                pdf, state = kept.read_bytes(), "unchanged"
         if state == "pdf-differs":
             print(f"warning: {cid}: same content but other PDF bytes than the registered "
                   "certificate (was the renderer changed?)", file=sys.stderr, flush=True)
@@ -281,6 +291,8 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
                                      cfg_sha, register)
             except InputError as e:
                 st = {"serial": name, "status": "rejected", "reasons": e.reasons}
+            except SigningError:   # key or passphrase unusable: the job fails, loudly
+                raise
             except Exception as e:  # never let one serial stop the lot
                 tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
                 st = {"serial": name, "status": "rejected",

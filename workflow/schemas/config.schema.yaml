@@ -93,3 +93,14 @@ properties:
     required: [name, authoriser]
   certificate: {type: object}
   register: {type: object}
+  signing:
+    type: object
+    additionalProperties: false
+    properties:
+      pkcs12: {type: ["string", "null"], description: "PKCS#12 key file; null: unsigned drafts"}
+      passphrase_env:
+        type: ["string", "null"]
+        pattern: "^[A-Za-z_][A-Za-z0-9_]*$"
+        description: "name of the environment variable holding the passphrase"
+      timestamp_url: {type: ["string", "null"], pattern: "^https?://"}
+      timestamp_timeout_s: {type: number, exclusiveMinimum: 0}
