@@ -13,9 +13,11 @@ validate(config, "workflow/schemas/config.schema.yaml")
 include: "workflow/rules/common.smk"
 include: "workflow/rules/calibrate.smk"
 include: "workflow/rules/summary.smk"
+include: "workflow/rules/trends.smk"
 
 
 rule all:
     input:
         get_all_outputs(),
+        rules.trends.output,
     default_target: True

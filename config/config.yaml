@@ -89,6 +89,10 @@ signing:                       # PAdES signature of every certificate (docs/cert
   passphrase_env: null         # NAME of the environment variable holding its passphrase (never the passphrase)
   timestamp_url: null          # RFC 3161 timestamp server: PAdES B-T; null: PAdES B-B
 
+trends:                        # SPC across lots: results/trends.{csv,html} (docs/trends.md)
+  min_baseline_lots: 5         # lots before a lot needed to draw its limits
+  baseline_lots: 25            # at most this many preceding lots (the most recent) set them
+
 register:
   enabled: true
   path: register.sqlite        # relative: next to the results root's lots

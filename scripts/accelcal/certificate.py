@@ -106,15 +106,19 @@ def fmt_sig(v, digits=6):
     return f"{v:.{digits}g}"
 
 
+#: templates of the HTML pages, not of the certificate: a change of them issues no revision
+NOT_CERTIFICATE = ("lot-summary.html.j2", "trends.html.j2")
+
+
 def templates_sha256():
-    """sha256 over every file of ``templates/`` (relative name and bytes, sorted).
+    """sha256 over the certificate's files of ``templates/`` (relative name and bytes, sorted).
 
     Recorded in the provenance: a change of template, stylesheet or font
     changes the certificate's content hash and therefore issues a new revision.
     """
     h = hashlib.sha256()
     for p in sorted(TEMPLATES.rglob("*")):
-        if p.is_file() and "__pycache__" not in p.parts:
+        if p.is_file() and "__pycache__" not in p.parts and p.name not in NOT_CERTIFICATE:
             rel = p.relative_to(TEMPLATES).as_posix().encode()
             data = p.read_bytes()
             h.update(len(rel).to_bytes(4, "big") + rel + len(data).to_bytes(8, "big") + data)

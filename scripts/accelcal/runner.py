@@ -148,7 +148,7 @@ def certificate_id(lot, serial, revision):
 # configuration keys that only locate files or size jobs: they do not enter the config
 # hash, so a rerun into another results folder (or with other job sizes) gives
 # byte-identical results.json and certificate.pdf
-CONFIG_LOCATION_KEYS = ("archive", "results", "batch")
+CONFIG_LOCATION_KEYS = ("archive", "results", "batch", "trends")   # trends: across lots only
 
 
 def config_sha256(cfg):

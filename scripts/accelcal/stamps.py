@@ -51,7 +51,7 @@ def code_sha256():
 
 
 #: configuration keys that do not change any serial's results (paths, job sizes)
-CONFIG_KEYS_IGNORED = ("archive", "results", "batch")
+CONFIG_KEYS_IGNORED = ("archive", "results", "batch", "trends")   # trends: across lots only
 
 
 def config_fingerprint(cfg):

@@ -147,3 +147,12 @@ onstart:
 def get_chunk_statuses(wildcards):
     n = len(LOTS[wildcards.lot]["chunks"])
     return [RESULTS / wildcards.lot / ".chunks" / f"chunk{i}.json" for i in range(n)]
+
+
+# trends.smk: every lot's summary and the lots' test dates (lot.yaml)
+def get_trend_summaries(wildcards):
+    return [RESULTS / lot / "lot-summary.csv" for lot in sorted(LOTS)]
+
+
+def get_trend_test_dates(wildcards):
+    return {lot: str(t["meta"]["test_date"]) if t["meta"] else "" for lot, t in LOTS.items()}

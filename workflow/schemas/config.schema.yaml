@@ -93,6 +93,12 @@ properties:
     required: [name, authoriser]
   certificate: {type: object}
   register: {type: object}
+  trends:
+    type: object
+    additionalProperties: false
+    properties:
+      min_baseline_lots: {type: integer, minimum: 2}
+      baseline_lots: {type: integer, minimum: 2}
   signing:
     type: object
     additionalProperties: false
