@@ -211,8 +211,13 @@ def test_unchanged_rerun_keeps_the_registered_signed_file(signed, monkeypatch):
         assert len(reg.entries(lot="LS-1")) == 1
 
 
-def test_pades_b_t_with_a_timestamp(signed, key):
-    from asn1crypto import keys as akeys, x509 as ax509
+@pytest.fixture()
+def tsa_url():
+    """A loopback RFC 3161 timestamp server (pyHanko's local test TSA behind HTTP)."""
+    import http.server
+    import threading
+
+    from asn1crypto import keys as akeys, tsp, x509 as ax509
     from pyhanko.sign.timestamps import DummyTimeStamper
 
     tk, tc = make_cert("Test TSA", eku=[ExtendedKeyUsageOID.TIME_STAMPING], ca=True,
@@ -221,14 +226,49 @@ def test_pades_b_t_with_a_timestamp(signed, key):
                            tsa_key=akeys.PrivateKeyInfo.load(tk.private_bytes(
                                serialization.Encoding.DER, serialization.PrivateFormat.PKCS8,
                                serialization.NoEncryption())))
-    first = signed["pdf"][: signed["pdf"].index(b"%%EOF") + 6]
-    out = certificate.sign_pdf(first, signed["cfg"], timestamper=tsa)
-    s = certificate.validate_signatures(out, trust_der=[der(key["cert"]), der(tc)])[0]
-    assert s["ok"] and s["timestamp"]
-    assert certificate.pdf_info(out)["/Producer"] == xmp_producer(out)
+    seen = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_POST(self):
+            req = tsp.TimeStampReq.load(self.rfile.read(int(self.headers["Content-Length"])))
+            seen.append(self.headers.get("Content-Type"))
+            body = tsa.request_tsa_response(req).dump()
+            self.send_response(200)
+            self.send_header("Content-Type", "application/timestamp-reply")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *a):
+            pass
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    th = threading.Thread(target=srv.serve_forever, daemon=True)
+    th.start()
+    yield {"url": f"http://127.0.0.1:{srv.server_address[1]}/tsa", "cert": tc, "seen": seen}
+    srv.shutdown()
+    srv.server_close()
+
+
+def test_pades_b_t_with_the_configured_timestamp_server(signed, key, tsa_url, tmp_path,
+                                                       monkeypatch):
+    monkeypatch.setenv(ENV, PASSPHRASE)
     cfg = {**signed["cfg"], "signing": {**signed["cfg"]["signing"],
-                                        "timestamp_url": "http://127.0.0.1:9/tsa"}}
-    assert certificate.signature_record(cfg)["level"] == "PAdES B-T"
+                                        "timestamp_url": tsa_url["url"]}}
+    out, serials = run_lot(tmp_path, "LT-1", cfg)
+    pdf = (out / serials[0] / "certificate.pdf").read_bytes()
+    # pyHanko asks once to size the signature, once for the token
+    assert tsa_url["seen"] and set(tsa_url["seen"]) == {"application/timestamp-query"}
+    assert json.loads((out / serials[0] / "results.json").read_bytes())["signature"][
+        "level"] == "PAdES B-T"
+    s = certificate.validate_signatures(pdf, trust_der=[der(key["cert"]),
+                                                        der(tsa_url["cert"])])[0]
+    assert s["ok"] and s["timestamp"]
+    assert certificate.pdf_info(pdf)["/Producer"] == xmp_producer(pdf)
+    with register.open_register(cfg, out) as reg:
+        v = reg.verify_pdf(pdf)
+    assert v["ok"] and "timestamped" in next(c for c in v["checks"]
+                                             if c["check"] == "signature")["detail"]
 
 
 # --- passphrase and configuration ---------------------------------------------------------

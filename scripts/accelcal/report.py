@@ -423,6 +423,9 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
     The attachment is an associated file with relationship "Data"; it is
     omitted only when ``certificate.attach_results`` is false in the config.
     Every date inside the PDF is the issue date (byte-reproducible output).
+    When results.json's ``signature`` says "signed", the PDF is then PAdES-signed
+    (:func:`accelcal.certificate.sign_pdf`: an incremental update carrying the
+    signing time, so signed output is not byte-reproducible).
     """
     ctx = certificate_context(res, out, meta, cfg, content_sha256)
     html = certificate.render_certificate(ctx)

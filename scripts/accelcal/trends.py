@@ -262,8 +262,11 @@ def _fmt(v, digits=5):
     return f"{v:.{max(1, digits - 2)}e}"
 
 
-def chart_svg(rows, pts, title, ylabel):
+def chart_svg(rows, pts, title, ylabel, floor=None):
     """SVG control chart: values, centre line, 1/2/3-sigma limits, flagged lots marked.
+
+    ``floor``: limits below it are drawn at it (0 for a standard deviation, which
+    cannot be negative; the rules are judged on the unclipped limits).
 
     Lots on the x axis in test-date order (labelled with the lot name), the
     statistic with its unit on the y axis, a legend below.  Width follows the
@@ -276,10 +279,13 @@ def chart_svg(rows, pts, title, ylabel):
     W, H, L, R, T, B = 640, 300, 78, 14, 26, 78
     pw, ph = W - L - R, H - T - B
     n = len(rows)
+    def clip(v):
+        return v if floor is None or v is None else max(v, floor)
+
     ys = [p["value"] for p in pts if p["value"] is not None]
     for p in pts:
         if p["limits"]:
-            ys += [p["limits"][3][0], p["limits"][3][1]]
+            ys += [clip(p["limits"][3][0]), p["limits"][3][1]]
     ys = [y for y in ys if math.isfinite(y)]
     legend = [("lot value", COLORS[0], "point"), ("centre line (lots before)", "#333", "line"),
               ("±1σ, ±2σ limits", "#7a9cc6", "dash"), ("±3σ limits", COLORS[1], "line"),
@@ -293,8 +299,11 @@ def chart_svg(rows, pts, title, ylabel):
         return "".join(out)
     lo, hi = min(ys), max(ys)
     pad = (hi - lo) * 0.08 or abs(lo) * 1e-3 or 1e-9
-    ticks = nice_ticks(lo - pad, hi + pad, 5)
-    y0, y1 = min(ticks[0], lo - pad), max(ticks[-1], hi + pad)
+    lo_ax = lo - pad if floor is None else max(floor, lo - pad)
+    ticks = nice_ticks(lo_ax, hi + pad, 5)
+    if floor is not None:
+        ticks = [t for t in ticks if t >= floor]
+    y0, y1 = min(ticks[0], lo_ax), max(ticks[-1], hi + pad)
 
     def px(i):
         return L + (i + 0.5) / max(n, 1) * pw
@@ -336,7 +345,7 @@ def chart_svg(rows, pts, title, ylabel):
 
     for j, color, dash in ((1, "#7a9cc6", "4,3"), (2, "#7a9cc6", "4,3"), (3, COLORS[1], "")):
         for side in (0, 1):
-            d = steps(lambda p: p["limits"][j][side] if p["limits"] else None)
+            d = steps(lambda p: clip(p["limits"][j][side]) if p["limits"] else None)
             if d:
                 out.append(f'<path d="{d}" fill="none" stroke="{color}" stroke-width="1"'
                            + (f' stroke-dasharray="{dash}"' if dash else "") + "/>")
@@ -387,7 +396,8 @@ def html_text(rows, charts, settings=None, lab=None):
         for stat, label in (("mean", "mean"), ("sd", "standard deviation")):
             key = f"{name}_{stat}_{unit}"
             figs.append({"key": key, "svg": chart_svg(
-                rows, charts[key], f"{name}: lot {label}", f"{name} {label}, {disp}")})
+                rows, charts[key], f"{name}: lot {label}", f"{name} {label}, {disp}",
+                floor=0.0 if stat == "sd" else None)})
     flagged = [r for r in rows if r["flags"]]
     return certificate.env().get_template("trends.html.j2").render(
         rows=rows, figs=figs, flagged=flagged, settings=st, rule_text=RULE_TEXT,
