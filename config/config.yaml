@@ -85,7 +85,7 @@ certificate:
   attach_results: true
 
 signing:                       # PAdES signature of every certificate (docs/certificates.md)
-  pkcs12: null                 # path of the PKCS#12 key file; null: certificates are unsigned drafts
+  pkcs12: null                 # path of the PKCS#12 file (RSA key); null: certificates are unsigned drafts
   passphrase_env: null         # NAME of the environment variable holding its passphrase (never the passphrase)
   timestamp_url: null          # RFC 3161 timestamp server: PAdES B-T; null: PAdES B-B
 

@@ -26,8 +26,8 @@ PASSPHRASE = "correct horse 17"          # lives only in the test's environment
 ENV = "AL15_TEST_SIGNING_PASSPHRASE"
 
 
-def make_cert(cn, eku=None, ca=True, days=30, rsa_key=False):
-    """(private key, certificate) of a throwaway self-signed EC P-256 (or RSA) certificate."""
+def make_cert(cn, eku=None, ca=True, days=30, rsa_key=True):
+    """(private key, certificate) of a throwaway self-signed RSA (or EC P-256) certificate."""
     key = (rsa.generate_private_key(public_exponent=65537, key_size=2048) if rsa_key
            else ec.generate_private_key(ec.SECP256R1()))
     name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn),
@@ -142,6 +142,7 @@ def test_results_json_records_the_signer(signed, key):
 def test_signed_pdf_stays_pdfa3b_with_its_attachment(signed):
     pdf = signed["pdf"]
     assert certificate.pdfa_identification(pdf) == ("3", "B")
+    assert pdf.startswith(b"%PDF-1.7") and certificate.pdf_version(pdf) == "1.7"
     info = certificate.pdf_info(pdf)
     assert info["/Producer"] == xmp_producer(pdf)          # PDF/A: Info == XMP
     assert "pyHanko" in info["/Producer"]
@@ -220,8 +221,7 @@ def tsa_url():
     from asn1crypto import keys as akeys, tsp, x509 as ax509
     from pyhanko.sign.timestamps import DummyTimeStamper
 
-    tk, tc = make_cert("Test TSA", eku=[ExtendedKeyUsageOID.TIME_STAMPING], ca=True,
-                       rsa_key=True)    # pyHanko's local test TSA signs with RSA only
+    tk, tc = make_cert("Test TSA", eku=[ExtendedKeyUsageOID.TIME_STAMPING], ca=True)
     tsa = DummyTimeStamper(tsa_cert=ax509.Certificate.load(der(tc)),
                            tsa_key=akeys.PrivateKeyInfo.load(tk.private_bytes(
                                serialization.Encoding.DER, serialization.PrivateFormat.PKCS8,
@@ -289,6 +289,27 @@ def test_passphrase_only_from_the_environment(key, monkeypatch):
         jsonschema.validate(bad, schema)
     jsonschema.validate(signing_cfg(key), schema)
     jsonschema.validate(load_cfg(), schema)             # shipped config: signing all null
+
+
+def test_ec_key_is_refused_it_would_make_the_pdf_version_2(tmp_path, monkeypatch):
+    """Control of the choice: pyHanko marks an ECDSA P-256 signature as PDF 2.0."""
+    k, c = make_cert("EC signer", rsa_key=False)
+    p = write_p12(tmp_path / "ec.p12", k, c, "x")
+    monkeypatch.setenv("EC_PASS", "x")
+    cfg = {**load_cfg(), "signing": {"pkcs12": str(p), "passphrase_env": "EC_PASS"}}
+    with pytest.raises(certificate.SigningError, match="RSA"):
+        certificate.signature_record(cfg)
+    # what would happen: the signed file declares PDF 2.0
+    from pyhanko.pdf_utils.incremental_writer import IncrementalPdfFileWriter
+    from pyhanko.sign import fields, signers
+
+    first = certificate.html_to_pdf("<html><body><p>x</p></body></html>", date="2026-12-01")
+    signer = signers.SimpleSigner.load_pkcs12_data(p.read_bytes(), [], passphrase=b"x")
+    out = signers.sign_pdf(IncrementalPdfFileWriter(io.BytesIO(first)),
+                           signers.PdfSignatureMetadata(
+                               field_name="S", subfilter=fields.SigSeedSubFilter.PADES),
+                           signer=signer).getvalue()
+    assert certificate.pdf_version(first) == "1.7" and certificate.pdf_version(out) == "2.0"
 
 
 def test_unusable_key_fails_the_job_not_one_serial(key, tmp_path, monkeypatch):

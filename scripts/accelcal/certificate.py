@@ -362,6 +362,13 @@ def _signer(scfg):
             raise SigningError(f"signing key {path}: cannot be opened (wrong passphrase "
                                f"in {env_name or '(no passphrase_env)'}, or not PKCS#12)"
                                ) from None
+        algo = signer.signing_cert.public_key.algorithm
+        if algo not in ("rsa", "rsassa_pss"):
+            # pyHanko declares ECDSA (P-256/384/521) and EdDSA signatures with the
+            # ISO 32002 extension, which raises the file to PDF 2.0: no longer PDF/A-3
+            raise SigningError(f"signing key {path}: {algo.upper()} key; PDF/A-3b "
+                               "certificates need an RSA key (pyHanko marks ECDSA/EdDSA "
+                               "signatures as PDF 2.0)")
         _SIGNER[key] = (signer, certificate_identity(signer.signing_cert.dump()))
     return _SIGNER[key]
 
@@ -457,9 +464,21 @@ def sign_pdf(pdf, cfg, reason=None, timestamper=None, attempts=3):
         info_ref.get_object()["/Producer"] = generic.TextStringObject(VENDOR)
         w.mark_update(info_ref)
         out = signers.sign_pdf(w, meta, signer=signer, timestamper=ts).getvalue()
+        if pdf_version(out) != pdf_version(pdf):
+            raise SigningError(f"signing changed the PDF version to {pdf_version(out)}: "
+                               "no longer PDF/A-3b")
         if _dates_agree(out):
             return out
     raise SigningError("the Info and XMP modification dates of the signed PDF differ")
+
+
+def pdf_version(pdf):
+    """PDF version in force: the catalog's /Version if present, else the header's."""
+    from pypdf import PdfReader
+
+    r = PdfReader(io.BytesIO(pdf))
+    v = r.trailer["/Root"].get("/Version")
+    return str(v).lstrip("/") if v is not None else r.pdf_header.replace("%PDF-", "")
 
 
 def _dates_agree(pdf):
