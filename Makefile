@@ -35,6 +35,7 @@ batch: $(STAMP)
 	$(SMK) --cores $(CORES) --quiet rules --config archive=$(ARCHIVE) results=$(RESULTS)
 
 test: $(STAMP)
+	@bash scripts/install-system-deps.sh || echo "warning: chromium missing: the browser tests cannot run"
 	$(PY) -m pytest -q tests
 
 lint: $(STAMP)

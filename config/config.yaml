@@ -94,6 +94,15 @@ certificate:
   issue_date: null             # null: the lot's test date (never the wall clock)
   attach_results: true
 
+signing:                       # PAdES signature of every certificate (docs/certificates.md)
+  pkcs12: null                 # path of the PKCS#12 file (RSA key); null: certificates are unsigned drafts
+  passphrase_env: null         # NAME of the environment variable holding its passphrase (never the passphrase)
+  timestamp_url: null          # RFC 3161 timestamp server: PAdES B-T; null: PAdES B-B
+
+trends:                        # SPC across lots: results/trends.{csv,html} (docs/trends.md)
+  min_baseline_lots: 5         # lots before a lot needed to draw its limits
+  baseline_lots: 25            # at most this many preceding lots (the most recent) set them
+
 register:
   enabled: true
   path: .accelcal/register.sqlite   # relative: under the results root (hidden: never a lot)

@@ -513,6 +513,9 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
     The attachment is an associated file with relationship "Data"; it is
     omitted only when ``certificate.attach_results`` is false in the config.
     Every date inside the PDF is the issue date (byte-reproducible output).
+    When results.json's ``signature`` says "signed", the PDF is then PAdES-signed
+    (:func:`accelcal.certificate.sign_pdf`: an incremental update carrying the
+    signing time, so signed output is not byte-reproducible).
     """
     ctx = certificate_context(res, out, meta, cfg, content_sha256)
     html = certificate.render_certificate(ctx)
@@ -523,8 +526,12 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
     assets = {p["name"]: p["data"] for p in ctx["temp_plots"] + ctx["stab_plots"]}
-    return certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
-                                   assets=assets)
+    pdf = certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
+                                  assets=assets)
+    if (res.get("signature") or {}).get("status") == certificate.SIGNED:
+        pdf = certificate.sign_pdf(pdf, cfg, reason=f"calibration certificate "
+                                                    f"{res['certificate_id']} issued")
+    return pdf
 
 
 SUMMARY_DISTS = (("K1", "scale factor K1", "mA/g", 1.0), ("k0", "bias k0", "mg", 1e3),

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import archive
+
 from .ingest import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,7 +182,7 @@ def certificate_id(lot, serial, revision):
 # configuration keys that only locate files or size jobs: they do not enter the config
 # hash, so a rerun into another results folder (or with other job sizes) gives
 # byte-identical results.json and certificate.pdf
-CONFIG_LOCATION_KEYS = ("archive", "results", "batch")
+CONFIG_LOCATION_KEYS = ("archive", "results", "batch", "trends")   # trends: across lots only
 
 
 def config_sha256(cfg):
@@ -240,6 +241,8 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         raise InputError(blocked)
     res0 = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
     res0["provenance"]["templates_sha256"] = certificate.templates_sha256()
+    # signed or unsigned draft (and by whom): part of the statement, known before signing
+    res0["signature"] = certificate.signature_record(cfg)
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial

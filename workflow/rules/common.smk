@@ -118,3 +118,13 @@ onstart:
     _p = _batches.state_dir(RESULTS) / "progress.log"
     _p.parent.mkdir(parents=True, exist_ok=True)
     _p.write_text(_head)
+
+
+# trends.smk: every lot's summary (written by the issue job) and the lots' test dates
+def get_trend_summaries(wildcards):
+    return [str(Path(lot["out"]) / "lot-summary.csv") for lot in PLAN["lots"]]
+
+
+def get_trend_test_dates(wildcards):
+    return {lot["folder"]: str((lot["fields"] or {}).get("test_date", ""))
+            for lot in PLAN["lots"]}

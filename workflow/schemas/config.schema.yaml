@@ -102,3 +102,20 @@ properties:
     properties:
       enabled: {type: boolean, default: true}
       path: {type: string, minLength: 1, description: "file path or URL; relative: under the results root"}
+  trends:
+    type: object
+    additionalProperties: false
+    properties:
+      min_baseline_lots: {type: integer, minimum: 2}
+      baseline_lots: {type: integer, minimum: 2}
+  signing:
+    type: object
+    additionalProperties: false
+    properties:
+      pkcs12: {type: ["string", "null"], description: "PKCS#12 key file; null: unsigned drafts"}
+      passphrase_env:
+        type: ["string", "null"]
+        pattern: "^[A-Za-z_][A-Za-z0-9_]*$"
+        description: "name of the environment variable holding the passphrase"
+      timestamp_url: {type: ["string", "null"], pattern: "^https?://"}
+      timestamp_timeout_s: {type: number, exclusiveMinimum: 0}
