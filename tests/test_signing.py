@@ -170,7 +170,7 @@ def test_register_stores_the_signed_file_and_verify_checks_the_signature(signed,
     assert sig["ok"] and "PAdES B-B" in sig["detail"]
     assert next(c for c in v["checks"] if c["check"] == "revision")["ok"]
     cli = subprocess.run([sys.executable, str(ROOT / "scripts" / "register_cli.py"),
-                          "--register", str(signed["base"] / "results" / "register.sqlite"),
+                          "--register", str(signed["base"] / "results" / ".accelcal" / "register.sqlite"),
                           "verify", str(signed["out"] / signed["serial"] / "certificate.pdf")],
                          capture_output=True, text=True)
     assert cli.returncode == 0, cli.stdout + cli.stderr
@@ -312,12 +312,16 @@ def test_ec_key_is_refused_it_would_make_the_pdf_version_2(tmp_path, monkeypatch
     assert certificate.pdf_version(first) == "1.7" and certificate.pdf_version(out) == "2.0"
 
 
-def test_unusable_key_fails_the_job_not_one_serial(key, tmp_path, monkeypatch):
+def test_unusable_key_fails_the_job_not_one_serial(key, tmp_path, monkeypatch, capfd):
+    """A software/environment fault: the job fails (issue 12), the serial is not rejected."""
     monkeypatch.delenv(ENV, raising=False)
     certificate._SIGNER.clear()
-    with pytest.raises(certificate.SigningError):
+    with pytest.raises(runner.SoftwareFault):
         run_lot(tmp_path, "LK-1", signing_cfg(key))
     assert not list((tmp_path / "results").rglob("certificate.pdf"))
+    err = capfd.readouterr().err
+    assert "SigningError" in err and f"passphrase variable {ENV} is not set" in err
+    assert PASSPHRASE not in err
 
 
 # --- unsigned -----------------------------------------------------------------------------

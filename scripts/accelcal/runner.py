@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from . import archive
-
 from .ingest import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
