@@ -14,7 +14,7 @@ RESULTS ?= results
 # clear it, so that the next run completes (outputs are atomic, jobs rerun as needed).
 UNLOCK = $(PY) scripts/unlock_stale.py
 
-.PHONY: run batch test lint bench clean
+.PHONY: run batch test test-slurm lint bench clean
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,6 +36,11 @@ batch: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
+
+# one-node SLURM cluster from Debian packages (root), demo lot through profiles/slurm,
+# compared byte for byte with a local run (docs/cluster.md)
+test-slurm: $(STAMP)
+	scripts/slurm-test-cluster.sh
 
 lint: $(STAMP)
 	$(SMK) --lint

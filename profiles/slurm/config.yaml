@@ -1,0 +1,51 @@
+# SLURM cluster profile (issue 14; set-up, sizing and measurements: docs/cluster.md).
+#   export AL15_SLURM_PARTITION=compute AL15_SLURM_ACCOUNT=metrology   # "" = cluster default / none
+#   .venv/bin/snakemake --profile profiles/slurm --config archive=/data/archive results=/data/results
+# Run it on the login node from the checkout on the shared file system: every job is
+# submitted with sbatch and re-runs this checkout's .venv/bin/python -m snakemake on its node.
+executor: slurm
+jobs: 100                      # jobs queued or running at once (1 job = batch.serials_per_job serials)
+
+# what profiles/default sets for a nightly batch (Snakemake also reads profiles/default
+# as the workflow profile; repeated here so that this profile holds on its own)
+keep-going: true
+rerun-incomplete: true
+printshellcmds: false
+latency-wait: 60               # outputs written on a node may show late on the shared FS
+
+# Partition and account: the site's, from the environment (they must be set, "" allowed:
+# "" partition = the cluster's default partition, "" account = none). An unset variable
+# reaches sbatch as the literal "$AL15_SLURM_PARTITION", which sbatch rejects by name.
+default-resources:
+  slurm_partition: "'$AL15_SLURM_PARTITION'"
+  slurm_account: "'$AL15_SLURM_ACCOUNT'"
+  mem_mb: 1000
+  runtime: 10
+  cpus_per_task: 1
+
+# Per job, from docs/performance.md (2-core Xeon VM): a chunk of 50 serials is one
+# single-threaded process of <= 290 MB RSS for ~35 s, plus Snakemake's two wrapper
+# processes in the allocation (~150 MB each: the jobstep and the job's own snakemake).
+# runtime in minutes, ~10x the measured ~50 s (a TIMEOUT loses the whole chunk; a
+# slower or shared node must still fit).
+set-resources:
+  calibrate_chunk:
+    mem_mb: 1000
+    runtime: 10
+    cpus_per_task: 1
+  lot_summary:
+    mem_mb: 800
+    runtime: 5
+    cpus_per_task: 1
+
+# Job status without accounting (no slurmdbd, sacct absent or disabled): squeue sees a
+# finished job only for MinJobAge seconds after its end (slurm.conf, default 300 s). The
+# plugin checks 5 s after a submission, then 10 s later each round nothing finished, up
+# to every 180 s: MinJobAge must stay above 180 s, or a job can vanish unseen (the
+# plugin would wait for it forever). With MinJobAge < 3 x 5 s and sacct present, the
+# plugin uses sacct instead (docs/cluster.md).
+slurm-status-command: squeue
+slurm-init-seconds-before-status-checks: 5
+slurm-status-attempts: 5
+slurm-logdir: .snakemake/slurm_logs
+slurm-keep-successful-logs: false
