@@ -158,15 +158,21 @@ say "cluster up: $NODE_LINE (munged ${PIDS[0]}, slurmctld ${PIDS[1]}, slurmd ${P
 # Each run writes its own results tree, and so its own register (register.path is
 # relative to the results root): both issue R1 and can be compared row by row.
 export AL15_SLURM_PARTITION=al15 AL15_SLURM_ACCOUNT=
+# the machine may be shared: CPU seconds that all its processes used during each run
+busy() { awk '/^cpu /{ printf "%.1f", ($2 + $3 + $4 + $7 + $8) / 100 }' /proc/stat; }
+read -r load0 _ </proc/loadavg
+c0=$(busy)
 t0=$(date +%s.%N)
 timeout "$SLURM_TIMEOUT" "$SMK" --profile profiles/slurm \
     --slurm-logdir "$T/slurm-logs" --slurm-keep-successful-logs \
     --config archive="$ARCHIVE" results="$T/results-slurm" >"$T/slurm-run.log" 2>&1 \
     || die "the SLURM run failed (rc $?)"
 t1=$(date +%s.%N)
+c1=$(busy)
 "$SMK" --cores 2 --config archive="$ARCHIVE" results="$T/results-local" \
     >"$T/local-run.log" 2>&1 || { tail -n 30 "$T/local-run.log"; die "the local run failed"; }
 t2=$(date +%s.%N)
+c2=$(busy)
 read -r load1 _ </proc/loadavg
 
 # --- checks ----------------------------------------------------------------------------
@@ -232,12 +238,45 @@ for j in submitted:
 if re.search(r"localrule (calibrate_chunk|lot_summary)", log):
     bad.append("a pipeline job ran locally in the SLURM run")
 
+# where the time went: each SLURM job from submission to start and to its end
+# (slurmctld's clock) against the chunk's own time (its log, both runs)
+from datetime import datetime
+
+
+def stamps(what):
+    pat = rf"^\[([0-9T:.-]+)\] {what} JobId=(\d+)"
+    return {j: datetime.fromisoformat(t) for t, j in re.findall(pat, ctld, re.M)}
+
+
+sub, beg = stamps("_slurm_rpc_submit_batch_job:"), stamps("(?:sched: Allocate|sched/backfill: _start_job: Started)")
+end = stamps("_job_complete:")
+ran = sorted((end[j] - beg[j]).total_seconds() for j in submitted if j in beg and j in end)
+wait = sorted((beg[j] - sub[j]).total_seconds() for j in submitted if j in beg and j in sub)
+
+
+def chunk_times(root):
+    return sorted(float(x) for p in root.rglob("chunk*.log")
+                  for x in re.findall(r"chunk done: .* in ([0-9.]+) s", p.read_text()))
+
+
+def med(v):
+    return f"{v[len(v) // 2]:.1f}" if v else "-"
+
+
+ca, cb = chunk_times(a), chunk_times(b)
+print(f"[slurm-test] SLURM jobs: queued {med(wait)} s, ran {med(ran)} s (median; "
+      f"{', '.join(f'{x:.1f}' for x in ran)}); chunk work inside: {med(ca)} s, "
+      f"local run's chunks {med(cb)} s (median of {len(ca)} / {len(cb)})")
 for m in bad:
     print("  " + m)
 print(f"[slurm-test] {len(fa)} files compared ({n_certs} certificates, {n_summaries} "
       f"lot summaries), {len(ra)} register rows, {len(submitted)} SLURM jobs "
-      f"(ids {', '.join(submitted)}) completed with status 0")
+      f"(ids {', '.join(submitted)}): " + ("all identical, every job completed "
+                                           "with status 0" if not bad else "MISMATCH"))
 sys.exit(1 if bad else 0)
 EOF
-awk -v a="$t0" -v b="$t1" -v c="$t2" -v l="$load1" 'BEGIN { printf "[slurm-test] wall time: SLURM %.1f s, local --cores 2 %.1f s (1-min load average after: %s)\n", b - a, c - b, l }'
+awk -v a="$t0" -v b="$t1" -v c="$t2" -v p="$c0" -v q="$c1" -v r="$c2" -v l0="$load0" -v l1="$load1" \
+    -v n="$(nproc)" 'BEGIN {
+    printf "[slurm-test] wall time: SLURM %.1f s, local --cores 2 %.1f s\n", b - a, c - b
+    printf "[slurm-test] CPU s used by the whole machine: %.1f during SLURM, %.1f during local (%d cores); 1-min load %s before, %s after\n", q - p, r - q, n, l0, l1 }'
 say "PASS"
