@@ -1,0 +1,96 @@
+"""The SLURM profile (profiles/slurm, issue 14) as Snakemake reads it.
+
+The real cluster test is scripts/slurm-test-cluster.sh (`make test-slurm`, root);
+these checks need no SLURM: the pins agree with the plugins' requirements, every
+profile key is an option of this Snakemake with the plugin, and a dry run through the
+profile gives each rule the resources the profile sets, with partition and account
+taken from the documented environment variables.
+"""
+import os
+import re
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+import yaml
+from packaging.requirements import Requirement
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = ROOT / "profiles" / "slurm" / "config.yaml"
+PLUGINS = ("snakemake-executor-plugin-slurm", "snakemake-executor-plugin-slurm-jobstep")
+
+
+def pins():
+    out = {}
+    for line in (ROOT / "requirements.txt").read_text().splitlines():
+        if "==" in line and not line.startswith("#"):
+            name, version = line.strip().split("==")
+            out[re.sub(r"[-_.]+", "-", name).lower()] = version
+    return out
+
+
+def test_plugin_pins_satisfy_their_requirements():
+    p = pins()
+    for plugin in PLUGINS:
+        assert p.get(plugin) == metadata.version(plugin), f"{plugin}: pin vs installed"
+        for spec in metadata.requires(plugin) or []:
+            req = Requirement(spec)
+            if req.marker and not req.marker.evaluate():
+                continue
+            name = re.sub(r"[-_.]+", "-", req.name).lower()
+            assert name in p, f"{plugin} needs {req}, not pinned in requirements.txt"
+            assert req.specifier.contains(p[name], prereleases=True), (
+                f"{plugin} needs {req}; requirements.txt pins {name}=={p[name]}")
+
+
+def test_profile_keys_are_options_of_this_snakemake():
+    from snakemake.cli import get_argument_parser
+
+    options = {o for a in get_argument_parser()._actions for o in a.option_strings}
+    for key in yaml.safe_load(PROFILE.read_text()):
+        assert f"--{key}" in options, f"profiles/slurm: unknown option {key}"
+
+
+def dry_run_resources(env_extra, tmp_path):
+    env = {**os.environ, **env_extra}
+    r = subprocess.run(
+        [str(ROOT / ".venv" / "bin" / "snakemake"), "--profile", "profiles/slurm",
+         "--dry-run", "--config", f"results={tmp_path / 'results'}"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = {}
+    for rule, res in re.findall(r"^(?:local)?rule (\w+):\n(?:    .*\n)*?    resources: (.*)$",
+                                r.stdout, re.M):
+        out.setdefault(rule, []).append(dict(kv.split("=", 1) for kv in res.split(", ")))
+    return out
+
+
+def test_dry_run_gives_each_rule_its_resources(tmp_path):
+    prof = yaml.safe_load(PROFILE.read_text())
+    got = dry_run_resources(
+        {"AL15_SLURM_PARTITION": "part-x", "AL15_SLURM_ACCOUNT": "acct-y"}, tmp_path)
+    assert set(prof["set-resources"]) <= set(got), (
+        f"set-resources names rules the workflow lacks: {set(prof['set-resources']) - set(got)}")
+    for rule, jobs in got.items():
+        want = {**prof["default-resources"], **prof["set-resources"].get(rule, {})}
+        for job in jobs:
+            assert job["slurm_partition"] == "part-x" and job["slurm_account"] == "acct-y"
+            for k in ("mem_mb", "runtime", "cpus_per_task"):
+                assert int(job[k]) == want[k], (rule, k, job[k], want[k])
+    # the demo lot: two chunk jobs and one summary, each sized as the profile says
+    assert len(got["calibrate_chunk"]) == 2 and len(got["lot_summary"]) == 1
+
+
+def test_empty_variables_mean_cluster_defaults(tmp_path):
+    got = dry_run_resources({"AL15_SLURM_PARTITION": "", "AL15_SLURM_ACCOUNT": ""}, tmp_path)
+    for jobs in got.values():
+        for job in jobs:
+            assert job["slurm_partition"] == "" and job["slurm_account"] == ""
+
+
+@pytest.mark.parametrize("key", ["keep-going", "rerun-incomplete"])
+def test_nightly_batch_settings_of_the_default_profile_kept(key):
+    default = yaml.safe_load((ROOT / "profiles" / "default" / "config.yaml").read_text())
+    slurm = yaml.safe_load(PROFILE.read_text())
+    assert default.get(key) is True and slurm.get(key) is True
