@@ -3,11 +3,14 @@
 # cluster on this machine (Debian's slurm-wlm and munge, daemons started directly: no
 # systemd), run an archive through `snakemake --profile profiles/slurm`, run the same
 # archive locally with `--cores 2`, and require
-#   * the same output files, byte for byte (results.json, certificate.pdf, stamps,
-#     lot-summary.csv/html, rejected.json; logs excepted) and the same register rows
-#     (the time a row was recorded excepted);
-#   * every job Snakemake submitted started and completed with exit status 0 in
-#     slurmctld's log, at least one per chunk and one per lot summary.
+#   * the same outputs, byte for byte: every results.json, certificate.pdf,
+#     lot-summary.csv, lot-summary.html and rejected.json, and the same register rows
+#     (the time a row was recorded aside; each run has its own register under its
+#     results root, so both issue R1);
+#   * every job Snakemake gave the executor was submitted to SLURM, started and ended
+#     with exit status 0 in slurmctld's log, the calibration jobs among them.
+# It prints the wall time of both runs, where each SLURM job's time went and the load
+# of the (possibly shared) machine: docs/cluster.md quotes these figures.
 # The daemons it started are stopped by PID on exit, failure included.
 #
 # Usage (root, from anywhere):  scripts/slurm-test-cluster.sh [ARCHIVE]   (default demo/archive)
@@ -180,67 +183,69 @@ read -r load1 _ </proc/loadavg
 import re
 import sqlite3
 import sys
+from datetime import datetime
 from pathlib import Path
 
 T, archive = Path(sys.argv[1]), Path(sys.argv[2])
 a, b = T / "results-slurm", T / "results-local"
 bad = []
 
+# --- the outputs of the contract, byte for byte -----------------------------------------
+CONTRACT = ("results.json", "certificate.pdf", "lot-summary.csv", "lot-summary.html",
+            "rejected.json")
 
-def files(root):
-    # every output but logs and the register (compared below)
+
+def files(root, names):
     return sorted(str(p.relative_to(root)) for p in root.rglob("*")
-                  if p.is_file() and not p.name.endswith(".log")
-                  and not p.name.startswith("register.sqlite"))
+                  if p.is_file() and p.name in names)
 
 
-fa, fb = files(a), files(b)
+fa, fb = files(a, CONTRACT), files(b, CONTRACT)
 if fa != fb:
-    bad.append(f"different file lists: only SLURM {sorted(set(fa) - set(fb))}, "
+    bad.append(f"different outputs: only SLURM {sorted(set(fa) - set(fb))}, "
                f"only local {sorted(set(fb) - set(fa))}")
 for rel in sorted(set(fa) & set(fb)):
     if (a / rel).read_bytes() != (b / rel).read_bytes():
         bad.append(f"differs: {rel}")
-n_certs = sum(r.endswith("certificate.pdf") for r in fa)
-n_json = sum(r.endswith("results.json") for r in fa)
-n_summaries = sum(r.endswith("lot-summary.csv") for r in fa)
+count = {n: sum(r.endswith("/" + n) or r == n for r in fa) for n in CONTRACT}
 lots = [p.parent.name for p in archive.glob("*/lot.yaml")]
-if n_certs == 0 or n_certs != n_json or n_summaries != len(lots):
-    bad.append(f"{n_certs} certificates, {n_json} results.json, {n_summaries} "
-               f"summaries for {len(lots)} lots")
+if not count["certificate.pdf"] or count["certificate.pdf"] != count["results.json"] \
+        or count["lot-summary.csv"] != len(lots):
+    bad.append(f"{count} for {len(lots)} lots")
+
+# other files (stamps, state; logs aside) are reported, not required to match: they
+# may name the results root, which differs between the two runs
+other = [str(p.relative_to(a)) for p in a.rglob("*") if p.is_file()
+         and p.name not in CONTRACT and not p.name.endswith(".log")
+         and not p.name.startswith("register.sqlite")]
+other_diff = [r for r in other
+              if not (b / r).is_file() or (a / r).read_bytes() != (b / r).read_bytes()]
 
 
+# --- the register: same rows (when each row was recorded aside) ---------------------
 def rows(db):
     con = sqlite3.connect(db)
     cols = [c[1] for c in con.execute("PRAGMA table_info(certificates)")]
-    keep = [c for c in cols if c != "recorded_utc"]
+    keep = [c for c in cols if not c.endswith("_utc")]
     return sorted(con.execute(f"SELECT {', '.join(keep)} FROM certificates"))
 
 
-ra, rb = rows(a / "register.sqlite"), rows(b / "register.sqlite")
-if ra != rb or len(ra) != n_certs:
-    bad.append(f"register rows differ or miss certificates ({len(ra)} / {len(rb)} rows)")
+regs = [str(p.relative_to(a)) for p in a.rglob("register.sqlite")]
+n_rows = 0
+if len(regs) != 1 or not (b / regs[0]).is_file():
+    bad.append(f"register: {regs} under the SLURM results (one expected, also locally)")
+else:
+    ra, rb = rows(a / regs[0]), rows(b / regs[0])
+    n_rows = len(ra)
+    if ra != rb or n_rows != count["certificate.pdf"]:
+        bad.append(f"register rows differ or miss certificates ({len(ra)} / {len(rb)})")
 
-# every job Snakemake submitted ran through SLURM and ended with status 0
+# --- every pipeline job Snakemake gave the executor ran through SLURM, status 0 -------
 log = (T / "slurm-run.log").read_text()
 submitted = re.findall(r"submitted with SLURM jobid (\d+)", log)
+remote_rules = re.findall(r"^rule (\w+):", log, re.M)      # jobs for the executor
+local_rules = re.findall(r"^localrule (\w+):", log, re.M)  # target, declared localrules
 ctld = (T / "log" / "slurmctld.log").read_text()
-started = set(re.findall(r"(?:Allocate|_start_job: Started) JobId=(\d+)", ctld))
-done_ok = set(re.findall(r"_job_complete: JobId=(\d+) WEXITSTATUS 0", ctld))
-chunks = sum(1 for r in fa if re.search(r"/\.chunks/chunk\d+\.json$", r))
-rules = re.findall(r"^rule (\w+):", log, re.M)
-if len(submitted) != chunks + len(lots) or rules.count("calibrate_chunk") != chunks:
-    bad.append(f"{len(submitted)} SLURM jobs submitted for {chunks} chunks and "
-               f"{len(lots)} lot summaries")
-for j in submitted:
-    if j not in started or j not in done_ok:
-        bad.append(f"SLURM job {j}: started {j in started}, exit 0 {j in done_ok}")
-if re.search(r"localrule (calibrate_chunk|lot_summary)", log):
-    bad.append("a pipeline job ran locally in the SLURM run")
-
-# where the time went: each SLURM job from submission to start and to its end
-# (slurmctld's clock) against the chunk's own time (its log, both runs)
-from datetime import datetime
 
 
 def stamps(what):
@@ -248,14 +253,28 @@ def stamps(what):
     return {j: datetime.fromisoformat(t) for t, j in re.findall(pat, ctld, re.M)}
 
 
-sub, beg = stamps("_slurm_rpc_submit_batch_job:"), stamps("(?:sched: Allocate|sched/backfill: _start_job: Started)")
+sub = stamps("_slurm_rpc_submit_batch_job:")
+beg = stamps("(?:sched: Allocate|sched/backfill: _start_job: Started)")
 end = stamps("_job_complete:")
+done_ok = set(re.findall(r"_job_complete: JobId=(\d+) WEXITSTATUS 0", ctld))
+if len(submitted) != len(remote_rules) or not submitted:
+    bad.append(f"{len(submitted)} SLURM jobs for {len(remote_rules)} executor jobs")
+if not any(r.startswith("calibrate") for r in remote_rules) \
+        or any(r.startswith("calibrate") for r in local_rules):
+    bad.append(f"calibration jobs not on SLURM: remote {remote_rules}, local {local_rules}")
+for j in submitted:
+    if j not in sub or j not in beg or j not in done_ok:
+        bad.append(f"SLURM job {j}: submitted {j in sub}, started {j in beg}, "
+                   f"exit 0 {j in done_ok} (slurmctld.log)")
+
+# --- where the time went: each SLURM job queued and running (slurmctld's clock),
+#     against the chunk's own time in its log, in both runs ---------------------------
 ran = sorted((end[j] - beg[j]).total_seconds() for j in submitted if j in beg and j in end)
 wait = sorted((beg[j] - sub[j]).total_seconds() for j in submitted if j in beg and j in sub)
 
 
 def chunk_times(root):
-    return sorted(float(x) for p in root.rglob("chunk*.log")
+    return sorted(float(x) for p in root.rglob("*.log")
                   for x in re.findall(r"chunk done: .* in ([0-9.]+) s", p.read_text()))
 
 
@@ -267,12 +286,16 @@ ca, cb = chunk_times(a), chunk_times(b)
 print(f"[slurm-test] SLURM jobs: queued {med(wait)} s, ran {med(ran)} s (median; "
       f"{', '.join(f'{x:.1f}' for x in ran)}); chunk work inside: {med(ca)} s, "
       f"local run's chunks {med(cb)} s (median of {len(ca)} / {len(cb)})")
+if other_diff:
+    print(f"[slurm-test] note: {len(other_diff)} of {len(other)} other files differ "
+          f"(not compared by contract): {other_diff[:5]}")
 for m in bad:
     print("  " + m)
-print(f"[slurm-test] {len(fa)} files compared ({n_certs} certificates, {n_summaries} "
-      f"lot summaries), {len(ra)} register rows, {len(submitted)} SLURM jobs "
-      f"(ids {', '.join(submitted)}): " + ("all identical, every job completed "
-                                           "with status 0" if not bad else "MISMATCH"))
+print(f"[slurm-test] {len(fa)} outputs compared ({count['certificate.pdf']} certificates, "
+      f"{count['lot-summary.csv']} lot summaries), {n_rows} register rows, "
+      f"{len(submitted)} SLURM jobs ({', '.join(sorted(set(remote_rules)))}; local: "
+      f"{', '.join(sorted(set(local_rules))) or '-'}): "
+      + ("all identical, every job completed with status 0" if not bad else "MISMATCH"))
 sys.exit(1 if bad else 0)
 EOF
 awk -v a="$t0" -v b="$t1" -v c="$t2" -v p="$c0" -v q="$c1" -v r="$c2" -v l0="$load0" -v l1="$load1" \
