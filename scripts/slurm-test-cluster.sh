@@ -163,19 +163,46 @@ say "cluster up: $NODE_LINE (munged ${PIDS[0]}, slurmctld ${PIDS[1]}, slurmd ${P
 export AL15_SLURM_PARTITION=al15 AL15_SLURM_ACCOUNT=
 # the machine may be shared: CPU seconds that all its processes used during each run
 busy() { awk '/^cpu /{ printf "%.1f", ($2 + $3 + $4 + $7 + $8) / 100 }' /proc/stat; }
+# the CPU seconds of this shell's finished children (the two Snakemake runs)
+reaped() { awk '{ printf "%.1f", ($16 + $17) / 100 }' "/proc/$1/stat"; }
+# and of the SLURM jobs' processes: slurmstepd does not hand them to slurmd, so a sampler
+# reads every process under a slurmstepd each 0.25 s (a lower bound: the last 0.25 s of
+# each process is missed); stopped by its PID
+"$PY" - "$T/jobs-cpu.txt" <<'PYSAMPLER' &
+import signal, sys, time
+import psutil
+last, stop = {}, []
+signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+while not stop:
+    for p in psutil.process_iter(["name"]):
+        if not (p.info["name"] or "").startswith("slurmstepd"):
+            continue
+        try:
+            for c in p.children(recursive=True):
+                t = c.cpu_times()
+                last[c.pid] = t.user + t.system
+        except psutil.Error:
+            pass
+    time.sleep(0.25)
+open(sys.argv[1], "w").write(f"{sum(last.values()):.1f} {len(last)}\n")
+PYSAMPLER
+SAMPLER=$!
+PIDS+=("$SAMPLER")
 read -r load0 _ </proc/loadavg
-c0=$(busy)
+c0=$(busy) s0=$(reaped $$)
 t0=$(date +%s.%N)
 timeout "$SLURM_TIMEOUT" "$SMK" --profile profiles/slurm \
     --slurm-logdir "$T/slurm-logs" --slurm-keep-successful-logs \
     --config archive="$ARCHIVE" results="$T/results-slurm" >"$T/slurm-run.log" 2>&1 \
     || die "the SLURM run failed (rc $?)"
 t1=$(date +%s.%N)
-c1=$(busy)
+c1=$(busy) s1=$(reaped $$)
+kill "$SAMPLER"; wait "$SAMPLER" 2>/dev/null || true
+read -r jobs_cpu jobs_procs <"$T/jobs-cpu.txt"
 "$SMK" --cores 2 --config archive="$ARCHIVE" results="$T/results-local" \
     >"$T/local-run.log" 2>&1 || { tail -n 30 "$T/local-run.log"; die "the local run failed"; }
 t2=$(date +%s.%N)
-c2=$(busy)
+c2=$(busy) s2=$(reaped $$)
 read -r load1 _ </proc/loadavg
 
 # --- checks ----------------------------------------------------------------------------
@@ -299,7 +326,8 @@ print(f"[slurm-test] {len(fa)} outputs compared ({count['certificate.pdf']} cert
 sys.exit(1 if bad else 0)
 EOF
 awk -v a="$t0" -v b="$t1" -v c="$t2" -v p="$c0" -v q="$c1" -v r="$c2" -v l0="$load0" -v l1="$load1" \
-    -v n="$(nproc)" 'BEGIN {
+    -v s0="$s0" -v s1="$s1" -v s2="$s2" -v j="$jobs_cpu" -v jp="$jobs_procs" -v n="$(nproc)" 'BEGIN {
     printf "[slurm-test] wall time: SLURM %.1f s, local --cores 2 %.1f s\n", b - a, c - b
+    printf "[slurm-test] CPU s of the runs: SLURM %.1f (jobs >= %.1f in %d processes + Snakemake on the login side %.1f), local %.1f\n", j + s1 - s0, j, jp, s1 - s0, s2 - s1
     printf "[slurm-test] CPU s used by the whole machine: %.1f during SLURM, %.1f during local (%d cores); 1-min load %s before, %s after\n", q - p, r - q, n, l0, l1 }'
 say "PASS"
