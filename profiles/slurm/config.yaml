@@ -24,7 +24,7 @@ default-resources:
   cpus_per_task: 1
 
 # Per job, from docs/performance.md (2-core Xeon VM): a chunk of 50 serials is one
-# single-threaded process of <= 290 MB RSS for ~35 s, plus Snakemake's two wrapper
+# single-threaded process of <= 290 MB RSS for ~40 CPU s (38-39 s measured), plus Snakemake's two wrapper
 # processes in the allocation (~150 MB each: the jobstep and the job's own snakemake).
 # runtime in minutes, ~10x the measured ~50 s (a TIMEOUT loses the whole chunk; a
 # slower or shared node must still fit).
