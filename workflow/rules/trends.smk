@@ -4,6 +4,10 @@
 # lot is added or removed, or the code changes.
 
 
+localrules:
+    trends,
+
+
 rule trends:
     input:
         receipt=get_all_outputs(),
