@@ -472,6 +472,19 @@ def programme_flags(runs, launches, cfg, serial):
     return out
 
 
+def _U_without_lack_of_fit(ub, key):
+    """U of ``key`` less its hinge lack-of-fit source (root-sum-square), None without U."""
+    e = ub["coefficients"].get(key) or {}
+    U, k = e.get("U"), e.get("k")
+    if U is None or not k:
+        return U
+    lof = next((b["u"] for b in ub["budget"].get(key, []) if b.get("key") == "hinge"), None)
+    if not lof:
+        return U
+    u = U / k
+    return k * float(np.sqrt(max(u * u - lof * lof, 0.0)))
+
+
 def finish_flags(out, ub, cfg):
     """Flags that need the uncertainty evaluation; rejects a run whose drift exceeds U.
 
@@ -509,8 +522,10 @@ def finish_flags(out, ub, cfg):
     f_rej = float(ing.get("drift_reject_fraction_of_U", 1.0))
     T0 = res["reference_temperature_C"]
     K1 = c["K1"]["value"]
-    UK1 = (ub["coefficients"].get("K1") or {}).get("U")
-    Uk0 = (ub["coefficients"].get("k0") or {}).get("U")
+    # against U without its lack-of-fit term: a drift makes the runs scatter about the
+    # hinge model, and the widening that scatter causes must not excuse the drift itself
+    UK1 = _U_without_lack_of_fit(ub, "K1")
+    Uk0 = _U_without_lack_of_fit(ub, "k0")
     # the codes made here are made anew: a second evaluation of the same serial (same
     # ``out``) must not list them twice
     flags = [f for f in out.get("quality_flags", [])
