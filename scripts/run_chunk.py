@@ -5,11 +5,10 @@ The job's log gets every line of the run and, on a fault, the traceback
 """
 import os
 import sys
-import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accelcal.runner import atomic_write, json_bytes, run_batch  # noqa: E402
+from accelcal.runner import atomic_write, job_log, json_bytes, run_batch  # noqa: E402
 
 sm = snakemake  # noqa: F821
 progress_path = Path(sm.params.progress)
@@ -42,15 +41,7 @@ def progress(i, n, name, status, skipped):
               flush=True)
 
 
-with open(sm.log[0], "w") as log:
-    sys.stderr = log
-    try:
-        manifest = run_batch(sm.params.groups, dict(sm.config), sm.params.results,
-                             progress=progress, log=log)
-        atomic_write(sm.output[0], json_bytes(manifest))
-    except BaseException:
-        traceback.print_exc(file=log)
-        raise
-    finally:
-        log.flush()
-        sys.stderr = sys.__stderr__
+with job_log(sm.log[0]) as log:
+    manifest = run_batch(sm.params.groups, dict(sm.config), sm.params.results,
+                         progress=progress, log=log)
+    atomic_write(sm.output[0], json_bytes(manifest))

@@ -5,22 +5,13 @@ fault is written with its traceback to the job's log before it is closed;
 the job then exits non-zero and nothing of the transaction is kept.
 """
 import sys
-import traceback
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accelcal.runner import issue_run  # noqa: E402
+from accelcal.runner import issue_run, job_log  # noqa: E402
 
 sm = snakemake  # noqa: F821
-with open(sm.log[0], "w") as log:
-    sys.stderr = log
-    try:
-        counts = issue_run(sm.params.archive, sm.params.results, list(sm.input.manifests),
-                           dict(sm.config), sm.output.receipt)
-        print(f"register: {counts}", file=log)
-    except BaseException:
-        traceback.print_exc(file=log)
-        raise
-    finally:
-        log.flush()
-        sys.stderr = sys.__stderr__
+with job_log(sm.log[0]) as log:
+    counts = issue_run(sm.params.archive, sm.params.results, list(sm.input.manifests),
+                       dict(sm.config), sm.output.receipt)
+    print(f"register: {counts}", file=log)

@@ -175,11 +175,11 @@ def run_case(args):
         serial, tr = next(iter(truths.items()))
         meta = archive.load_lot(work / "LVAL")
         entry = meta["serials"][0]
-        try:
+        try:   # data faults: in the solve, or a drift beyond U once U is known
             out = pipeline.process_serial(work / "LVAL", meta, entry, cfg)
+            res = runner.finish_results(out, meta, cfg, entry, "validation", "0" * 64)
         except InputError as e:
             return {"scenario": scenario, "i": i, "rejected": [r["message"] for r in e.reasons]}
-        res = runner.finish_results(out, meta, cfg, entry, "validation", "0" * 64)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     st_full = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}

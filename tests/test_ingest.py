@@ -482,3 +482,14 @@ def test_record_cut_short_rejected():
     with pytest.raises(InputError) as e:
         ingest.parse_record(text.encode(), "S/stability/launch1.csv", RANGE_V)
     assert e.value.reasons[0]["line"] == 51 and "cut short" in e.value.reasons[0]["message"]
+
+
+def test_input_error_survives_pickling_with_its_reasons():
+    """Worker processes (validation study, multiprocessing) send data faults to the parent."""
+    import pickle
+
+    reasons = [{"file": "AL15-1/tumble/OA/T+20/cycle1.csv", "line": 7, "message": "bad value"},
+               {"file": None, "line": None, "message": "second reason"}]
+    e = pickle.loads(pickle.dumps(InputError(reasons)))
+    assert isinstance(e, InputError) and e.reasons == reasons
+    assert str(e) == "bad value; second reason"

@@ -68,6 +68,10 @@ class InputError(Exception):
         self.reasons = list(reasons)
         super().__init__("; ".join(r["message"] for r in self.reasons))
 
+    def __reduce__(self):
+        # pickled with its reasons (multiprocessing sends exceptions between processes)
+        return (type(self), (self.reasons,))
+
 
 def _capped(reasons, items, make, rel, what):
     """Append ``make(i)`` for the first items, then one line counting the rest."""

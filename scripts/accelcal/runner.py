@@ -47,6 +47,25 @@ class SoftwareFault(RuntimeError):
     """A fault of the software or the machine (not of the data): the job must fail."""
 
 
+@contextlib.contextmanager
+def job_log(path):
+    """A Snakemake job's log as ``sys.stderr`` for the job's life.
+
+    A fault's traceback is written to the log before it is closed (issue 12: the
+    log of a failed job says why), then the exception goes on and the job fails.
+    """
+    with open(path, "w") as log:
+        sys.stderr = log
+        try:
+            yield log
+        except BaseException:
+            traceback.print_exc(file=log)
+            raise
+        finally:
+            log.flush()
+            sys.stderr = sys.__stderr__
+
+
 def _umask():
     mask = os.umask(0)
     os.umask(mask)
