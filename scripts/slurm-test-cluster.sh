@@ -4,11 +4,13 @@
 # systemd), run an archive through `snakemake --profile profiles/slurm`, run the same
 # archive locally with `--cores 2`, and require
 #   * the same outputs, byte for byte: every results.json, certificate.pdf,
-#     lot-summary.csv, lot-summary.html and rejected.json, and the same register rows
-#     (the time a row was recorded aside; each run has its own register under its
-#     results root, so both issue R1);
+#     lot-summary.csv, lot-summary.html and rejected.json, the results root's
+#     trends.csv and trends.html, and the same register rows (the time a row was
+#     recorded aside; each run has its own register under its results root, so both
+#     issue R1);
 #   * every job Snakemake gave the executor was submitted to SLURM, started and ended
-#     with exit status 0 in slurmctld's log, the calibration jobs among them.
+#     with exit status 0 in slurmctld's log, the calibration (calibrate_batch) jobs
+#     among them; the register writer (issue) and trends ran as local jobs.
 # It prints the wall time of both runs, where each SLURM job's time went and the load
 # of the (possibly shared) machine: docs/cluster.md quotes these figures.
 # The daemons it started are stopped by PID on exit, failure included.
@@ -219,7 +221,7 @@ bad = []
 
 # --- the outputs of the contract, byte for byte -----------------------------------------
 CONTRACT = ("results.json", "certificate.pdf", "lot-summary.csv", "lot-summary.html",
-            "rejected.json")
+            "rejected.json", "trends.csv", "trends.html")
 
 
 def files(root, names):
@@ -239,6 +241,10 @@ lots = [p.parent.name for p in archive.glob("*/lot.yaml")]
 if not count["certificate.pdf"] or count["certificate.pdf"] != count["results.json"] \
         or count["lot-summary.csv"] != len(lots):
     bad.append(f"{count} for {len(lots)} lots")
+# trends across lots: once, at the results root (not per lot)
+for name in ("trends.csv", "trends.html"):
+    if name not in fa:
+        bad.append(f"no {name} at the root of the SLURM results (found {count[name]} elsewhere)")
 
 # other files (stamps, state; logs aside) are reported, not required to match: they
 # may name the results root, which differs between the two runs
@@ -289,30 +295,51 @@ if len(submitted) != len(remote_rules) or not submitted:
 if not any(r.startswith("calibrate") for r in remote_rules) \
         or any(r.startswith("calibrate") for r in local_rules):
     bad.append(f"calibration jobs not on SLURM: remote {remote_rules}, local {local_rules}")
+# the register's one writer per run must not go to a node (docs/cluster.md)
+if "issue" in remote_rules or "issue" not in local_rules:
+    bad.append(f"the issue job (register writer) not local: remote {remote_rules}, "
+               f"local {local_rules}")
 for j in submitted:
     if j not in sub or j not in beg or j not in done_ok:
         bad.append(f"SLURM job {j}: submitted {j in sub}, started {j in beg}, "
                    f"exit 0 {j in done_ok} (slurmctld.log)")
 
 # --- where the time went: each SLURM job queued and running (slurmctld's clock),
-#     against the chunk's own time in its log, in both runs ---------------------------
+#     against the batch's own time in its log (.accelcal/logs/batchK.log, last line
+#     "batch done: N serials (...) in X s (Y s CPU)"), in both runs ------------------
 ran = sorted((end[j] - beg[j]).total_seconds() for j in submitted if j in beg and j in end)
 wait = sorted((beg[j] - sub[j]).total_seconds() for j in submitted if j in beg and j in sub)
 
 
-def chunk_times(root):
-    return sorted(float(x) for p in root.rglob("*.log")
-                  for x in re.findall(r"chunk done: .* in ([0-9.]+) s", p.read_text()))
+BATCH_DONE = re.compile(r"^batch done: (\d+) serials .* in ([0-9.]+) s \(([0-9.]+) s CPU\)$",
+                        re.M)
+
+
+def batch_times(root):
+    """(serials, wall s, CPU s) of every batch job's log of the run, by batch index."""
+    out = {}
+    for p in (root / ".accelcal" / "logs").glob("batch*.log"):
+        done = BATCH_DONE.findall(p.read_text())
+        if done:
+            out[p.name] = tuple(float(x) for x in done[-1])
+    return out
 
 
 def med(v):
+    v = sorted(v)
     return f"{v[len(v) // 2]:.1f}" if v else "-"
 
 
-ca, cb = chunk_times(a), chunk_times(b)
+ba, bb = batch_times(a), batch_times(b)
+if not ba or len(ba) != len(submitted) or set(ba) != set(bb):
+    bad.append(f"batch logs: {len(ba)} with 'batch done' through SLURM for {len(submitted)} "
+               f"SLURM jobs, {len(bb)} locally")
 print(f"[slurm-test] SLURM jobs: queued {med(wait)} s, ran {med(ran)} s (median; "
-      f"{', '.join(f'{x:.1f}' for x in ran)}); chunk work inside: {med(ca)} s, "
-      f"local run's chunks {med(cb)} s (median of {len(ca)} / {len(cb)})")
+      f"{', '.join(f'{x:.1f}' for x in ran)}); batch work inside: {med(x[1] for x in ba.values())} s "
+      f"wall, {med(x[2] for x in ba.values())} s CPU; local run's batches "
+      f"{med(x[1] for x in bb.values())} s wall, {med(x[2] for x in bb.values())} s CPU "
+      f"(median of {len(ba)} / {len(bb)} batches of "
+      f"{'/'.join(sorted({f'{x[0]:.0f}' for x in ba.values()}))} serials)")
 if other_diff:
     print(f"[slurm-test] note: {len(other_diff)} of {len(other)} other files differ "
           f"(not compared by contract): {other_diff[:5]}")
