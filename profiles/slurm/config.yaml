@@ -23,10 +23,11 @@ default-resources:
   runtime: 10
   cpus_per_task: 1
 
-# Per job, from docs/performance.md (2-core Xeon VM): a chunk of 50 serials is one
-# single-threaded process of <= 290 MB RSS for ~40 CPU s (38-39 s measured), plus Snakemake's two wrapper
-# processes in the allocation (~150 MB each: the jobstep and the job's own snakemake).
-# runtime in minutes, ~10x the measured ~50 s (a TIMEOUT loses the whole chunk; a
+# Per job, from docs/performance.md and docs/cluster.md (2-core Xeon VM): a batch of 50
+# serials (across lots) is one single-threaded process of <= 290 MB RSS for ~35-40 CPU s
+# (its log's "batch done" line), plus Snakemake's two wrapper processes in the allocation
+# (~150 MB each: the jobstep and the job's own snakemake) and ~6 s of start-up.
+# runtime in minutes, ~10x the measured ~50 s (a TIMEOUT loses the whole batch; a
 # slower or shared node must still fit).
 set-resources:
   calibrate_batch:
