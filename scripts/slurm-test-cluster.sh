@@ -346,7 +346,8 @@ if other_diff:
 for m in bad:
     print("  " + m)
 print(f"[slurm-test] {len(fa)} outputs compared ({count['certificate.pdf']} certificates, "
-      f"{count['lot-summary.csv']} lot summaries), {n_rows} register rows, "
+      f"{count['lot-summary.csv']} lot summaries, {count['trends.csv']} trends.csv + "
+      f"{count['trends.html']} trends.html), {n_rows} register rows, "
       f"{len(submitted)} SLURM jobs ({', '.join(sorted(set(remote_rules)))}; local: "
       f"{', '.join(sorted(set(local_rules))) or '-'}): "
       + ("all identical, every job completed with status 0" if not bad else "MISMATCH"))
