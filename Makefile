@@ -14,7 +14,7 @@ RESULTS ?= results
 # clear it, so that the next run completes (outputs are atomic, jobs rerun as needed).
 UNLOCK = $(PY) scripts/unlock_stale.py
 
-.PHONY: run batch test test-slurm lint bench clean validation
+.PHONY: run batch test test-slow test-slurm lint bench clean validation
 
 $(STAMP): requirements.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,7 +36,11 @@ batch: $(STAMP)
 
 test: $(STAMP)
 	@bash scripts/install-system-deps.sh || echo "warning: chromium missing: the browser tests cannot run"
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -m "not slow" tests
+
+# the marked long end-to-end cases (CI runs them after make test)
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow tests
 
 # one-node SLURM cluster from Debian packages (root), demo lot through profiles/slurm,
 # compared byte for byte with a local run (docs/cluster.md)

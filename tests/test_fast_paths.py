@@ -42,6 +42,7 @@ def dense_drift_slope_uncertainty(time_s, bias_g, window_s):
     return unc._slope_uncertainty(float(e @ e), float(np.trace(M @ R @ M)), R, pinv, rho)
 
 
+@pytest.mark.slow
 def test_drift_slope_uncertainty_agrees_with_the_dense_evaluation():
     rng = np.random.default_rng(12)
     rhos = []

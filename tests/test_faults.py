@@ -215,6 +215,7 @@ def run_and_kill(arch, res, when):
     return finished
 
 
+@pytest.mark.slow
 def test_killed_run_leaves_no_half_written_output_and_next_run_completes(tmp_path):
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LK-1", n_serials=4, seed=45, stand=FAST_STAND)

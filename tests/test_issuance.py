@@ -168,6 +168,7 @@ def test_new_version_same_statement_keeps_the_certificate_and_records_reverifica
     assert actions == {s0: "kept", s1: "restored"}                           # really re-checked
 
 
+@pytest.mark.slow
 def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     res, (s0, s1) = world["res"], world["serials"]
     bump_one_reading(world["arch"] / LOT / s1 / "tumble" / "OA" / "T+20" / "cycle1.csv")
@@ -196,6 +197,7 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     assert (res / LOT / s0 / "certificate.pdf").read_bytes() == world["first"][f"{s0}/certificate.pdf"]
 
 
+@pytest.mark.slow
 def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
     """One register shared by two results folders, and one results folder run twice."""
     arch = tmp_path / "archive"

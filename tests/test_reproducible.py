@@ -46,6 +46,7 @@ def runs(tmp_path_factory):
     pytest.skip("checkout kept changing between the two runs")
 
 
+@pytest.mark.slow
 def test_results_and_certificates_are_byte_identical(runs):
     base, a, b, serials = runs
     for s in serials:
@@ -56,6 +57,7 @@ def test_results_and_certificates_are_byte_identical(runs):
         assert (a / LOT / f).read_bytes() == (b / LOT / f).read_bytes(), f
 
 
+@pytest.mark.slow
 def test_no_absolute_paths_or_clock_inside(runs):
     base, a, b, serials = runs
     for s in serials:
@@ -70,6 +72,7 @@ def test_no_absolute_paths_or_clock_inside(runs):
         assert str(base).encode() not in pdf
 
 
+@pytest.mark.slow
 def test_provenance_names_every_input_with_its_sha256(runs):
     import hashlib
     base, a, b, serials = runs

@@ -233,6 +233,7 @@ def run_snakemake(archive, results, *extra):
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
 
 
+@pytest.mark.slow
 def test_rule_writes_trends_and_a_lot_rerun_updates_them(tmp_path):
     arch, res = tmp_path / "archive", tmp_path / "results"
     stand = {"launches_s": [300, 300, 900], "ramp": False}
