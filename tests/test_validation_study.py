@@ -112,8 +112,8 @@ def test_small_study_coverage_and_bias(small_study):
     Loose bounds that still fail: every systematic coefficient (values at T0, slopes)
     covered in >= 13/16 serials (a budget missing hysteresis, item temperature or the
     shared head gives about 10/16 for k0 or lambdaT2), and bias within 2.5 u for
-    every coefficient except k1 (drift inside the runs inflates the stroke scatter
-    until the per-stroke temperature correction of issue 11 is merged).
+    every coefficient; k1 (stroke scatter, drift inside the runs corrected per
+    block) covered too (without the correction it is covered in ~3 % of serials).
     """
     a, _ = small_study
     assert a["accepted"] == 16
@@ -121,7 +121,7 @@ def test_small_study_coverage_and_bias(small_study):
     for k in unc.MC_KEYS:
         assert c[k]["coverage"] >= 13 / 16, (k, c[k])
         assert abs(c[k]["bias_in_u"]) < 2.5, (k, c[k])
-    for k in ("k0L", "p", "gammaD", "k0D"):
+    for k in ("k0L", "p", "gammaD", "k0D", "k1"):
         assert c[k]["coverage"] >= 13 / 16, (k, c[k])
     # the rich data do carry a real, covered error: k0 at T0 sits on the heating branch
     assert c["k0"]["bias"] < -50e-6
