@@ -22,6 +22,7 @@ $(STAMP): requirements.txt
 	touch $(STAMP)
 
 run: $(STAMP)
+	@bash scripts/install-system-deps.sh --runtime || echo "warning: libharfbuzz-subset0 missing: PDF bytes differ from machines that have it"
 	@$(UNLOCK)
 	$(SMK) --cores $(CORES) --quiet rules
 	@echo
@@ -31,6 +32,7 @@ run: $(STAMP)
 
 # nightly: make batch ARCHIVE=/data/archive RESULTS=/data/results
 batch: $(STAMP)
+	@bash scripts/install-system-deps.sh --runtime || echo "warning: libharfbuzz-subset0 missing: PDF bytes differ from machines that have it"
 	@$(UNLOCK)
 	$(SMK) --cores $(CORES) --quiet rules --config archive=$(ARCHIVE) results=$(RESULTS)
 

@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
 # System packages the test suite needs that a fresh Debian machine lacks:
-# chromium (the browser tests of lot-summary.html / trends.html, driven by Playwright
+# libharfbuzz-subset0 (font subsetting of the PDFs) and chromium (the browser tests of lot-summary.html / trends.html, driven by Playwright
 # with executable_path=/usr/bin/chromium; no browser download).
 # Idempotent: installs only what is missing, runs `apt-get update` once, only then.
 set -euo pipefail
+# --runtime: only what issuing certificates needs (make run / make batch), not the browser
 need=()
-[ -x /usr/bin/chromium ] || need+=(chromium)
+[ "${1:-}" = "--runtime" ] || [ -x /usr/bin/chromium ] || need+=(chromium)
+# HarfBuzz's subset library: WeasyPrint subsets the certificate fonts with it when it is
+# there (with fontTools otherwise): the PDF bytes depend on which, so every machine that
+# issues or re-verifies certificates has it (docs/certificates.md, reproducibility)
+dpkg-query -W -f='${Status}' libharfbuzz-subset0 2>/dev/null | grep -q "ok installed" \
+    || need+=(libharfbuzz-subset0)
 if [ ${#need[@]} -eq 0 ]; then
     exit 0
 fi
