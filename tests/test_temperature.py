@@ -188,9 +188,8 @@ def test_five_setpoints_without_code_change(tmp_path):
     assert figs[0].count("h4v4h-4z") >= 10   # one square marker per run
 
 
-def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):
-    """A curvature of the bias that the hinge cannot follow appears in the hinge residual."""
-    q = 5e-8  # g/degC^2
+def curve_the_bias(monkeypatch, q):
+    """Make the simulator's bias curve by q (g/degC^2) about T0 (undone by monkeypatch)."""
     orig = simulate.coefficients_at
 
     def curved(truth, T_C, T0_C, mount):
@@ -199,6 +198,12 @@ def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):
         return c
 
     monkeypatch.setattr(simulate, "coefficients_at", curved)
+
+
+def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):
+    """A curvature of the bias that the hinge cannot follow appears in the hinge residual."""
+    q = 5e-8  # g/degC^2
+    curve_the_bias(monkeypatch, q)
     sp = [-40, -10, 20, 50, 80]
     out, truth, stand = process(tmp_path, stand={"setpoints_C": sp}, seed=8, lot="LCURV")
     res = out["results"]
@@ -261,14 +266,7 @@ def test_lack_of_fit_flagged_and_U_widened(tmp_path, monkeypatch):
     assert "temperature_model_lack_of_fit" not in codes
     assert "temperature_model_unchecked" not in codes          # five setpoints check it
     q = 5e-8  # g/degC^2
-    orig = simulate.coefficients_at
-
-    def curved(truth, T_C, T0_C, mount):
-        c = orig(truth, T_C, T0_C, mount)
-        c["K0"] += q * (T_C - T0_C) ** 2 * c["K1"]
-        return c
-
-    monkeypatch.setattr(simulate, "coefficients_at", curved)
+    curve_the_bias(monkeypatch, q)
     out, res = _finished(tmp_path / "b", FIVE, 8, "LCURV")
     lof = [f for f in res["quality_flags"] if f["code"] == "temperature_model_lack_of_fit"]
     assert [f["message"].split(":")[0] for f in lof] == ["k0"]
