@@ -2,7 +2,7 @@
 
 1. Font subsetting.
 
-Without HarfBuzz-subset (not installed on the reference machine) WeasyPrint
+Without HarfBuzz-subset (libharfbuzz-subset0; now a system requirement, see README) WeasyPrint
 subsets every embedded font with fontTools for every PDF: about 0.1-0.2 s per
 font and document, i.e. a third of a certificate's render time.  Certificates
 of one template use the same fonts and, almost always, the same set of glyphs,
