@@ -908,6 +908,11 @@ def discover_lots(archive):
     return out
 
 
+def lot_fields(meta):
+    """lot.yaml without its serial list and file hash (what every serial of the lot shares)."""
+    return {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
+
+
 def sha256_file(path):
     """sha256 hex digest of a file, read in 1 MiB chunks."""
     h = hashlib.sha256()

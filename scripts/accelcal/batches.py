@@ -47,18 +47,8 @@ def receipt_path(results_root):
     return state_dir(results_root) / "issued.json"
 
 
-def discover(archive_dir):
-    """Lot folders of an archive: direct, non-hidden sub-folders with a lot.yaml, sorted."""
-    return [d for d in archive.discover_lots(archive_dir) if not d.name.startswith(".")]
-
-
 def _reason(message, file="lot.yaml", line=None):
     return {"file": file, "line": line, "message": message}
-
-
-def lot_fields(meta):
-    """lot.yaml without its serial list and file hash (what every serial of the lot shares)."""
-    return {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
 
 
 def _lot_key(d):
@@ -137,7 +127,7 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
     """
     results_root = Path(results_root)
     lots, by_id = [], {}
-    for d in discover(archive_dir):
+    for d in archive.discover_lots(archive_dir):   # hidden folders are not lots
         lot = {"dir": str(d), "folder": d.name, "out": str(results_root / d.name),
                "error": None, "fields": None, "names": [], "rejects": {}, "warnings": [],
                "entries": []}
@@ -153,7 +143,7 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
         if error is not None:
             lot["error"] = error
             continue
-        lot["fields"] = lot_fields(meta)
+        lot["fields"] = archive.lot_fields(meta)
         by_id.setdefault(meta["lot"], []).append(lot)
         seen = set()
         for s in meta["serials"]:

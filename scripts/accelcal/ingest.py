@@ -364,11 +364,6 @@ def _median(x):
     return s[h] if s.size % 2 else (s[h - 1] + s[h]) / 2.0
 
 
-def pooled_robust_sigma(blocks):
-    """1.4826 * median |x - block median| over every reading of every block, V."""
-    return _pooled_sigma(_deviations(blocks))
-
-
 def _deviations(blocks):
     """|x - median(x)| of each block (None for blocks of fewer than 3 readings)."""
     return [np.abs(x - _median(x)) if x.size >= 3 else None for x in blocks]

@@ -384,10 +384,6 @@ def correct_drift(runs, tm, T0, gamma):
         _solve(r, Yc, gamma)
 
 
-def run_key(r):
-    return f"{r['mount']}/T{r['setpoint_C']:+d}"
-
-
 # --------------------------------------------------------------------------------------
 # data-quality flags (results.json quality_flags; docs/error-model.md section 6)
 # --------------------------------------------------------------------------------------

@@ -528,9 +528,8 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     for s in meta["serials"]:
         entries.setdefault(s["serial"], s)
     good = [entries[n] for n in serials if n not in bad]
-    group = {"lot_dir": str(lot_dir), "out_dir": str(out_dir), "fields":
-             {k: v for k, v in meta.items() if k not in ("serials", "_sha256")},
-             "entries": good}
+    group = {"lot_dir": str(lot_dir), "out_dir": str(out_dir),
+             "fields": archive.lot_fields(meta), "entries": good}
     man = run_batch([group], cfg, out_dir.parent, progress=progress)
     done = {st["serial"]: st for st in man["groups"][0]["serials"]} if man["groups"] else {}
     statuses = [{"serial": n, "status": "rejected", "reasons": bad[n]} if n in bad else done[n]

@@ -27,6 +27,7 @@ import hashlib
 import json
 from pathlib import Path
 
+from .archive import lot_fields as archive_lot_fields
 from .archive import serial_files as archive_serial_files
 from .archive import sha256_file
 
@@ -76,7 +77,7 @@ def serial_stamp(lot_dir, meta, entry, cfg_sha, version):
 
     ``cfg_sha`` should be :func:`config_fingerprint` of the configuration.
     """
-    lot_fields = {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
+    lot_fields = archive_lot_fields(meta)
     h = hashlib.sha256()
     h.update(json.dumps({"entry": entry, "lot": lot_fields, "config_sha256": cfg_sha,
                          "software_version": version, "code_sha256": code_sha256()},
