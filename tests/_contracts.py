@@ -33,3 +33,12 @@ def spec_schema_with_additions(name):
         if "not assessed" not in verdict["enum"]:
             verdict["enum"] = [*verdict["enum"], "not assessed"]
     return schema
+
+
+def assert_reasons(got, expected):
+    """``got`` (rejected.json reasons of one serial) holds every expected (file, line, text)
+    and blames no other file: nothing else was wrong with the serial."""
+    for file, line, text in expected:
+        assert any(r["file"] == file and r["line"] == line and text in r["message"]
+                   for r in got), f"missing reason {(file, line, text)} in {got}"
+    assert {r["file"] for r in got} == {f for f, _, _ in expected}, got

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from accelcal import simulate
-from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
+from _contracts import assert_reasons, spec_schema, spec_schema_with_additions  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -428,11 +428,7 @@ def test_rejected_serial_with_its_reasons(run, name):
     rej = rejected(run)
     assert s in rej, f"{s} not rejected"
     got = rej[s]
-    for file, line, text in run["expected"][s]:
-        assert any(r["file"] == file and r["line"] == line and text in r["message"]
-                   for r in got), f"missing reason {(file, line, text)} in {got}"
-    # nothing else was wrong with the serial: every reason is about an expected file
-    assert {r["file"] for r in got} == {f for f, _, _ in run["expected"][s]}, got
+    assert_reasons(got, run["expected"][s])
     # no results and no certificate for it, wherever the name would point
     out = run["res"] / LOT / s
     assert not (out / "results.json").exists() and not (out / "certificate.pdf").exists()

@@ -32,7 +32,7 @@ import pytest
 
 from accelcal import archive, ingest, simulate, stability
 from accelcal import uncertainty as unc
-from _contracts import spec_schema
+from _contracts import assert_reasons, spec_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -482,11 +482,7 @@ def test_damaged_serial_is_refused_with_the_reason_naming_file_and_line(run, nam
     rej = rejected(run)
     assert name in rej, f"{name} not rejected"
     got = rej[name]
-    for file, line, text in run["expected"][name]:
-        assert any(r["file"] == file and r["line"] == line and text in r["message"]
-                   for r in got), f"missing reason {(file, line, text)} in {got}"
-    # nothing else is blamed: every reason is about the damaged file or run
-    assert {r["file"] for r in got} == {f for f, _, _ in run["expected"][name]}, got
+    assert_reasons(got, run["expected"][name])   # the damaged file or run, nothing else
     assert not any("internal error" in r["message"] for r in got)
     assert not (run["res"] / LOT / name / "results.json").exists() if archive.SERIAL_RE.match(
         name) else True
