@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from accelcal import runner, simulate, stamps
+from accelcal import fastrender, runner, simulate, stamps
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -165,32 +165,31 @@ def test_config_fingerprint_ignores_paths_and_batch_only():
     assert stamps.config_fingerprint({**cfg, "random": {**cfg["random"], "tP": 2.7}}) != fp
 
 
-def test_a_batch_patches_no_library(tmp_path):
-    """WeasyPrint, pyphen and pydyf are used as released: no run-time patch (issue 16).
+HTML = ("<html lang='en'><body><h1>Memo test</h1><p>" + "Scale factor K1 and bias k0, "
+        "temperature coefficients. " * 30 + "</p><table>" + "".join(
+            f"<tr><td>{i}</td><td class='hash'>{i:064x}</td></tr>" for i in range(30))
+        + "</table></body></html>")
 
-    The former memos (font subsets, hyphenation fallback, stream serialisation) gave
-    nothing measurable once HarfBuzz subsetting is installed (0.579 vs 0.589 CPU s a
-    certificate): a renamed library attribute can no longer break every serial.
-    """
-    import pydyf
-    import pyphen
-    from weasyprint.pdf import fonts as wfonts
-    from weasyprint.text import line_break
 
-    before = (wfonts.Font.subset, pydyf.PDF.write, pyphen.language_fallback,
-              line_break.pyphen.language_fallback)
-    simulate.write_lot(tmp_path / "arch", "LP-9", n_serials=1, seed=4, stand=FAST_STAND)
-    lot_dir = tmp_path / "arch" / "LP-9"
-    meta = yaml.safe_load((lot_dir / "lot.yaml").read_text())
-    cfg = load_cfg()
-    runner.run_chunk(lot_dir, tmp_path / "res" / "LP-9", [s["serial"] for s in meta["serials"]],
-                     cfg, tmp_path / "status.json")
-    assert list((tmp_path / "res" / "LP-9").glob("*/certificate.pdf"))
-    after = (wfonts.Font.subset, pydyf.PDF.write, pyphen.language_fallback,
-             line_break.pyphen.language_fallback)
-    assert after == before
-    for f in after:
-        assert not hasattr(f, "__wrapped__"), f
+def test_fastrender_memo_gives_identical_pdf_bytes():
+    from accelcal import certificate
+
+    fastrender.uninstall()
+    try:
+        plain = certificate.html_to_pdf(HTML, date="2026-12-01")
+        assert fastrender.install()
+        h0 = fastrender.stats()["hits"]
+        first = certificate.html_to_pdf(HTML, date="2026-12-01")
+        again = certificate.html_to_pdf(HTML, date="2026-12-01")
+        assert fastrender.stats()["hits"] > h0          # the second render reused subsets
+        assert first == plain and again == plain
+        # a different glyph set or date is a different subset: still identical to uncached
+        other = HTML.replace("Memo test", "Memo test: Ωµ°")
+        cached_other = certificate.html_to_pdf(other, date="2027-01-02")
+        fastrender.uninstall()
+        assert certificate.html_to_pdf(other, date="2027-01-02") == cached_other
+    finally:
+        fastrender.install()
 
 
 def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):

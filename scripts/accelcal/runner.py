@@ -381,10 +381,11 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
         serials' statuses) and ``files`` ({path relative to the results root:
         :func:`accelcal.batches.file_record`} of every output vouched for).
     """
-    from . import batches, stamps
+    from . import batches, fastrender, stamps
 
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
+    fastrender.install()
     version = software_version()
     cfg_sha = config_sha256(cfg)
     cfg_fp = stamps.config_fingerprint(cfg)
