@@ -1,5 +1,6 @@
 # Two entry points: `make run` (demo lot -> certificates) and `make test`.
-# Both create .venv and install the exact pins of requirements.txt when needed.
+# Both create .venv, install the exact pins of requirements.txt and the package accelcal
+# (pyproject.toml: editable, no build isolation, so nothing is fetched beyond the pins).
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -16,9 +17,11 @@ UNLOCK = $(PY) scripts/unlock_stale.py
 
 .PHONY: run batch test test-slow test-slurm lint bench clean validation
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-build-isolation --no-deps \
+		--editable .
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -49,8 +52,11 @@ test-slow: $(STAMP)
 test-slurm: $(STAMP)
 	scripts/slurm-test-cluster.sh
 
+# snakemake --lint, ruff (config in pyproject.toml), snakefmt on the Snakefile and rules
 lint: $(STAMP)
 	$(SMK) --lint
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/snakefmt --check Snakefile workflow/rules
 
 # make bench                 N = 100 200 500, lots grouping (20 lots x 3 vs 1 x 60), lot.yaml of
 #                            1,000 / 5,000 / 10,000 serials (about 15 minutes on 2 cores)

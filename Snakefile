@@ -17,7 +17,7 @@ include: "workflow/rules/trends.smk"
 
 
 rule all:
+    default_target: True
     input:
         get_all_outputs(),
         rules.trends.output,
-    default_target: True

@@ -47,7 +47,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
 DEFAULT_SIZES = (100, 200, 500)
 POOL_PARTS = 2          # simulation processes

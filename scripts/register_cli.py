@@ -24,9 +24,8 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from accelcal import register as reg  # noqa: E402
+from accelcal import register as reg
 
 ROOT = Path(__file__).resolve().parents[1]
 

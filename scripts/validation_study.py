@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import shutil
-import sys
 import tempfile
 import time
 from collections import Counter
@@ -32,7 +31,6 @@ import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
 from accelcal import archive, model, pipeline, runner, simulate  # noqa: E402
 from accelcal import uncertainty as unc  # noqa: E402

@@ -1,7 +1,7 @@
+# accelcal is installed in the venv (pyproject.toml, `make test` installs it)
 import pathlib
 import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "scripts"))
 # test helpers (tests/_contracts.py) importable whatever pytest's import mode
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 

@@ -133,12 +133,12 @@ def test_touched_input_issues_nothing_and_version_comes_from_the_version_file(wo
     assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before
     assert reg_rows(world["reg"]) == world["rows"]
     version = (ROOT / "VERSION").read_text().strip()
-    assert runner.software_version() == f"accelcal {version}"
+    assert fingerprint.software_version() == f"accelcal {version}"
     got = json.loads((res / LOT / s0 / "results.json").read_text())["provenance"]
     assert got["software_version"] == f"accelcal {version}"
     import inspect
 
-    src = inspect.getsource(runner.software_version).split('"""')[2]   # the code, not the doc
+    src = inspect.getsource(fingerprint.software_version).split('"""')[2]   # the code, not the doc
     assert "subprocess" not in src and "git" not in src
 
 
@@ -319,8 +319,8 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
     def no(*a, **k):
         raise AssertionError("lot.yaml parsed in a batch job")
 
-    monkeypatch.setattr(archive, "load_lot", no)
-    monkeypatch.setattr(archive, "serial_checks", no)
+    for name in ("read_lot", "load_lot", "serial_checks", "serial_lines", "safe_load_yaml"):
+        monkeypatch.setattr(archive, name, no)
     man = runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res")
     (g,) = man["groups"]
     assert [s["status"] for s in g["serials"]] == ["accepted"]

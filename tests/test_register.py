@@ -21,10 +21,21 @@ def fake_results(lot="L1", serial="S1", k1=1.3, **ids):
             "provenance": {"inputs": [], "software_version": "t", "config_sha256": "c"}}
 
 
+def revision_for(reg, lot, serial, content_sha):
+    """The revision rule of runner.process_one: same statement -> the current revision,
+    another one -> the next, superseding the current."""
+    cur = reg.current(lot, serial)
+    if cur is None:
+        return 1, None
+    if cur["content_sha256"] == content_sha:
+        return cur["revision"], cur["supersedes"]
+    return cur["revision"] + 1, cur["certificate_id"]
+
+
 def issue(reg, res, date="2026-12-01"):
     """What runner.process_one does with the register, with a tiny PDF."""
     csha = register.content_sha256(res)
-    rev, sup = reg.revision_for(res["lot"], res["serial"], csha)
+    rev, sup = revision_for(reg, res["lot"], res["serial"], csha)
     cid = register.certificate_id(res["lot"], res["serial"], rev)
     res = {**res, "certificate_id": cid, "revision": rev, "supersedes": sup}
     rbytes = json.dumps(res).encode()

@@ -25,6 +25,7 @@ import re
 import stat as _stat
 import unicodedata
 from pathlib import Path
+from typing import NamedTuple
 
 import yaml
 
@@ -586,8 +587,38 @@ def _type_hint(err, scalars):
     return ""
 
 
+class LotReading(NamedTuple):
+    """One lot as :func:`read_lot` found it (JSON-serialisable fields: the plan caches it).
+
+    ``meta``: validated lot.yaml (:func:`load_lot`) or None; ``error``: the
+    whole-lot reasons (:class:`LotError`) or None; ``bad``: {serial: reasons}
+    and ``warnings`` (list of str) of :func:`serial_checks`.
+    """
+
+    meta: dict | None
+    error: list | None
+    bad: dict
+    warnings: list
+
+
+def read_lot(lot_dir):
+    """The one lot loader: lot.yaml read once, validated, its serials checked.
+
+    Used by the plan (:func:`accelcal.batches.read_lot`, cached per lot folder),
+    the in-process runner and the stamps (through the plan's lot fields); batch
+    jobs never call it (their serials' entries come as params).  Never raises
+    for bad data: a bad lot comes back with ``error`` set, so the other lots go on.
+    """
+    try:
+        meta, index = _load_lot(lot_dir)
+    except LotError as e:
+        return LotReading(None, e.reasons, {}, [])
+    bad, warnings = serial_checks(meta, lot_dir, lines=_serial_lines_of(index))
+    return LotReading(meta, None, bad, warnings)
+
+
 def load_lot(lot_dir):
-    """Read and validate ``lot_dir/lot.yaml``.
+    """Read and validate ``lot_dir/lot.yaml`` (:func:`read_lot` adds the serial checks).
 
     Parameters
     ----------
@@ -607,6 +638,11 @@ def load_lot(lot_dir):
         invalid dates, a lot name outside the allowed characters.  Never any
         other exception: one bad lot must not stop the others.
     """
+    return _load_lot(lot_dir)[0]
+
+
+def _load_lot(lot_dir):
+    """(meta, line index) of :func:`load_lot`: lot.yaml is read once."""
     import jsonschema
 
     rel = "lot.yaml"
@@ -676,7 +712,7 @@ def load_lot(lot_dir):
     if problems:
         meta["_serial_problems"] = problems
     meta["_sha256"] = hashlib.sha256(raw).hexdigest()
-    return meta
+    return meta, index
 
 
 def _lot_text(lot_dir):
@@ -690,9 +726,10 @@ def _lot_text(lot_dir):
 def serial_lines(lot_dir):
     """1-based line of every item of ``serials`` in lot.yaml (list; None where unknown)."""
     text = _lot_text(lot_dir)
-    if text is None:
-        return []
-    index = _line_index(text)
+    return [] if text is None else _serial_lines_of(_line_index(text))
+
+
+def _serial_lines_of(index):
     out, i = [], 0
     while ("serials", i) in index:
         out.append(index[("serials", i)])
@@ -721,7 +758,7 @@ def serial_name_problem(name):
     return None
 
 
-def serial_checks(meta, lot_dir):
+def serial_checks(meta, lot_dir, lines=None):
     """Per-serial problems found from lot.yaml alone, and warnings for the summary.
 
     * a serial name that cannot be a name (:func:`serial_name_problem`, and the
@@ -730,12 +767,16 @@ def serial_checks(meta, lot_dir):
     * a serial listed twice is rejected (which entry is right is unknown);
     * a data folder that no serial of lot.yaml names is a warning.
 
+    ``lines``: the 1-based line of every serial item (:func:`read_lot` passes
+    those of its parse; else lot.yaml is read again for them).
+
     Returns
     -------
     (bad, warnings) : (dict serial -> list of reasons, list of str)
     """
     bad, warnings = {}, []
-    lines = serial_lines(lot_dir)
+    if lines is None:
+        lines = serial_lines(lot_dir)
     problems = meta.get("_serial_problems") or {}
     first = {}
     for i, s in enumerate(meta["serials"]):

@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import archive
+from . import archive, fingerprint
 
 STATE_DIR = ".accelcal"          # under the results root; hidden: never a lot folder
 
@@ -55,24 +55,12 @@ def _lot_key(d):
     """What the reading of one lot depends on: lot.yaml's and the folder's stat, the code."""
     # lstat: a lot.yaml that is a link (refused by archive.load_lot) is never followed
     a, b = os.lstat(d / "lot.yaml"), os.lstat(d)
-    return [str(d), a.st_size, a.st_mtime_ns, a.st_ino, b.st_mtime_ns, b.st_ino, _code_sha()]
-
-
-_CODE = None
-
-
-def _code_sha():
-    global _CODE
-    if _CODE is None:
-        h = hashlib.sha256()
-        for m in ("archive.py", "batches.py"):
-            h.update((Path(__file__).parent / m).read_bytes())
-        _CODE = h.hexdigest()
-    return _CODE
+    return [str(d), a.st_size, a.st_mtime_ns, a.st_ino, b.st_mtime_ns, b.st_ino,
+            fingerprint.lot_reader_sha256()]
 
 
 def read_lot(d, cache_dir=None, write_cache=False):
-    """(meta or LotError reasons, {serial: reasons} of serial_checks, warnings) of one lot.
+    """:func:`accelcal.archive.read_lot` (meta, error, bad, warnings) of one lot, cached.
 
     With ``cache_dir`` the result is memoised per lot folder, keyed by the stat of
     lot.yaml and of the folder (a serial folder added or removed changes the
@@ -93,13 +81,7 @@ def read_lot(d, cache_dir=None, write_cache=False):
                 return rec["meta"], rec["error"], rec["bad"], rec["warnings"]
         except (OSError, ValueError, AttributeError):
             pass
-    meta = error = None
-    bad, warnings = {}, []
-    try:
-        meta = archive.load_lot(d)
-        bad, warnings = archive.serial_checks(meta, d)
-    except archive.LotError as e:
-        error = e.reasons
+    meta, error, bad, warnings = archive.read_lot(d)
     if cp is not None and write_cache:
         try:
             cp.parent.mkdir(parents=True, exist_ok=True)
@@ -186,35 +168,6 @@ def batch_groups(p, index):
                            "fields": lot["fields"], "entries": []})
         groups[-1]["entries"].append(entry)
     return groups
-
-
-def files_fingerprint(groups):
-    """sha256 over name, size and mtime of every file of the serials of a batch.
-
-    Any edit, addition, removal or touch of a file reruns the batch job; the
-    per-serial stamps (content hashes) then decide which serials are processed.
-    """
-    h = hashlib.sha256()
-    for g in groups:
-        lot_dir = Path(g["lot_dir"])
-        for e in g["entries"]:
-            root = lot_dir / e["serial"]
-            # lstat, iterative, bounded depth: no link followed, no FIFO opened
-            for p, _kind in archive.walk_tree(root, hidden=True):
-                st = archive.lstat_kind(p)[1]
-                if st is None:
-                    continue
-                rel = os.path.relpath(p, lot_dir)
-                h.update(f"{g['lot_index']}\0{rel}\0{st.st_size}\0{st.st_mtime_ns}\n"
-                         .encode(errors="surrogateescape"))
-    return h.hexdigest()
-
-
-def plan_fingerprint(p):
-    """sha256 of what the lot summaries depend on besides the batch manifests."""
-    body = [{k: lot[k] for k in ("dir", "folder", "error", "fields", "names", "rejects",
-                                 "warnings")} for lot in p["lots"]]
-    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
 
 
 # --------------------------------------------------------------------------- manifests

@@ -138,12 +138,6 @@ class Dialect:
         return text if self.placeholder == "?" else text.replace("?", self.placeholder)
 
 
-class PostgresDialect(Dialect):
-    name = "postgresql"
-    placeholder = "%s"
-    begin = "BEGIN; LOCK TABLE certificates IN SHARE ROW EXCLUSIVE MODE"
-
-
 def _utc_now():
     # the register (not the certificate) records when an entry was written
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
@@ -267,20 +261,6 @@ class Register:
         return [self._row(r) for r in self._x(sql, tuple(params)).fetchall()]
 
     # -- issuing ----------------------------------------------------------------------------
-    def revision_for(self, lot, serial, content_sha):
-        """(revision, id it supersedes or None) for results with ``content_sha``.
-
-        Unchanged content: the current revision and its own ``supersedes``
-        (the same id is reissued, byte-identical). Changed content: the next
-        revision, superseding the current one.
-        """
-        cur = self.current(lot, serial)
-        if cur is None:
-            return 1, None
-        if cur["content_sha256"] == content_sha:
-            return cur["revision"], cur["supersedes"]
-        return cur["revision"] + 1, cur["certificate_id"]
-
     def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
                software_version=None, legacy_sha=None):
         """Enter an issued certificate (idempotent for an unchanged rerun).
@@ -430,7 +410,7 @@ class Register:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *_exc):
         self.close()
 
 

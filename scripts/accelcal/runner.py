@@ -27,20 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import archive
+from . import archive, fingerprint
 from .ingest import InputError
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def software_version():
-    """``accelcal <VERSION>``: the version file of the package (never ``git describe``).
-
-    What the checkout looks like (a commit that changes README.md, uncommitted
-    edits) does not enter results or certificates; the code that ran is
-    identified by :func:`accelcal.stamps.code_sha256`, recorded in the register.
-    """
-    return "accelcal " + (ROOT / "VERSION").read_text().strip()
 
 
 class SoftwareFault(RuntimeError):
@@ -197,20 +185,6 @@ def certificate_id(lot, serial, revision):
     return _cid(lot, serial, revision)
 
 
-# configuration keys that only locate files or size jobs: they do not enter the config
-# hash, so a rerun into another results folder (or with other job sizes) gives
-# byte-identical results.json and certificate.pdf
-CONFIG_LOCATION_KEYS = ("archive", "results", "batch", "trends")   # trends: across lots only
-
-
-def config_sha256(cfg):
-    """sha256 of the canonical JSON of the configuration without its location keys."""
-    body = {k: v for k, v in cfg.items() if k not in CONFIG_LOCATION_KEYS}
-    if isinstance(body.get("register"), dict):
-        body["register"] = {k: v for k, v in body["register"].items() if k != "path"}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
-
-
 def _with_ids(res, lot, serial, rev, supersedes, version=None):
     """results.json with its id fields in place (and, if given, the issuing version)."""
     cid = certificate_id(lot, serial, rev)
@@ -258,7 +232,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if blocked:
         raise InputError(blocked)
     res0 = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
-    res0["provenance"]["templates_sha256"] = certificate.templates_sha256()
+    res0["provenance"]["templates_sha256"] = fingerprint.templates_sha256()
     # signed or unsigned draft (and by whom): part of the statement, known before signing
     res0["signature"] = certificate.signature_record(cfg)
     content_sha = content_sha256(res0)
@@ -386,9 +360,9 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
     fastrender.install()
-    version = software_version()
-    cfg_sha = config_sha256(cfg)
-    cfg_fp = stamps.config_fingerprint(cfg)
+    version = fingerprint.software_version()
+    cfg_sha = fingerprint.config_sha256(cfg)       # the statement's (results.json)
+    cfg_fp = fingerprint.run_config_sha256(cfg)    # what decides a rerun (the stamps)
     reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
     results_root = Path(results_root)
     register = _open_read_only(cfg, results_root)
@@ -404,7 +378,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
             for entry in g["entries"]:
                 i += 1
                 name = entry["serial"]
-                stamp = stamps.serial_stamp(lot_dir, meta, entry, cfg_fp, version)
+                stamp = fingerprint.serial_stamp(lot_dir, meta, entry, cfg_fp, version)
                 st = stamps.load_current(out_dir, name, stamp) if reuse else None
                 if st is not None and st["status"] == "accepted" and "issue" not in st:
                     st = None  # recorded by a version without the register fields
@@ -470,7 +444,6 @@ def register_statuses(register, results_root, manifests, version=None):
     dict
         counts per action ("issued", "unchanged", "reverified").
     """
-    from . import stamps
     from .register import RegisterError
 
     results_root = Path(results_root)
@@ -486,7 +459,7 @@ def register_statuses(register, results_root, manifests, version=None):
                     raise SoftwareFault(f"{p} is missing or is not the file the job made; "
                                         f"{st['certificate_id']} is not registered")
                 todo.append((st, iss))
-    code = stamps.code_sha256()
+    code = fingerprint.code_sha256()
     counts = {"issued": 0, "unchanged": 0, "reverified": 0}
 
     def work():
@@ -519,12 +492,10 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     from . import register as reg
 
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
-    try:
-        meta = archive.load_lot(lot_dir)
-    except archive.LotError as e:
-        atomic_write(status_path, json_bytes({"lot_error": e.reasons, "serials": []}))
+    meta, error, bad, _ = archive.read_lot(lot_dir)
+    if error is not None:
+        atomic_write(status_path, json_bytes({"lot_error": error, "serials": []}))
         return
-    bad, _ = archive.serial_checks(meta, lot_dir)
     entries = {}
     for s in meta["serials"]:
         entries.setdefault(s["serial"], s)
@@ -560,15 +531,13 @@ def write_if_changed(path, data: bytes):
 def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
     """Write rejected.json, lot-summary.csv and lot-summary.html of one lot (in-process)."""
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
-    try:
-        meta = archive.load_lot(lot_dir)
-    except archive.LotError as e:
-        return write_lot_summary(lot_dir, out_dir, None, {}, [], cfg, lot_error=e.reasons)
+    meta, error, _, warnings = archive.read_lot(lot_dir)
+    if error is not None:
+        return write_lot_summary(lot_dir, out_dir, None, {}, [], cfg, lot_error=error)
     statuses = {}
     for p in chunk_status_paths:
         for st in json.loads(Path(p).read_text())["serials"]:
             statuses[st["serial"]] = st
-    _, warnings = archive.serial_checks(meta, lot_dir)
     return write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg)
 
 

@@ -32,16 +32,11 @@ from __future__ import annotations
 import argparse
 import copy
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
-if __package__ in (None, ""):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    __package__ = "accelcal"  # noqa: A001
-
-from accelcal.model import G_N_M_S2, inputs_g, position_angles_rad  # noqa: E402
+from accelcal.model import G_N_M_S2, inputs_g, position_angles_rad
 
 #: Typical AL-15 values (paper, "estimations model") used as the default truth;
 #: betaT and sigmaL are set inside the product limits (the paper's own 520 ppm/degC

@@ -10,9 +10,11 @@ out the same:
 
 * ``stamp``: sha256 over the serial's lot.yaml entry, the lot-level fields of
   lot.yaml (everything but the serial list), the configuration fingerprint
-  (:func:`config_fingerprint`: all settings but paths and job sizes), the code
-  fingerprint (:func:`code_sha256`: the package sources and templates) and
-  the relative name and sha256 of every file under the serial's archive folder;
+  (:func:`accelcal.fingerprint.run_config_sha256`: all settings but paths, job
+  sizes and trends), the software version, the code fingerprint
+  (:func:`accelcal.fingerprint.code_sha256`: the package sources and templates)
+  and the relative name and sha256 of every file under the serial's archive
+  folder (:func:`accelcal.fingerprint.serial_stamp`);
 * ``status``: the serial's entry of the chunk status (accepted or rejected);
 * ``outputs``: sha256 of results.json and certificate.pdf as written.
 
@@ -23,68 +25,19 @@ that vouches for missing or partial outputs.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
-from .archive import lot_fields as archive_lot_fields
-from .archive import serial_files as archive_serial_files
+from . import fingerprint
 from .archive import sha256_file
 
 STAMP_NAME = ".stamp.json"
 OUTPUTS = ("results.json", "certificate.pdf")
-ROOT = Path(__file__).resolve().parents[2]
 
-_CODE_SHA = None
-
-
-def code_sha256():
-    """sha256 over the package sources and the templates (names and bytes), cached."""
-    global _CODE_SHA
-    if _CODE_SHA is None:
-        h = hashlib.sha256()
-        files = sorted((ROOT / "scripts" / "accelcal").glob("*.py"))
-        files += sorted(p for p in (ROOT / "templates").rglob("*") if p.is_file())
-        for p in files:
-            rel = p.relative_to(ROOT).as_posix()
-            h.update(f"{rel}\0{sha256_file(p)}\n".encode())
-        _CODE_SHA = h.hexdigest()
-    return _CODE_SHA
-
-
-#: configuration keys that do not change any serial's results (paths, job sizes)
-CONFIG_KEYS_IGNORED = ("archive", "results", "batch", "trends")   # trends: across lots only
-
-
-def config_fingerprint(cfg):
-    """sha256 of the configuration without the keys that cannot change results."""
-    rest = {k: v for k, v in cfg.items() if k not in CONFIG_KEYS_IGNORED}
-    return hashlib.sha256(json.dumps(rest, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def serial_files(lot_dir, serial):
-    """Every entry under the serial's archive folder: sorted [(relative name, sha256 or kind)].
-
-    :func:`accelcal.archive.serial_files`: links are not followed and only regular
-    files within the size limit are opened, so a FIFO or a link to /dev/zero in the
-    archive cannot hang the stamp.
-    """
-    return archive_serial_files(lot_dir, serial)
-
-
-def serial_stamp(lot_dir, meta, entry, cfg_sha, version):
-    """The stamp (hex sha256) of one serial's inputs, settings and software.
-
-    ``cfg_sha`` should be :func:`config_fingerprint` of the configuration.
-    """
-    lot_fields = archive_lot_fields(meta)
-    h = hashlib.sha256()
-    h.update(json.dumps({"entry": entry, "lot": lot_fields, "config_sha256": cfg_sha,
-                         "software_version": version, "code_sha256": code_sha256()},
-                        sort_keys=True, default=str).encode())
-    for rel, sha in serial_files(lot_dir, entry["serial"]):
-        h.update(f"\n{rel}\0{sha}".encode())
-    return h.hexdigest()
+#: the stamp and the configuration hash it takes live in :mod:`accelcal.fingerprint`
+#: (one rule for every hash of a run); kept here under the names the stamps use
+serial_stamp = fingerprint.serial_stamp
+config_fingerprint = fingerprint.run_config_sha256
 
 
 def load_current(out_dir, serial, stamp):

@@ -9,6 +9,10 @@
 rule calibrate_batch:
     output:
         state_pattern("batches", "batch{batch}.json"),
+    log:
+        state_pattern("logs", "batch{batch}.log"),
+    conda:
+        "../envs/accelcal.yaml"
     params:
         groups=get_batch_groups,
         files_fingerprint=get_batch_files_fingerprint,
@@ -17,9 +21,5 @@ rule calibrate_batch:
         version=VERSION,
         results=get_results_root,
         progress=get_progress_file,
-    log:
-        state_pattern("logs", "batch{batch}.log"),
-    conda:
-        "../envs/accelcal.yaml"
     script:
-        "../../scripts/run_chunk.py"
+        "../scripts/run_chunk.py"

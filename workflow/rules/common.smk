@@ -1,15 +1,13 @@
 # The plan of a run (lots, batches of serials across lots), input functions, the run lock.
 # Jobs are keyed by a batch index only: no lot or serial name is ever a wildcard value or
 # part of a path pattern (folder names may hold spaces, brackets, unicode).
-import sys
+# The package accelcal is installed in the venv (pyproject.toml; `make` installs it).
 from pathlib import Path
 
-sys.path.insert(0, str(Path(workflow.basedir) / "scripts"))
-from accelcal import batches as _batches  # noqa: E402
-from accelcal import register as _register  # noqa: E402
-from accelcal import runner as _runner  # noqa: E402
-from accelcal import stamps as _stamps  # noqa: E402
-from snakemake.exceptions import WorkflowError  # noqa: E402
+from accelcal import batches as _batches
+from accelcal import fingerprint as _fingerprint
+from accelcal import register as _register
+from snakemake.exceptions import WorkflowError
 
 ARCHIVE = Path(config["archive"])
 RESULTS = Path(config["results"])
@@ -19,15 +17,21 @@ _REG_KIND, _REG_FILE = _register.parse_location(REGISTER)
 # lot.yaml of every lot read once here (O(N)); jobs get their serials' entries as params
 # (memoised per lot in <results>/.accelcal/plan-cache, written by the main process only: a
 # job that re-reads the workflow on another node does not parse lot.yaml again)
-PLAN = _batches.plan(ARCHIVE, RESULTS, config, _REG_FILE if _REG_KIND == "sqlite" else None,
-                     cache=True, write_cache=workflow.is_main_process)
+PLAN = _batches.plan(
+    ARCHIVE,
+    RESULTS,
+    config,
+    _REG_FILE if _REG_KIND == "sqlite" else None,
+    cache=True,
+    write_cache=workflow.is_main_process,
+)
 N_BATCHES = len(PLAN["batches"])
-# settings that change results (not paths, not job sizes): a change reruns every batch
-CONFIG_FP = _stamps.config_fingerprint(config)
+# settings that change results (not paths, job sizes, trends): a change reruns every batch
+CONFIG_FP = _fingerprint.run_config_sha256(config)
 # the package sources and templates; the version file: new software reruns every batch
 # (a new revision is issued only where the statement of a certificate changes)
-CODE_FP = _stamps.code_sha256()
-VERSION = _runner.software_version()
+CODE_FP = _fingerprint.code_sha256()
+VERSION = _fingerprint.software_version()
 
 
 def _esc(path):
@@ -62,12 +66,17 @@ if workflow.is_main_process:
     # a manifest vouching for a deleted or altered output is set aside: its batch is redone
     # (and the receipt with it: Snakemake redoes a job whose output is missing only when a
     # job after it needs to run)
-    _redo = [_i for _i in range(N_BATCHES)
-             if _batches.check_manifest(_batches.manifest_path(RESULTS, _i), RESULTS)
-             or not _batches.manifest_path(RESULTS, _i).is_file()]
-    _batches.check_manifest(_batches.receipt_path(RESULTS), RESULTS,
-                            extra=lambda _r: _register_gone(_r) or
-                            [(f"batch{_i}.json", "set aside") for _i in _redo])
+    _redo = [
+        _i
+        for _i in range(N_BATCHES)
+        if _batches.check_manifest(_batches.manifest_path(RESULTS, _i), RESULTS)
+        or not _batches.manifest_path(RESULTS, _i).is_file()
+    ]
+    _batches.check_manifest(
+        _batches.receipt_path(RESULTS),
+        RESULTS,
+        extra=lambda _r: _register_gone(_r) or [(f"batch{_i}.json", "set aside") for _i in _redo],
+    )
 
 
 wildcard_constraints:
@@ -84,7 +93,7 @@ def get_batch_groups(wildcards):
 
 
 def get_batch_files_fingerprint(wildcards):
-    return _batches.files_fingerprint(get_batch_groups(wildcards))
+    return _fingerprint.files_fingerprint(get_batch_groups(wildcards))
 
 
 def get_manifests(wildcards):
@@ -92,7 +101,7 @@ def get_manifests(wildcards):
 
 
 def get_plan_fingerprint(wildcards):
-    return _batches.plan_fingerprint(PLAN)
+    return _fingerprint.plan_fingerprint(PLAN)
 
 
 onstart:
@@ -110,8 +119,11 @@ onstart:
     if REGISTER_ON:  # created or upgraded before the batch jobs read it
         _register.Register(REGISTER).close()
     try:  # serials of the batch jobs this run will run (for the progress count)
-        _n = sum(len(PLAN["batches"][int(j.wildcards.batch)]) for j in
-                 workflow.dag.needrun_jobs() if j.rule.name == "calibrate_batch")
+        _n = sum(
+            len(PLAN["batches"][int(j.wildcards.batch)])
+            for j in workflow.dag.needrun_jobs()
+            if j.rule.name == "calibrate_batch"
+        )
         _head = f"total {_n}\n"
     except Exception:  # noqa: BLE001 - a count only; Snakemake's DAG API may change
         _head = "total ?\n"
@@ -126,5 +138,4 @@ def get_trend_summaries(wildcards):
 
 
 def get_trend_test_dates(wildcards):
-    return {lot["folder"]: str((lot["fields"] or {}).get("test_date", ""))
-            for lot in PLAN["lots"]}
+    return {lot["folder"]: str((lot["fields"] or {}).get("test_date", "")) for lot in PLAN["lots"]}

@@ -14,6 +14,10 @@ rule issue:
         manifests=get_manifests,
     output:
         receipt=state("issued.json"),
+    log:
+        state("logs", "issue.log"),
+    conda:
+        "../envs/accelcal.yaml"
     params:
         archive=str(ARCHIVE),
         results=get_results_root,
@@ -22,9 +26,5 @@ rule issue:
         config_fingerprint=CONFIG_FP,
         code_fingerprint=CODE_FP,
         version=VERSION,
-    log:
-        state("logs", "issue.log"),
-    conda:
-        "../envs/accelcal.yaml"
     script:
-        "../../scripts/run_summary.py"
+        "../scripts/run_summary.py"

@@ -14,14 +14,14 @@ rule trends:
     output:
         csv=_esc(RESULTS / "trends.csv"),
         html=_esc(RESULTS / "trends.html"),
+    log:
+        state("logs", "trends.log"),
+    conda:
+        "../envs/accelcal.yaml"
     params:
         summaries=get_trend_summaries,
         test_dates=get_trend_test_dates,
         settings=config.get("trends", {}),
         code_fingerprint=CODE_FP,
-    log:
-        state("logs", "trends.log"),
-    conda:
-        "../envs/accelcal.yaml"
     script:
-        "../../scripts/run_trends.py"
+        "../scripts/run_trends.py"

@@ -4,13 +4,9 @@ The run's one writer of the register, then every lot's summary files.  A
 fault is written with its traceback to the job's log before it is closed;
 the job then exits non-zero and nothing of the transaction is kept.
 """
-import sys
-from pathlib import Path
+from accelcal.runner import issue_run, job_log
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accelcal.runner import issue_run, job_log  # noqa: E402
-
-sm = snakemake  # noqa: F821
+sm = snakemake  # noqa: F821 - injected by Snakemake's script directive
 with job_log(sm.log[0]) as log:
     counts = issue_run(sm.params.archive, sm.params.results, list(sm.input.manifests),
                        dict(sm.config), sm.output.receipt)
