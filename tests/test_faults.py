@@ -255,11 +255,11 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
     target = tmp_path / "certificate.pdf"
     target.write_bytes(b"%PDF-1.7 old complete file %%EOF\n")
     old = target.read_bytes()
-    code = ("import os, sys, time; sys.path.insert(0, sys.argv[1]);"
+    code = ("import os, sys, time;"
             "from accelcal.runner import atomic_write;"
             "os.fsync = lambda fd: (print('syncing', flush=True), time.sleep(120));"
-            "atomic_write(sys.argv[2], b'%PDF-1.7 new' + b'x' * (1 << 22))")
-    p = subprocess.Popen([sys.executable, "-c", code, str(ROOT / "scripts"), str(target)],
+            "atomic_write(sys.argv[1], b'%PDF-1.7 new' + b'x' * (1 << 22))")
+    p = subprocess.Popen([sys.executable, "-c", code, str(target)],
                          stdout=subprocess.PIPE, start_new_session=True)
     assert p.stdout.readline() == b"syncing\n"
     os.killpg(p.pid, signal.SIGKILL)

@@ -201,19 +201,23 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
 def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
     """One register shared by two results folders, and one results folder run twice."""
     arch = tmp_path / "archive"
-    # enough serials that the first run is still working when the other two have been refused
     simulate.write_lot(arch, "LC-1", n_serials=6, seed=13, stand=FAST_STAND)
-    first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False)
+    # the first run's batch jobs wait before their first certificate until released: it
+    # certainly still runs while the other two start, however fast or loaded the machine
+    hold = tmp_path / "release"
+    first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False,
+                env={"PYTHONPATH": str(FAULTS), "ACCELCAL_TEST_FAULT": "hold",
+                     "ACCELCAL_TEST_HOLD": str(hold)})
     try:
-        t0 = time.time()
-        logs = tmp_path / "res-a" / ".accelcal" / "logs"
-        while time.time() - t0 < 120 and first.poll() is None and not any(
-                logs.glob("batch*.log")):
+        t_end = time.monotonic() + 300
+        while time.monotonic() < t_end and first.poll() is None and \
+                not Path(f"{hold}.held").exists():
             time.sleep(0.1)
         assert first.poll() is None, "the first run ended before the second started"
         other = smk(arch, tmp_path / "res-b", configfile=world["extra"])    # same register
         same = smk(arch, tmp_path / "res-a", "--nolock", configfile=world["extra"])
-        out, err = first.communicate(timeout=300)
+        hold.touch()
+        out, err = first.communicate(timeout=600)
     finally:
         if first.poll() is None:
             first.kill()
@@ -383,23 +387,23 @@ def test_statement_excludes_software_fields_only():
 
 def test_lock_is_released_when_the_holder_dies(tmp_path):
     lock = tmp_path / "run.lock"
-    code = ("import sys, time; sys.path.insert(0, sys.argv[1]);"
-            "from accelcal import batches; batches.lock_run([sys.argv[2]], ['the results folder']);"
+    code = ("import sys, time;"
+            "from accelcal import batches; batches.lock_run([sys.argv[1]], ['the results folder']);"
             "print('locked', flush=True); time.sleep(60)")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(ROOT / "scripts"), str(lock)],
+    holder = subprocess.Popen([sys.executable, "-c", code, str(lock)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        probe = ("import sys; sys.path.insert(0, sys.argv[1]); from accelcal import batches\n"
-                 "try:\n batches.lock_run([sys.argv[2]], ['the results folder'])\n"
+        probe = ("import sys\nfrom accelcal import batches\n"
+                 "try:\n batches.lock_run([sys.argv[1]], ['the results folder'])\n"
                  "except batches.RunLocked as e:\n print(e); sys.exit(3)")
-        p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+        p = subprocess.run([sys.executable, "-c", probe, str(lock)],
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 3 and f"pid {holder.pid}" in p.stdout
     finally:
         holder.kill()
         holder.wait()
-    p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+    p = subprocess.run([sys.executable, "-c", probe, str(lock)],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
 
