@@ -3,7 +3,8 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current] [--verifications]
+    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current]
+        [--verifications]
     .venv/bin/python scripts/register_cli.py verify results/LDEMO-001/AL15-00001/certificate.pdf
 
 The register is found as the pipeline finds it: ``register.path`` of the
@@ -23,7 +24,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-
 
 from accelcal import register as reg
 

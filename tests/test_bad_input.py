@@ -25,9 +25,9 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from _contracts import assert_reasons, spec_schema, spec_schema_with_additions  # noqa: E402
 
 from accelcal import simulate
-from _contracts import assert_reasons, spec_schema, spec_schema_with_additions  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

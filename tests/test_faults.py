@@ -17,9 +17,9 @@ from pathlib import Path
 import jsonschema
 import pytest
 import yaml
+from _contracts import spec_schema  # noqa: E402
 
 from accelcal import pipeline, runner, simulate
-from _contracts import spec_schema  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

@@ -29,10 +29,10 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+from _contracts import assert_reasons, spec_schema
 
 from accelcal import archive, ingest, simulate, stability
 from accelcal import uncertainty as unc
-from _contracts import assert_reasons, spec_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

@@ -8,7 +8,6 @@ import hashlib
 import json
 import os
 import shutil
-import sqlite3
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import batches, certificate, register, runner, simulate
+from accelcal import batches, fingerprint, register, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -179,7 +178,8 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     assert "Traceback (most recent call last)" in logs and "No space left on device" in logs
     assert "SOFTWARE FAULT" in logs
     assert reg_rows(world["reg"]) == world["rows"]                           # nothing registered
-    assert (res / LOT / s1 / "certificate.pdf").read_bytes() == world["first"][f"{s1}/certificate.pdf"]
+    pdf = (res / LOT / s1 / "certificate.pdf").read_bytes()
+    assert pdf == world["first"][f"{s1}/certificate.pdf"]
     assert (res / LOT / s1 / "results.json").read_bytes() == world["first"][f"{s1}/results.json"]
     rej = json.loads((res / LOT / "rejected.json").read_text())
     assert rej == []                                                          # not "bad data"
@@ -194,7 +194,8 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     assert new["certificate_id"] == f"CAL/{LOT}/{s1}/R2"
     assert new["supersedes"] == f"CAL/{LOT}/{s1}/R1"
     assert sha(res / LOT / s1 / "certificate.pdf") == rows[2][2]
-    assert (res / LOT / s0 / "certificate.pdf").read_bytes() == world["first"][f"{s0}/certificate.pdf"]
+    pdf = (res / LOT / s0 / "certificate.pdf").read_bytes()
+    assert pdf == world["first"][f"{s0}/certificate.pdf"]
 
 
 @pytest.mark.slow

@@ -172,7 +172,7 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
     try:
         fd = os.open(path, _OPEN_FLAGS)
     except OSError as e:
-        raise Refused(f"cannot be read: {e.strerror}")
+        raise Refused(f"cannot be read: {e.strerror}") from None
     try:
         st = os.fstat(fd)
         if not _stat.S_ISREG(st.st_mode):
@@ -190,7 +190,7 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
                           "limit); not read")
         return b"".join(chunks)
     except OSError as e:
-        raise Refused(f"cannot be read: {e.strerror}")
+        raise Refused(f"cannot be read: {e.strerror}") from None
     finally:
         os.close(fd)
 
@@ -337,11 +337,11 @@ def safe_load_yaml(text, rel="lot.yaml"):
                    " dates) is accepted; the file is never executed")
         else:
             msg = f"lot.yaml is not valid YAML: {problem}"
-        raise LotError([_r(line, msg, rel)])
+        raise LotError([_r(line, msg, rel)]) from None
     except ValueError as e:  # e.g. a date like 2026-13-45 that matches the YAML date form
-        raise LotError([_r(None, f"lot.yaml has an invalid value: {e}", rel)])
+        raise LotError([_r(None, f"lot.yaml has an invalid value: {e}", rel)]) from None
     except RecursionError:
-        raise LotError([_r(None, "lot.yaml is nested too deeply", rel)])
+        raise LotError([_r(None, "lot.yaml is nested too deeply", rel)]) from None
 
 
 def _line_index(text, scalars=None):
@@ -458,7 +458,7 @@ def _number_errors(meta, scalars, index):
     Serial names are checked per serial (:func:`_serial_name_problems`).
     """
     out = []
-    for path, (line, tag, src, style) in sorted(scalars.items(), key=lambda kv: kv[1][0]):
+    for path, (line, tag, src, _style) in sorted(scalars.items(), key=lambda kv: kv[1][0]):
         if len(path) == 3 and path[0] == "serials" and path[2] == "serial":
             continue
         try:
@@ -652,12 +652,13 @@ def _load_lot(lot_dir):
     try:
         raw = read_regular(Path(lot_dir) / "lot.yaml", MAX_LOT_YAML_BYTES)
     except Refused as e:
-        raise LotError([_r(None, f"lot.yaml {e}".replace("any stand file", "a lot.yaml"))])
+        raise LotError([_r(None, f"lot.yaml {e}".replace("any stand file", "a lot.yaml"))]) \
+            from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise LotError([_r(raw[:e.start].count(b"\n") + 1, f"lot.yaml is not UTF-8 text "
-                           f"({e.reason}: byte 0x{raw[e.start]:02X})")])
+                           f"({e.reason}: byte 0x{raw[e.start]:02X})")]) from None
     meta = safe_load_yaml(text, rel)
     if not isinstance(meta, dict):
         raise LotError([_r(None, "lot.yaml is not a mapping of fields (format_version, lot, "

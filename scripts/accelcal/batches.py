@@ -259,7 +259,8 @@ def lock_run(paths, what):
                 pass
             os.close(fd)
             if e.errno in (errno.EACCES, errno.EAGAIN):
-                raise RunLocked(f"{label} {p.parent} is in use by another run ({holder or 'unknown'}"
+                raise RunLocked(f"{label} {p.parent} is in use by another run "
+                                f"({holder or 'unknown'}"
                                 f"); this run is refused: wait until it ends, then start "
                                 "again") from None
             raise

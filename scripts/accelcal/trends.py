@@ -345,7 +345,8 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
 
     for j, color, dash in ((1, "#7a9cc6", "4,3"), (2, "#7a9cc6", "4,3"), (3, COLORS[1], "")):
         for side in (0, 1):
-            d = steps(lambda p: clip(p["limits"][j][side]) if p["limits"] else None)
+            d = steps(lambda p, j=j, side=side: clip(p["limits"][j][side]) if p["limits"]
+                      else None)
             if d:
                 out.append(f'<path d="{d}" fill="none" stroke="{color}" stroke-width="1"'
                            + (f' stroke-dasharray="{dash}"' if dash else "") + "/>")
