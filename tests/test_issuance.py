@@ -68,7 +68,11 @@ def bump_one_reading(cycle_csv):
 
 
 def repo_copy(dst, version):
-    """A copy of the repository (what runs), with another VERSION."""
+    """A copy of the repository (what runs), with another VERSION.
+
+    Run it with :func:`copy_env`: its own sources of accelcal come first on the path,
+    ahead of the checkout's editable install (another installed version).
+    """
     dst.mkdir(parents=True)
     for name in ("Snakefile", "scripts", "workflow", "templates", "config", "profiles",
                  "README.md"):
@@ -79,6 +83,10 @@ def repo_copy(dst, version):
             shutil.copy2(src, dst / name)
     (dst / "VERSION").write_text(version + "\n")
     return dst
+
+
+def copy_env(copy):
+    return {"PYTHONPATH": str(Path(copy) / "scripts")}
 
 
 LOT = "LI-1"
@@ -151,7 +159,7 @@ def test_new_version_same_statement_keeps_the_certificate_and_records_reverifica
     # a new software version reruns every batch (its version is a param; a fresh copy has
     # no Snakemake metadata, so the rerun is asked for explicitly)
     p = smk(world["arch"], res, "--forcerun", "calibrate_batch", cwd=copy,
-            configfile=world["extra"])
+            configfile=world["extra"], env=copy_env(copy))
     assert p.returncode == 0, p.stderr[-3000:]
     assert snapshot(res, LOT, world["serials"]) == world["first"]           # as issued
     assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before

@@ -448,7 +448,7 @@ def _int_form(src):
     return "non-decimal"
 
 
-def _number_errors(meta, scalars, index):
+def _number_errors(meta, scalars):
     """Numbers written so that YAML reads something else than a reader sees.
 
     * an integer in octal (``0123`` -> 83), hexadecimal, binary or base-60 form;
@@ -680,7 +680,7 @@ def _load_lot(lot_dir):
                            "processed")])
     problems = {i: [_r(_line_of(index, ("serials", i)), m)]
                 for i, m in _serial_name_problems(meta, scalars).items()}
-    bad = _number_errors(meta, scalars, index) + _text_errors(meta, index)
+    bad = _number_errors(meta, scalars) + _text_errors(meta, index)
     said = {path for path, _ in bad}
     v = jsonschema.Draft202012Validator(lot_schema())
     for e in sorted(v.iter_errors(meta), key=lambda e: [str(p) for p in e.path]):

@@ -430,7 +430,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
     return manifest
 
 
-def register_statuses(register, results_root, manifests, version=None):
+def register_statuses(register, results_root, manifests):
     """Enter the accepted serials of ``manifests`` in the register: one transaction.
 
     The only writer of the register in a run.  Every certificate is checked

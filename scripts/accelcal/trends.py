@@ -41,7 +41,6 @@ COEFFS = (("K1_mA_per_g", "K1", "mA_per_g", "mA/g"),
           ("k0_g", "k0", "g", "g"),
           ("betaT1_ppm_per_degC", "betaT1", "ppm_per_degC", "ppm/°C"),
           ("k0L_g", "k0L", "g", "g"))
-RULES = ("WE1", "WE2", "WE3", "WE4")
 RULE_TEXT = {"WE1": "one point beyond 3σ",
              "WE2": "2 of 3 consecutive points beyond 2σ, same side",
              "WE3": "4 of 5 consecutive points beyond 1σ, same side",

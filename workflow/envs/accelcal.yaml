@@ -1,4 +1,5 @@
-# Software of every rule (used with --use-conda; the Makefile's .venv installs the same pins).
+# Software of every rule (used with --use-conda; the Makefile's .venv installs the same pins
+# and then the package accelcal, editable, from the checkout: the last line here).
 channels:
   - conda-forge
 dependencies:
@@ -6,3 +7,4 @@ dependencies:
   - pip
   - pip:
       - -r ../../requirements.txt
+      - -e ../..

@@ -26,7 +26,7 @@ def counter(progress_path):
     n_run = run_total(progress_path)
     every = max(1, (n_run or 0) // 20)
 
-    def progress(i, n, name, status, skipped):
+    def progress(i, n, name, _status, _skipped):
         fd = os.open(progress_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         try:
             os.write(fd, f"{name}\n".encode())
