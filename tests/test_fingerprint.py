@@ -1,0 +1,121 @@
+"""One fingerprint module and one lot loader (issue 16): what each hash covers, and that
+the workflow, the plan, the stamps and the runner all use the same ones."""
+import copy
+import json
+from pathlib import Path
+
+import yaml
+
+from accelcal import archive, batches, certificate, fingerprint, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+
+
+def changed(cfg, key):
+    """``cfg`` with one leaf under ``key`` changed (a new value no config holds)."""
+    c = copy.deepcopy(cfg)
+    v = c[key]
+    if isinstance(v, dict) and v:
+        k = sorted(v)[0]
+        v[k] = {"changed": repr(v[k])}
+    else:
+        c[key] = {"changed": repr(v)}
+    return c
+
+
+def test_location_keys_enter_no_hash_every_other_key_enters_both():
+    base_s, base_r = fingerprint.config_sha256(CFG), fingerprint.run_config_sha256(CFG)
+    assert set(fingerprint.LOCATION_KEYS) == {"archive", "results", "batch", "trends"}
+    for key in CFG:
+        c = changed(CFG, key)
+        if key in fingerprint.LOCATION_KEYS:
+            assert fingerprint.config_sha256(c) == base_s, key
+            assert fingerprint.run_config_sha256(c) == base_r, key
+        else:
+            assert fingerprint.config_sha256(c) != base_s, key
+            assert fingerprint.run_config_sha256(c) != base_r, key
+
+
+def test_register_path_is_not_in_the_statement_but_decides_a_rerun():
+    c = copy.deepcopy(CFG)
+    c["register"]["path"] = "/elsewhere/register.sqlite"
+    assert fingerprint.config_sha256(c) == fingerprint.config_sha256(CFG)
+    assert fingerprint.run_config_sha256(c) != fingerprint.run_config_sha256(CFG)
+    # the statement hash is the sha256 of the canonical JSON of the rest, nothing else
+    body = {k: v for k, v in CFG.items() if k not in ("archive", "results", "batch", "trends")}
+    body["register"] = {k: v for k, v in body["register"].items() if k != "path"}
+    import hashlib
+
+    want = hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+    assert fingerprint.config_sha256(CFG) == want
+
+
+def test_software_hashes_are_computed_once_per_process(monkeypatch):
+    fingerprint.code_sha256()
+    fingerprint.templates_sha256()
+    calls = []
+    monkeypatch.setattr(archive, "sha256_file", lambda p: calls.append(p) or "x")
+    monkeypatch.setattr(certificate, "templates_sha256", lambda: calls.append("t") or "y")
+    a, t = fingerprint.code_sha256(), fingerprint.templates_sha256()
+    assert calls == [] and a != "x" and t != "y"
+    # the cached values are those of the files (recomputed from scratch they agree)
+    fingerprint.code_sha256.cache_clear()
+    fingerprint.templates_sha256.cache_clear()
+    monkeypatch.undo()
+    assert fingerprint.code_sha256() == a and fingerprint.templates_sha256() == t
+
+
+def test_code_hash_covers_every_package_source_and_template():
+    names = {p.relative_to(ROOT).as_posix() for p in (ROOT / "scripts" / "accelcal").glob("*.py")}
+    assert "scripts/accelcal/fingerprint.py" in names and "scripts/accelcal/runner.py" in names
+    # computed over name + sha256 of each: the same list hashed here gives the same value
+    import hashlib
+
+    files = sorted((ROOT / "scripts" / "accelcal").glob("*.py")) + sorted(
+        p for p in (ROOT / "templates").rglob("*") if p.is_file())
+    h = hashlib.sha256()
+    for p in files:
+        h.update(f"{p.relative_to(ROOT).as_posix()}\0{archive.sha256_file(p)}\n".encode())
+    assert fingerprint.code_sha256() == h.hexdigest()
+
+
+def test_read_lot_is_load_lot_and_serial_checks_in_one_read(tmp_path, monkeypatch):
+    d = tmp_path / "LF-1"
+    d.mkdir()
+    names = ["S-1", "S-2", "S-1", "rejected.json"]     # a duplicate and a reserved name
+    (d / "lot.yaml").write_text(simulate.lot_yaml_text("LF-1", [(n, 1000.0) for n in names],
+                                                       simulate.DEFAULT_STAND))
+    (d / "STRAY").mkdir()                               # a folder lot.yaml does not list
+    meta = archive.load_lot(d)
+    bad, warnings = archive.serial_checks(meta, d)
+    reads = []
+    real = archive.read_regular
+    monkeypatch.setattr(archive, "read_regular", lambda *a, **k: reads.append(a[0]) or real(
+        *a, **k))
+    got = archive.read_lot(d)
+    assert reads == [d / "lot.yaml"]                    # one read of lot.yaml
+    assert got == (meta, None, bad, warnings)
+    assert set(bad) == {"S-1", "rejected.json"} and "STRAY" in warnings[0]
+    assert "listed twice" in bad["S-1"][0]["message"] and bad["S-1"][0]["line"] is not None
+
+
+def test_read_lot_returns_the_whole_lot_reasons_instead_of_raising(tmp_path):
+    d = tmp_path / "LF-2"
+    d.mkdir()
+    (d / "lot.yaml").write_text("format_version: 7\nlot: LF-2\n")
+    got = archive.read_lot(d)
+    assert got.meta is None and got.bad == {} and got.warnings == []
+    assert "unknown format_version 7" in got.error[0]["message"] and got.error[0]["line"] == 1
+
+
+def test_the_plan_and_its_cache_hold_what_read_lot_read(tmp_path):
+    arch = tmp_path / "archive"
+    simulate.write_lot(arch, "LF-3", n_serials=2, seed=4)
+    r = archive.read_lot(arch / "LF-3")
+    for write in (True, False):                         # fresh, then from the cache
+        p = batches.plan(arch, tmp_path / "res", CFG, cache=True, write_cache=write)
+        (lot,) = p["lots"]
+        assert lot["fields"] == archive.lot_fields(r.meta)
+        assert lot["names"] == [s["serial"] for s in r.meta["serials"]]
+        assert [e for _, e in p["batches"][0]] == r.meta["serials"][:1]
