@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import archive, certificate, runner, simulate
+from accelcal import archive, certificate, fingerprint, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -187,6 +187,9 @@ def injected(tmp_path_factory):
     mp.setattr(certificate, "render_certificate", capture)
     out = base / "results" / "LSEC-1"
     status = base / "status.json"
+    # the templates' hash is computed once per process: forget it, so this run reads the
+    # templates (the detector's control below) whatever ran before in this process
+    fingerprint.templates_sha256.cache_clear()
     try:
         with recording_opens() as opened:
             runner.run_chunk(arch / "LSEC-1", out, list(truths), cfg, status)
