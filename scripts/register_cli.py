@@ -3,7 +3,8 @@
 
 Usage (from the repository root)::
 
-    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current] [--verifications]
+    .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current]
+        [--verifications]
     .venv/bin/python scripts/register_cli.py verify results/LDEMO-001/AL15-00001/certificate.pdf
 
 The register is found as the pipeline finds it: ``register.path`` of the
@@ -24,9 +25,7 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from accelcal import register as reg  # noqa: E402
+from accelcal import register as reg
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,7 +8,6 @@ import hashlib
 import json
 import os
 import shutil
-import sqlite3
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import batches, certificate, register, runner, simulate
+from accelcal import batches, fingerprint, register, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -69,7 +68,11 @@ def bump_one_reading(cycle_csv):
 
 
 def repo_copy(dst, version):
-    """A copy of the repository (what runs), with another VERSION."""
+    """A copy of the repository (what runs), with another VERSION.
+
+    Run it with :func:`copy_env`: its own sources of accelcal come first on the path,
+    ahead of the checkout's editable install (another installed version).
+    """
     dst.mkdir(parents=True)
     for name in ("Snakefile", "scripts", "workflow", "templates", "config", "profiles",
                  "README.md"):
@@ -80,6 +83,10 @@ def repo_copy(dst, version):
             shutil.copy2(src, dst / name)
     (dst / "VERSION").write_text(version + "\n")
     return dst
+
+
+def copy_env(copy):
+    return {"PYTHONPATH": str(Path(copy) / "scripts")}
 
 
 LOT = "LI-1"
@@ -133,12 +140,12 @@ def test_touched_input_issues_nothing_and_version_comes_from_the_version_file(wo
     assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before
     assert reg_rows(world["reg"]) == world["rows"]
     version = (ROOT / "VERSION").read_text().strip()
-    assert runner.software_version() == f"accelcal {version}"
+    assert fingerprint.software_version() == f"accelcal {version}"
     got = json.loads((res / LOT / s0 / "results.json").read_text())["provenance"]
     assert got["software_version"] == f"accelcal {version}"
     import inspect
 
-    src = inspect.getsource(runner.software_version).split('"""')[2]   # the code, not the doc
+    src = inspect.getsource(fingerprint.software_version).split('"""')[2]   # the code, not the doc
     assert "subprocess" not in src and "git" not in src
 
 
@@ -152,7 +159,7 @@ def test_new_version_same_statement_keeps_the_certificate_and_records_reverifica
     # a new software version reruns every batch (its version is a param; a fresh copy has
     # no Snakemake metadata, so the rerun is asked for explicitly)
     p = smk(world["arch"], res, "--forcerun", "calibrate_batch", cwd=copy,
-            configfile=world["extra"])
+            configfile=world["extra"], env=copy_env(copy))
     assert p.returncode == 0, p.stderr[-3000:]
     assert snapshot(res, LOT, world["serials"]) == world["first"]           # as issued
     assert (res / LOT / s0 / "certificate.pdf").stat().st_mtime_ns == before
@@ -179,7 +186,8 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     assert "Traceback (most recent call last)" in logs and "No space left on device" in logs
     assert "SOFTWARE FAULT" in logs
     assert reg_rows(world["reg"]) == world["rows"]                           # nothing registered
-    assert (res / LOT / s1 / "certificate.pdf").read_bytes() == world["first"][f"{s1}/certificate.pdf"]
+    pdf = (res / LOT / s1 / "certificate.pdf").read_bytes()
+    assert pdf == world["first"][f"{s1}/certificate.pdf"]
     assert (res / LOT / s1 / "results.json").read_bytes() == world["first"][f"{s1}/results.json"]
     rej = json.loads((res / LOT / "rejected.json").read_text())
     assert rej == []                                                          # not "bad data"
@@ -194,26 +202,31 @@ def test_disk_full_fails_the_job_loudly_registers_nothing_and_is_retried(world):
     assert new["certificate_id"] == f"CAL/{LOT}/{s1}/R2"
     assert new["supersedes"] == f"CAL/{LOT}/{s1}/R1"
     assert sha(res / LOT / s1 / "certificate.pdf") == rows[2][2]
-    assert (res / LOT / s0 / "certificate.pdf").read_bytes() == world["first"][f"{s0}/certificate.pdf"]
+    pdf = (res / LOT / s0 / "certificate.pdf").read_bytes()
+    assert pdf == world["first"][f"{s0}/certificate.pdf"]
 
 
 @pytest.mark.slow
 def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
     """One register shared by two results folders, and one results folder run twice."""
     arch = tmp_path / "archive"
-    # enough serials that the first run is still working when the other two have been refused
     simulate.write_lot(arch, "LC-1", n_serials=6, seed=13, stand=FAST_STAND)
-    first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False)
+    # the first run's batch jobs wait before their first certificate until released: it
+    # certainly still runs while the other two start, however fast or loaded the machine
+    hold = tmp_path / "release"
+    first = smk(arch, tmp_path / "res-a", configfile=world["extra"], wait=False,
+                env={"PYTHONPATH": str(FAULTS), "ACCELCAL_TEST_FAULT": "hold",
+                     "ACCELCAL_TEST_HOLD": str(hold)})
     try:
-        t0 = time.time()
-        logs = tmp_path / "res-a" / ".accelcal" / "logs"
-        while time.time() - t0 < 120 and first.poll() is None and not any(
-                logs.glob("batch*.log")):
+        t_end = time.monotonic() + 300
+        while time.monotonic() < t_end and first.poll() is None and \
+                not Path(f"{hold}.held").exists():
             time.sleep(0.1)
         assert first.poll() is None, "the first run ended before the second started"
         other = smk(arch, tmp_path / "res-b", configfile=world["extra"])    # same register
         same = smk(arch, tmp_path / "res-a", "--nolock", configfile=world["extra"])
-        out, err = first.communicate(timeout=300)
+        hold.touch()
+        out, err = first.communicate(timeout=600)
     finally:
         if first.poll() is None:
             first.kill()
@@ -319,8 +332,8 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
     def no(*a, **k):
         raise AssertionError("lot.yaml parsed in a batch job")
 
-    monkeypatch.setattr(archive, "load_lot", no)
-    monkeypatch.setattr(archive, "serial_checks", no)
+    for name in ("read_lot", "load_lot", "serial_checks", "serial_lines", "safe_load_yaml"):
+        monkeypatch.setattr(archive, name, no)
     man = runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res")
     (g,) = man["groups"]
     assert [s["status"] for s in g["serials"]] == ["accepted"]
@@ -383,23 +396,23 @@ def test_statement_excludes_software_fields_only():
 
 def test_lock_is_released_when_the_holder_dies(tmp_path):
     lock = tmp_path / "run.lock"
-    code = ("import sys, time; sys.path.insert(0, sys.argv[1]);"
-            "from accelcal import batches; batches.lock_run([sys.argv[2]], ['the results folder']);"
+    code = ("import sys, time;"
+            "from accelcal import batches; batches.lock_run([sys.argv[1]], ['the results folder']);"
             "print('locked', flush=True); time.sleep(60)")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(ROOT / "scripts"), str(lock)],
+    holder = subprocess.Popen([sys.executable, "-c", code, str(lock)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        probe = ("import sys; sys.path.insert(0, sys.argv[1]); from accelcal import batches\n"
-                 "try:\n batches.lock_run([sys.argv[2]], ['the results folder'])\n"
+        probe = ("import sys\nfrom accelcal import batches\n"
+                 "try:\n batches.lock_run([sys.argv[1]], ['the results folder'])\n"
                  "except batches.RunLocked as e:\n print(e); sys.exit(3)")
-        p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+        p = subprocess.run([sys.executable, "-c", probe, str(lock)],
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 3 and f"pid {holder.pid}" in p.stdout
     finally:
         holder.kill()
         holder.wait()
-    p = subprocess.run([sys.executable, "-c", probe, str(ROOT / "scripts"), str(lock)],
+    p = subprocess.run([sys.executable, "-c", probe, str(lock)],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stdout + p.stderr
 

@@ -25,6 +25,7 @@ import re
 import stat as _stat
 import unicodedata
 from pathlib import Path
+from typing import NamedTuple
 
 import yaml
 
@@ -171,7 +172,7 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
     try:
         fd = os.open(path, _OPEN_FLAGS)
     except OSError as e:
-        raise Refused(f"cannot be read: {e.strerror}")
+        raise Refused(f"cannot be read: {e.strerror}") from None
     try:
         st = os.fstat(fd)
         if not _stat.S_ISREG(st.st_mode):
@@ -189,7 +190,7 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
                           "limit); not read")
         return b"".join(chunks)
     except OSError as e:
-        raise Refused(f"cannot be read: {e.strerror}")
+        raise Refused(f"cannot be read: {e.strerror}") from None
     finally:
         os.close(fd)
 
@@ -336,11 +337,11 @@ def safe_load_yaml(text, rel="lot.yaml"):
                    " dates) is accepted; the file is never executed")
         else:
             msg = f"lot.yaml is not valid YAML: {problem}"
-        raise LotError([_r(line, msg, rel)])
+        raise LotError([_r(line, msg, rel)]) from None
     except ValueError as e:  # e.g. a date like 2026-13-45 that matches the YAML date form
-        raise LotError([_r(None, f"lot.yaml has an invalid value: {e}", rel)])
+        raise LotError([_r(None, f"lot.yaml has an invalid value: {e}", rel)]) from None
     except RecursionError:
-        raise LotError([_r(None, "lot.yaml is nested too deeply", rel)])
+        raise LotError([_r(None, "lot.yaml is nested too deeply", rel)]) from None
 
 
 def _line_index(text, scalars=None):
@@ -447,7 +448,7 @@ def _int_form(src):
     return "non-decimal"
 
 
-def _number_errors(meta, scalars, index):
+def _number_errors(meta, scalars):
     """Numbers written so that YAML reads something else than a reader sees.
 
     * an integer in octal (``0123`` -> 83), hexadecimal, binary or base-60 form;
@@ -457,7 +458,7 @@ def _number_errors(meta, scalars, index):
     Serial names are checked per serial (:func:`_serial_name_problems`).
     """
     out = []
-    for path, (line, tag, src, style) in sorted(scalars.items(), key=lambda kv: kv[1][0]):
+    for path, (line, tag, src, _style) in sorted(scalars.items(), key=lambda kv: kv[1][0]):
         if len(path) == 3 and path[0] == "serials" and path[2] == "serial":
             continue
         try:
@@ -586,8 +587,38 @@ def _type_hint(err, scalars):
     return ""
 
 
+class LotReading(NamedTuple):
+    """One lot as :func:`read_lot` found it (JSON-serialisable fields: the plan caches it).
+
+    ``meta``: validated lot.yaml (:func:`load_lot`) or None; ``error``: the
+    whole-lot reasons (:class:`LotError`) or None; ``bad``: {serial: reasons}
+    and ``warnings`` (list of str) of :func:`serial_checks`.
+    """
+
+    meta: dict | None
+    error: list | None
+    bad: dict
+    warnings: list
+
+
+def read_lot(lot_dir):
+    """The one lot loader: lot.yaml read once, validated, its serials checked.
+
+    Used by the plan (:func:`accelcal.batches.read_lot`, cached per lot folder),
+    the in-process runner and the stamps (through the plan's lot fields); batch
+    jobs never call it (their serials' entries come as params).  Never raises
+    for bad data: a bad lot comes back with ``error`` set, so the other lots go on.
+    """
+    try:
+        meta, index = _load_lot(lot_dir)
+    except LotError as e:
+        return LotReading(None, e.reasons, {}, [])
+    bad, warnings = serial_checks(meta, lot_dir, lines=_serial_lines_of(index))
+    return LotReading(meta, None, bad, warnings)
+
+
 def load_lot(lot_dir):
-    """Read and validate ``lot_dir/lot.yaml``.
+    """Read and validate ``lot_dir/lot.yaml`` (:func:`read_lot` adds the serial checks).
 
     Parameters
     ----------
@@ -607,6 +638,11 @@ def load_lot(lot_dir):
         invalid dates, a lot name outside the allowed characters.  Never any
         other exception: one bad lot must not stop the others.
     """
+    return _load_lot(lot_dir)[0]
+
+
+def _load_lot(lot_dir):
+    """(meta, line index) of :func:`load_lot`: lot.yaml is read once."""
     import jsonschema
 
     rel = "lot.yaml"
@@ -616,12 +652,13 @@ def load_lot(lot_dir):
     try:
         raw = read_regular(Path(lot_dir) / "lot.yaml", MAX_LOT_YAML_BYTES)
     except Refused as e:
-        raise LotError([_r(None, f"lot.yaml {e}".replace("any stand file", "a lot.yaml"))])
+        raise LotError([_r(None, f"lot.yaml {e}".replace("any stand file", "a lot.yaml"))]) \
+            from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise LotError([_r(raw[:e.start].count(b"\n") + 1, f"lot.yaml is not UTF-8 text "
-                           f"({e.reason}: byte 0x{raw[e.start]:02X})")])
+                           f"({e.reason}: byte 0x{raw[e.start]:02X})")]) from None
     meta = safe_load_yaml(text, rel)
     if not isinstance(meta, dict):
         raise LotError([_r(None, "lot.yaml is not a mapping of fields (format_version, lot, "
@@ -643,7 +680,7 @@ def load_lot(lot_dir):
                            "processed")])
     problems = {i: [_r(_line_of(index, ("serials", i)), m)]
                 for i, m in _serial_name_problems(meta, scalars).items()}
-    bad = _number_errors(meta, scalars, index) + _text_errors(meta, index)
+    bad = _number_errors(meta, scalars) + _text_errors(meta, index)
     said = {path for path, _ in bad}
     v = jsonschema.Draft202012Validator(lot_schema())
     for e in sorted(v.iter_errors(meta), key=lambda e: [str(p) for p in e.path]):
@@ -676,7 +713,7 @@ def load_lot(lot_dir):
     if problems:
         meta["_serial_problems"] = problems
     meta["_sha256"] = hashlib.sha256(raw).hexdigest()
-    return meta
+    return meta, index
 
 
 def _lot_text(lot_dir):
@@ -690,9 +727,10 @@ def _lot_text(lot_dir):
 def serial_lines(lot_dir):
     """1-based line of every item of ``serials`` in lot.yaml (list; None where unknown)."""
     text = _lot_text(lot_dir)
-    if text is None:
-        return []
-    index = _line_index(text)
+    return [] if text is None else _serial_lines_of(_line_index(text))
+
+
+def _serial_lines_of(index):
     out, i = [], 0
     while ("serials", i) in index:
         out.append(index[("serials", i)])
@@ -721,7 +759,7 @@ def serial_name_problem(name):
     return None
 
 
-def serial_checks(meta, lot_dir):
+def serial_checks(meta, lot_dir, lines=None):
     """Per-serial problems found from lot.yaml alone, and warnings for the summary.
 
     * a serial name that cannot be a name (:func:`serial_name_problem`, and the
@@ -730,12 +768,16 @@ def serial_checks(meta, lot_dir):
     * a serial listed twice is rejected (which entry is right is unknown);
     * a data folder that no serial of lot.yaml names is a warning.
 
+    ``lines``: the 1-based line of every serial item (:func:`read_lot` passes
+    those of its parse; else lot.yaml is read again for them).
+
     Returns
     -------
     (bad, warnings) : (dict serial -> list of reasons, list of str)
     """
     bad, warnings = {}, []
-    lines = serial_lines(lot_dir)
+    if lines is None:
+        lines = serial_lines(lot_dir)
     problems = meta.get("_serial_problems") or {}
     first = {}
     for i, s in enumerate(meta["serials"]):

@@ -41,7 +41,6 @@ COEFFS = (("K1_mA_per_g", "K1", "mA_per_g", "mA/g"),
           ("k0_g", "k0", "g", "g"),
           ("betaT1_ppm_per_degC", "betaT1", "ppm_per_degC", "ppm/°C"),
           ("k0L_g", "k0L", "g", "g"))
-RULES = ("WE1", "WE2", "WE3", "WE4")
 RULE_TEXT = {"WE1": "one point beyond 3σ",
              "WE2": "2 of 3 consecutive points beyond 2σ, same side",
              "WE3": "4 of 5 consecutive points beyond 1σ, same side",
@@ -345,7 +344,8 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
 
     for j, color, dash in ((1, "#7a9cc6", "4,3"), (2, "#7a9cc6", "4,3"), (3, COLORS[1], "")):
         for side in (0, 1):
-            d = steps(lambda p: clip(p["limits"][j][side]) if p["limits"] else None)
+            d = steps(lambda p, j=j, side=side: clip(p["limits"][j][side]) if p["limits"]
+                      else None)
             if d:
                 out.append(f'<path d="{d}" fill="none" stroke="{color}" stroke-width="1"'
                            + (f' stroke-dasharray="{dash}"' if dash else "") + "/>")
