@@ -5,6 +5,7 @@ temperature hysteresis, and the lot.yaml fields that feed them (old files stay v
 Sensitivities are checked against the physics (exact eq. 1 outputs at perturbed angles,
 one-to-one rotations into delta), not against numbers taken from the code.
 """
+import itertools
 import math
 
 import numpy as np
@@ -220,3 +221,65 @@ def test_certificate_prints_the_interval_not_plus_minus_U():
     assert "±" not in rows["k1"]["U"] and rows["k1"]["k"] == ""   # no "(k = 2)"
     assert rows["k0D"]["U"] == "0.34e-5" and rows["k0D"]["k"] == "2"
 
+
+
+@pytest.fixture(scope="module")
+def problem5():
+    rng = np.random.default_rng(12)
+    _, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0,
+                               setpoints=(-40, -10, 20, 50, 80))
+    return unc.Problem(runs, GAMMA, R, T0), R
+
+
+def test_coverage_factor_from_the_distribution(problem5):
+    """Issue 11: U is the p-quantile of |error| of the Monte Carlo distribution, not 2u.
+    A rectangular source alone (fixture on delta) gives U = p*a, k = p*sqrt(3) = 1.65;
+    many small independent sources (Type A, resolution: nearly normal) give k close to 2."""
+    P, R = problem5
+    zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
+    p = unc.coverage_probability(2.0)
+    src = unc.build_sources(P, unc.stand_inputs(_meta({**zero, "fixture_alignment_rad": 1e-4}),
+                                                CFG, R))
+    mc = unc.monte_carlo(P, src, 20000, np.random.default_rng(1), per_source=False)
+    for k in ("deltaO", "deltaP"):
+        assert mc["U_p"][k] == pytest.approx(p * 1e-4, rel=0.02), k
+        assert mc["U_p"][k] / mc["u"][k] == pytest.approx(p * R3, rel=0.02), k
+    for k in ("k0", "k2", "k3", "lambdaT1", "betaT2"):
+        assert 1.93 <= mc["U_p"][k] / mc["u"][k] <= 2.1, k
+
+
+def test_hysteresis_worst_branch_pattern_is_covered(problem5):
+    """The branch pattern is fixed by the programme (the same for every serial on it): U
+    must cover every one of the 2^5 patterns, with the other sources, at p; and it is
+    not inflated beyond the worst one.  2u alone does not (the pattern of a programme
+    -40 -> 80 degC leaves k0 hT/2 * 1.29 off; the worst pattern 1.58 hT/2)."""
+    P, R = problem5
+    zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
+    su = {**zero, "voltmeter_pct_of_range": 0.0005, "voltmeter_pct_of_reading": 0.0035,
+          "temperature_C": 0.1, "item_temperature_C": 0.3}
+    hT = 3e-4
+    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R, hT))
+    rng = np.random.default_rng(5)
+    mc = unc.monte_carlo(P, src, 20000, rng, per_source=False)
+    p = unc.coverage_probability(2.0)
+    rest = {sk: s for sk, s in src.items() if sk != "hysteresis"}
+    xs = {sk: s.sample(np.random.default_rng(6), 20000) for sk, s in rest.items()}
+    E = unc.Effects.combine([rest[sk].effects(x) for sk, x in xs.items()])
+    R_ = unc.propagate(P, E)
+    nom = unc.propagate(P, unc.Effects(1))
+    pats = np.array(list(itertools.product((-1.0, 1.0), repeat=5))) * hT / 2
+    H = unc.propagate(P, src["hysteresis"].effects(pats))
+    for k in ("k0", "K0", "lambdaT1", "lambdaT2"):
+        h = H[k] - nom[k][0]
+        cov = [np.mean(np.abs(hh + R_[k] - nom[k][0]) <= mc["U_p"][k]) for hh in h]
+        assert min(cov) >= p - 0.01, k            # every pattern covered at p
+        assert min(cov) <= p + 0.03, k            # ... and the worst one just so
+    # the plain p-quantile of the combined distribution (patterns drawn at random) would
+    # leave the worst pattern under-covered: the worst-pattern rule is what covers it
+    xh = src["hysteresis"].sample(np.random.default_rng(7), 20000)
+    V = unc.propagate(P, unc.Effects.combine([E, src["hysteresis"].effects(xh)]))
+    for k in ("k0", "lambdaT2"):
+        U_plain = np.quantile(np.abs(V[k] - nom[k][0]), p)
+        h = H[k] - nom[k][0]
+        worst = h[np.argmax(np.abs(h))]
+        assert np.mean(np.abs(worst + R_[k] - nom[k][0]) <= U_plain) < p - 0.05, k

@@ -85,7 +85,10 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
                 assert u["coverage_probability"] == pytest.approx(unc.coverage_probability(2))
                 continue
             assert u["U"] > 0 and np.isfinite(u["U"]), k
-            assert u["k"] == CFG["uncertainty"]["coverage_factor"]
+            # k from the coefficient's Monte Carlo distribution at p = 95.45 %: between the
+            # rectangular 1.65 and a few-dof t tail; U = k * u exactly with the stated k
+            assert 1.5 <= u["k"] <= 3.0 and u["k"] == round(u["k"], 2), (k, u["k"])
+            assert u["U"] == pytest.approx(u["k"] * ub["u"][k], rel=1e-12), k
         assert ub["draws"] >= 10_000
     out = copy.deepcopy(outs[next(iter(outs))])
     res = runner.finish_results(out, meta, CFG, meta["serials"][0], "test", "0" * 64)

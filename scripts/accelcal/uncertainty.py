@@ -995,7 +995,55 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
         us = np.std(np.stack([out[key] for key in got]), axis=1, ddof=1)
         for i, key in enumerate(got):
             res["u_source"][key][sk] = float(us[i])
+    if got:
+        res["U_p"], res["hysteresis_worst"] = expanded_from_draws(
+            P, sources, effs, got, V, p)
     return res
+
+
+def expanded_from_draws(P, sources, effs, keys, V, p):
+    """Expanded uncertainty from the Monte Carlo distribution (GUM S1 7.7, issue 11).
+
+    U is the half-width of the interval centred on the estimate that holds the
+    fraction p of the draws: the p-quantile of |Y - y| (y the nominal value).
+    A rectangular-dominated coefficient thus gets U ~ 1.65 u at p = 95.45 %
+    instead of the normal 2 u, a Type A one with few dof the wider t-like tail.
+
+    The hysteresis is a two-point source whose value is fixed by the programme
+    (the same branch pattern for every serial tested on it), not a fresh draw
+    per serial: U must cover, with probability p, the worst admissible pattern
+    (each setpoint on either branch) combined with the other sources, i.e.
+    U >= the p-quantile of |h_worst + (Y_rest - y)|, with h_worst the pattern
+    of the 2^ns (ns the setpoints) whose effect on the coefficient is largest.
+
+    Returns
+    -------
+    (U, worst) : {key: U}, {key: h_worst} (worst only where the hysteresis
+        source is present; results units)
+    """
+    nom = propagate(P, Effects(1))
+    y = np.array([nom[key][0] for key in keys])
+    U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
+    worst = {}
+    if "hysteresis" in effs and len(effs) > 1:
+        src = sources["hysteresis"]
+        ns = src.shape[0]
+        if ns <= 12:          # every pattern (2^ns)
+            pat = (((np.arange(2 ** ns)[:, None] >> np.arange(ns)) & 1) * 2.0 - 1.0)
+        else:                 # a linear model's worst pattern: the signs of the sensitivities
+            pat = np.vstack([np.eye(ns), -np.eye(ns)])
+        h = propagate(P, src.effects(src.std[0] * pat))
+        H = np.stack([h[key] for key in keys]) - y[:, None]
+        if ns > 12:
+            H = np.sum(np.abs(H[:, :ns] - H[:, ns:]) / 2.0, axis=1, keepdims=True)
+        hw = H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
+        rest = propagate(P, Effects.combine([E for sk, E in effs.items()
+                                             if sk != "hysteresis"]))
+        R = np.stack([rest[key] for key in keys]) - y[:, None]
+        Uw = np.quantile(np.abs(R + hw[:, None]), p, axis=1)
+        U = np.maximum(U, Uw)
+        worst = {key: float(hw[i]) for i, key in enumerate(keys)}
+    return {key: float(U[i]) for i, key in enumerate(keys)}, worst
 
 
 # --------------------------------------------------------------------------------------
@@ -1315,6 +1363,9 @@ def evaluate(out, meta, cfg, n_draws=None):
     """
     ucfg = cfg.get("uncertainty", {})
     k = float(ucfg.get("coverage_factor", 2.0))
+    # "distribution" (default): k of each coefficient from its Monte Carlo distribution
+    # at p = erf(coverage_factor / sqrt 2); "fixed": U = coverage_factor * u throughout
+    method = ucfg.get("coverage_method", "distribution")
     n = int(n_draws or ucfg.get("mc_draws", 10000))
     res = out["results"]
     coeffs = res["coefficients"]
@@ -1340,9 +1391,18 @@ def evaluate(out, meta, cfg, n_draws=None):
             continue
         u = mc["u"][key]
         lo, hi = mc["interval"][key]
+        kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
+        if method == "distribution" and u > 0:
+            # the coverage factor of the combined error's own distribution, rounded up
+            # to 0.01 so that U = k * u holds exactly with the printed k
+            kk = max(math.ceil(mc["U_p"][key] / u * 100.0 - 1e-9) / 100.0, 1.0)
+            basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
+                     f"({n} draws, GUM S1): the interval centred on the value holding "
+                     f"{100 * coverage_probability(k):.2f} % of the draws")
+            if key in mc["hysteresis_worst"]:
+                basis += ", covering the worst hysteresis branch pattern with the other sources"
         result["coefficients"][key] = {
-            "U": k * u, "k": k, "coverage_interval": [lo, hi],
-            "U_basis": f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"}
+            "U": kk * u, "k": kk, "coverage_interval": [lo, hi], "U_basis": basis}
         result["u"][key] = u
         result["u_gum"][key] = u_gum.get(key)
         result["budget"][key] = [
@@ -1430,6 +1490,10 @@ def budget_tables(ub, coeffs):
             "uc": [fmt2(conv(c[0], c[3], ub["u"][c[0]])) for c in present],
             "ugum": [fmt2(conv(c[0], c[3], ub["u_gum"][c[0]])) for c in present],
             "U": [fmt2(conv(c[0], c[3], ub["coefficients"][c[0]]["U"])) for c in present],
-            "k": ub["coefficients"][present[0][0]]["k"],
+            # one k per column (issue 11: from each coefficient's distribution); "k" is the
+            # common value when every column shares it, else None
+            "ks": [ub["coefficients"][c[0]]["k"] for c in present],
+            "k": (ub["coefficients"][present[0][0]]["k"]
+                  if len({ub["coefficients"][c[0]]["k"] for c in present}) == 1 else None),
         })
     return tables
