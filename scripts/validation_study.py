@@ -199,7 +199,8 @@ def run_case(args):
             u = (iv[1] - iv[0]) / 4.0             # for the bias in units of u only
         else:
             continue
-        rows[k] = {"err": err, "u": u, "covered": bool(covered), "truth": t[k]}
+        rows[k] = {"err": err, "u": u, "covered": bool(covered), "truth": t[k],
+                   "k": e.get("k")}
     flags = [f.get("code") for f in res.get("quality_flags", []) or []]
     return {"scenario": scenario, "i": i, "rows": rows, "flags": flags,
             "notes": len(out.get("notes", []))}
@@ -221,12 +222,17 @@ def aggregate(results):
             e = np.array([r["rows"][k]["err"] for r in ok if k in r["rows"]])
             u = np.array([r["rows"][k]["u"] for r in ok if k in r["rows"]])
             cov = np.array([r["rows"][k]["covered"] for r in ok if k in r["rows"]])
+            ks = [r["rows"][k].get("k") for r in ok if k in r["rows"]]
+            ks = [x for x in ks if x is not None]
             n = e.size
             coef[k] = {"n": n, "bias": float(e.mean()), "bias_se": float(e.std(ddof=1) / math.sqrt(n))
                        if n > 1 else None,
                        "bias_in_u": float(e.mean() / np.mean(u)), "rms_err": float(np.sqrt(np.mean(e ** 2))),
                        "mean_u": float(np.mean(u)), "coverage": float(cov.mean()),
-                       "interval": k in unc.ASYMMETRIC}
+                       "interval": k in unc.ASYMMETRIC,
+                       # the coverage factor U/u the pipeline used (issue 11: from each
+                       # coefficient's Monte Carlo distribution, not always 2)
+                       "mean_k": float(np.mean(ks)) if ks else None}
         fl = Counter(c for r in ok for c in set(r["flags"]))
         out[sc] = {"n": len(rs), "accepted": len(ok), "rejected": len(rs) - len(ok),
                    # today's form of `settling`: a note ("had not settled ... flagged")
@@ -259,7 +265,7 @@ def markdown(agg, meta):
                                                a["rejection_reasons"].items()), ""]
         if sc == "main" or len(agg) == 1:
             lines += ["| coefficient | n | bias | ± s.e. | bias / u | rms error | mean u | "
-                      "coverage |", "|---|---|---|---|---|---|---|---|"]
+                      "mean k | coverage |", "|---|---|---|---|---|---|---|---|---|"]
             for k, c in a["coefficients"].items():
                 unit, sc_ = UNITS.get(k, ("", 1))
                 if sc_ == "rel":
@@ -270,7 +276,9 @@ def markdown(agg, meta):
                 cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")
                 lines.append(f"| {k} | {c['n']} | {f(c['bias']):.3g} {unit} | "
                              f"{f(c['bias_se']):.2g} | {c['bias_in_u']:+.2f} | "
-                             f"{f(c['rms_err']):.3g} | {f(c['mean_u']):.3g} | {cv} |")
+                             f"{f(c['rms_err']):.3g} | {f(c['mean_u']):.3g} | "
+                             + ("–" if c.get("mean_k") is None else f"{c['mean_k']:.2f}")
+                             + f" | {cv} |")
             lines.append("")
         fl = ", ".join(f"`{c}` {100 * v:.0f} %" for c, v in a["flags"].items())
         lines += [f"Flags fired (share of accepted serials): {fl}; serials with a "

@@ -283,3 +283,32 @@ def test_hysteresis_worst_branch_pattern_is_covered(problem5):
         h = H[k] - nom[k][0]
         worst = h[np.argmax(np.abs(h))]
         assert np.mean(np.abs(worst + R_[k] - nom[k][0]) <= U_plain) < p - 0.05, k
+
+
+def test_k2_k3_lack_of_fit_is_detected_and_widens_U(problem5):
+    """Issue 11: the reported k2, k3 are hinge fits of the per-run ratios; a curvature of
+    those ratios against temperature (here 400 ug/g^2 and 800 ug/g^3 at +-60 degC, far above
+    the runs' own uncertainty) is found by the lack-of-fit test and its excess enters U
+    (source "hinge"); without curvature neither is flagged."""
+    import copy
+    P0, R = problem5
+    inp = unc.stand_inputs(_meta(DEMO_U), CFG, R)
+    lof0 = unc.lack_of_fit(P0, unc.build_sources(P0, inp), np.random.default_rng(2))
+    assert "k2" not in lof0 and "k3" not in lof0
+    P = copy.deepcopy(P0)
+    K1r = P.beta_s[:, 1]
+    curv = (P.dT / 60.0) ** 2
+    P.beta_s[:, 2] += 400e-6 * curv * K1r    # K2 (mA/g^2) -> k2 = K2/K1 curved
+    P.beta_s[:, 3] += 800e-6 * curv * K1r    # K3
+    src = unc.build_sources(P, inp)
+    lof = unc.lack_of_fit(P, src, np.random.default_rng(2))
+    assert {"k2", "k3"} <= set(lof)
+    # the excess per run: the parabola's residual about the hinge (a few ug), not zero
+    for k, a in (("k2", 400e-6), ("k3", 800e-6)):
+        assert 0.02 * a < lof[k][0] < a, k
+    wide = unc.build_sources(P, inp, lof)
+    u0 = unc.monte_carlo(P, src, 4000, np.random.default_rng(3), per_source=False)["u"]
+    u1 = unc.monte_carlo(P, wide, 4000, np.random.default_rng(3), per_source=False)["u"]
+    for k in ("k2", "k3", "K2", "K3"):
+        assert u1[k] > 1.2 * u0[k], k
+    assert u1["K1"] == pytest.approx(u0["K1"], rel=1e-9)   # other series untouched

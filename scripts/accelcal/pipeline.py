@@ -493,7 +493,7 @@ def finish_flags(out, ub, cfg):
     rejected (InputError) above ``ingest.drift_reject_fraction_of_U`` (1).
 
     ``temperature_model_lack_of_fit`` (four or more setpoints): the hinge
-    residual of a reported quantity (k0, K1, deltaO, deltaP; k2, k3 not yet) fails
+    residual of a reported quantity (k0, K1, k2, k3, deltaO, deltaP) fails
     the chi-square test against the variance the runs' own uncertainties
     predict; the excess is then in U (uncertainty source "hinge").
 
@@ -565,7 +565,7 @@ def finish_flags(out, ub, cfg):
     n_sp = len({int(r["setpoint_C"]) for r in out["runs"]})
     lof = ub.get("lack_of_fit") or {}
     if n_sp >= 4:
-        for name in ("k0", "K1", "deltaO", "deltaP"):   # the series the budget tests
+        for name in ("k0", "K1", "k2", "k3", "deltaO", "deltaP"):   # series the budget tests
             if name in lof:
                 sd, dof = lof[name]
                 unit = temperature.MODEL_UNITS.get(name, "")

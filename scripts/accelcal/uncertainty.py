@@ -117,6 +117,16 @@ SERIES = {"K0": ("all", "K0"), "K1": ("all", "K1"), "K2": ("all", "K2"), "K3": (
 #: (``COEF_ROWS``, the rows of ``Problem.Xs`` and of ``Effects.dB``) between the
 #: two ratios, so that the series of each run set are adjacent.
 COEF_ROWS = ("K0", "K1", "K2", "K3", "MiP", "M")
+
+#: Per-run ratio series fitted by the hinge after the coefficient rows (issue 11: k2, k3
+#: are reported from hinge fits of the per-run ratios, so their lack of fit is tested on
+#: these): name -> (run set, row of the numerator in QUANTITIES).
+RATIO_SERIES = {"k2": ("all", 3), "k3": ("all", 4)}
+
+
+def series_set(name):
+    """Run set of a hinge series tested for lack of fit (SERIES or RATIO_SERIES)."""
+    return SERIES[name][0] if name in SERIES else RATIO_SERIES[name][0]
 QUANTITIES = ("k0",) + COEF_ROWS + ("delta",)
 
 
@@ -633,8 +643,12 @@ def propagate(P, E, per_run=False):
         idx = P.sets[set_name]
         if idx.size:
             Y = (S[idx, row] / S[idx, 2])[:, None, :]
+            if key in E.lof:
+                Y = Y + E.lof[key].T[:, None, :]
             fits[key] = _hinge_batch(P, set_name, dT[idx] if dT.ndim == 1 else dT[:, idx],
                                      Y)[:, 0]
+            if key in RATIO_SERIES:
+                series[key] = Y[:, 0]
     out = {}
     K1 = fits["K1"][0]
     out["K1"] = K1
@@ -855,7 +869,7 @@ def build_sources(P, inp, lof_std=None):
             "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
     if lof_std:
         names = sorted(lof_std)
-        sizes = [P.sets[SERIES[s][0]].size for s in names]
+        sizes = [P.sets[series_set(s)].size for s in names]
         offs = np.cumsum([0] + sizes)
         std = np.concatenate([np.full(sz, lof_std[s][0]) for s, sz in zip(names, sizes)])
         dofs = np.concatenate([np.full(sz, lof_std[s][1]) for s, sz in zip(names, sizes)])
@@ -897,7 +911,8 @@ def lack_of_fit(P, sources, rng, n=2000):
     nom = propagate(P, Effects(1), per_run=True)
     uT = math.hypot(*(sources[k].std[0] if k in sources else 0.0
                       for k in ("temperature", "item_temperature")))
-    for s, (set_name, _) in SERIES.items():
+    for s in list(SERIES) + list(RATIO_SERIES):
+        set_name = series_set(s)
         idx = P.sets[set_name]
         if idx.size == 0 or s not in ser:
             continue
