@@ -295,6 +295,11 @@ def test_k2_k3_lack_of_fit_is_detected_and_widens_U(problem5):
     inp = unc.stand_inputs(_meta(DEMO_U), CFG, R)
     lof0 = unc.lack_of_fit(P0, unc.build_sources(P0, inp), np.random.default_rng(2))
     assert "k2" not in lof0 and "k3" not in lof0
+    # the two mounts' composites differ (cross-axis terms: k2' = k2 - Kpp for OA, - Koo
+    # for PA): a constant offset between the mounts, 50 ug/g^2, is no lack of fit
+    Pm = copy.deepcopy(P0)
+    Pm.beta_s[Pm.mount_index == 1, 2] += 50e-6 * Pm.beta_s[Pm.mount_index == 1, 1]
+    assert "k2" not in unc.lack_of_fit(Pm, unc.build_sources(Pm, inp), np.random.default_rng(2))
     P = copy.deepcopy(P0)
     K1r = P.beta_s[:, 1]
     curv = (P.dT / 60.0) ** 2

@@ -1,6 +1,7 @@
 """Temperature models: continuous hinge at T0, slopes of each side, hinge residuals."""
 from __future__ import annotations
 
+import copy
 import pathlib
 
 import numpy as np
@@ -293,3 +294,26 @@ def test_short_launches_flag_drift_extrapolated(tmp_path):
     assert len(f) == 1 and f[0]["file"].endswith("/stability") and "0.25 h" in f[0]["message"]
     k0D = next(c for c in res["conformity"] if c["characteristic"] == "k0D")
     assert k0D["verdict"] != "pass"
+
+
+def test_lack_of_fit_flag_is_family_wise(tmp_path, monkeypatch):
+    """Six series are tested per serial (k0, K1, k2, k3, deltaO, deltaP): the flag is
+    raised at 5 % for the serial (Sidak: 1 - 0.95^(1/6) = 0.85 % per series), so a
+    series significant at 2 % alone widens U but does not flag; at 0.1 % it flags."""
+    curve_the_bias(monkeypatch, 5e-8)
+    out, res = _finished(tmp_path, FIVE, 8, "LFW")
+    ub = copy.deepcopy(out["budget"])
+    tested = [s for s in pipeline.LACK_OF_FIT_SERIES if s in ub["lack_of_fit_tests"]]
+    assert len(tested) == 6 and "k0" in ub["lack_of_fit"]
+    cfg = load_cfg()
+
+    def codes_with(p):
+        ub["lack_of_fit_tests"] = {s: (0.5, d) for s, (_, d) in ub["lack_of_fit_tests"].items()}
+        ub["lack_of_fit_tests"]["k0"] = (p, ub["lack_of_fit_tests"]["k0"][1])
+        o = copy.deepcopy(out)
+        return [f["code"] for f in pipeline.finish_flags(o, ub, cfg)]
+
+    assert "temperature_model_lack_of_fit" not in codes_with(0.02)
+    assert "temperature_model_lack_of_fit" in codes_with(0.001)
+    # the real test of this curved bias is far beyond either level
+    assert out["budget"]["lack_of_fit_tests"]["k0"][0] < 1e-3

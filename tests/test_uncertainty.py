@@ -378,7 +378,9 @@ def test_more_setpoints_and_hinge_lack_of_fit():
     # 0.2 ppm/degC^2 bends K1 by up to 720 ppm at the ends, far beyond the run noise
     # (a few ppm): a significant lack of fit of the K1 hinge, absent for the straight one
     assert "K1" not in straight
-    assert curved["K1"][1] == 5 * 2 - 3 and curved["K1"][0] > 5e-5  # mA, ~40 ppm of K1
+    # dof: 10 runs - 3 hinge parameters - 1 offset between the mounts (their composites
+    # may differ by cross-axis terms: not a lack of fit of the temperature model)
+    assert curved["K1"][1] == 5 * 2 - 3 - 1 and curved["K1"][0] > 5e-5  # mA, ~40 ppm of K1
     full = unc.build_sources(Pc, unc.stand_inputs(meta, CFG, R), curved)
     assert "hinge" in full
     u1 = unc.monte_carlo(Pc, srcc, 2000, np.random.default_rng(2), per_source=False)["u"]

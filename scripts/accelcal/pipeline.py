@@ -468,6 +468,12 @@ def programme_flags(runs, launches, cfg, serial):
     return out
 
 
+#: Series whose hinge lack of fit raises ``temperature_model_lack_of_fit`` (the reported
+#: quantities the budget tests) and the flag's family-wise significance level per serial.
+LACK_OF_FIT_SERIES = ("k0", "K1", "k2", "k3", "deltaO", "deltaP")
+LACK_OF_FIT_ALPHA = 0.05
+
+
 def _U_without_lack_of_fit(ub, key):
     """U of ``key`` less its hinge lack-of-fit source (root-sum-square), None without U."""
     e = ub["coefficients"].get(key) or {}
@@ -564,17 +570,29 @@ def finish_flags(out, ub, cfg):
         raise InputError(reasons)
     n_sp = len({int(r["setpoint_C"]) for r in out["runs"]})
     lof = ub.get("lack_of_fit") or {}
+    tests = ub.get("lack_of_fit_tests")
     if n_sp >= 4:
-        for name in ("k0", "K1", "k2", "k3", "deltaO", "deltaP"):   # series the budget tests
-            if name in lof:
-                sd, dof = lof[name]
-                unit = temperature.MODEL_UNITS.get(name, "")
-                flags.append(flag("temperature_model_lack_of_fit",
-                                  f"{name}: the piecewise-linear temperature model does not "
-                                  f"explain the runs within their uncertainty "
-                                  f"(chi-square test at 5 %, {dof} degrees of freedom); the "
-                                  f"excess scatter, {sd:.3g} {unit} per run, is included in U",
-                                  f"{res['serial']}/tumble"))
+        names = [s for s in LACK_OF_FIT_SERIES if s in lof]
+        if tests is not None:
+            # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
+            # series tested (Sidak over the m series; U is widened at 5 % per series,
+            # the flag marks only what is significant for the serial as a whole)
+            m = sum(1 for s in LACK_OF_FIT_SERIES if s in tests)
+            a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
+            names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
+            level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
+                     f"{100 * a_s:.2g} % for each of the {m} series tested")
+        else:
+            level = "chi-square test at 5 %"
+        for name in names:
+            sd, dof = lof[name]
+            unit = temperature.MODEL_UNITS.get(name, "")
+            flags.append(flag("temperature_model_lack_of_fit",
+                              f"{name}: the piecewise-linear temperature model does not "
+                              f"explain the runs within their uncertainty "
+                              f"({level}, {dof} degrees of freedom); the "
+                              f"excess scatter, {sd:.3g} {unit} per run, is included in U",
+                              f"{res['serial']}/tumble"))
     order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
     flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
     res["quality_flags"] = flags

@@ -890,7 +890,7 @@ def build_sources(P, inp, lof_std=None):
     return {k: src[k] for k in SOURCES if k in src}
 
 
-def lack_of_fit(P, sources, rng, n=2000):
+def lack_of_fit(P, sources, rng, n=2000, tests=None):
     """Std (series units) and dof of the hinge lack of fit, where runs exceed parameters.
 
     The residual variance of the nominal hinge fit (rss/dof) minus the mean
@@ -899,7 +899,11 @@ def lack_of_fit(P, sources, rng, n=2000):
     where the excess is significant (rss/dof above the predicted variance
     times the 95 % point of chi2_dof/dof): with dof = 2 an insignificant excess
     is mostly the scatter of the residual itself.
+
+    ``tests`` (a dict, optional) receives {series: (p-value, dof)} of every
+    series tested, for the family-wise flag (pipeline.finish_flags).
     """
+    from scipy.special import chdtrc
     out = {}
     indep = [sources[k] for k in ("typeA", "head", "resolution", "level", "hysteresis")
              if k in sources]
@@ -916,17 +920,26 @@ def lack_of_fit(P, sources, rng, n=2000):
         idx = P.sets[set_name]
         if idx.size == 0 or s not in ser:
             continue
-        dof = idx.size - len(P.use[set_name])
+        # the joint series of both mounts (k0, K1, k2, k3 ...) may differ by a constant
+        # between the mounts: the cross-axis terms make each mount's composite its own
+        # (docs/validation-study.md), and the reported value is their mean.  That offset
+        # is not a failure of the temperature model: it is fitted away before the test
+        # (one dof less), as it would otherwise flag nearly every serial with Kpp != Koo
+        X = temperature.hinge_design(P.dT[idx])[:, P.use[set_name]]
+        mi = P.mount_index[idx]
+        if set_name == "all" and 0 < mi.sum() < mi.size:
+            X = np.column_stack([X, mi - mi.mean()])
+        dof = idx.size - X.shape[1]
         if dof <= 0:
             continue
         y = nom["_series"][s][0]
-        H = P.H[set_name]
-        c = np.nan_to_num(H @ y)
-        X = temperature.hinge_design(P.dT[idx])
-        r = y - X @ c
+        c = np.nan_to_num(P.H[set_name] @ y)          # the reported hinge (slopes below)
+        r = y - X @ np.linalg.lstsq(X, y, rcond=None)[0]
         rss_dof = float(r @ r) / dof
         slope = np.where(P.dT[idx] > 0, c[1], c[2])
         pred = float(np.mean(np.var(ser[s], axis=0, ddof=1) + (slope * uT) ** 2))
+        if tests is not None:
+            tests[s] = (float(chdtrc(dof, rss_dof * dof / pred)) if pred > 0 else 0.0, dof)
         # only a significant lack of fit (5 % F test against the predicted run scatter)
         if rss_dof > pred * chi2_quantile(0.95, dof) / dof:
             out[s] = (math.sqrt(rss_dof - pred), dof)
@@ -1391,7 +1404,8 @@ def evaluate(out, meta, cfg, n_draws=None):
     hT = (coeffs.get("hT") or {}).get("value")
     inp = stand_inputs(meta, cfg, out["R_ohm"], hT)
     sources = build_sources(P, inp)
-    lof = lack_of_fit(P, sources, rng)
+    lof_tests = {}
+    lof = lack_of_fit(P, sources, rng, tests=lof_tests)
     if lof:
         sources = build_sources(P, inp, lof)
     mc = monte_carlo(P, sources, n, rng, k)
@@ -1400,6 +1414,7 @@ def evaluate(out, meta, cfg, n_draws=None):
               "seed": seed, "coverage_probability": coverage_probability(k),
               "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
     result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
+    result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
     for key in MC_KEYS:
         e = coeffs.get(key)
         if e is None or e.get("value") is None or key not in mc["u"]:
