@@ -305,6 +305,7 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
     err = {k: [] for k in unc.MC_KEYS}
     us = {k: [] for k in unc.MC_KEYS}
+    Us = {k: [] for k in unc.MC_KEYS}
     for _ in range(n_serials):
         tr, runs, R = simulate_runs(rng, su, g_lim, r_res, **kw)
         P = unc.Problem(runs, gamma, R, T0)
@@ -315,10 +316,13 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
         for k in unc.MC_KEYS:
             err[k].append(nom[k][0] - t[k])
             us[k].append(mc["u"][k])
+            Us[k].append(mc["U_p"][k])
     out = {}
     for k in unc.MC_KEYS:
-        e, u = np.array(err[k]), np.array(us[k])
-        out[k] = {"coverage": float(np.mean(np.abs(e) <= 2.0 * u)),
+        e, u, U = np.array(err[k]), np.array(us[k]), np.array(Us[k])
+        # coverage of the pipeline's U (k from the distribution) and of a fixed 2u
+        out[k] = {"coverage": float(np.mean(np.abs(e) <= U)),
+                  "coverage_2u": float(np.mean(np.abs(e) <= 2.0 * u)),
                   "ratio": float(np.mean(u) / np.sqrt(np.mean(e**2)))}
     return out
 
@@ -326,18 +330,21 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
 def test_coverage_with_the_declared_stand_errors():
     """Stand errors drawn within the lot.yaml limits (rectangular) plus the random errors.
 
-    Tolerance: each coefficient's k = 2 interval holds the truth in at least 92 %
-    of 300 serials (binomial 3-sigma below 95 % is 91.2 %); rectangular-dominated
-    coefficients (k0: voltmeter offset) legitimately reach ~100 %.  Pooled over
-    all coefficients the coverage is 95 % +- 3 %.  Not inflated: the mean u is
+    Tolerance: each coefficient's U (k from its Monte Carlo distribution, issue 11)
+    holds the truth in 92..99 % of 300 serials (binomial 3-sigma about 95.45 % is
+    91.8..99.1 %).  The rectangular-dominated k0 and K0 (voltmeter offset), which a
+    fixed k = 2 covers in 100 %, must come down to <= 98 %.  Pooled over all
+    coefficients the coverage is 95 % +- 3 %.  Not inflated: the mean u is
     within 0.85..1.20 of the rms of the actual errors (sampling of 300 serials
     ~ +-4 %, and the t-scaling of Type A variances from 6 strokes allows ~+12 %).
     """
     cov = coverage_run(300, DEMO_U, 5e-5, 0.01, seed=101, res_V=1e-7)
     pooled = np.mean([v["coverage"] for v in cov.values()])
     for k, v in cov.items():
-        assert v["coverage"] >= 0.92, (k, v)
+        assert 0.92 <= v["coverage"] <= 0.99, (k, v)
         assert 0.85 <= v["ratio"] <= 1.20, (k, v)
+    for k in ("k0", "K0"):
+        assert cov[k]["coverage"] <= 0.98 < cov[k]["coverage_2u"], (k, cov[k])
     assert 0.92 <= pooled <= 0.98, pooled
 
 
