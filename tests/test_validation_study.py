@@ -133,3 +133,20 @@ def test_small_study_counts_flag_codes(small_study):
     counted = {f for r in results if "flags" in r for f in r["flags"]}
     assert counted <= set(a["flags"])
     assert all(0.0 <= v <= 1.0 for v in a["flags"].values())
+
+
+def test_small_study_coverage_factor_and_flag_rate(small_study):
+    """Issue 11: k from each coefficient's distribution.  delta/M (fixture alignment,
+    rectangular, dominant) get k near p*sqrt(3) = 1.65, the many-source K1, K3, betaT
+    close to 2, and k0 more than its plain distribution needs (its U covers the worst
+    hysteresis pattern).  No systematic false alarm of the lack-of-fit flag on data
+    without curvature beyond the flag's criterion (k2, k3 across two mounts whose
+    composites differ flagged nearly every serial before the mount offset)."""
+    a, _ = small_study
+    c = a["coefficients"]
+    for k in ("deltaO", "deltaP", "MO", "MP"):
+        assert 1.6 <= c[k]["mean_k"] <= 1.8, (k, c[k]["mean_k"])
+    for k in ("K1", "K3", "k3", "betaT1", "betaT2"):
+        assert 1.9 <= c[k]["mean_k"] <= 2.1, (k, c[k]["mean_k"])
+    assert c["k0"]["mean_k"] > 2.0
+    assert a["flags"]["temperature_model_lack_of_fit"] <= 4 / 16
