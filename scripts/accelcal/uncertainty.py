@@ -1047,7 +1047,7 @@ def expanded_from_draws(P, sources, effs, keys, V, p):
     Returns
     -------
     (U, worst) : {key: U}, {key: h_worst} (worst only where the hysteresis
-        source is present; results units)
+        source is present and its worst pattern sets U; results units)
     """
     nom = propagate(P, Effects(1))
     y = np.array([nom[key][0] for key in keys])
@@ -1069,8 +1069,9 @@ def expanded_from_draws(P, sources, effs, keys, V, p):
                                              if sk != "hysteresis"]))
         R = np.stack([rest[key] for key in keys]) - y[:, None]
         Uw = np.quantile(np.abs(R + hw[:, None]), p, axis=1)
+        # recorded where the worst pattern, not the plain distribution, sets U
+        worst = {key: float(hw[i]) for i, key in enumerate(keys) if Uw[i] > U[i]}
         U = np.maximum(U, Uw)
-        worst = {key: float(hw[i]) for i, key in enumerate(keys)}
     return {key: float(U[i]) for i, key in enumerate(keys)}, worst
 
 
