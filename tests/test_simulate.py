@@ -37,3 +37,31 @@ def test_position_one_reads_plus_g_local(tmp_path):
     g = 9.8106 / 9.80665
     y_mA = (t["k0_g"] + g + t["k2_g_per_g2"] * g**2 + t["k3_g_per_g3"] * g**3) * t["K1_mA_per_g"]
     assert abs(float(row[3]) - y_mA * 1e-3 * t["sense_resistor_ohm"]) < 1e-7
+
+
+def test_demo_lot_verdicts(tmp_path):
+    """The demo truth (simulate.DEMO_TRUTH) puts lambdaT inside its 50 ug/degC limit by
+    more than U, and the last serial's betaT1 (the paper's 520 ppm/degC, raised to 560)
+    outside its 500 ppm/degC limit: three serials pass, one fails on betaT1 alone, each
+    against its simulated truth (not against numbers taken from the pipeline)."""
+    import yaml
+
+    from accelcal import archive, pipeline, runner
+
+    cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    cfg["uncertainty"]["mc_draws"] = 2000
+    lot = ROOT / "demo/archive/LDEMO-001"
+    meta = archive.load_lot(lot)
+    truths = simulate.write_lot(tmp_path, "LDEMO-001", 4, seed=1, truth=simulate.DEMO_TRUTH,
+                                serial_truths=simulate.DEMO_SERIAL_TRUTHS)
+    verdicts = {}
+    for e in meta["serials"]:
+        out = pipeline.process_serial(lot, meta, e, cfg)
+        res = runner.finish_results(out, meta, cfg, e, "t", "0" * 64)
+        st = res["conformity_statement"]
+        verdicts[e["serial"]] = (st["verdict"], tuple(st["failed"]), tuple(st["inconclusive"]))
+        t = truths[e["serial"]]
+        # the truth is what makes the verdict: betaT1 above 500 only where simulated so
+        assert (t["betaT1_ppm_per_degC"] > 500) == (st["verdict"] == "fail"), e["serial"]
+    assert verdicts == {"AL15-00001": ("pass", (), ()), "AL15-00002": ("pass", (), ()),
+                        "AL15-00003": ("pass", (), ()), "AL15-00004": ("fail", ("betaT1",), ())}

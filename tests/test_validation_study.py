@@ -92,7 +92,8 @@ def test_voltmeter_head_and_hysteresis_extensions_act_as_specified(tmp_path):
 def test_extensions_off_keep_the_demo_bytes(tmp_path):
     """Every extension at its default value writes exactly the pre-extension lot."""
     st = dict(simulate.EXTENSIONS)
-    simulate.write_lot(tmp_path / "a", "LDEMO-001", 1, seed=1, stand=st)
+    simulate.write_lot(tmp_path / "a", "LDEMO-001", 1, seed=1, stand=st,
+                       truth=simulate.DEMO_TRUTH, serial_truths=simulate.DEMO_SERIAL_TRUTHS)
     demo = ROOT / "demo/archive/LDEMO-001/AL15-00001"
     for p in sorted(demo.rglob("*.csv")):
         q = tmp_path / "a/LDEMO-001/AL15-00001" / p.relative_to(demo)

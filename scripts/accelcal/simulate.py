@@ -70,6 +70,18 @@ DEFAULT_TRUTH = {
     "fluct_tau_s": 300.0,
 }
 
+#: The embedded demo lot's truth (``simulate.py`` CLI, ``--truth demo``, the default):
+#: DEFAULT_TRUTH (also the validation study's and the tests') with lambdaT inside its
+#: 50 ug/degC limit by more than U (the paper's -45 ug/degC is inside by 5 ug/degC, less
+#: than U ~ 5.3: every serial inconclusive) and a launch-to-launch sigmaL whose
+#: five-launch chi-square interval stays below the 50 ug k0L limit; the last serial
+#: carries the paper's own betaT1 (520 ppm/degC, outside the 500 ppm/degC limit) raised
+#: to 560 so that the per-serial spread (20 ppm/degC) keeps it outside by more than U:
+#: the demo shows a pass and an honest fail (issue 11).
+DEMO_TRUTH = {"lambdaT1_g_per_degC": -2.5e-5, "lambdaT2_g_per_degC": -3.0e-5,
+              "sigmaL_g": 2.5e-6}
+DEMO_SERIAL_TRUTHS = {4: {"betaT1_ppm_per_degC": 560.0}}
+
 DEFAULT_STAND = {
     "g_local_m_s2": 9.8106,
     "reference_temperature_C": 20,
@@ -463,7 +475,7 @@ def write_serial(serial_dir, truth, stand, R_ohm, rng):
 
 
 def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=None,
-              spread=True, serial_prefix="AL15-"):
+              spread=True, serial_prefix="AL15-", serial_truths=None):
     """Write a whole simulated lot; returns {serial: truth dict with run details}.
 
     Parameters
@@ -472,6 +484,9 @@ def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=N
         Archive folder; the lot goes to ``archive/lot``.
     truth, stand : dict, optional
         Overrides of DEFAULT_TRUTH / DEFAULT_STAND.
+    serial_truths : dict, optional
+        {serial number (1-based): overrides of the base truth for that serial}; the
+        random draws are the same with or without them.
     """
     base = {**DEFAULT_TRUTH, **(truth or {})}
     st = {**EXTENSIONS, **DEFAULT_STAND, **(stand or {})}
@@ -482,7 +497,7 @@ def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=N
     for i in range(n_serials):
         s = f"{serial_prefix}{i + 1:05d}"
         R = 1000.0 + round(float(rng.normal(0, 0.05)), 2)
-        tr = serial_truth(base, rng, spread)
+        tr = serial_truth({**base, **(serial_truths or {}).get(i + 1, {})}, rng, spread)
         info = write_serial(lot_dir / s, tr, st, R, rng)
         serials.append((s, R))
         truths[s] = {**tr, **info, "sense_resistor_ohm": R}
@@ -579,11 +594,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--long-launch-s", type=float, default=None,
                     help="duration of the long stability launch (s)")
+    ap.add_argument("--truth", choices=("demo", "default"), default="demo",
+                    help="demo: DEMO_TRUTH (the embedded demo lot); default: DEFAULT_TRUTH")
     a = ap.parse_args(argv)
     stand = {}
     if a.long_launch_s:
         stand["launches_s"] = [600, 600, 600, 600, a.long_launch_s]
-    write_lot(a.archive, a.lot, a.serials, a.seed, stand=stand)
+    demo = a.truth == "demo"
+    write_lot(a.archive, a.lot, a.serials, a.seed, stand=stand,
+              truth=DEMO_TRUTH if demo else None,
+              serial_truths=DEMO_SERIAL_TRUTHS if demo else None)
     print(os.path.join(a.archive, a.lot))
 
 
