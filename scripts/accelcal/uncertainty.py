@@ -117,6 +117,16 @@ SERIES = {"K0": ("all", "K0"), "K1": ("all", "K1"), "K2": ("all", "K2"), "K3": (
 #: (``COEF_ROWS``, the rows of ``Problem.Xs`` and of ``Effects.dB``) between the
 #: two ratios, so that the series of each run set are adjacent.
 COEF_ROWS = ("K0", "K1", "K2", "K3", "MiP", "M")
+
+#: Per-run ratio series fitted by the hinge after the coefficient rows (issue 11: k2, k3
+#: are reported from hinge fits of the per-run ratios, so their lack of fit is tested on
+#: these): name -> (run set, row of the numerator in QUANTITIES).
+RATIO_SERIES = {"k2": ("all", 3), "k3": ("all", 4)}
+
+
+def series_set(name):
+    """Run set of a hinge series tested for lack of fit (SERIES or RATIO_SERIES)."""
+    return SERIES[name][0] if name in SERIES else RATIO_SERIES[name][0]
 QUANTITIES = ("k0",) + COEF_ROWS + ("delta",)
 
 
@@ -633,8 +643,12 @@ def propagate(P, E, per_run=False):
         idx = P.sets[set_name]
         if idx.size:
             Y = (S[idx, row] / S[idx, 2])[:, None, :]
+            if key in E.lof:
+                Y = Y + E.lof[key].T[:, None, :]
             fits[key] = _hinge_batch(P, set_name, dT[idx] if dT.ndim == 1 else dT[:, idx],
                                      Y)[:, 0]
+            if key in RATIO_SERIES:
+                series[key] = Y[:, 0]
     out = {}
     K1 = fits["K1"][0]
     out["K1"] = K1
@@ -855,7 +869,7 @@ def build_sources(P, inp, lof_std=None):
             "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
     if lof_std:
         names = sorted(lof_std)
-        sizes = [P.sets[SERIES[s][0]].size for s in names]
+        sizes = [P.sets[series_set(s)].size for s in names]
         offs = np.cumsum([0] + sizes)
         std = np.concatenate([np.full(sz, lof_std[s][0]) for s, sz in zip(names, sizes)])
         dofs = np.concatenate([np.full(sz, lof_std[s][1]) for s, sz in zip(names, sizes)])
@@ -876,7 +890,7 @@ def build_sources(P, inp, lof_std=None):
     return {k: src[k] for k in SOURCES if k in src}
 
 
-def lack_of_fit(P, sources, rng, n=2000):
+def lack_of_fit(P, sources, rng, n=2000, tests=None):
     """Std (series units) and dof of the hinge lack of fit, where runs exceed parameters.
 
     The residual variance of the nominal hinge fit (rss/dof) minus the mean
@@ -885,7 +899,11 @@ def lack_of_fit(P, sources, rng, n=2000):
     where the excess is significant (rss/dof above the predicted variance
     times the 95 % point of chi2_dof/dof): with dof = 2 an insignificant excess
     is mostly the scatter of the residual itself.
+
+    ``tests`` (a dict, optional) receives {series: (p-value, dof)} of every
+    series tested, for the family-wise flag (pipeline.finish_flags).
     """
+    from scipy.special import chdtrc
     out = {}
     indep = [sources[k] for k in ("typeA", "head", "resolution", "level", "hysteresis")
              if k in sources]
@@ -897,21 +915,31 @@ def lack_of_fit(P, sources, rng, n=2000):
     nom = propagate(P, Effects(1), per_run=True)
     uT = math.hypot(*(sources[k].std[0] if k in sources else 0.0
                       for k in ("temperature", "item_temperature")))
-    for s, (set_name, _) in SERIES.items():
+    for s in list(SERIES) + list(RATIO_SERIES):
+        set_name = series_set(s)
         idx = P.sets[set_name]
         if idx.size == 0 or s not in ser:
             continue
-        dof = idx.size - len(P.use[set_name])
+        # the joint series of both mounts (k0, K1, k2, k3 ...) may differ by a constant
+        # between the mounts: the cross-axis terms make each mount's composite its own
+        # (docs/validation-study.md), and the reported value is their mean.  That offset
+        # is not a failure of the temperature model: it is fitted away before the test
+        # (one dof less), as it would otherwise flag nearly every serial with Kpp != Koo
+        X = temperature.hinge_design(P.dT[idx])[:, P.use[set_name]]
+        mi = P.mount_index[idx]
+        if set_name == "all" and 0 < mi.sum() < mi.size:
+            X = np.column_stack([X, mi - mi.mean()])
+        dof = idx.size - X.shape[1]
         if dof <= 0:
             continue
         y = nom["_series"][s][0]
-        H = P.H[set_name]
-        c = np.nan_to_num(H @ y)
-        X = temperature.hinge_design(P.dT[idx])
-        r = y - X @ c
+        c = np.nan_to_num(P.H[set_name] @ y)          # the reported hinge (slopes below)
+        r = y - X @ np.linalg.lstsq(X, y, rcond=None)[0]
         rss_dof = float(r @ r) / dof
         slope = np.where(P.dT[idx] > 0, c[1], c[2])
         pred = float(np.mean(np.var(ser[s], axis=0, ddof=1) + (slope * uT) ** 2))
+        if tests is not None:
+            tests[s] = (float(chdtrc(dof, rss_dof * dof / pred)) if pred > 0 else 0.0, dof)
         # only a significant lack of fit (5 % F test against the predicted run scatter)
         if rss_dof > pred * chi2_quantile(0.95, dof) / dof:
             out[s] = (math.sqrt(rss_dof - pred), dof)
@@ -995,7 +1023,56 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
         us = np.std(np.stack([out[key] for key in got]), axis=1, ddof=1)
         for i, key in enumerate(got):
             res["u_source"][key][sk] = float(us[i])
+    if got:
+        res["U_p"], res["hysteresis_worst"] = expanded_from_draws(
+            P, sources, effs, got, V, p)
     return res
+
+
+def expanded_from_draws(P, sources, effs, keys, V, p):
+    """Expanded uncertainty from the Monte Carlo distribution (GUM S1 7.7, issue 11).
+
+    U is the half-width of the interval centred on the estimate that holds the
+    fraction p of the draws: the p-quantile of |Y - y| (y the nominal value).
+    A rectangular-dominated coefficient thus gets U ~ 1.65 u at p = 95.45 %
+    instead of the normal 2 u, a Type A one with few dof the wider t-like tail.
+
+    The hysteresis is a two-point source whose value is fixed by the programme
+    (the same branch pattern for every serial tested on it), not a fresh draw
+    per serial: U must cover, with probability p, the worst admissible pattern
+    (each setpoint on either branch) combined with the other sources, i.e.
+    U >= the p-quantile of |h_worst + (Y_rest - y)|, with h_worst the pattern
+    of the 2^ns (ns the setpoints) whose effect on the coefficient is largest.
+
+    Returns
+    -------
+    (U, worst) : {key: U}, {key: h_worst} (worst only where the hysteresis
+        source is present and its worst pattern sets U; results units)
+    """
+    nom = propagate(P, Effects(1))
+    y = np.array([nom[key][0] for key in keys])
+    U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
+    worst = {}
+    if "hysteresis" in effs and len(effs) > 1:
+        src = sources["hysteresis"]
+        ns = src.shape[0]
+        if ns <= 12:          # every pattern (2^ns)
+            pat = (((np.arange(2 ** ns)[:, None] >> np.arange(ns)) & 1) * 2.0 - 1.0)
+        else:                 # a linear model's worst pattern: the signs of the sensitivities
+            pat = np.vstack([np.eye(ns), -np.eye(ns)])
+        h = propagate(P, src.effects(src.std[0] * pat))
+        H = np.stack([h[key] for key in keys]) - y[:, None]
+        if ns > 12:
+            H = np.sum(np.abs(H[:, :ns] - H[:, ns:]) / 2.0, axis=1, keepdims=True)
+        hw = H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
+        rest = propagate(P, Effects.combine([E for sk, E in effs.items()
+                                             if sk != "hysteresis"]))
+        R = np.stack([rest[key] for key in keys]) - y[:, None]
+        Uw = np.quantile(np.abs(R + hw[:, None]), p, axis=1)
+        # recorded where the worst pattern, not the plain distribution, sets U
+        worst = {key: float(hw[i]) for i, key in enumerate(keys) if Uw[i] > U[i]}
+        U = np.maximum(U, Uw)
+    return {key: float(U[i]) for i, key in enumerate(keys)}, worst
 
 
 # --------------------------------------------------------------------------------------
@@ -1315,6 +1392,9 @@ def evaluate(out, meta, cfg, n_draws=None):
     """
     ucfg = cfg.get("uncertainty", {})
     k = float(ucfg.get("coverage_factor", 2.0))
+    # "distribution" (default): k of each coefficient from its Monte Carlo distribution
+    # at p = erf(coverage_factor / sqrt 2); "fixed": U = coverage_factor * u throughout
+    method = ucfg.get("coverage_method", "distribution")
     n = int(n_draws or ucfg.get("mc_draws", 10000))
     res = out["results"]
     coeffs = res["coefficients"]
@@ -1325,7 +1405,8 @@ def evaluate(out, meta, cfg, n_draws=None):
     hT = (coeffs.get("hT") or {}).get("value")
     inp = stand_inputs(meta, cfg, out["R_ohm"], hT)
     sources = build_sources(P, inp)
-    lof = lack_of_fit(P, sources, rng)
+    lof_tests = {}
+    lof = lack_of_fit(P, sources, rng, tests=lof_tests)
     if lof:
         sources = build_sources(P, inp, lof)
     mc = monte_carlo(P, sources, n, rng, k)
@@ -1334,15 +1415,25 @@ def evaluate(out, meta, cfg, n_draws=None):
               "seed": seed, "coverage_probability": coverage_probability(k),
               "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
     result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
+    result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
     for key in MC_KEYS:
         e = coeffs.get(key)
         if e is None or e.get("value") is None or key not in mc["u"]:
             continue
         u = mc["u"][key]
         lo, hi = mc["interval"][key]
+        kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
+        if method == "distribution" and u > 0:
+            # the coverage factor of the combined error's own distribution, rounded up
+            # to 0.01 so that U = k * u holds exactly with the printed k
+            kk = max(math.ceil(mc["U_p"][key] / u * 100.0 - 1e-9) / 100.0, 1.0)
+            basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
+                     f"({n} draws, GUM S1): the interval centred on the value holding "
+                     f"{100 * coverage_probability(k):.2f} % of the draws")
+            if key in mc["hysteresis_worst"]:
+                basis += ", covering the worst hysteresis branch pattern with the other sources"
         result["coefficients"][key] = {
-            "U": k * u, "k": k, "coverage_interval": [lo, hi],
-            "U_basis": f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"}
+            "U": kk * u, "k": kk, "coverage_interval": [lo, hi], "U_basis": basis}
         result["u"][key] = u
         result["u_gum"][key] = u_gum.get(key)
         result["budget"][key] = [
@@ -1430,6 +1521,10 @@ def budget_tables(ub, coeffs):
             "uc": [fmt2(conv(c[0], c[3], ub["u"][c[0]])) for c in present],
             "ugum": [fmt2(conv(c[0], c[3], ub["u_gum"][c[0]])) for c in present],
             "U": [fmt2(conv(c[0], c[3], ub["coefficients"][c[0]]["U"])) for c in present],
-            "k": ub["coefficients"][present[0][0]]["k"],
+            # one k per column (issue 11: from each coefficient's distribution); "k" is the
+            # common value when every column shares it, else None
+            "ks": [ub["coefficients"][c[0]]["k"] for c in present],
+            "k": (ub["coefficients"][present[0][0]]["k"]
+                  if len({ub["coefficients"][c[0]]["k"] for c in present}) == 1 else None),
         })
     return tables
