@@ -53,7 +53,9 @@ hysteresis:
   dwell_fraction: 0.1          # |dT/dt| below this fraction of the ramp rate: dwell, no leg
 
 uncertainty:                   # see docs/uncertainty.md
-  coverage_factor: 2.0         # k of every U (coverage probability erf(k/sqrt2) = 95.45 %)
+  coverage_factor: 2.0         # sets the coverage probability erf(k/sqrt2) = 95.45 % of every U
+  coverage_method: distribution  # distribution: k = U/u from each coefficient's Monte Carlo
+                                 # distribution (docs/uncertainty.md); fixed: U = coverage_factor * u
   mc_draws: 10000              # Monte Carlo draws per serial (GUM S1), >= 10^4
   seed: 20261213               # combined with the serial name: same archive -> same U
   voltmeter_error: both        # offset | gain | both: how "% of range" acts on readings

@@ -69,6 +69,7 @@ properties:
     required: [coverage_factor, mc_draws, seed]
     properties:
       coverage_factor: {type: number, minimum: 1}
+      coverage_method: {enum: [distribution, fixed]}
       mc_draws: {type: integer, minimum: 100}
       seed: {type: integer}
       voltmeter_error: {enum: [offset, gain, both]}
