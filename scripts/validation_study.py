@@ -223,9 +223,10 @@ def aggregate(results):
             ks = [r["rows"][k].get("k") for r in ok if k in r["rows"]]
             ks = [x for x in ks if x is not None]
             n = e.size
-            coef[k] = {"n": n, "bias": float(e.mean()), "bias_se": float(e.std(ddof=1) / math.sqrt(n))
-                       if n > 1 else None,
-                       "bias_in_u": float(e.mean() / np.mean(u)), "rms_err": float(np.sqrt(np.mean(e ** 2))),
+            coef[k] = {"n": n, "bias": float(e.mean()),
+                       "bias_se": float(e.std(ddof=1) / math.sqrt(n)) if n > 1 else None,
+                       "bias_in_u": float(e.mean() / np.mean(u)),
+                       "rms_err": float(np.sqrt(np.mean(e ** 2))),
                        "mean_u": float(np.mean(u)), "coverage": float(cov.mean()),
                        "interval": k in unc.ASYMMETRIC,
                        # the coverage factor U/u the pipeline used (issue 11: from each
@@ -267,8 +268,7 @@ def markdown(agg, meta):
             for k, c in a["coefficients"].items():
                 unit, sc_ = UNITS.get(k, ("", 1))
                 if sc_ == "rel":
-                    tr = 1e6 / 1.30
-                    f = lambda x: x * tr  # noqa: E731
+                    f = lambda x: x * (1e6 / 1.30)  # noqa: E731
                 else:
                     f = lambda x, s=sc_: x * s  # noqa: E731
                 cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")

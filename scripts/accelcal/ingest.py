@@ -129,7 +129,7 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise InputError([_not_utf8(raw, e, rel)])
+        raise InputError([_not_utf8(raw, e, rel)]) from None
     cr = text.find("\r")
     while cr >= 0 and text.startswith("\r\n", cr):
         cr = text.find("\r", cr + 2)
