@@ -11,7 +11,7 @@ import sys
 import pytest
 import yaml
 
-from accelcal import fastrender, runner, simulate, stamps
+from accelcal import runner, simulate, stamps
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -165,31 +165,92 @@ def test_config_fingerprint_ignores_paths_and_batch_only():
     assert stamps.config_fingerprint({**cfg, "random": {**cfg["random"], "tP": 2.7}}) != fp
 
 
-HTML = ("<html lang='en'><body><h1>Memo test</h1><p>" + "Scale factor K1 and bias k0, "
-        "temperature coefficients. " * 30 + "</p><table>" + "".join(
-            f"<tr><td>{i}</td><td class='hash'>{i:064x}</td></tr>" for i in range(30))
-        + "</table></body></html>")
+def test_a_batch_patches_no_library(tmp_path):
+    """WeasyPrint, pyphen and pydyf are used as released: no run-time patch (issue 16).
+
+    The former ``fastrender`` memos are gone: font subsetting is HarfBuzz's (≈ 2 ms a
+    certificate), pyphen is never asked (no ``lang`` on the elements) and the streams are
+    deflated once by the render's own finisher.  A renamed library attribute can no longer
+    break every serial.
+    """
+    import pydyf
+    import pyphen
+    import weasyprint
+    from weasyprint.pdf import fonts as wfonts
+    from weasyprint.text import line_break
+
+    def state():
+        return (wfonts.Font.subset, pydyf.PDF.write, pydyf.Stream.data,
+                pyphen.language_fallback, line_break.pyphen.language_fallback,
+                weasyprint.HTML.write_pdf, weasyprint.Document.write_pdf)
+
+    before = state()
+    simulate.write_lot(tmp_path / "arch", "LP-9", n_serials=1, seed=4, stand=FAST_STAND)
+    lot_dir = tmp_path / "arch" / "LP-9"
+    meta = yaml.safe_load((lot_dir / "lot.yaml").read_text())
+    runner.run_chunk(lot_dir, tmp_path / "res" / "LP-9", [s["serial"] for s in meta["serials"]],
+                     load_cfg(), tmp_path / "status.json")
+    assert list((tmp_path / "res" / "LP-9").glob("*/certificate.pdf"))
+    assert state() == before
+    for f in state():
+        assert not hasattr(f, "__wrapped__") and not hasattr(f, "cache_info"), f
 
 
-def test_fastrender_memo_gives_identical_pdf_bytes():
+def _streams(pdf):
+    """{(page number or object kind, index): decoded bytes} of a PDF's streams (pypdf)."""
+    import io
+
+    from pypdf import PdfReader
+
+    r = PdfReader(io.BytesIO(pdf))
+    out = {}
+    for i, page in enumerate(r.pages):
+        out[("page", i)] = page.get_contents().get_data()
+    return out
+
+
+def test_deflate_finisher_keeps_the_content_and_reproducibility():
+    """Streams deflated by the render's finisher (level 5, once) decode to what pydyf's own
+    level-9 deflate gives: same page content, same text; renders stay byte-identical and
+    the repeated streams (font subsets) are taken from the previous render."""
+    import zlib
+
+    import pydyf
+
     from accelcal import certificate
 
-    fastrender.uninstall()
-    try:
-        plain = certificate.html_to_pdf(HTML, date="2026-12-01")
-        assert fastrender.install()
-        h0 = fastrender.stats()["hits"]
-        first = certificate.html_to_pdf(HTML, date="2026-12-01")
-        again = certificate.html_to_pdf(HTML, date="2026-12-01")
-        assert fastrender.stats()["hits"] > h0          # the second render reused subsets
-        assert first == plain and again == plain
-        # a different glyph set or date is a different subset: still identical to uncached
-        other = HTML.replace("Memo test", "Memo test: Ωµ°")
-        cached_other = certificate.html_to_pdf(other, date="2027-01-02")
-        fastrender.uninstall()
-        assert certificate.html_to_pdf(other, date="2027-01-02") == cached_other
-    finally:
-        fastrender.install()
+    html = ("<html><body><h1>Deflate test</h1><p>" + "Scale factor K1 and bias k0. " * 40
+            + "</p><table>" + "".join(f"<tr><td>{i}</td><td>{i:064x}</td></tr>"
+                                      for i in range(30)) + "</table></body></html>")
+    ours = certificate.html_to_pdf(html, date="2026-12-01")
+    assert certificate.html_to_pdf(html, date="2026-12-01") == ours      # reproducible
+    assert certificate._DEFLATED                     # kept for the next render
+    # the same document with pydyf deflating (finisher without the deflate step)
+    plain_finish = []
+
+    def no_deflate(document, pdf):
+        pdf.catalog["Lang"] = pydyf.String(certificate.PDF_LANG)
+        plain_finish.append(True)
+
+    weasy, css, fonts = certificate._weasy()
+    doc = weasy.HTML(string=html, base_url=certificate.TEMPLATES.as_uri() + "/",
+                     url_fetcher=certificate._fetcher())
+    with certificate._source_date_epoch(certificate.date_epoch("2026-12-01")):
+        theirs = doc.write_pdf(stylesheets=[css], font_config=fonts, finisher=no_deflate,
+                               pdf_variant=certificate.PDF_VARIANT)
+    assert plain_finish
+    assert ours != theirs
+    assert _streams(ours) == _streams(theirs)
+    assert certificate.pdf_page_texts(ours) == certificate.pdf_page_texts(theirs)
+    assert "Scale factor K1 and bias k0." in certificate.pdf_page_texts(ours)[0]
+    # a stream really is deflated at DEFLATE_LEVEL: the raw page stream re-deflated matches
+    from pypdf import PdfReader
+    import io
+
+    content = PdfReader(io.BytesIO(ours)).pages[0]["/Contents"].get_object()
+    raw = content.get_data()
+    assert content._data == zlib.compress(raw, certificate.DEFLATE_LEVEL)
+    assert content["/Filter"] == "/FlateDecode"
 
 
 def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):

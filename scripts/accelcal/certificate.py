@@ -29,6 +29,7 @@ from pathlib import Path
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
 PDF_VARIANT = "pdf/a-3b"
+PDF_LANG = "en"
 
 _ENV = None
 _CSS = None
@@ -216,15 +217,23 @@ def html_to_pdf(html, attachments=None, date=None, variant=PDF_VARIANT, assets=N
                                   url_fetcher=_fetcher())
             return doc.write_pdf(stylesheets=[css], font_config=fonts, attachments=att,
                                  pdf_variant=variant, uncompressed_pdf=False,
-                                 finisher=_dedupe_af)
+                                 finisher=_finish)
     finally:
         _ASSETS.clear()
 
 
-def _dedupe_af(document, pdf):
-    """WeasyPrint 70 lists each attachment twice in the catalog's /AF: keep one of each."""
+def _finish(document, pdf):
+    """WeasyPrint's ``finisher`` (its public post-processing hook, before the file is written).
+
+    * ``/Lang``: the document language is set here, not by ``<html lang>``: a ``lang``
+      on the elements makes WeasyPrint ask pyphen for a hyphenation dictionary at each
+      line it wraps (``hyphens: manual`` or not), ≈ 3,000 calls a certificate.
+    * ``/AF``: WeasyPrint 70 lists each attachment twice in the catalog: keep one of each.
+    * Streams deflated once, here (:func:`_deflate_streams`).
+    """
     import pydyf
 
+    pdf.catalog["Lang"] = pydyf.String(PDF_LANG)
     af = pdf.catalog.get("AF")
     if af is not None:
         seen, keep = set(), pydyf.Array()
@@ -233,6 +242,45 @@ def _dedupe_af(document, pdf):
                 seen.add(ref)
                 keep.append(ref)
         pdf.catalog["AF"] = keep
+    _deflate_streams(pdf)
+
+
+#: zlib level of the PDF's streams.  pydyf deflates at level 9, and twice (once to hash the
+#: document for its /ID, once to write it): 80 ms of a certificate's pages, fonts and
+#: attachment.  Level 5 takes 6 ms for 3 % more bytes (docs/performance.md).
+DEFLATE_LEVEL = 5
+_DEFLATED = {}       # sha256 of raw bytes -> deflated bytes, of the previous document's streams
+
+
+def _deflate_streams(pdf):
+    """Deflate every stream pydyf would compress, once; reuse what the last PDF had.
+
+    A stream to compress (``compress`` true, content all ``bytes``) becomes the same
+    stream already deflated: ``/Filter /FlateDecode`` in its dictionary, ``compress``
+    off, so pydyf writes the bytes as they are.  The dictionary keeps pydyf's key order
+    (``Filter`` then ``Length``).  Equal raw bytes give equal deflated bytes, so the
+    streams that repeat from one certificate to the next (font subsets, the sRGB
+    profile) are deflated once per process; only the previous document's streams are
+    kept.  A stream of another shape is left to pydyf.
+    """
+    import zlib
+
+    kept = {}
+    for obj in pdf.objects:
+        items = getattr(obj, "stream", None)
+        if not getattr(obj, "compress", False) or not isinstance(items, list) \
+                or not all(isinstance(i, bytes) for i in items) \
+                or not isinstance(getattr(obj, "extra", None), dict):
+            continue
+        raw = b"\n".join(items)
+        key = hashlib.sha256(raw).digest()
+        data = kept.get(key) or _DEFLATED.get(key) or zlib.compress(raw, DEFLATE_LEVEL)
+        kept[key] = data
+        obj.extra["Filter"] = "/FlateDecode"
+        obj.stream = [data]
+        obj.compress = False
+    _DEFLATED.clear()
+    _DEFLATED.update(kept)
 
 
 def render_certificate(context):

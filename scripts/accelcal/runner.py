@@ -381,11 +381,10 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
         serials' statuses) and ``files`` ({path relative to the results root:
         :func:`accelcal.batches.file_record`} of every output vouched for).
     """
-    from . import batches, fastrender, stamps
+    from . import batches, stamps
 
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
-    fastrender.install()
     version = software_version()
     cfg_sha = config_sha256(cfg)
     cfg_fp = stamps.config_fingerprint(cfg)
