@@ -97,7 +97,61 @@ def env():
                                   autoescape=True, undefined=jinja2.StrictUndefined,
                                   trim_blocks=True, lstrip_blocks=True)
         _ENV.filters["sig"] = fmt_sig
+        _ENV.globals["text_table"] = text_table
     return _ENV
+
+
+def text_table(header, rows, align):
+    """Body of a ``<pre>`` table: columns padded to their widest cell, two spaces apart.
+
+    WeasyPrint lays out every table cell as its own block (≈ 0.6 ms a cell, half the
+    render of the certificate's tables); a preformatted block of monospace lines costs a
+    small part of that.  The certificate's numeric tables are therefore set as text.
+
+    Parameters
+    ----------
+    header : list of list of str
+        Header lines (one list of column titles per line), set in ``<b class="th">``.
+    rows : list
+        A row is a list of cells (str, or ``(str, css_class)`` for a coloured cell), or a
+        str: a note line under the previous row (``<span class="why">``, indented).
+    align : str
+        One letter per column: ``l`` left, ``r`` right.
+
+    Returns
+    -------
+    markupsafe.Markup
+        Escaped lines joined by newlines, for ``<pre class="tt">``.
+    """
+    from markupsafe import Markup, escape
+
+    def text(c):
+        return c[0] if isinstance(c, tuple) else str(c)
+
+    cells = [r for r in header] + [r for r in rows if not isinstance(r, str)]
+    widths = [max(len(text(r[i])) for r in cells) for i in range(len(align))]
+
+    def line(r):
+        out = []
+        for i, (c, a, w) in enumerate(zip(r, align, widths)):
+            t = text(c)
+            pad = " " * (w - len(t))
+            if i == len(align) - 1 and a == "l":
+                pad = ""                  # no trailing blanks
+            t = escape(t)
+            if isinstance(c, tuple):
+                t = Markup('<span class="{}">{}</span>').format(c[1], t)
+            out.append(Markup(pad) + t if a == "r" else t + Markup(pad))
+        return Markup("  ").join(out)
+
+    lines = [Markup('<b class="th">{}</b>').format(Markup("\n").join(line(h) for h in header))]
+    for r in rows:
+        if isinstance(r, str):
+            lines.append(Markup('<span class="why">{}</span>').format(
+                " " * (widths[0] + 2) + r))
+        else:
+            lines.append(line(r))
+    return Markup("\n").join(lines)
 
 
 def fmt_sig(v, digits=6):
