@@ -320,3 +320,34 @@ def test_bundled_fonts_only(issued):
         walk(page["/Resources"])
     assert names and names <= {"CertSans", "CertSans-Bold", "CertSans-Oblique", "CertMono",
                                "CertMono-Bold"}, names
+
+
+def test_text_table_aligns_columns_escapes_and_keeps_notes():
+    """The certificate's numeric tables are preformatted text (docs/performance.md): every
+    row's cells start (left-aligned) or end (right-aligned) in the same character column,
+    cell text is escaped, coloured cells keep their class, notes sit under their row."""
+    import html as _html
+
+    rows = [["scale factor", "K1", "1.318380", "0.000089", "mA/g"],
+            "not evaluated: <b>no</b> data",
+            ["bias", "k0", ("-0.00331", "verdict-fail"), "[0.8e-5 … 4.0e-5]", "g"],
+            ["cross-coupling on a_i*a_P", "MiP", "4.1e-5", "3.2e-5", "mA/g²"]]
+    out = str(certificate.text_table([["quantity", "symbol", "value", "U (k = 2)", "unit"]],
+                                     rows, "llrrl"))
+    assert "&lt;b&gt;no&lt;/b&gt;" in out
+    assert '<span class="verdict-fail">-0.00331</span>' in out
+    plain = [_html.unescape(re.sub(r"<[^>]+>", "", ln)) for ln in out.split("\n")]
+    table = [ln for i, ln in enumerate(plain) if i != 2]           # header + 3 rows
+    note = plain[2]
+    cells = [[r[0], r[1], r[2] if isinstance(r[2], str) else r[2][0], r[3], r[4]]
+             for r in [["quantity", "symbol", "value", "U (k = 2)", "unit"]]
+             + [r for r in rows if not isinstance(r, str)]]
+    starts = [[ln.index(c, 0 if j == 0 else ln.index(cells[i][j - 1]) + len(cells[i][j - 1]))
+               for j, c in enumerate(cells[i])] for i, ln in enumerate(table)]
+    ends = [[s + len(c) for s, c in zip(st, cs)] for st, cs in zip(starts, cells)]
+    for col, how in enumerate("llrrl"):
+        edge = {st[col] for st in starts} if how == "l" else {e[col] for e in ends}
+        assert len(edge) == 1, (col, edge, table)
+    assert note.strip() == "not evaluated: <b>no</b> data"
+    assert note.index("not") == starts[0][1]            # indented to the second column
+    assert all(not ln.endswith(" ") for ln in plain)
