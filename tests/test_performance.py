@@ -213,9 +213,11 @@ def test_deflate_finisher_keeps_the_content_and_reproducibility():
     """Streams deflated by the render's finisher (level 5, once) decode to what pydyf's own
     level-9 deflate gives: same page content, same text; renders stay byte-identical and
     the repeated streams (font subsets) are taken from the previous render."""
+    import io
     import zlib
 
     import pydyf
+    from pypdf import PdfReader
 
     from accelcal import certificate
 
@@ -223,8 +225,10 @@ def test_deflate_finisher_keeps_the_content_and_reproducibility():
             + "</p><table>" + "".join(f"<tr><td>{i}</td><td>{i:064x}</td></tr>"
                                       for i in range(30)) + "</table></body></html>")
     ours = certificate.html_to_pdf(html, date="2026-12-01")
+    kept = dict(certificate._DEFLATED)               # this render's streams, for the next
+    assert len(kept) >= 3                            # pages, font subsets, sRGB profile
     assert certificate.html_to_pdf(html, date="2026-12-01") == ours      # reproducible
-    assert certificate._DEFLATED                     # kept for the next render
+    assert certificate._DEFLATED == kept             # the same streams, reused
     # the same document with pydyf deflating (finisher without the deflate step)
     plain_finish = []
 
@@ -244,9 +248,6 @@ def test_deflate_finisher_keeps_the_content_and_reproducibility():
     assert certificate.pdf_page_texts(ours) == certificate.pdf_page_texts(theirs)
     assert "Scale factor K1 and bias k0." in certificate.pdf_page_texts(ours)[0]
     # a stream really is deflated at DEFLATE_LEVEL: the raw page stream re-deflated matches
-    from pypdf import PdfReader
-    import io
-
     content = PdfReader(io.BytesIO(ours)).pages[0]["/Contents"].get_object()
     raw = content.get_data()
     assert content._data == zlib.compress(raw, certificate.DEFLATE_LEVEL)
