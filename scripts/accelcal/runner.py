@@ -355,11 +355,10 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
         serials' statuses) and ``files`` ({path relative to the results root:
         :func:`accelcal.batches.file_record`} of every output vouched for).
     """
-    from . import batches, fastrender, stamps
+    from . import batches, stamps
 
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
-    fastrender.install()
     version = fingerprint.software_version()
     cfg_sha = fingerprint.config_sha256(cfg)       # the statement's (results.json)
     cfg_fp = fingerprint.run_config_sha256(cfg)    # what decides a rerun (the stamps)
