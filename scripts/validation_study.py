@@ -33,7 +33,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 
 from accelcal import archive, model, pipeline, runner, simulate  # noqa: E402
-from accelcal import uncertainty as unc  # noqa: E402
+from accelcal import random_components as rcomp  # noqa: E402
 from accelcal.ingest import InputError  # noqa: E402
 
 ARCSEC = math.pi / 648000.0
@@ -227,7 +227,7 @@ def aggregate(results):
                        if n > 1 else None,
                        "bias_in_u": float(e.mean() / np.mean(u)), "rms_err": float(np.sqrt(np.mean(e ** 2))),
                        "mean_u": float(np.mean(u)), "coverage": float(cov.mean()),
-                       "interval": k in unc.ASYMMETRIC,
+                       "interval": k in rcomp.ASYMMETRIC,
                        # the coverage factor U/u the pipeline used (issue 11: from each
                        # coefficient's Monte Carlo distribution, not always 2)
                        "mean_k": float(np.mean(ks)) if ks else None}

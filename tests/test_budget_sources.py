@@ -11,10 +11,12 @@ import math
 import numpy as np
 import pytest
 import yaml
+from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
 
 from accelcal import archive, model, simulate
-from accelcal import uncertainty as unc
-from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
+from accelcal import budget_sources as bsrc
+from accelcal import propagation as prop
+from accelcal import random_components as rcomp
 
 R3 = math.sqrt(3.0)
 GAMMA = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
@@ -28,12 +30,12 @@ def _meta(su):
 def problem():
     rng = np.random.default_rng(11)
     tr, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0)
-    return tr, unc.Problem(runs, GAMMA, R, T0), R
+    return tr, prop.Problem(runs, GAMMA, R, T0), R
 
 
 def _by_source(P, su, R, hT=None):
-    inp = unc.stand_inputs(_meta(su), CFG, R, hT)
-    return inp, unc.gum_first_order(P, unc.build_sources(P, inp))[1]
+    inp = bsrc.stand_inputs(_meta(su), CFG, R, hT)
+    return inp, prop.gum_first_order(P, bsrc.build_sources(P, inp))[1]
 
 
 def test_head_angle_effect_is_eq1_at_the_perturbed_angles(problem):
@@ -41,14 +43,14 @@ def test_head_angle_effect_is_eq1_at_the_perturbed_angles(problem):
     re-solving eq. 1 outputs computed at theta_J + eps_J (positions 1 and 9 share eps_1)."""
     _, P, R = problem
     su = {**DEMO_U, "head_angle_arcsec": 3.0}
-    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R))["head_angle"]
-    eps = np.array([[2.0, -1.0, 0.5, 3.0, -2.5, 1.5, -0.5, 1.0]]) * unc.ARCSEC_RAD
-    got = unc.propagate(P, src.effects(eps))
+    src = bsrc.build_sources(P, bsrc.stand_inputs(_meta(su), CFG, R))["head_angle"]
+    eps = np.array([[2.0, -1.0, 0.5, 3.0, -2.5, 1.5, -0.5, 1.0]]) * bsrc.ARCSEC_RAD
+    got = prop.propagate(P, src.effects(eps))
     th = model.position_angles_rad() + eps[0][[0, 1, 2, 3, 4, 5, 6, 7, 0]]
     dY = np.array([[P.output_at(i, th) - P.output_at(i, model.position_angles_rad())
                     for i in range(P.R)]])
-    ref = unc.propagate(P, unc.Effects(1, dY=dY))
-    nom = unc.propagate(P, unc.Effects(1))
+    ref = prop.propagate(P, prop.Effects(1, dY=dY))
+    nom = prop.propagate(P, prop.Effects(1))
     for k in ("K0", "K1", "k0", "deltaO", "deltaP", "lambdaT1", "betaT2"):
         d_ref = ref[k][0] - nom[k][0]
         assert abs(d_ref) > 0, k
@@ -69,7 +71,7 @@ def test_head_angle_is_common_to_every_run(problem):
     for k in ("gammaOT1", "gammaOT2", "gammaPT1", "gammaPT2"):
         assert by[k]["head_angle"] < 0.2 * by[k]["level"], k
     # ... and of its own effect on the value at T0 (over the 60 degC of one side)
-    K1 = unc.propagate(P, unc.Effects(1))["K1"][0]
+    K1 = prop.propagate(P, prop.Effects(1))["K1"][0]
     for k in ("lambdaT1", "lambdaT2"):
         assert by[k]["head_angle"] * 60 < 0.05 * by["k0"]["head_angle"], k
     for k in ("betaT1", "betaT2"):
@@ -78,9 +80,9 @@ def test_head_angle_is_common_to_every_run(problem):
 
 def test_head_angle_replaces_acceleration_setting(problem):
     _, P, R = problem
-    src_old = unc.build_sources(P, unc.stand_inputs(_meta(DEMO_U), CFG, R))
+    src_old = bsrc.build_sources(P, bsrc.stand_inputs(_meta(DEMO_U), CFG, R))
     assert "head" in src_old and "head_angle" not in src_old
-    both = unc.build_sources(P, unc.stand_inputs(_meta({**DEMO_U, "head_angle_arcsec": 2}),
+    both = bsrc.build_sources(P, bsrc.stand_inputs(_meta({**DEMO_U, "head_angle_arcsec": 2}),
                                                  CFG, R))
     assert "head_angle" in both and "head" not in both   # never the same error twice
 
@@ -88,7 +90,7 @@ def test_head_angle_replaces_acceleration_setting(problem):
 def test_voltmeter_two_terms_each_once(problem):
     _, P, R = problem
     zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
-    nom = unc.propagate(P, unc.Effects(1))
+    nom = prop.propagate(P, prop.Effects(1))
     # 34401A, 10 V range: 0.0035 % of reading + 0.0005 % of range
     inp, by = _by_source(P, {**zero, "voltmeter_pct_of_reading": 0.0035,
                              "voltmeter_pct_of_range": 0.0005}, R)
@@ -103,7 +105,7 @@ def test_voltmeter_two_terms_each_once(problem):
     assert inp_old["volt_offset_V"] == pytest.approx(0.003 / 100 * 10)
     assert inp_old["volt_gain"] == pytest.approx(0.003 / 100)
     cfg_off = {**CFG, "uncertainty": {**CFG["uncertainty"], "voltmeter_error": "offset"}}
-    inp_o = unc.stand_inputs(_meta({**zero, "voltmeter_pct_of_range": 0.003}), cfg_off, R)
+    inp_o = bsrc.stand_inputs(_meta({**zero, "voltmeter_pct_of_range": 0.003}), cfg_off, R)
     assert inp_o["volt_gain"] == 0.0 and inp_o["volt_offset_V"] > 0
 
 
@@ -113,7 +115,7 @@ def test_item_temperature_fixture_and_hysteresis(problem):
     su = {**zero, "item_temperature_C": 0.3, "fixture_alignment_rad": 1e-4}
     hT = 3e-4
     inp, by = _by_source(P, su, R, hT)
-    nom = unc.propagate(P, unc.Effects(1))
+    nom = prop.propagate(P, prop.Effects(1))
     # item temperature: the T0 run's error moves K1(T0) along the K1 slope of its side
     i0 = int(np.argmin(np.abs(P.dT)))
     K1s = np.array([P.beta[i][1] for i in range(P.R)])
@@ -135,12 +137,12 @@ def test_item_temperature_fixture_and_hysteresis(problem):
     assert by["k0"]["hysteresis"] == pytest.approx(hT / 2, rel=0.05)
     assert by["K1"]["hysteresis"] < 1e-9 * nom["K1"][0]
     assert by["deltaO"]["hysteresis"] < 1e-9
-    x = unc.build_sources(P, inp)["hysteresis"].sample(np.random.default_rng(0), 20000)
+    x = bsrc.build_sources(P, inp)["hysteresis"].sample(np.random.default_rng(0), 20000)
     assert np.allclose(np.abs(x), hT / 2)
     assert np.std(x) == pytest.approx(hT / 2, rel=0.02)
     # not measured (no ramp): no source
-    inp0 = unc.stand_inputs(_meta(su), CFG, R, None)
-    assert "hysteresis" not in unc.build_sources(P, inp0)
+    inp0 = bsrc.stand_inputs(_meta(su), CFG, R, None)
+    assert "hysteresis" not in bsrc.build_sources(P, inp0)
 
 
 def test_new_sources_monte_carlo_matches_first_order(problem):
@@ -148,10 +150,10 @@ def test_new_sources_monte_carlo_matches_first_order(problem):
     su = {**DEMO_U, "head_angle_arcsec": 2.0, "voltmeter_pct_of_reading": 0.0035,
           "voltmeter_pct_of_range": 0.0005, "item_temperature_C": 0.3,
           "fixture_alignment_rad": 1e-4}
-    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R, 3e-4))
+    src = bsrc.build_sources(P, bsrc.stand_inputs(_meta(su), CFG, R, 3e-4))
     assert {"head_angle", "item_temperature", "fixture", "hysteresis"} <= set(src)
-    mc = unc.monte_carlo(P, src, 20000, np.random.default_rng(3))
-    u_gum, by = unc.gum_first_order(P, src)
+    mc = prop.monte_carlo(P, src, 20000, np.random.default_rng(3))
+    u_gum, by = prop.gum_first_order(P, src)
     for k in ("K1", "k0", "deltaO", "deltaP", "betaT1", "lambdaT2"):
         assert mc["u"][k] == pytest.approx(u_gum[k], rel=0.04), k
         for sk in ("head_angle", "item_temperature", "fixture", "hysteresis"):
@@ -185,8 +187,8 @@ def test_schema_accepts_old_and_new_files(tmp_path):
     # a new file may drop the older acceleration_setting_g for head_angle_arcsec
     only = archive.load_lot(_write_lot(tmp_path / "c", lambda u: (
         u.update(NEW), u.pop("acceleration_setting_g"))))
-    inp = unc.stand_inputs(only, CFG, 1000.0)
-    assert inp["head_g"] == 0 and inp["head_angle_rad"] == pytest.approx(2 * unc.ARCSEC_RAD)
+    inp = bsrc.stand_inputs(only, CFG, 1000.0)
+    assert inp["head_g"] == 0 and inp["head_angle_rad"] == pytest.approx(2 * bsrc.ARCSEC_RAD)
 
 
 @pytest.mark.parametrize("field,value", [
@@ -228,7 +230,7 @@ def problem5():
     rng = np.random.default_rng(12)
     _, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0,
                                setpoints=(-40, -10, 20, 50, 80))
-    return unc.Problem(runs, GAMMA, R, T0), R
+    return prop.Problem(runs, GAMMA, R, T0), R
 
 
 def test_coverage_factor_from_the_distribution(problem5):
@@ -237,10 +239,10 @@ def test_coverage_factor_from_the_distribution(problem5):
     many small independent sources (Type A, resolution: nearly normal) give k close to 2."""
     P, R = problem5
     zero = {**{k: 0.0 for k in DEMO_U}, "voltmeter_range_V": 10}
-    p = unc.coverage_probability(2.0)
-    src = unc.build_sources(P, unc.stand_inputs(_meta({**zero, "fixture_alignment_rad": 1e-4}),
+    p = rcomp.coverage_probability(2.0)
+    src = bsrc.build_sources(P, bsrc.stand_inputs(_meta({**zero, "fixture_alignment_rad": 1e-4}),
                                                 CFG, R))
-    mc = unc.monte_carlo(P, src, 20000, np.random.default_rng(1), per_source=False)
+    mc = prop.monte_carlo(P, src, 20000, np.random.default_rng(1), per_source=False)
     for k in ("deltaO", "deltaP"):
         assert mc["U_p"][k] == pytest.approx(p * 1e-4, rel=0.02), k
         assert mc["U_p"][k] / mc["u"][k] == pytest.approx(p * R3, rel=0.02), k
@@ -258,17 +260,17 @@ def test_hysteresis_worst_branch_pattern_is_covered(problem5):
     su = {**zero, "voltmeter_pct_of_range": 0.0005, "voltmeter_pct_of_reading": 0.0035,
           "temperature_C": 0.1, "item_temperature_C": 0.3}
     hT = 3e-4
-    src = unc.build_sources(P, unc.stand_inputs(_meta(su), CFG, R, hT))
+    src = bsrc.build_sources(P, bsrc.stand_inputs(_meta(su), CFG, R, hT))
     rng = np.random.default_rng(5)
-    mc = unc.monte_carlo(P, src, 20000, rng, per_source=False)
-    p = unc.coverage_probability(2.0)
+    mc = prop.monte_carlo(P, src, 20000, rng, per_source=False)
+    p = rcomp.coverage_probability(2.0)
     rest = {sk: s for sk, s in src.items() if sk != "hysteresis"}
     xs = {sk: s.sample(np.random.default_rng(6), 20000) for sk, s in rest.items()}
-    E = unc.Effects.combine([rest[sk].effects(x) for sk, x in xs.items()])
-    R_ = unc.propagate(P, E)
-    nom = unc.propagate(P, unc.Effects(1))
+    E = prop.Effects.combine([rest[sk].effects(x) for sk, x in xs.items()])
+    R_ = prop.propagate(P, E)
+    nom = prop.propagate(P, prop.Effects(1))
     pats = np.array(list(itertools.product((-1.0, 1.0), repeat=5))) * hT / 2
-    H = unc.propagate(P, src["hysteresis"].effects(pats))
+    H = prop.propagate(P, src["hysteresis"].effects(pats))
     for k in ("k0", "K0", "lambdaT1", "lambdaT2"):
         h = H[k] - nom[k][0]
         cov = [np.mean(np.abs(hh + R_[k] - nom[k][0]) <= mc["U_p"][k]) for hh in h]
@@ -277,7 +279,7 @@ def test_hysteresis_worst_branch_pattern_is_covered(problem5):
     # the plain p-quantile of the combined distribution (patterns drawn at random) would
     # leave the worst pattern under-covered: the worst-pattern rule is what covers it
     xh = src["hysteresis"].sample(np.random.default_rng(7), 20000)
-    V = unc.propagate(P, unc.Effects.combine([E, src["hysteresis"].effects(xh)]))
+    V = prop.propagate(P, prop.Effects.combine([E, src["hysteresis"].effects(xh)]))
     for k in ("k0", "lambdaT2"):
         U_plain = np.quantile(np.abs(V[k] - nom[k][0]), p)
         h = H[k] - nom[k][0]
@@ -292,28 +294,28 @@ def test_k2_k3_lack_of_fit_is_detected_and_widens_U(problem5):
     (source "hinge"); without curvature neither is flagged."""
     import copy
     P0, R = problem5
-    inp = unc.stand_inputs(_meta(DEMO_U), CFG, R)
-    lof0 = unc.lack_of_fit(P0, unc.build_sources(P0, inp), np.random.default_rng(2))
+    inp = bsrc.stand_inputs(_meta(DEMO_U), CFG, R)
+    lof0 = prop.lack_of_fit(P0, bsrc.build_sources(P0, inp), np.random.default_rng(2))
     assert "k2" not in lof0 and "k3" not in lof0
     # the two mounts' composites differ (cross-axis terms: k2' = k2 - Kpp for OA, - Koo
     # for PA): a constant offset between the mounts, 50 ug/g^2, is no lack of fit
     Pm = copy.deepcopy(P0)
     Pm.beta_s[Pm.mount_index == 1, 2] += 50e-6 * Pm.beta_s[Pm.mount_index == 1, 1]
-    assert "k2" not in unc.lack_of_fit(Pm, unc.build_sources(Pm, inp), np.random.default_rng(2))
+    assert "k2" not in prop.lack_of_fit(Pm, bsrc.build_sources(Pm, inp), np.random.default_rng(2))
     P = copy.deepcopy(P0)
     K1r = P.beta_s[:, 1]
     curv = (P.dT / 60.0) ** 2
     P.beta_s[:, 2] += 400e-6 * curv * K1r    # K2 (mA/g^2) -> k2 = K2/K1 curved
     P.beta_s[:, 3] += 800e-6 * curv * K1r    # K3
-    src = unc.build_sources(P, inp)
-    lof = unc.lack_of_fit(P, src, np.random.default_rng(2))
+    src = bsrc.build_sources(P, inp)
+    lof = prop.lack_of_fit(P, src, np.random.default_rng(2))
     assert {"k2", "k3"} <= set(lof)
     # the excess per run: the parabola's residual about the hinge (a few ug), not zero
     for k, a in (("k2", 400e-6), ("k3", 800e-6)):
         assert 0.02 * a < lof[k][0] < a, k
-    wide = unc.build_sources(P, inp, lof)
-    u0 = unc.monte_carlo(P, src, 4000, np.random.default_rng(3), per_source=False)["u"]
-    u1 = unc.monte_carlo(P, wide, 4000, np.random.default_rng(3), per_source=False)["u"]
+    wide = bsrc.build_sources(P, inp, lof)
+    u0 = prop.monte_carlo(P, src, 4000, np.random.default_rng(3), per_source=False)["u"]
+    u1 = prop.monte_carlo(P, wide, 4000, np.random.default_rng(3), per_source=False)["u"]
     for k in ("k2", "k3", "K2", "K3"):
         assert u1[k] > 1.2 * u0[k], k
     assert u1["K1"] == pytest.approx(u0["K1"], rel=1e-9)   # other series untouched

@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from accelcal import ingest, model, simulate, stability, temperature
-from accelcal import uncertainty as unc
+from accelcal import budget_sources as bsrc
+from accelcal import propagation as prop
+from accelcal import random_components as rcomp
 
 
 # ------------------------------------------------------------------------------------
@@ -22,7 +24,7 @@ from accelcal import uncertainty as unc
 
 def dense_drift_slope_uncertainty(time_s, bias_g, window_s):
     """The straightforward evaluation: n x n matrices M = I - hat, R, D (same windows, bisection)."""
-    win = unc._drift_windows(time_s, bias_g, window_s)
+    win = rcomp._drift_windows(time_s, bias_g, window_s)
     if win is None:
         return None
     wm, Aw, pinv = win
@@ -37,9 +39,9 @@ def dense_drift_slope_uncertainty(time_s, bias_g, window_s):
         MRM = M @ rho ** lag @ M
         return float(np.sum(MRM * D)) / float(np.trace(MRM))
 
-    rho = unc._ar1_match(expected, obs)
+    rho = rcomp._ar1_match(expected, obs)
     R = rho ** lag
-    return unc._slope_uncertainty(float(e @ e), float(np.trace(M @ R @ M)), R, pinv, rho)
+    return rcomp._slope_uncertainty(float(e @ e), float(np.trace(M @ R @ M)), R, pinv, rho)
 
 
 @pytest.mark.slow
@@ -60,7 +62,7 @@ def test_drift_slope_uncertainty_agrees_with_the_dense_evaluation():
         b = 2e-3 + 3e-6 * t / 3600 + 1e-6 * x + rng.normal(0, 1e-6 * rng.uniform(0, 3), t.size)
         w = float(rng.choice([20.0, 50.0, 100.0]))
         ref = dense_drift_slope_uncertainty(t, b, w)
-        got = unc.drift_slope_uncertainty(t, b, w)
+        got = rcomp.drift_slope_uncertainty(t, b, w)
         if ref is None:
             assert got is None
             continue
@@ -91,13 +93,13 @@ def problem():
             Y = simulate.output_mA(c, gamma, m, th[None, :] + e)
             Y = Y + rng.normal(0, 2e-6, Y.shape)
             runs.append({"mount": m, "setpoint_C": sp, "temperature_C": T, "Y_mA": Y})
-    return unc.Problem(runs, gamma, 1000.0, 20.0)
+    return prop.Problem(runs, gamma, 1000.0, 20.0)
 
 
 def reference_propagate(P, dY, scale, gamma_ratio, dT, lof):
     """The solve draw by draw with the model's own functions."""
     n = dY.shape[0]
-    out = {k: np.full(n, np.nan) for k in unc.MC_KEYS}
+    out = {k: np.full(n, np.nan) for k in prop.MC_KEYS}
     for d in range(n):
         per = {q: np.full(P.R, np.nan) for q in ("K0", "K1", "K2", "K3", "M", "MiP")}
         for i, m in enumerate(P.mounts):
@@ -109,7 +111,7 @@ def reference_propagate(P, dY, scale, gamma_ratio, dT, lof):
         per["k0"] = per["K0"] / per["K1"]
         per["delta"] = per["M"] / per["K1"]
         fit = {}
-        for s, (set_name, q) in unc.SERIES.items():
+        for s, (set_name, q) in prop.SERIES.items():
             idx = P.sets[set_name]
             h = temperature.hinge_fit(P.dT[idx] + dT[d, idx], per[q][idx] + lof[s][d])
             fit[s] = (h["value_at_T0"], h["slope_above"], h["slope_below"])
@@ -144,25 +146,25 @@ def test_propagate_agrees_with_a_per_draw_solve(problem):
     scale = 1 + rng.normal(0, 1e-4, n)
     gr = 1 + rng.normal(0, 1e-5, n)
     dT = rng.normal(0, 0.1, (n, P.R))
-    lof = {s: rng.normal(0, 1e-6, (n, P.sets[st].size)) for s, (st, _) in unc.SERIES.items()}
+    lof = {s: rng.normal(0, 1e-6, (n, P.sets[st].size)) for s, (st, _) in prop.SERIES.items()}
     ref = reference_propagate(P, dY, scale, gr, dT, lof)
     # every kind of perturbation at once, and each alone (fixed and per-draw temperatures)
     zero = {s: np.zeros_like(v) for s, v in lof.items()}
     cases = [
-        (unc.Effects(n, dY=dY, scale=scale, gamma_ratio=gr, dT=dT, lof=lof), ref),
-        (unc.Effects(n, dY=dY), reference_propagate(P, dY, np.ones(n), np.ones(n),
+        (prop.Effects(n, dY=dY, scale=scale, gamma_ratio=gr, dT=dT, lof=lof), ref),
+        (prop.Effects(n, dY=dY), reference_propagate(P, dY, np.ones(n), np.ones(n),
                                                     np.zeros((n, P.R)), zero)),
-        (unc.Effects(n, scale=scale), reference_propagate(P, 0 * dY, scale, np.ones(n),
+        (prop.Effects(n, scale=scale), reference_propagate(P, 0 * dY, scale, np.ones(n),
                                                           np.zeros((n, P.R)), zero)),
-        (unc.Effects(n, dT=dT), reference_propagate(P, 0 * dY, np.ones(n), np.ones(n), dT,
+        (prop.Effects(n, dT=dT), reference_propagate(P, 0 * dY, np.ones(n), np.ones(n), dT,
                                                     zero)),
-        (unc.Effects(n, lof=lof), reference_propagate(P, 0 * dY, np.ones(n), np.ones(n),
+        (prop.Effects(n, lof=lof), reference_propagate(P, 0 * dY, np.ones(n), np.ones(n),
                                                       np.zeros((n, P.R)), lof)),
     ]
     for E, r in cases:
         for EE in (E, E.in_coefficients(P)):
-            got = unc.propagate(P, EE)
-            for k in unc.MC_KEYS:
+            got = prop.propagate(P, EE)
+            for k in prop.MC_KEYS:
                 assert got[k].shape == (n,)
                 scale_k = np.max(np.abs(r[k])) + 1e-300
                 assert np.max(np.abs(got[k] - r[k])) <= 1e-10 * scale_k, k
@@ -173,9 +175,9 @@ def test_sources_in_coefficient_form_equal_their_position_mean_form(problem):
     P = problem
     inp = {"distribution": "rectangular", "head_g": 2e-5, "volt_offset_V": 3e-4,
            "volt_gain": 3e-5, "resolution_V": 5e-8, "temperature_C": 0.1,
-           "level_rad": 2 * unc.ARCSEC_RAD, "resistor_ohm": 0.005, "g_local_m_s2": 5e-5,
+           "level_rad": 2 * bsrc.ARCSEC_RAD, "resistor_ohm": 0.005, "g_local_m_s2": 5e-5,
            "R_ohm": 1000.0, "notes": {}}
-    src = unc.build_sources(P, inp)
+    src = bsrc.build_sources(P, inp)
     rng = np.random.default_rng(4)
     h = 1e-4
     dYdth = np.array([(P.output_at(i, P.theta + h) - P.output_at(i, P.theta - h)) / (2 * h)
@@ -187,7 +189,7 @@ def test_sources_in_coefficient_form_equal_their_position_mean_form(problem):
                        ("level", lambda x: x[:, :, None] * dYdth[None])):
         x = src[key].sample(rng, 40)
         dB = src[key].effects(x).dB
-        ref = unc.Effects(40, dY=dY_of(x)).in_coefficients(P).dB
+        ref = prop.Effects(40, dY=dY_of(x)).in_coefficients(P).dB
         assert np.max(np.abs(dB - ref)) <= 1e-12 * np.max(np.abs(ref)), key
 
 
@@ -199,8 +201,8 @@ def test_closed_form_hinge_equals_a_general_solver(problem):
         idx = P.sets[set_name]
         dT = P.dT[idx][None, :] + rng.normal(0, 0.3, (n, idx.size))
         Y = rng.normal(1.0, 0.1, (idx.size, 4, n))
-        fast = unc._hinge_batch(P, set_name, dT, Y)
-        ref = unc._hinge_solve(P, set_name, dT, Y)
+        fast = prop._hinge_batch(P, set_name, dT, Y)
+        ref = prop._hinge_solve(P, set_name, dT, Y)
         assert np.allclose(fast, ref, rtol=1e-11, atol=1e-14, equal_nan=True)
 
 
@@ -209,10 +211,10 @@ def test_hinge_without_support_raises_as_a_general_solver():
     runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": T,
              "Y_mA": np.ones((2, 9)) + 0.01 * np.arange(9)}
             for sp, T in ((-40, -40.0), (20, 20.0), (21, 20.01))]
-    P = unc.Problem(runs, 1.0, 1000.0, 20.0)
+    P = prop.Problem(runs, 1.0, 1000.0, 20.0)
     dT = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.02]]) + P.dT
     with pytest.raises(np.linalg.LinAlgError):
-        unc._hinge_batch(P, "all", dT, np.ones((3, 2, 2)))
+        prop._hinge_batch(P, "all", dT, np.ones((3, 2, 2)))
 
 
 # ------------------------------------------------------------------------------------

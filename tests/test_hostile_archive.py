@@ -32,7 +32,7 @@ import pytest
 from _contracts import assert_reasons, spec_schema
 
 from accelcal import archive, ingest, simulate, stability
-from accelcal import uncertainty as unc
+from accelcal import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -670,7 +670,7 @@ def test_drift_uncertainty_memory_is_proportional_to_the_launch():
     t = np.arange(n, dtype=float)
     b = 1e-3 + 3e-6 * t / 3600 + rng.normal(0, 1e-6, n)
     tracemalloc.start()
-    d = unc.drift_slope_uncertainty(t, b, 100.0)
+    d = rcomp.drift_slope_uncertainty(t, b, 100.0)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 12 * t.nbytes, f"peak {peak / 2**20:.0f} MiB"

@@ -6,19 +6,20 @@ cover the truth about 95 % of the time at k = 2 without inflating u beyond
 the spread of the actual errors.
 """
 import copy
-import json
 import math
-import pathlib
 
 import jsonschema
 import numpy as np
 import pytest
 import yaml
+from _contracts import spec_schema  # noqa: E402
 
 from accelcal import archive, model, pipeline, runner, simulate
+from accelcal import budget_sources as bsrc
+from accelcal import propagation as prop
+from accelcal import random_components as rcomp
 from accelcal import uncertainty as unc
-from accelcal.report import round_to_U
-from _contracts import spec_schema  # noqa: E402
+from accelcal.formatting import round_to_U
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -49,7 +50,7 @@ def evaluated(lot):
 
 
 def _problem(out):
-    return unc.Problem(out["runs"], out["gamma"], out["R_ohm"],
+    return prop.Problem(out["runs"], out["gamma"], out["R_ohm"],
                        out["results"]["reference_temperature_C"])
 
 
@@ -57,14 +58,14 @@ def test_nominal_model_reproduces_the_pipeline(lot):
     """The Monte Carlo re-runs the pipeline's own solve: unperturbed it gives its values."""
     _, outs, _ = lot
     for out in outs.values():
-        nom = unc.propagate(_problem(out), unc.Effects(1))
+        nom = prop.propagate(_problem(out), prop.Effects(1))
         c = out["results"]["coefficients"]
         n = 0
-        for k in unc.MC_KEYS:
+        for k in prop.MC_KEYS:
             if c[k]["value"] is not None:
                 assert nom[k][0] == pytest.approx(c[k]["value"], rel=1e-9, abs=1e-15), k
                 n += 1
-        assert n == len(unc.MC_KEYS)
+        assert n == len(prop.MC_KEYS)
 
 
 def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
@@ -79,10 +80,10 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
             u = ub["coefficients"][k]
             lo, hi = u["coverage_interval"]
             assert lo <= e["value"] <= hi, k
-            if k in unc.ASYMMETRIC:   # chi-square interval: no U, the interval and its p
+            if k in rcomp.ASYMMETRIC:   # chi-square interval: no U, the interval and its p
                 assert u["U"] is None and u["k"] is None, k
                 assert 0 < lo < e["value"] < hi, k
-                assert u["coverage_probability"] == pytest.approx(unc.coverage_probability(2))
+                assert u["coverage_probability"] == pytest.approx(rcomp.coverage_probability(2))
                 continue
             assert u["U"] > 0 and np.isfinite(u["U"]), k
             # k from the coefficient's Monte Carlo distribution at p = 95.45 %: between the
@@ -93,7 +94,7 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
     out = copy.deepcopy(outs[next(iter(outs))])
     res = runner.finish_results(out, meta, CFG, meta["serials"][0], "test", "0" * 64)
     for k, e in res["coefficients"].items():
-        if k in unc.ASYMMETRIC and e["value"] is not None:
+        if k in rcomp.ASYMMETRIC and e["value"] is not None:
             assert e["U"] is None and e["k"] is None, k
             assert len(e["coverage_interval"]) == 2 and 0 < e["coverage_probability"] < 1, k
             continue
@@ -110,16 +111,16 @@ def test_same_archive_gives_bit_identical_U(lot, evaluated):
     again = unc.evaluate(outs[s], meta, CFG)
     for k, u in evaluated[s]["coefficients"].items():
         assert again["coefficients"][k]["U"] == u["U"], k  # exact, not approx
-    assert unc.serial_seed(CFG["uncertainty"]["seed"], "A") != unc.serial_seed(
+    assert prop.serial_seed(CFG["uncertainty"]["seed"], "A") != prop.serial_seed(
         CFG["uncertainty"]["seed"], "B")
-    assert unc.serial_seed(1, "A") != unc.serial_seed(2, "A")
+    assert prop.serial_seed(1, "A") != prop.serial_seed(2, "A")
 
 
 def test_monte_carlo_agrees_with_first_order_gum(evaluated):
     """GUM S1 validation in the spirit of its clause 8: MC and the law of propagation agree."""
     for ub in evaluated.values():
         for k, u in ub["u"].items():
-            if k in unc.MC_KEYS:
+            if k in prop.MC_KEYS:
                 assert u == pytest.approx(ub["u_gum"][k], rel=0.03), k
                 # and every source's contribution separately (where it is not ~0)
                 for b in ub["budget"][k]:
@@ -129,7 +130,7 @@ def test_monte_carlo_agrees_with_first_order_gum(evaluated):
 
 def test_budget_adds_up_in_quadrature(evaluated):
     for ub in evaluated.values():
-        for k in unc.MC_KEYS:
+        for k in prop.MC_KEYS:
             if k in ub["u"]:
                 rss = math.sqrt(sum(b["u"] ** 2 for b in ub["budget"][k]))
                 assert rss == pytest.approx(ub["u"][k], rel=0.03), k
@@ -140,9 +141,9 @@ def test_each_source_enters_as_the_physics_says(lot):
     _, outs, meta = lot
     out = next(iter(outs.values()))
     P = _problem(out)
-    inp = unc.stand_inputs(meta, CFG, out["R_ohm"])
-    src = unc.build_sources(P, inp)
-    _, by = unc.gum_first_order(P, src)
+    inp = bsrc.stand_inputs(meta, CFG, out["R_ohm"])
+    src = bsrc.build_sources(P, inp)
+    _, by = prop.gum_first_order(P, src)
     c = out["results"]["coefficients"]
     r3 = math.sqrt(3.0)
     # spindle level: a rotation about the spindle goes one to one into delta
@@ -181,7 +182,7 @@ def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
         c = out["results"]["coefficients"]
         nL = len(out["stability"]["details"]["launch_means_g"])
         # k0L from nL launches: the 95.45 % chi-square upper bound of sigma_L, times tP
-        p = unc.coverage_probability(2.0)
+        p = rcomp.coverage_probability(2.0)
         from scipy.stats import chi2
         hi = math.sqrt((nL - 1) / chi2.ppf((1 - p) / 2, nL - 1))
         lo = math.sqrt((nL - 1) / chi2.ppf((1 + p) / 2, nL - 1))
@@ -199,13 +200,13 @@ def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
 
 def test_sigma_interval_has_its_coverage():
     rng = np.random.default_rng(3)
-    p = unc.coverage_probability(2.0)
+    p = rcomp.coverage_probability(2.0)
     hits = 0
     n = 4000
     x = rng.normal(0, 1.0, (n, 5))
     s = x.std(axis=1, ddof=1)
     for si in s:
-        lo, hi = unc.sigma_interval(float(si), 4, p)
+        lo, hi = rcomp.sigma_interval(float(si), 4, p)
         hits += lo <= 1.0 <= hi
     assert hits / n == pytest.approx(p, abs=0.012)  # binomial 3-sigma: 0.010
 
@@ -226,15 +227,15 @@ def test_drift_slope_uncertainty_covers_the_true_drift():
     a = math.exp(-dt / tau)
     t = np.arange(n) * dt
     k = 2.0
-    p = unc.coverage_probability(k)
+    p = rcomp.coverage_probability(k)
     hits, N = 0, 400
     for _ in range(N):
         w = rng.normal(0, sig * math.sqrt(1 - a * a), n)
         x = lfilter([1.0], [1.0, -a], w, zi=[a * rng.normal(0, sig)])[0]
         b = 3e-3 + tr["gammaD_g_per_h"] * t / 3600 + x + rng.normal(0, 5e-6, n)
-        d = unc.drift_slope_uncertainty(t, b, 100.0)
+        d = rcomp.drift_slope_uncertainty(t, b, 100.0)
         g = np.polyfit(t / 3600, b, 1)[0]
-        U = unc.t_quantile(0.5 + p / 2, d["nu_eff"]) * d["u_g_per_h"]
+        U = rcomp.t_quantile(0.5 + p / 2, d["nu_eff"]) * d["u_g_per_h"]
         hits += abs(g - tr["gammaD_g_per_h"]) <= U
     assert 0.88 <= hits / N <= 0.99
 
@@ -285,7 +286,7 @@ def simulate_runs(rng, su, g_lim, r_res, setpoints=(-40, 20, 80), mounts=("OA", 
                 f = 1 + curvature_ppm_per_degC2 * 1e-6 * (T_true - T0) ** 2
                 c = {k: v * f for k, v in c.items()}
             da = (rng.uniform(-1, 1, 8) * su["acceleration_setting_g"])[[0, 1, 2, 3, 4, 5, 6, 7, 0]]
-            eps = rng.uniform(-1, 1) * su["level_arcsec"] * unc.ARCSEC_RAD
+            eps = rng.uniform(-1, 1) * su["level_arcsec"] * bsrc.ARCSEC_RAD
             e = rng.normal(0, st["head_error_rad"], (strokes, 9))
             current = simulate.output_mA(c, gam_true, m, th[None, :] + eps + e) + c["K1"] * da
             current = current + rng.normal(0, st["noise_g"] * c["K1"]
@@ -303,22 +304,22 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
                       "uncertainty": {**su, "resolution_V": res_V}}}
     cfg = {"uncertainty": {"sense_resistor_resolution_ohm": r_res}}
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
-    err = {k: [] for k in unc.MC_KEYS}
-    us = {k: [] for k in unc.MC_KEYS}
-    Us = {k: [] for k in unc.MC_KEYS}
+    err = {k: [] for k in prop.MC_KEYS}
+    us = {k: [] for k in prop.MC_KEYS}
+    Us = {k: [] for k in prop.MC_KEYS}
     for _ in range(n_serials):
         tr, runs, R = simulate_runs(rng, su, g_lim, r_res, **kw)
-        P = unc.Problem(runs, gamma, R, T0)
-        nom = unc.propagate(P, unc.Effects(1))
-        src = unc.build_sources(P, unc.stand_inputs(meta, cfg, R))
-        mc = unc.monte_carlo(P, src, draws, rng, per_source=False)
+        P = prop.Problem(runs, gamma, R, T0)
+        nom = prop.propagate(P, prop.Effects(1))
+        src = bsrc.build_sources(P, bsrc.stand_inputs(meta, cfg, R))
+        mc = prop.monte_carlo(P, src, draws, rng, per_source=False)
         t = truth_coefficients(tr)
-        for k in unc.MC_KEYS:
+        for k in prop.MC_KEYS:
             err[k].append(nom[k][0] - t[k])
             us[k].append(mc["u"][k])
             Us[k].append(mc["U_p"][k])
     out = {}
-    for k in unc.MC_KEYS:
+    for k in prop.MC_KEYS:
         e, u, U = np.array(err[k]), np.array(us[k]), np.array(Us[k])
         # coverage of the pipeline's U (k from the distribution) and of a fixed 2u
         out[k] = {"coverage": float(np.mean(np.abs(e) <= U)),
@@ -374,24 +375,24 @@ def test_more_setpoints_and_hinge_lack_of_fit():
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
     sps = (-40, -10, 20, 50, 80)
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps)
-    P = unc.Problem(runs, gamma, R, T0)
-    src = unc.build_sources(P, unc.stand_inputs(meta, CFG, R))
-    straight = unc.lack_of_fit(P, src, np.random.default_rng(1))
+    P = prop.Problem(runs, gamma, R, T0)
+    src = bsrc.build_sources(P, bsrc.stand_inputs(meta, CFG, R))
+    straight = prop.lack_of_fit(P, src, np.random.default_rng(1))
     _, runs_c, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps,
                                  curvature_ppm_per_degC2=0.2)
-    Pc = unc.Problem(runs_c, gamma, R, T0)
-    srcc = unc.build_sources(Pc, unc.stand_inputs(meta, CFG, R))
-    curved = unc.lack_of_fit(Pc, srcc, np.random.default_rng(1))
+    Pc = prop.Problem(runs_c, gamma, R, T0)
+    srcc = bsrc.build_sources(Pc, bsrc.stand_inputs(meta, CFG, R))
+    curved = prop.lack_of_fit(Pc, srcc, np.random.default_rng(1))
     # 0.2 ppm/degC^2 bends K1 by up to 720 ppm at the ends, far beyond the run noise
     # (a few ppm): a significant lack of fit of the K1 hinge, absent for the straight one
     assert "K1" not in straight
     # dof: 10 runs - 3 hinge parameters - 1 offset between the mounts (their composites
     # may differ by cross-axis terms: not a lack of fit of the temperature model)
     assert curved["K1"][1] == 5 * 2 - 3 - 1 and curved["K1"][0] > 5e-5  # mA, ~40 ppm of K1
-    full = unc.build_sources(Pc, unc.stand_inputs(meta, CFG, R), curved)
+    full = bsrc.build_sources(Pc, bsrc.stand_inputs(meta, CFG, R), curved)
     assert "hinge" in full
-    u1 = unc.monte_carlo(Pc, srcc, 2000, np.random.default_rng(2), per_source=False)["u"]
-    u2 = unc.monte_carlo(Pc, full, 2000, np.random.default_rng(2), per_source=False)["u"]
+    u1 = prop.monte_carlo(Pc, srcc, 2000, np.random.default_rng(2), per_source=False)["u"]
+    u2 = prop.monte_carlo(Pc, full, 2000, np.random.default_rng(2), per_source=False)["u"]
     assert u2["betaT1"] > 2 * u1["betaT1"]
 
 
@@ -399,9 +400,9 @@ def test_mount_pa_absent_leaves_its_coefficients_null():
     rng = np.random.default_rng(4)
     meta = {"stand": {"g_local_m_s2": 9.8106, "uncertainty": DEMO_U}}
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, mounts=("OA",))
-    P = unc.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
-    src = unc.build_sources(P, unc.stand_inputs(meta, CFG, R))
-    mc = unc.monte_carlo(P, src, 500, rng)
+    P = prop.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
+    src = bsrc.build_sources(P, bsrc.stand_inputs(meta, CFG, R))
+    mc = prop.monte_carlo(P, src, 500, rng)
     assert "deltaP" not in mc["u"] and "MP" not in mc["u"] and "gammaPT1" not in mc["u"]
     assert mc["u"]["deltaO"] > 0 and mc["u"]["K1"] > 0
 

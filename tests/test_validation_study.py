@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from accelcal import archive, pipeline, simulate
-from accelcal import uncertainty as unc
+from accelcal import propagation as prop
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -47,7 +47,7 @@ def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
     t = simulate.reported_truth(tr, QUIET)
     c = out["results"]["coefficients"]
     plain = simulate.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
-    for k in unc.MC_KEYS:
+    for k in prop.MC_KEYS:
         scale = {"K1": 1e-8, "betaT1": 1e-4, "betaT2": 1e-4}.get(k, 1e-8)
         if k.startswith(("lambda", "gamma")):
             scale = 1e-10
@@ -119,7 +119,7 @@ def test_small_study_coverage_and_bias(small_study):
     a, _ = small_study
     assert a["accepted"] == 16
     c = a["coefficients"]
-    for k in unc.MC_KEYS:
+    for k in prop.MC_KEYS:
         assert c[k]["coverage"] >= 13 / 16, (k, c[k])
         assert abs(c[k]["bias_in_u"]) < 2.5, (k, c[k])
     for k in ("k0L", "p", "gammaD", "k0D", "k1"):

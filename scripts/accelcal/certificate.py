@@ -27,6 +27,8 @@ import io
 import os
 from pathlib import Path
 
+from .formatting import fmt_sig
+
 TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
 PDF_VARIANT = "pdf/a-3b"
 
@@ -97,13 +99,6 @@ def env():
                                   trim_blocks=True, lstrip_blocks=True)
         _ENV.filters["sig"] = fmt_sig
     return _ENV
-
-
-def fmt_sig(v, digits=6):
-    """Format a number with ``digits`` significant digits ('–' for None)."""
-    if v is None:
-        return "–"
-    return f"{v:.{digits}g}"
 
 
 #: templates of the HTML pages, not of the certificate: a change of them issues no revision

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import certificate, conformity, plots, temperature
+from .formatting import round_to_U, with_budget_tables
 
 COEFF_ROWS = [
     ("K0", "bias of the conversion function"), ("K1", "scale factor"),
@@ -35,40 +36,6 @@ RANDOM_ROWS = [
 def issue_date(meta, cfg):
     """Issue date: configured, else the test date (never the wall clock)."""
     return cfg.get("certificate", {}).get("issue_date") or meta["test_date"]
-
-
-def round_to_U(value, U):
-    """(value, U) as strings: U to two significant digits, value to match (GUM 7.2.6).
-
-    U is rounded half-up to two significant digits (a carry such as 0.0996 ->
-    0.10 keeps two digits); the value is rounded to the same decimal place.
-    Very small or large numbers share one exponent, the larger of value and U
-    (e.g. ``("9.14e-5", "0.12e-5")``).  A list value (a range, e.g. the
-    programme's temperature span) is printed as ``lo … hi``.
-    """
-    from decimal import ROUND_HALF_UP, Decimal
-
-    if isinstance(value, (list, tuple)):
-        return " … ".join("–" if x is None else f"{x:g}" for x in value), "–"
-    if value is None:
-        return "–", "–"
-    if U is None or U <= 0 or not np.isfinite(U):
-        return f"{value:.7g}", "–"
-    dU = Decimal(repr(float(U)))
-    e = dU.adjusted() - 1                        # exponent of the 2nd significant digit
-    Ur = dU.quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
-    if Ur.adjusted() > dU.adjusted():            # 9.96 -> 10: still two significant digits
-        e += 1
-        Ur = dU.quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
-    vr = Decimal(repr(float(value))).quantize(Decimal(1).scaleb(e), rounding=ROUND_HALF_UP)
-    dec = max(0, -e)
-    if dec > 12 or abs(value) >= 1e5 or (value != 0 and abs(value) < 1e-4):
-        # scientific form sharing the exponent of the larger of value and U
-        ex = max(Ur.adjusted(), vr.adjusted() if vr != 0 else Ur.adjusted())
-        d = max(0, ex - e)
-        sc = Decimal(1).scaleb(-ex)
-        return f"{vr * sc:.{d}f}e{ex}", f"{Ur * sc:.{d}f}e{ex}"
-    return f"{vr:.{dec}f}", f"{Ur:.{dec}f}"
 
 
 def common_k(coeffs, rows):
@@ -463,7 +430,7 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "content_sha256": content_sha256 or _csha(res),
         "nav_block": nav,
         "nav_rows": nav_rows(nav),
-        "budget": out.get("budget", {}),
+        "budget": with_budget_tables(out.get("budget", {}), c),
     }
 
 
