@@ -14,12 +14,11 @@ import pytest
 import yaml
 from _contracts import spec_schema  # noqa: E402
 
-from accelcal import archive, model, pipeline, runner, simulate
+from accelcal import archive, formatting, model, pipeline, runner, simulate
 from accelcal import budget_sources as bsrc
 from accelcal import propagation as prop
 from accelcal import random_components as rcomp
 from accelcal import uncertainty as unc
-from accelcal.formatting import round_to_U
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -418,40 +417,21 @@ def test_runtime_per_serial_is_small(lot):
     assert time.perf_counter() - t < 0.6  # target 0.3 s; margin for a loaded CI machine
 
 
-# ------------------------------------------------------------------------------------
-# rounding for the certificate (GUM 7.2.6)
-# ------------------------------------------------------------------------------------
-
-@pytest.mark.parametrize("value,U,expect", [
-    (1.2655602862043387, 6.8e-5, ("1.265560", "0.000068")),
-    (0.0031980377, 2.73e-4, ("0.00320", "0.00027")),
-    (1.2345, 0.0996, ("1.23", "0.10")),          # carry: still two significant digits
-    (1.0, 9.96, ("1", "10")),
-    (2.5, 0.125, ("2.50", "0.13")),              # half-up, as the usual rounding rules
-    (522.24, 1.54, ("522.2", "1.5")),
-    (12345.6, 150.0, ("12350", "150")),
-    (9.144e-5, 1.2e-6, ("9.14e-5", "0.12e-5")),  # shared exponent
-    (3e-6, 5.6e-6, ("3.0e-6", "5.6e-6")),        # U larger than the value
-    (-3.9e-5, 3.1e-7, ("-3.900e-5", "0.031e-5")),
-    (0.5, None, ("0.5", "–")),
-    (None, 0.1, ("–", "–")),
-])
-def test_round_to_U(value, U, expect):
-    assert round_to_U(value, U) == expect
-
-
-def test_round_to_U_two_significant_digits_and_value_matches():
-    rng = np.random.default_rng(0)
-    for _ in range(3000):
-        U = 10 ** rng.uniform(-7, 4)
-        v = rng.normal(0, 10 ** rng.uniform(-5, 5))
-        vs, us = round_to_U(v, U)
-        (vm, vex), (um, uex) = [(x.split("e") + ["0"])[:2] for x in (vs, us)]
-        assert vex == uex                                # one exponent for both
-        dec = len(um.split(".")[1]) if "." in um else 0
-        assert (len(vm.split(".")[1]) if "." in vm else 0) == dec   # same last place
-        Ur, vr = float(us), float(vs)
-        last = 10.0 ** (math.floor(math.log10(Ur) + 1e-12) - 1)   # place of the 2nd digit
-        assert 10 <= round(Ur / last) < 100 and Ur / last == pytest.approx(round(Ur / last))
-        assert abs(Ur - U) <= 0.05 * U                   # two significant digits ...
-        assert abs(vr - v) <= 0.5 * last * 1.0001        # ... and the value rounded to match
+def test_budget_tables_are_built_on_the_report_side_from_the_stated_numbers(evaluated, lot):
+    """evaluate returns numbers only; the certificate's budget table (formatting.py) prints
+    each coefficient's U and u in the column's unit, rounded to at most half a unit of the
+    last printed digit."""
+    _, outs, _ = lot
+    for s, ub in evaluated.items():
+        assert "tables" not in ub
+        coeffs = outs[s]["results"]["coefficients"]
+        (t,) = formatting.budget_tables(ub, coeffs)
+        for j, col in enumerate(t["columns"]):
+            key = col["key"]
+            scale = 1e6 / abs(coeffs[key]["value"]) if key == "K1" else 1e6
+            for row, x in (("U", ub["coefficients"][key]["U"]), ("uc", ub["u"][key]),
+                           ("ugum", ub["u_gum"][key])):
+                cell = t[row][j]
+                last = 10.0 ** -(len(cell.split(".")[1]) if "." in cell else 0)
+                assert abs(float(cell) - x * scale) <= 0.5 * last * (1 + 1e-9), (s, key, row)
+            assert t["ks"][j] == ub["coefficients"][key]["k"]
