@@ -436,6 +436,11 @@ def propagate(P, E, per_run=False):
                           for s, y in series.items()}
     return out
 
+
+# --------------------------------------------------------------------------------------
+# lack of fit of the hinge model (an input of the budget's "hinge" source)
+# --------------------------------------------------------------------------------------
+
 def lack_of_fit(P, sources, rng, n=2000, tests=None):
     """Std (series units) and dof of the hinge lack of fit, where runs exceed parameters.
 

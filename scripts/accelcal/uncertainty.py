@@ -184,8 +184,9 @@ def evaluate(out, meta, cfg, n_draws=None):
         ``budget`` {key: [{"source", "u", "u_gum", "distribution",
         "model"}]} with u in the coefficient's unit; ``u`` and ``u_gum``
         {key: combined standard uncertainty}; ``inputs`` (stand limits);
-        ``draws``, ``seed``; ``tables`` (certificate budget tables);
-        ``missing`` (non-null coefficients without U).
+        ``draws``, ``seed``; ``missing`` (non-null coefficients without U).
+        Numbers only: the certificate's budget tables are built from it on
+        the report side (:func:`accelcal.formatting.budget_tables`).
     """
     ucfg = cfg.get("uncertainty", {})
     k = float(ucfg.get("coverage_factor", 2.0))
