@@ -79,7 +79,9 @@ def test_required_content_is_on_the_certificate(issued):
                    "Statement of conformity", "Metrological traceability",
                    "coverage factor", res["provenance"]["software_version"],
                    res["provenance"]["config_sha256"], meta["stand"]["id"],
-                   str(meta["stand"]["g_local_m_s2"])):
+                   str(meta["stand"]["g_local_m_s2"]),
+                   # the budget section (tables built on the report side, formatting.py)
+                   "Uncertainty budget", "combined standard uncertainty u"):
         assert needle in text, needle
     assert flat(cfg["decision_rule"]["statement"]) in text
     for e in meta["stand"]["equipment"]:

@@ -187,3 +187,11 @@ def test_with_budget_tables_adds_the_tables_and_leaves_the_budget_alone():
     assert got["tables"] == formatting.budget_tables(ub, COEFFS)
     assert {k: v for k, v in got.items() if k != "tables"} == ub
     assert formatting.with_budget_tables({}, COEFFS) == {}      # no budget: no section
+
+
+def test_round_to_U_of_a_range_and_of_a_value_without_U():
+    assert round_to_U([-40.0, 80.0], None) == ("-40 … 80", "–")
+    assert round_to_U([-40.25, None], 1.0) == ("-40.25 … –", "–")
+    assert round_to_U(1.23456789, 0.0) == ("1.234568", "–")       # seven digits
+    assert round_to_U(1.2345675, None) == ("1.234568", "–")       # a tie: up
+    assert round_to_U(2.0, float("nan")) == ("2", "–")

@@ -106,11 +106,11 @@ def round_to_U(value, U):
     0.10 keeps two digits); the value is rounded to the same decimal place.
     Very small or large numbers share one exponent, the larger of value and U
     (e.g. ``("9.14e-5", "0.12e-5")``).  A list value (a range, e.g. the
-    programme's temperature span) is printed as ``lo … hi``; a value without
-    U (None, zero or not finite) to seven significant digits.
+    programme's temperature span) is printed as ``lo … hi`` (six significant
+    digits each); a value without U (None, zero or not finite) to seven.
     """
     if isinstance(value, (list, tuple)):
-        return " … ".join("–" if x is None else f"{x:g}" for x in value), "–"
+        return " … ".join(fmt_sig(x, 6) for x in value), "–"
     if value is None:
         return "–", "–"
     if U is None or U <= 0 or not math.isfinite(U):
