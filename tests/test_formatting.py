@@ -140,11 +140,13 @@ def test_one_rule_at_every_call_site():
 def _ub(kK1=1.94, kk0=1.78):
     """A hand-made evaluate() result: K1 (mA/g) with three sources, k0 (g) with two, k2
     without a first-order cross-check (not a column)."""
+    def b(key, u):
+        return {"key": key, "source": budget_sources.SOURCES[key], "u": u}
+
     return {
-        "budget": {"K1": [{"key": "typeA", "u": 2.5e-6}, {"key": "volt_gain", "u": 2.5e-5},
-                          {"key": "volt_offset", "u": 1e-13}],
-                   "k0": [{"key": "typeA", "u": 1.234e-6}, {"key": "volt_offset", "u": 1.3133e-4}],
-                   "k2": [{"key": "typeA", "u": 1e-6}]},
+        "budget": {"K1": [b("typeA", 2.5e-6), b("volt_gain", 2.5e-5), b("volt_offset", 1e-13)],
+                   "k0": [b("typeA", 1.234e-6), b("volt_offset", 1.3133e-4)],
+                   "k2": [b("typeA", 1e-6)]},
         "u": {"K1": 2.52e-5, "k0": 1.3134e-4, "k2": 1e-6},
         "u_gum": {"K1": 2.5e-5, "k0": 1.3e-4},
         "coefficients": {"K1": {"U": kK1 * 2.52e-5, "k": kK1},

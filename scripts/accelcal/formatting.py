@@ -21,8 +21,6 @@ from __future__ import annotations
 import math
 from decimal import ROUND_HALF_UP, Decimal
 
-from .budget_sources import SOURCES
-
 #: Main coefficients of the certificate's budget table: (key, symbol, display unit, scale).
 #: ``scale`` multiplies u in the coefficient's unit; "rel" means relative to the value, ppm.
 #: One table (the coefficients at T0) keeps the certificate at about one reference render
@@ -149,7 +147,8 @@ def budget_tables(ub, coeffs):
     ----------
     ub : dict
         :func:`accelcal.uncertainty.evaluate` result (``budget``, ``u``,
-        ``u_gum``, ``coefficients``), u in the coefficient's unit.
+        ``u_gum``, ``coefficients``), u in the coefficient's unit; each
+        budget entry names its source by ``key`` and ``source`` (the label).
     coeffs : dict
         results.json ``coefficients`` (the values, for the relative column).
 
@@ -175,13 +174,12 @@ def budget_tables(ub, coeffs):
                 return x / abs(coeffs[key]["value"]) * 1e6
             return x * scale
 
-        srcs = []
+        srcs = {}                  # source key -> its label (budget_sources.SOURCES)
         for c in present:
             for b in ub["budget"][c[0]]:
-                if b["key"] not in srcs:
-                    srcs.append(b["key"])
+                srcs.setdefault(b["key"], b["source"])
         rows = []
-        for sk in srcs:
+        for sk, label in srcs.items():
             cells = []
             for key, _, _, scale in present:
                 b = {x["key"]: x for x in ub["budget"][key]}.get(sk)
@@ -191,7 +189,7 @@ def budget_tables(ub, coeffs):
                     cells.append("0")  # cancels in the model (e.g. a gain in a ratio)
                 else:
                     cells.append(fmt_u(conv(key, scale, b["u"])))
-            rows.append({"source": SOURCES[sk], "cells": cells})
+            rows.append({"source": label, "cells": cells})
         tables.append({
             "title": title,
             "columns": [{"key": c[0], "symbol": c[1], "unit": c[2]} for c in present],
