@@ -27,6 +27,8 @@ import io
 import os
 from pathlib import Path
 
+from .formatting import fmt_sig
+
 TEMPLATES = Path(__file__).resolve().parents[2] / "templates"
 PDF_VARIANT = "pdf/a-3b"
 PDF_LANG = "en"
@@ -152,13 +154,6 @@ def text_table(header, rows, align):
         else:
             lines.append(line(r))
     return Markup("\n").join(lines)
-
-
-def fmt_sig(v, digits=6):
-    """Format a number with ``digits`` significant digits ('–' for None)."""
-    if v is None:
-        return "–"
-    return f"{v:.{digits}g}"
 
 
 #: templates of the HTML pages, not of the certificate: a change of them issues no revision
@@ -640,8 +635,8 @@ def validate_signatures(pdf, trust_der=None):
     """
     from asn1crypto import x509 as ax509
     from pyhanko.pdf_utils.reader import PdfFileReader
-    from pyhanko.sign.validation.settings import KeyUsageConstraints
     from pyhanko.sign.validation import validate_pdf_signature
+    from pyhanko.sign.validation.settings import KeyUsageConstraints
     from pyhanko_certvalidator import ValidationContext
 
     data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
