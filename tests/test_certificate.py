@@ -135,16 +135,18 @@ def test_pdfa3b_is_declared(issued):
     assert certificate.pdfa_identification(issued["pdf"]) == ("3", "B")
     xmp = certificate.pdf_xmp(issued["pdf"])
     assert issued["res"]["certificate_id"] in xmp          # dc:title
-    from pypdf import PdfReader
     import io
+
+    from pypdf import PdfReader
     root = PdfReader(io.BytesIO(issued["pdf"])).trailer["/Root"]
     assert "/OutputIntents" in root                        # PDF/A needs an output intent
 
 
 def test_pdf_dates_are_the_issue_date_not_the_clock(issued):
     """issue_date null in config: the lot's test date is the issue date, in every PDF date."""
-    from pypdf import PdfReader
     import io
+
+    from pypdf import PdfReader
     assert issued["cfg"]["certificate"]["issue_date"] is None
     meta = yaml.safe_load((issued["out"].parents[1] / "archive" / "LC-1" / "lot.yaml")
                           .read_text())
@@ -304,8 +306,9 @@ def test_round_to_U_two_significant_digits_and_matching_value():
 
 def test_bundled_fonts_only(issued):
     """The PDF uses only the fonts shipped in templates/fonts (no machine-dependent font)."""
-    from pypdf import PdfReader
     import io
+
+    from pypdf import PdfReader
     names, seen = set(), set()
 
     def walk(resources):          # page resources and those of form XObjects (the plots)

@@ -6,24 +6,23 @@ Monte Carlo solve, a general solver for the closed-form hinge fits, the
 careful CSV path for the one-pass reader, np.median / np.polyfit / allantools
 for the ingest and noise-identification helpers.
 """
-import math
 
 import allantools
 import numpy as np
 import pytest
 
-from accelcal import ingest, model, simulate, stability, temperature
 from accelcal import budget_sources as bsrc
+from accelcal import ingest, model, simulate, stability, temperature
 from accelcal import propagation as prop
 from accelcal import random_components as rcomp
-
 
 # ------------------------------------------------------------------------------------
 # drift-slope uncertainty: low-rank traces against the dense M R M
 # ------------------------------------------------------------------------------------
 
 def dense_drift_slope_uncertainty(time_s, bias_g, window_s):
-    """The straightforward evaluation: n x n matrices M = I - hat, R, D (same windows, bisection)."""
+    """The straightforward evaluation: n x n matrices M = I - hat, R, D (same windows,
+    bisection)."""
     win = rcomp._drift_windows(time_s, bias_g, window_s)
     if win is None:
         return None

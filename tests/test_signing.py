@@ -35,7 +35,8 @@ def make_cert(cn, eku=None, ca=True, days=30, rsa_key=True):
     now = dt.datetime.now(dt.timezone.utc)
     b = (x509.CertificateBuilder().subject_name(name).issuer_name(name)
          .public_key(key.public_key()).serial_number(x509.random_serial_number())
-         .not_valid_before(now - dt.timedelta(days=1)).not_valid_after(now + dt.timedelta(days=days))
+         .not_valid_before(now - dt.timedelta(days=1))
+         .not_valid_after(now + dt.timedelta(days=days))
          .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
          .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=True,
                                       key_encipherment=False, data_encipherment=False,
@@ -170,7 +171,8 @@ def test_register_stores_the_signed_file_and_verify_checks_the_signature(signed,
     assert sig["ok"] and "PAdES B-B" in sig["detail"]
     assert next(c for c in v["checks"] if c["check"] == "revision")["ok"]
     cli = subprocess.run([sys.executable, str(ROOT / "scripts" / "register_cli.py"),
-                          "--register", str(signed["base"] / "results" / ".accelcal" / "register.sqlite"),
+                          "--register",
+                          str(signed["base"] / "results" / ".accelcal" / "register.sqlite"),
                           "verify", str(signed["out"] / signed["serial"] / "certificate.pdf")],
                          capture_output=True, text=True)
     assert cli.returncode == 0, cli.stdout + cli.stderr
@@ -218,7 +220,9 @@ def tsa_url():
     import http.server
     import threading
 
-    from asn1crypto import keys as akeys, tsp, x509 as ax509
+    from asn1crypto import keys as akeys
+    from asn1crypto import tsp
+    from asn1crypto import x509 as ax509
     from pyhanko.sign.timestamps import DummyTimeStamper
 
     tk, tc = make_cert("Test TSA", eku=[ExtendedKeyUsageOID.TIME_STAMPING], ca=True)
