@@ -175,7 +175,7 @@ def run_case(args):
         entry = meta["serials"][0]
         try:   # data faults: in the solve, or a drift beyond U once U is known
             out = pipeline.process_serial(work / "LVAL", meta, entry, cfg)
-            res = runner.finish_results(out, meta, cfg, entry, "validation", "0" * 64)
+            res = runner.finish_results(out, meta, cfg, "validation", "0" * 64).results
         except InputError as e:
             return {"scenario": scenario, "i": i, "rejected": [r["message"] for r in e.reasons]}
     finally:
@@ -201,7 +201,7 @@ def run_case(args):
                    "k": e.get("k")}
     flags = [f.get("code") for f in res.get("quality_flags", []) or []]
     return {"scenario": scenario, "i": i, "rows": rows, "flags": flags,
-            "notes": len(out.get("notes", []))}
+            "notes": len(out.notes)}
 
 
 def aggregate(results):

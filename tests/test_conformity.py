@@ -5,6 +5,7 @@ import pytest
 import yaml
 
 from accelcal import archive, conformity, pipeline, runner, simulate
+from accelcal.record import SerialRecord
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -71,7 +72,7 @@ def test_absolute_limits_and_entries():
                 {"characteristic": "lambdaT2", "abs": True, "max": 50.0},
                 {"characteristic": "betaT1", "abs": True, "max": 500.0},
                 {"characteristic": "deltaP", "abs": True, "max": 0.002}])
-    conf = conformity.judge(coeffs, {"runs": []}, cfg)
+    conf = conformity.judge(coeffs, SerialRecord(), cfg)
     by = {c["characteristic"]: c for c in conf}
     assert by["lambdaT1"]["verdict"] == "inconclusive"   # |-45| within U of 50
     assert by["lambdaT2"]["verdict"] == "pass"
@@ -90,7 +91,7 @@ def test_absolute_limits_and_entries():
 
 def test_range_limit_entry_has_both_ends():
     coeffs = {"K1": {"value": 1.3, "unit": "mA/g", "U": 1e-4, "k": 2.0}}
-    conf = conformity.judge(coeffs, {"runs": []},
+    conf = conformity.judge(coeffs, SerialRecord(),
                             _cfg([{"characteristic": "K1", "min": 1.2, "max": 1.5}]))
     assert conf[0]["limit"] == [1.2, 1.5] and conf[0]["verdict"] == "pass"
 
@@ -108,7 +109,7 @@ def _runs(spec):
 ])
 def test_operating_range_is_a_characteristic(spec, verdict):
     lim = {"characteristic": "operating_range_C", "covers": [-40, 80]}
-    conf = conformity.judge({}, {"runs": _runs(spec)}, _cfg([lim]))
+    conf = conformity.judge({}, SerialRecord(runs=tuple(_runs(spec))), _cfg([lim]))
     assert len(conf) == 1 and conf[0]["characteristic"] == "operating_range_C"
     assert conf[0]["verdict"] == verdict and conf[0]["limit"] == [-40.0, 80.0]
 
@@ -135,7 +136,7 @@ def test_statement_names_what_was_not_assessed():
         cfg = _cfg([{"characteristic": "K1", "min": 1.2, "max": 1.5},
                     {"characteristic": "deltaP", "abs": True, "max": 0.002,
                      "required": required}])
-        res = {"coefficients": coeffs, "conformity": conformity.judge(coeffs, {"runs": []}, cfg)}
+        res = {"coefficients": coeffs, "conformity": conformity.judge(coeffs, SerialRecord(), cfg)}
         st = conformity.statement(res, cfg)
         assert st["verdict"] == verdict
         assert st["covers"] == ["K1"]
@@ -157,7 +158,7 @@ def test_asymmetric_interval_decided_on_its_ends(iv, verdict):
     """A random component with U null and a chi-square interval: the upper end decides."""
     coeffs = {"k1": {"value": 0.5 * (iv[0] + iv[1]), "unit": "ppm", "U": None, "k": None,
                      "coverage_interval": list(iv), "coverage_probability": 0.9545}}
-    conf = conformity.judge(coeffs, {"runs": []}, _cfg([{"characteristic": "k1", "max": 100}]))
+    conf = conformity.judge(coeffs, SerialRecord(), _cfg([{"characteristic": "k1", "max": 100}]))
     assert conf[0]["verdict"] == verdict
     assert conf[0]["decided_on"] == "coverage_interval"
     # the value alone would pass the simple rule wherever it is inside
@@ -167,9 +168,9 @@ def test_asymmetric_interval_decided_on_its_ends(iv, verdict):
 def test_drift_extrapolated_gives_k0D_no_pass():
     coeffs = {"k0D": {"value": 1e-5, "unit": "g", "U": 1e-6, "k": 2.0}}
     cfg = _cfg([{"characteristic": "k0D", "max": 5e-5}])
-    assert conformity.judge(coeffs, {"runs": []}, cfg)[0]["verdict"] == "pass"
-    out = {"runs": [], "quality_flags": [{"code": "drift_extrapolated", "message": "",
-                                          "file": None, "line": None}]}
+    assert conformity.judge(coeffs, SerialRecord(), cfg)[0]["verdict"] == "pass"
+    out = SerialRecord(quality_flags=({"code": "drift_extrapolated", "message": "",
+                                       "file": None, "line": None},))
     e = conformity.judge(coeffs, out, cfg)[0]
     assert e["verdict"] == "inconclusive" and "drift_extrapolated" in e["note"]
     coeffs["k0D"]["value"] = 1e-4                       # a fail stays a fail
@@ -180,7 +181,7 @@ def test_k0_over_the_tested_range_from_its_model():
     tm = {"k0": {"value_at_T0": 3e-3, "slope_above": 4e-5, "slope_below": -1e-5}}
     runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": T}
             for sp, T in ((-40, -40.5), (20, 20.25), (80, 79.5))]
-    out = {"tmodels": tm, "runs": runs, "results": {"reference_temperature_C": 20.0}}
+    out = SerialRecord(tmodels=tm, runs=tuple(runs), results={"reference_temperature_C": 20.0})
     r = conformity.k0_over_range(out)
     assert r["range_C"] == [-40.5, 79.5]
     # hinge: 3e-3 + 4e-5 * 59.5 at the warm end, 3e-3 + (-1e-5) * (-60.5) at the cold end
@@ -227,7 +228,7 @@ def near_limit(tmp_path_factory):
                            spread=False)
         meta = archive.load_lot(d / f"LC{i}")
         o = pipeline.process_serial(d / f"LC{i}", meta, meta["serials"][0], CFG)
-        res = runner.finish_results(o, meta, CFG, meta["serials"][0], "test", "0" * 64)
+        res = runner.finish_results(o, meta, CFG, "test", "0" * 64).results
         out[beta] = res
     return out
 
@@ -302,7 +303,8 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
     out = pipeline.process_serial(tmp_path / "LNA", meta, s, cfg)
-    res = runner.finish_results(out, meta, cfg, s, "test", "0" * 64)
+    out = runner.finish_results(out, meta, cfg, "test", "0" * 64)
+    res = copy.deepcopy(out.results)
     res["certificate_id"] = "CAL/LNA/X/R1"
     by = {c["characteristic"]: c for c in res["conformity"]}
     assert by["deltaP"]["verdict"] == "not assessed"

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -61,8 +62,7 @@ def process(meta, lot_dir, cfg=CFG):
 def finish(out, meta, draws=2000):
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = draws
-    return runner.finish_results(out, meta, cfg, meta["serials"][0], "test",
-                                 "0" * 64)["quality_flags"]
+    return runner.finish_results(out, meta, cfg, "test", "0" * 64).results["quality_flags"]
 
 
 @pytest.fixture(scope="module")
@@ -80,24 +80,24 @@ def drift1(tmp_path_factory):
 
 
 def test_one_degree_drift_no_longer_inflates_k1(steady, drift1, monkeypatch):
-    k1_steady = steady[3]["results"]["coefficients"]["k1"]["value"]
-    k1_drift = drift1[3]["results"]["coefficients"]["k1"]["value"]
+    k1_steady = steady[3].results["coefficients"]["k1"]["value"]
+    k1_drift = drift1[3].results["coefficients"]["k1"]["value"]
     assert k1_steady < 40                                   # ~20 ppm of stroke scatter
     assert k1_drift < 1.5 * k1_steady + 5, (k1_steady, k1_drift)
     # control: without the correction the same data give k1 of some hundreds of ppm
     monkeypatch.setattr(pipeline, "correct_drift", lambda *a, **k: None)
-    raw = process(drift1[0], drift1[2])["results"]["coefficients"]["k1"]["value"]
+    raw = process(drift1[0], drift1[2]).results["coefficients"]["k1"]["value"]
     assert raw > 150, raw
 
 
 def test_drift_correction_keeps_values_at_T0(drift1):
     _, truth, _, out = drift1
-    c = out["results"]["coefficients"]
+    c = out.results["coefficients"]
     assert abs(c["K1"]["value"] / truth["K1_mA_per_g"] - 1) < 25e-6
     assert abs(c["k0"]["value"] - truth["k0_g"]) < 15e-6
     assert c["betaT1"]["value"] == pytest.approx(truth["betaT1_ppm_per_degC"], abs=1.0)
     # the drift rate is measured from the block medians: 1 degC over the run's blocks
-    rates = [d["rate_C_per_h"] for d in out["results"]["drift_correction"]]
+    rates = [d["rate_C_per_h"] for d in out.results["drift_correction"]]
     run_s = 18 * (STAND.get("readings_per_position", 20) + 10) * 3
     assert np.allclose(rates, 3600.0 / run_s, rtol=0.1)
 
@@ -139,9 +139,9 @@ def test_one_bad_temperature_reading_neither_rejects_nor_moves_the_run(steady, t
     f.write_text("\n".join(lines) + "\n")
     out = process(meta, d)
     T = {(r["mount"], r["setpoint_C"]): r["temperature_C"]
-         for r in out["results"]["per_temperature"]}
+         for r in out.results["per_temperature"]}
     T_0 = {(r["mount"], r["setpoint_C"]): r["temperature_C"]
-           for r in out0["results"]["per_temperature"]}
+           for r in out0.results["per_temperature"]}
     assert T[("OA", 20)] == pytest.approx(T_0[("OA", 20)], abs=0.01)
     codes = [x["code"] for x in finish(out, meta)]
     assert "temperature_drift" not in codes
@@ -152,9 +152,9 @@ def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
     from accelcal import report
 
     meta, _, _, out = steady
-    out = copy.copy(out)
-    out["quality_flags"] = [{"code": "identical_data", "message": "two files are identical",
-                             "file": None, "line": None}] + list(out["quality_flags"])
+    out = dataclasses.replace(out, quality_flags=(
+        {"code": "identical_data", "message": "two files are identical", "file": None,
+         "line": None},) + out.quality_flags)
     flags = finish(out, meta)
     assert flags[-1]["code"] == "identical_data"
     assert flags[0]["code"] == "temperature_model_unchecked"
@@ -168,7 +168,8 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     meta, _, _, out = drift1
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
-    res = runner.finish_results(out, meta, cfg, meta["serials"][0], "t", "0" * 64)
+    out = runner.finish_results(out, meta, cfg, "t", "0" * 64)
+    res = copy.deepcopy(out.results)
     res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)
     res["provenance"]["templates_sha256"] = "0" * 64
     pdf = report.certificate_pdf(res, out, meta, cfg, runner.json_bytes(res))

@@ -112,7 +112,7 @@ def test_pipeline_hT_and_absent_ramp(tmp_path):
         truths = simulate.write_lot(tmp_path, lot, 1, seed=13, stand=stand)
         meta = yaml.safe_load((tmp_path / lot / "lot.yaml").read_text())
         out = pipeline.process_serial(tmp_path / lot, meta, meta["serials"][0], cfg)
-        hT = out["results"]["coefficients"]["hT"]
+        hT = out.results["coefficients"]["hT"]
         assert hT["unit"] == "g"
         if stand.get("ramp", True):
             tr = truths[meta["serials"][0]["serial"]]

@@ -57,7 +57,7 @@ def test_demo_lot_verdicts(tmp_path):
     verdicts = {}
     for e in meta["serials"]:
         out = pipeline.process_serial(lot, meta, e, cfg)
-        res = runner.finish_results(out, meta, cfg, e, "t", "0" * 64)
+        res = runner.finish_results(out, meta, cfg, "t", "0" * 64).results
         st = res["conformity_statement"]
         verdicts[e["serial"]] = (st["verdict"], tuple(st["failed"]), tuple(st["inconclusive"]))
         t = truths[e["serial"]]

@@ -221,7 +221,7 @@ def serial(tmp_path_factory):
 def _launches_from_csv(sv):
     """Launches read independently of the pipeline, converted with K1 at T0 (g)."""
     s = sv["serial"]
-    K1 = sv["out"]["results"]["coefficients"]["K1"]["value"]
+    K1 = sv["out"].results["coefficients"]["K1"]["value"]
     R = float(s["sense_resistor_ohm"])
     files = sorted((sv["lot"] / s["serial"] / "stability").glob("launch*.csv"),
                    key=lambda p: int(p.stem[6:]))
@@ -235,7 +235,7 @@ def _launches_from_csv(sv):
 def test_pipeline_k0L_equals_tP_std_of_launch_means(serial):
     L = _launches_from_csv(serial)
     tP = serial["cfg"]["random"]["tP"]
-    res = serial["out"]["results"]
+    res = serial["out"].results
     c, T0 = res["coefficients"], res["reference_temperature_C"]
     s = serial["serial"]
     files = sorted((serial["lot"] / s["serial"] / "stability").glob("launch*.csv"),
@@ -247,7 +247,7 @@ def test_pipeline_k0L_equals_tP_std_of_launch_means(serial):
     # each launch averaged over the same initial window: the shortest launch
     w = min(t[-1] - t[0] for t, _ in L)
     means = [float(np.mean(b[(t - t[0]) <= w])) - k for (t, b), k in zip(L, corr)]
-    k0L = serial["out"]["results"]["coefficients"]["k0L"]
+    k0L = serial["out"].results["coefficients"]["k0L"]
     assert k0L["unit"] == "g"
     assert k0L["value"] == pytest.approx(tP * np.std(means, ddof=1), rel=1e-12)
 
@@ -255,7 +255,7 @@ def test_pipeline_k0L_equals_tP_std_of_launch_means(serial):
 def test_pipeline_allan_is_allantools_on_longest_launch(serial):
     L = _launches_from_csv(serial)
     t, b = max(L, key=lambda x: x[0][-1] - x[0][0])
-    al = serial["out"]["results"]["allan"]
+    al = serial["out"].results["allan"]
     _, ref, _, _ = allantools.oadev(b, rate=1.0, data_type="freq", taus=np.array(al["tau_s"]))
     np.testing.assert_allclose(al["adev_g"], ref, rtol=1e-10)
     assert al["tau_s"][-1] <= (t.size / 4)
@@ -265,12 +265,12 @@ def test_pipeline_allan_is_allantools_on_longest_launch(serial):
     assert al["white_noise_unit"] == "g/sqrt(Hz)"
     assert al["white_noise_g_per_sqrt_Hz"] == pytest.approx(
         st["noise_g"] * math.sqrt(1.0 / st["launch_rate_Hz"]), rel=0.05)
-    bi = serial["out"]["results"]["coefficients"]["bias_instability"]
+    bi = serial["out"].results["coefficients"]["bias_instability"]
     assert bi["value"] == min(al["adev_g"]) / 0.664
 
 
 def test_pipeline_drift_recovered(serial):
-    c = serial["out"]["results"]["coefficients"]
+    c = serial["out"].results["coefficients"]
     tr = serial["truth"]
     # standard deviation of a least-squares slope over a record of length T (s):
     # white noise s_w at 1 Hz: 12 s_w^2 / T^3; Gauss-Markov (s_gm, tau_c << T):
@@ -288,12 +288,12 @@ def test_pipeline_k1_and_p_definitions(serial):
     """k1 = tP * pooled std of per-stroke K1 at T0 (ppm); p = tP * reading noise (g)."""
     out, cfg = serial["out"], serial["cfg"]
     tP = cfg["random"]["tP"]
-    c = out["results"]["coefficients"]
+    c = out.results["coefficients"]
     st = simulate.DEFAULT_STAND
     # the stand's reading-to-reading noise is 5 ug
     assert c["p"]["value"] == pytest.approx(tP * st["noise_g"], rel=0.1)
     assert c["p"]["unit"] == "g" and c["k1"]["unit"] == "ppm"
-    t0 = [r for r in out["runs"] if r["setpoint_C"] == 20]
+    t0 = [r for r in out.runs if r["setpoint_C"] == 20]
     dev = np.concatenate([r["per_stroke"]["K1"] / r["per_stroke"]["K1"].mean() - 1 for r in t0])
     dof = sum(r["per_stroke"]["K1"].size - 1 for r in t0)
     assert c["k1"]["value"] == pytest.approx(tP * np.sqrt(np.sum(dev**2) / dof) * 1e6,
@@ -305,7 +305,7 @@ def test_stability_plots(serial):
     assert len(figs) == 2
     allan_svg = figs[1]
     assert "white noise" in allan_svg and "0.664 B" in allan_svg
-    n = len(serial["out"]["results"]["allan"]["tau_s"])
+    n = len(serial["out"].results["allan"]["tau_s"])
     bars = re.search(r'<path d="([^"]*)" stroke="#333" stroke-width="0.8" class="eb"/>',
                      allan_svg).group(1)
     assert bars.count("M") == n and bars.count("V") == n   # one bar per tau

@@ -122,7 +122,7 @@ SLOPES = [  # (results keys, truth keys, quantity of run_sd, mounts, scale to re
 
 
 def check_slopes(out, truth, stand, k=4.0):
-    res = out["results"]
+    res = out.results
     c = res["coefficients"]
     for keys, tkeys, q, mounts, scale in SLOPES:
         sds = slope_sd(res, truth, stand, q, mounts)[:2]
@@ -144,7 +144,7 @@ def test_slopes_recovered_within_stand_noise(three):
 def test_measured_temperature_matters(three):
     """Fitting against setpoints instead of measured temperatures misses betaT by >> noise."""
     out, truth, stand = three
-    res = out["results"]
+    res = out.results
     runs = res["per_temperature"]
     dT = np.array([r["setpoint_C"] - 20.0 for r in runs])
     K1 = np.array([r["K1"] for r in runs])
@@ -157,7 +157,7 @@ def test_measured_temperature_matters(three):
 
 def test_temperature_models_in_results(three):
     out, truth, stand = three
-    tm = out["results"]["temperature_models"]
+    tm = out.results["temperature_models"]
     for name in ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "deltaO", "deltaP"):
         assert name in tm
     assert tm["k0"]["n_runs"] == 6 and tm["k0"]["dof"] == 3      # OA + PA at 3 setpoints
@@ -165,7 +165,7 @@ def test_temperature_models_in_results(three):
     assert tm["deltaO"]["residual_sd"] is None
     assert tm["k0"]["unit"] == "g" and tm["k0"]["slope_unit"] == "g/degC"
     # values agree with the coefficient table
-    c = out["results"]["coefficients"]
+    c = out.results["coefficients"]
     assert tm["k0"]["slope_above"] == c["lambdaT1"]["value"]
     assert tm["K1"]["value_at_T0"] == c["K1"]["value"]
 
@@ -173,7 +173,7 @@ def test_temperature_models_in_results(three):
 def test_five_setpoints_without_code_change(tmp_path):
     sp = [-40, -10, 20, 50, 80]
     out, truth, stand = process(tmp_path, stand={"setpoints_C": sp}, seed=8, lot="LFIVE")
-    res = out["results"]
+    res = out.results
     assert sorted({r["setpoint_C"] for r in res["per_temperature"]}) == sp
     assert len(res["per_temperature"]) == 10
     check_slopes(out, truth, stand)
@@ -207,7 +207,7 @@ def test_nonlinear_temperature_dependence_is_visible(tmp_path, monkeypatch):
     curve_the_bias(monkeypatch, q)
     sp = [-40, -10, 20, 50, 80]
     out, truth, stand = process(tmp_path, stand={"setpoints_C": sp}, seed=8, lot="LCURV")
-    res = out["results"]
+    res = out.results
     sd_run = slope_sd(res, truth, stand, "k0", ("OA", "PA"))[2]
     assert res["temperature_models"]["k0"]["residual_sd"] > 10 * sd_run
 
@@ -225,7 +225,7 @@ def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
     err, err_ratio, err_d, uA, uAd = [], [], [], [], []
     for seed in (1, 2, 3, 4):
         out, truth, _ = process(tmp_path / f"s{seed}", stand=st, seed=seed, lot="LBIAS")
-        tm, c = out["tmodels"], out["results"]["coefficients"]
+        tm, c = out.tmodels, out.results["coefficients"]
         err.append(c["k0"]["value"] - truth["k0_g"])
         err_ratio.append(tm["K0"]["value_at_T0"] / tm["K1"]["value_at_T0"] - truth["k0_g"])
         err_d.append(c["deltaO"]["value"] - truth["deltaO_rad"])
@@ -252,7 +252,8 @@ def _finished(tmp, stand, seed, lot, draws=2000):
     meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
     meta["_sha256"] = "0" * 64
     out = pipeline.process_serial(tmp / lot, meta, meta["serials"][0], cfg)
-    return out, runner.finish_results(out, meta, cfg, meta["serials"][0], "t", "0" * 64)
+    done = runner.finish_results(out, meta, cfg, "t", "0" * 64)
+    return done, done.results
 
 
 FIVE = {"setpoints_C": [-40, -10, 20, 50, 80], "launches_s": [300, 300, 3 * 3600],
@@ -272,7 +273,7 @@ def test_lack_of_fit_flagged_and_U_widened(tmp_path, monkeypatch):
     lof = [f for f in res["quality_flags"] if f["code"] == "temperature_model_lack_of_fit"]
     assert [f["message"].split(":")[0] for f in lof] == ["k0"]
     assert "included in U" in lof[0]["message"]
-    assert "k0" in out["budget"]["lack_of_fit"]
+    assert "k0" in out.budget["lack_of_fit"]
     src = {b["key"]: b["u"] for b in res["uncertainty_budget"]["coefficients"]["k0"]["sources"]}
     # the excess scatter about the hinge enters U(k0); its size is that of the residuals
     sd = res["temperature_models"]["k0"]["residual_sd"]
@@ -302,7 +303,7 @@ def test_lack_of_fit_flag_is_family_wise(tmp_path, monkeypatch):
     series significant at 2 % alone widens U but does not flag; at 0.1 % it flags."""
     curve_the_bias(monkeypatch, 5e-8)
     out, res = _finished(tmp_path, FIVE, 8, "LFW")
-    ub = copy.deepcopy(out["budget"])
+    ub = copy.deepcopy(out.budget)
     tested = [s for s in pipeline.LACK_OF_FIT_SERIES if s in ub["lack_of_fit_tests"]]
     assert len(tested) == 6 and "k0" in ub["lack_of_fit"]
     cfg = load_cfg()
@@ -316,4 +317,4 @@ def test_lack_of_fit_flag_is_family_wise(tmp_path, monkeypatch):
     assert "temperature_model_lack_of_fit" not in codes_with(0.02)
     assert "temperature_model_lack_of_fit" in codes_with(0.001)
     # the real test of this curved bias is far beyond either level
-    assert out["budget"]["lack_of_fit_tests"]["k0"][0] < 1e-3
+    assert out.budget["lack_of_fit_tests"]["k0"][0] < 1e-3

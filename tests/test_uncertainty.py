@@ -49,8 +49,8 @@ def evaluated(lot):
 
 
 def _problem(out):
-    return unc.Problem(out["runs"], out["gamma"], out["R_ohm"],
-                       out["results"]["reference_temperature_C"])
+    return unc.Problem(out.runs, out.gamma, out.R_ohm,
+                       out.results["reference_temperature_C"])
 
 
 def test_nominal_model_reproduces_the_pipeline(lot):
@@ -58,7 +58,7 @@ def test_nominal_model_reproduces_the_pipeline(lot):
     _, outs, _ = lot
     for out in outs.values():
         nom = unc.propagate(_problem(out), unc.Effects(1))
-        c = out["results"]["coefficients"]
+        c = out.results["coefficients"]
         n = 0
         for k in unc.MC_KEYS:
             if c[k]["value"] is not None:
@@ -73,7 +73,7 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
     for s, out in outs.items():
         ub = evaluated[s]
         assert ub["missing"] == []
-        for k, e in out["results"]["coefficients"].items():
+        for k, e in out.results["coefficients"].items():
             if e["value"] is None:
                 continue
             u = ub["coefficients"][k]
@@ -91,7 +91,7 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
             assert u["U"] == pytest.approx(u["k"] * ub["u"][k], rel=1e-12), k
         assert ub["draws"] >= 10_000
     out = copy.deepcopy(outs[next(iter(outs))])
-    res = runner.finish_results(out, meta, CFG, meta["serials"][0], "test", "0" * 64)
+    res = copy.deepcopy(runner.finish_results(out, meta, CFG, "test", "0" * 64).results)
     for k, e in res["coefficients"].items():
         if k in unc.ASYMMETRIC and e["value"] is not None:
             assert e["U"] is None and e["k"] is None, k
@@ -140,16 +140,16 @@ def test_each_source_enters_as_the_physics_says(lot):
     _, outs, meta = lot
     out = next(iter(outs.values()))
     P = _problem(out)
-    inp = unc.stand_inputs(meta, CFG, out["R_ohm"])
+    inp = unc.stand_inputs(meta, CFG, out.R_ohm)
     src = unc.build_sources(P, inp)
     _, by = unc.gum_first_order(P, src)
-    c = out["results"]["coefficients"]
+    c = out.results["coefficients"]
     r3 = math.sqrt(3.0)
     # spindle level: a rotation about the spindle goes one to one into delta
     assert by["deltaO"]["level"] == pytest.approx(inp["level_rad"] / r3, rel=0.02)
     assert by["deltaP"]["level"] == pytest.approx(inp["level_rad"] / r3, rel=0.02)
     # voltmeter offset: a constant current error e/R, all of it in K0, none in K1
-    e_mA = 0.003 / 100 * 10 / out["R_ohm"] * 1e3
+    e_mA = 0.003 / 100 * 10 / out.R_ohm * 1e3
     assert by["K0"]["volt_offset"] == pytest.approx(e_mA / r3, rel=1e-6)
     assert by["K1"]["volt_offset"] < 1e-9 * c["K1"]["value"]
     # voltmeter gain and sense resistor: pure scale factors, cancel in every ratio
@@ -160,14 +160,14 @@ def test_each_source_enters_as_the_physics_says(lot):
     g = meta["stand"]["g_local_m_s2"]
     assert by["K1"]["g_local"] / c["K1"]["value"] == pytest.approx(5e-5 / r3 / g, rel=1e-3)
     # temperature: the T0 run's error moves K1 at T0 along the K1 slope of its side
-    h = out["tmodels"]["K1"]
+    h = out.tmodels["K1"]
     i0 = int(np.argmin(np.abs(h["dT_C"])))
     slope = h["slope_above"] if h["dT_C"][i0] > 0 else h["slope_below"]
     assert by["K1"]["temperature"] == pytest.approx(abs(slope) * 0.1 / r3, rel=0.05)
     # head: an error along IA at every position is like readout noise of that size, so
     # through the exact fit of each run it can never add more than a/sqrt3 * |row of pinv|
     for key, col in (("K1", 1), ("K0", 0)):
-        i0 = [i for i, r in enumerate(out["runs"]) if r["setpoint_C"] == 20][0]
+        i0 = [i for i, r in enumerate(out.runs) if r["setpoint_C"] == 20][0]
         w = P.Xp[i0][col] * P.dYda[i0]
         w8 = np.r_[w[0] + w[8], w[1:8]]
         bound = 2e-5 / r3 * np.sqrt(np.sum(w8**2)) * 1.1  # the hinge weights the T0 run ~1
@@ -178,8 +178,8 @@ def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
     _, outs, _ = lot
     for s, out in outs.items():
         ub = evaluated[s]["coefficients"]
-        c = out["results"]["coefficients"]
-        nL = len(out["stability"]["details"]["launch_means_g"])
+        c = out.results["coefficients"]
+        nL = len(out.stability["details"]["launch_means_g"])
         # k0L from nL launches: the 95.45 % chi-square upper bound of sigma_L, times tP
         p = unc.coverage_probability(2.0)
         from scipy.stats import chi2

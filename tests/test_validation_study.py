@@ -45,7 +45,7 @@ def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
     """
     tr, out = _solve(tmp_path, CROSS)
     t = simulate.reported_truth(tr, QUIET)
-    c = out["results"]["coefficients"]
+    c = out.results["coefficients"]
     plain = simulate.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
     for k in unc.MC_KEYS:
         scale = {"K1": 1e-8, "betaT1": 1e-4, "betaT2": 1e-4}.get(k, 1e-8)
@@ -71,21 +71,21 @@ def test_voltmeter_head_and_hysteresis_extensions_act_as_specified(tmp_path):
     st = {"voltmeter_offset_V": off}
     tr, base = _solve(tmp_path / "a", stand={"voltmeter_offset_V": 1e-12})
     _, o = _solve(tmp_path / "b", stand=st)
-    c0, c1 = base["results"]["coefficients"], o["results"]["coefficients"]
+    c0, c1 = base.results["coefficients"], o.results["coefficients"]
     R = tr["sense_resistor_ohm"]
     assert c1["k0"]["value"] - c0["k0"]["value"] == pytest.approx(
         off / R * 1e3 / c0["K1"]["value"], rel=1e-3)
     eps = 5e-6
     _, o = _solve(tmp_path / "c", stand={"head_angle_errors_rad": [eps] * 8})
     for k in ("deltaO", "deltaP"):
-        assert abs(o["results"]["coefficients"][k]["value"] - c0[k]["value"]) == pytest.approx(
+        assert abs(o.results["coefficients"][k]["value"] - c0[k]["value"]) == pytest.approx(
             eps, rel=1e-3)
     st = {"hysteresis_in_runs": True, "setpoints_C": [-40, 20, 80]}
     hist = simulate.thermal_history({**simulate.DEFAULT_STAND, **st})
     assert hist[("OA", -40)] == 1.0 and hist[("OA", 20)] == -1.0 and hist[("PA", 80)] == -1.0
     _, o = _solve(tmp_path / "d", stand=st)
     # the T0 runs came up from -40 C: heating branch, -hT/2 on the bias
-    assert o["results"]["coefficients"]["k0"]["value"] - c0["k0"]["value"] == pytest.approx(
+    assert o.results["coefficients"]["k0"]["value"] - c0["k0"]["value"] == pytest.approx(
         -tr["hT_g"] / 2, rel=1e-3)
 
 

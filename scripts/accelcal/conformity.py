@@ -116,11 +116,11 @@ def abs_interval(iv):
     return [0.0, max(-a, b)]
 
 
-def conditions_text(key, out):
+def conditions_text(key, record):
     """Conditions under which a characteristic holds, e.g. 'at T0 = 20 degC'."""
-    res = out.get("results", {})
+    res = record.results
     T0 = res.get("reference_temperature_C")
-    runs = out.get("runs", [])
+    runs = record.runs
     Ts = [r["temperature_C"] for r in runs]
     t0 = f"T0 = {T0:g} degC" if T0 is not None else "T0"
     if key in ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "k2", "k3", "deltaO",
@@ -134,14 +134,14 @@ def conditions_text(key, out):
     if key == "hT":
         return "full width of the loop over the thermal ramp"
     if key in ("k0D", "gammaD"):
-        h = (out.get("stability") or {}).get("details", {}).get("horizon_h")
+        h = (record.stability or {}).get("details", {}).get("horizon_h")
         return f"at {t0}" + (f", {h:g} h horizon" if h and key == "k0D" else "")
     if key in ("k0L", "k0F", "k0_random", "k1", "p", "bias_instability"):
         return f"at {t0}"
     return ""
 
 
-def k0_over_range(out):
+def k0_over_range(record):
     """k0 over the tested temperature range from its temperature model, or None.
 
     The model is piecewise linear, so the extremes lie at the coldest and
@@ -155,9 +155,9 @@ def k0_over_range(out):
     """
     from . import temperature
 
-    tm = (out.get("tmodels") or {}).get("k0")
-    runs = out.get("runs") or []
-    res = out.get("results", {})
+    tm = (record.tmodels or {}).get("k0")
+    runs = record.runs
+    res = record.results
     if tm is None or not runs:
         return None
     T0 = res["reference_temperature_C"]
@@ -184,7 +184,7 @@ def requirement_text(lim, unit):
     return f"{sym} >= {lo:g} {unit}"
 
 
-def operating_range(out, lim):
+def operating_range(record, lim):
     """Conformity entry of the test-programme temperature span.
 
     The setpoints of each tested mount must reach both ends of
@@ -193,7 +193,7 @@ def operating_range(out, lim):
     ingest tolerance of their setpoint, are reported alongside).
     """
     lo, hi = (float(x) for x in lim["covers"])
-    runs = out.get("runs", [])
+    runs = record.runs
     mounts = sorted({r["mount"] for r in runs})
     spans = {m: (min(r["setpoint_C"] for r in runs if r["mount"] == m),
                  max(r["setpoint_C"] for r in runs if r["mount"] == m)) for m in mounts}
@@ -211,16 +211,16 @@ def operating_range(out, lim):
             "setpoints_by_mount_C": {m: list(s) for m, s in spans.items()}}
 
 
-def judge(coeffs, out, cfg):
+def judge(coeffs, record, cfg):
     """Conformity list for results.json from ``cfg['limits']``.
 
     Parameters
     ----------
     coeffs : dict
         results.json ``coefficients`` (with U).
-    out : dict
-        :func:`accelcal.pipeline.process_serial` result (runs, for the
-        operating range).
+    record : accelcal.record.SerialRecord
+        The serial's record (``runs`` for the operating range and the
+        conditions, ``tmodels``, ``stability``, ``quality_flags``).
     cfg : dict
         Configuration (``limits``, ``decision_rule``).
 
@@ -239,17 +239,17 @@ def judge(coeffs, out, cfg):
         ``reason`` and ``required``.
     """
     rule = cfg["decision_rule"]
-    flags = {f["code"] for f in (out.get("quality_flags") or [])}
+    flags = {f["code"] for f in record.quality_flags}
     res = []
     for lim in cfg["limits"]:
         key = lim["characteristic"]
         if key == RANGE_CHARACTERISTIC:
-            res.append(operating_range(out, lim))
+            res.append(operating_range(record, lim))
             continue
         e = coeffs.get(key)
         lo, hi = lim.get("min"), lim.get("max")
         limit = hi if lo is None else ([lo, hi] if hi is not None else lo)
-        cond = conditions_text(key, out)
+        cond = conditions_text(key, record)
         if e is None or e.get("value") is None:
             unit = (e or {}).get("unit", "")
             res.append({"characteristic": key, "limit": limit, "limit_min": lo,
@@ -283,7 +283,7 @@ def judge(coeffs, out, cfg):
             item["note"] = ("drift extrapolated beyond the longest launch "
                             "(quality flag drift_extrapolated): no pass verdict")
         if key == "k0":
-            rng = k0_over_range(out)
+            rng = k0_over_range(record)
             if rng is not None:
                 item["over_tested_range"] = rng
         res.append(item)

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import archive, ingest, model, temperature
 from .ingest import InputError, reason
+from .record import SerialRecord
 
 G_N = model.G_N_M_S2
 
@@ -487,7 +488,7 @@ def _U_without_lack_of_fit(ub, key):
     return k * float(np.sqrt(max(u * u - lof * lof, 0.0)))
 
 
-def finish_flags(out, ub, cfg):
+def finish_flags(record, ub, cfg):
     """Flags that need the uncertainty evaluation; rejects a run whose drift exceeds U.
 
     ``temperature_drift``: a drift rate r (degC/s, :func:`block_temperatures`)
@@ -505,8 +506,8 @@ def finish_flags(out, ub, cfg):
 
     Parameters
     ----------
-    out : dict
-        :func:`process_serial` result.
+    record : accelcal.record.SerialRecord
+        :func:`process_serial` result (not changed).
     ub : dict
         :func:`accelcal.uncertainty.evaluate` result.
     cfg : dict
@@ -514,9 +515,9 @@ def finish_flags(out, ub, cfg):
     Returns
     -------
     list of dict
-        Every flag of the serial (also stored in ``out['results']``).
+        Every flag of the serial, in certificate order (results.json ``quality_flags``).
     """
-    res = out["results"]
+    res = record.results
     c = res["coefficients"]
     ing = cfg["ingest"]
     tau = float(ing.get("thermal_lag_s", 120.0))
@@ -528,12 +529,12 @@ def finish_flags(out, ub, cfg):
     # hinge model, and the widening that scatter causes must not excuse the drift itself
     UK1 = _U_without_lack_of_fit(ub, "K1")
     Uk0 = _U_without_lack_of_fit(ub, "k0")
-    # the codes made here are made anew: a second evaluation of the same serial (same
-    # ``out``) must not list them twice
-    flags = [f for f in out.get("quality_flags", [])
+    # the codes made here are made anew: a second evaluation of the same serial (an
+    # evaluated record) must not list them twice
+    flags = [f for f in record.quality_flags
              if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
     reasons = []
-    for r in out["runs"]:
+    for r in record.runs:
         rate = abs(float(r["drift_rate_C_per_s"]))
         dT = r["temperature_C"] - T0
         side = [("1", dT >= 0), ("2", dT <= 0)]
@@ -568,7 +569,7 @@ def finish_flags(out, ub, cfg):
                               "mean temperature)", rel))
     if reasons:
         raise InputError(reasons)
-    n_sp = len({int(r["setpoint_C"]) for r in out["runs"]})
+    n_sp = len({int(r["setpoint_C"]) for r in record.runs})
     lof = ub.get("lack_of_fit") or {}
     tests = ub.get("lack_of_fit_tests")
     if n_sp >= 4:
@@ -595,8 +596,6 @@ def finish_flags(out, ub, cfg):
                               f"{res['serial']}/tumble"))
     order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
     flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
-    res["quality_flags"] = flags
-    out["quality_flags"] = flags
     return flags
 
 
@@ -615,10 +614,10 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
 
     Returns
     -------
-    dict
-        ``results`` (results.json content without certificate id and
-        provenance software fields), ``runs``, ``tmodels``, ``stability``,
-        ``hysteresis``, ``inputs`` (SerialInputs) for the certificate.
+    accelcal.record.SerialRecord
+        The measured record: ``results`` (results.json content without
+        uncertainty, conformity, certificate id and provenance), ``runs``,
+        ``tmodels``, ``stability``, ``hysteresis``, ``input_hashes`` ...
 
     Raises
     ------
@@ -832,6 +831,6 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
             # lambdaT * (median launch temperature - T0) removed from each launch
             "T0_correction_g": [float(x) for x in launch_corr],
         }
-    return {"results": results, "runs": runs, "tmodels": tm, "stability": stab,
-            "hysteresis": hyst, "inputs": inp, "launches_g": to_g, "gamma": gamma,
-            "R_ohm": R, "notes": notes, "quality_flags": flags}
+    return SerialRecord(results=results, runs=tuple(runs), tmodels=tm, stability=stab,
+                        hysteresis=hyst, input_hashes=dict(inp.hashes), launches_g=tuple(to_g),
+                        gamma=gamma, R_ohm=R, notes=tuple(notes), quality_flags=tuple(flags))

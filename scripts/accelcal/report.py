@@ -104,7 +104,7 @@ def table_rows(coeffs, rows):
     return out
 
 
-def temperature_plots(out):
+def temperature_plots(record):
     """Certificate plots in the spirit of the paper's Fig. 3.
 
     1. bias k0 (mg) vs dT with the hinge fit, the tumble runs and the
@@ -136,8 +136,8 @@ def temperature_plots(out):
                             "style": "points", "color": col})
         return pts
 
-    tm = out["tmodels"]
-    res = out["results"]
+    tm = record.tmodels
+    res = record.results
     c = res["coefficients"]
     T0 = res["reference_temperature_C"]
     figs = []
@@ -146,7 +146,7 @@ def temperature_plots(out):
         v = c.get(k, {}).get("value")
         return "n/a" if v is None else fmt.format(v * scale)
 
-    hy = out.get("hysteresis") or {}
+    hy = record.hysteresis or {}
     legs = [lg for lg in hy.get("legs", []) if lg.get("T_C")]
     # 1. k0 vs dT with the ramp's loop
     h = tm["k0"]
@@ -160,7 +160,7 @@ def temperature_plots(out):
         y = np.asarray(lg["bias_g"], dtype=float)
         if "deltaO" in tm:
             d = tm["deltaO"]
-            y = y - out["gamma"] * temperature.hinge_eval(
+            y = y - record.gamma * temperature.hinge_eval(
                 x, d["value_at_T0"], d["slope_above"], d["slope_below"])
         direction = lg["direction"]
         series.append({"x": x, "y": y * 1e3, "style": "line", "dash": direction == "cooling",
@@ -182,7 +182,7 @@ def temperature_plots(out):
     return figs
 
 
-def stability_plots(out):
+def stability_plots(record):
     """Certificate plots in the spirit of the paper's Fig. 4.
 
     1. bias record of the longest launch (deviation from its mean, ug) with
@@ -196,8 +196,8 @@ def stability_plots(out):
     results.json).
     """
     figs = []
-    st = out["stability"]
-    L = out["launches_g"]
+    st = record.stability
+    L = record.launches_g
     if not L:
         return figs
     det = st["details"]
@@ -233,7 +233,7 @@ def stability_plots(out):
                                f"bias − {mean * 1e3:.4f} mg, µg",
                                f"longest stability launch (launch {i + 1})",
                                y2label="temperature, °C"))
-    al = out["results"].get("allan")
+    al = st.get("allan")
     if al:
         tau = np.asarray(al["tau_s"], dtype=float)
         ad = np.asarray(al["adev_g"], dtype=float)
@@ -272,7 +272,7 @@ def pretty_unit(unit):
     return (unit or "").replace("^2", "²").replace("^3", "³").replace("degC", "°C")
 
 
-def run_rows(out):
+def run_rows(record):
     """Tumble runs for the certificate's conditions table (temperatures in degC).
 
     ``rms_ug`` is the rms residual of the run's least-squares fit in ug
@@ -285,12 +285,12 @@ def run_rows(out):
              "T": f"{r['temperature_C']:.2f}", "Tmin": f"{r['temp_min_C']:.2f}",
              "Tmax": f"{r['temp_max_C']:.2f}", "cycles": len(r["files"]),
              "strokes": int(r["Y_mA"].shape[0]), "rms_ug": f"{rms_ug(r):.1f}",
-             **r["counts"]} for r in out["runs"]]
+             **r["counts"]} for r in record.runs]
 
 
-def stability_conditions(out):
+def stability_conditions(record):
     """Number, total duration (h) and temperature range (degC) of the stability launches."""
-    L = out.get("launches_g") or []
+    L = record.launches_g
     if not L:
         return None
     hours = sum(float(np.asarray(t)[-1] - np.asarray(t)[0]) for t, _, _ in L) / 3600.0
@@ -424,7 +424,7 @@ def headline(res):
     return out
 
 
-def certificate_context(res, out, meta, cfg, content_sha256=""):
+def certificate_context(res, record, meta, cfg, content_sha256=""):
     """Everything the certificate template needs (strings already formatted)."""
     from .register import content_sha256 as _csha
 
@@ -435,18 +435,18 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
     return {
         "r": res, "meta": meta, "cfg": cfg, "lab": cfg["laboratory"],
         "issue_date": issue_date(meta, cfg),
-        "sense_resistor_ohm": entry.get("sense_resistor_ohm", out.get("R_ohm")),
+        "sense_resistor_ohm": entry.get("sense_resistor_ohm", record.R_ohm),
         "coeff_rows": table_rows(c, COEFF_ROWS),
         "temp_rows": table_rows(c, TEMP_ROWS),
         "random_rows": table_rows(c, RANDOM_ROWS),
         "coeff_k": common_k(c, COEFF_ROWS), "temp_k": common_k(c, TEMP_ROWS),
         "random_k": common_k(c, RANDOM_ROWS),
-        "temp_plots": plot_images(temperature_plots(out)),
-        "stab_plots": plot_images(stability_plots(out)),
-        "runs": run_rows(out),
-        "stab_env": stability_conditions(out),
-        "n_launches": len(out.get("launches_g") or []),
-        "notes": [str(n) for n in out.get("notes", [])],
+        "temp_plots": plot_images(temperature_plots(record)),
+        "stab_plots": plot_images(stability_plots(record)),
+        "runs": run_rows(record),
+        "stab_env": stability_conditions(record),
+        "n_launches": len(record.launches_g),
+        "notes": [str(n) for n in record.notes],
         "conformity_rows": conformity_rows(res, cfg),
         "conformity_counts": {"total": len(verdicts), "pass": verdicts.count("pass"),
                               "fail": verdicts.count("fail"),
@@ -463,7 +463,7 @@ def certificate_context(res, out, meta, cfg, content_sha256=""):
         "content_sha256": content_sha256 or _csha(res),
         "nav_block": nav,
         "nav_rows": nav_rows(nav),
-        "budget": out.get("budget", {}),
+        "budget": record.budget or {},
     }
 
 
@@ -507,7 +507,7 @@ def nav_block(res):
     return "\n".join(lines)
 
 
-def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
+def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256=""):
     """PDF/A-3b bytes of the certificate, ``results_bytes`` embedded as results.json.
 
     The attachment is an associated file with relationship "Data"; it is
@@ -517,7 +517,7 @@ def certificate_pdf(res, out, meta, cfg, results_bytes, content_sha256=""):
     (:func:`accelcal.certificate.sign_pdf`: an incremental update carrying the
     signing time, so signed output is not byte-reproducible).
     """
-    ctx = certificate_context(res, out, meta, cfg, content_sha256)
+    ctx = certificate_context(res, record, meta, cfg, content_sha256)
     html = certificate.render_certificate(ctx)
     att = []
     if cfg.get("certificate", {}).get("attach_results", True):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import gc
 import hashlib
 import io
@@ -131,30 +132,40 @@ def _clean(o):
     return o
 
 
-def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
-    """Add uncertainty, conformity, certificate id and provenance to the results."""
+def finish_results(record, meta, cfg, version, cfg_sha):
+    """The evaluated record: uncertainty, quality flags, conformity and provenance added.
+
+    Returns a new :class:`~accelcal.record.SerialRecord` (``record`` is not
+    changed) whose ``results`` is the statement without certificate id (JSON
+    types: numpy scalars as Python numbers, NaN as null) and whose ``budget`` is
+    the :func:`accelcal.uncertainty.evaluate` result.  Raises
+    :class:`~accelcal.ingest.InputError` for a run whose drift exceeds U.
+    """
     from . import conformity, pipeline, uncertainty
 
-    res = out["results"]
-    ub = uncertainty.evaluate(out, meta, cfg)
-    pipeline.finish_flags(out, ub, cfg)   # quality_flags; InputError for a run beyond U
-    for k, u in ub["coefficients"].items():
-        e = res["coefficients"].get(k)
-        if e is not None and e.get("value") is not None:
-            e["U"], e["k"] = u["U"], u["k"]
-            e.update({x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
-                      if x in u})
-    out["budget"] = ub
-    res["uncertainty_budget"] = budget_record(ub, res["coefficients"])
-    res["conformity"] = conformity.judge(res["coefficients"], out, cfg)
+    res = record.results
+    ub = uncertainty.evaluate(record, meta, cfg)
+    flags = pipeline.finish_flags(record, ub, cfg)   # InputError for a run beyond U
+    coeffs = {}
+    for k, e in res["coefficients"].items():
+        u = ub["coefficients"].get(k)
+        if u is not None and e.get("value") is not None:
+            e = {**e, "U": u["U"], "k": u["k"],
+                 **{x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
+                    if x in u}}
+        coeffs[k] = e
+    res = {**res, "quality_flags": flags, "coefficients": coeffs}
+    record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)
+    res["uncertainty_budget"] = budget_record(ub, coeffs)
+    res["conformity"] = conformity.judge(coeffs, record, cfg)
     res["conformity_statement"] = conformity.statement(res, cfg)
     res["provenance"] = {
         "inputs": [{"file": "lot.yaml", "sha256": meta["_sha256"]}]
-        + [{"file": f, "sha256": h} for f, h in sorted(out["inputs"].hashes.items())],
+        + [{"file": f, "sha256": h} for f, h in sorted(record.input_hashes.items())],
         "software_version": version,
         "config_sha256": cfg_sha,
     }
-    return _clean(res)
+    return dataclasses.replace(record, results=_clean(res))
 
 
 def budget_record(ub, coeffs):
@@ -227,14 +238,17 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     from .register import content_sha256, legacy_content_sha256
 
     serial, lot = serial_entry["serial"], meta["lot"]
-    out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
+    measured = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
     blocked = archive.equipment_overdue(meta)
     if blocked:
         raise InputError(blocked)
-    res0 = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
-    res0["provenance"]["templates_sha256"] = fingerprint.templates_sha256()
-    # signed or unsigned draft (and by whom): part of the statement, known before signing
-    res0["signature"] = certificate.signature_record(cfg)
+    out = finish_results(measured, meta, cfg, version, cfg_sha)
+    res0 = out.results
+    res0 = {**res0, "provenance": {**res0["provenance"],
+                                   "templates_sha256": fingerprint.templates_sha256()},
+            # signed or unsigned draft (and by whom): part of the statement, known before
+            # signing
+            "signature": certificate.signature_record(cfg)}
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
@@ -287,7 +301,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
-            "notes": out.get("notes", []),
+            "notes": list(out.notes),
             "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
                       "issue_date": report.issue_date(meta, cfg),

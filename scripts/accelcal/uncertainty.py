@@ -1085,13 +1085,13 @@ def _upper_U(value, s, nu, p, factor):
     return factor * (hi - s), (factor * lo, factor * hi)
 
 
-def random_uncertainties(out, cfg, k):
+def random_uncertainties(record, cfg, k):
     """U of the random components from the statistics of their estimates.
 
     Parameters
     ----------
-    out : dict
-        :func:`accelcal.pipeline.process_serial` result.
+    record : accelcal.record.SerialRecord
+        The measured record (:func:`accelcal.pipeline.process_serial`).
     cfg : dict
         Configuration (``random`` section: tP, horizon_h, window_s, eq3_factor).
     k : float
@@ -1101,11 +1101,11 @@ def random_uncertainties(out, cfg, k):
     -------
     dict {key: {"U", "k", "interval", "U_basis", "budget": [entries]}}
     """
-    res = out["results"]["coefficients"]
+    res = record.results["coefficients"]
     p = coverage_probability(k)
     rc = cfg["random"]
     tP = rc["tP"]
-    T0 = out["results"]["reference_temperature_C"]
+    T0 = record.results["reference_temperature_C"]
     got = {}
 
     def put(key, U, interval, basis, source):
@@ -1121,7 +1121,7 @@ def random_uncertainties(out, cfg, k):
                                     "u": None if asym else float(U) / k,
                                     "distribution": basis}]}
 
-    t0_runs = [r for r in out["runs"] if abs(r["setpoint_C"] - T0) < 0.5]
+    t0_runs = [r for r in record.runs if abs(r["setpoint_C"] - T0) < 0.5]
     # k1 = tP * sigma of K1 between strokes (ppm)
     if "k1" in res and res["k1"].get("value") is not None and t0_runs:
         nu = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
@@ -1136,9 +1136,9 @@ def random_uncertainties(out, cfg, k):
         U, iv = _upper_U(res["p"]["value"], s, nu, p, tP)
         put("p", U, iv, f"upper side of the chi-square interval, nu = {nu}",
             "reading-to-reading noise statistics")
-    st = out.get("stability") or {}
+    st = record.stability or {}
     det = st.get("details", {})
-    L = out.get("launches_g") or []
+    L = record.launches_g or []
     UL = UD = UF = None
     if "k0L" in res and res["k0L"].get("value") is not None and det.get("launch_means_g"):
         nu = len(det["launch_means_g"]) - 1
@@ -1177,7 +1177,7 @@ def random_uncertainties(out, cfg, k):
             put("k0_random", U, (max(v - U, 0.0), v + U),
                 "first-order combination of the U of k0L, k0D, k0F (eq. 3)",
                 "k0L, k0D and k0F")
-    al = out["results"].get("allan") or st.get("allan")
+    al = record.results.get("allan") or st.get("allan")
     if al and "bias_instability" in res and res["bias_instability"].get("value") is not None:
         ad = np.asarray(al["adev_g"], float)
         j = int(np.argmin(ad))
@@ -1193,7 +1193,7 @@ def random_uncertainties(out, cfg, k):
             put("bias_instability", (hi - ad[j]) * scale, (lo * scale, hi * scale),
                 f"upper side of the chi-square interval of the Allan deviation, "
                 f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
-    hy = out.get("hysteresis") or {}
+    hy = record.hysteresis or {}
     if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
         U = k * float(hy["noise_g"])
         v = res["hT"]["value"]
@@ -1363,14 +1363,14 @@ def _slope_uncertainty(ee, trMRM, R, pinv, rho, n=None):
 # entry point used by runner.finish_results
 # --------------------------------------------------------------------------------------
 
-def evaluate(out, meta, cfg, n_draws=None):
+def evaluate(record, meta, cfg, n_draws=None):
     """Expanded uncertainties and budgets of every coefficient of one serial.
 
     Parameters
     ----------
-    out : dict
-        :func:`accelcal.pipeline.process_serial` result (``runs``, ``gamma``,
-        ``R_ohm``, ``results`` ...).
+    record : accelcal.record.SerialRecord
+        The measured record (:func:`accelcal.pipeline.process_serial`: ``runs``,
+        ``gamma``, ``R_ohm``, ``results`` ...).
     meta : dict
         Validated lot.yaml (``stand.uncertainty``).
     cfg : dict
@@ -1396,14 +1396,14 @@ def evaluate(out, meta, cfg, n_draws=None):
     # at p = erf(coverage_factor / sqrt 2); "fixed": U = coverage_factor * u throughout
     method = ucfg.get("coverage_method", "distribution")
     n = int(n_draws or ucfg.get("mc_draws", 10000))
-    res = out["results"]
+    res = record.results
     coeffs = res["coefficients"]
     serial = res["serial"]
     seed = serial_seed(ucfg.get("seed", 0), serial)
     rng = np.random.default_rng(seed)
-    P = Problem(out["runs"], out["gamma"], out["R_ohm"], res["reference_temperature_C"])
+    P = Problem(record.runs, record.gamma, record.R_ohm, res["reference_temperature_C"])
     hT = (coeffs.get("hT") or {}).get("value")
-    inp = stand_inputs(meta, cfg, out["R_ohm"], hT)
+    inp = stand_inputs(meta, cfg, record.R_ohm, hT)
     sources = build_sources(P, inp)
     lof_tests = {}
     lof = lack_of_fit(P, sources, rng, tests=lof_tests)
@@ -1440,7 +1440,7 @@ def evaluate(out, meta, cfg, n_draws=None):
             {"source": SOURCES[sk], "key": sk, "u": mc["u_source"][key][sk],
              "u_gum": u_gum_src.get(key, {}).get(sk), "distribution": sources[sk].distribution,
              "model": sources[sk].model_text} for sk in sources]
-    for key, v in random_uncertainties(out, cfg, k).items():
+    for key, v in random_uncertainties(record, cfg, k).items():
         result["coefficients"][key] = {"U": v["U"], "k": v["k"],
                                        "coverage_interval": v["interval"],
                                        "coverage_probability": v["coverage_probability"],

@@ -1,0 +1,78 @@
+"""The per-serial record is read only: no step changes what it was given (issue 16)."""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+import yaml
+
+from accelcal import archive, pipeline, runner, simulate
+from accelcal.record import SerialRecord
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+CFG["uncertainty"]["mc_draws"] = 2000
+
+
+def snapshot(o):
+    """A comparable deep copy: arrays by dtype, shape and bytes (NaN compares equal)."""
+    if dataclasses.is_dataclass(o):
+        return ("record", snapshot(dataclasses.asdict(o)))
+    if isinstance(o, dict):
+        return ("dict", tuple((k, snapshot(v)) for k, v in o.items()))
+    if isinstance(o, (list, tuple)):
+        return (type(o).__name__, tuple(snapshot(v) for v in o))
+    if isinstance(o, np.ndarray):
+        return ("array", o.dtype.str, o.shape, o.tobytes())
+    if isinstance(o, float) and o != o:
+        return ("nan",)
+    return o
+
+
+@pytest.fixture(scope="module")
+def measured(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rec")
+    simulate.write_lot(d, "LREC", 1, seed=3)
+    meta = archive.load_lot(d / "LREC")
+    return pipeline.process_serial(d / "LREC", meta, meta["serials"][0], CFG), meta
+
+
+def test_record_fields_cannot_be_reassigned(measured):
+    rec, _ = measured
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rec.results = {}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        rec.budget = {}
+
+
+def test_evaluation_leaves_the_measured_record_as_it_was(measured):
+    rec, meta = measured
+    before = snapshot(rec)
+    done = runner.finish_results(rec, meta, CFG, "t", "0" * 64)
+    assert snapshot(rec) == before
+    # the evaluated record is a new one: budget, U and the statement's parts added there
+    assert rec.budget is None and done.budget is not None
+    assert "conformity" not in rec.results and "conformity" in done.results
+    assert rec.results["coefficients"]["K1"]["U"] is None
+    assert done.results["coefficients"]["K1"]["U"] > 0
+    # what the measurement gave is carried over unchanged
+    assert done.runs is rec.runs and done.tmodels is rec.tmodels
+
+
+def test_flags_step_returns_the_flags_and_changes_nothing(measured):
+    rec, meta = measured
+    done = runner.finish_results(rec, meta, CFG, "t", "0" * 64)
+    before = snapshot(done)
+    flags = pipeline.finish_flags(done, copy.deepcopy(done.budget), CFG)
+    assert snapshot(done) == before
+    # a second evaluation of an evaluated record lists each flag once, as the first did
+    assert flags == list(done.results["quality_flags"]) == list(done.quality_flags)
+
+
+def test_partial_record_for_readers():
+    """Every field has an empty default, so a reader can be given only what it needs."""
+    r = SerialRecord(runs=({"mount": "OA"},))
+    assert r.results == {} and r.budget is None and r.quality_flags == ()
