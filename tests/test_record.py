@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, pipeline, runner, simulate
+from accelcal import archive, pipeline, results_json, runner, simulate
 from accelcal.record import SerialRecord
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -76,3 +76,40 @@ def test_partial_record_for_readers():
     """Every field has an empty default, so a reader can be given only what it needs."""
     r = SerialRecord(runs=({"mount": "OA"},))
     assert r.results == {} and r.budget is None and r.quality_flags == ()
+
+
+# --- results_json: the one builder and its unit tables ---------------------------------
+def test_every_unit_of_a_results_json_comes_from_the_one_table(measured):
+    """Stability and hysteresis make their own entries: their units must agree too."""
+    rec, meta = measured
+    res = runner.finish_results(rec, meta, CFG, "t", "0" * 64).results
+    assert list(res["coefficients"]) == [k for k in results_json.COEFF_UNITS
+                                         if k in res["coefficients"]]
+    for k, e in res["coefficients"].items():
+        assert e["unit"] == results_json.COEFF_UNITS[k], k
+    for name, m in res["temperature_models"].items():
+        assert m["unit"] == results_json.COEFF_UNITS[name], name
+    budget = res["uncertainty_budget"]["coefficients"]
+    for k, b in budget.items():
+        assert b["unit"] == results_json.COEFF_UNITS[k], k
+
+
+def test_ids_come_first_and_nothing_else_moves(measured):
+    rec, meta = measured
+    res = runner.finish_results(rec, meta, CFG, "t", "0" * 64).results
+    st = results_json.statement(res, "a" * 64, {"status": "unsigned draft"})
+    out = results_json.with_ids(st, "LREC", res["serial"], 2, "CAL/LREC/X/R1", "9.9")
+    assert list(out)[:7] == ["format_version", "lot", "serial", "product", "certificate_id",
+                             "revision", "supersedes"]
+    assert out["certificate_id"] == f"CAL/LREC/{res['serial']}/R2"
+    assert [k for k in out if k not in list(out)[:7]] == [k for k in st if k not in list(out)[:4]]
+    assert out["provenance"]["software_version"] == "9.9"
+    assert st["provenance"]["software_version"] == "t"          # the input is not changed
+    assert list(st)[-1] == "signature" and "templates_sha256" not in res["provenance"]
+
+
+def test_entry_of_a_missing_value_has_its_reason():
+    e = results_json.entry("k0", float("nan"), "no tumble run")
+    assert e == {"value": None, "unit": "g", "U": None, "k": None, "reason": "no tumble run"}
+    assert results_json.entry("K1", np.float64(1.25)) == {"value": 1.25, "unit": "mA/g",
+                                                          "U": None, "k": None}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import model, pipeline, report, simulate, temperature
+from accelcal import model, pipeline, report, results_json, simulate, temperature
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -28,7 +28,7 @@ def test_three_runs_determine_the_hinge_exactly():
     assert h["slope_below"] == pytest.approx(s2, rel=1e-11)
     assert h["dof"] == 0 and h["n_above"] == 2 and h["n_below"] == 1
     h.update(dT_C=dT, runs=[("OA", -40), ("OA", 20), ("OA", 80)])
-    s = temperature.model_summary({"K1": h})["K1"]
+    s = results_json.temperature_models({"K1": h})["K1"]
     assert s["dof"] == 0 and s["residual_sd"] is None
     assert s["residual_rms"] < 1e-14
     assert s["unit"] == "mA/g" and s["slope_unit"] == "mA/g/degC"
@@ -46,7 +46,7 @@ def test_least_squares_with_more_runs_and_nonlinearity_visible():
     q = 2e-8 * dT**2
     hq = temperature.hinge_fit(dT, hinge + q)
     hq.update(dT_C=dT, runs=[("OA", s) for s in (-40, -10, 20, 50, 80)])
-    s = temperature.model_summary({"k0": hq})["k0"]
+    s = results_json.temperature_models({"k0": hq})["k0"]
     assert s["residual_sd"] > 1e-5 and s["dof"] == 2
     assert len(s["residuals"]) == 5 and s["residuals"][0]["setpoint_C"] == -40
 
@@ -59,7 +59,7 @@ def test_one_side_missing_gives_no_slope():
     h = temperature.hinge_fit(np.array([0.1, 30.0, 60.0]), np.array([1.0, 1.3, 1.6]))
     assert np.isnan(h["slope_below"]) and h["n_below"] == 0
     h.update(dT_C=[0.1, 30.0, 60.0], runs=[("OA", 20), ("OA", 50), ("OA", 80)])
-    assert temperature.model_summary({"K1": h})["K1"]["slope_below"] is None
+    assert results_json.temperature_models({"K1": h})["K1"]["slope_below"] is None
 
 
 def test_hinge_fit_vectorised_over_draws():

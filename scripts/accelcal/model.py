@@ -38,9 +38,6 @@ PARAMS = {
     "OA": ("K0", "K1", "K2", "K3", "M", "MiP"),
     "PA": ("K0", "K1", "K2", "K3", "M"),
 }
-#: Units of the per-run coefficients.
-PARAM_UNITS = {"K0": "mA", "K1": "mA/g", "K2": "mA/g^2", "K3": "mA/g^3",
-               "M": "mA/g", "MiP": "mA/g^2"}
 
 POSITIONS = np.arange(1, 10)
 
@@ -114,8 +111,8 @@ def solve_lsq(Y_mA, gamma, mount):
     Returns
     -------
     dict
-        ``coeffs`` {name: value or array} in PARAM_UNITS, ``residuals_mA``
-        (same shape as Y), ``rms_residual_mA`` and ``cov`` (parameter
+        ``coeffs`` {name: value or array} in the units of
+        :data:`accelcal.results_json.PER_RUN_UNITS`, ``residuals_mA`` (same shape as Y), ``rms_residual_mA`` and ``cov`` (parameter
         covariance from the residual scatter, only for 2-D input).
     """
     Y = np.asarray(Y_mA, dtype=float)
@@ -163,7 +160,7 @@ def solve_closed_form(Y_mA, gamma, mount):
 
     Returns
     -------
-    dict of {name: value or array}, units PARAM_UNITS.
+    dict of {name: value or array}, units :data:`accelcal.results_json.PER_RUN_UNITS`.
     """
     Y = np.asarray(Y_mA, dtype=float)
     if Y.ndim >= 2:

@@ -8,43 +8,16 @@ raise :class:`~accelcal.ingest.InputError` with every reason found.
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
 
-from . import archive, ingest, model, temperature
+from . import archive, ingest, model, results_json, temperature
 from .ingest import InputError, reason
 from .record import SerialRecord
+from .results_json import COEFF_UNITS, entry
 
 G_N = model.G_N_M_S2
-
-COEFF_UNITS = {
-    "K0": "mA", "K1": "mA/g", "K2": "mA/g^2", "K3": "mA/g^3", "MO": "mA/g", "MP": "mA/g",
-    "MiP": "mA/g^2", "k0": "g", "k2": "g/g^2", "k3": "g/g^3", "deltaO": "rad", "deltaP": "rad",
-    "deltaIP": "g/g^2", "lambdaT1": "g/degC", "lambdaT2": "g/degC", "betaT1": "ppm/degC",
-    "betaT2": "ppm/degC", "gammaOT1": "rad/degC", "gammaOT2": "rad/degC",
-    "gammaPT1": "rad/degC", "gammaPT2": "rad/degC", "hT": "g", "k0L": "g", "gammaD": "g/h",
-    "k0D": "g", "k0F": "g", "k0_random": "g", "k1": "ppm", "p": "g", "bias_instability": "g",
-}
-
-
-def entry(key, value, reason_text=None, U=None, k=None):
-    """One coefficient entry of results.json.
-
-    ``reason_text`` is used only when ``value`` is missing (null with reason).
-    """
-    if value is None or (isinstance(value, float) and not np.isfinite(value)):
-        return {"value": None, "unit": COEFF_UNITS[key], "U": None, "k": None,
-                "reason": reason_text or "not determined"}
-    e = {"value": float(value), "unit": COEFF_UNITS[key],
-         "U": None if U is None else float(U), "k": None if k is None else float(k)}
-    return e
-
-
-def config_sha256(cfg):
-    """sha256 of the canonical JSON of the configuration."""
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()
 
 
 class SerialInputs:
@@ -587,7 +560,7 @@ def finish_flags(record, ub, cfg):
             level = "chi-square test at 5 %"
         for name in names:
             sd, dof = lof[name]
-            unit = temperature.MODEL_UNITS.get(name, "")
+            unit = COEFF_UNITS.get(name, "")
             flags.append(flag("temperature_model_lack_of_fit",
                               f"{name}: the piecewise-linear temperature model does not "
                               f"explain the runs within their uncertainty "
@@ -782,55 +755,12 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
                                      ramp["temp_C"], T0, cfg["hysteresis"])
         coeffs["hT"] = hyst["entry"]
 
-    per_t = []
-    for r in runs:
-        c = r["lsq"]["coeffs"]
-        per_t.append({
-            "mount": r["mount"], "setpoint_C": int(r["setpoint_C"]),
-            "temperature_C": round(r["temperature_C"], 6),
-            **{k: float(c[k]) for k in ("K0", "K1", "K2", "K3", "M")},
-            "MiP": float(c["MiP"]) if "MiP" in c else None,
-            "closed_form_minus_lsq": {k: float(r["cf"][k] - c[k]) for k in c},
-            "rms_residual_mA": float(r["lsq"]["rms_residual_mA"]),
-            # mean residual of each position J = 1..9 over the strokes (model adequacy)
-            "position_residuals_mA": [float(x) for x in r["lsq"]["residuals_mA"].mean(axis=0)],
-            "n_strokes": int(r["Y_mA"].shape[0]),
-            "excluded_readings": r["counts"],
-        })
     flags += programme_flags(runs, launches, cfg, serial)
-    results = {
-        "format_version": 1,
-        "lot": meta["lot"], "serial": serial, "product": meta["product"],
-        "reference_temperature_C": T0, "g_local_m_s2": g_local,
-        "coefficients": {k: coeffs[k] for k in COEFF_UNITS if k in coeffs},
-        "per_temperature": per_t,
-        # hinge fits with their residuals, so a non-hinge T dependence is visible
-        "temperature_models": temperature.model_summary(tm),
-        # completed after the uncertainty evaluation (finish_flags)
-        "quality_flags": flags,
-        "drift_correction": [
-            {"mount": r["mount"], "setpoint_C": int(r["setpoint_C"]),
-             "rate_C_per_h": float(r["drift_rate_C_per_s"] * 3600.0),
-             "block_T_resid_sd_C": float(r["block_T_resid_sd_C"]),
-             "block_T_span_C": float(np.ptp(r["block_T_C"]))} for r in runs],
-    }
     # byte-identical data files (a copy error on the stand): flagged, see docs/validation.md
     same = archive.identical_data_flags(lot_dir, meta, serial)
-    results.setdefault("quality_flags", []).extend(same)
+    flags += same
     notes += [f["message"] for f in same]
-    if stab.get("allan"):
-        results["allan"] = stab["allan"]
-    det = stab.get("details") or {}
-    if det.get("launch_means_g") is not None:
-        # behind k0L = tP * std(launch means): plotted on earlier certificates, kept here
-        results["stability_launches"] = {
-            "launch_means_g": [float(x) for x in det["launch_means_g"]],
-            "launch_window_s": (None if det.get("launch_window_s") is None
-                                else float(det["launch_window_s"])),
-            "longest_launch": int(det["longest_launch"]) + 1,   # 1-based, as printed
-            # lambdaT * (median launch temperature - T0) removed from each launch
-            "T0_correction_g": [float(x) for x in launch_corr],
-        }
+    results = results_json.measured(meta, serial, coeffs, runs, tm, flags, stab, launch_corr)
     return SerialRecord(results=results, runs=tuple(runs), tmodels=tm, stability=stab,
                         hysteresis=hyst, input_hashes=dict(inp.hashes), launches_g=tuple(to_g),
                         gamma=gamma, R_ohm=R, notes=tuple(notes), quality_flags=tuple(flags))

@@ -26,9 +26,7 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
-
-from . import archive, fingerprint
+from . import archive, fingerprint, results_json
 from .ingest import InputError
 
 
@@ -117,94 +115,25 @@ def json_bytes(obj):
     return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
 
 
-def _clean(o):
-    """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN)."""
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, (np.floating, float)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    return o
-
-
 def finish_results(record, meta, cfg, version, cfg_sha):
     """The evaluated record: uncertainty, quality flags, conformity and provenance added.
 
     Returns a new :class:`~accelcal.record.SerialRecord` (``record`` is not
-    changed) whose ``results`` is the statement without certificate id (JSON
-    types: numpy scalars as Python numbers, NaN as null) and whose ``budget`` is
-    the :func:`accelcal.uncertainty.evaluate` result.  Raises
+    changed) whose ``results`` is the statement without certificate id
+    (:func:`accelcal.results_json.evaluated`) and whose ``budget`` is the
+    :func:`accelcal.uncertainty.evaluate` result.  Raises
     :class:`~accelcal.ingest.InputError` for a run whose drift exceeds U.
     """
     from . import conformity, pipeline, uncertainty
 
-    res = record.results
     ub = uncertainty.evaluate(record, meta, cfg)
     flags = pipeline.finish_flags(record, ub, cfg)   # InputError for a run beyond U
-    coeffs = {}
-    for k, e in res["coefficients"].items():
-        u = ub["coefficients"].get(k)
-        if u is not None and e.get("value") is not None:
-            e = {**e, "U": u["U"], "k": u["k"],
-                 **{x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
-                    if x in u}}
-        coeffs[k] = e
-    res = {**res, "quality_flags": flags, "coefficients": coeffs}
+    res = results_json.with_uncertainty(record.results, ub, flags)
     record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)
-    res["uncertainty_budget"] = budget_record(ub, coeffs)
-    res["conformity"] = conformity.judge(coeffs, record, cfg)
-    res["conformity_statement"] = conformity.statement(res, cfg)
-    res["provenance"] = {
-        "inputs": [{"file": "lot.yaml", "sha256": meta["_sha256"]}]
-        + [{"file": f, "sha256": h} for f, h in sorted(record.input_hashes.items())],
-        "software_version": version,
-        "config_sha256": cfg_sha,
-    }
-    return dataclasses.replace(record, results=_clean(res))
-
-
-def budget_record(ub, coeffs):
-    """The uncertainty budget of every coefficient for results.json (audits).
-
-    ``u`` values are standard uncertainties in the coefficient's unit; the
-    certificate prints the main coefficients' budget, this holds all of them,
-    with the first-order (JCGM 100) cross-check where evaluated.
-    """
-    keep = ("source", "key", "u", "u_gum", "distribution", "model")
-    per = {}
-    for key, rows in ub["budget"].items():
-        e = coeffs.get(key, {})
-        per[key] = {"unit": e.get("unit"), "u": ub["u"].get(key),
-                    "u_first_order": ub["u_gum"].get(key),
-                    "sources": [{("u_first_order" if k == "u_gum" else k): b[k]
-                                 for k in keep if k in b} for b in rows]}
-    return {"method": "Monte Carlo propagation through the whole solve (JCGM 101:2008); "
-                      "random components: chi-square / Student-t intervals",
-            "draws": ub["draws"], "seed": str(ub["seed"]),  # > 2**63: a string for JSON readers
-            "coverage_probability": ub["coverage_probability"], "coefficients": per}
-
-
-def certificate_id(lot, serial, revision):
-    """Deterministic certificate id (see :func:`accelcal.register.certificate_id`)."""
-    from .register import certificate_id as _cid
-
-    return _cid(lot, serial, revision)
-
-
-def _with_ids(res, lot, serial, rev, supersedes, version=None):
-    """results.json with its id fields in place (and, if given, the issuing version)."""
-    cid = certificate_id(lot, serial, rev)
-    if version is not None:
-        res = {**res, "provenance": {**res["provenance"], "software_version": version}}
-    return {**{k: res[k] for k in ("format_version", "lot", "serial", "product")},
-            "certificate_id": cid, "revision": rev, "supersedes": supersedes,
-            **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
-                                                           "product")}}
+    conf = conformity.judge(res["coefficients"], record, cfg)
+    stmt = conformity.statement({**res, "conformity": conf}, cfg)
+    prov = results_json.provenance(meta["_sha256"], record.input_hashes, version, cfg_sha)
+    return dataclasses.replace(record, results=results_json.evaluated(res, ub, conf, stmt, prov))
 
 
 def _embedded_results(pdf_bytes):
@@ -235,7 +164,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     :func:`register_statuses`).
     """
     from . import certificate, pipeline, report
-    from .register import content_sha256, legacy_content_sha256
+    from .register import certificate_id, content_sha256, legacy_content_sha256
 
     serial, lot = serial_entry["serial"], meta["lot"]
     measured = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
@@ -243,12 +172,9 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if blocked:
         raise InputError(blocked)
     out = finish_results(measured, meta, cfg, version, cfg_sha)
-    res0 = out.results
-    res0 = {**res0, "provenance": {**res0["provenance"],
-                                   "templates_sha256": fingerprint.templates_sha256()},
-            # signed or unsigned draft (and by whom): part of the statement, known before
-            # signing
-            "signature": certificate.signature_record(cfg)}
+    # signed or unsigned draft (and by whom): part of the statement, known before signing
+    res0 = results_json.statement(out.results, fingerprint.templates_sha256(),
+                                  certificate.signature_record(cfg))
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
@@ -262,7 +188,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if cur is not None and cur["content_sha256"] == content_sha:
         rev, supersedes = cur["revision"], cur["supersedes"]
         issued_by = cur.get("software_version") or version
-        res = _with_ids(res0, lot, serial, rev, supersedes, issued_by)
+        res = results_json.with_ids(res0, lot, serial, rev, supersedes, issued_by)
         on_disk = pdf_path.read_bytes() if pdf_path.is_file() else None
         if on_disk is not None and hashlib.sha256(on_disk).hexdigest() == cur["pdf_sha256"]:
             action, pdf = "kept", on_disk
@@ -280,7 +206,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
                                                           cur["certificate_id"])
         action = "issued"
     if pdf is None or action == "reissued":
-        res = _with_ids(res0, lot, serial, rev, supersedes)
+        res = results_json.with_ids(res0, lot, serial, rev, supersedes)
         rbytes = json_bytes(res)
         pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
     cid = certificate_id(lot, serial, rev)
@@ -416,7 +342,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                         # a rejected serial has no results.json and no certificate
                         for f in stamps.OUTPUTS:
                             (out_dir / name / f).unlink(missing_ok=True)
-                    stamps.record(out_dir, name, stamp, _clean(st), atomic_write)
+                    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
                 statuses.append(st)
                 if st["status"] == "accepted":
                     for f in stamps.OUTPUTS:
@@ -430,7 +356,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                     progress(i, n, name, st["status"], skipped)
             manifest["groups"].append({"lot_dir": str(lot_dir),
                                        "out_dir": out_dir.relative_to(results_root).as_posix(),
-                                       "serials": _clean(statuses)})
+                                       "serials": results_json.clean(statuses)})
     finally:
         if register is not None:
             register.close()
@@ -527,7 +453,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, out_dir) as r:
             register_statuses(r, out_dir.parent, [man])
-    atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
+    atomic_write(status_path, json_bytes(results_json.clean({"serials": statuses})))
 
 
 def write_if_changed(path, data: bytes):
@@ -591,9 +517,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
     atomic_write(out_dir / "rejected.json", json_bytes(rejected))
     keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
             "lambdaT2", "k0L", "k1"]
-    from .pipeline import COEFF_UNITS
-
-    units = {k: COEFF_UNITS[k] for k in keys}
+    units = {k: results_json.COEFF_UNITS[k] for k in keys}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     # coefficient columns carry their unit: K1_mA_per_g, k2_g_per_g2, betaT1_ppm_per_degC
