@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, pipeline, results_json, runner, simulate
+from accelcal import archive, pipeline, results_json, runner, series, simulate
 from accelcal.record import SerialRecord
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -113,3 +113,39 @@ def test_entry_of_a_missing_value_has_its_reason():
     assert e == {"value": None, "unit": "g", "U": None, "k": None, "reason": "no tumble run"}
     assert results_json.entry("K1", np.float64(1.25)) == {"value": 1.25, "unit": "mA/g",
                                                           "U": None, "k": None}
+
+
+# --- series: which runs feed which temperature fit -------------------------------------
+def test_the_fits_are_the_table_s_series_over_the_table_s_runs(measured):
+    rec, _ = measured
+    T0 = rec.results["reference_temperature_C"]
+    assert list(rec.tmodels) == [s for s in series.SERIES if series.runs_of(s, rec.runs)]
+    for name, h in rec.tmodels.items():
+        _, num, den = series.SERIES[name]
+        mounts = series.RUN_SETS[series.run_set(name)]
+        rs = [r for r in rec.runs if r["mount"] in mounts]
+        assert h["runs"] == [(r["mount"], r["setpoint_C"]) for r in rs], name
+        c = [r["lsq"]["coeffs"] for r in rs]
+        want = [x[num] / (x[den] if den else 1.0) for x in c]
+        assert np.allclose(h["y"], want, rtol=1e-15, atol=0), name
+        assert np.array_equal(h["dT_C"], [r["temperature_C"] - T0 for r in rs]), name
+
+
+def test_uncertainty_propagates_over_the_same_run_sets():
+    """The Monte Carlo's hinge series (uncertainty.SERIES, RATIO_SERIES) use the table's
+    run sets; a series tested for lack of fit is one of them."""
+    from accelcal import uncertainty
+
+    for name in list(uncertainty.SERIES) + list(uncertainty.RATIO_SERIES):
+        assert uncertainty.series_set(name) == series.run_set(name), name
+    assert set(series.LACK_OF_FIT_SERIES) <= set(uncertainty.SERIES) | set(
+        uncertainty.RATIO_SERIES)
+
+
+def test_a_mount_not_tested_is_the_reason_of_its_series():
+    assert series.absent_reason("deltaP") == "mount PA not tested"
+    assert series.absent_reason("MiP") == "mount OA not tested"
+    assert series.absent_reason("k0") is None
+    runs = [{"mount": "OA"}, {"mount": "PA"}, {"mount": "OA"}]
+    assert series.runs_of("deltaP", runs) == [runs[1]]
+    assert series.runs_of("K1", runs) == runs

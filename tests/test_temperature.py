@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import model, pipeline, report, results_json, simulate, temperature
+from accelcal import model, pipeline, report, results_json, series, simulate, temperature
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -304,7 +304,7 @@ def test_lack_of_fit_flag_is_family_wise(tmp_path, monkeypatch):
     curve_the_bias(monkeypatch, 5e-8)
     out, res = _finished(tmp_path, FIVE, 8, "LFW")
     ub = copy.deepcopy(out.budget)
-    tested = [s for s in pipeline.LACK_OF_FIT_SERIES if s in ub["lack_of_fit_tests"]]
+    tested = [s for s in series.LACK_OF_FIT_SERIES if s in ub["lack_of_fit_tests"]]
     assert len(tested) == 6 and "k0" in ub["lack_of_fit"]
     cfg = load_cfg()
 

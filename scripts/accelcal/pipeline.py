@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import archive, ingest, model, results_json, temperature
+from . import archive, ingest, model, results_json, series, temperature
 from .ingest import InputError, reason
 from .record import SerialRecord
 from .results_json import COEFF_UNITS, entry
@@ -293,40 +293,27 @@ def physics_checks(run, cfg, rel, parts=("values", "residual")):
 
 
 def temperature_models(runs, T0):
-    """Hinge fits of every coefficient; returns (values at T0, slopes, fit details)."""
-    det = {}
+    """Hinge fit of every series of :data:`accelcal.series.SERIES` that has runs.
 
-    def fit(name, sel, f):
-        rs = [r for r in runs if sel(r)]
+    Returns
+    -------
+    dict
+        {name: :func:`accelcal.temperature.hinge_fit` result with ``dT_C``
+        (run temperature - T0, degC), ``y`` (the per-run quantity) and
+        ``runs`` ((mount, setpoint) of each run) added}, in the table's order.
+    """
+    det = {}
+    for name in series.SERIES:
+        rs = series.runs_of(name, runs)
         if not rs:
-            return None
+            continue
         dT = np.array([r["temperature_C"] - T0 for r in rs])
-        y = np.array([f(r) for r in rs])
+        y = np.array([series.per_run_value(name, r["lsq"]["coeffs"]) for r in rs])
         h = temperature.hinge_fit(dT, y)
         h["dT_C"] = dT
         h["y"] = y
         h["runs"] = [(r["mount"], r["setpoint_C"]) for r in rs]
         det[name] = h
-        return h
-
-    c = lambda r: r["lsq"]["coeffs"]  # noqa: E731
-    allr = lambda r: True  # noqa: E731
-    oa = lambda r: r["mount"] == "OA"  # noqa: E731
-    pa = lambda r: r["mount"] == "PA"  # noqa: E731
-    for k in ("K0", "K1", "K2", "K3"):
-        fit(k, allr, lambda r, k=k: c(r)[k])
-    fit("MO", oa, lambda r: c(r)["M"])
-    fit("MiP", oa, lambda r: c(r)["MiP"])
-    fit("MP", pa, lambda r: c(r)["M"])
-    # the reported ratios are fitted per run (issue 11): K0 = k0*K1 has a dT^2 term
-    # (lambdaT*betaT) that a hinge of K0 cannot follow, so K0(T0)/K1(T0) from hinges
-    # of K0 and K1 is biased with more than three setpoints; k0 per run is not
-    fit("k0", allr, lambda r: c(r)["K0"] / c(r)["K1"])
-    fit("k2", allr, lambda r: c(r)["K2"] / c(r)["K1"])
-    fit("k3", allr, lambda r: c(r)["K3"] / c(r)["K1"])
-    fit("deltaO", oa, lambda r: c(r)["M"] / c(r)["K1"])
-    fit("deltaIP", oa, lambda r: c(r)["MiP"] / c(r)["K1"])
-    fit("deltaP", pa, lambda r: c(r)["M"] / c(r)["K1"])
     return det
 
 
@@ -442,9 +429,8 @@ def programme_flags(runs, launches, cfg, serial):
     return out
 
 
-#: Series whose hinge lack of fit raises ``temperature_model_lack_of_fit`` (the reported
-#: quantities the budget tests) and the flag's family-wise significance level per serial.
-LACK_OF_FIT_SERIES = ("k0", "K1", "k2", "k3", "deltaO", "deltaP")
+#: Family-wise significance level per serial of ``temperature_model_lack_of_fit`` (over
+#: the series of :data:`accelcal.series.LACK_OF_FIT_SERIES`).
 LACK_OF_FIT_ALPHA = 0.05
 
 
@@ -546,12 +532,12 @@ def finish_flags(record, ub, cfg):
     lof = ub.get("lack_of_fit") or {}
     tests = ub.get("lack_of_fit_tests")
     if n_sp >= 4:
-        names = [s for s in LACK_OF_FIT_SERIES if s in lof]
+        names = [s for s in series.LACK_OF_FIT_SERIES if s in lof]
         if tests is not None:
             # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
             # series tested (Sidak over the m series; U is widened at 5 % per series,
             # the flag marks only what is significant for the serial as a whole)
-            m = sum(1 for s in LACK_OF_FIT_SERIES if s in tests)
+            m = sum(1 for s in series.LACK_OF_FIT_SERIES if s in tests)
             a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
             names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
             level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
@@ -706,16 +692,16 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     # the ratios are the fitted quantities; the mA coefficients at T0 are their products
     # with K1(T0), so K0/K1 = k0 etc. hold exactly at T0
     coeffs["K1"] = entry("K1", K1)
-    for big, small, absent in (("K0", "k0", None), ("K2", "k2", None), ("K3", "k3", None),
-                               ("MO", "deltaO", "mount OA not tested"),
-                               ("MP", "deltaP", "mount PA not tested"),
-                               ("MiP", "deltaIP", "mount OA not tested")):
+    for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3"), ("MO", "deltaO"),
+                       ("MP", "deltaP"), ("MiP", "deltaIP")):
         v = at.get(small)
+        absent = series.absent_reason(small)
         coeffs[small] = entry(small, v, absent)
         coeffs[big] = entry(big, None if v is None else v * K1, absent)
 
-    def slopes(name, k1, k2, scale=1.0, absent="not tested"):
+    def slopes(name, k1, k2, scale=1.0):
         h = tm.get(name)
+        absent = series.absent_reason(name) or "not tested"
         for key, side, field in ((k1, "above", "slope_above"), (k2, "below", "slope_below")):
             if h is None:
                 coeffs[key] = entry(key, None, absent)
@@ -726,8 +712,8 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
 
     slopes("k0", "lambdaT1", "lambdaT2")
     slopes("K1", "betaT1", "betaT2", scale=1e6 / K1)
-    slopes("deltaO", "gammaOT1", "gammaOT2", absent="mount OA not tested")
-    slopes("deltaP", "gammaPT1", "gammaPT2", absent="mount PA not tested")
+    slopes("deltaO", "gammaOT1", "gammaOT2")
+    slopes("deltaP", "gammaPT1", "gammaPT2")
 
     # random components at T0
     tP = cfg["random"]["tP"]
