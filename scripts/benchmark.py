@@ -134,8 +134,8 @@ def measure_reference():
 
 
 # --------------------------------------------------------------------------- breakdown
-STAGES = (("accelcal.pipeline", "process_serial", "ingest + solve + T-models + stability"),
-          ("accelcal.runner", "finish_results", "uncertainty + conformity + provenance"),
+STAGES = (("accelcal.serial", "measure", "ingest + solve + T-models + stability"),
+          ("accelcal.serial", "evaluate", "uncertainty + conformity + provenance"),
           ("accelcal.report", "certificate_context", "certificate context + plots"),
           ("accelcal.certificate", "render_certificate", "Jinja2 HTML"),
           ("accelcal.certificate", "html_to_pdf", "WeasyPrint PDF"))

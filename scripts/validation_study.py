@@ -32,9 +32,10 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from accelcal import archive, model, pipeline, runner, simulate  # noqa: E402
+from accelcal import archive, model, simulate  # noqa: E402
 from accelcal import uncertainty as unc  # noqa: E402
 from accelcal.ingest import InputError  # noqa: E402
+from accelcal.serial import evaluate, measure
 
 ARCSEC = math.pi / 648000.0
 
@@ -174,8 +175,8 @@ def run_case(args):
         meta = archive.load_lot(work / "LVAL")
         entry = meta["serials"][0]
         try:   # data faults: in the solve, or a drift beyond U once U is known
-            out = pipeline.process_serial(work / "LVAL", meta, entry, cfg)
-            res = runner.finish_results(out, meta, cfg, "validation", "0" * 64).results
+            out = measure(work / "LVAL", meta, entry, cfg)
+            res = evaluate(out, meta, cfg, "validation", "0" * 64).results
         except InputError as e:
             return {"scenario": scenario, "i": i, "rejected": [r["message"] for r in e.reasons]}
     finally:

@@ -4,8 +4,9 @@ import copy
 import pytest
 import yaml
 
-from accelcal import archive, conformity, pipeline, runner, simulate
+from accelcal import archive, conformity, runner, simulate
 from accelcal.record import SerialRecord
+from accelcal.serial import evaluate, measure
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -227,8 +228,8 @@ def near_limit(tmp_path_factory):
         simulate.write_lot(d, f"LC{i}", n_serials=1, seed=70 + i, truth=tr, stand=stand,
                            spread=False)
         meta = archive.load_lot(d / f"LC{i}")
-        o = pipeline.process_serial(d / f"LC{i}", meta, meta["serials"][0], CFG)
-        res = runner.finish_results(o, meta, CFG, "test", "0" * 64).results
+        o = measure(d / f"LC{i}", meta, meta["serials"][0], CFG)
+        res = evaluate(o, meta, CFG, "test", "0" * 64).results
         out[beta] = res
     return out
 
@@ -302,8 +303,8 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     s = meta["serials"][0]
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
-    out = pipeline.process_serial(tmp_path / "LNA", meta, s, cfg)
-    out = runner.finish_results(out, meta, cfg, "test", "0" * 64)
+    out = measure(tmp_path / "LNA", meta, s, cfg)
+    out = evaluate(out, meta, cfg, "test", "0" * 64)
     res = copy.deepcopy(out.results)
     res["certificate_id"] = "CAL/LNA/X/R1"
     by = {c["characteristic"]: c for c in res["conformity"]}

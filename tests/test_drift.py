@@ -11,6 +11,7 @@ import yaml
 
 from accelcal import archive, model, pipeline, runner, simulate
 from accelcal.ingest import InputError
+from accelcal.serial import evaluate, measure
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -56,13 +57,13 @@ def lot(tmp, monkeypatch, drift_C, seed=3, name="LDRIFT"):
 
 
 def process(meta, lot_dir, cfg=CFG):
-    return pipeline.process_serial(lot_dir, meta, meta["serials"][0], copy.deepcopy(cfg))
+    return measure(lot_dir, meta, meta["serials"][0], copy.deepcopy(cfg))
 
 
 def finish(out, meta, draws=2000):
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = draws
-    return runner.finish_results(out, meta, cfg, "test", "0" * 64).results["quality_flags"]
+    return evaluate(out, meta, cfg, "test", "0" * 64).results["quality_flags"]
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +86,7 @@ def test_one_degree_drift_no_longer_inflates_k1(steady, drift1, monkeypatch):
     assert k1_steady < 40                                   # ~20 ppm of stroke scatter
     assert k1_drift < 1.5 * k1_steady + 5, (k1_steady, k1_drift)
     # control: without the correction the same data give k1 of some hundreds of ppm
-    monkeypatch.setattr(pipeline, "correct_drift", lambda *a, **k: None)
+    monkeypatch.setattr(pipeline, "correct_drift", lambda runs, *a, **k: runs)
     raw = process(drift1[0], drift1[2]).results["coefficients"]["k1"]["value"]
     assert raw > 150, raw
 
@@ -168,7 +169,7 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     meta, _, _, out = drift1
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
-    out = runner.finish_results(out, meta, cfg, "t", "0" * 64)
+    out = evaluate(out, meta, cfg, "t", "0" * 64)
     res = copy.deepcopy(out.results)
     res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)
     res["provenance"]["templates_sha256"] = "0" * 64

@@ -19,7 +19,7 @@ import pytest
 import yaml
 from _contracts import spec_schema  # noqa: E402
 
-from accelcal import pipeline, runner, simulate
+from accelcal import pipeline, runner, serial, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -109,7 +109,7 @@ def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_pa
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LF-1", n_serials=3, seed=43, stand=FAST_STAND)
     names = list(truths)
-    real = pipeline.process_serial
+    real = serial.measure
 
     def flaky(lot_dir, meta, entry, cfg):
         if entry["serial"] == names[1]:
@@ -122,7 +122,7 @@ def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_pa
     _RECORD[0] = arch  # every write-type file operation is recorded from here
     try:
         with monkeypatch.context() as m:
-            m.setattr(pipeline, "process_serial", flaky)
+            m.setattr(serial, "measure", flaky)
             with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
                 runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
         assert not (tmp_path / "st.json").exists()
@@ -281,6 +281,6 @@ def test_oversized_input_is_a_reason_not_a_crash(tmp_path, monkeypatch):
     assert big.stat().st_size > 20_000
     meta = archive.load_lot(lot)
     with pytest.raises(pipeline.InputError) as e:
-        pipeline.process_serial(lot, meta, meta["serials"][0], load_cfg())
+        serial.measure(lot, meta, meta["serials"][0], load_cfg())
     (r,) = e.value.reasons
     assert r["file"] == f"{s}/stability/launch3.csv" and "MiB limit" in r["message"]

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import hysteresis, pipeline, simulate
+from accelcal import hysteresis, simulate
+from accelcal.serial import measure
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -111,7 +112,7 @@ def test_pipeline_hT_and_absent_ramp(tmp_path):
     for lot, stand in (("LRAMP", {}), ("LNORAMP", {"ramp": False})):
         truths = simulate.write_lot(tmp_path, lot, 1, seed=13, stand=stand)
         meta = yaml.safe_load((tmp_path / lot / "lot.yaml").read_text())
-        out = pipeline.process_serial(tmp_path / lot, meta, meta["serials"][0], cfg)
+        out = measure(tmp_path / lot, meta, meta["serials"][0], cfg)
         hT = out.results["coefficients"]["hT"]
         assert hT["unit"] == "g"
         if stand.get("ramp", True):

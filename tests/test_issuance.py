@@ -349,7 +349,7 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
     the traceback in its log; no status, no stamp, nothing registered."""
     import io
 
-    from accelcal import pipeline, stamps
+    from accelcal import serial, stamps
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LZ-1", n_serials=1, seed=19, stand=FAST_STAND)
@@ -358,7 +358,7 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
     def broken(*a, **k):
         raise exc
 
-    monkeypatch.setattr(pipeline, "process_serial", broken)
+    monkeypatch.setattr(serial, "measure", broken)
     p = batches.plan(arch, tmp_path / "res", cfg)
     log = io.StringIO()
     with pytest.raises(runner.SoftwareFault):

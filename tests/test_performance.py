@@ -119,14 +119,14 @@ def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
 
 def test_software_fault_is_not_stamped(lot, tmp_path, monkeypatch, capsys):
     _, arch, names = lot
-    from accelcal import pipeline
+    from accelcal import serial
 
     def broken(*a, **k):
         raise ZeroDivisionError("simulated software fault")
 
     out = tmp_path / LOT
     with monkeypatch.context() as m:
-        m.setattr(pipeline, "process_serial", broken)
+        m.setattr(serial, "measure", broken)
         with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
             run(arch, out, names[:1], load_cfg(), tmp_path / "st.json", capsys)
     assert not (out / names[0] / stamps.STAMP_NAME).exists()
@@ -140,7 +140,7 @@ def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monke
     import gc
 
     _, arch, names = lot
-    from accelcal import pipeline
+    from accelcal import serial
 
     seen = []
 
@@ -150,7 +150,7 @@ def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monke
 
     assert gc.isenabled()
     with monkeypatch.context() as m:
-        m.setattr(pipeline, "process_serial", broken)
+        m.setattr(serial, "measure", broken)
         with pytest.raises(runner.SoftwareFault):
             run(arch, tmp_path / LOT, names[:2], load_cfg(), tmp_path / "st.json", capsys)
     assert seen == [False, False]

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, pipeline, results_json, runner, series, simulate
+from accelcal import archive, pipeline, results_json, series, simulate
 from accelcal.record import SerialRecord
+from accelcal.serial import evaluate, measure
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
@@ -37,7 +38,7 @@ def measured(tmp_path_factory):
     d = tmp_path_factory.mktemp("rec")
     simulate.write_lot(d, "LREC", 1, seed=3)
     meta = archive.load_lot(d / "LREC")
-    return pipeline.process_serial(d / "LREC", meta, meta["serials"][0], CFG), meta
+    return measure(d / "LREC", meta, meta["serials"][0], CFG), meta
 
 
 def test_record_fields_cannot_be_reassigned(measured):
@@ -51,7 +52,7 @@ def test_record_fields_cannot_be_reassigned(measured):
 def test_evaluation_leaves_the_measured_record_as_it_was(measured):
     rec, meta = measured
     before = snapshot(rec)
-    done = runner.finish_results(rec, meta, CFG, "t", "0" * 64)
+    done = evaluate(rec, meta, CFG, "t", "0" * 64)
     assert snapshot(rec) == before
     # the evaluated record is a new one: budget, U and the statement's parts added there
     assert rec.budget is None and done.budget is not None
@@ -64,7 +65,7 @@ def test_evaluation_leaves_the_measured_record_as_it_was(measured):
 
 def test_flags_step_returns_the_flags_and_changes_nothing(measured):
     rec, meta = measured
-    done = runner.finish_results(rec, meta, CFG, "t", "0" * 64)
+    done = evaluate(rec, meta, CFG, "t", "0" * 64)
     before = snapshot(done)
     flags = pipeline.finish_flags(done, copy.deepcopy(done.budget), CFG)
     assert snapshot(done) == before
@@ -82,7 +83,7 @@ def test_partial_record_for_readers():
 def test_every_unit_of_a_results_json_comes_from_the_one_table(measured):
     """Stability and hysteresis make their own entries: their units must agree too."""
     rec, meta = measured
-    res = runner.finish_results(rec, meta, CFG, "t", "0" * 64).results
+    res = evaluate(rec, meta, CFG, "t", "0" * 64).results
     assert list(res["coefficients"]) == [k for k in results_json.COEFF_UNITS
                                          if k in res["coefficients"]]
     for k, e in res["coefficients"].items():
@@ -96,7 +97,7 @@ def test_every_unit_of_a_results_json_comes_from_the_one_table(measured):
 
 def test_ids_come_first_and_nothing_else_moves(measured):
     rec, meta = measured
-    res = runner.finish_results(rec, meta, CFG, "t", "0" * 64).results
+    res = evaluate(rec, meta, CFG, "t", "0" * 64).results
     st = results_json.statement(res, "a" * 64, {"status": "unsigned draft"})
     out = results_json.with_ids(st, "LREC", res["serial"], 2, "CAL/LREC/X/R1", "9.9")
     assert list(out)[:7] == ["format_version", "lot", "serial", "product", "certificate_id",

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, model, pipeline, simulate
+from accelcal import archive, model, simulate
+from accelcal.serial import measure
 
 CFG = yaml.safe_load(open(__file__.rsplit("/tests/", 1)[0] + "/config/config.yaml"))
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -16,7 +17,7 @@ def lot(request, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"arch{request.param}")
     truths = simulate.write_lot(d, "LREC", n_serials=2, seed=request.param, stand=FAST_STAND)
     meta = archive.load_lot(d / "LREC")
-    outs = {s["serial"]: pipeline.process_serial(d / "LREC", meta, s, CFG)
+    outs = {s["serial"]: measure(d / "LREC", meta, s, CFG)
             for s in meta["serials"]}
     return truths, outs, meta
 
@@ -91,7 +92,7 @@ def test_pa_mount_absent_gives_not_tested(tmp_path):
     st = {**FAST_STAND, "mounts": ["OA"]}
     simulate.write_lot(tmp_path, "LOA", n_serials=1, seed=5, stand=st)
     meta = archive.load_lot(tmp_path / "LOA")
-    out = pipeline.process_serial(tmp_path / "LOA", meta, meta["serials"][0], copy.deepcopy(CFG))
+    out = measure(tmp_path / "LOA", meta, meta["serials"][0], copy.deepcopy(CFG))
     c = out.results["coefficients"]
     for k in ("MP", "deltaP", "gammaPT1", "gammaPT2"):
         assert c[k]["value"] is None and "PA" in c[k]["reason"]

@@ -3,6 +3,7 @@ import hashlib
 from pathlib import Path
 
 from accelcal import simulate
+from accelcal.serial import evaluate, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,7 +47,7 @@ def test_demo_lot_verdicts(tmp_path):
     against its simulated truth (not against numbers taken from the pipeline)."""
     import yaml
 
-    from accelcal import archive, pipeline, runner
+    from accelcal import archive
 
     cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
     cfg["uncertainty"]["mc_draws"] = 2000
@@ -56,8 +57,8 @@ def test_demo_lot_verdicts(tmp_path):
                                 serial_truths=simulate.DEMO_SERIAL_TRUTHS)
     verdicts = {}
     for e in meta["serials"]:
-        out = pipeline.process_serial(lot, meta, e, cfg)
-        res = runner.finish_results(out, meta, cfg, "t", "0" * 64).results
+        out = measure(lot, meta, e, cfg)
+        res = evaluate(out, meta, cfg, "t", "0" * 64).results
         st = res["conformity_statement"]
         verdicts[e["serial"]] = (st["verdict"], tuple(st["failed"]), tuple(st["inconclusive"]))
         t = truths[e["serial"]]

@@ -11,7 +11,8 @@ import pytest
 import scipy.stats
 import yaml
 
-from accelcal import pipeline, report, simulate, stability
+from accelcal import report, simulate, stability
+from accelcal.serial import measure
 
 CFG_PATH = "config/config.yaml"
 
@@ -212,7 +213,7 @@ def serial(tmp_path_factory):
     lot = d / "LSTAB"
     meta = yaml.safe_load((lot / "lot.yaml").read_text())
     cfg = load_cfg()
-    out = pipeline.process_serial(lot, meta, meta["serials"][0], cfg)
+    out = measure(lot, meta, meta["serials"][0], cfg)
     s = meta["serials"][0]
     return {"lot": lot, "meta": meta, "cfg": cfg, "out": out, "truth": truths[s["serial"]],
             "serial": s}

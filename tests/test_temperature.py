@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from accelcal import model, pipeline, report, results_json, series, simulate, temperature
+from accelcal.serial import evaluate, measure
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -105,7 +106,7 @@ def slope_sd(res, truth, stand, quantity, mounts):
 def process(tmp, stand=None, seed=5, lot="LTEMP"):
     truths = simulate.write_lot(tmp, lot, 1, seed=seed, stand=stand)
     meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
-    out = pipeline.process_serial(tmp / lot, meta, meta["serials"][0], load_cfg())
+    out = measure(tmp / lot, meta, meta["serials"][0], load_cfg())
     return out, truths[meta["serials"][0]["serial"]], {**simulate.DEFAULT_STAND, **(stand or {})}
 
 
@@ -245,14 +246,13 @@ def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
 
 
 def _finished(tmp, stand, seed, lot, draws=2000):
-    from accelcal import runner
     cfg = load_cfg()
     cfg["uncertainty"]["mc_draws"] = draws
     simulate.write_lot(tmp, lot, 1, seed=seed, stand=stand)
     meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
     meta["_sha256"] = "0" * 64
-    out = pipeline.process_serial(tmp / lot, meta, meta["serials"][0], cfg)
-    done = runner.finish_results(out, meta, cfg, "t", "0" * 64)
+    out = measure(tmp / lot, meta, meta["serials"][0], cfg)
+    done = evaluate(out, meta, cfg, "t", "0" * 64)
     return done, done.results
 
 

@@ -6,19 +6,18 @@ cover the truth about 95 % of the time at k = 2 without inflating u beyond
 the spread of the actual errors.
 """
 import copy
-import json
 import math
-import pathlib
 
 import jsonschema
 import numpy as np
 import pytest
 import yaml
+from _contracts import spec_schema  # noqa: E402
 
-from accelcal import archive, model, pipeline, runner, simulate
+from accelcal import archive, model, simulate
 from accelcal import uncertainty as unc
 from accelcal.report import round_to_U
-from _contracts import spec_schema  # noqa: E402
+from accelcal.serial import evaluate, measure
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -37,7 +36,7 @@ def lot(tmp_path_factory):
     d = tmp_path_factory.mktemp("unc")
     truths = simulate.write_lot(d, "LUNC", n_serials=2, seed=41, stand=FAST_STAND)
     meta = archive.load_lot(d / "LUNC")
-    outs = {s["serial"]: pipeline.process_serial(d / "LUNC", meta, s, CFG)
+    outs = {s["serial"]: measure(d / "LUNC", meta, s, CFG)
             for s in meta["serials"]}
     return truths, outs, meta
 
@@ -91,7 +90,7 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
             assert u["U"] == pytest.approx(u["k"] * ub["u"][k], rel=1e-12), k
         assert ub["draws"] >= 10_000
     out = copy.deepcopy(outs[next(iter(outs))])
-    res = copy.deepcopy(runner.finish_results(out, meta, CFG, "test", "0" * 64).results)
+    res = copy.deepcopy(evaluate(out, meta, CFG, "test", "0" * 64).results)
     for k, e in res["coefficients"].items():
         if k in unc.ASYMMETRIC and e["value"] is not None:
             assert e["U"] is None and e["k"] is None, k

@@ -8,12 +8,12 @@ import hashlib
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, pipeline, simulate
+from accelcal import archive, simulate
 from accelcal import uncertainty as unc
+from accelcal.serial import measure
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -32,7 +32,7 @@ def _solve(tmp_path, truth=None, stand=None, seed=5):
     truths = simulate.write_lot(tmp_path, "L", 1, seed=seed, stand={**QUIET, **(stand or {})},
                                 truth=truth)
     meta = archive.load_lot(tmp_path / "L")
-    out = pipeline.process_serial(tmp_path / "L", meta, meta["serials"][0], CFG)
+    out = measure(tmp_path / "L", meta, meta["serials"][0], CFG)
     return truths[meta["serials"][0]["serial"]], out
 
 

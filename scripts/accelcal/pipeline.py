@@ -1,20 +1,25 @@
-"""Per-serial orchestration: archive files -> results dict (pure, no writing).
+"""The steps of one serial's measurement: archive files -> solved runs, fits, components.
 
-``process_serial`` reads the files of one serial, validates them, solves every
-tumble run, fits the temperature models and the random components and returns
-the content of results.json plus what the certificate needs.  All problems
-raise :class:`~accelcal.ingest.InputError` with every reason found.
+Pure functions, no writing; :func:`accelcal.serial.measure` runs them in order:
+ingest (:func:`ingest_serial`: list, read, validate the files), solve the runs
+(:func:`solve_runs`), temperature models (:func:`temperature_models`,
+:func:`coefficients_at_T0`), drift correction (:func:`correct_drift`, iterated
+with the fits; :func:`residual_reasons`), random components
+(:func:`stroke_components`, :func:`stability_step`) and hysteresis
+(:func:`hysteresis_step`); the quality flags (:func:`programme_flags`, and after
+the uncertainty evaluation :func:`finish_flags`).  Bad data is an
+:class:`~accelcal.ingest.InputError` with every reason found.
 """
 from __future__ import annotations
 
 import hashlib
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from . import archive, ingest, model, results_json, series, temperature
+from . import archive, ingest, model, series, temperature
 from .ingest import InputError, reason
-from .record import SerialRecord
 from .results_json import COEFF_UNITS, entry
 
 G_N = model.G_N_M_S2
@@ -49,7 +54,7 @@ class SerialInputs:
         return raw
 
 
-def discover_runs(inp, cfg, T0):
+def discover_runs(inp):
     """Tumble runs present in the serial's folder.
 
     Returns
@@ -181,12 +186,11 @@ def block_temperatures(cycles):
             "resid_sd_C": float(np.sqrt(np.mean(r**2))) if r.size else 0.0}
 
 
-def _solve(run, Y, gamma):
-    """(Re)solve a run from position means ``Y`` (n_strokes, 9) mA, in place."""
-    run["Y_mA"] = Y
-    run["lsq"] = model.solve_lsq(Y, gamma, run["mount"])
-    run["cf"] = model.solve_closed_form(Y, gamma, run["mount"])
-    run["per_stroke"] = model.solve_per_stroke(Y, gamma, run["mount"])
+def resolved(run, Y, gamma):
+    """A copy of ``run`` solved again from position means ``Y`` (n_strokes, 9) mA."""
+    return {**run, "Y_mA": Y, "lsq": model.solve_lsq(Y, gamma, run["mount"]),
+            "cf": model.solve_closed_form(Y, gamma, run["mount"]),
+            "per_stroke": model.solve_per_stroke(Y, gamma, run["mount"])}
 
 
 def solve_run(mount, setpoint, cycles, R_ohm, gamma):
@@ -203,6 +207,11 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     noise_V = np.sqrt(np.nanmean([cd.strokes[s].noise_V ** 2 for cd in cycles
                                   for s in ("FS", "BS")]))
     n_read = np.array([cd.strokes[s].n_used for cd in cycles for s in ("FS", "BS")])
+    unsettled = [(cd.file, s, j) for cd in cycles for s in ("FS", "BS")
+                 for j in cd.strokes[s].unsettled]
+    counts = {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
+              for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")}
+    counts["n_unsettled_blocks"] = len(unsettled)
     return {
         "mount": mount, "setpoint_C": setpoint,
         # mean of the block medians: one bad temperature reading does not move it
@@ -213,11 +222,7 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
         "block_T_C": bt["T_C"], "drift_rate_C_per_s": bt["rate_C_per_s"],
         "block_T_resid_sd_C": bt["resid_sd_C"],
         "noise_mA": float(noise_V / R_ohm * 1e3), "n_readings": n_read,
-        "counts": {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
-                   for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")},
-        "unsettled": [(cd.file, s, j) for cd in cycles for s in ("FS", "BS")
-                      for j in cd.strokes[s].unsettled],
-        "files": [cd.file for cd in cycles],
+        "counts": counts, "unsettled": unsettled, "files": [cd.file for cd in cycles],
     }
 
 
@@ -325,7 +330,12 @@ def correct_drift(runs, tm, T0, gamma):
     T_r: Y_c = Y * K1(T_r)/K1(T_b) + K1(T_r) * (k0(T_r) - k0(T_b)).  The
     base-plane slopes (gammaT, ~1e-6 rad/degC) are not corrected.  Always from
     the raw position means (``Y_raw_mA``), so calling it again with refitted
-    models iterates; every run is re-solved in place.
+    models iterates.
+
+    Returns
+    -------
+    list of dict
+        The runs solved again from the corrected means (``runs`` is not changed).
     """
     h1, hk = tm["K1"], tm["k0"]
 
@@ -337,12 +347,14 @@ def correct_drift(runs, tm, T0, gamma):
         return temperature.hinge_eval(dT, hk["value_at_T0"], hk["slope_above"],
                                       hk["slope_below"])
 
+    out = []
     for r in runs:
         dTr = r["temperature_C"] - T0
         dTb = np.asarray(r["block_T_C"], float) - T0
         Y = np.asarray(r["Y_raw_mA"], float)
         Yc = Y * (K1(dTr) / K1(dTb)) + K1(dTr) * (k0(dTr) - k0(dTb))
-        _solve(r, Yc, gamma)
+        out.append(resolved(r, Yc, gamma))
+    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -466,7 +478,7 @@ def finish_flags(record, ub, cfg):
     Parameters
     ----------
     record : accelcal.record.SerialRecord
-        :func:`process_serial` result (not changed).
+        The measured record (:func:`accelcal.serial.measure`; not changed).
     ub : dict
         :func:`accelcal.uncertainty.evaluate` result.
     cfg : dict
@@ -558,42 +570,62 @@ def finish_flags(record, ub, cfg):
     return flags
 
 
-def process_serial(lot_dir, meta, serial_entry, cfg):
-    """Compute everything for one serial.
+# --------------------------------------------------------------------------------------
+# the steps of one serial's measurement, in the order accelcal.serial.measure runs them;
+# each returns new values (reasons instead of raising where the orchestrator collects)
+# --------------------------------------------------------------------------------------
 
-    Parameters
-    ----------
-    lot_dir : path
-    meta : dict
-        Validated lot.yaml (see :func:`accelcal.archive.load_lot`).
-    serial_entry : dict
-        The serial's item of ``meta['serials']``.
-    cfg : dict
-        Pipeline configuration.
+@dataclass(frozen=True)
+class Conditions:
+    """What lot.yaml says of one serial's test (units in the names)."""
 
-    Returns
-    -------
-    accelcal.record.SerialRecord
-        The measured record: ``results`` (results.json content without
-        uncertainty, conformity, certificate id and provenance), ``runs``,
-        ``tmodels``, ``stability``, ``hysteresis``, ``input_hashes`` ...
+    serial: str
+    R_ohm: float          #: sense resistor
+    T0_C: float           #: reference temperature
+    g_local_m_s2: float
+    gamma: float          #: g_local / g_n
+    range_V: float        #: voltmeter range
 
-    Raises
-    ------
-    InputError
-        With every reason found for this serial.
-    """
-    from . import hysteresis, stability
 
-    serial = serial_entry["serial"]
-    R = float(serial_entry["sense_resistor_ohm"])
-    T0 = float(meta["reference_temperature_C"])
+def conditions(meta, serial_entry):
+    """:class:`Conditions` of a serial from lot.yaml (``meta``) and its entry."""
     g_local = float(meta["stand"]["g_local_m_s2"])
-    gamma = g_local / G_N
-    range_V = float(meta["stand"]["uncertainty"]["voltmeter_range_V"])
+    return Conditions(serial=serial_entry["serial"],
+                      R_ohm=float(serial_entry["sense_resistor_ohm"]),
+                      T0_C=float(meta["reference_temperature_C"]), g_local_m_s2=g_local,
+                      gamma=g_local / G_N,
+                      range_V=float(meta["stand"]["uncertainty"]["voltmeter_range_V"]))
+
+
+@dataclass(frozen=True)
+class Ingested:
+    """The parsed files of one serial and every reason found reading them.
+
+    ``tumble`` lists ((mount, setpoint_C), cycles, reasons) of every run found,
+    sorted; ``cycles`` is empty when a file of the run was refused (its
+    reasons given).  ``reasons_before`` (folders, equipment, programme) and
+    ``reasons_after`` (stability, thermal) frame the runs' reasons, so that a
+    rejection lists them in archive order.
+    """
+
+    input_hashes: dict
+    tumble: tuple
+    launches: tuple
+    ramp: dict | None
+    reasons_before: tuple
+    reasons_after: tuple
+
+
+def ingest_serial(lot_dir, meta, cond, cfg):
+    """Step 1: list, read and validate every file of one serial (:mod:`accelcal.ingest`).
+
+    Raises :class:`~accelcal.ingest.InputError` at once for a serial name or
+    folder that must not be used (never let a bad name become a path); every
+    other problem is a reason of the result.
+    """
+    serial, T0, range_V = cond.serial, cond.T0_C, cond.range_V
     why = archive.serial_name_problem(serial)
     if why is not None:
-        # never let a bad name become a path
         raise InputError([reason("lot.yaml", None, why)])
     inp = SerialInputs(lot_dir, serial)
     why = archive.serial_folder_problem(lot_dir, serial)
@@ -603,41 +635,37 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
     ing = cfg["ingest"]
     # equipment out of calibration blocks the certificate; report it with the rest
     reasons += archive.equipment_overdue(meta, lot_dir)
-    found, more = discover_runs(inp, cfg, T0)
+    found, more = discover_runs(inp)
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
-    runs, notes, flags = [], [], []
-    for (mount, sp), paths in sorted(found.items()):
-        cycles, bad = [], False
+    tumble = []
+    for key, paths in sorted(found.items()):
+        cycles, bad, ok = [], [], True
         for p in paths:
             try:
                 cycles.append(ingest.parse_cycle(inp.read(p), inp.rel(p), ing, range_V))
             except InputError as e:
-                reasons += e.reasons
-                bad = True
-        if bad or not cycles:
-            continue
-        r = solve_run(mount, sp, cycles, R, gamma)
-        rel = f"{serial}/tumble/{mount}/T{sp:+d}"
-        # a temperature drift inside the run is corrected (below) and judged by its
-        # effect on the result after the uncertainty evaluation (finish_flags): no
-        # rejection for a span of raw readings, which one bad reading trips (issue 11)
-        if abs(r["temperature_C"] - sp) > ing["max_setpoint_offset_C"]:
-            reasons.append(reason(rel, None, f"run tumble/{mount}/T{sp:+d} was measured at "
-                                  f"{r['temperature_C']:.2f} degC, not near its setpoint "
-                                  f"(limit {ing['max_setpoint_offset_C']} degC): wrong folder "
-                                  "or chamber fault?"))
-            continue
-        reasons += physics_checks(r, cfg, rel, parts=("values",))
-        r["counts"]["n_unsettled_blocks"] = len(r["unsettled"])
-        act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
-        for f, st, j in r["unsettled"]:
-            notes.append(f"{f}: {st} position {j} had not settled (trend above "
-                         f"{ing['settle_threshold_V']:g} V); {act}")
-        flags += settling_flags(r["unsettled"], ing["settle_threshold_V"], act)
-        runs.append(r)
-    # stability launches
-    launches = []
+                bad += e.reasons
+                ok = False
+        tumble.append((key, tuple(cycles) if ok else (), tuple(bad)))
+    after, launches = launch_files(inp, cfg, cond)
+    ramp = None
+    more, rp = ingest.thermal_reasons(inp.root / "thermal", inp.rel(inp.root / "thermal"))
+    after += more
+    if rp is not None:
+        try:
+            ramp = ingest.parse_record(inp.read(rp), inp.rel(rp), range_V)
+        except InputError as e:
+            after += e.reasons
+    return Ingested(input_hashes=dict(inp.hashes), tumble=tuple(tumble),
+                    launches=tuple(launches), ramp=ramp, reasons_before=tuple(reasons),
+                    reasons_after=tuple(after))
+
+
+def launch_files(inp, cfg, cond):
+    """Stability launches of a serial: (reasons, parsed launches in launch order)."""
+    serial = cond.serial
+    reasons, launches = [], []
     sdir = inp.root / "stability"
     lfiles = {}
     kind, _ = archive.lstat_kind(sdir)
@@ -659,47 +687,84 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
                               "(launches count from 1 without gaps)"))
     for n in sorted(lfiles):
         try:
-            launches.append(ingest.parse_record(inp.read(lfiles[n]), inp.rel(lfiles[n]), range_V))
+            launches.append(ingest.parse_record(inp.read(lfiles[n]), inp.rel(lfiles[n]),
+                                                cond.range_V))
         except InputError as e:
             reasons += e.reasons
-    reasons += ingest.launch_reasons(launches, T0, ing["max_setpoint_offset_C"])
-    ramp = None
-    more, rp = ingest.thermal_reasons(inp.root / "thermal", inp.rel(inp.root / "thermal"))
-    reasons += more
-    if rp is not None:
-        try:
-            ramp = ingest.parse_record(inp.read(rp), inp.rel(rp), range_V)
-        except InputError as e:
-            reasons += e.reasons
-    if reasons:
-        raise InputError(reasons)
-    if not any(abs(r["setpoint_C"] - T0) < 0.5 for r in runs):
-        raise InputError([reason(serial, None, "no tumble run at the reference temperature")])
+    reasons += ingest.launch_reasons(launches, cond.T0_C, cfg["ingest"]["max_setpoint_offset_C"])
+    return reasons, launches
 
-    # temperature models and values at T0: fit, correct every block to its run's mean
-    # temperature with the fitted models, refit; once more with the refitted models
-    tm = temperature_models(runs, T0)
-    for _ in range(2):
-        correct_drift(runs, tm, T0, gamma)
-        tm = temperature_models(runs, T0)
-    reasons = [x for r in runs for x in physics_checks(
-        r, cfg, f"{serial}/tumble/{r['mount']}/T{r['setpoint_C']:+d}", parts=("residual",))]
-    if reasons:
-        raise InputError(reasons)
+
+def solve_runs(tumble, cond, cfg):
+    """Step 2: solve every tumble run whose files parsed and check it is plausible.
+
+    Returns
+    -------
+    (runs, reasons, notes, flags)
+        Solved runs (:func:`solve_run`) in archive order; the reasons of the
+        runs (their files' reasons first, then the setpoint and value checks);
+        settling notes and ``settling`` flags.
+    """
+    ing = cfg["ingest"]
+    runs, reasons, notes, flags = [], [], [], []
+    for (mount, sp), cycles, bad in tumble:
+        reasons += bad
+        if not cycles:       # a file of the run was refused (or the run has none)
+            continue
+        r = solve_run(mount, sp, cycles, cond.R_ohm, cond.gamma)
+        rel = f"{cond.serial}/tumble/{mount}/T{sp:+d}"
+        # a temperature drift inside the run is corrected (below) and judged by its
+        # effect on the result after the uncertainty evaluation (finish_flags): no
+        # rejection for a span of raw readings, which one bad reading trips (issue 11)
+        if abs(r["temperature_C"] - sp) > ing["max_setpoint_offset_C"]:
+            reasons.append(reason(rel, None, f"run tumble/{mount}/T{sp:+d} was measured at "
+                                  f"{r['temperature_C']:.2f} degC, not near its setpoint "
+                                  f"(limit {ing['max_setpoint_offset_C']} degC): wrong folder "
+                                  "or chamber fault?"))
+            continue
+        reasons += physics_checks(r, cfg, rel, parts=("values",))
+        act = "trimmed" if ing.get("settle_action", "flag") == "trim" else "flagged"
+        for f, st, j in r["unsettled"]:
+            notes.append(f"{f}: {st} position {j} had not settled (trend above "
+                         f"{ing['settle_threshold_V']:g} V); {act}")
+        flags += settling_flags(r["unsettled"], ing["settle_threshold_V"], act)
+        runs.append(r)
+    return runs, reasons, notes, flags
+
+
+def reference_run_reasons(runs, cond):
+    """Reasons when no tumble run was made at the reference temperature (none when one was)."""
+    if any(abs(r["setpoint_C"] - cond.T0_C) < 0.5 for r in runs):
+        return []
+    return [reason(cond.serial, None, "no tumble run at the reference temperature")]
+
+
+def residual_reasons(runs, cond, cfg):
+    """Step 4's check: runs whose drift-corrected position means do not fit eq. 1."""
+    return [x for r in runs for x in physics_checks(
+        r, cfg, f"{cond.serial}/tumble/{r['mount']}/T{r['setpoint_C']:+d}",
+        parts=("residual",))]
+
+
+def coefficients_at_T0(tm):
+    """Step 3's results: results.json entries of the coefficients at T0 and the slopes.
+
+    The ratios are the fitted quantities; the mA coefficients at T0 are their
+    products with K1(T0), so K0/K1 = k0 etc. hold exactly at T0.
+    """
     at = {k: float(h["value_at_T0"]) for k, h in tm.items()}
     K1 = at["K1"]
-    coeffs = {}
-    # the ratios are the fitted quantities; the mA coefficients at T0 are their products
-    # with K1(T0), so K0/K1 = k0 etc. hold exactly at T0
-    coeffs["K1"] = entry("K1", K1)
+    coeffs = {"K1": entry("K1", K1)}
     for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3"), ("MO", "deltaO"),
                        ("MP", "deltaP"), ("MiP", "deltaIP")):
         v = at.get(small)
         absent = series.absent_reason(small)
         coeffs[small] = entry(small, v, absent)
         coeffs[big] = entry(big, None if v is None else v * K1, absent)
-
-    def slopes(name, k1, k2, scale=1.0):
+    for name, k1, k2, scale in (("k0", "lambdaT1", "lambdaT2", 1.0),
+                                ("K1", "betaT1", "betaT2", 1e6 / K1),
+                                ("deltaO", "gammaOT1", "gammaOT2", 1.0),
+                                ("deltaP", "gammaPT1", "gammaPT2", 1.0)):
         h = tm.get(name)
         absent = series.absent_reason(name) or "not tested"
         for key, side, field in ((k1, "above", "slope_above"), (k2, "below", "slope_below")):
@@ -709,44 +774,53 @@ def process_serial(lot_dir, meta, serial_entry, cfg):
                 coeffs[key] = entry(key, None, f"no tumble run {side} the reference temperature")
             else:
                 coeffs[key] = entry(key, float(h[field]) * scale)
+    return coeffs
 
-    slopes("k0", "lambdaT1", "lambdaT2")
-    slopes("K1", "betaT1", "betaT2", scale=1e6 / K1)
-    slopes("deltaO", "gammaOT1", "gammaOT2")
-    slopes("deltaP", "gammaPT1", "gammaPT2")
 
-    # random components at T0
+def stroke_components(runs, cond, K1, cfg):
+    """Step 5a: k1 (ppm) and p (g), the random components of the runs at T0 (entries).
+
+    k1 = tP x the std of the per-stroke K1 about each run's mean (relative, pooled
+    over the T0 runs); p = tP x the reading-to-reading noise, in g with K1(T0).
+    """
     tP = cfg["random"]["tP"]
-    t0_runs = [r for r in runs if abs(r["setpoint_C"] - T0) < 0.5]
+    t0_runs = [r for r in runs if abs(r["setpoint_C"] - cond.T0_C) < 0.5]
     dev = np.concatenate([(r["per_stroke"]["K1"] - r["per_stroke"]["K1"].mean())
                           / r["per_stroke"]["K1"].mean() for r in t0_runs])
     ndof = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
     sigma_k1 = float(np.sqrt(np.sum(dev**2) / ndof)) if ndof > 0 else float("nan")
-    coeffs["k1"] = entry("k1", tP * sigma_k1 * 1e6)
     noise_g = float(np.sqrt(np.mean([r["noise_mA"] ** 2 for r in t0_runs]))) / K1
-    coeffs["p"] = entry("p", tP * noise_g)
-    to_g, launch_corr = launches_at_T0(launches, R, K1, tm["k0"], T0)
-    stab = stability.random_components(to_g, cfg["random"])
-    for k, v in stab["coefficients"].items():
-        coeffs[k] = v
-    hyst = None
-    if ramp is None:
-        coeffs["hT"] = entry("hT", None, "no thermal ramp (thermal/ramp.csv) in the archive")
-    else:
-        # bias in g with the temperature model of K1 at each reading's temperature
-        h1 = tm["K1"]
-        K1_T = temperature.hinge_eval(ramp["temp_C"] - T0, h1["value_at_T0"],
-                                      h1["slope_above"], h1["slope_below"])
-        hyst = hysteresis.hysteresis(ramp["time_s"], ramp["voltage_V"] / R * 1e3 / K1_T,
-                                     ramp["temp_C"], T0, cfg["hysteresis"])
-        coeffs["hT"] = hyst["entry"]
+    return {"k1": entry("k1", tP * sigma_k1 * 1e6), "p": entry("p", tP * noise_g)}
 
-    flags += programme_flags(runs, launches, cfg, serial)
-    # byte-identical data files (a copy error on the stand): flagged, see docs/validation.md
-    same = archive.identical_data_flags(lot_dir, meta, serial)
-    flags += same
-    notes += [f["message"] for f in same]
-    results = results_json.measured(meta, serial, coeffs, runs, tm, flags, stab, launch_corr)
-    return SerialRecord(results=results, runs=tuple(runs), tmodels=tm, stability=stab,
-                        hysteresis=hyst, input_hashes=dict(inp.hashes), launches_g=tuple(to_g),
-                        gamma=gamma, R_ohm=R, notes=tuple(notes), quality_flags=tuple(flags))
+
+def stability_step(launches, cond, K1, tm, cfg):
+    """Step 5b: the stability launches in g at T0 and their random components (eq. 3).
+
+    Returns
+    -------
+    (stab, launches_g, T0_correction_g)
+        :func:`accelcal.stability.random_components` result, the launches as
+        (time_s, bias_g, temp_C) and the per-launch correction to T0 (g).
+    """
+    from . import stability
+
+    to_g, corr = launches_at_T0(launches, cond.R_ohm, K1, tm["k0"], cond.T0_C)
+    return stability.random_components(to_g, cfg["random"]), to_g, corr
+
+
+def hysteresis_step(ramp, cond, tm, cfg):
+    """Step 6: temperature hysteresis of the bias from the thermal ramp.
+
+    Returns (hysteresis result or None, results.json entry of hT).  The bias is
+    in g with the temperature model of K1 at each reading's temperature.
+    """
+    from . import hysteresis
+
+    if ramp is None:
+        return None, entry("hT", None, "no thermal ramp (thermal/ramp.csv) in the archive")
+    h1 = tm["K1"]
+    K1_T = temperature.hinge_eval(ramp["temp_C"] - cond.T0_C, h1["value_at_T0"],
+                                  h1["slope_above"], h1["slope_below"])
+    hyst = hysteresis.hysteresis(ramp["time_s"], ramp["voltage_V"] / cond.R_ohm * 1e3 / K1_T,
+                                 ramp["temp_C"], cond.T0_C, cfg["hysteresis"])
+    return hyst, hyst["entry"]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import dataclasses
 import gc
 import hashlib
 import io
@@ -115,27 +114,6 @@ def json_bytes(obj):
     return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
 
 
-def finish_results(record, meta, cfg, version, cfg_sha):
-    """The evaluated record: uncertainty, quality flags, conformity and provenance added.
-
-    Returns a new :class:`~accelcal.record.SerialRecord` (``record`` is not
-    changed) whose ``results`` is the statement without certificate id
-    (:func:`accelcal.results_json.evaluated`) and whose ``budget`` is the
-    :func:`accelcal.uncertainty.evaluate` result.  Raises
-    :class:`~accelcal.ingest.InputError` for a run whose drift exceeds U.
-    """
-    from . import conformity, pipeline, uncertainty
-
-    ub = uncertainty.evaluate(record, meta, cfg)
-    flags = pipeline.finish_flags(record, ub, cfg)   # InputError for a run beyond U
-    res = results_json.with_uncertainty(record.results, ub, flags)
-    record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)
-    conf = conformity.judge(res["coefficients"], record, cfg)
-    stmt = conformity.statement({**res, "conformity": conf}, cfg)
-    prov = results_json.provenance(meta["_sha256"], record.input_hashes, version, cfg_sha)
-    return dataclasses.replace(record, results=results_json.evaluated(res, ub, conf, stmt, prov))
-
-
 def _embedded_results(pdf_bytes):
     from . import certificate
 
@@ -163,18 +141,13 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     Nothing is written to the register here (one writer per run:
     :func:`register_statuses`).
     """
-    from . import certificate, pipeline, report
+    from . import report
     from .register import certificate_id, content_sha256, legacy_content_sha256
+    from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
-    measured = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
-    blocked = archive.equipment_overdue(meta)
-    if blocked:
-        raise InputError(blocked)
-    out = finish_results(measured, meta, cfg, version, cfg_sha)
-    # signed or unsigned draft (and by whom): part of the statement, known before signing
-    res0 = results_json.statement(out.results, fingerprint.templates_sha256(),
-                                  certificate.signature_record(cfg))
+    out = calibrate(lot_dir, meta, serial_entry, cfg, version, cfg_sha)   # the record
+    res0 = out.results
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial

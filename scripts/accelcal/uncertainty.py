@@ -1091,7 +1091,7 @@ def random_uncertainties(record, cfg, k):
     Parameters
     ----------
     record : accelcal.record.SerialRecord
-        The measured record (:func:`accelcal.pipeline.process_serial`).
+        The measured record (:func:`accelcal.serial.measure`).
     cfg : dict
         Configuration (``random`` section: tP, horizon_h, window_s, eq3_factor).
     k : float
@@ -1369,7 +1369,7 @@ def evaluate(record, meta, cfg, n_draws=None):
     Parameters
     ----------
     record : accelcal.record.SerialRecord
-        The measured record (:func:`accelcal.pipeline.process_serial`: ``runs``,
+        The measured record (:func:`accelcal.serial.measure`: ``runs``,
         ``gamma``, ``R_ohm``, ``results`` ...).
     meta : dict
         Validated lot.yaml (``stand.uncertainty``).
