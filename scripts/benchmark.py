@@ -359,7 +359,7 @@ def bench_size(n, pool, serials, work, cores, log):
     if base.exists():
         shutil.rmtree(base)
     archive, results = base / "archive", base / "results"
-    lot_dir = build_lot(pool, serials[:n], archive, lot)
+    build_lot(pool, serials[:n], archive, lot)
     cmd = snakemake_cmd(archive, results, cores)
     ref = measure_reference()
     log(f"N={n}: reference render {ref['median_s']:.3f} s ({ref['pages']} pages); "
@@ -623,8 +623,8 @@ def main(argv=None):
                    grouping["ratio"] <= TARGETS["grouping"]))
     if lotyaml and lotyaml["slope_ratio"] is not None:
         x = [r["listed"] for r in lotyaml["rows"][-3:]]
-        vs.append((f"lot.yaml of {x[0]} / {x[1]} / {x[2]} serials: slope ratio of the run's CPU time "
-                   f"({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
+        vs.append((f"lot.yaml of {x[0]} / {x[1]} / {x[2]} serials: slope ratio of the run's "
+                   f"CPU time ({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
                    f"{lotyaml['batch_job_ratio']:.2f})", lotyaml["slope_ratio"],
                    TARGETS["lotyaml_linear"],
                    lotyaml["slope_ratio"] <= TARGETS["lotyaml_linear"]))

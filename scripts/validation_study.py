@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
-
-from accelcal import archive, model, simulate  # noqa: E402
-from accelcal import uncertainty as unc  # noqa: E402
-from accelcal.ingest import InputError  # noqa: E402
+from accelcal import archive, model, simulate
+from accelcal import uncertainty as unc
+from accelcal.ingest import InputError
 from accelcal.serial import evaluate, measure
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ARCSEC = math.pi / 648000.0
 
@@ -224,9 +224,10 @@ def aggregate(results):
             ks = [r["rows"][k].get("k") for r in ok if k in r["rows"]]
             ks = [x for x in ks if x is not None]
             n = e.size
-            coef[k] = {"n": n, "bias": float(e.mean()), "bias_se": float(e.std(ddof=1) / math.sqrt(n))
-                       if n > 1 else None,
-                       "bias_in_u": float(e.mean() / np.mean(u)), "rms_err": float(np.sqrt(np.mean(e ** 2))),
+            coef[k] = {"n": n, "bias": float(e.mean()),
+                       "bias_se": float(e.std(ddof=1) / math.sqrt(n)) if n > 1 else None,
+                       "bias_in_u": float(e.mean() / np.mean(u)),
+                       "rms_err": float(np.sqrt(np.mean(e ** 2))),
                        "mean_u": float(np.mean(u)), "coverage": float(cov.mean()),
                        "interval": k in unc.ASYMMETRIC,
                        # the coverage factor U/u the pipeline used (issue 11: from each
@@ -267,11 +268,9 @@ def markdown(agg, meta):
                       "mean k | coverage |", "|---|---|---|---|---|---|---|---|---|"]
             for k, c in a["coefficients"].items():
                 unit, sc_ = UNITS.get(k, ("", 1))
-                if sc_ == "rel":
-                    tr = 1e6 / 1.30
-                    f = lambda x: x * tr  # noqa: E731
-                else:
-                    f = lambda x, s=sc_: x * s  # noqa: E731
+                # "rel": ppm of K1 = 1.30 mA/g (the simulator's nominal scale factor)
+                s = 1e6 / 1.30 if sc_ == "rel" else sc_
+                f = lambda x, s=s: x * s  # noqa: E731
                 cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")
                 lines.append(f"| {k} | {c['n']} | {f(c['bias']):.3g} {unit} | "
                              f"{f(c['bias_se']):.2g} | {c['bias_in_u']:+.2f} | "

@@ -21,8 +21,9 @@ def test_demo_lot_is_reproducible_from_the_simulator(tmp_path):
 
 
 def test_different_seed_gives_different_data(tmp_path):
-    simulate.write_lot(tmp_path / "a", "L", 1, seed=1, stand={"launches_s": [60, 60], "ramp": False})
-    simulate.write_lot(tmp_path / "b", "L", 1, seed=2, stand={"launches_s": [60, 60], "ramp": False})
+    stand = {"launches_s": [60, 60], "ramp": False}
+    simulate.write_lot(tmp_path / "a", "L", 1, seed=1, stand=stand)
+    simulate.write_lot(tmp_path / "b", "L", 1, seed=2, stand=stand)
     assert tree_hashes(tmp_path / "a") != tree_hashes(tmp_path / "b")
 
 

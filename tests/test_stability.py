@@ -200,7 +200,7 @@ def test_eq3_factor_is_configurable():
 def test_no_launch_gives_null_with_reason():
     rc = stability.random_components([], load_cfg()["random"])
     for k, e in rc["coefficients"].items():
-        assert e["value"] is None and e["reason"]
+        assert e["value"] is None and e["reason"], k
 
 
 # -------------------------------------------------------------- end to end (pipeline)

@@ -112,8 +112,9 @@ def solve_lsq(Y_mA, gamma, mount):
     -------
     dict
         ``coeffs`` {name: value or array} in the units of
-        :data:`accelcal.results_json.PER_RUN_UNITS`, ``residuals_mA`` (same shape as Y), ``rms_residual_mA`` and ``cov`` (parameter
-        covariance from the residual scatter, only for 2-D input).
+        :data:`accelcal.results_json.PER_RUN_UNITS`, ``residuals_mA`` (same shape
+        as Y), ``rms_residual_mA`` and ``cov`` (parameter covariance from the
+        residual scatter, only for 2-D input).
     """
     Y = np.asarray(Y_mA, dtype=float)
     n_strokes = Y.shape[-2]

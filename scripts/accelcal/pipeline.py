@@ -49,7 +49,7 @@ class SerialInputs:
         try:
             raw = archive.read_regular(p, self.max_file_bytes)
         except archive.Refused as e:
-            raise InputError([reason(self.rel(p), None, f"{Path(p).name} {e}")])
+            raise InputError([reason(self.rel(p), None, f"{Path(p).name} {e}")]) from e
         self.hashes[self.rel(p)] = hashlib.sha256(raw).hexdigest()
         return raw
 
