@@ -150,3 +150,19 @@ def test_a_mount_not_tested_is_the_reason_of_its_series():
     runs = [{"mount": "OA"}, {"mount": "PA"}, {"mount": "OA"}]
     assert series.runs_of("deltaP", runs) == [runs[1]]
     assert series.runs_of("K1", runs) == runs
+
+
+def test_the_certificate_reads_the_record_and_changes_nothing(measured):
+    """The last reader (report.certificate_pdf: plots, tables, budget) leaves the record and
+    the statement as they were."""
+    from accelcal import certificate, report, runner
+
+    rec, meta = measured
+    done = evaluate(rec, meta, CFG, "t", "0" * 64)
+    res = results_json.with_ids(results_json.statement(done.results, "0" * 64,
+                                                       certificate.signature_record(CFG)),
+                                "LREC", done.results["serial"], 1, None)
+    before, res_before = snapshot(done), snapshot(res)
+    pdf = report.certificate_pdf(res, done, meta, CFG, runner.json_bytes(res))
+    assert pdf.startswith(b"%PDF")
+    assert snapshot(done) == before and snapshot(res) == res_before
