@@ -30,11 +30,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+from accelcal import archive, model, simulate
+from accelcal import random_components as rcomp
+from accelcal.ingest import InputError
+from accelcal.serial import evaluate, measure
 
-from accelcal import archive, model, pipeline, runner, simulate  # noqa: E402
-from accelcal import random_components as rcomp  # noqa: E402
-from accelcal.ingest import InputError  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 ARCSEC = math.pi / 648000.0
 
@@ -174,8 +175,8 @@ def run_case(args):
         meta = archive.load_lot(work / "LVAL")
         entry = meta["serials"][0]
         try:   # data faults: in the solve, or a drift beyond U once U is known
-            out = pipeline.process_serial(work / "LVAL", meta, entry, cfg)
-            res = runner.finish_results(out, meta, cfg, entry, "validation", "0" * 64)
+            out = measure(work / "LVAL", meta, entry, cfg)
+            res = evaluate(out, meta, cfg, "validation", "0" * 64).results
         except InputError as e:
             return {"scenario": scenario, "i": i, "rejected": [r["message"] for r in e.reasons]}
     finally:
@@ -201,7 +202,7 @@ def run_case(args):
                    "k": e.get("k")}
     flags = [f.get("code") for f in res.get("quality_flags", []) or []]
     return {"scenario": scenario, "i": i, "rows": rows, "flags": flags,
-            "notes": len(out.get("notes", []))}
+            "notes": len(out.notes)}
 
 
 def aggregate(results):
@@ -267,10 +268,9 @@ def markdown(agg, meta):
                       "mean k | coverage |", "|---|---|---|---|---|---|---|---|---|"]
             for k, c in a["coefficients"].items():
                 unit, sc_ = UNITS.get(k, ("", 1))
-                if sc_ == "rel":
-                    f = lambda x: x * (1e6 / 1.30)  # noqa: E731
-                else:
-                    f = lambda x, s=sc_: x * s  # noqa: E731
+                # "rel": ppm of K1 = 1.30 mA/g (the simulator's nominal scale factor)
+                s = 1e6 / 1.30 if sc_ == "rel" else sc_
+                f = lambda x, s=s: x * s  # noqa: E731
                 cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")
                 lines.append(f"| {k} | {c['n']} | {f(c['bias']):.3g} {unit} | "
                              f"{f(c['bias_se']):.2g} | {c['bias_in_u']:+.2f} | "

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from . import model, temperature
+from . import model, series, temperature
 from .random_components import chi2_quantile, coverage_probability
 
 #: Coefficients produced by the Monte Carlo of the solve.
@@ -37,10 +37,11 @@ MC_KEYS = ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "k2", "k3", "deltaO"
            "deltaIP", "lambdaT1", "lambdaT2", "betaT1", "betaT2", "gammaOT1", "gammaOT2",
            "gammaPT1", "gammaPT2")
 
-#: Per-run series fitted against temperature: name -> (run set, per-run quantity).
-SERIES = {"K0": ("all", "K0"), "K1": ("all", "K1"), "K2": ("all", "K2"), "K3": ("all", "K3"),
-          "k0": ("all", "k0"), "MO": ("OA", "M"), "MiP": ("OA", "MiP"),
-          "deltaO": ("OA", "delta"), "MP": ("PA", "M"), "deltaP": ("PA", "delta")}
+#: Per-run series fitted against temperature: name -> (run set, per-run quantity); the run
+#: sets are those of the pipeline's fits (:data:`accelcal.series.SERIES`).
+SERIES = {name: (series.run_set(name), q) for name, q in (
+    ("K0", "K0"), ("K1", "K1"), ("K2", "K2"), ("K3", "K3"), ("k0", "k0"), ("MO", "M"),
+    ("MiP", "MiP"), ("deltaO", "delta"), ("MP", "M"), ("deltaP", "delta"))}
 
 #: Per-run quantities as stacked by :func:`propagate`: the coefficients
 #: (``COEF_ROWS``, the rows of ``Problem.Xs`` and of ``Effects.dB``) between the
@@ -50,7 +51,7 @@ COEF_ROWS = ("K0", "K1", "K2", "K3", "MiP", "M")
 #: Per-run ratio series fitted by the hinge after the coefficient rows (issue 11: k2, k3
 #: are reported from hinge fits of the per-run ratios, so their lack of fit is tested on
 #: these): name -> (run set, row of the numerator in QUANTITIES).
-RATIO_SERIES = {"k2": ("all", 3), "k3": ("all", 4)}
+RATIO_SERIES = {"k2": (series.run_set("k2"), 3), "k3": (series.run_set("k3"), 4)}
 
 
 def series_set(name):
@@ -131,7 +132,7 @@ def typeA_sigma(Y_mA, fallback=None):
 class Problem:
     """Nominal data and linear operators of one serial's solve.
 
-    Built from the dict of :func:`accelcal.pipeline.process_serial`.
+    Built from the runs of the record of :func:`accelcal.serial.measure`.
     Attributes (R runs, in the pipeline's run order): ``Ybar`` (R, 9) mA,
     ``S`` strokes per run, ``Xp`` list of pinv(design) (p, 9), ``powers``
     list of the powers of gamma per column, ``mounts``, ``setpoints``,

@@ -25,9 +25,7 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
-
-from . import archive, fingerprint
+from . import archive, fingerprint, results_json
 from .ingest import InputError
 
 
@@ -116,86 +114,6 @@ def json_bytes(obj):
     return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
 
 
-def _clean(o):
-    """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN)."""
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
-    if isinstance(o, (np.floating, float)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    return o
-
-
-def finish_results(out, meta, cfg, serial_entry, version, cfg_sha):
-    """Add uncertainty, conformity, certificate id and provenance to the results."""
-    from . import conformity, pipeline, uncertainty
-
-    res = out["results"]
-    ub = uncertainty.evaluate(out, meta, cfg)
-    pipeline.finish_flags(out, ub, cfg)   # quality_flags; InputError for a run beyond U
-    for k, u in ub["coefficients"].items():
-        e = res["coefficients"].get(k)
-        if e is not None and e.get("value") is not None:
-            e["U"], e["k"] = u["U"], u["k"]
-            e.update({x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
-                      if x in u})
-    out["budget"] = ub
-    res["uncertainty_budget"] = budget_record(ub, res["coefficients"])
-    res["conformity"] = conformity.judge(res["coefficients"], out, cfg)
-    res["conformity_statement"] = conformity.statement(res, cfg)
-    res["provenance"] = {
-        "inputs": [{"file": "lot.yaml", "sha256": meta["_sha256"]}]
-        + [{"file": f, "sha256": h} for f, h in sorted(out["inputs"].hashes.items())],
-        "software_version": version,
-        "config_sha256": cfg_sha,
-    }
-    return _clean(res)
-
-
-def budget_record(ub, coeffs):
-    """The uncertainty budget of every coefficient for results.json (audits).
-
-    ``u`` values are standard uncertainties in the coefficient's unit; the
-    certificate prints the main coefficients' budget, this holds all of them,
-    with the first-order (JCGM 100) cross-check where evaluated.
-    """
-    keep = ("source", "key", "u", "u_gum", "distribution", "model")
-    per = {}
-    for key, rows in ub["budget"].items():
-        e = coeffs.get(key, {})
-        per[key] = {"unit": e.get("unit"), "u": ub["u"].get(key),
-                    "u_first_order": ub["u_gum"].get(key),
-                    "sources": [{("u_first_order" if k == "u_gum" else k): b[k]
-                                 for k in keep if k in b} for b in rows]}
-    return {"method": "Monte Carlo propagation through the whole solve (JCGM 101:2008); "
-                      "random components: chi-square / Student-t intervals",
-            "draws": ub["draws"], "seed": str(ub["seed"]),  # > 2**63: a string for JSON readers
-            "coverage_probability": ub["coverage_probability"], "coefficients": per}
-
-
-def certificate_id(lot, serial, revision):
-    """Deterministic certificate id (see :func:`accelcal.register.certificate_id`)."""
-    from .register import certificate_id as _cid
-
-    return _cid(lot, serial, revision)
-
-
-def _with_ids(res, lot, serial, rev, supersedes, version=None):
-    """results.json with its id fields in place (and, if given, the issuing version)."""
-    cid = certificate_id(lot, serial, rev)
-    if version is not None:
-        res = {**res, "provenance": {**res["provenance"], "software_version": version}}
-    return {**{k: res[k] for k in ("format_version", "lot", "serial", "product")},
-            "certificate_id": cid, "revision": rev, "supersedes": supersedes,
-            **{k: v for k, v in res.items() if k not in ("format_version", "lot", "serial",
-                                                           "product")}}
-
-
 def _embedded_results(pdf_bytes):
     from . import certificate
 
@@ -223,18 +141,13 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     Nothing is written to the register here (one writer per run:
     :func:`register_statuses`).
     """
-    from . import certificate, pipeline, report
-    from .register import content_sha256, legacy_content_sha256
+    from . import report
+    from .register import certificate_id, content_sha256, legacy_content_sha256
+    from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
-    out = pipeline.process_serial(lot_dir, meta, serial_entry, cfg)
-    blocked = archive.equipment_overdue(meta)
-    if blocked:
-        raise InputError(blocked)
-    res0 = finish_results(out, meta, cfg, serial_entry, version, cfg_sha)
-    res0["provenance"]["templates_sha256"] = fingerprint.templates_sha256()
-    # signed or unsigned draft (and by whom): part of the statement, known before signing
-    res0["signature"] = certificate.signature_record(cfg)
+    out = calibrate(lot_dir, meta, serial_entry, cfg, version, cfg_sha)   # the record
+    res0 = out.results
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
@@ -248,7 +161,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if cur is not None and cur["content_sha256"] == content_sha:
         rev, supersedes = cur["revision"], cur["supersedes"]
         issued_by = cur.get("software_version") or version
-        res = _with_ids(res0, lot, serial, rev, supersedes, issued_by)
+        res = results_json.with_ids(res0, lot, serial, rev, supersedes, issued_by)
         on_disk = pdf_path.read_bytes() if pdf_path.is_file() else None
         if on_disk is not None and hashlib.sha256(on_disk).hexdigest() == cur["pdf_sha256"]:
             action, pdf = "kept", on_disk
@@ -266,7 +179,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
                                                           cur["certificate_id"])
         action = "issued"
     if pdf is None or action == "reissued":
-        res = _with_ids(res0, lot, serial, rev, supersedes)
+        res = results_json.with_ids(res0, lot, serial, rev, supersedes)
         rbytes = json_bytes(res)
         pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
     cid = certificate_id(lot, serial, rev)
@@ -287,7 +200,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
-            "notes": out.get("notes", []),
+            "notes": list(out.notes),
             "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
                       "issue_date": report.issue_date(meta, cfg),
@@ -401,7 +314,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                         # a rejected serial has no results.json and no certificate
                         for f in stamps.OUTPUTS:
                             (out_dir / name / f).unlink(missing_ok=True)
-                    stamps.record(out_dir, name, stamp, _clean(st), atomic_write)
+                    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
                 statuses.append(st)
                 if st["status"] == "accepted":
                     for f in stamps.OUTPUTS:
@@ -415,7 +328,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                     progress(i, n, name, st["status"], skipped)
             manifest["groups"].append({"lot_dir": str(lot_dir),
                                        "out_dir": out_dir.relative_to(results_root).as_posix(),
-                                       "serials": _clean(statuses)})
+                                       "serials": results_json.clean(statuses)})
     finally:
         if register is not None:
             register.close()
@@ -512,7 +425,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, out_dir) as r:
             register_statuses(r, out_dir.parent, [man])
-    atomic_write(status_path, json_bytes(_clean({"serials": statuses})))
+    atomic_write(status_path, json_bytes(results_json.clean({"serials": statuses})))
 
 
 def write_if_changed(path, data: bytes):
@@ -576,9 +489,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
     atomic_write(out_dir / "rejected.json", json_bytes(rejected))
     keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
             "lambdaT2", "k0L", "k1"]
-    from .pipeline import COEFF_UNITS
-
-    units = {k: COEFF_UNITS[k] for k in keys}
+    units = {k: results_json.COEFF_UNITS[k] for k in keys}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     # coefficient columns carry their unit: K1_mA_per_g, k2_g_per_g2, betaT1_ppm_per_degC
