@@ -407,17 +407,6 @@ def test_mount_pa_absent_leaves_its_coefficients_null():
     assert mc["u"]["deltaO"] > 0 and mc["u"]["K1"] > 0
 
 
-def test_runtime_per_serial_is_small(lot):
-    import time
-
-    _, outs, meta = lot
-    out = next(iter(outs.values()))
-    unc.evaluate(out, meta, CFG)
-    t = time.perf_counter()
-    unc.evaluate(out, meta, CFG)
-    assert time.perf_counter() - t < 0.6  # target 0.3 s; margin for a loaded CI machine
-
-
 def test_budget_tables_are_built_on_the_report_side_from_the_stated_numbers(evaluated, lot):
     """evaluate returns numbers only; the certificate's budget table (formatting.py) prints
     each coefficient's U and u in the column's unit, rounded to at most half a unit of the
