@@ -37,6 +37,7 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import statistics
 import subprocess
@@ -183,10 +184,51 @@ def breakdown(lot_dir, k):
             "stages": {name: cpu.get(name, 0.0) / n for _, name, _ in STAGES}}
 
 
-def measure_breakdown(lot_dir, k):
-    out = subprocess.run([sys.executable, __file__, "--breakdown-only", str(lot_dir), str(k)],
-                         capture_output=True, text=True, check=True, cwd=ROOT)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+def measure_breakdown(lot_dir, k, parallel=1):
+    """:func:`breakdown` in a fresh interpreter; with ``parallel`` = 2, two at once.
+
+    Two at once is how the batch jobs of a run share the machine's 2 cores: the
+    difference to one alone is what the cores' sharing (caches, memory bandwidth,
+    SMT siblings) adds to a serial's CPU time in a run.  Returns the mean of the
+    processes (``runs``: each one's result).
+    """
+    cmd = [sys.executable, __file__, "--breakdown-only", str(lot_dir), str(k)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                              cwd=ROOT) for _ in range(parallel)]
+    runs = []
+    for pr in procs:
+        out, _ = pr.communicate()
+        if pr.returncode:
+            raise SystemExit(f"breakdown failed (exit {pr.returncode})")
+        runs.append(json.loads(out.strip().splitlines()[-1]))
+    if parallel == 1:
+        return runs[0]
+    return {"serials": runs[0]["serials"],
+            "total_cpu_s": statistics.mean(r["total_cpu_s"] for r in runs),
+            "stages": {k: statistics.mean(r["stages"][k] for r in runs) for k in runs[0]["stages"]},
+            "runs": runs}
+
+
+BATCH_DONE = re.compile(r"^batch done: (\d+) serials \((\d+) processed, (\d+) unchanged, "
+                        r"(\d+) software faults\) in ([\d.]+) s \(([\d.]+) s CPU\)", re.M)
+
+
+def batch_accounting(results):
+    """What a run's batch jobs report in their logs (``runner.run_batch``'s last line).
+
+    Returns ``{"jobs", "processed", "batch_cpu_s"}``: the CPU time spent inside
+    ``run_batch`` (all serials, the first one of each job with its imports included),
+    summed over the jobs; the rest of a run's CPU time is interpreter start-up of the
+    jobs, Snakemake and the issue and trends jobs.
+    """
+    jobs = processed = 0
+    cpu = 0.0
+    for log in sorted((Path(results) / ".accelcal" / "logs").glob("batch*.log")):
+        for m in BATCH_DONE.finditer(log.read_text(errors="replace")):
+            jobs += 1
+            processed += int(m.group(2))
+            cpu += float(m.group(6))
+    return {"jobs": jobs, "processed": processed, "batch_cpu_s": cpu}
 
 
 # --------------------------------------------------------------------------- simulation
@@ -374,6 +416,7 @@ def bench_size(n, pool, serials, work, cores, log):
            "pages": ref["pages"], "before": ref, "after": after_ref}
     done = output_mtimes(results, lot)
     n_ok = len(done)
+    acct = batch_accounting(results)     # before any rerun rewrites the logs
     log(f"N={n}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU, "
         f"{n_ok} results.json; reference after the run {after_ref['median_s']:.3f} s; "
         "no-op rerun ...")
@@ -393,8 +436,9 @@ def bench_size(n, pool, serials, work, cores, log):
             f"{len(add['reprocessed'])}: {', '.join(add['reprocessed'])}")
     for r in (full, noop):
         r.pop("output")
+    acct["outside_cpu_s"] = full["cpu_s"] - acct["batch_cpu_s"]
     row = {"N": n, "n_results": n_ok, "reference": ref, "full": full, "noop": noop,
-           "noop_changed": noop_changed, "add_one": adds,
+           "noop_changed": noop_changed, "add_one": adds, "accounting": acct,
            "per_serial_wall_s": full["wall_s"] / n}
     row["per_serial_over_ref"] = row["per_serial_wall_s"] / ref["median_s"]
     # load-robust companion: CPU per serial spread over the cores, over the reference's CPU
@@ -605,8 +649,11 @@ def main(argv=None):
         ref = measure_reference()
         bd = measure_breakdown(lot_dir, a.breakdown)
         bd["reference"] = ref
-        log(f"breakdown: {bd['total_cpu_s']:.3f} CPU s per serial in one process; reference "
-            f"render {ref['cpu_median_s']:.3f} CPU s")
+        if a.cores >= 2:
+            bd["pair"] = measure_breakdown(lot_dir, a.breakdown, parallel=2)
+        log(f"breakdown: {bd['total_cpu_s']:.3f} CPU s per serial in one process"
+            + (f", {bd['pair']['total_cpu_s']:.3f} with two at once" if "pair" in bd else "")
+            + f"; reference render {ref['cpu_median_s']:.3f} CPU s")
     rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
     grouping = bench_grouping(pool, serials, work, a.cores, log, a.grouping) \
         if a.grouping > 0 else None
@@ -655,6 +702,24 @@ def main(argv=None):
               f"{rest / ref_cpu:.2f} |")
         print(f"| **total** | **{bd['total_cpu_s']:.3f}** | **{bd['total_cpu_s'] / ref_cpu:.2f}**"
               " |")
+        if "pair" in bd:
+            pr = bd["pair"]
+            print(f"\nThe same, two processes at once (as the 2 batch jobs of a run): "
+                  f"{pr['total_cpu_s']:.3f} CPU s per serial (PDF {pr['stages']['html_to_pdf']:.3f}"
+                  f"), x{pr['total_cpu_s'] / bd['total_cpu_s']:.2f} the process alone.")
+    print()
+    print("Where a run's CPU time goes (CPU s per serial; inside the batch jobs' run_batch, "
+          "from their logs, the first serial of each job and its imports included):")
+    print()
+    print("| N | whole run | inside run_batch | batch jobs | outside (job start-up, Snakemake, "
+          "issue, trends) | warm process (breakdown) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        ac, n = r["accounting"], r["N"]
+        warm = f"{bd['total_cpu_s']:.3f}" if bd else "–"
+        inside = ac["batch_cpu_s"] / ac["processed"] if ac["processed"] else float("nan")
+        print(f"| {n} | {r['per_serial_cpu_s']:.3f} | {inside:.3f} | {ac['jobs']} | "
+              f"{ac['outside_cpu_s'] / n:.3f} | {warm} |")
     if grouping:
         g = grouping
         print()

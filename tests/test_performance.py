@@ -5,6 +5,7 @@ these tests check that the speed-ups change nothing but the time.
 """
 import json
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -287,3 +288,28 @@ def test_atomic_write_gives_ordinary_file_mode(tmp_path):
     assert p.read_bytes() == b"{}"
     assert (p.stat().st_mode & 0o777) == (0o666 & ~mask)
     assert [q.name for q in p.parent.iterdir()] == ["f.json"]      # no temporary left
+
+
+def test_benchmark_reads_the_batch_jobs_own_logs(lot, tmp_path, capsys):
+    """benchmark.batch_accounting parses the line run_batch writes (not a copy of it)."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import benchmark
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    _, arch, names = lot
+    logs = tmp_path / "results" / ".accelcal" / "logs"
+    logs.mkdir(parents=True)
+    out, cfg = tmp_path / LOT, load_cfg()
+    _, err1 = run(arch, out, names[:1], cfg, tmp_path / "a.json", capsys)     # 1 processed
+    _, err2 = run(arch, out, names[:1], cfg, tmp_path / "a.json", capsys)     # 1 unchanged
+    (logs / "batch0.log").write_text(err1)
+    (logs / "batch1.log").write_text(err2)
+    (logs / "issue.log").write_text(err1)           # not a batch job's log: not counted
+    acc = benchmark.batch_accounting(tmp_path / "results")
+    assert acc["jobs"] == 2 and acc["processed"] == 1
+    cpu = [float(x) for x in re.findall(r"\(([\d.]+) s CPU\)", err1 + err2)]
+    assert len(cpu) == 2 and acc["batch_cpu_s"] == pytest.approx(sum(cpu))
+    assert acc["batch_cpu_s"] > 0                   # processing a serial takes CPU time
+    assert benchmark.batch_accounting(tmp_path / "nothing") == \
+        {"jobs": 0, "processed": 0, "batch_cpu_s": 0.0}
