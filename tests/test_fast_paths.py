@@ -301,6 +301,29 @@ def test_simulated_files_take_the_one_pass_reader(monkeypatch):
     assert all(np.array_equal(got.columns[c], ref.columns[c]) for c in ingest.CYCLE_COLUMNS)
 
 
+def test_block_temperature_and_time_are_numpy_medians_of_the_block():
+    """parse_cycle's per-position temperature and time: np.median of the block's readings."""
+    rng = np.random.default_rng(12)
+    text = simulate.tumble_cycle_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND, "OA",
+                                     -39.7, rng, 1000.0)
+    cfg = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-7,
+           "settle_threshold_V": 5e-5, "settle_action": "flag"}
+    cyc = ingest.parse_cycle(text.encode(), "c.csv", cfg, 10.0)
+    tab = ingest.read_table(text.encode(), "c.csv", ingest.CYCLE_COLUMNS, ("stroke",))
+    c = tab.columns
+    seen = 0
+    for st in ("FS", "BS"):
+        bs = cyc.strokes[st]
+        for j in range(1, 10):
+            sel = (c["stroke"] == st) & (c["position"] == j)
+            if not sel.any():
+                continue
+            seen += 1
+            assert bs.temp_C[j - 1] == np.median(c["temp_C"][sel])
+            assert bs.time_s[j - 1] == np.median(c["time_s"][sel])
+    assert seen == 18          # 9 positions, both strokes
+
+
 def test_commas_per_line():
     lines = ["a,b,c", "", ",", "é,€,,", "x"]
     assert list(ingest._commas_per_line("\n".join(lines), len(lines))) == [2, 0, 1, 3, 0]

@@ -546,8 +546,9 @@ def parse_cycle(raw, rel, cfg, range_V):
         for (a, j, s, e), x, dev in zip(seq, xs, devs):
             if a != st:
                 continue
-            bs.temp_C[j - 1] = np.median(c["temp_C"][s:e])
-            bs.time_s[j - 1] = np.median(t_all[s:e])
+            # read_table let no NaN through: _median gives np.median's bits, 648 calls a serial
+            bs.temp_C[j - 1] = _median(c["temp_C"][s:e])
+            bs.time_s[j - 1] = _median(t_all[s:e])
             tt = t_all[s:e]
             n_over = int(np.count_nonzero(over_all[s:e]))
             n_oor = int(np.count_nonzero(oor_all[s:e]))
