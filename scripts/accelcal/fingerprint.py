@@ -139,7 +139,7 @@ def plan_fingerprint(p):
     """sha256 of what the lot summaries depend on besides the batch manifests."""
     body = [{k: lot[k] for k in ("dir", "folder", "error", "fields", "names", "rejects",
                                  "warnings")} for lot in p["lots"]]
-    return hashlib.sha256(json.dumps(body, sort_keys=True, default=str).encode()).hexdigest()
+    return _sha256_json(body)
 
 
 def serial_stamp(lot_dir, meta, entry, cfg_sha, version):
