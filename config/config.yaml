@@ -3,7 +3,7 @@ archive: demo/archive          # folder whose sub-folders with lot.yaml are lots
 results: results               # output root: results/<lot>/...
 
 batch:                         # see docs/performance.md
-  serials_per_job: 50          # serials per Snakemake job (one interpreter each, ~2.5 s to start)
+  serials_per_job: 250         # serials per Snakemake job (each pays ~1.5 CPU s to start: fewer, longer jobs)
   min_jobs: 2                  # small lots are split into at least this many jobs
   reuse_unchanged: true        # a rerun job skips serials whose stamp is unchanged
 

@@ -477,56 +477,86 @@ def bench_grouping(pool, serials, work, cores, log, lots=20, per_lot=3):
     return out
 
 
-def bench_lotyaml(pool, serials, work, cores, log, sizes=(1000, 5000, 10000), with_data=4):
+def bench_lotyaml(pool, serials, work, cores, log, sizes=(1000, 5000, 10000), with_data=4,
+                  repeats=3):
     """A lot.yaml listing N serials of which ``with_data`` have data folders (issue 12).
 
     The others are rejected from lot.yaml alone ("no data folder"), so the
     run's work is the same; what grows with N is reading and checking lot.yaml
     (once per run) and the lot's summary.  Measured: the full run, the no-op
     rerun (DAG only), and the batch jobs' own time from their logs.
+
+    The growth being judged (≈ 0.4 CPU ms per listed serial: ≈ 4 s at 10,000) is
+    small against a run's fixed ≈ 9 CPU s, whose noise on a shared VM is ±1 s: one
+    run per size made the slope ratio swing 0.8-1.6 for the same code.  So every
+    size is run ``repeats`` times, the sizes interleaved (1,000, 5,000, 10,000,
+    1,000, ...: a slow minute of the machine spreads over all sizes), and the
+    figure judged is the **median** per size of the run's CPU time **outside the
+    batch jobs** (their CPU time, from their logs, is the same work of 4 serials
+    at every size and only adds noise; it is reported on its own).
     """
     from accelcal import simulate
 
-    out = {"with_data": with_data, "rows": []}
+    out = {"with_data": with_data, "repeats": repeats, "rows": []}
+    runs = {n: [] for n in sizes}
+    for rep in range(repeats):
+        for n in sizes:
+            base = work / f"lotyaml-{n}"
+            if base.exists():
+                shutil.rmtree(base)
+            archive, results = base / "archive", base / "results"
+            lot_dir = build_lot(pool, serials[:with_data], archive, f"{LOT_PREFIX}-Y")
+            names = [(s["serial"], s["sense_resistor_ohm"]) for s in serials[:with_data]]
+            names += [(f"AL15-X{i:06d}", 1000.0) for i in range(n - with_data)]
+            (lot_dir / "lot.yaml").write_text(simulate.lot_yaml_text(
+                f"{LOT_PREFIX}-Y", names, simulate.DEFAULT_STAND))
+            cmd = snakemake_cmd(archive, results, cores)
+            full = run_measured(cmd, ROOT)
+            if full["returncode"] != 0:
+                raise SystemExit(f"pipeline failed (lot.yaml {n}):\n{full['output'][-4000:]}")
+            noop = run_measured(cmd, ROOT)
+            jobs = []
+            for lg in sorted((results / ".accelcal" / "logs").glob("batch*.log")):
+                for line in lg.read_text().splitlines():
+                    if line.startswith("batch done:"):   # "... in 2.6 s (2.3 s CPU)": CPU s
+                        jobs.append(float(line.split(" in ")[1].split("(")[1].split()[0]))
+            for r in (full, noop):
+                r.pop("output")
+            runs[n].append({"full": full, "noop": noop, "batch_job_s": jobs,
+                            "outside_cpu_s": full["cpu_s"] - sum(jobs)})
+            log(f"lot.yaml of {n} serials ({with_data} with data), run {rep + 1}/{repeats}: "
+                f"{full['wall_s']:.1f} s ({full['cpu_s']:.1f} CPU s, of which outside the "
+                f"batch jobs {full['cpu_s'] - sum(jobs):.1f}), no-op {noop['wall_s']:.1f} s")
+
+    def med(rs, f):
+        return statistics.median(f(r) for r in rs)
+
     for n in sizes:
-        base = work / f"lotyaml-{n}"
-        if base.exists():
-            shutil.rmtree(base)
-        archive, results = base / "archive", base / "results"
-        lot_dir = build_lot(pool, serials[:with_data], archive, f"{LOT_PREFIX}-Y")
-        names = [(s["serial"], s["sense_resistor_ohm"]) for s in serials[:with_data]]
-        names += [(f"AL15-X{i:06d}", 1000.0) for i in range(n - with_data)]
-        (lot_dir / "lot.yaml").write_text(simulate.lot_yaml_text(f"{LOT_PREFIX}-Y", names,
-                                                                 simulate.DEFAULT_STAND))
-        cmd = snakemake_cmd(archive, results, cores)
-        full = run_measured(cmd, ROOT)
-        if full["returncode"] != 0:
-            raise SystemExit(f"pipeline failed (lot.yaml {n}):\n{full['output'][-4000:]}")
-        noop = run_measured(cmd, ROOT)
-        jobs = []
-        for lg in sorted((results / ".accelcal" / "logs").glob("batch*.log")):
-            for line in lg.read_text().splitlines():
-                if line.startswith("batch done:"):   # "... in 2.6 s (2.3 s CPU)": CPU s
-                    jobs.append(float(line.split(" in ")[1].split("(")[1].split()[0]))
-        for r in (full, noop):
-            r.pop("output")
-        out["rows"].append({"listed": n, "full": full, "noop": noop, "batch_job_s": jobs})
-        log(f"lot.yaml of {n} serials ({with_data} with data): {full['wall_s']:.1f} s, no-op "
-            f"{noop['wall_s']:.1f} s, batch jobs {', '.join(f'{j:.1f}' for j in jobs)} s")
+        rs = runs[n]
+        out["rows"].append({
+            "listed": n, "runs": rs,
+            "full": {"wall_s": med(rs, lambda r: r["full"]["wall_s"]),
+                     "cpu_s": med(rs, lambda r: r["full"]["cpu_s"])},
+            "noop": {"wall_s": med(rs, lambda r: r["noop"]["wall_s"]),
+                     "cpu_s": med(rs, lambda r: r["noop"]["cpu_s"])},
+            "batch_jobs_cpu_s": med(rs, lambda r: sum(r["batch_job_s"])),
+            "jobs": max(len(r["batch_job_s"]) for r in rs),
+            "outside_cpu_s": med(rs, lambda r: r["outside_cpu_s"]),
+            "outside_cpu_spread_s": (min(r["outside_cpu_s"] for r in rs),
+                                     max(r["outside_cpu_s"] for r in rs))})
     rows = out["rows"]
     a, b = rows[0], rows[-1]
-    # CPU time of the process tree (robust on a shared machine; wall time is reported too)
-    # cost of a listed serial: the growth of the run with N, per serial listed
-    out["per_listed_ms"] = 1e3 * (b["full"]["cpu_s"] - a["full"]["cpu_s"]) / (
+    # cost of a listed serial: the growth of the run (outside the batch jobs) per serial listed
+    out["per_listed_ms"] = 1e3 * (b["outside_cpu_s"] - a["outside_cpu_s"]) / (
         b["listed"] - a["listed"])
     # linearity: slope of the upper interval over slope of the lower one (1 for O(N); a cost
     # growing as N^2 gives (N3 + N2) / (N2 + N1), 2.5 for 1,000 / 5,000 / 10,000)
     out["slope_ratio"] = None
     if len(rows) >= 3:
         x1, x2, x3 = (r["listed"] for r in rows[-3:])
-        t1, t2, t3 = (r["full"]["cpu_s"] for r in rows[-3:])
+        t1, t2, t3 = (r["outside_cpu_s"] for r in rows[-3:])
         out["slope_ratio"] = ((t3 - t2) / (x3 - x2)) / max(1e-9, (t2 - t1) / (x2 - x1))
-    out["batch_job_ratio"] = (sum(b["batch_job_s"]) / max(1e-9, sum(a["batch_job_s"])))
+    out["batch_job_ratio"] = b["batch_jobs_cpu_s"] / max(1e-9, a["batch_jobs_cpu_s"])
     return out
 
 
@@ -617,6 +647,8 @@ def main(argv=None):
     ap.add_argument("--lotyaml", type=int, nargs="*", default=[1000, 5000, 10000], metavar="N",
                     help="lot.yaml sizes (serials listed, 4 with data; 3 sizes test "
                          "linearity); none: skip")
+    ap.add_argument("--lotyaml-repeats", type=int, default=3, metavar="R",
+                    help="runs per lot.yaml size, interleaved; the medians are judged")
     ap.add_argument("--strict", action="store_true",
                     help="exit with status 1 when a target does not hold")
     ap.add_argument("--reference-only", action="store_true", help=argparse.SUPPRESS)
@@ -657,7 +689,8 @@ def main(argv=None):
     rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
     grouping = bench_grouping(pool, serials, work, a.cores, log, a.grouping) \
         if a.grouping > 0 else None
-    lotyaml = bench_lotyaml(pool, serials, work, a.cores, log, sorted(a.lotyaml)) \
+    lotyaml = bench_lotyaml(pool, serials, work, a.cores, log, sorted(a.lotyaml),
+                           repeats=a.lotyaml_repeats) \
         if len(a.lotyaml) >= 2 else None
     facts["load_avg_end"] = os.getloadavg()
     report = {"machine": facts, "cores": a.cores, "simulate_s": sim_s, "rows": rows,
@@ -671,7 +704,7 @@ def main(argv=None):
     if lotyaml and lotyaml["slope_ratio"] is not None:
         x = [r["listed"] for r in lotyaml["rows"][-3:]]
         vs.append((f"lot.yaml of {x[0]} / {x[1]} / {x[2]} serials: slope ratio of the run's "
-                   f"CPU time ({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
+                   f"CPU time outside the batch jobs, medians of {lotyaml['repeats']} ({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
                    f"{lotyaml['batch_job_ratio']:.2f})", lotyaml["slope_ratio"],
                    TARGETS["lotyaml_linear"],
                    lotyaml["slope_ratio"] <= TARGETS["lotyaml_linear"]))
@@ -738,15 +771,19 @@ def main(argv=None):
         print(f"lot.yaml size (issue 12): one lot, {lotyaml['with_data']} serials with data, "
               "the rest listed without a data folder:")
         print()
-        print("| serials listed | full run s (CPU s) | no-op rerun s (CPU s) "
-              "| batch jobs CPU s (from their logs) |")
-        print("|---|---|---|---|")
+        print("| serials listed | full run s (CPU s) | CPU s outside the batch jobs (min-max) "
+              "| no-op rerun s (CPU s) | batch jobs CPU s (from their logs) |")
+        print("|---|---|---|---|---|")
         for r in lotyaml["rows"]:
+            lo, hi = r["outside_cpu_spread_s"]
             print(f"| {r['listed']} | {r['full']['wall_s']:.1f} ({r['full']['cpu_s']:.1f}) | "
+                  f"**{r['outside_cpu_s']:.1f}** ({lo:.1f}-{hi:.1f}) | "
                   f"{r['noop']['wall_s']:.1f} ({r['noop']['cpu_s']:.1f}) | "
-                  f"{' + '.join(f'{j:.1f}' for j in r['batch_job_s'])} |")
+                  f"{r['batch_jobs_cpu_s']:.1f} ({r['jobs']} jobs) |")
+        print(f"\n(medians of {lotyaml['repeats']} runs per size, the sizes interleaved)")
         sr = lotyaml["slope_ratio"]
-        print(f"\nper listed serial: {lotyaml['per_listed_ms']:.2f} CPU ms of the run; slope ratio "
+        print(f"\nper listed serial: {lotyaml['per_listed_ms']:.2f} CPU ms of the run outside the "
+              "batch jobs; slope ratio "
               + ("-" if sr is None else f"{sr:.2f}") + " (1: linear; 2.5: quadratic); "
               f"batch jobs x{lotyaml['batch_job_ratio']:.2f} from the smallest to the largest")
     print()

@@ -20,19 +20,20 @@ default-resources:
   slurm_partition: "'$AL15_SLURM_PARTITION'"
   slurm_account: "'$AL15_SLURM_ACCOUNT'"
   mem_mb: 1000
-  runtime: 10
+  runtime: 30
   cpus_per_task: 1
 
-# Per job, from docs/performance.md and docs/cluster.md (2-core Xeon VM): a batch of 50
-# serials (across lots) is one single-threaded process of <= 290 MB RSS for ~35-40 CPU s
-# (its log's "batch done" line), plus Snakemake's two wrapper processes in the allocation
-# (~150 MB each: the jobstep and the job's own snakemake) and ~6 s of start-up.
-# runtime in minutes, ~10x the measured ~50 s (a TIMEOUT loses the whole batch; a
-# slower or shared node must still fit).
+# Per job, from docs/performance.md and docs/cluster.md (2-core Xeon VM): a batch of 250
+# serials (batch.serials_per_job, across lots) is one single-threaded process of <= 290 MB
+# RSS for ~0.6-0.8 CPU s a serial, ~2.5-3.5 min (its log's "batch done" line), plus
+# Snakemake's two wrapper processes in the allocation (~150 MB each: the jobstep and the
+# job's own snakemake) and ~6 s of start-up.
+# runtime in minutes, ~10x the measured ~3 min (a TIMEOUT loses the batch's unstamped
+# serials; a slower or shared node must still fit).
 set-resources:
   calibrate_batch:
     mem_mb: 1000
-    runtime: 10
+    runtime: 30
     cpus_per_task: 1
 
 # The issue job (register + lot summaries, one writer per run) and the trends job are
