@@ -304,13 +304,13 @@ def test_pipeline_k1_and_p_definitions(serial):
 def test_stability_plots(serial):
     figs = report.stability_plots(serial["out"])
     assert len(figs) == 2
-    allan_svg = figs[1]
-    assert "white noise" in allan_svg and "0.664 B" in allan_svg
+    allan_svg = figs[1].svg
+    assert "white noise" in figs[1].text() and "0.664 B" in figs[1].text()
     n = len(serial["out"].results["allan"]["tau_s"])
     bars = re.search(r'<path d="([^"]*)" stroke="#333" stroke-width="0.8" class="eb"/>',
                      allan_svg).group(1)
     assert bars.count("M") == n and bars.count("V") == n   # one bar per tau
-    assert "drift line" in figs[0] and "temperature" in figs[0]
+    assert "drift line" in figs[0].text() and "temperature" in figs[0].text()
 
 
 def test_no_allan_for_short_launch():

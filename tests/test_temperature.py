@@ -187,7 +187,7 @@ def test_five_setpoints_without_code_change(tmp_path):
     # certificate plots show every run
     figs = report.temperature_plots(out)
     assert len(figs) == 2
-    assert figs[0].count("h4v4h-4z") >= 10   # one square marker per run
+    assert figs[0].svg.count("h4v4h-4z") >= 10   # one square marker per run
 
 
 def curve_the_bias(monkeypatch, q):

@@ -82,7 +82,7 @@ def _axis(lo, hi, log, n, floor=None):
 
 
 def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False, logy=False,
-             errorbars=None, y2label=None, ymin=None):
+             errorbars=None, y2label=None, ymin=None, lettering="svg"):
     """One SVG chart.
 
     Cheap to render by construction (WeasyPrint draws every SVG node in
@@ -103,14 +103,24 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
     ymin : float, optional
         Start of the left axis (linear), e.g. 0 for counts; default: the data
         minimum less 5 %, rounded to a tick.
+    lettering : {"svg", "html"}
+        "svg": every label is an SVG ``<text>`` (the lot summary, shown by
+        browsers).  "html": the SVG has no text; its labels are returned with
+        it (:class:`Figure`), to be set as a few HTML blocks over the image
+        (the certificate: WeasyPrint lays SVG text out letter by letter, HTML
+        text a line at a time; :func:`lettering_html`, docs/certificates.md).
 
     Returns
     -------
-    str
-        ``<svg>`` element text (inline in HTML).  The legend (series with a
-        ``label``) is drawn below the axes, two entries per row, so it never
-        hides data: the SVG is ``height`` plus 13 px per row of the legend.
+    str or Figure
+        ``<svg>`` element text (inline in HTML), or with ``lettering="html"``
+        a :class:`Figure` (the SVG without text and its labels).  The legend
+        (series with a ``label``) is drawn below the axes, two entries per
+        row, so it never hides data: the SVG is ``height`` plus 13 px per row
+        of the legend.
     """
+    if lettering not in ("svg", "html"):
+        raise ValueError(f"lettering must be 'svg' or 'html', not {lettering!r}")
     L, R, T, B = 58, (48 if y2label else 12), 24 if title else 10, 40
     pw, ph = width - L - R, height - T - B
     tx = (lambda v: np.log10(v)) if logx else (lambda v: np.asarray(v, dtype=float))
@@ -160,38 +170,54 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
     full_h = height + 13 * ((len(labels) + cols - 1) // cols) + (4 if labels else 0)
     out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{full_h}" '
            f'viewBox="0 0 {width} {full_h}" font-family="{FONT}" class="plot">']
+    texts = []
+
+    def text(role, svg, x, y, s, size, anchor="start", fill=None, bold=False, rotate=0):
+        """One label: its :class:`Label`, and its SVG ``<text>`` (lettering "svg")."""
+        texts.append(Label(x, y, s, size, anchor, fill, bold, rotate, role))
+        if lettering == "svg":
+            out.append(svg)
+
     if title:
-        out.append(f'<text x="{L}" y="14" font-size="11" font-weight="bold">{escape(title)}</text>')
-    grid, labels_ = [], []
+        text("title", f'<text x="{L}" y="14" font-size="11" font-weight="bold">'
+             f'{escape(title)}</text>', L, 14, title, 11, bold=True)
+    grid, ticks = [], []
     for v in xt:
         if x0 <= v <= x1:
             X = px(v)
             grid.append(f"M{X:.1f},{T}V{T + ph}")
             lab = f"1e{v}" if logx else _fmt(v)
-            labels_.append(f'<text x="{X:.1f}" y="{T + ph + 14}" text-anchor="middle" '
-                           f'font-size="10" fill="#333">{lab}</text>')
+            ticks.append(("xtick", f'<text x="{X:.1f}" y="{T + ph + 14}" text-anchor="middle" '
+                          f'font-size="10" fill="#333">{lab}</text>',
+                          X, T + ph + 14, lab, 10, "middle", "#333"))
     for v in yt:
         if y0 <= v <= y1:
             Y = py(v)
             grid.append(f"M{L},{Y:.1f}H{L + pw}")
             lab = f"1e{v}" if logy else _fmt(v)
-            labels_.append(f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
-                           f'font-size="10" fill="#333">{lab}</text>')
+            ticks.append(("ytick", f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
+                          f'font-size="10" fill="#333">{lab}</text>',
+                          L - 4, Y + 3, lab, 10, "end", "#333"))
     out.append(f'<path d="{"".join(grid)}" fill="none" stroke="#ddd" stroke-width="0.5"/>')
     out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
                'stroke="#444" stroke-width="0.6"/>')
-    out.extend(labels_)
-    out.append(f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
-               f'font-size="11" fill="#111">{escape(xlabel)}</text>')
-    out.append(f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
-               f'text-anchor="middle" font-size="11" fill="#111">{escape(ylabel)}</text>')
+    for t in ticks:
+        text(*t)
+    text("xlabel", f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
+         f'font-size="11" fill="#111">{escape(xlabel)}</text>',
+         L + pw / 2, height - 6, xlabel, 11, "middle", "#111")
+    text("ylabel", f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
+         f'text-anchor="middle" font-size="11" fill="#111">{escape(ylabel)}</text>',
+         12, T + ph / 2, ylabel, 11, "middle", "#111", rotate=-90)
     if s2:
         for v in zt:
             if z0 <= v <= z1:
-                out.append(f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" font-size="10" fill="#333">'
-                           f'{_fmt(v)}</text>')
-        out.append(f'<text transform="translate({width - 8},{T + ph / 2:.1f}) rotate(90)" '
-                   f'text-anchor="middle" font-size="11" fill="#111">{escape(y2label)}</text>')
+                text("y2tick", f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" font-size="10" '
+                     f'fill="#333">{_fmt(v)}</text>', L + pw + 4, pz(v) + 3, _fmt(v), 10,
+                     fill="#333")
+        text("y2label", f'<text transform="translate({width - 8},{T + ph / 2:.1f}) rotate(90)" '
+             f'text-anchor="middle" font-size="11" fill="#111">{escape(y2label)}</text>',
+             width - 8, T + ph / 2, y2label, 11, "middle", "#111", rotate=90)
     for i, s in enumerate(series):
         c = s.get("color", COLORS[i % len(COLORS)])
         style = s.get("style", "line")
@@ -219,6 +245,279 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
         xx = L + (pw // 2) * (j % cols)
         yy = height + 13 * (j // cols) + 10
         out.append(f'<rect x="{xx}" y="{yy - 6}" width="10" height="3" fill="{c}"/>')
-        out.append(f'<text x="{xx + 14}" y="{yy}" font-size="10">{escape(lab)}</text>')
+        text("legend", f'<text x="{xx + 14}" y="{yy}" font-size="10">{escape(lab)}</text>',
+             xx + 14, yy, lab, 10)
     out.append("</svg>")
-    return "\n".join(out)
+    svg = "\n".join(out)
+    if lettering == "svg":
+        return svg
+    return Figure(svg, width, full_h, tuple(texts))
+
+
+# --- plot lettering as HTML (the certificate) -------------------------------------------
+#
+# WeasyPrint lays out SVG text one letter at a time (a Pango layout per letter, ≈ 60 µs a
+# letter, ≈ 150 µs a <text>), HTML text a line at a time (≈ 0.2 ms a line, ≈ 2 µs a
+# glyph), but every HTML box costs ≈ 0.8 ms.  So the labels of a row of plots are set as
+# few blocks positioned over the images: labels on one baseline become one line (the gaps
+# made of Unicode spaces of known advance: the titles, the x tick labels, the x axis
+# labels, a row of the legends), lines of one style at one x with evenly spaced baselines
+# become one block (line height = their pitch: the tick labels of a y axis, the rows of
+# the legends), every other label a block of its own (the turned y axis labels).  The
+# positions are those of the SVG text they replace (docs/certificates.md).
+
+#: roles of labels whose lines of a row of plots are merged (:func:`_rows`); the tick
+#: labels of a y axis are a column of lines instead
+ROW_ROLES = frozenset({"title", "xtick", "xlabel", "legend"})
+
+
+class Label:
+    """One label of a plot: what an SVG ``<text>`` draws.
+
+    ``x``, ``y``: the anchor point on the baseline; ``anchor``: "start", "middle" or
+    "end"; ``size``: font size; ``rotate``: degrees about the anchor point (SVG sense,
+    clockwise on the page), 0 for horizontal text; ``role``: "title", "xtick", "ytick",
+    "xlabel", "ylabel", "y2tick", "y2label" or "legend".  Lengths in the units of the
+    SVG (:class:`Figure`) or in pt (:meth:`Figure.placed`).
+    """
+
+    __slots__ = ("x", "y", "text", "size", "anchor", "fill", "bold", "rotate", "role")
+
+    def __init__(self, x, y, text, size, anchor="start", fill=None, bold=False, rotate=0,
+                 role=""):
+        self.x, self.y, self.text, self.size = float(x), float(y), str(text), float(size)
+        self.anchor, self.fill, self.bold, self.rotate = anchor, fill, bool(bold), rotate
+        self.role = role
+
+    def moved(self, scale, dx=0.0, dy=0.0):
+        """This label drawn at ``scale`` (pt per unit), its origin moved by (dx, dy) pt."""
+        return Label(self.x * scale + dx, self.y * scale + dy, self.text, self.size * scale,
+                     self.anchor, self.fill, self.bold, self.rotate, self.role)
+
+    def __repr__(self):
+        return (f"Label({self.x:g}, {self.y:g}, {self.text!r}, {self.size:g}, {self.anchor!r},"
+                f" {self.fill!r}, {self.bold}, {self.rotate}, {self.role!r})")
+
+
+class Figure:
+    """A plot whose labels are set outside its SVG (``svg_plot(..., lettering="html")``).
+
+    Attributes
+    ----------
+    svg : str
+        The ``<svg>``, without any ``<text>``.
+    width, height : float
+        Its size in user units (``height`` includes the legend).
+    labels : tuple of Label
+        Every label, in SVG user units, in the order the SVG lettering draws them.
+    """
+
+    def __init__(self, svg, width, height, labels):
+        self.svg, self.width, self.height, self.labels = svg, width, height, labels
+
+    def text(self):
+        """Every label's text, one per line (what the plot says, for checks)."""
+        return "\n".join(lab.text for lab in self.labels)
+
+    def placed(self, width_pt, left_pt=0.0):
+        """The labels in pt, for the image drawn ``width_pt`` wide at ``left_pt``."""
+        return [lab.moved(width_pt / self.width, left_pt) for lab in self.labels]
+
+
+def row_html(figs, width_pt, gap_pt):
+    """HTML labels of plots drawn side by side, each ``width_pt`` wide, ``gap_pt`` apart.
+
+    For a container (``position: relative``) whose top-left corner is the first image's.
+    Returns Markup (:func:`lettering_html`).
+    """
+    labels = []
+    for i, f in enumerate(figs):
+        labels += f.placed(width_pt, i * (width_pt + gap_pt))
+    return lettering_html(labels, len(figs) * (width_pt + gap_pt))
+
+
+_METRICS = {}
+
+
+def font_metrics(bold=False):
+    """(advance widths by character, ascent, descent) of the certificate's sans face, in em.
+
+    Read from the bundled DejaVu Sans (``templates/fonts``), the face the certificate's
+    stylesheet declares as CertSans; ascent and descent are the hhea values Pango uses
+    for the line box.
+    """
+    if bold not in _METRICS:
+        from fontTools.ttLib import TTFont
+
+        from .certificate import TEMPLATES
+
+        f = TTFont(TEMPLATES / "fonts" / ("DejaVuSans-Bold.ttf" if bold else "DejaVuSans.ttf"),
+                   lazy=True)
+        upm = f["head"].unitsPerEm
+        hmtx = f["hmtx"].metrics
+        adv = {chr(u): hmtx[g][0] / upm for u, g in f.getBestCmap().items()}
+        _METRICS[bold] = (adv, f["hhea"].ascent / upm, -f["hhea"].descent / upm)
+        f.close()
+    return _METRICS[bold]
+
+
+#: the spaces that place the labels of one line: U+0020 and U+2002–U+200A (not U+2008,
+#: as wide as U+0020); their advances differ between the regular and the bold face
+SPACES = " \u2002\u2003\u2004\u2005\u2006\u2007\u2009\u200a"
+_SPACE_TABLES = {}
+
+
+def _space_table(bold):
+    """{width in 1/2048 em: fewest :data:`SPACES` of exactly that width}, up to 2 em."""
+    if bold not in _SPACE_TABLES:
+        adv = font_metrics(bold)[0]
+        units = sorted({round(adv[c] * 2048): c for c in SPACES}.items())
+        best = {0: ""}
+        for w in range(1, 4097):
+            cands = [best[w - u] + c for u, c in units if w - u in best]
+            if cands:
+                best[w] = min(cands, key=lambda s: (len(s), s))
+        _SPACE_TABLES[bold] = best
+    return _SPACE_TABLES[bold]
+
+
+def spaces(width_em, bold=False):
+    """A run of Unicode spaces of the certificate's sans face about ``width_em`` em wide.
+
+    Returns ``(text, actual_em)``: the closest width the space characters make (to
+    1/2048 em from 0.3 em up), the fewest characters among equals.
+    """
+    table = _space_table(bold)
+    em = round(font_metrics(bold)[0]["\u2003"] * 2048)
+    target = max(0, round(width_em * 2048))
+    n_em = max(0, (target - em) // em)
+    rest = target - em * n_em
+    w = min(table, key=lambda k: (abs(k - rest), len(table[k]), k))
+    return "\u2003" * n_em + table[w], (em * n_em + w) / 2048
+
+
+def text_width_em(s, bold=False):
+    """Advance width of ``s`` in em without kerning (as WeasyPrint's SVG text and the
+    ``.pl`` blocks, ``font-kerning: none``, set it); None if a character is not in the face."""
+    adv = font_metrics(bold)[0]
+    try:
+        return sum(adv[c] for c in s)
+    except KeyError:
+        return None
+
+
+_SHIFT = {"start": 0.0, "middle": 0.5, "end": 1.0}   # of the width, left of the anchor
+
+
+def _rows(group):
+    """Labels of one style (in pt) as lines: [(anchor, x, y, text)].
+
+    Labels on one baseline become one line starting at the leftmost one's left edge,
+    the gaps filled with :func:`spaces`, when every width is known and no two touch;
+    then lines starting at different x are padded with spaces to the leftmost start, so
+    that they can share a block.
+    """
+    bold, size = group[0].bold, group[0].size
+    by_y = {}
+    for lab in group:
+        by_y.setdefault(lab.y, []).append(lab)
+    out = []
+    for y, row in by_y.items():
+        widths = [text_width_em(lab.text, bold) for lab in row]
+        lefts = None if None in widths else \
+            [lab.x / size - w * _SHIFT[lab.anchor] for lab, w in zip(row, widths)]
+        order = sorted(range(len(row)), key=lambda i: lefts[i]) if lefts else []
+        if len(row) == 1 or not lefts or any(
+                lefts[b] <= lefts[a] + widths[a] for a, b in zip(order, order[1:])):
+            out += [(lab.anchor, lab.x, y, lab.text) for lab in row]
+            continue
+        parts, cursor = [row[order[0]].text], lefts[order[0]] + widths[order[0]]
+        for i in order[1:]:
+            fill, actual = spaces(lefts[i] - cursor, bold)
+            parts += [fill, row[i].text]
+            cursor += actual + widths[i]
+        out.append(("start", lefts[order[0]] * size, y, "".join(parts)))
+    starts = []
+    for anchor, x, _, text in out:
+        w = text_width_em(text, bold) if anchor != "start" else 0.0
+        starts.append(None if w is None else x / size - w * _SHIFT[anchor])
+    known = [x for x in starts if x is not None]
+    if len(known) > 1:
+        x0 = min(known)
+        out = [r if x is None else ("start", x0 * size, r[2], spaces(x - x0, bold)[0] + r[3])
+               for r, x in zip(out, starts)]
+    return out
+
+
+def lettering_html(labels, width):
+    """HTML blocks for ``labels`` (lengths in pt) in a box ``width`` pt wide.
+
+    Per style (size, weight, colour, anchor, rotation): labels on one baseline become
+    one line (:func:`_rows`); lines at one x and one anchor with evenly spaced baselines
+    become the lines of one block, its line height their pitch; any other line is a
+    block of its own.  Returns ``markupsafe.Markup`` of ``<div class="pl">``, absolutely
+    positioned (the container's top-left corner is the origin).
+    """
+    from markupsafe import Markup, escape
+
+    blocks = []
+
+    def block(anchor, x, y_first, lines, size, fill, bold, pitch=None, rotate=0):
+        _, asc, desc = font_metrics(bold)
+        lh = pitch if pitch else (asc + desc) * size
+        top = y_first - ((lh - (asc + desc) * size) / 2 + asc * size)
+        if anchor == "start":
+            left, w = x, max(width - x, 1.0)
+        elif anchor == "end":
+            left, w = x - width, width
+        else:                      # wide enough for any label, centred on the anchor
+            left, w = x - width, 2 * width
+        style = [f"left:{left:.2f}pt", f"top:{top:.2f}pt", f"width:{w:.2f}pt",
+                 f"font-size:{size:.3f}pt", f"line-height:{lh:.3f}pt"]
+        if anchor != "start":
+            style.append("text-align:" + ("right" if anchor == "end" else "center"))
+        if fill:
+            style.append(f"color:{fill}")
+        if bold:
+            style.append("font-weight:bold")
+        if rotate:
+            style.append(f"transform:rotate({rotate:g}deg);transform-origin:"
+                         f"{x - left:.2f}pt {y_first - top:.2f}pt")
+        blocks.append(Markup('<div class="pl" style="{}">{}</div>').format(
+            ";".join(style), Markup("\n").join(escape(t) for t in lines)))
+
+    def runs(lines):
+        """Consecutive (position, text) with one pitch: [(first position, pitch, texts)]."""
+        out, run = [], [lines[0]]
+        for p, t in lines[1:] + [(None, None)]:
+            if p is not None and abs(p - run[-1][0]) > 1e-6 and (
+                    len(run) == 1 or abs(abs(p - run[-1][0]) - abs(run[1][0] - run[0][0])) < 1e-6):
+                run.append((p, t))
+                continue
+            out.append((run[0][0], abs(run[1][0] - run[0][0]) if len(run) > 1 else None,
+                        [t_ for _, t_ in run]))
+            run = [(p, t)]
+        return out
+
+    groups = {}
+    for lab in labels:
+        kind = "rotated" if lab.rotate else ("rows" if lab.role in ROW_ROLES else "cols")
+        groups.setdefault((kind, lab.role if kind == "rows" else "", lab.size, lab.bold,
+                           lab.fill, lab.rotate), []).append(lab)
+    for (kind, _, size, bold, fill, rotate), group in groups.items():
+        if kind == "rotated":
+            # one block each: the lines of a turned block would stack down the page
+            # before the turn (a row's two y-axis labels are 260 pt apart), and a block
+            # reaching below the page is split onto the next one
+            for lab in group:
+                block(lab.anchor, lab.x, lab.y, [lab.text], size, fill, bold, rotate=rotate)
+            continue
+        lines = _rows(group) if kind == "rows" else \
+            [(lab.anchor, lab.x, lab.y, lab.text) for lab in group]
+        cols = {}
+        for anchor, x, y, t in lines:
+            cols.setdefault((anchor, round(x, 6)), []).append((y, t))
+        for (anchor, x), col in cols.items():
+            for y, pitch, texts in runs(sorted(col)):
+                block(anchor, x, y, texts, size, fill, bold, pitch)
+    return Markup("").join(blocks)

@@ -71,7 +71,7 @@ def table_rows(coeffs, rows):
     return out
 
 
-def temperature_plots(record):
+def temperature_plots(record, lettering="html"):
     """Certificate plots in the spirit of the paper's Fig. 3.
 
     1. bias k0 (mg) vs dT with the hinge fit, the tumble runs and the
@@ -82,6 +82,9 @@ def temperature_plots(record):
     k0(T) + deltaO(T) * g_local/g_n: the deltaO hinge model is subtracted so
     the loop sits on the k0 scale.  The base-plane errors' models are in the
     temperature-model table (and in results.json ``temperature_models``).
+
+    ``lettering``: as :func:`accelcal.plots.svg_plot`; "html" (the certificate) returns
+    :class:`accelcal.plots.Figure`, "svg" SVG text.
     """
     def _hinge_curve(h):
         """(x, y) of a hinge fit: its two segments through T0 (degC, unit of the fit)."""
@@ -137,7 +140,8 @@ def temperature_plots(record):
     title = f"k₀: λT1 = {val('lambdaT1', 1e6)}, λT2 = {val('lambdaT2', 1e6)} µg/°C"
     if legs:
         title += f"; hT = {val('hT', 1e6)} µg"
-    figs.append(plots.svg_plot(series, "ΔT = T − T₀, °C", "bias k₀, mg", title))
+    figs.append(plots.svg_plot(series, "ΔT = T − T₀, °C", "bias k₀, mg", title,
+                               lettering=lettering))
     # 2. K1 vs dT
     h = tm["K1"]
     xs, ys = _hinge_curve(h)
@@ -145,11 +149,12 @@ def temperature_plots(record):
         [{"x": xs, "y": ys, "label": "hinge fit", "style": "line", "color": "#1f4e79"}]
         + _mount_points(h, 1.0),
         "ΔT = T − T₀, °C", "scale factor K₁, mA/g",
-        f"K₁: βT1 = {val('betaT1', 1, '{:.1f}')}, βT2 = {val('betaT2', 1, '{:.1f}')} ppm/°C"))
+        f"K₁: βT1 = {val('betaT1', 1, '{:.1f}')}, βT2 = {val('betaT2', 1, '{:.1f}')} ppm/°C",
+        lettering=lettering))
     return figs
 
 
-def stability_plots(record):
+def stability_plots(record, lettering="html"):
     """Certificate plots in the spirit of the paper's Fig. 4.
 
     1. bias record of the longest launch (deviation from its mean, ug) with
@@ -160,7 +165,7 @@ def stability_plots(record):
        minimum marked.
 
     The launch means behind k0L are in the random-components table (and in
-    results.json).
+    results.json).  ``lettering``: as in :func:`temperature_plots`.
     """
     figs = []
     st = record.stability
@@ -199,7 +204,7 @@ def stability_plots(record):
     figs.append(plots.svg_plot(series, "time in launch, h",
                                f"bias − {mean * 1e3:.4f} mg, µg",
                                f"longest stability launch (launch {i + 1})",
-                               y2label="temperature, °C"))
+                               y2label="temperature, °C", lettering=lettering))
     al = st.get("allan")
     if al:
         tau = np.asarray(al["tau_s"], dtype=float)
@@ -221,17 +226,31 @@ def stability_plots(record):
                            "style": "points", "color": "#000000"})
         figs.append(plots.svg_plot(series, "averaging time τ, s", "Allan deviation, g",
                                    f"Allan deviation of launch {i + 1}",
-                                   logx=True, logy=True, errorbars=eb))
+                                   logx=True, logy=True, errorbars=eb, lettering=lettering))
     return figs
 
 
+#: width of a plot on the certificate, pt, and the gap between the two of a row: 49 % and
+#: 2 % of the A4 text width (210 mm less the 15 mm margins of templates/certificate.css:
+#: 510.2 pt), a little less so the row fits on one line (``img.plot`` there)
+CERT_PLOT_WIDTH_PT = 250.0
+CERT_PLOT_GAP_PT = 10.2
+
+
 def plot_images(figs):
-    """``[{"src", "name", "data"}]`` of SVG plots served to the render from memory."""
-    out = []
+    """The certificate's row of plots: ``{"images": [{"src", "name", "data"}], "labels"}``.
+
+    ``figs`` are :class:`accelcal.plots.Figure`: their SVG is served to the render from
+    memory; ``labels`` is the HTML of their labels set as text over the images
+    (:func:`accelcal.plots.row_html`, the images ``CERT_PLOT_WIDTH_PT`` wide and
+    ``CERT_PLOT_GAP_PT`` apart, as the stylesheet draws them).
+    """
+    images = []
     for f in figs:
-        name, data = certificate.svg_asset(f)
-        out.append({"src": f"{certificate.GENERATED}/{name}", "name": name, "data": data})
-    return out
+        name, data = certificate.svg_asset(f.svg)
+        images.append({"src": f"{certificate.GENERATED}/{name}", "name": name, "data": data})
+    return {"images": images,
+            "labels": plots.row_html(figs, CERT_PLOT_WIDTH_PT, CERT_PLOT_GAP_PT)}
 
 
 def pretty_unit(unit):
@@ -492,7 +511,8 @@ def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256=""):
                     "description": f"machine-readable results of certificate "
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
-    assets = {p["name"]: p["data"] for p in ctx["temp_plots"] + ctx["stab_plots"]}
+    assets = {p["name"]: p["data"]
+              for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]}
     pdf = certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
                                   assets=assets)
     if (res.get("signature") or {}).get("status") == certificate.SIGNED:
