@@ -384,8 +384,9 @@ def _space_table(bold):
 def spaces(width_em, bold=False):
     """A run of Unicode spaces of the certificate's sans face about ``width_em`` em wide.
 
-    Returns ``(text, actual_em)``: the closest width the space characters make (to
-    1/2048 em from 0.3 em up), the fewest characters among equals.
+    Returns ``(text, actual_em)``: the closest width the space characters make (the
+    fewest characters among equals): within 0.005 em from 1 em up, 0.016 em from 0.3 em,
+    0.05 em below (at the plots' 6.25–6.9 pt: 0.03, 0.11 and 0.34 pt).
     """
     table = _space_table(bold)
     em = round(font_metrics(bold)[0]["\u2003"] * 2048)
@@ -414,8 +415,8 @@ def _rows(group):
 
     Labels on one baseline become one line starting at the leftmost one's left edge,
     the gaps filled with :func:`spaces`, when every width is known and no two touch;
-    then lines starting at different x are padded with spaces to the leftmost start, so
-    that they can share a block.
+    then lines starting at different x (each alone on its baseline) are padded with
+    spaces to the leftmost start, so that they can share a block.
     """
     bold, size = group[0].bold, group[0].size
     by_y = {}
@@ -437,10 +438,12 @@ def _rows(group):
             parts += [fill, row[i].text]
             cursor += actual + widths[i]
         out.append(("start", lefts[order[0]] * size, y, "".join(parts)))
-    starts = []
-    for anchor, x, _, text in out:
-        w = text_width_em(text, bold) if anchor != "start" else 0.0
-        starts.append(None if w is None else x / size - w * _SHIFT[anchor])
+    starts, n_at = [], {}
+    for r in out:
+        n_at[r[2]] = n_at.get(r[2], 0) + 1
+    for anchor, x, y, text in out:
+        w = text_width_em(text, bold) if anchor != "start" and n_at[y] == 1 else 0.0
+        starts.append(None if w is None or n_at[y] > 1 else x / size - w * _SHIFT[anchor])
     known = [x for x in starts if x is not None]
     if len(known) > 1:
         x0 = min(known)
