@@ -368,16 +368,26 @@ _SPACE_TABLES = {}
 
 
 def _space_table(bold):
-    """{width in 1/2048 em: fewest :data:`SPACES` of exactly that width}, up to 2 em."""
+    """[the fewest :data:`SPACES` closest to w] for every width w from 0 to 2 em, in 1/2048
+    em (the exact sums first, by dynamic programming; then the nearest of them: the
+    smaller distance, then fewer characters, then the narrower)."""
     if bold not in _SPACE_TABLES:
         adv = font_metrics(bold)[0]
         units = sorted({round(adv[c] * 2048): c for c in SPACES}.items())
-        best = {0: ""}
+        exact = {0: ""}
         for w in range(1, 4097):
-            cands = [best[w - u] + c for u, c in units if w - u in best]
+            cands = [exact[w - u] + c for u, c in units if w - u in exact]
             if cands:
-                best[w] = min(cands, key=lambda s: (len(s), s))
-        _SPACE_TABLES[bold] = best
+                exact[w] = min(cands, key=lambda s: (len(s), s))
+        sums = sorted(exact)
+        nearest, j = [], 0
+        for w in range(4097):
+            while j + 1 < len(sums) and sums[j + 1] <= w:
+                j += 1
+            near = [sums[j]] + ([sums[j + 1]] if j + 1 < len(sums) else [])
+            k = min(near, key=lambda k: (abs(k - w), len(exact[k]), k))
+            nearest.append((exact[k], k))
+        _SPACE_TABLES[bold] = nearest
     return _SPACE_TABLES[bold]
 
 
@@ -392,9 +402,8 @@ def spaces(width_em, bold=False):
     em = round(font_metrics(bold)[0]["\u2003"] * 2048)
     target = max(0, round(width_em * 2048))
     n_em = max(0, (target - em) // em)
-    rest = target - em * n_em
-    w = min(table, key=lambda k: (abs(k - rest), len(table[k]), k))
-    return "\u2003" * n_em + table[w], (em * n_em + w) / 2048
+    text, w = table[target - em * n_em]
+    return "\u2003" * n_em + text, (em * n_em + w) / 2048
 
 
 def text_width_em(s, bold=False):
