@@ -40,7 +40,7 @@ batch: $(STAMP)
 	$(SMK) --cores $(CORES) --quiet rules --config archive=$(ARCHIVE) results=$(RESULTS)
 
 test: $(STAMP)
-	@bash scripts/install-system-deps.sh || echo "warning: chromium missing: the browser tests cannot run"
+	@bash scripts/install-system-deps.sh || echo "warning: chromium or poppler-utils missing: the browser and PDF word-position tests cannot run"
 	$(PY) -m pytest -q -m "not slow" tests
 
 # the marked long end-to-end cases (CI runs them after make test)

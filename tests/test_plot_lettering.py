@@ -7,6 +7,7 @@ labels must sit on the grid lines read from the SVG itself.
 """
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -26,7 +27,7 @@ SVG_NS = "{http://www.w3.org/2000/svg}"
 TOL_PT = 0.5                   # positions as the SVG text's, within this
 PAGE_LEFT_PT = 15 / 25.4 * 72  # the certificate's left page margin (certificate.css)
 
-needs_pdftotext = pytest.mark.skipif(shutil.which("pdftotext") is None,
+needs_pdftotext = pytest.mark.skipif(shutil.which("pdftotext") is None and not os.environ.get("CI"),
                                      reason="pdftotext (poppler-utils) not installed")
 
 rng = np.random.default_rng(7)
