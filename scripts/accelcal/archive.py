@@ -883,18 +883,30 @@ def identical_files(lot_dir, meta, serial):
             memo[k] = None if raw is None else hashlib.sha256(raw).hexdigest()
         return memo[k]
 
+    def by_head(size, group):
+        # the files of one size by the sha256 of their first 4 KiB (once per lot and
+        # size): a file is compared with the files of its own head only, O(group) a
+        # serial instead of O(own files x group)
+        k = ("heads", size)
+        if k not in memo:
+            heads = {}
+            for _, rel2, p2 in group:
+                heads.setdefault(digest(p2, True), []).append((rel2, p2))
+            memo[k] = heads
+        return memo[k]
+
     out = []
-    for group in by_size.values():
+    for size, group in by_size.items():
         mine = [g for g in group if g[0] == serial]
         if not mine or len(group) < 2:
             continue
+        heads = by_head(size, group)
         for _, rel, p in mine:
-            for _, rel2, p2 in group:
-                if rel2 == rel:
-                    continue
-                h = digest(p, True)
-                if h is not None and h == digest(p2, True) and digest(p, False) == digest(
-                        p2, False):
+            h = digest(p, True)
+            if h is None:
+                continue
+            for rel2, p2 in heads[h]:
+                if rel2 != rel and digest(p, False) == digest(p2, False):
                     out.append((rel, rel2))
     return sorted(out)
 
