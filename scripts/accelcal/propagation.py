@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 
 import numpy as np
 
@@ -251,19 +252,31 @@ class Effects:
         """One Effects holding the sum (product for scales) of several."""
         n = effects[0].n
         out = Effects(n)
+        # a sum starts as the first term itself (shared, never written) and becomes an
+        # array of its own at the second term; later terms are added into that array in
+        # place: the same element-wise operations in the same order as ``cur + v``
+        # (the same bits), without a new (R, 6, n) temporary per source
+        own = set()
+
+        def acc(name, cur, v, ufunc, op):
+            if cur is None:
+                return v
+            if name in own and _fits(cur, v):
+                return ufunc(cur, v, out=cur)
+            own.add(name)
+            return op(cur, v)
+
         for e in effects:
             for a in ("dY", "dB", "dT"):
                 v = getattr(e, a)
                 if v is not None:
-                    cur = getattr(out, a)
-                    setattr(out, a, v if cur is None else cur + v)
+                    setattr(out, a, acc(a, getattr(out, a), v, np.add, operator.add))
             for a in ("scale", "gamma_ratio"):
                 v = getattr(e, a)
                 if v is not None:
-                    cur = getattr(out, a)
-                    setattr(out, a, v if cur is None else cur * v)
+                    setattr(out, a, acc(a, getattr(out, a), v, np.multiply, operator.mul))
             for k, v in e.lof.items():
-                out.lof[k] = v if k not in out.lof else out.lof[k] + v
+                out.lof[k] = acc(("lof", k), out.lof.get(k), v, np.add, operator.add)
         return out
 
     def in_coefficients(self, P):
@@ -272,6 +285,13 @@ class Effects:
             return self
         return Effects(self.n, scale=self.scale, gamma_ratio=self.gamma_ratio, dT=self.dT,
                        lof=self.lof, dB=_coefficient_shift(P, self))
+
+
+def _fits(cur, v):
+    """True when ``cur op v`` can be written into ``cur`` (same shape and dtype as the result)."""
+    return (isinstance(cur, np.ndarray) and cur.flags.writeable
+            and np.broadcast_shapes(np.shape(cur), np.shape(v)) == cur.shape
+            and np.result_type(cur, v) == cur.dtype)
 
 
 def _coefficient_shift(P, E):
