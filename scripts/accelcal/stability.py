@@ -19,6 +19,7 @@ Definitions (see ``docs/error-model.md``):
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -231,6 +232,44 @@ def autocorr_noise_id_freq(x, af, dmin=0, dmax=2):
         d = d + 1
 
 
+@functools.lru_cache(maxsize=4096)
+def _edf_greenhall(alpha, m, N):
+    """``allantools.edf_greenhall`` of the overlapping ADEV (d = 2), memoised.
+
+    A pure function of three integers that costs ≈ 0.3 ms (Greenhall's sums in
+    Python) and takes the same few values for every launch of a lot's serials.
+    An exception (no EDF for that noise type) is raised again on every call.
+    """
+    import allantools
+
+    return float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=N, overlapping=True,
+                                          modified=False))
+
+
+@functools.lru_cache(maxsize=4096)
+def _chi2_ppf(q, edf):
+    import scipy.stats
+
+    return scipy.stats.chi2.ppf(q, edf)
+
+
+def confidence_interval(dev, edf, ci=ONE_SIGMA_CI):
+    """``allantools.confidence_interval(dev, edf, ci)``: the same arithmetic, same bits.
+
+    The chi-squared quantiles (``scipy.stats.chi2.ppf``, ≈ 0.1 ms a call) are
+    memoised per (level, edf): the EDFs repeat from serial to serial.
+    ``tests/test_fast_paths_overhead.py`` compares it with the library.
+    """
+    ci_l = min(np.abs(ci), np.abs((ci - 1))) / 2
+    ci_h = 1 - ci_l
+    chi2_l = _chi2_ppf(ci_l, edf)
+    chi2_h = _chi2_ppf(ci_h, edf)
+    variance = dev * dev
+    var_l = float(edf) * variance / chi2_h    # NIST SP1065 eq. (45)
+    var_h = float(edf) * variance / chi2_l
+    return (np.sqrt(var_l), np.sqrt(var_h))
+
+
 def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0.25):
     """Overlapping Allan deviation of a bias record treated as rate (frequency) data.
 
@@ -277,12 +316,11 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
         alpha = _noise_alpha(y, m, alpha)
         try:
             # N counts phase points: n frequency samples are n + 1 phase points
-            edf = float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=n + 1,
-                                                 overlapping=True, modified=False))
-            a, b = allantools.confidence_interval(dev=dev, edf=edf, ci=ci)
+            edf = _edf_greenhall(alpha, m, n + 1)
+            a, b = confidence_interval(dev, edf, ci)
         except Exception:  # noqa: BLE001 - fall back to the white-FM simple EDF
             edf = float(allantools.edf_simple(n + 1, m, 0))
-            a, b = allantools.confidence_interval(dev=dev, edf=edf, ci=ci)
+            a, b = confidence_interval(dev, edf, ci)
         lo.append(float(a))
         hi.append(float(b))
         edfs.append(edf)
