@@ -118,3 +118,137 @@ def test_combine_of_scalars_stays_scalar_arithmetic():
     effs = [prop.Effects(1, scale=1.5), prop.Effects(1, scale=2.0), prop.Effects(1, scale=3.0)]
     got = prop.Effects.combine(effs).scale
     assert got == 9.0 and type(got) is float
+
+
+# ------------------------------------------------------------------------------------
+# Allan deviation intervals: memoised EDF and chi-squared quantiles against allantools
+# ------------------------------------------------------------------------------------
+
+
+def test_confidence_interval_is_the_librarys_bit_for_bit():
+    import allantools
+
+    from accelcal import stability
+
+    rng = np.random.default_rng(3)
+    devs = np.concatenate([10.0 ** rng.uniform(-9, 1, 40), [0.0, 1.0, 3e-300]])
+    edfs = [1.0, 2.5, 7.0, 33.3, 1e4] + list(rng.uniform(0.5, 500.0, 10))
+    for ci in (stability.ONE_SIGMA_CI, 0.95, 0.9):
+        for dev in devs:
+            for edf in edfs:
+                got = stability.confidence_interval(float(dev), edf, ci)
+                want = allantools.confidence_interval(dev=float(dev), edf=edf, ci=ci)
+                assert [_bits(x) for x in got] == [_bits(x) for x in want], (dev, edf, ci)
+
+
+def test_memoised_edf_is_the_librarys_and_raises_as_it_does():
+    import allantools
+
+    from accelcal import stability
+
+    raised = 0
+    for alpha in (-3, -2, -1, 0, 1, 2):
+        for m in (1, 2, 4, 16, 128):
+            for N in (9, 65, 1001, 20001):
+                try:
+                    want = float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=N,
+                                                          overlapping=True, modified=False))
+                except Exception as e:  # noqa: BLE001 - whatever the library raises
+                    raised += 1
+                    for _ in range(2):              # not memoised: raised every time
+                        with pytest.raises(type(e)):
+                            stability._edf_greenhall(alpha, m, N)
+                    continue
+                for _ in range(2):                  # first call and memoised call
+                    got = stability._edf_greenhall(alpha, m, N)
+                    assert _bits(got) == _bits(want) and type(got) is float
+    assert raised > 0
+
+
+# ------------------------------------------------------------------------------------
+# results.json text: the one-pass encoder against json.dumps(indent=1)
+# ------------------------------------------------------------------------------------
+
+
+def _random_doc(rng, depth=0):
+    r = rng.random()
+    if depth > 4 or r < 0.45:
+        kind = int(rng.integers(10))
+        return [lambda: float(rng.normal() * 10.0 ** rng.integers(-300, 300)),
+                lambda: np.float64(rng.normal()),           # a float subclass
+                lambda: int(rng.integers(-10**6, 10**6)) * 10 ** int(rng.integers(0, 20)),
+                lambda: True, lambda: False, lambda: None,
+                lambda: "".join(chr(int(c)) for c in rng.integers(0, 0x2FF, rng.integers(0, 12))),
+                lambda: "µ ± é \u2264 \U0001F600 \"q\" \\ \t",
+                lambda: -0.0, lambda: 5e-324][kind]()
+    if r < 0.7:
+        seq = [_random_doc(rng, depth + 1) for _ in range(int(rng.integers(0, 6)))]
+        return tuple(seq) if rng.random() < 0.3 else seq
+    keys = ["a", "K1", "é", "", "unit", "U"] + [str(i) for i in range(5)]
+    return {str(rng.choice(keys)) + str(j): _random_doc(rng, depth + 1)
+            for j in range(int(rng.integers(0, 6)))}
+
+
+def _plain(obj):
+    return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
+
+
+def test_json_bytes_is_json_dumps_indent_1():
+    rng = np.random.default_rng(11)
+    for _ in range(400):
+        doc = _random_doc(rng)
+        assert runner.json_bytes(doc) == _plain(doc)
+    odd_keys = {1.5: 1, True: 2, False: 3, None: 4, 7: [], "x": {}, 2 ** 70: ()}
+    assert runner.json_bytes(odd_keys) == _plain(odd_keys)
+    for scalar in ("t", None, 0, 1.0, [], {}):
+        assert runner.json_bytes(scalar) == _plain(scalar)
+
+
+def test_a_real_results_json_is_encoded_as_json_dumps():
+    import pathlib
+
+    import yaml
+
+    from accelcal import results_json, serial
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    cfg = yaml.safe_load((root / "config" / "config.yaml").read_text())
+    cfg["uncertainty"]["mc_draws"] = 2000
+    lot = root / "demo" / "archive" / "LDEMO-001"
+    meta = archive.load_lot(lot)
+    entry = meta["serials"][0]
+    rec = serial.calibrate(lot, meta, entry, cfg, "test", "0" * 64)
+    res = results_json.with_ids(rec.results, meta["lot"], entry["serial"], 1, None)
+    text = runner.json_bytes(res)
+    assert text == _plain(res)
+    assert len(text) > 10_000 and json.loads(text)["serial"] == entry["serial"]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -math.inf, np.float64("nan")])
+def test_json_bytes_refuses_non_finite_floats_as_json_dumps(bad):
+    for doc in (bad, [1, bad], {"a": {"b": bad}}, {bad: 1}):
+        with pytest.raises(ValueError):
+            _plain(doc)
+        with pytest.raises(ValueError):
+            runner.json_bytes(doc)
+
+
+@pytest.mark.parametrize("bad", [np.int64(3), np.bool_(True), {1, 2}, object(), b"x"])
+def test_json_bytes_refuses_what_json_dumps_refuses(bad):
+    for doc in (bad, [bad], {"k": bad}):
+        with pytest.raises(TypeError):
+            _plain(doc)
+        with pytest.raises(TypeError):
+            runner.json_bytes(doc)
+    with pytest.raises(TypeError):
+        runner.json_bytes({(1, 2): 0})
+
+
+def test_json_bytes_refuses_a_circular_document():
+    a = []
+    a.append(a)
+    d = {"x": {}}
+    d["x"]["y"] = d
+    for doc in (a, d):
+        with pytest.raises(ValueError):
+            runner.json_bytes(doc)

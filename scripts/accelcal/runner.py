@@ -111,7 +111,118 @@ def atomic_write_all(items):
 
 
 def json_bytes(obj):
-    return (json.dumps(obj, indent=1, sort_keys=False, allow_nan=False) + "\n").encode()
+    """``json.dumps(obj, indent=1, allow_nan=False) + "\\n"`` as UTF-8 (ASCII) bytes.
+
+    The same text as the standard library's encoder (which is pure Python when
+    indenting: ≈ 3 ms for a results.json): one recursive pass that formats
+    the scalars of each container in its own loop, with the library's own
+    string escaper and ``float.__repr__`` / ``int.__repr__``.
+    ``tests/test_fast_paths_overhead.py`` compares the two on random documents.
+    """
+    parts = []
+    _json_value(obj, 0, parts)
+    parts.append("\n")
+    return "".join(parts).encode()
+
+
+_json_str = json.encoder.encode_basestring_ascii    # ensure_ascii=True, as json.dumps
+_INF = float("inf")
+
+
+def _json_float(o):
+    if o != o or o == _INF or o == -_INF:
+        raise ValueError("Out of range float values are not JSON compliant: " + repr(o))
+    return float.__repr__(o)
+
+
+def _json_scalar(o):
+    """JSON text of a scalar (the library's order of tests), or None for a container."""
+    t = type(o)             # the exact common types first (no subclass to tell apart)
+    if t is float:
+        return _json_float(o)
+    if t is str:
+        return _json_str(o)
+    if t is dict or t is list:
+        return None
+    if isinstance(o, str):
+        return _json_str(o)
+    if o is None:
+        return "null"
+    if o is True:
+        return "true"
+    if o is False:
+        return "false"
+    if isinstance(o, int):
+        return int.__repr__(o)
+    if isinstance(o, float):
+        return _json_float(o)
+    if isinstance(o, (list, tuple, dict)):
+        return None
+    raise TypeError(f"Object of type {o.__class__.__name__} is not JSON serializable")
+
+
+def _json_key(k):
+    if isinstance(k, str):
+        return _json_str(k)
+    if isinstance(k, float):
+        return _json_str(_json_float(k))
+    if k is True:
+        return '"true"'
+    if k is False:
+        return '"false"'
+    if k is None:
+        return '"null"'
+    if isinstance(k, int):
+        return _json_str(int.__repr__(k))
+    raise TypeError(f"keys must be str, int, float, bool or None, not {k.__class__.__name__}")
+
+
+def _json_value(o, level, parts, _active=None):
+    text = _json_scalar(o)
+    if text is not None:
+        parts.append(text)
+        return
+    if _active is None:
+        _active = set()
+    if not o:
+        parts.append("{}" if isinstance(o, dict) else "[]")
+        return
+    if id(o) in _active:
+        raise ValueError("Circular reference detected")
+    _active.add(id(o))
+    nl = "\n" + " " * (level + 1)
+    sep = "," + nl
+    if isinstance(o, dict):
+        parts.append("{" + nl)
+        first = True
+        for k, v in o.items():
+            if first:
+                first = False
+            else:
+                parts.append(sep)
+            parts.append(_json_key(k))
+            parts.append(": ")
+            text = _json_scalar(v)
+            if text is None:
+                _json_value(v, level + 1, parts, _active)
+            else:
+                parts.append(text)
+        parts.append("\n" + " " * level + "}")
+    else:
+        parts.append("[" + nl)
+        first = True
+        for v in o:
+            if first:
+                first = False
+            else:
+                parts.append(sep)
+            text = _json_scalar(v)
+            if text is None:
+                _json_value(v, level + 1, parts, _active)
+            else:
+                parts.append(text)
+        parts.append("\n" + " " * level + "]")
+    _active.discard(id(o))
 
 
 def _embedded_results(pdf_bytes):
