@@ -192,36 +192,24 @@ def _json_value(o, level, parts, _active=None):
     _active.add(id(o))
     nl = "\n" + " " * (level + 1)
     sep = "," + nl
-    if isinstance(o, dict):
-        parts.append("{" + nl)
-        first = True
-        for k, v in o.items():
-            if first:
-                first = False
-            else:
-                parts.append(sep)
-            parts.append(_json_key(k))
+    is_dict = isinstance(o, dict)
+    parts.append(("{" if is_dict else "[") + nl)
+    first = True
+    for item in o.items() if is_dict else o:
+        if first:
+            first = False
+        else:
+            parts.append(sep)
+        if is_dict:
+            parts.append(_json_key(item[0]))
             parts.append(": ")
-            text = _json_scalar(v)
-            if text is None:
-                _json_value(v, level + 1, parts, _active)
-            else:
-                parts.append(text)
-        parts.append("\n" + " " * level + "}")
-    else:
-        parts.append("[" + nl)
-        first = True
-        for v in o:
-            if first:
-                first = False
-            else:
-                parts.append(sep)
-            text = _json_scalar(v)
-            if text is None:
-                _json_value(v, level + 1, parts, _active)
-            else:
-                parts.append(text)
-        parts.append("\n" + " " * level + "]")
+            item = item[1]
+        text = _json_scalar(item)
+        if text is None:
+            _json_value(item, level + 1, parts, _active)
+        else:
+            parts.append(text)
+    parts.append("\n" + " " * level + ("}" if is_dict else "]"))
     _active.discard(id(o))
 
 
