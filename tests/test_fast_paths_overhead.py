@@ -252,3 +252,120 @@ def test_json_bytes_refuses_a_circular_document():
     for doc in (a, d):
         with pytest.raises(ValueError):
             runner.json_bytes(doc)
+
+
+# ------------------------------------------------------------------------------------
+# cycle files: one joined pass of the CSV reader against read_table file by file
+# ------------------------------------------------------------------------------------
+
+
+def _same_table(a, b):
+    if isinstance(b, Exception):
+        return type(a) is type(b) and a.reasons == b.reasons
+    if isinstance(a, Exception):
+        return False
+    if a.file != b.file or a.n_comment_lines != b.n_comment_lines or a.reasons != b.reasons:
+        return False
+    if not np.array_equal(a.line, b.line) or set(a.columns) != set(b.columns):
+        return False
+    for c in b.columns:
+        x, y = a.columns[c], b.columns[c]
+        if x.dtype != y.dtype or x.shape != y.shape:
+            return False
+        if x.dtype.kind == "f" and x.tobytes() != y.tobytes():
+            return False
+        if x.dtype.kind == "O" and [(type(v), v) for v in x] != [(type(v), v) for v in y]:
+            return False
+    return True
+
+
+def _cycle_file(rng, kind):
+    from accelcal import ingest, simulate
+
+    text = simulate.tumble_cycle_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND, "OA",
+                                     20.0 + rng.normal(), rng, 1000.0)
+    lines = text.split("\n")
+    k = [i for i, ln in enumerate(lines) if ln and ln[0].isdigit()]
+    i = int(rng.choice(k))
+    f = lines[i].split(",")
+    if kind == "plus":                          # a '+' sign: the careful path
+        f[3] = "+" + f[3]
+    elif kind == "quote":                       # a quoted field
+        f[2] = f'"{f[2]}"'
+    elif kind == "word":                        # a value that is no number: rejected
+        f[3] = "volts"
+    elif kind == "nan":
+        f[3] = "nan"
+    elif kind == "fields":                      # a row with a field too many: rejected
+        f.append("1")
+    elif kind == "space":
+        f[2] = f[2] + " "
+    elif kind == "negzero":
+        f[3] = "-0.0"
+    elif kind == "back":                        # time goes backwards: rejected
+        f[0] = "0"
+    lines[i] = ",".join(f)
+    text = "\n".join(lines)
+    if kind == "crlf":
+        text = text.replace("\n", "\r\n")
+    elif kind == "bom":
+        text = "\ufeff" + text
+    elif kind == "cut":                         # last line without its end
+        text = text.rstrip("\n")
+    elif kind == "cutrow":                      # last row cut inside a field
+        text = text.rstrip("\n")[:-7]
+    elif kind == "header":
+        text = text.replace("voltage_V", "voltage", 1)
+    elif kind == "latin1":
+        return text.encode("latin-1") + b"\xe9"
+    assert ingest.CYCLE_COLUMNS
+    return text.encode()
+
+
+KINDS = ["plain", "plain", "plain", "plus", "quote", "word", "nan", "fields", "space",
+         "negzero", "back", "crlf", "bom", "cut", "cutrow", "header", "latin1"]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_cycles_read_together_equal_each_read_alone(seed):
+    from accelcal import ingest
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 20))
+    kinds = ["plain"] * n if seed == 0 else [str(rng.choice(KINDS)) for _ in range(n)]
+    items = [(_cycle_file(rng, k), f"S/tumble/c{i}.csv") for i, k in enumerate(kinds)]
+    want = []
+    for raw, rel in items:
+        try:
+            want.append(ingest.read_table(raw, rel, ingest.CYCLE_COLUMNS, ("stroke",)))
+        except ingest.InputError as e:
+            want.append(e)
+    got = ingest.read_cycles(items)
+    assert len(got) == len(want)
+    for i, (a, b) in enumerate(zip(got, want)):
+        assert _same_table(a, b), (seed, i, kinds[i])
+    cfg = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-8}
+    for (raw, rel), t in zip(items, got):        # parse_cycle takes the table as given
+        try:
+            want_c = ingest.parse_cycle(raw, rel, cfg, 10.0)
+        except ingest.InputError as e:
+            with pytest.raises(ingest.InputError) as ei:
+                ingest.parse_cycle(raw, rel, cfg, 10.0, table=t)
+            assert ei.value.reasons == e.reasons
+            continue
+        got_c = ingest.parse_cycle(raw, rel, cfg, 10.0, table=t)
+        for st in ("FS", "BS"):
+            assert got_c.strokes[st].mean_V.tobytes() == want_c.strokes[st].mean_V.tobytes()
+            assert got_c.strokes[st].noise_V == want_c.strokes[st].noise_V
+
+
+def test_plain_cycles_take_the_joined_pass(monkeypatch):
+    from accelcal import ingest
+
+    rng = np.random.default_rng(5)
+    items = [(_cycle_file(rng, "plain"), f"c{i}.csv") for i in range(4)]
+    calls = []
+    real = ingest._parse_plain
+    monkeypatch.setattr(ingest, "_parse_plain", lambda *a: calls.append(a[1]) or real(*a))
+    got = ingest.read_cycles(items)
+    assert len(calls) == 1 and calls[0] == sum(t.line.size for t in got)

@@ -126,6 +126,80 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
         For a wrong header, wrong field count, non-numeric/NaN values, time not
         strictly increasing, or an empty body.
     """
+    prep = _prepare_table(raw, rel, columns)
+    return _finish_table(prep, _parse_plain(prep.body, prep.n_rows, columns, text_columns),
+                         columns, text_columns)
+
+
+def read_tables(items, columns, text_columns=()):
+    """:func:`read_table` of several files of one layout, numbers converted in one pass.
+
+    Parameters
+    ----------
+    items : sequence of (bytes, str)
+        (content, path relative to the lot folder) of each file.
+    columns, text_columns
+        As for :func:`read_table`.
+
+    Returns
+    -------
+    list
+        Per file, in order, what :func:`read_table` gives: its :class:`Table`,
+        or the :class:`InputError` it raises.
+
+    The bodies of the files that pass the text checks are converted by one call
+    of the C reader (≈ 0.1 ms instead of ≈ 0.5 ms of pandas' set-up a file).
+    The reader converts every field on its own, so each file's rows get the
+    values its own pass would give; the checks of :func:`_parse_plain` hold for
+    the joined body exactly when they hold for every file.  Quotes are the only
+    thing that could join lines across files: with any, or when the joined pass
+    declines, every file is converted on its own.
+    """
+    preps = []
+    for raw, rel in items:
+        try:
+            preps.append(_prepare_table(raw, rel, columns))
+        except InputError as e:
+            preps.append(e)
+    ok = [p for p in preps if not isinstance(p, InputError)]
+    joined = None
+    if len(ok) > 1 and not any('"' in p.body for p in ok):
+        joined = _parse_plain("\n".join(p.body for p in ok), sum(p.n_rows for p in ok),
+                              columns, text_columns)
+    parts, start = [], 0
+    for p in ok:
+        if joined is None:
+            parts.append(_parse_plain(p.body, p.n_rows, columns, text_columns))
+        else:   # views of disjoint rows
+            parts.append({c: v[start:start + p.n_rows] for c, v in joined.items()})
+            start += p.n_rows
+    parts = iter(parts)
+    out = []
+    for p in preps:
+        if isinstance(p, InputError):
+            out.append(p)
+            continue
+        try:
+            out.append(_finish_table(p, next(parts), columns, text_columns))
+        except InputError as e:
+            out.append(e)
+    return out
+
+
+@dataclass
+class _Prepared:
+    """A CSV past its text checks (header, line ends, field counts), before conversion."""
+
+    rel: str
+    body: str
+    body_lines: list
+    n_rows: int
+    first: int
+    n_comment: int
+    soft: list
+
+
+def _prepare_table(raw, rel, columns):
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -200,7 +274,14 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     _capped(reasons, bad, field_reason, rel, "rows with a wrong field count")
     if reasons:
         raise InputError(soft + reasons)
-    out = _parse_plain(body, len(body_lines), columns, text_columns)
+    return _Prepared(rel, body, body_lines, len(body_lines), first, n_comment, soft)
+
+
+def _finish_table(prep, out, columns, text_columns):
+    """Columns of ``prep`` (``out`` from :func:`_parse_plain`, or None: the careful path)
+    and the row checks that need the values."""
+    rel, body, body_lines, first = prep.rel, prep.body, prep.body_lines, prep.first
+    soft, reasons = prep.soft, []
     if out is not None:
         line_no = np.arange(first, first + len(body_lines))
     else:  # anything unusual: the careful path, which names every bad value
@@ -236,7 +317,9 @@ def read_table(raw: bytes, rel: str, columns, text_columns=()):
     _capped(reasons, back, time_reason, rel, "rows where time does not increase")
     if reasons:
         raise InputError(soft + reasons)
-    return Table(rel, out, line_no, n_comment, reasons=soft)
+    return Table(rel, out, line_no, prep.n_comment, reasons=soft)
+
+
 
 
 def _commas_per_line(body, n_lines):
@@ -478,7 +561,12 @@ def _block_order_reasons(rel, seq, ln):
                                                  "then BS 9..1")]
 
 
-def parse_cycle(raw, rel, cfg, range_V):
+def read_cycles(items):
+    """:func:`read_tables` of tumble cycle files [(bytes, rel)]: for ``parse_cycle(table=)``."""
+    return read_tables(items, CYCLE_COLUMNS, text_columns=("stroke",))
+
+
+def parse_cycle(raw, rel, cfg, range_V, table=None):
     """Validate one tumble cycle file and compute its position means.
 
     Parameters
@@ -492,6 +580,9 @@ def parse_cycle(raw, rel, cfg, range_V):
         (``flag`` | ``trim`` | ``reject``).
     range_V : float
         Voltmeter range, V; readings beyond it are out of range.
+    table : Table or InputError, optional
+        What :func:`read_cycles` gave for ``raw`` (read with the serial's other
+        cycle files); default: :func:`read_table` of ``raw``.
 
     Returns
     -------
@@ -502,7 +593,10 @@ def parse_cycle(raw, rel, cfg, range_V):
     InputError
         With every problem found in the file.
     """
-    tab = read_table(raw, rel, CYCLE_COLUMNS, text_columns=("stroke",))
+    tab = read_table(raw, rel, CYCLE_COLUMNS, text_columns=("stroke",)) if table is None \
+        else table
+    if isinstance(tab, InputError):
+        raise tab
     c = tab.columns
     pos, stroke, v, ln = c["position"], c["stroke"], c["voltage_V"], tab.line
     reasons = list(tab.reasons)

@@ -638,12 +638,27 @@ def ingest_serial(lot_dir, meta, cond, cfg):
     found, more = discover_runs(inp)
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
-    tumble = []
-    for key, paths in sorted(found.items()):
-        cycles, bad, ok = [], [], True
+    runs = sorted(found.items())
+    # every cycle file read (and hashed) in run order, then their numbers converted
+    # in one pass of the CSV reader (ingest.read_cycles: the same values as file by file)
+    reads = []
+    for _, paths in runs:
         for p in paths:
             try:
-                cycles.append(ingest.parse_cycle(inp.read(p), inp.rel(p), ing, range_V))
+                reads.append((inp.read(p), inp.rel(p)))
+            except InputError as e:
+                reads.append(e)
+    tables = iter(ingest.read_cycles([r for r in reads if not isinstance(r, InputError)]))
+    reads = iter(reads)
+    tumble = []
+    for key, paths in runs:
+        cycles, bad, ok = [], [], True
+        for _ in paths:
+            r = next(reads)
+            try:
+                if isinstance(r, InputError):
+                    raise r
+                cycles.append(ingest.parse_cycle(*r, ing, range_V, table=next(tables)))
             except InputError as e:
                 bad += e.reasons
                 ok = False
