@@ -18,6 +18,8 @@ register): each stage appends its keys in the documented order.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Unit of every coefficient of results.json ``coefficients`` (and of the hinge series of
@@ -54,6 +56,11 @@ def entry(key, value, reason_text=None, U=None, k=None):
 
 def clean(o):
     """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN)."""
+    t = type(o)     # the common exact types first: ≈ 3,000 values a results.json
+    if t is float:
+        return o if math.isfinite(o) else None
+    if t is str or t is int or t is bool or o is None:
+        return o
     if isinstance(o, dict):
         return {k: clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
