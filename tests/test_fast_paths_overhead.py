@@ -369,3 +369,101 @@ def test_plain_cycles_take_the_joined_pass(monkeypatch):
     monkeypatch.setattr(ingest, "_parse_plain", lambda *a: calls.append(a[1]) or real(*a))
     got = ingest.read_cycles(items)
     assert len(calls) == 1 and calls[0] == sum(t.line.size for t in got)
+
+
+# ------------------------------------------------------------------------------------
+# results_json.clean: exact-type shortcuts against the plain isinstance chain
+# ------------------------------------------------------------------------------------
+
+
+def plain_clean(o):
+    if isinstance(o, dict):
+        return {k: plain_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [plain_clean(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return plain_clean(o.tolist())
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def _typed(o):
+    """The value with the type of every scalar, to compare types as well."""
+    if isinstance(o, dict):
+        return {k: _typed(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_typed(v) for v in o]
+    return (type(o), o if not (isinstance(o, float) and o != o) else "nan")
+
+
+def test_clean_equals_the_plain_conversion():
+    import collections
+
+    from accelcal import results_json
+
+    rng = np.random.default_rng(9)
+    specials = [float("nan"), float("inf"), -math.inf, np.float64("nan"), np.float32(1.5),
+                np.float32("inf"), np.int64(7), np.int32(-3), np.bool_(True), True, False, None,
+                np.arange(4.0), np.array([1.0, np.nan]), np.array([[1, 2], [3, 4]]),
+                np.longdouble(2.5), -0.0, 2 ** 80, "x", (1.0, np.nan),
+                collections.OrderedDict(a=np.float64(1.0), b=float("nan"))]
+    for _ in range(200):
+        doc = _random_doc(rng)
+        doc = {"d": doc, "s": [specials[int(i)] for i in rng.integers(0, len(specials), 5)]}
+        assert _typed(results_json.clean(doc)) == _typed(plain_clean(doc))
+
+
+def _record_file(rng, kind):
+    from accelcal import simulate
+
+    text = simulate.stability_launch_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND,
+                                         1000.0, float(rng.uniform(200, 900)), 0.0, rng)
+    lines = text.split("\n")
+    k = [i for i, ln in enumerate(lines) if ln and ln[0].isdigit()]
+    i = int(rng.choice(k))
+    f = lines[i].split(",")
+    if kind == "word":
+        f[1] = "x"
+    elif kind == "plus":
+        f[1] = "+" + f[1]
+    elif kind == "back":
+        f[0] = "-1"
+    elif kind == "overload":                     # overload codes: dropped and counted
+        f[1] = "9.9E37"
+    lines[i] = ",".join(f)
+    text = "\n".join(lines)
+    if kind == "cut":
+        text = text.rstrip("\n")
+    return text.encode()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_records_read_together_equal_each_read_alone(seed):
+    from accelcal import ingest
+
+    rng = np.random.default_rng(100 + seed)
+    kinds = ["plain"] * 3 if seed == 0 else [str(rng.choice(
+        ["plain", "plain", "word", "plus", "back", "overload", "cut"])) for _ in range(4)]
+    items = [(_record_file(rng, k), f"S/stability/launch{i + 1}.csv")
+             for i, k in enumerate(kinds)]
+    got = ingest.read_records(items)
+    for (raw, rel), t, kind in zip(items, got, kinds):
+        try:
+            want = ingest.read_table(raw, rel, ingest.RECORD_COLUMNS)
+        except ingest.InputError as e:
+            want = e
+        assert _same_table(t, want), (seed, kind)
+        try:
+            want_r = ingest.parse_record(raw, rel, 10.0)
+        except ingest.InputError as e:
+            with pytest.raises(ingest.InputError) as ei:
+                ingest.parse_record(raw, rel, 10.0, table=t)
+            assert ei.value.reasons == e.reasons
+            continue
+        got_r = ingest.parse_record(raw, rel, 10.0, table=t)
+        assert set(got_r) == set(want_r)
+        for k, v in want_r.items():
+            assert _bits(got_r[k]) == _bits(v) if isinstance(v, np.ndarray) else got_r[k] == v

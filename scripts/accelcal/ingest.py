@@ -699,7 +699,12 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
     return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()))
 
 
-def parse_record(raw, rel, range_V, min_readings=10):
+def read_records(items):
+    """:func:`read_tables` of launch / ramp files [(bytes, rel)]: for ``parse_record(table=)``."""
+    return read_tables(items, RECORD_COLUMNS)
+
+
+def parse_record(raw, rel, range_V, min_readings=10, table=None):
     """Validate a stability launch or thermal ramp (``time_s,voltage_V,temp_C``).
 
     Overload codes and out-of-range readings are dropped and counted.
@@ -713,6 +718,8 @@ def parse_record(raw, rel, range_V, min_readings=10):
         Voltmeter range, V.
     min_readings : int
         Fewest valid readings accepted.
+    table : Table or InputError, optional
+        What :func:`read_records` gave for ``raw``; default :func:`read_table`.
 
     Returns
     -------
@@ -724,7 +731,9 @@ def parse_record(raw, rel, range_V, min_readings=10):
     ------
     InputError
     """
-    tab = read_table(raw, rel, RECORD_COLUMNS)
+    tab = read_table(raw, rel, RECORD_COLUMNS) if table is None else table
+    if isinstance(tab, InputError):
+        raise tab
     if tab.reasons:
         raise InputError(tab.reasons)
     c = tab.columns

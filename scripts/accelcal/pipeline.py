@@ -639,26 +639,14 @@ def ingest_serial(lot_dir, meta, cond, cfg):
     reasons += more
     reasons += check_programme(found, cfg, inp, T0)
     runs = sorted(found.items())
-    # every cycle file read (and hashed) in run order, then their numbers converted
-    # in one pass of the CSV reader (ingest.read_cycles: the same values as file by file)
-    reads = []
-    for _, paths in runs:
-        for p in paths:
-            try:
-                reads.append((inp.read(p), inp.rel(p)))
-            except InputError as e:
-                reads.append(e)
-    tables = iter(ingest.read_cycles([r for r in reads if not isinstance(r, InputError)]))
-    reads = iter(reads)
+    files = iter(_read_files(inp, [p for _, paths in runs for p in paths], ingest.read_cycles))
     tumble = []
     for key, paths in runs:
         cycles, bad, ok = [], [], True
         for _ in paths:
-            r = next(reads)
             try:
-                if isinstance(r, InputError):
-                    raise r
-                cycles.append(ingest.parse_cycle(*r, ing, range_V, table=next(tables)))
+                raw, rel, table = _opened(next(files))
+                cycles.append(ingest.parse_cycle(raw, rel, ing, range_V, table=table))
             except InputError as e:
                 bad += e.reasons
                 ok = False
@@ -675,6 +663,30 @@ def ingest_serial(lot_dir, meta, cond, cfg):
     return Ingested(input_hashes=dict(inp.hashes), tumble=tuple(tumble),
                     launches=tuple(launches), ramp=ramp, reasons_before=tuple(reasons),
                     reasons_after=tuple(after))
+
+
+def _read_files(inp, paths, reader):
+    """Read (and hash) ``paths`` in order, then convert their tables in one pass.
+
+    ``reader`` is :func:`accelcal.ingest.read_cycles` or ``read_records`` (the
+    same values as file by file).  Returns, per path, (raw, rel, table), or the
+    InputError of a file that could not be read (see :func:`_opened`).
+    """
+    reads = []
+    for p in paths:
+        try:
+            reads.append((inp.read(p), inp.rel(p)))
+        except InputError as e:
+            reads.append(e)
+    tables = iter(reader([r for r in reads if not isinstance(r, InputError)]))
+    return [r if isinstance(r, InputError) else (*r, next(tables)) for r in reads]
+
+
+def _opened(item):
+    """(raw, rel, table) of a :func:`_read_files` item; raises the item if it is an error."""
+    if isinstance(item, InputError):
+        raise item
+    return item
 
 
 def launch_files(inp, cfg, cond):
@@ -700,10 +712,10 @@ def launch_files(inp, cfg, cond):
         reasons.append(reason(f"{serial}/stability", None, "stability file(s) "
                               + ", ".join(f"launch{n}.csv" for n in gaps) + " missing "
                               "(launches count from 1 without gaps)"))
-    for n in sorted(lfiles):
+    for item in _read_files(inp, [lfiles[n] for n in sorted(lfiles)], ingest.read_records):
         try:
-            launches.append(ingest.parse_record(inp.read(lfiles[n]), inp.rel(lfiles[n]),
-                                                cond.range_V))
+            raw, rel, table = _opened(item)
+            launches.append(ingest.parse_record(raw, rel, cond.range_V, table=table))
         except InputError as e:
             reasons += e.reasons
     reasons += ingest.launch_reasons(launches, cond.T0_C, cfg["ingest"]["max_setpoint_offset_C"])
