@@ -467,3 +467,33 @@ def test_records_read_together_equal_each_read_alone(seed):
         assert set(got_r) == set(want_r)
         for k, v in want_r.items():
             assert _bits(got_r[k]) == _bits(v) if isinstance(v, np.ndarray) else got_r[k] == v
+
+
+# ------------------------------------------------------------------------------------
+# hinge fits at fixed temperatures: the einsum image itself where every row is supported
+# ------------------------------------------------------------------------------------
+
+
+def _plain_fixed_hinge(P, set_name, Y):
+    use = P.use[set_name]
+    c = np.full((3,) + Y.shape[1:], np.nan)
+    c[use] = np.einsum("um,mqn->uqn", P.H[set_name][use], Y)
+    return c
+
+
+@pytest.mark.parametrize("setpoints, n_use", [((-40, -10, 20, 50, 80), 3), ((20, 50, 80), 2),
+                                              ((-40, 20, 21), 3)])
+def test_fixed_temperature_hinge_equals_the_plain_fill(setpoints, n_use):
+    rng = np.random.default_rng(len(setpoints))
+    runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": sp + rng.normal(0, 0.2),
+             "Y_mA": np.ones((2, 9)) + 0.01 * np.arange(9)} for sp in setpoints]
+    P = prop.Problem(runs, 1.0, 1000.0, 20.0)
+    assert len(P.use["all"]) == n_use
+    m = len(setpoints)
+    big = rng.normal(1.0, 0.1, (m, 8, 700))
+    for Y in (big[:, 1:5], np.ascontiguousarray(big[:, 2:4]), big[:, 3:4, :1],
+              np.ascontiguousarray(np.transpose(rng.normal(size=(700, 3, m)), (2, 1, 0)))):
+        got = prop._hinge_batch(P, "all", P.dT, Y)
+        want = _plain_fixed_hinge(P, "all", Y)
+        assert _bits(got) == _bits(want)
+        assert got.flags.c_contiguous

@@ -322,8 +322,11 @@ def _hinge_batch(P, set_name, dT, Y):
     """
     use = P.use[set_name]
     if dT.ndim == 1:
+        img = np.einsum("um,mqn->uqn", P.H[set_name][use], Y)
+        if len(use) == 3:       # every row supported (use is [0, 1, 2]): no NaN rows to add
+            return img if img.flags.c_contiguous else np.ascontiguousarray(img)
         c = np.full((3,) + Y.shape[1:], np.nan)
-        c[use] = np.einsum("um,mqn->uqn", P.H[set_name][use], Y)
+        c[use] = img
         return c
     # per-draw normal equations.  The slope columns max(dT, 0) and min(dT, 0) never
     # overlap, so X'X = [[m, b1, b2], [b1, d1, 0], [b2, 0, d2]]: eliminating the
