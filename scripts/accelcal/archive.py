@@ -865,12 +865,17 @@ def identical_files(lot_dir, meta, serial):
     their first 4 KiB, equal heads their sha256; only regular files within the size
     limit are read.
 
+    The lot is ``meta["_data_serials"]`` when given (a batch job's ``meta`` lists
+    only the batch's serials; the plan passes every serial of the lot with a data
+    folder, so the check does not depend on how the serials are batched), else
+    the serials of ``meta["serials"]``.
+
     Returns
     -------
     list of (file, twin) : relative names (lot folder), ``file`` under ``serial``
     """
-    names = list(dict.fromkeys(s["serial"] for s in meta["serials"]
-                               if isinstance(s.get("serial"), str)))
+    names = meta.get("_data_serials") or list(dict.fromkeys(
+        s["serial"] for s in meta["serials"] if isinstance(s.get("serial"), str)))
     by_size, memo = _lot_data_files(lot_dir, names)
 
     def digest(p, head):

@@ -112,7 +112,7 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
     for d in archive.discover_lots(archive_dir):   # hidden folders are not lots
         lot = {"dir": str(d), "folder": d.name, "out": str(results_root / d.name),
                "error": None, "fields": None, "names": [], "rejects": {}, "warnings": [],
-               "entries": []}
+               "entries": [], "data_serials": []}
         lots.append(lot)
         if register_path is not None and Path(lot["out"]).resolve() == \
                 Path(register_path).resolve():
@@ -140,6 +140,9 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
                 lot["rejects"][name] = [_reason(why, file=name)]   # a link is not a folder
             else:
                 lot["entries"].append(s)
+        # every serial of the lot with a data folder: what each serial's files are compared
+        # with (archive.identical_files), whichever batch the serial lands in
+        lot["data_serials"] = [e["serial"] for e in lot["entries"]]
     for lot_id, same in by_id.items():
         if len(same) > 1:
             folders = ", ".join(f"{x['folder']}/" for x in same)
@@ -148,6 +151,7 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
                                       f"folders ({folders}); none of them is processed until "
                                       "each lot id appears once")]
                 x["entries"] = []
+                x["data_serials"] = []
     items = [(i, e) for i, lot in enumerate(lots) if lot["error"] is None
              for e in lot["entries"]]
     b = cfg.get("batch", {})
@@ -159,13 +163,18 @@ def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_
 
 
 def batch_groups(p, index):
-    """The params of batch ``index``: per lot, its folder, lot-level fields and entries."""
+    """The params of batch ``index``: per lot, its folder, lot-level fields and entries.
+
+    ``data_serials`` (every serial of the lot with a data folder, not only the
+    batch's) is what the byte-identical data check compares with.
+    """
     groups = []
     for li, entry in p["batches"][index]:
         lot = p["lots"][li]
         if not groups or groups[-1]["lot_index"] != li:
             groups.append({"lot_index": li, "lot_dir": lot["dir"], "out_dir": lot["out"],
-                           "fields": lot["fields"], "entries": []})
+                           "fields": lot["fields"], "data_serials": lot["data_serials"],
+                           "entries": []})
         groups[-1]["entries"].append(entry)
     return groups
 

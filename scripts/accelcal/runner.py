@@ -384,7 +384,8 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
         for g in groups:
             lot_dir, out_dir = Path(g["lot_dir"]), Path(g["out_dir"])
             sha = archive.sha256_file(lot_dir / "lot.yaml")
-            meta = {**g["fields"], "serials": g["entries"], "_sha256": sha}
+            meta = {**g["fields"], "serials": g["entries"], "_sha256": sha,
+                    "_data_serials": g.get("data_serials")}
             statuses = []
             for entry in g["entries"]:
                 i += 1
@@ -512,7 +513,9 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
         entries.setdefault(s["serial"], s)
     good = [entries[n] for n in serials if n not in bad]
     group = {"lot_dir": str(lot_dir), "out_dir": str(out_dir),
-             "fields": archive.lot_fields(meta), "entries": good}
+             "fields": archive.lot_fields(meta), "entries": good,
+             "data_serials": list(dict.fromkeys(s["serial"] for s in meta["serials"]
+                                                if s["serial"] not in bad))}
     man = run_batch([group], cfg, out_dir.parent, progress=progress)
     done = {st["serial"]: st for st in man["groups"][0]["serials"]} if man["groups"] else {}
     statuses = [{"serial": n, "status": "rejected", "reasons": bad[n]} if n in bad else done[n]

@@ -1,0 +1,67 @@
+"""Byte-identical data files are found whichever batch job each serial lands in.
+
+A batch job's lot metadata lists only its own serials; the copy check
+(archive.identical_files) must still compare a serial's files with every serial
+of the lot that has data, or a copy between two serials of different batches
+(250 serials a job by default) would never be flagged, and a flag would come and
+go with the grouping.  Run through Snakemake with one serial per batch job.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jsonschema
+import yaml
+from _contracts import spec_schema
+
+from accelcal import batches, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
+LOT = "LCOPY-1"
+
+
+def flags_of(res, serial):
+    r = json.loads((res / LOT / serial / "results.json").read_text())
+    jsonschema.validate(r, spec_schema("results.schema.json"))
+    return [f for f in r["quality_flags"] if f["code"] == "identical_data"]
+
+
+def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_path):
+    arch, res = tmp_path / "archive", tmp_path / "results"
+    truths = simulate.write_lot(arch, LOT, n_serials=3, seed=4242, stand=FAST_STAND)
+    first, middle, last = sorted(truths)
+    # the stand wrote the first serial's recordings into the last serial's folder
+    shutil.rmtree(arch / LOT / last)
+    shutil.copytree(arch / LOT / first, arch / LOT / last)
+    cfgfile = tmp_path / "batch.yaml"
+    cfgfile.write_text("batch:\n  serials_per_job: 1\n  min_jobs: 1\n")
+
+    # the plan puts each serial in a batch of its own, and every batch carries the lot
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["batch"] = {"serials_per_job": 1, "min_jobs": 1}
+    p = batches.plan(arch, res, cfg)
+    assert [[e["serial"] for _, e in b] for b in p["batches"]] == [[first], [middle], [last]]
+    for i in range(3):
+        (g,) = batches.batch_groups(p, i)
+        assert g["data_serials"] == [first, middle, last]
+
+    run = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--configfile",
+                          str(cfgfile), "--config", f"archive={arch}", f"results={res}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-4000:]
+    logs = sorted(p.name for p in (res / ".accelcal" / "logs").glob("batch*.log"))
+    assert logs == ["batch0.log", "batch1.log", "batch2.log"]
+
+    n_files = sum(1 for _ in (arch / LOT / first).rglob("*.csv"))
+    for s, other in ((first, last), (last, first)):
+        (f,) = flags_of(res, s)
+        assert f["file"].startswith(f"{s}/") and f["line"] is None
+        assert f"{n_files} data files of {s} are byte-identical to files of serial {other}" \
+            in f["message"], f["message"]
+    assert flags_of(res, middle) == []
