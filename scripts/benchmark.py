@@ -704,7 +704,8 @@ def main(argv=None):
     if lotyaml and lotyaml["slope_ratio"] is not None:
         x = [r["listed"] for r in lotyaml["rows"][-3:]]
         vs.append((f"lot.yaml of {x[0]} / {x[1]} / {x[2]} serials: slope ratio of the run's "
-                   f"CPU time outside the batch jobs, medians of {lotyaml['repeats']} ({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
+                   f"CPU time outside the batch jobs, medians of {lotyaml['repeats']} "
+                   f"({lotyaml['per_listed_ms']:.2f} ms per listed serial; batch jobs x"
                    f"{lotyaml['batch_job_ratio']:.2f})", lotyaml["slope_ratio"],
                    TARGETS["lotyaml_linear"],
                    lotyaml["slope_ratio"] <= TARGETS["lotyaml_linear"]))

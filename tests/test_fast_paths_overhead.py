@@ -16,9 +16,8 @@ import operator
 import numpy as np
 import pytest
 
-from accelcal import archive
+from accelcal import archive, runner
 from accelcal import propagation as prop
-from accelcal import runner
 
 # ------------------------------------------------------------------------------------
 # identical data files: bucketed by size and head against all pairs
