@@ -9,6 +9,7 @@ go with the grouping.  Run through Snakemake with one serial per batch job.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -34,8 +35,17 @@ def flags_of(res, serial):
 
 def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_path):
     arch, res = tmp_path / "archive", tmp_path / "results"
-    truths = simulate.write_lot(arch, LOT, n_serials=3, seed=4242, stand=FAST_STAND)
-    first, middle, last = sorted(truths)
+    truths = simulate.write_lot(arch, LOT, n_serials=4, seed=4242, stand=FAST_STAND)
+    first, middle, last, extra = sorted(truths)
+    # lot.yaml lists three of them first; the fourth is added for the rerun below
+    R = {s: truths[s]["sense_resistor_ohm"] for s in truths}
+    stand = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **FAST_STAND}
+
+    def list_serials(names):
+        (arch / LOT / "lot.yaml").write_text(
+            simulate.lot_yaml_text(LOT, [(n, R[n]) for n in names], stand))
+
+    list_serials([first, middle, last])
     # the stand wrote the first serial's recordings into the last serial's folder
     shutil.rmtree(arch / LOT / last)
     shutil.copytree(arch / LOT / first, arch / LOT / last)
@@ -51,10 +61,19 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
         (g,) = batches.batch_groups(p, i)
         assert g["data_serials"] == [first, middle, last]
 
-    run = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--configfile",
-                          str(cfgfile), "--config", f"archive={arch}", f"results={res}"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-4000:]
+    def run():
+        p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--configfile",
+                            str(cfgfile), "--config", f"archive={arch}", f"results={res}"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-4000:]
+        processed = 0
+        for lg in (res / ".accelcal" / "logs").glob("batch*.log"):
+            for m in re.finditer(r"^batch done: \d+ serials \((\d+) processed", lg.read_text(),
+                                 re.M):
+                processed += int(m.group(1))
+        return processed
+
+    assert run() == 3
     logs = sorted(p.name for p in (res / ".accelcal" / "logs").glob("batch*.log"))
     assert logs == ["batch0.log", "batch1.log", "batch2.log"]
 
@@ -65,3 +84,13 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
         assert f"{n_files} data files of {s} are byte-identical to files of serial {other}" \
             in f["message"], f["message"]
     assert flags_of(res, middle) == []
+
+    # a serial added to the lot: every batch's list of the lot changes, yet only the new
+    # serial is processed (the list is not in the other serials' stamps)
+    before = {n: (res / LOT / n / "results.json").read_bytes() for n in (first, middle, last)}
+    list_serials([first, middle, last, extra])
+    for lg in (res / ".accelcal" / "logs").glob("batch*.log"):
+        lg.unlink()
+    assert run() == 1
+    assert {n: (res / LOT / n / "results.json").read_bytes() for n in before} == before
+    assert (res / LOT / extra / "certificate.pdf").is_file()

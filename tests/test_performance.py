@@ -110,6 +110,9 @@ def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
     more = {**meta, "serials": meta["serials"] + [{"serial": "X-1", "sense_resistor_ohm": 1e3}],
             "_sha256": "0" * 64}
     assert stamps.serial_stamp(arch / LOT, more, entry, "c", "v") == s0
+    # ... nor the lot's list of serials with data that a batch job carries (copy check)
+    assert stamps.serial_stamp(arch / LOT, {**more, "_data_serials": [names[0], "X-1"]},
+                               entry, "c", "v") == s0
     # its own entry, a lot-level field, the config, the software: all change it
     assert stamps.serial_stamp(arch / LOT, meta, {**entry, "sense_resistor_ohm": 999.0},
                                "c", "v") != s0

@@ -968,8 +968,12 @@ def discover_lots(archive):
 
 
 def lot_fields(meta):
-    """lot.yaml without its serial list and file hash (what every serial of the lot shares)."""
-    return {k: v for k, v in meta.items() if k not in ("serials", "_sha256")}
+    """lot.yaml without its serial lists and file hash (what every serial of the lot shares).
+
+    ``_data_serials`` (the lot's serials with data, for the copy check) is left out
+    like ``serials``: a serial added to the lot changes no other serial's stamp.
+    """
+    return {k: v for k, v in meta.items() if k not in ("serials", "_sha256", "_data_serials")}
 
 
 def sha256_file(path):
