@@ -32,7 +32,6 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 
 from .archive import refusal, show
 
@@ -285,6 +284,8 @@ def _finish_table(prep, out, columns, text_columns):
     if out is not None:
         line_no = np.arange(first, first + len(body_lines))
     else:  # anything unusual: the careful path, which names every bad value
+        import pandas as pd
+
         df = pd.read_csv(io.StringIO(body), header=None, names=list(columns),
                          dtype=str, skip_blank_lines=False, engine="c", na_filter=False)
         out = {}
@@ -346,6 +347,10 @@ def _parse_plain(body, n_rows, columns, text_columns):
     """
     if "+" in body and body.count("+") != body.count("e+") + body.count("E+"):
         return None
+    # imported here, not with the module: the issue and trends jobs import accelcal.runner
+    # (and so this module) but read no CSV, and pandas costs ~0.25 s to import
+    import pandas as pd
+
     try:  # columns by position (no column index of names to build)
         df = pd.read_csv(io.StringIO(body), header=None,
                          dtype={i: (object if c in text_columns else np.float64)
