@@ -321,8 +321,6 @@ def _finish_table(prep, out, columns, text_columns):
     return Table(rel, out, line_no, prep.n_comment, reasons=soft)
 
 
-
-
 def _commas_per_line(body, n_lines):
     """Number of ',' on each of the ``n_lines`` lines of ``body`` (joined by '\\n')."""
     b = np.frombuffer(body.encode("utf-8", "surrogatepass"), np.uint8)
