@@ -1,7 +1,10 @@
 """Certificate content (ISO/IEC 17025 §7.8), PDF/A-3b, embedded results.json, safe rendering."""
 import copy
 import json
+import os
 import re
+import shutil
+import subprocess
 import zlib
 from pathlib import Path
 
@@ -183,37 +186,108 @@ def test_nav_block_has_every_coefficient_and_a_valid_crc(issued):
     assert zlib.crc32(bad.encode()) & 0xFFFFFFFF != crc
 
 
-def _nav_line_boxes(html):
-    """(pre box, [(text, line box)]) of the certificate's coefficient block, laid out."""
+def _nav_boxes(html):
+    """(box of the coefficient block, [[(text, line box)] of each column]), laid out."""
     wp, css, fonts = certificate._weasy()
     doc = wp.HTML(string=html, base_url=certificate.TEMPLATES.as_uri() + "/",
                   url_fetcher=certificate._fetcher()).render(stylesheets=[css],
                                                              font_config=fonts)
     for page in doc.pages:
         for box in page._page_box.descendants():
-            if getattr(box, "element_tag", None) == "pre" and \
-                    "nav" in (box.element.get("class") or ""):
-                lines = [(" ".join(getattr(t, "text", "") for t in d.descendants()), d)
-                         for d in box.descendants() if type(d).__name__ == "LineBox"]
-                return box, lines
+            if getattr(box, "element_tag", None) == "div" and \
+                    "nav" in (box.element.get("class") or "").split():
+                cols = [[(" ".join(getattr(t, "text", "") for t in d.descendants()), d)
+                         for d in pre.descendants() if type(d).__name__ == "LineBox"]
+                        for pre in box.children
+                        if getattr(pre, "element_tag", None) == "pre"]
+                return box, cols
     raise AssertionError("no coefficient block")
 
 
 @pytest.mark.parametrize("serial", ["AL15-00001", "S" * 40 + "-" + "9" * 40, "T" * 90])
 def test_printed_coefficient_block_keeps_every_line_in_its_box(issued, serial):
-    """The two-column block is filled to a fixed height (report.nav_rows): a wrapped
-    comment line (long lot or serial names) must not push the CRC line out of the box."""
+    """The two columns are filled in order to a fixed height (report.nav_columns): a
+    wrapped comment line (long lot or serial names) must not push the CRC line out of the
+    box, the right column starts right of the left one, and read column by column the
+    printed lines are the block's lines in order (what a copy from the PDF gives)."""
     res = copy.deepcopy(issued["res"])
     res["serial"] = serial
     block = report.nav_block(res)
     ctx = _ctx_stub(res, issued["cfg"])
-    ctx.update(nav_block=block, nav_rows=report.nav_rows(block))
-    pre, lines = _nav_line_boxes(certificate.render_certificate(ctx))
-    x1 = pre.content_box_x() + pre.width + 0.5
-    y1 = pre.content_box_y() + pre.height + 0.5
-    assert any("crc32" in t for t, _ in lines)
-    for text, ln in lines:
+    ctx.update(nav_block=block, nav=report.nav_columns(block))
+    box, cols = _nav_boxes(certificate.render_certificate(ctx))
+    assert len(cols) == 2 and all(cols)
+    x1 = box.content_box_x() + box.width + 0.5
+    y1 = box.content_box_y() + box.height + 0.5
+    assert any("crc32" in t for t, _ in cols[1])
+    for text, ln in cols[0] + cols[1]:
         assert ln.position_x + ln.width <= x1 and ln.position_y + ln.height <= y1, text
+        assert ln.position_y >= box.content_box_y() - 0.5, text
+    right_x = min(ln.position_x for _, ln in cols[1])
+    assert all(ln.position_x + ln.width <= right_x for _, ln in cols[0])
+    assert min(ln.position_y for _, ln in cols[1]) == pytest.approx(
+        min(ln.position_y for _, ln in cols[0]))
+    printed = "".join(t for t, _ in cols[0] + cols[1]).replace(" ", "")
+    assert printed == block.replace("\n", "").replace(" ", "")
+
+
+@pytest.mark.parametrize("n_lines", [1, 2, 7, 33])
+def test_nav_columns_split_in_order_and_hold_every_row(n_lines):
+    long = "# " + "x" * 130                       # wraps to 3 rows of a column
+    lines = [long] + [f"k{i:<15} = {i}" for i in range(n_lines - 1)]
+    block = "\n".join(lines)
+    nav = report.nav_columns(block)
+    left = nav["left"].split("\n") if nav["left"] else []
+    right = nav["right"].split("\n") if nav["right"] else []
+    assert left + right == lines                    # in order, no line split or lost
+    rows = [sum(-(-len(x) // report.NAV_CHARS_PER_LINE) for x in col) for col in (left, right)]
+    assert max(rows) <= nav["rows"]                 # the box is tall enough for either
+    est = [-(-len(x) // report.NAV_CHARS_PER_LINE) + (len(x) > report.NAV_CHARS_PER_LINE)
+           for x in lines]                          # rows a line may take (+1 where it wraps)
+    assert nav["rows"] <= -(-sum(est) // 2) + max(est)   # and not much taller than half
+    assert left
+
+
+needs_pdftoppm = pytest.mark.skipif(shutil.which("pdftoppm") is None and not os.environ.get("CI"),
+                                    reason="pdftoppm (poppler-utils) not installed")
+
+
+@needs_pdftoppm
+def test_two_block_coefficient_columns_draw_what_css_columns_drew(tmp_path):
+    """The block's two columns are two ``pre`` side by side (cheaper to lay out than CSS
+    columns): at 300 dpi every pixel is the one of the CSS multi-column box of that height
+    (column gap 6 mm, 0.4 pt rule) that the certificate used before."""
+    from PIL import Image, ImageChops
+
+    lines = [f"{'key%02d' % i:<17}= {1.0 / (i + 3)!r:<24} # mA/g" for i in range(33)]
+    nav = report.nav_columns("\n".join(lines))
+    h = "%.2f" % (nav["rows"] * 1.2 * 6.4)
+    page = ('<html><head><meta charset="utf-8"></head><body>'
+            '<div style="width: 160mm">{}</div></body></html>')
+    columns = ('<pre style="font-family: CertMono, monospace; font-size: 6.4pt; line-height: '
+               '1.2; background: #f6f6f6; border: 0.4pt solid #ccc; padding: 2mm; white-space: '
+               'pre-wrap; margin: 0; columns: 2; column-fill: auto; column-gap: 6mm; '
+               'column-rule: 0.4pt solid #ccc; box-sizing: content-box; overflow-wrap: anywhere; '
+               f'height: {h}pt">' + "\n".join(lines) + "</pre>")
+    blocks = (f'<div class="nav" style="height: {h}pt"><pre class="nav">{nav["left"]}</pre>'
+              f'<pre class="nav" style="margin-top: -{h}pt">{nav["right"]}</pre></div>')
+    imgs = []
+    for name, body in (("columns", columns), ("blocks", blocks)):
+        pdf = tmp_path / f"{name}.pdf"
+        pdf.write_bytes(certificate.html_to_pdf(page.format(body), variant=None))
+        subprocess.run(["pdftoppm", "-r", "300", "-png", "-singlefile", str(pdf),
+                        str(tmp_path / name)], check=True)
+        imgs.append(Image.open(tmp_path / f"{name}.png").convert("RGB"))
+    assert imgs[0].size == imgs[1].size
+    assert ImageChops.difference(*imgs).getbbox() is None       # not one pixel differs
+    # control: the comparison sees a shift of the right column by 0.5 pt
+    shifted = blocks.replace(f"margin-top: -{h}pt", f"margin-top: -{float(h) - 0.5:.2f}pt")
+    pdf = tmp_path / "shifted.pdf"
+    pdf.write_bytes(certificate.html_to_pdf(page.format(shifted), variant=None))
+    subprocess.run(["pdftoppm", "-r", "300", "-png", "-singlefile", str(pdf),
+                    str(tmp_path / "shifted")], check=True)
+    img = Image.open(tmp_path / "shifted.png").convert("RGB")
+    assert ImageChops.difference(imgs[0], img).getbbox() is not None
 
 
 def test_superseding_certificate_names_the_replaced_one(issued):
@@ -243,7 +317,8 @@ def _ctx_stub(res, cfg):
             "flags": report.flag_rows(res), "k0_range": None, "conv": report.conventions(res),
             "drift": {"lag_s": 120.0, "flag": 1 / 3, "reject": 1.0},
             "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
-            "content_sha256": "0" * 64, "nav_block": "", "nav_rows": 1, "budget": {}}
+            "content_sha256": "0" * 64, "nav_block": "",
+            "nav": report.nav_columns(""), "budget": {}}
 
 
 def test_fetcher_refuses_network_and_files_outside_templates(tmp_path):

@@ -448,7 +448,7 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
         "headline": headline(res),
         "content_sha256": content_sha256 or _csha(res),
         "nav_block": nav,
-        "nav_rows": nav_rows(nav),
+        "nav": nav_columns(nav),
         "budget": with_budget_tables(record.budget or {}, c),
     }
 
@@ -456,19 +456,43 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
 NAV_CHARS_PER_LINE = 60   # a column of the certificate's block holds 63 characters
 
 
+def _nav_wrapped(line):
+    """Printed rows of one line of the coefficient block (+ 1 where it wraps: breaks fall
+    at spaces, not at the edge of the column)."""
+    n = -(-len(line) // NAV_CHARS_PER_LINE)
+    return 1 if n <= 1 else n + 1
+
+
 def nav_rows(block):
-    """Lines per column of the two-column coefficient block on the certificate.
+    """Half of the printed rows of the coefficient block, rounded up.
 
-    The columns are filled in order up to a fixed height (no balancing
-    passes); the height holds half of the printed lines, counting a line
-    longer than a column (a long lot or serial name in the comment) as the
-    lines it wraps to, so the last line (the CRC) is never pushed out.
+    A line longer than a column (a long lot or serial name in the comment)
+    counts as the rows it wraps to, so the last line (the CRC) is never
+    pushed out of the box.
     """
-    def wrapped(line):  # + 1 for a line that wraps: breaks fall at spaces, not at the edge
-        n = -(-len(line) // NAV_CHARS_PER_LINE)
-        return 1 if n <= 1 else n + 1
+    return -(-sum(_nav_wrapped(line) for line in block.splitlines()) // 2)
 
-    return -(-sum(wrapped(line) for line in block.splitlines()) // 2)
+
+def nav_columns(block):
+    """The coefficient block as two columns filled in order: ``left``, ``right``, ``rows``.
+
+    The left column takes the first lines up to :func:`nav_rows` printed rows (at
+    least one line), the right one the rest; ``rows`` (the box's height in lines) is the longer of the two.
+    A line is never split between the columns.  The certificate prints them as two
+    blocks side by side (templates/certificate.css ``pre.nav``), which draws what CSS
+    columns filled to that height drew (tests/test_certificate.py compares the
+    pixels) at about a tenth of a certificate's PDF time: WeasyPrint lays multi-column
+    content out column by column, more than once (docs/performance.md).
+    """
+    lines = block.splitlines()
+    half = nav_rows(block)
+    used, k = 0, 0
+    while k < len(lines) and (k == 0 or used + _nav_wrapped(lines[k]) <= half):
+        used += _nav_wrapped(lines[k])
+        k += 1
+    rest = sum(_nav_wrapped(line) for line in lines[k:])
+    return {"left": "\n".join(lines[:k]), "right": "\n".join(lines[k:]),
+            "rows": max(used, rest, 1)}
 
 
 def nav_block(res):
