@@ -478,11 +478,12 @@ def nav_columns(block):
 
     The left column takes the first lines up to :func:`nav_rows` printed rows (at
     least one line), the right one the rest; ``rows`` (the box's height in lines) is
-    the longer of the two.  A line is never split between the columns.  The certificate prints them as two
-    blocks side by side (templates/certificate.css ``pre.nav``), which draws what CSS
-    columns filled to that height drew (tests/test_certificate.py compares the
-    pixels) at about a tenth of a certificate's PDF time: WeasyPrint lays multi-column
-    content out column by column, more than once (docs/performance.md).
+    the longer of the two.  A line is never split between the columns.  The
+    certificate prints them as two blocks side by side (templates/certificate.css
+    ``pre.nav``), which draws what CSS columns filled to that height drew
+    (tests/test_certificate.py compares the pixels) at about a tenth of a
+    certificate's PDF time: WeasyPrint lays multi-column content out column by
+    column, more than once (docs/performance.md).
     """
     lines = block.splitlines()
     half = nav_rows(block)
