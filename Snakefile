@@ -13,11 +13,10 @@ validate(config, "workflow/schemas/config.schema.yaml")
 include: "workflow/rules/common.smk"
 include: "workflow/rules/calibrate.smk"
 include: "workflow/rules/summary.smk"
-include: "workflow/rules/trends.smk"
 
 
 rule all:
     default_target: True
     input:
         get_all_outputs(),
-        rules.trends.output,
+        rules.issue.output,

@@ -219,7 +219,7 @@ def batch_accounting(results):
     Returns ``{"jobs", "processed", "batch_cpu_s"}``: the CPU time spent inside
     ``run_batch`` (all serials, the first one of each job with its imports included),
     summed over the jobs; the rest of a run's CPU time is interpreter start-up of the
-    jobs, Snakemake and the issue and trends jobs.
+    jobs, Snakemake and the issue job (register, summaries, trends).
     """
     jobs = processed = 0
     cpu = 0.0

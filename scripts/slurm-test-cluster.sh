@@ -10,7 +10,8 @@
 #     issue R1);
 #   * every job Snakemake gave the executor was submitted to SLURM, started and ended
 #     with exit status 0 in slurmctld's log, the calibration (calibrate_batch) jobs
-#     among them; the register writer (issue) and trends ran as local jobs.
+#     among them; the register writer (issue, which also writes the trends) ran as a
+#     local job.
 # It prints the wall time of both runs, where each SLURM job's time went and the load
 # of the (possibly shared) machine: docs/cluster.md quotes these figures.
 # The daemons it started are stopped by PID on exit, failure included.

@@ -260,3 +260,65 @@ def test_rule_writes_trends_and_a_lot_rerun_updates_them(tmp_path):
     assert [r["serials_listed"] for r in table] == ["1", "2"]
     assert table[1]["serials_accepted"] == "1"
     assert (res / "trends.html").stat().st_mtime_ns != html_mtime
+
+
+def _reg_rows(res):
+    from accelcal import register
+    with register.Register(res / ".accelcal" / "register.sqlite") as r:
+        return [(e["certificate_id"], e["content_sha256"], e["pdf_sha256"]) for e in r.entries()]
+
+
+@pytest.mark.slow
+def test_trends_are_the_issue_jobs_remade_when_deleted_and_a_trends_fault_fails_loudly(tmp_path):
+    """The trends are written by the issue job (one interpreter less at the end of a run):
+    deleted, they are remade byte-identical with no new revision; a fault in them (here a
+    broken trends template) fails the run with the traceback in issue.log, leaves no trends
+    file and no new register row, and the next run with the good template writes them
+    again.  Run from a copy of the repository (Snakemake keeps its metadata per working
+    directory), whose template the test can break."""
+    import os
+    import shutil
+
+    copy = tmp_path / "repo"
+    copy.mkdir()
+    for name in ("Snakefile", "scripts", "workflow", "templates", "config", "profiles",
+                 "README.md", "VERSION"):
+        src = ROOT / name
+        (shutil.copytree(src, copy / name, ignore=shutil.ignore_patterns("__pycache__"))
+         if src.is_dir() else shutil.copy2(src, copy / name))
+    arch, res = tmp_path / "archive", tmp_path / "results"
+    simulate.write_lot(arch, "LX-0", n_serials=1, seed=44,
+                       stand={"launches_s": [300, 300, 900], "ramp": False})
+
+    def run():
+        return subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
+                               f"archive={arch}", f"results={res}"], cwd=copy,
+                              capture_output=True, text=True, timeout=900,
+                              env={**os.environ, "PYTHONPATH": str(copy / "scripts")})
+
+    p = run()
+    assert p.returncode == 0, p.stderr[-3000:]
+    first = {n: (res / n).read_bytes() for n in ("trends.csv", "trends.html")}
+    rows = _reg_rows(res)
+    assert len(rows) == 1
+    (res / "trends.html").unlink()
+    p = run()
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert {n: (res / n).read_bytes() for n in first} == first
+    assert _reg_rows(res) == rows
+    t = copy / "templates" / "trends.html.j2"
+    good = t.read_text()
+    t.write_text(good + "\n{% if %}\n")              # the code changed: every job reruns
+    p = run()
+    assert p.returncode != 0
+    log = (res / ".accelcal" / "logs" / "issue.log").read_text()
+    assert "Traceback (most recent call last)" in log and "TemplateSyntaxError" in log
+    assert not (res / "trends.csv").exists() and not (res / "trends.html").exists()
+    assert (res / "LX-0" / "lot-summary.csv").exists()
+    assert _reg_rows(res) == rows                      # re-verified, nothing new issued
+    t.write_text(good)
+    p = run()
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert (res / "trends.csv").read_bytes() == first["trends.csv"]
+    assert (res / "trends.html").read_bytes() == first["trends.html"]
+    assert _reg_rows(res) == rows

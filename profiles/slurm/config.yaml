@@ -36,8 +36,8 @@ set-resources:
     runtime: 30
     cpus_per_task: 1
 
-# The issue job (register + lot summaries, one writer per run) and the trends job are
-# local rules: they run in the Snakemake process on the login node, not through sbatch.
+# The issue job (register + lot summaries + trends, one writer per run) is a local rule:
+# it runs beside the Snakemake process on the login node, not through sbatch.
 
 # Job status without accounting (no slurmdbd, sacct absent or disabled): squeue sees a
 # finished job only for MinJobAge seconds after its end (slurm.conf, default 300 s). The

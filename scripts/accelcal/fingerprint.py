@@ -39,7 +39,7 @@ from . import archive
 ROOT = Path(__file__).resolve().parents[2]
 
 #: top-level configuration keys that cannot change any serial's results: paths, job
-#: sizes, and the trends across lots (they rerun only the trends rule)
+#: sizes, and the trends across lots (they rerun only the issue job, which writes them)
 LOCATION_KEYS = ("archive", "results", "batch", "trends")
 #: keys inside a statement-relevant section that only locate a file
 LOCATION_SUBKEYS = {"register": ("path",)}

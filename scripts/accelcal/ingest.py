@@ -345,8 +345,8 @@ def _parse_plain(body, n_rows, columns, text_columns):
     """
     if "+" in body and body.count("+") != body.count("e+") + body.count("E+"):
         return None
-    # imported here, not with the module: the issue and trends jobs import accelcal.runner
-    # (and so this module) but read no CSV, and pandas costs ~0.25 s to import
+    # imported here, not with the module: the issue job imports accelcal.runner
+    # (and so this module) but reads no CSV, and pandas costs ~0.25 s to import
     import pandas as pd
 
     try:  # columns by position (no column index of names to build)

@@ -132,7 +132,7 @@ onstart:
     _p.write_text(_head)
 
 
-# trends.smk: every lot's summary (written by the issue job) and the lots' test dates
+# the issue job's trends: every lot's summary (written by that job) and the lots' test dates
 def get_trend_summaries(wildcards):
     return [str(Path(lot["out"]) / "lot-summary.csv") for lot in PLAN["lots"]]
 

@@ -1,8 +1,12 @@
 # After every batch: the run's one writer of the register, then every lot's rejected.json,
-# lot-summary.csv and lot-summary.html.  A local job (on SLURM it runs beside the Snakemake
-# process, never on several nodes at once).  Its receipt lists the summary files with their
-# sha256 (checked when the next run builds its DAG).  A rule over every lot's summaries
-# (e.g. trends) takes get_all_outputs() / the receipt as its input.
+# lot-summary.csv and lot-summary.html, then the trends across lots (trends.csv and
+# trends.html at the results root, from every lot's lot-summary.csv and the lots' test
+# dates; docs/trends.md).  One local job (on SLURM it runs beside the Snakemake process,
+# never on several nodes at once): the trends are computed in the same interpreter, so a
+# run starts one Python process less at its end.  Its receipt lists the summary files with
+# their sha256 (checked when the next run builds its DAG).  The job reruns when a batch
+# reran, a lot is added or removed, a lot's test date or the trends settings change, or
+# the code changes.
 
 
 localrules:
@@ -14,6 +18,8 @@ rule issue:
         manifests=get_manifests,
     output:
         receipt=state("issued.json"),
+        trends_csv=_esc(RESULTS / "trends.csv"),
+        trends_html=_esc(RESULTS / "trends.html"),
     log:
         state("logs", "issue.log"),
     conda:
@@ -26,5 +32,8 @@ rule issue:
         config_fingerprint=CONFIG_FP,
         code_fingerprint=CODE_FP,
         version=VERSION,
+        summaries=get_trend_summaries,
+        test_dates=get_trend_test_dates,
+        trends=config.get("trends", {}),
     script:
         "../scripts/run_summary.py"

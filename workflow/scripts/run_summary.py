@@ -1,13 +1,20 @@
-"""Snakemake entry point of rule issue (thin: see accelcal.runner.issue_run).
+"""Snakemake entry point of rule issue (thin: see accelcal.runner.issue_run, accelcal.trends).
 
-The run's one writer of the register, then every lot's summary files.  A
-fault is written with its traceback to the job's log before it is closed;
-the job then exits non-zero and nothing of the transaction is kept.
+The run's one writer of the register, then every lot's summary files, then the
+trends across lots from those summaries.  A fault is written with its traceback
+to the job's log before it is closed; the job then exits non-zero, nothing of the
+register's transaction is kept, and Snakemake removes the receipt and the trends
+files, so the next run redoes the job.
 """
 from accelcal.runner import issue_run, job_log
+from accelcal.trends import write_trends
 
 sm = snakemake  # noqa: F821 - injected by Snakemake's script directive
 with job_log(sm.log[0]) as log:
     counts = issue_run(sm.params.archive, sm.params.results, list(sm.input.manifests),
                        dict(sm.config), sm.output.receipt)
     print(f"register: {counts}", file=log)
+    write_trends(list(sm.params.summaries), dict(sm.params.test_dates), sm.output.trends_csv,
+                 sm.output.trends_html, dict(sm.params.trends),
+                 dict(sm.config).get("laboratory", {}))
+    print("trends: written", file=log)
