@@ -17,6 +17,7 @@ All functions are pure; units in every docstring (g = g_n = 9.80665 m/s^2, h, s)
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -164,21 +165,88 @@ def ar1_product(rho):
     """x -> R x for the AR(1) correlation matrix R[i, j] = rho^|i - j|, without forming R.
 
     R x = f + b - x with the forward recursion f[i] = x[i] + rho f[i-1] and the
-    backward one b[i] = x[i] + rho b[i+1] (both ``scipy.signal.lfilter``): O(n)
-    time and memory for n windows, where the n x n matrix of a month-long launch
+    backward one b[i] = x[i] + rho b[i+1] (:func:`ar1_recursion`, the bits of
+    ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``): O(n) time and
+    memory for n windows, where the n x n matrix of a month-long launch
     (26,000 windows of 100 s) would need 5 GB.  ``x``: shape (n,) or (n, m).
     """
-    from scipy.signal import lfilter
-
     def prod(x):
         x = np.asarray(x, float)
         if rho == 0.0:
             return x.copy()
-        f = lfilter([1.0], [1.0, -rho], x, axis=0)
-        b = lfilter([1.0], [1.0, -rho], x[::-1], axis=0)[::-1]
-        return f + b - x
+        m = x.reshape(x.shape[0], -1)
+        k = m.shape[1]
+        fb = np.empty((m.shape[0], 2 * k), order="F")   # [x, x reversed]: one sweep for both
+        fb[:, :k] = m
+        fb[:, k:] = m[::-1]
+        fb = _ar1_recursion_columns(fb, rho)
+        return (fb[:, :k] + fb[::-1, k:] - m).reshape(x.shape)
 
     return prod
+
+
+def ar1_recursion(x, rho):
+    """f[i] = x[i] + rho f[i-1] along axis 0 (f[0] = x[0]), x of shape (n,) or (n, m).
+
+    The bits of ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``, without
+    importing scipy.signal (≈ 0.3 s of a batch job's start-up).  lfilter runs
+    the transposed direct form: y[i] = z + 1.0 x[i], then z = x[i] 0.0 - y[i] (-rho),
+    z = +0 at the start (scipy/signal/_lfilter.cc, ``filt``);
+    :func:`_ar1_recursion_exact` does exactly these operations in Python.
+
+    The fast path is LAPACK's tridiagonal solve ``dgttrs`` (scipy.linalg) with
+    the unit lower-bidiagonal factor L (sub-diagonal -rho, no row interchanges)
+    and U = I: its forward sweep b[i+1] = b[i+1] - (-rho) b[i] is one rounded
+    product and one rounded sum per element, which equal lfilter's when every
+    x is finite and non-zero: x - (-rho) f = x + rho f exactly; lfilter's
+    z = x 0.0 - f (-rho) equals rho f when rho f is not zero, and adding the
+    signed zero x 0.0, or a zero z, to a non-zero x leaves x unchanged.  The
+    sweep through U (b[i] = (b[i] - 0 b[i+1] - 0 b[i+2]) / 1) is exact for
+    finite b (a zero of the forward sweep can only be +0, which it keeps).
+    Otherwise (a zero or non-finite x, n < 3, a non-finite result) the exact
+    loop.  ``tests/test_allan_port.py`` compares both with lfilter bit for bit.
+    """
+    x = np.asarray(x, float)
+    return _ar1_recursion_columns(x.reshape(x.shape[0], -1), rho).reshape(x.shape)
+
+
+@functools.lru_cache(maxsize=8)
+def _bidiagonal(n, rho):
+    """dgttrs factors of L (unit diagonal, sub-diagonal -rho) and U = I, n x n."""
+    return (np.full(n - 1, -rho), np.ones(n), np.zeros(n - 1), np.zeros(n - 2),
+            np.arange(1, n + 1, dtype=np.int32))
+
+
+def _ar1_recursion_columns(cols, rho):
+    """:func:`ar1_recursion` of the columns of an (n, m) array (not modified)."""
+    n = cols.shape[0]
+    rho = float(rho)
+    if n >= 3 and math.isfinite(rho) and cols.all() and np.isfinite(cols).all():
+        from scipy.linalg.lapack import dgttrs
+
+        s, info = dgttrs(*_bidiagonal(n, rho), np.array(cols, order="F"), overwrite_b=1)
+        if info == 0 and np.isfinite(s).all():
+            return s
+    return _ar1_recursion_exact(cols, rho)
+
+
+def _ar1_recursion_exact(x, rho):
+    """``lfilter([1.0], [1.0, -rho], x, axis=0)`` operation for operation (Python floats are
+    IEEE doubles: each operation rounds as the C code's)."""
+    x = np.asarray(x, float)
+    cols = x.reshape(x.shape[0], -1)
+    out = np.empty_like(cols)
+    a1 = (-float(rho)) / 1.0                        # a[1] / a[0]
+    b0, b1 = 1.0 / 1.0, 0.0 / 1.0                   # b = [1.0], zero-padded, / a[0]
+    for j in range(cols.shape[1]):
+        z = 0.0
+        ys = []
+        for xk in cols[:, j].tolist():
+            y = z + b0 * xk
+            ys.append(y)
+            z = xk * b1 - y * a1
+        out[:, j] = ys
+    return out.reshape(x.shape)
 
 
 def _drift_windows(time_s, bias_g, window_s):

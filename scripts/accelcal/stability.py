@@ -24,6 +24,9 @@ import math
 
 import numpy as np
 
+from . import allan_port
+from .allan_port import autocorr_noise_id_freq, lag1_acf  # noqa: F401 (re-exported)
+
 #: 1-sigma confidence level of the Allan intervals, erf(1/sqrt 2).
 ONE_SIGMA_CI = math.erf(1.0 / math.sqrt(2.0))
 #: Allan deviation of flicker (1/f) bias at its flat floor: sigma = 0.664 * B.
@@ -182,92 +185,33 @@ def _noise_alpha(y, m, last):
     return int(min(2, max(-2, a)))
 
 
-def lag1_acf(x):
-    """Lag-1 autocorrelation as ``allantools.ci.lag1_acf`` (Riley 2004, eq. 2), vectorised.
-
-    The same arithmetic in the same order, so the same bits: the library's
-    loops sum left to right (here ``np.cumsum``, which is sequential) and
-    square with ``pow`` (here ``np.float_power``, the C ``pow`` per element).
-    """
-    x = np.asarray(x, dtype=float)
-    mu = np.mean(x)
-    d = x - mu
-    a = np.cumsum(d[:-1] * d[1:])[-1] if d.size > 1 else 0
-    b = np.cumsum(np.float_power(d, 2))[-1]
-    return a / b
-
-
-def autocorr_noise_id_freq(x, af, dmin=0, dmax=2):
-    """``allantools.autocorr_noise_id(x, af, data_type="freq", dmin, dmax)[0]``.
-
-    The library's algorithm step by step (average by ``af``, remove the
-    linear drift, difference until the lag-1 rho < 0.25), with its pure-Python
-    lag-1 autocorrelation replaced by the identical vectorised :func:`lag1_acf`
-    (tests/test_fast_paths.py compares the two).
-
-    Returns
-    -------
-    int
-        Power-law exponent alpha of the frequency noise.
-
-    Raises
-    ------
-    NotImplementedError
-        Fewer than 30 averages (as the library).
-    """
-    from allantools.ci import detrend
-
-    y_cut = np.array(x[:len(x) - (len(x) % af)])
-    x = np.average(y_cut.reshape((len(y_cut) // af, af)), axis=1)
-    x = detrend(x, deg=1)
-    if len(x) < 30:
-        raise NotImplementedError
-    d = 0
-    while True:
-        r1 = lag1_acf(x)
-        rho = r1 / (1.0 + r1)
-        if d >= dmin and (rho < 0.25 or d >= dmax):
-            return int(-1.0 * np.round(2 * rho) - 2.0 * d)
-        x = np.diff(x)
-        d = d + 1
-
-
 @functools.lru_cache(maxsize=4096)
 def _edf_greenhall(alpha, m, N):
     """``allantools.edf_greenhall`` of the overlapping ADEV (d = 2), memoised.
 
-    A pure function of three integers that costs ≈ 0.3 ms (Greenhall's sums in
+    :func:`accelcal.allan_port.edf_greenhall` (the library's code).  A pure
+    function of three integers that costs ≈ 0.3 ms (Greenhall's sums in
     Python) and takes the same few values for every launch of a lot's serials.
     An exception (no EDF for that noise type) is raised again on every call.
     """
-    import allantools
-
-    return float(allantools.edf_greenhall(alpha=alpha, d=2, m=m, N=N, overlapping=True,
+    return float(allan_port.edf_greenhall(alpha=alpha, d=2, m=m, N=N, overlapping=True,
                                           modified=False))
 
 
 @functools.lru_cache(maxsize=4096)
 def _chi2_ppf(q, edf):
-    import scipy.stats
-
-    return scipy.stats.chi2.ppf(q, edf)
+    """``scipy.stats.chi2.ppf(q, edf)`` (:func:`accelcal.allan_port.chi2_ppf`), memoised."""
+    return allan_port.chi2_ppf(q, edf)
 
 
 def confidence_interval(dev, edf, ci=ONE_SIGMA_CI):
     """``allantools.confidence_interval(dev, edf, ci)``: the same arithmetic, same bits.
 
-    The chi-squared quantiles (``scipy.stats.chi2.ppf``, ≈ 0.1 ms a call) are
-    memoised per (level, edf): the EDFs repeat from serial to serial.
+    :func:`accelcal.allan_port.confidence_interval` with the chi-squared
+    quantiles memoised per (level, edf): the EDFs repeat from serial to serial.
     ``tests/test_fast_paths_overhead.py`` compares it with the library.
     """
-    ci_l = min(np.abs(ci), np.abs((ci - 1))) / 2
-    ci_h = 1 - ci_l
-    chi2_l = _chi2_ppf(ci_l, edf)
-    chi2_h = _chi2_ppf(ci_h, edf)
-    variance = dev * dev
-    var_l = float(edf) * variance / chi2_h    # NIST SP1065 eq. (45)
-    var_h = float(edf) * variance / chi2_l
-    return (np.sqrt(var_l), np.sqrt(var_h))
+    return allan_port.confidence_interval(dev, edf, ci, ppf=_chi2_ppf)
 
 
 def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0.25):
@@ -279,7 +223,8 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
         Reading times, s (regular grid; holes are interpolated, see
         :func:`regular_series`).
     bias_g : array_like
-        Bias, g.  Passed to ``allantools.oadev(..., data_type="freq")``: the
+        Bias, g.  Passed to ``allantools.oadev(..., data_type="freq")``
+        (:func:`accelcal.allan_port.oadev`, the library's code): the
         library's default (``"phase"``) would treat the bias as a time error
         and give a different, wrong curve.
     taus_s : array_like, optional
@@ -298,8 +243,6 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
         ``n_filled``, ``data_type``; ``None`` when the record is too short
         (fewer than 8 samples).
     """
-    import allantools
-
     dt, y, n_filled = regular_series(time_s, bias_g)
     n = y.size
     if n < 8:
@@ -307,8 +250,8 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
     rate = 1.0 / dt
     if taus_s is None:
         taus_s = octave_taus(n, dt, max_fraction)
-    taus_out, adev, _err, ns = allantools.oadev(y, rate=rate, data_type="freq",
-                                                 taus=np.asarray(taus_s, dtype=float))
+    taus_out, adev, _err, ns = allan_port.oadev(y, rate=rate, data_type="freq",
+                                                  taus=np.asarray(taus_s, dtype=float))
     lo, hi, edfs, alphas = [], [], [], []
     alpha = 0
     for tau, dev in zip(taus_out, adev):
@@ -319,7 +262,7 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
             edf = _edf_greenhall(alpha, m, n + 1)
             a, b = confidence_interval(dev, edf, ci)
         except Exception:  # noqa: BLE001 - fall back to the white-FM simple EDF
-            edf = float(allantools.edf_simple(n + 1, m, 0))
+            edf = float(allan_port.edf_simple(n + 1, m, 0))
             a, b = confidence_interval(dev, edf, ci)
         lo.append(float(a))
         hi.append(float(b))
