@@ -16,6 +16,10 @@ Definitions (see ``docs/error-model.md``):
   (``data_type="freq"``) data, with equivalent-degrees-of-freedom confidence
   intervals, the bias instability (flat minimum / 0.664) and the white-noise
   (velocity random walk) coefficient read at tau = 1 s.
+
+The Allan deviation, noise identification and EDF code is AllanTools'
+(LGPL-3.0-or-later), ported bit for bit into :mod:`accelcal.allan_port`, which
+keeps that licence; this module only calls it.
 """
 from __future__ import annotations
 
