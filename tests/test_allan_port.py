@@ -389,3 +389,6 @@ def test_the_module_keeps_the_lgpl_notice():
     assert "GNU Lesser General Public License" in head and "LGPL-3.0-or-later" in head
     assert "AllanTools 2024.06" in head and "https://github.com/aewallin/allantools" in head
     assert allantools.__version__ == "2024.06"
+    import pathlib
+    text = (pathlib.Path(allan_port.__file__).with_name("allan_port.LGPL-3.0.txt")).read_text()
+    assert text.lstrip().startswith("GNU LESSER GENERAL PUBLIC LICENSE") and "Version 3" in text

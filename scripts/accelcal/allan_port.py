@@ -11,7 +11,8 @@ within the otherwise unlicensed, internal ``accelcal`` package; the rest of the
 package only calls it.  This program is distributed in the hope that it will be
 useful, but WITHOUT ANY WARRANTY; without even the implied warranty of
 MERCHANTABILITY or FITNESS FOR A PARTICULAR PURPOSE.  See the GNU Lesser
-General Public License for more details: <https://www.gnu.org/licenses/>.
+General Public License for more details: <https://www.gnu.org/licenses/>; its
+text (as AllanTools 2024.06 ships it) is ``allan_port.LGPL-3.0.txt`` next to this file.
 
 Ported, step by step (same numpy calls, same arithmetic in the same order, so
 the same bits; ``tests/test_allan_port.py`` compares every function with the
