@@ -176,13 +176,25 @@ def ar1_product(rho):
             return x.copy()
         m = x.reshape(x.shape[0], -1)
         k = m.shape[1]
-        fb = np.empty((m.shape[0], 2 * k), order="F")   # [x, x reversed]: one sweep for both
-        fb[:, :k] = m
-        fb[:, k:] = m[::-1]
-        fb = _ar1_recursion_columns(fb, rho)
+        fb = _stack_reversed(m)                     # [x, x reversed]: one sweep for both
+        if _sweep_in_place(fb, rho):
+            out = fb[:, :k] + fb[::-1, k:] - m
+            if np.isfinite(out).all():              # no overflow: the sweep had lfilter's bits
+                return out.reshape(x.shape)
+            fb = _stack_reversed(m)
+        fb = _ar1_recursion_exact(fb, rho)
         return (fb[:, :k] + fb[::-1, k:] - m).reshape(x.shape)
 
     return prod
+
+
+def _stack_reversed(m):
+    """[m, m reversed along axis 0], Fortran-ordered (LAPACK's layout)."""
+    k = m.shape[1]
+    fb = np.empty((m.shape[0], 2 * k), order="F")
+    fb[:, :k] = m
+    fb[:, k:] = m[::-1]
+    return fb
 
 
 def ar1_recursion(x, rho):
@@ -198,16 +210,26 @@ def ar1_recursion(x, rho):
     the unit lower-bidiagonal factor L (sub-diagonal -rho, no row interchanges)
     and U = I: its forward sweep b[i+1] = b[i+1] - (-rho) b[i] is one rounded
     product and one rounded sum per element, which equal lfilter's when every
-    x is finite and non-zero: x - (-rho) f = x + rho f exactly; lfilter's
-    z = x 0.0 - f (-rho) equals rho f when rho f is not zero, and adding the
-    signed zero x 0.0, or a zero z, to a non-zero x leaves x unchanged.  The
-    sweep through U (b[i] = (b[i] - 0 b[i+1] - 0 b[i+2]) / 1) is exact for
-    finite b (a zero of the forward sweep can only be +0, which it keeps).
-    Otherwise (a zero or non-finite x, n < 3, a non-finite result) the exact
-    loop.  ``tests/test_allan_port.py`` compares both with lfilter bit for bit.
+    x is finite and non-zero and no value overflows: x - (-rho) f = x + rho f
+    exactly; lfilter's z = x 0.0 - f (-rho) equals rho f when rho f is not
+    zero, and adding the signed zero x 0.0, or a zero z, to a non-zero x leaves
+    x unchanged.  The sweep through U (b[i] = (b[i] - 0 b[i+1] - 0 b[i+2]) / 1)
+    is exact for finite b (a zero of the forward sweep can only be +0, which it
+    keeps).  Otherwise (a zero or non-finite x, n < 3, a non-finite result) the
+    exact loop.  That needs LAPACK's ``dgtts2`` to round each product and sum (no
+    fused multiply-add): so in the pinned scipy's OpenBLAS 0.3.30 (scalar SSE2
+    code, checked by disassembly); ``tests/test_allan_port.py`` compares both
+    paths with lfilter bit for bit, so another build that fused them would fail
+    there, not change a certificate unnoticed.
     """
     x = np.asarray(x, float)
-    return _ar1_recursion_columns(x.reshape(x.shape[0], -1), rho).reshape(x.shape)
+    cols = np.array(x.reshape(x.shape[0], -1), order="F")
+    if not (_sweep_in_place(cols, rho) and np.isfinite(cols).all()):
+        cols = _ar1_recursion_exact(x.reshape(x.shape[0], -1), rho)
+    return cols.reshape(x.shape)
+
+
+_DGTTRS = []
 
 
 @functools.lru_cache(maxsize=8)
@@ -217,17 +239,25 @@ def _bidiagonal(n, rho):
             np.arange(1, n + 1, dtype=np.int32))
 
 
-def _ar1_recursion_columns(cols, rho):
-    """:func:`ar1_recursion` of the columns of an (n, m) array (not modified)."""
+def _sweep_in_place(cols, rho):
+    """The recursion down the columns of the Fortran-ordered ``cols``, in place, by dgttrs.
+
+    Only where it is proven to give lfilter's bits (n >= 3, rho finite, every value
+    finite and non-zero): returns False, ``cols`` untouched, otherwise.  The caller
+    checks the result for overflow.
+    """
     n = cols.shape[0]
     rho = float(rho)
-    if n >= 3 and math.isfinite(rho) and cols.all() and np.isfinite(cols).all():
+    if n < 3 or not math.isfinite(rho) or not cols.all() or not np.isfinite(cols).all():
+        return False
+    if not _DGTTRS:
         from scipy.linalg.lapack import dgttrs
 
-        s, info = dgttrs(*_bidiagonal(n, rho), np.array(cols, order="F"), overwrite_b=1)
-        if info == 0 and np.isfinite(s).all():
-            return s
-    return _ar1_recursion_exact(cols, rho)
+        _DGTTRS.append(dgttrs)
+    out, info = _DGTTRS[0](*_bidiagonal(n, rho), cols, overwrite_b=1)
+    if info != 0 or out is not cols and not np.shares_memory(out, cols):
+        raise RuntimeError(f"dgttrs did not sweep in place (info {info})")
+    return True
 
 
 def _ar1_recursion_exact(x, rho):
