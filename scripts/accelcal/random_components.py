@@ -201,7 +201,7 @@ def ar1_recursion(x, rho):
     """f[i] = x[i] + rho f[i-1] along axis 0 (f[0] = x[0]), x of shape (n,) or (n, m).
 
     The bits of ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``, without
-    importing scipy.signal (≈ 0.3 s of a batch job's start-up).  lfilter runs
+    importing scipy.signal (≈ 0.45 s with the scipy.stats it imports).  lfilter runs
     the transposed direct form: y[i] = z + 1.0 x[i], then z = x[i] 0.0 - y[i] (-rho),
     z = +0 at the start (scipy/signal/_lfilter.cc, ``filt``);
     :func:`_ar1_recursion_exact` does exactly these operations in Python.
