@@ -119,3 +119,68 @@ def test_the_plan_and_its_cache_hold_what_read_lot_read(tmp_path):
         assert lot["fields"] == archive.lot_fields(r.meta)
         assert lot["names"] == [s["serial"] for s in r.meta["serials"]]
         assert [e for _, e in p["batches"][0]] == r.meta["serials"][:1]
+
+
+def _odd_tree(top):
+    """A lot folder whose serial folders hold what an archive may hold: nested and too-deep
+    folders, hidden files, links, a FIFO, an empty folder, non-ASCII and undecodable names."""
+    import os
+
+    lot = top / "L"
+    for s in ("AL15-1", "AL15-2"):
+        d = lot / s / "tumble" / "OA" / "T+20"
+        d.mkdir(parents=True)
+        for i in range(3):
+            (d / f"cycle{i}.csv").write_text("x" * (i + 1))
+        (lot / s / ".hidden").write_text("h")
+        (lot / s / "notes é.txt").write_text("n")
+        deep = lot / s
+        for k in range(9):
+            deep = deep / f"d{k}"
+        deep.mkdir(parents=True)
+        (deep / "too-deep.csv").write_text("z")
+        (lot / s / "empty").mkdir()
+    os.symlink(lot / "AL15-1" / "notes é.txt", lot / "AL15-1" / "link.csv")
+    os.symlink(lot / "AL15-2", lot / "AL15-1" / "dirlink")
+    os.mkfifo(lot / "AL15-2" / "fifo.csv")
+    os.close(os.open(os.fsencode(lot / "AL15-2") + b"/bad-\xff.csv", os.O_CREAT | os.O_WRONLY))
+    return lot
+
+
+def test_files_fingerprint_is_the_plain_walk_with_one_lstat_an_entry(tmp_path):
+    """files_fingerprint walks once (the walk's own lstat, names built on the way down): the
+    same sha256 as the plain walk with a second lstat and os.path.relpath per entry, and
+    _lot_data_files the same index, on a tree with every odd kind of entry."""
+    import hashlib
+    import os
+
+    lot = _odd_tree(tmp_path)
+    groups = [{"lot_index": 3, "lot_dir": str(lot),
+               "entries": [{"serial": "AL15-1"}, {"serial": "AL15-2"}]}]
+    h = hashlib.sha256()
+    seen = []
+    for e in groups[0]["entries"]:
+        for p, _k in archive.walk_tree(lot / e["serial"], hidden=True):
+            st = archive.lstat_kind(p)[1]
+            if st is None:
+                continue
+            rel = os.path.relpath(p, lot)
+            seen.append(rel)
+            h.update(f"3\0{rel}\0{st.st_size}\0{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
+    assert fingerprint.files_fingerprint(groups) == h.hexdigest()
+    assert any("fifo" in r for r in seen) and any("link" in r for r in seen)
+    assert any("\udcff" in r for r in seen) and not any("too-deep" in r for r in seen)
+    # a touch changes it
+    f = lot / "AL15-2" / "tumble" / "OA" / "T+20" / "cycle1.csv"
+    os.utime(f, ns=(1, 1))
+    assert fingerprint.files_fingerprint(groups) != h.hexdigest()
+    # the identical-data index: regular files within the size limit, by size
+    want = {}
+    for name in ("AL15-1", "AL15-2"):
+        for p, k in archive.walk_tree(lot / name):
+            st = archive.lstat_kind(p)[1] if k == "regular file" else None
+            if st is not None and 0 < st.st_size <= archive.MAX_FILE_BYTES:
+                want.setdefault(st.st_size, []).append(
+                    (name, p.relative_to(lot).as_posix(), p))
+    archive._LOT_FILES.clear()
+    assert archive._lot_data_files(lot, ["AL15-1", "AL15-2"])[0] == want

@@ -268,6 +268,44 @@ def walk_tree(root, hidden=False, max_depth=MAX_DEPTH):
             yield p, k
 
 
+def walk_tree_stat(root, hidden=False, max_depth=MAX_DEPTH):
+    """(path, relative name, kind, lstat result) of every entry under a real folder.
+
+    The entries of :func:`walk_tree`, in its order, with the ``lstat`` that gave
+    their kind (one ``os.DirEntry.stat`` each, not a second ``lstat``) and their
+    name relative to ``root`` (``/``-separated, as ``os.path.relpath`` gives it
+    for these paths; built as the walk goes down).  The result is None where the
+    entry could not be read (kind "unreadable entry (…)").
+    """
+    if not is_real_dir(root):
+        return
+    stack = [(Path(root), "", 0)]
+    while stack:
+        d, rel_d, depth = stack.pop()
+        out = []
+        try:
+            with os.scandir(d) as it:
+                for e in it:
+                    if e.name.startswith(".") and not hidden:
+                        continue
+                    try:
+                        st = e.stat(follow_symlinks=False)
+                        k = kind_of(st.st_mode)
+                    except OSError as err:
+                        st, k = None, f"unreadable entry ({err.strerror})"
+                    out.append((e.name, k, st))
+        except OSError:
+            continue
+        out.sort(key=lambda x: (x[0], x[1]))      # list_dir's order
+        for name, k, st in out:
+            rel = f"{rel_d}/{name}" if rel_d else name
+            if k == "folder":
+                if depth < max_depth:
+                    stack.append((d / name, rel, depth + 1))
+                continue
+            yield d / name, rel, k, st
+
+
 class LotError(Exception):
     """The whole lot cannot be processed; ``reasons`` as in rejected.json."""
 
@@ -846,11 +884,9 @@ def _lot_data_files(lot_dir, names):
         for name in names:
             if serial_name_problem(name) is not None:
                 continue
-            for p, k in walk_tree(Path(lot_dir) / name):
-                st = lstat_kind(p)[1] if k == "regular file" else None
-                if st is not None and 0 < st.st_size <= MAX_FILE_BYTES:
-                    by_size.setdefault(st.st_size, []).append(
-                        (name, p.relative_to(lot_dir).as_posix(), p))
+            for p, rel, k, st in walk_tree_stat(Path(lot_dir) / name):
+                if k == "regular file" and st is not None and 0 < st.st_size <= MAX_FILE_BYTES:
+                    by_size.setdefault(st.st_size, []).append((name, f"{name}/{rel}", p))
         _LOT_FILES.clear()              # one lot at a time: bounded memory
         _LOT_FILES[key] = (by_size, {})
     return _LOT_FILES[key]

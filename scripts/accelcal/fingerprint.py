@@ -29,7 +29,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 from pathlib import Path
 
 from . import archive
@@ -124,14 +123,14 @@ def files_fingerprint(groups):
         lot_dir = Path(g["lot_dir"])
         for e in g["entries"]:
             root = lot_dir / e["serial"]
-            # lstat, iterative, bounded depth: no link followed, no FIFO opened
-            for p, _kind in archive.walk_tree(root, hidden=True):
-                st = archive.lstat_kind(p)[1]
+            # lstat, iterative, bounded depth: no link followed, no FIFO opened; one
+            # lstat an entry (the walk's), names relative to the lot folder as relpath
+            # gives them (tests/test_fingerprint.py compares with the plain walk)
+            for _p, rel, _kind, st in archive.walk_tree_stat(root, hidden=True):
                 if st is None:
                     continue
-                rel = os.path.relpath(p, lot_dir)
-                h.update(f"{g['lot_index']}\0{rel}\0{st.st_size}\0{st.st_mtime_ns}\n"
-                         .encode(errors="surrogateescape"))
+                h.update(f"{g['lot_index']}\0{e['serial']}/{rel}\0{st.st_size}\0"
+                         f"{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
     return h.hexdigest()
 
 

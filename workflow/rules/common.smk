@@ -92,8 +92,16 @@ def get_batch_groups(wildcards):
     return _batches.batch_groups(PLAN, int(wildcards.batch))
 
 
+_FILES_FP = {}
+
+
 def get_batch_files_fingerprint(wildcards):
-    return _fingerprint.files_fingerprint(get_batch_groups(wildcards))
+    # once per batch and process: Snakemake asks for a job's params more than once while
+    # it builds the DAG, and each answer walks the batch's folders (O(N) lstat)
+    i = int(wildcards.batch)
+    if i not in _FILES_FP:
+        _FILES_FP[i] = _fingerprint.files_fingerprint(get_batch_groups(wildcards))
+    return _FILES_FP[i]
 
 
 def get_manifests(wildcards):
