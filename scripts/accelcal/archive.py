@@ -195,13 +195,8 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
         os.close(fd)
 
 
-def list_dir(path, hidden=False):
-    """Sorted [(name, kind)] of the entries of a folder, links not followed.
-
-    Hidden entries (``.name``: ``.snapshot``, ``.DS_Store``) are left out unless
-    ``hidden``.  The caller checks first that ``path`` itself is a real folder
-    (:func:`lstat_kind`); an unreadable folder gives [].
-    """
+def _scan(path, hidden):
+    """Sorted [(name, kind, lstat result or None)] of a folder's entries (see list_dir)."""
     out = []
     try:
         with os.scandir(path) as it:
@@ -209,13 +204,25 @@ def list_dir(path, hidden=False):
                 if e.name.startswith(".") and not hidden:
                     continue
                 try:
-                    k = kind_of(e.stat(follow_symlinks=False).st_mode)
+                    st = e.stat(follow_symlinks=False)
+                    k = kind_of(st.st_mode)
                 except OSError as err:
-                    k = f"unreadable entry ({err.strerror})"
-                out.append((e.name, k))
+                    st, k = None, f"unreadable entry ({err.strerror})"
+                out.append((e.name, k, st))
     except OSError:
         return []
-    return sorted(out)
+    out.sort(key=lambda x: (x[0], x[1]))
+    return out
+
+
+def list_dir(path, hidden=False):
+    """Sorted [(name, kind)] of the entries of a folder, links not followed.
+
+    Hidden entries (``.name``: ``.snapshot``, ``.DS_Store``) are left out unless
+    ``hidden``.  The caller checks first that ``path`` itself is a real folder
+    (:func:`lstat_kind`); an unreadable folder gives [].
+    """
+    return [(name, k) for name, k, _st in _scan(path, hidden)]
 
 
 def is_real_dir(path):
@@ -254,50 +261,25 @@ MAX_DEPTH = 6
 def walk_tree(root, hidden=False, max_depth=MAX_DEPTH):
     """(path, kind) of every entry under a real folder, links not followed, iteratively
     and at most ``max_depth`` folder levels deep (no recursion limit to hit)."""
-    if not is_real_dir(root):
-        return
-    stack = [(Path(root), 0)]
-    while stack:
-        d, depth = stack.pop()
-        for name, k in list_dir(d, hidden=hidden):
-            p = d / name
-            if k == "folder":
-                if depth < max_depth:
-                    stack.append((p, depth + 1))
-                continue
-            yield p, k
+    for p, _rel, k, _st in walk_tree_stat(root, hidden, max_depth):
+        yield p, k
 
 
 def walk_tree_stat(root, hidden=False, max_depth=MAX_DEPTH):
     """(path, relative name, kind, lstat result) of every entry under a real folder.
 
-    The entries of :func:`walk_tree`, in its order, with the ``lstat`` that gave
-    their kind (one ``os.DirEntry.stat`` each, not a second ``lstat``) and their
-    name relative to ``root`` (``/``-separated, as ``os.path.relpath`` gives it
-    for these paths; built as the walk goes down).  The result is None where the
-    entry could not be read (kind "unreadable entry (…)").
+    :func:`walk_tree`'s entries in its order, with the ``lstat`` that gave their
+    kind (one ``os.DirEntry.stat`` each, not a second ``lstat``) and their name
+    relative to ``root`` (``/``-separated, as ``os.path.relpath`` gives it for
+    these paths; built on the way down).  The result is None where the entry
+    could not be read (kind "unreadable entry (…)").
     """
     if not is_real_dir(root):
         return
     stack = [(Path(root), "", 0)]
     while stack:
         d, rel_d, depth = stack.pop()
-        out = []
-        try:
-            with os.scandir(d) as it:
-                for e in it:
-                    if e.name.startswith(".") and not hidden:
-                        continue
-                    try:
-                        st = e.stat(follow_symlinks=False)
-                        k = kind_of(st.st_mode)
-                    except OSError as err:
-                        st, k = None, f"unreadable entry ({err.strerror})"
-                    out.append((e.name, k, st))
-        except OSError:
-            continue
-        out.sort(key=lambda x: (x[0], x[1]))      # list_dir's order
-        for name, k, st in out:
+        for name, k, st in _scan(d, hidden):
             rel = f"{rel_d}/{name}" if rel_d else name
             if k == "folder":
                 if depth < max_depth:
