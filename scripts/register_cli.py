@@ -16,7 +16,8 @@ results root (``--results``, default the configuration's ``results``).
 registered file, carries the registered results (content hash of the
 embedded results.json), has the registered revision, carries a valid PAdES
 signature by the signer certificate recorded in results.json when that says
-"signed" (an unsigned draft is reported as such), and is not superseded; 1 otherwise.
+"signed" (an unsigned draft is reported as such), and is neither superseded nor
+withdrawn (its serial rejected on a later run); 1 otherwise.
 """
 from __future__ import annotations
 
@@ -49,8 +50,12 @@ def cmd_list(r, args):
         return 0
     cols = ("certificate_id", "revision", "issue_date", "status", "supersedes",
             "content_sha256")
-    table = [{**e, "status": "current" if e["superseded_by"] is None
-              else f"superseded by {e['superseded_by']}",
+    def status(e):
+        if e["superseded_by"] is not None:
+            return f"superseded by {e['superseded_by']}"
+        return f"WITHDRAWN {e['withdrawn_utc']}" if e.get("withdrawn_utc") else "current"
+
+    table = [{**e, "status": status(e),
               "supersedes": e["supersedes"] or "",
               "content_sha256": e["content_sha256"][:16]} for e in rows]
     w = {c: max([len(c)] + [len(str(t[c])) for t in table]) for c in cols}
@@ -94,7 +99,8 @@ def main(argv=None):
     p = sub.add_parser("list", help="list the issued certificates")
     p.add_argument("--lot")
     p.add_argument("--serial")
-    p.add_argument("--current", action="store_true", help="only entries not superseded")
+    p.add_argument("--current", action="store_true",
+                   help="only entries not superseded (withdrawn ones included, marked)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--verifications", action="store_true",
                    help="also list the software versions that re-verified each certificate")

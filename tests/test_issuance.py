@@ -445,3 +445,57 @@ def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypa
     (d / "S-3").rmdir()                    # its folder removed: rejected from the listing
     p = batches.plan(arch, res, cfg, cache=True)
     assert "no data folder S-3/" in p["lots"][0]["rejects"]["S-3"][0]["message"]
+
+
+def test_a_serial_rejected_on_a_later_run_has_its_certificate_withdrawn_then_reissued(tmp_path):
+    """Data corrected the wrong way: the rerun rejects the serial, deletes its certificate
+    and marks the registered one withdrawn (with the reason), so a kept copy no longer
+    verifies; accepted again (the data restored), it is issued as the next revision, which
+    supersedes the withdrawn one, never under the withdrawn id."""
+    arch, res = tmp_path / "archive", tmp_path / "results"
+    truths = simulate.write_lot(arch, "LW-9", n_serials=2, seed=21, stand=FAST_STAND)
+    s0, s1 = sorted(truths)
+    reg_path = res / ".accelcal" / "register.sqlite"
+    p = smk(arch, res)
+    assert p.returncode == 0, p.stderr[-3000:]
+    copy_r1 = (res / "LW-9" / s0 / "certificate.pdf").read_bytes()
+    other = {f: (res / "LW-9" / s1 / f).read_bytes() for f in ("results.json", "certificate.pdf")}
+    cyc = arch / "LW-9" / s0 / "tumble" / "OA" / "T+20" / "cycle1.csv"
+    good = cyc.read_bytes()
+    lines = good.decode().split("\n")
+    lines[10] = lines[10].replace(",FS,", ",FS,x")
+    cyc.write_text("\n".join(lines))
+    p = smk(arch, res)
+    assert p.returncode == 0, p.stderr[-3000:]
+    rejected = json.loads((res / "LW-9" / "rejected.json").read_text())
+    assert [r["serial"] for r in rejected] == [s0]
+    assert not (res / "LW-9" / s0 / "certificate.pdf").exists()
+    with register.Register(reg_path) as r:
+        e = r.get(f"CAL/LW-9/{s0}/R1")
+        assert e["withdrawn_utc"] and "cycle1.csv" in e["withdrawn_reason"]
+        assert e["withdrawn_reason"].startswith("serial rejected on a later run")
+        v = r.verify_pdf(copy_r1)
+        assert not v["ok"] and any(c["check"] == "current" and "withdrawn" in c["detail"]
+                                   for c in v["checks"])
+        assert r.get(f"CAL/LW-9/{s1}/R1")["withdrawn_utc"] is None
+    assert {f: (res / "LW-9" / s1 / f).read_bytes() for f in other} == other   # kept
+    assert "'withdrawn': 1" in (res / ".accelcal" / "logs" / "issue.log").read_text()
+    (tmp_path / "kept-copy.pdf").write_bytes(copy_r1)
+    cli = [sys.executable, str(ROOT / "scripts" / "register_cli.py"), "--register", str(reg_path)]
+    out = subprocess.run(cli + ["list"], capture_output=True, text=True, timeout=120).stdout
+    assert f"CAL/LW-9/{s0}/R1" in out and "WITHDRAWN" in out
+    p = subprocess.run(cli + ["verify", str(tmp_path / "kept-copy.pdf")], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 1 and "NOT VALID" in p.stdout and "withdrawn" in p.stdout
+    cyc.write_bytes(good)                                            # the data restored
+    p = smk(arch, res)
+    assert p.returncode == 0, p.stderr[-3000:]
+    new = json.loads((res / "LW-9" / s0 / "results.json").read_text())
+    assert new["certificate_id"] == f"CAL/LW-9/{s0}/R2"
+    assert new["supersedes"] == f"CAL/LW-9/{s0}/R1"
+    with register.Register(reg_path) as r:
+        assert r.verify_pdf(res / "LW-9" / s0 / "certificate.pdf")["ok"]
+        assert r.get(f"CAL/LW-9/{s0}/R1")["superseded_by"] == f"CAL/LW-9/{s0}/R2"
+        assert not r.verify_pdf(copy_r1)["ok"]
+        assert [e["certificate_id"] for e in r.entries()] == [
+            f"CAL/LW-9/{s0}/R1", f"CAL/LW-9/{s0}/R2", f"CAL/LW-9/{s1}/R1"]

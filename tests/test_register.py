@@ -27,7 +27,7 @@ def revision_for(reg, lot, serial, content_sha):
     cur = reg.current(lot, serial)
     if cur is None:
         return 1, None
-    if cur["content_sha256"] == content_sha:
+    if cur["content_sha256"] == content_sha and not cur["withdrawn_utc"]:
         return cur["revision"], cur["supersedes"]
     return cur["revision"] + 1, cur["certificate_id"]
 
@@ -127,12 +127,56 @@ def test_conflicting_content_under_an_existing_id_is_refused(tmp_path):
         assert len(reg.entries()) == 1
 
 
+def test_withdrawn_certificate_fails_verification_and_comes_back_only_as_a_new_revision(
+        tmp_path):
+    with register.Register(tmp_path / "reg.sqlite") as reg:
+        res = fake_results()
+        c1, pdf1, _ = issue(reg, res)
+        assert reg.verify_pdf(pdf1)["ok"]
+        why = "serial rejected on a later run: S1/tumble/OA/T+20/cycle1.csv line 11: bad"
+        assert reg.withdraw("L1", "S1", why) == c1
+        assert reg.withdraw("L1", "S1", "again") is None          # withdrawn once
+        assert reg.withdraw("L1", "nobody", why) is None          # nothing to withdraw
+        e = reg.get(c1)
+        assert e["withdrawn_utc"] and e["withdrawn_reason"] == why and e["superseded_by"] is None
+        v = reg.verify_pdf(pdf1)
+        cur = next(c for c in v["checks"] if c["check"] == "current")
+        assert not v["ok"] and not cur["ok"] and "withdrawn" in cur["detail"] \
+            and "cycle1.csv line 11" in cur["detail"]
+        # the same statement accepted again: the next revision, superseding the withdrawn one
+        c2, pdf2, state = issue(reg, res)
+        assert (c2, state) == ("CAL/L1/S1/R2", "issued")
+        assert reg.get(c1)["superseded_by"] == c2 and reg.get(c1)["withdrawn_utc"]
+        assert reg.verify_pdf(pdf2)["ok"] and not reg.verify_pdf(pdf1)["ok"]
+        assert reg.get(c2)["withdrawn_utc"] is None
+
+
+def test_a_register_of_the_previous_schema_gains_the_withdrawal_columns(tmp_path):
+    path = tmp_path / "old.sqlite"
+    db = sqlite3.connect(path)
+    db.execute("CREATE TABLE certificates (certificate_id VARCHAR(300) PRIMARY KEY, lot "
+               "VARCHAR(120) NOT NULL, serial VARCHAR(120) NOT NULL, revision INTEGER NOT NULL,"
+               " content_sha256 CHAR(64) NOT NULL, pdf_sha256 CHAR(64) NOT NULL, issue_date "
+               "CHAR(10) NOT NULL, supersedes VARCHAR(300), superseded_by VARCHAR(300), "
+               "software_version VARCHAR(200), recorded_utc VARCHAR(32) NOT NULL, "
+               "UNIQUE (lot, serial, revision))")
+    db.execute("INSERT INTO certificates VALUES ('CAL/L/S/R1', 'L', 'S', 1, ?, ?, '2026-01-01',"
+               " NULL, NULL, 'accelcal 0.0.9', '2026-01-01T00:00:00Z')", ("a" * 64, "b" * 64))
+    db.commit()
+    db.close()
+    with register.Register(path) as reg:
+        e = reg.get("CAL/L/S/R1")
+        assert e["content_sha256"] == "a" * 64 and e["withdrawn_utc"] is None
+        assert reg.withdraw("L", "S", "gone") == "CAL/L/S/R1"
+
+
 def test_schema_is_plain_sql_with_the_required_columns(tmp_path):
     register.Register(tmp_path / "reg.sqlite").close()
     db = sqlite3.connect(tmp_path / "reg.sqlite")
     cols = {r[1] for r in db.execute("PRAGMA table_info(certificates)")}
     assert {"certificate_id", "lot", "serial", "revision", "content_sha256", "issue_date",
-            "supersedes", "superseded_by", "pdf_sha256"} <= cols
+            "supersedes", "superseded_by", "pdf_sha256", "withdrawn_utc",
+            "withdrawn_reason"} <= cols
     assert register.parse_location("sqlite:///abs/r.db") == ("sqlite", "/abs/r.db")
     assert register.parse_location("postgresql://h/db")[0] == "postgresql"
     with pytest.raises(register.RegisterError):

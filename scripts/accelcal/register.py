@@ -3,7 +3,8 @@
 One row per issued certificate::
 
     certificate_id  lot  serial  revision  content_sha256  pdf_sha256  issue_date
-    supersedes  superseded_by  software_version  recorded_utc
+    supersedes  superseded_by  software_version  recorded_utc  withdrawn_utc
+    withdrawn_reason
 
 Rules (ISO/IEC 17025 §7.8.8):
 
@@ -23,6 +24,13 @@ Rules (ISO/IEC 17025 §7.8.8):
   configuration that defines the method) gives a new revision with a new id;
   the new row names the id it supersedes and the old row is kept, marked
   ``superseded_by``.
+* A certificate whose serial is rejected on a later run (its data corrected the
+  wrong way, its folder gone: the run deletes its results.json and PDF) is
+  **withdrawn**: its row is kept, with ``withdrawn_utc`` and
+  ``withdrawn_reason`` (:meth:`Register.withdraw`); :meth:`Register.verify_pdf`
+  fails a copy of it.  When the serial is accepted again, the next revision is
+  issued and supersedes the withdrawn one (a withdrawn certificate never comes
+  back under its own id).
 * One writer per run: chunk jobs only read the register (to pick revisions);
   the pipeline's ``issue`` job enters every certificate of the run in one
   transaction, after checking that each file exists with the hash it enters
@@ -44,7 +52,7 @@ from pathlib import Path
 ID_KEYS = ("certificate_id", "revision", "supersedes")
 #: provenance fields that name the software, not the statement (excluded from the hash)
 SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
-SCHEMA_VERSION = "2"
+SCHEMA_VERSION = "3"
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS certificates (
@@ -59,6 +67,8 @@ SCHEMA = [
     superseded_by    VARCHAR(300),
     software_version VARCHAR(200),
     recorded_utc     VARCHAR(32) NOT NULL,
+    withdrawn_utc    VARCHAR(32),
+    withdrawn_reason VARCHAR(2000),
     UNIQUE (lot, serial, revision)
 )""",
     """CREATE TABLE IF NOT EXISTS verifications (
@@ -77,9 +87,12 @@ SCHEMA = [
 MIGRATIONS = (("pdf_sha256", "CHAR(64) NOT NULL DEFAULT ''"),
               ("superseded_by", "VARCHAR(300)"),
               ("software_version", "VARCHAR(200)"),
-              ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"))
+              ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"),
+              ("withdrawn_utc", "VARCHAR(32)"),
+              ("withdrawn_reason", "VARCHAR(2000)"))
 COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
-           "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc")
+           "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc",
+           "withdrawn_utc", "withdrawn_reason")
 
 
 class RegisterError(RuntimeError):
@@ -301,11 +314,29 @@ class Register:
             self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
-                     None, software_version, _utc_now()))
+                     None, software_version, _utc_now(), None, None))
             if supersedes:
                 self._x("UPDATE certificates SET superseded_by = ? WHERE certificate_id = ?",
                         (cid, supersedes))
             return "issued"
+
+        return self._tx(work)
+
+    def withdraw(self, lot, serial, reason):
+        """Withdraw the serial's current certificate (its serial is now rejected).
+
+        Returns the certificate id withdrawn, or None when the serial has no entry
+        or its current one is already withdrawn.  The row is kept (its PDF hash
+        still identifies a copy); ``reason`` says why (at most 2,000 characters).
+        """
+        def work():
+            cur = self.current(lot, serial)
+            if cur is None or cur["withdrawn_utc"]:
+                return None
+            self._x("UPDATE certificates SET withdrawn_utc = ?, withdrawn_reason = ? WHERE "
+                    "certificate_id = ?", (_utc_now(), str(reason)[:2000],
+                                           cur["certificate_id"]))
+            return cur["certificate_id"]
 
         return self._tx(work)
 
@@ -398,9 +429,11 @@ class Register:
                   f"embedded revision {res.get('revision')} differs from the registered "
                   f"{entry['revision']}")
         check(*_signature_check(data, res))
-        sup = entry["superseded_by"]
-        check("current", sup is None, "not superseded" if sup is None
-              else f"superseded by {sup}; this certificate is withdrawn")
+        sup, wd = entry["superseded_by"], entry.get("withdrawn_utc")
+        check("current", sup is None and not wd,
+              f"superseded by {sup}; this certificate is withdrawn" if sup
+              else f"withdrawn {wd}: {entry.get('withdrawn_reason') or 'no reason recorded'}"
+              if wd else "not superseded, not withdrawn")
         return {"ok": all(c["ok"] for c in checks), "certificate_id": entry["certificate_id"],
                 "pdf_sha256": pdf_sha, "checks": checks, "entry": entry}
 

@@ -235,7 +235,10 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
       issuing software version); ``issue.action`` "kept" / "restored".  Only
       when the remade file cannot be byte-identical (another renderer) is a new
       revision issued ("reissued");
-    * another statement (or no entry): the next revision, "issued".
+    * another statement (or no entry): the next revision, "issued";
+    * the current entry is withdrawn (the serial was rejected since): the next
+      revision, "issued", also for the same statement -- a withdrawn certificate
+      never comes back under its own id.
 
     Nothing is written to the register here (one writer per run:
     :func:`register_statuses`).
@@ -257,7 +260,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         # registered by a version whose hash covered the software fields: same statement
         legacy = cur["content_sha256"]
         cur = {**cur, "content_sha256": content_sha}
-    if cur is not None and cur["content_sha256"] == content_sha:
+    if cur is not None and not cur.get("withdrawn_utc") and cur["content_sha256"] == content_sha:
         rev, supersedes = cur["revision"], cur["supersedes"]
         issued_by = cur.get("software_version") or version
         res = results_json.with_ids(res0, lot, serial, rev, supersedes, issued_by)
@@ -426,7 +429,7 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                       flush=True)
                 if progress is not None:
                     progress(i, n, name, st["status"], skipped)
-            manifest["groups"].append({"lot_dir": str(lot_dir),
+            manifest["groups"].append({"lot_dir": str(lot_dir), "lot": meta["lot"],
                                        "out_dir": out_dir.relative_to(results_root).as_posix(),
                                        "serials": results_json.clean(statuses)})
     finally:
@@ -442,19 +445,21 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
     return manifest
 
 
-def register_statuses(register, results_root, manifests):
+def register_statuses(register, results_root, manifests, withdrawals=()):
     """Enter the accepted serials of ``manifests`` in the register: one transaction.
 
     The only writer of the register in a run.  Every certificate is checked
     first: its file must exist with the sha256 that is entered, else nothing
     is entered (a register never lists a certificate that does not exist).
     A statement already registered is re-verified: the software version (and
-    code fingerprint) that found it unchanged is recorded.
+    code fingerprint) that found it unchanged is recorded.  In the same
+    transaction, the current certificate of every serial now rejected is
+    withdrawn: ``withdrawals`` (:func:`withdrawn_serials`) as (lot, serial, reason).
 
     Returns
     -------
     dict
-        counts per action ("issued", "unchanged", "reverified").
+        counts per action ("issued", "unchanged", "reverified", "withdrawn").
     """
     from .register import RegisterError
 
@@ -472,7 +477,7 @@ def register_statuses(register, results_root, manifests):
                                         f"{st['certificate_id']} is not registered")
                 todo.append((st, iss))
     code = fingerprint.code_sha256()
-    counts = {"issued": 0, "unchanged": 0, "reverified": 0}
+    counts = {"issued": 0, "unchanged": 0, "reverified": 0, "withdrawn": 0}
 
     def work():
         for st, iss in todo:
@@ -486,9 +491,40 @@ def register_statuses(register, results_root, manifests):
             counts[state] += 1
             counts["reverified"] += register.reverified(st["certificate_id"],
                                                         iss["verified_with"], code)
+        for lot, serial, reason in withdrawals:
+            counts["withdrawn"] += register.withdraw(lot, serial, reason) is not None
 
     register.transaction(work)
     return counts
+
+
+def withdrawn_serials(manifests, plan_lots=()):
+    """(lot, serial, reason) of every serial rejected in this run's batches or from lot.yaml.
+
+    ``manifests``: the batch manifests (each group names its ``lot``); ``plan_lots``:
+    the plan's lots, whose ``rejects`` are the serials refused from lot.yaml alone
+    (e.g. their data folder is gone).  A whole lot refused (its lot.yaml unreadable,
+    a duplicate lot id) withdraws nothing: that is the lot file's fault, not a
+    finding about its serials.
+    """
+    def why(reasons):
+        first = reasons[0] if reasons else {}
+        where = first.get("file") or "lot.yaml"
+        where += f" line {first['line']}" if first.get("line") else ""
+        more = f" (+{len(reasons) - 1} more)" if len(reasons) > 1 else ""
+        return f"serial rejected on a later run: {where}: {first.get('message', '?')}{more}"
+
+    out = []
+    for m in manifests:
+        for g in m["groups"]:
+            for st in g["serials"]:
+                if st["status"] == "rejected" and g.get("lot"):
+                    out.append((g["lot"], st["serial"], why(st.get("reasons") or [])))
+    for lot in plan_lots:
+        if lot.get("error") is None and (lot.get("fields") or {}).get("lot"):
+            for name, reasons in lot.get("rejects", {}).items():
+                out.append((lot["fields"]["lot"], name, why(reasons)))
+    return out
 
 
 def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
@@ -526,7 +562,9 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
                 (out_dir / n / f).unlink(missing_ok=True)
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, out_dir) as r:
-            register_statuses(r, out_dir.parent, [man])
+            lot_rejects = {"error": None, "fields": {"lot": meta["lot"]},
+                           "rejects": {n: bad[n] for n in serials if n in bad}}
+            register_statuses(r, out_dir.parent, [man], withdrawn_serials([man], [lot_rejects]))
     atomic_write(status_path, json_bytes(results_json.clean({"serials": statuses})))
 
 
@@ -627,13 +665,14 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
 
     results_root = Path(results_root)
     manifests = [json.loads(Path(p).read_text()) for p in manifest_paths]
-    counts = None
-    if cfg.get("register", {}).get("enabled", True):
-        with reg.open_register(cfg, results_root / "_") as r:
-            counts = register_statuses(r, results_root, manifests)
     kind, target = reg.parse_location(reg.register_location(cfg, results_root))
     p = batches.plan(archive_dir, results_root, cfg, target if kind == "sqlite" else None,
                      cache=True)
+    counts = None
+    if cfg.get("register", {}).get("enabled", True):
+        with reg.open_register(cfg, results_root / "_") as r:
+            counts = register_statuses(r, results_root, manifests,
+                                       withdrawn_serials(manifests, p["lots"]))
     by_out = {}
     for m in manifests:
         for g in m["groups"]:
