@@ -94,3 +94,47 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
     assert run() == 1
     assert {n: (res / LOT / n / "results.json").read_bytes() for n in before} == before
     assert (res / LOT / extra / "certificate.pdf").is_file()
+
+
+def test_a_serial_added_later_as_a_copy_gets_the_older_one_flagged_on_the_next_run(tmp_path):
+    """The copy check of a serial sees the serials that exist when it runs: a serial added
+    later whose files are copies of an issued one flags the copy at once; the older one,
+    unchanged, is recorded for the next run (results/<lot>/<serial>/.twins.json), which
+    processes it again: its certificate then flags the copy too (a new revision, the flags
+    being in the statement), and the run after that has nothing to do."""
+    arch, res = tmp_path / "archive", tmp_path / "results"
+    truths = simulate.write_lot(arch, LOT, n_serials=3, seed=77, stand=FAST_STAND)
+    a, c, b = sorted(truths)
+    R = {s: truths[s]["sense_resistor_ohm"] for s in truths}
+    stand = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **FAST_STAND}
+
+    def list_serials(names):
+        (arch / LOT / "lot.yaml").write_text(
+            simulate.lot_yaml_text(LOT, [(n, R[n]) for n in names], stand))
+
+    def run(*extra):
+        p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", *extra, "--config",
+                            f"archive={arch}", f"results={res}"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-4000:]
+        return p.stdout + p.stderr
+
+    shutil.rmtree(arch / LOT / b)
+    list_serials([a, c])
+    run()
+    assert flags_of(res, a) == [] and flags_of(res, c) == []
+    a_r1 = json.loads((res / LOT / a / "results.json").read_text())["certificate_id"]
+    # the stand later writes serial b's folder with a's recordings
+    shutil.copytree(arch / LOT / a, arch / LOT / b)
+    list_serials([a, c, b])
+    run()
+    assert len(flags_of(res, b)) == 1 and flags_of(res, a) == []
+    assert json.loads((res / LOT / a / ".twins.json").read_text()) == [b]
+    assert not (res / LOT / c / ".twins.json").exists()
+    run()                                          # the next run: a processed again
+    (f,) = flags_of(res, a)
+    assert f"are byte-identical to files of serial {b}" in f["message"]
+    r = json.loads((res / LOT / a / "results.json").read_text())
+    assert r["supersedes"] == a_r1 and r["revision"] == 2
+    assert flags_of(res, c) == []
+    assert "Nothing to be done" in run("--dry-run")

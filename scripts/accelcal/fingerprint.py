@@ -131,6 +131,13 @@ def files_fingerprint(groups):
                     continue
                 h.update(f"{g['lot_index']}\0{e['serial']}/{rel}\0{st.st_size}\0"
                          f"{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
+            # the issue job's record of later copies of this serial (stamps.TWINS_NAME):
+            # a new or changed one reruns the batch
+            st = archive.lstat_kind(Path(g["out_dir"]) / e["serial"] / ".twins.json")[1] \
+                if g.get("out_dir") else None
+            if st is not None:
+                h.update(f"{g['lot_index']}\0{e['serial']}\0twins\0{st.st_size}\0"
+                         f"{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
     return h.hexdigest()
 
 
@@ -141,7 +148,7 @@ def plan_fingerprint(p):
     return _sha256_json(body)
 
 
-def serial_stamp(lot_dir, meta, entry, cfg_sha, version):
+def serial_stamp(lot_dir, meta, entry, cfg_sha, version, twins=None):
     """The stamp (hex sha256) of one serial's inputs, settings and software.
 
     Over the serial's lot.yaml ``entry``, the lot-level fields of ``meta``
@@ -157,4 +164,6 @@ def serial_stamp(lot_dir, meta, entry, cfg_sha, version):
                         sort_keys=True, default=str).encode())
     for rel, sha in archive.serial_files(lot_dir, entry["serial"]):
         h.update(f"\n{rel}\0{sha}".encode())
+    if twins is not None:   # the issue job's record of later copies (stamps.incoming_twins)
+        h.update(("\ntwins\0" + json.dumps(twins)).encode())
     return h.hexdigest()

@@ -294,7 +294,10 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     verdicts = [v["verdict"] for v in issued.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
+    twins = sorted({t.split("/", 1)[0] for _, t in archive.identical_files(lot_dir, meta, serial)}
+                   - {serial})
     return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
+            "twins": twins,   # other serials whose data files are copies of this one's
             # the statement's verdict (issue 11: "partial" when something is not assessed)
             "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
@@ -393,7 +396,8 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
             for entry in g["entries"]:
                 i += 1
                 name = entry["serial"]
-                stamp = fingerprint.serial_stamp(lot_dir, meta, entry, cfg_fp, version)
+                stamp = fingerprint.serial_stamp(lot_dir, meta, entry, cfg_fp, version,
+                                                 stamps.incoming_twins(out_dir, name))
                 st = stamps.load_current(out_dir, name, stamp) if reuse else None
                 if st is not None and st["status"] == "accepted" and "issue" not in st:
                     st = None  # recorded by a version without the register fields
@@ -568,6 +572,38 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     atomic_write(status_path, json_bytes(results_json.clean({"serials": statuses})))
 
 
+def record_twins(out_dir, statuses):
+    """Record, for the next run, the copies a serial's own certificate does not flag.
+
+    The byte-identical data check of a serial compares it with the lot's serials of
+    the run that processes it; a serial added later whose files are copies of an
+    issued one flags the copy on its own certificate only.  For every accepted
+    serial X named as a twin by others, ``results/<lot>/X/.twins.json`` lists them
+    (sorted) when X's own status does not name them all, and is kept up to date once
+    it exists (an empty list when the copies are gone).  It enters X's stamp and its
+    batch's fingerprint (:func:`accelcal.stamps.incoming_twins`), so the next run
+    processes X again and its certificate flags the copy (a new revision: the flags
+    are in the statement).  Written only when its content changes.
+    """
+    from . import stamps
+
+    incoming = {}
+    for name, st in statuses.items():
+        if st.get("status") == "accepted":
+            for t in st.get("twins") or ():
+                incoming.setdefault(t, set()).add(name)
+    for name, st in statuses.items():
+        if st.get("status") != "accepted" or not archive.SERIAL_RE.match(name):
+            continue
+        want = sorted(incoming.get(name, ()))
+        have = stamps.incoming_twins(out_dir, name)
+        missing = set(want) - set(st.get("twins") or ())
+        if have is None and not missing:
+            continue
+        write_if_changed(Path(out_dir) / name / stamps.TWINS_NAME,
+                         (json.dumps(want) + "\n").encode())
+
+
 def write_if_changed(path, data: bytes):
     """atomic_write unless the file already holds exactly ``data`` (its mtime is kept)."""
     path = Path(path)
@@ -697,6 +733,7 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
                         (out / name / f).unlink(missing_ok=True)
             meta = {**lot["fields"], "serials": [{"serial": n} for n in lot["names"]]}
             paths = write_lot_summary(lot["dir"], out, meta, statuses, lot["warnings"], cfg)
+            record_twins(out, statuses)
         for q in paths:
             files[Path(q).relative_to(results_root).as_posix()] = batches.file_record(q)
     atomic_write(receipt, json_bytes({"register": counts, "files": files}))

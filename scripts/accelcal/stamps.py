@@ -60,6 +60,25 @@ def load_current(out_dir, serial, stamp):
     return rec["status"]
 
 
+TWINS_NAME = ".twins.json"
+
+
+def incoming_twins(out_dir, serial):
+    """The serials of the lot whose data files were found to be copies of this serial's,
+    as the issue job recorded them (``results/<lot>/<serial>/.twins.json``), or None.
+
+    Written by :func:`accelcal.runner.issue_run` when a serial processed later found
+    a copy of this one that this serial's own certificate does not flag (the copy
+    check of a serial only sees the serials that exist when it runs); it enters the
+    serial's stamp, so the next run processes the serial again and flags the copy.
+    """
+    try:
+        v = json.loads((Path(out_dir) / serial / TWINS_NAME).read_text())
+    except (OSError, ValueError):
+        return None
+    return sorted(str(x) for x in v) if isinstance(v, list) else None
+
+
 def clear(out_dir, serial):
     """Remove a serial's stamp (before it is processed again)."""
     try:
