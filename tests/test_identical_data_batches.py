@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import jsonschema
+import pytest
 import yaml
 from _contracts import spec_schema
 
@@ -96,6 +97,7 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
     assert (res / LOT / extra / "certificate.pdf").is_file()
 
 
+@pytest.mark.slow
 def test_a_serial_added_later_as_a_copy_gets_the_older_one_flagged_on_the_next_run(tmp_path):
     """The copy check of a serial sees the serials that exist when it runs: a serial added
     later whose files are copies of an issued one flags the copy at once; the older one,
