@@ -934,6 +934,13 @@ def identical_files(lot_dir, meta, serial):
     return sorted(out)
 
 
+def identical_serials(lot_dir, meta, serial):
+    """Sorted names of the other serials of the lot with a file identical to one of
+    ``serial``'s (:func:`identical_files`; memoised, so cheap after it)."""
+    return sorted({twin.split("/", 1)[0] for _, twin in identical_files(lot_dir, meta, serial)}
+                  - {serial})
+
+
 def identical_data_flags(lot_dir, meta, serial):
     """``quality_flags`` entries (code ``identical_data``) for :func:`identical_files`.
 

@@ -40,6 +40,9 @@ ROOT = Path(__file__).resolve().parents[2]
 #: top-level configuration keys that cannot change any serial's results: paths, job
 #: sizes, and the trends across lots (they rerun only the issue job, which writes them)
 LOCATION_KEYS = ("archive", "results", "batch", "trends")
+#: the issue job's record of later copies of a serial, ``results/<lot>/<serial>/.twins.json``
+#: (:func:`accelcal.stamps.incoming_twins`): in the serial's stamp and its batch's fingerprint
+TWINS_NAME = ".twins.json"
 #: keys inside a statement-relevant section that only locate a file
 LOCATION_SUBKEYS = {"register": ("path",)}
 
@@ -131,9 +134,9 @@ def files_fingerprint(groups):
                     continue
                 h.update(f"{g['lot_index']}\0{e['serial']}/{rel}\0{st.st_size}\0"
                          f"{st.st_mtime_ns}\n".encode(errors="surrogateescape"))
-            # the issue job's record of later copies of this serial (stamps.TWINS_NAME):
-            # a new or changed one reruns the batch
-            st = archive.lstat_kind(Path(g["out_dir"]) / e["serial"] / ".twins.json")[1] \
+            # the issue job's record of later copies of this serial (TWINS_NAME): a new
+            # or changed one reruns the batch
+            st = archive.lstat_kind(Path(g["out_dir"]) / e["serial"] / TWINS_NAME)[1] \
                 if g.get("out_dir") else None
             if st is not None:
                 h.update(f"{g['lot_index']}\0{e['serial']}\0twins\0{st.st_size}\0"

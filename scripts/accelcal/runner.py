@@ -294,10 +294,9 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     verdicts = [v["verdict"] for v in issued.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
-    twins = sorted({t.split("/", 1)[0] for _, t in archive.identical_files(lot_dir, meta, serial)}
-                   - {serial})
     return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
-            "twins": twins,   # other serials whose data files are copies of this one's
+            # the other serials whose data files are copies of this one's (record_twins)
+            "twins": archive.identical_serials(lot_dir, meta, serial),
             # the statement's verdict (issue 11: "partial" when something is not assessed)
             "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),

@@ -60,7 +60,7 @@ def load_current(out_dir, serial, stamp):
     return rec["status"]
 
 
-TWINS_NAME = ".twins.json"
+TWINS_NAME = fingerprint.TWINS_NAME
 
 
 def incoming_twins(out_dir, serial):
