@@ -162,12 +162,19 @@ def test_a_register_of_the_previous_schema_gains_the_withdrawal_columns(tmp_path
                "UNIQUE (lot, serial, revision))")
     db.execute("INSERT INTO certificates VALUES ('CAL/L/S/R1', 'L', 'S', 1, ?, ?, '2026-01-01',"
                " NULL, NULL, 'accelcal 0.0.9', '2026-01-01T00:00:00Z')", ("a" * 64, "b" * 64))
+    db.execute("CREATE TABLE register_info (name VARCHAR(60) PRIMARY KEY, value VARCHAR(200) "
+               "NOT NULL)")
+    db.execute("INSERT INTO register_info VALUES ('schema_version', '2')")
     db.commit()
     db.close()
     with register.Register(path) as reg:
         e = reg.get("CAL/L/S/R1")
         assert e["content_sha256"] == "a" * 64 and e["withdrawn_utc"] is None
         assert reg.withdraw("L", "S", "gone") == "CAL/L/S/R1"
+    db = sqlite3.connect(path)
+    assert db.execute("SELECT value FROM register_info WHERE name = 'schema_version'"
+                      ).fetchone() == (register.SCHEMA_VERSION,)
+    db.close()
 
 
 def test_schema_is_plain_sql_with_the_required_columns(tmp_path):

@@ -202,7 +202,10 @@ class Register:
         self._tx(lambda: [self._x(s) for s in SCHEMA] + [self._migrate()]
                  + [self._x("INSERT INTO register_info (name, value) SELECT ?, ? WHERE NOT "
                             "EXISTS (SELECT 1 FROM register_info WHERE name = ?)",
-                            ("schema_version", SCHEMA_VERSION, "schema_version"))])
+                            ("schema_version", SCHEMA_VERSION, "schema_version")),
+                    # a register migrated above now has this version's columns
+                    self._x("UPDATE register_info SET value = ? WHERE name = ?",
+                            (SCHEMA_VERSION, "schema_version"))])
 
     def _migrate(self):
         """Add columns missing from a register created by an earlier version (kept rows)."""
