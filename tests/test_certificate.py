@@ -214,7 +214,7 @@ def test_printed_coefficient_block_keeps_every_line_in_its_box(issued, serial):
     res["serial"] = serial
     block = report.nav_block(res)
     ctx = _ctx_stub(res, issued["cfg"])
-    ctx.update(nav_block=block, nav=report.nav_columns(block))
+    ctx.update(nav=report.nav_columns(block))
     box, cols = _nav_boxes(certificate.render_certificate(ctx))
     assert len(cols) == 2 and all(cols)
     x1 = box.content_box_x() + box.width + 0.5
@@ -317,7 +317,7 @@ def _ctx_stub(res, cfg):
             "flags": report.flag_rows(res), "k0_range": None, "conv": report.conventions(res),
             "drift": {"lag_s": 120.0, "flag": 1 / 3, "reject": 1.0},
             "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
-            "content_sha256": "0" * 64, "nav_block": "",
+            "content_sha256": "0" * 64,
             "nav": report.nav_columns(""), "budget": {}}
 
 

@@ -447,7 +447,6 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
         "overall_verdict": overall_verdict(res),
         "headline": headline(res),
         "content_sha256": content_sha256 or _csha(res),
-        "nav_block": nav,
         "nav": nav_columns(nav),
         "budget": with_budget_tables(record.budget or {}, c),
     }
