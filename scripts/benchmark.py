@@ -381,9 +381,9 @@ def run_measured(cmd, cwd, sample_s=0.1):
 
 
 def snakemake_cmd(archive, results, cores):
-    smk = Path(sys.executable).with_name("snakemake")
-    return [str(smk), "--cores", str(cores), "--quiet", "rules",
-            "--config", f"archive={archive}", f"results={results}"]
+    # what `make batch` runs (scripts/run_snakemake.py: snakemake, ended at once)
+    return [sys.executable, str(ROOT / "scripts" / "run_snakemake.py"), "--cores", str(cores),
+            "--quiet", "rules", "--config", f"archive={archive}", f"results={results}"]
 
 
 def output_mtimes(results, lot):

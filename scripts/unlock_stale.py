@@ -15,6 +15,8 @@ from pathlib import Path
 import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
+# a run is `snakemake ...` or `python scripts/run_snakemake.py ...` (make run / make batch)
+SNAKEMAKE_NAMES = ("snakemake", "run_snakemake.py")
 
 
 def snakemake_running_here():
@@ -22,7 +24,7 @@ def snakemake_running_here():
     for p in psutil.process_iter(["pid", "cmdline", "cwd"]):
         try:
             cmd = p.info["cmdline"] or []
-            if p.info["pid"] in me or not any(Path(c).name == "snakemake" for c in cmd[:3]):
+            if p.info["pid"] in me or not any(Path(c).name in SNAKEMAKE_NAMES for c in cmd[:3]):
                 continue
             if p.info["cwd"] and Path(p.info["cwd"]).resolve() == ROOT:
                 return True

@@ -13,11 +13,13 @@ from accelcal import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
+# what `make run` / `make batch` run: snakemake's command line, ended at once
+RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 
 
 def run_snakemake(archive, results, *extra):
-    return subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
+    return subprocess.run([*RUN_SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
                            f"archive={archive}", f"results={results}", *extra],
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
 
