@@ -7,10 +7,15 @@ For every lot size N this
    :func:`accelcal.simulate.write_lot` -- once, into a pool under the work
    folder (default ``bench-work/``, gitignored), in 2 processes; each lot of
    the benchmark hard-links its serials from the pool;
-2. runs the pipeline (``snakemake --cores 2``) on a fresh results folder and
-   measures wall time, CPU time of the whole process tree, the peak resident
-   set size of the largest single process of the tree (``ru_maxrss`` from
-   ``wait4``) and the peak of the tree's summed RSS (psutil sampling, 0.1 s);
+2. runs the pipeline (``scripts/run_snakemake.py --cores 2``, what ``make batch``
+   runs) on a fresh results folder and measures wall time, CPU time of the whole
+   process tree, the peak resident set size of the largest single process of the
+   tree (``ru_maxrss`` from ``wait4``) and the peak of the tree's summed RSS
+   (psutil sampling, 0.1 s); at N <= 200 (``--repeat-max-n``) three times
+   (``--repeats``), each into a fresh folder with its own reference render, and
+   the run with the median ratio is the row (runs of the same code differ by
+   ±0.04 in the ratio on this shared machine, more than a run's fixed cost at
+   N = 100);
 3. reruns it unchanged (the no-op rerun);
 4. appends one serial to lot.yaml and reruns, twice (the second lands in the
    chunk job of the first, so the per-serial stamps are exercised), counting
@@ -395,16 +400,17 @@ def changed(before, after):
     return sorted(s for s, m in after.items() if before.get(s) != m)
 
 
-def bench_size(n, pool, serials, work, cores, log):
-    lot = f"{LOT_PREFIX}-{n:04d}"
-    base = work / f"N{n:04d}"
-    if base.exists():
-        shutil.rmtree(base)
-    archive, results = base / "archive", base / "results"
-    build_lot(pool, serials[:n], archive, lot)
-    cmd = snakemake_cmd(archive, results, cores)
+def full_run(n, cmd, results, lot, log, k=None):
+    """One full run into a fresh ``results``, the reference render just before and after.
+
+    Returns the run's measurements, the reference (mean of before and after) and
+    ``per_serial_over_ref``.
+    """
+    if results.exists():
+        shutil.rmtree(results)
+    tag = f"N={n}" + (f" run {k}" if k else "")
     ref = measure_reference()
-    log(f"N={n}: reference render {ref['median_s']:.3f} s ({ref['pages']} pages); "
+    log(f"{tag}: reference render {ref['median_s']:.3f} s ({ref['pages']} pages); "
         "running the pipeline ...")
     full = run_measured(cmd, ROOT)
     if full["returncode"] != 0:
@@ -414,12 +420,42 @@ def bench_size(n, pool, serials, work, cores, log):
     ref = {"median_s": (ref["median_s"] + after_ref["median_s"]) / 2,
            "cpu_median_s": (ref["cpu_median_s"] + after_ref["cpu_median_s"]) / 2,
            "pages": ref["pages"], "before": ref, "after": after_ref}
+    log(f"{tag}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU; reference after "
+        f"the run {after_ref['median_s']:.3f} s; per-serial wall / ref "
+        f"{full['wall_s'] / n / ref['median_s']:.3f}")
+    return {"full": full, "reference": ref, "results": len(output_mtimes(results, lot)),
+            "accounting": batch_accounting(results),   # before a rerun rewrites the logs
+            "per_serial_over_ref": full["wall_s"] / n / ref["median_s"]}
+
+
+def bench_size(n, pool, serials, work, cores, log, repeats=1):
+    """Full run(s), no-op rerun and +1 serial twice at lot size ``n``.
+
+    With ``repeats`` > 1 the full run is made that many times, each into a fresh
+    results folder with its own reference render: the row's figures are those of the
+    run with the median ratio (on a shared machine, runs of the same code differ by
+    ±0.04 in the ratio; the no-op and +1 reruns follow the last run).
+    """
+    lot = f"{LOT_PREFIX}-{n:04d}"
+    base = work / f"N{n:04d}"
+    if base.exists():
+        shutil.rmtree(base)
+    archive, results = base / "archive", base / "results"
+    build_lot(pool, serials[:n], archive, lot)
+    cmd = snakemake_cmd(archive, results, cores)
+    runs = []
+    for k in range(1, repeats + 1):
+        runs.append(full_run(n, cmd, results, lot, log, k if repeats > 1 else None))
+        if k < repeats:
+            runs[-1]["full"].pop("output")
+    last = runs[-1]
+    med = sorted(runs, key=lambda r: r["per_serial_over_ref"])[(len(runs) - 1) // 2]
+    full, ref, acct, n_ok = med["full"], med["reference"], med["accounting"], med["results"]
     done = output_mtimes(results, lot)
-    n_ok = len(done)
-    acct = batch_accounting(results)     # before any rerun rewrites the logs
-    log(f"N={n}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU, "
-        f"{n_ok} results.json; reference after the run {after_ref['median_s']:.3f} s; "
-        "no-op rerun ...")
+    ratios = ", ".join(f"{r['per_serial_over_ref']:.3f}" for r in runs)
+    log(f"N={n}: {n_ok} results.json"
+        + (f"; ratios {ratios}, median {med['per_serial_over_ref']:.3f}" if repeats > 1 else "")
+        + "; no-op rerun ...")
     noop = run_measured(cmd, ROOT)
     after = output_mtimes(results, lot)
     noop_changed = changed(done, after)
@@ -434,12 +470,15 @@ def bench_size(n, pool, serials, work, cores, log):
         adds.append(add)
         log(f"N={n}: +1 serial ({n + k}) rerun {add['wall_s']:.1f} s, reprocessed "
             f"{len(add['reprocessed'])}: {', '.join(add['reprocessed'])}")
-    for r in (full, noop):
-        r.pop("output")
+    for r in (last["full"], noop):
+        r.pop("output", None)
     acct["outside_cpu_s"] = full["cpu_s"] - acct["batch_cpu_s"]
     row = {"N": n, "n_results": n_ok, "reference": ref, "full": full, "noop": noop,
            "noop_changed": noop_changed, "add_one": adds, "accounting": acct,
-           "per_serial_wall_s": full["wall_s"] / n}
+           "per_serial_wall_s": full["wall_s"] / n,
+           "runs": [{"wall_s": r["full"]["wall_s"], "cpu_s": r["full"]["cpu_s"],
+                     "reference_s": r["reference"]["median_s"],
+                     "per_serial_over_ref": r["per_serial_over_ref"]} for r in runs]}
     row["per_serial_over_ref"] = row["per_serial_wall_s"] / ref["median_s"]
     # load-robust companion: CPU per serial spread over the cores, over the reference's CPU
     row["per_serial_cpu_s"] = full["cpu_s"] / n
@@ -594,9 +633,12 @@ def table(rows, cores):
     for r in rows:
         adds = " / ".join(f"{a['wall_s']:.1f} ({len(a['reprocessed'])})" for a in r["add_one"])
         ref = r["reference"]
+        runs = r.get("runs", ())
+        each = (" (runs " + " / ".join(f"{x['per_serial_over_ref']:.2f}" for x in runs) + ")"
+                if len(runs) > 1 else "")
         out.append(f"| {r['N']} | {r['full']['wall_s']:.1f} | {r['full']['cpu_s']:.1f} | "
                    f"{r['per_serial_wall_s']:.3f} | {ref['median_s']:.3f} "
-                   f"({ref['cpu_median_s']:.3f}) | **{r['per_serial_over_ref']:.2f}** | "
+                   f"({ref['cpu_median_s']:.3f}) | **{r['per_serial_over_ref']:.2f}**{each} | "
                    f"{r['cpu_estimate_over_ref']:.2f} | {r['full']['peak_rss_MB']:.0f} | "
                    f"{r['full']['peak_tree_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} | "
                    + ("–" if r["full"]["others_cpu_s"] is None else
@@ -640,6 +682,11 @@ def main(argv=None):
     ap.add_argument("--workdir", default=os.environ.get("BENCH_WORK", str(ROOT / "bench-work")))
     ap.add_argument("--json", default=None, help="write all measurements to this file "
                     "(default: WORKDIR/bench.json)")
+    ap.add_argument("--repeats", type=int, default=3, metavar="R",
+                    help="full runs at each size up to --repeat-max-n; the run with the "
+                         "median per-serial ratio is reported and judged")
+    ap.add_argument("--repeat-max-n", type=int, default=200, metavar="N",
+                    help="largest size run --repeats times (larger sizes: once)")
     ap.add_argument("--breakdown", type=int, default=4, metavar="K",
                     help="serials timed stage by stage in one process (0: skip)")
     ap.add_argument("--grouping", type=int, default=20, metavar="LOTS",
@@ -686,7 +733,8 @@ def main(argv=None):
         log(f"breakdown: {bd['total_cpu_s']:.3f} CPU s per serial in one process"
             + (f", {bd['pair']['total_cpu_s']:.3f} with two at once" if "pair" in bd else "")
             + f"; reference render {ref['cpu_median_s']:.3f} CPU s")
-    rows = [bench_size(n, pool, serials, work, a.cores, log) for n in sizes]
+    rows = [bench_size(n, pool, serials, work, a.cores, log,
+                       a.repeats if n <= a.repeat_max_n else 1) for n in sizes]
     grouping = bench_grouping(pool, serials, work, a.cores, log, a.grouping) \
         if a.grouping > 0 else None
     lotyaml = bench_lotyaml(pool, serials, work, a.cores, log, sorted(a.lotyaml),
