@@ -663,10 +663,15 @@ def verdicts(rows):
                     max(len(a["reprocessed"]) for a in r["add_one"]), 1, ok))
     for n in sorted(by):
         if 2 * n in by:
-            q = by[2 * n]["full"]["wall_s"] / by[n]["full"]["wall_s"]
-            qc = by[2 * n]["full"]["cpu_s"] / by[n]["full"]["cpu_s"]
-            out.append((f"T({2 * n})/T({n}), wall (CPU time ratio {qc:.2f})", q,
-                        TARGETS["scaling"], q <= TARGETS["scaling"]))
+            # each wall in units of its own run's reference render: the machine's speed
+            # drifts between the runs of the two sizes (as for the per-serial ratio)
+            a, b = by[n], by[2 * n]
+            q = (b["full"]["wall_s"] / b["reference"]["median_s"]) \
+                / (a["full"]["wall_s"] / a["reference"]["median_s"])
+            raw = b["full"]["wall_s"] / a["full"]["wall_s"]
+            qc = b["full"]["cpu_s"] / a["full"]["cpu_s"]
+            out.append((f"T({2 * n})/T({n}), wall in reference renders (raw wall {raw:.2f}, "
+                        f"CPU time {qc:.2f})", q, TARGETS["scaling"], q <= TARGETS["scaling"]))
     out.append((f"peak RSS of any one process, N={big} (MB)", by[big]["full"]["peak_rss_MB"],
                 TARGETS["peak_rss_MB"], by[big]["full"]["peak_rss_MB"] <= TARGETS["peak_rss_MB"]))
     return out

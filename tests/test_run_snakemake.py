@@ -1,19 +1,13 @@
 """scripts/run_snakemake.py: snakemake's command line, without the wait at exit."""
-import importlib.util
 import subprocess
 import sys
 import threading
 from pathlib import Path
 
+from _scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 WRAPPER = ROOT / "scripts" / "run_snakemake.py"
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("run_snakemake", WRAPPER)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_pending_timers_are_cancelled_and_never_fire():
@@ -21,7 +15,7 @@ def test_pending_timers_are_cancelled_and_never_fire():
     t = threading.Timer(600, lambda: fired.append(1))
     t.start()
     try:
-        assert _module().cancel_idle_timers() >= 1
+        assert load_script("run_snakemake").cancel_idle_timers() >= 1
         t.join(timeout=10)
         assert not t.is_alive()
         assert fired == []
