@@ -2,12 +2,10 @@
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
-from _scripts import load_script
+from _scripts import SCRIPTS, load_script
 
-ROOT = Path(__file__).resolve().parents[1]
-WRAPPER = ROOT / "scripts" / "run_snakemake.py"
+WRAPPER = SCRIPTS / "run_snakemake.py"
 
 
 def test_pending_timers_are_cancelled_and_never_fire():
