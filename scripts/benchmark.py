@@ -420,12 +420,13 @@ def full_run(n, cmd, results, lot, log, k=None):
     ref = {"median_s": (ref["median_s"] + after_ref["median_s"]) / 2,
            "cpu_median_s": (ref["cpu_median_s"] + after_ref["cpu_median_s"]) / 2,
            "pages": ref["pages"], "before": ref, "after": after_ref}
+    full.pop("output")                   # only needed when the run fails (above)
+    ratio = full["wall_s"] / n / ref["median_s"]
     log(f"{tag}: {full['wall_s']:.1f} s wall, {full['cpu_s']:.1f} s CPU; reference after "
-        f"the run {after_ref['median_s']:.3f} s; per-serial wall / ref "
-        f"{full['wall_s'] / n / ref['median_s']:.3f}")
+        f"the run {after_ref['median_s']:.3f} s; per-serial wall / ref {ratio:.3f}")
     return {"full": full, "reference": ref, "results": len(output_mtimes(results, lot)),
             "accounting": batch_accounting(results),   # before a rerun rewrites the logs
-            "per_serial_over_ref": full["wall_s"] / n / ref["median_s"]}
+            "per_serial_over_ref": ratio}
 
 
 def bench_size(n, pool, serials, work, cores, log, repeats=1):
@@ -443,13 +444,10 @@ def bench_size(n, pool, serials, work, cores, log, repeats=1):
     archive, results = base / "archive", base / "results"
     build_lot(pool, serials[:n], archive, lot)
     cmd = snakemake_cmd(archive, results, cores)
-    runs = []
-    for k in range(1, repeats + 1):
-        runs.append(full_run(n, cmd, results, lot, log, k if repeats > 1 else None))
-        if k < repeats:
-            runs[-1]["full"].pop("output")
-    last = runs[-1]
-    med = sorted(runs, key=lambda r: r["per_serial_over_ref"])[(len(runs) - 1) // 2]
+    runs = [full_run(n, cmd, results, lot, log, k if repeats > 1 else None)
+            for k in range(1, repeats + 1)]
+    # the median; of an even number of runs the higher of the two middle ones
+    med = sorted(runs, key=lambda r: r["per_serial_over_ref"])[len(runs) // 2]
     full, ref, acct, n_ok = med["full"], med["reference"], med["accounting"], med["results"]
     done = output_mtimes(results, lot)
     ratios = ", ".join(f"{r['per_serial_over_ref']:.3f}" for r in runs)
@@ -470,8 +468,7 @@ def bench_size(n, pool, serials, work, cores, log, repeats=1):
         adds.append(add)
         log(f"N={n}: +1 serial ({n + k}) rerun {add['wall_s']:.1f} s, reprocessed "
             f"{len(add['reprocessed'])}: {', '.join(add['reprocessed'])}")
-    for r in (last["full"], noop):
-        r.pop("output", None)
+    noop.pop("output")
     acct["outside_cpu_s"] = full["cpu_s"] - acct["batch_cpu_s"]
     row = {"N": n, "n_results": n_ok, "reference": ref, "full": full, "noop": noop,
            "noop_changed": noop_changed, "add_one": adds, "accounting": acct,
