@@ -96,6 +96,21 @@ certificate:
   issue_date: null             # null: the lot's test date (never the wall clock)
   attach_results: true
 
+dcc:                           # Digital Calibration Certificate certificate.dcc.xml (docs/certificates.md)
+  country_code: UA             # ISO 3166-1 alpha-2 of the calibration and the laboratory (demo value: set yours)
+  language: en                 # ISO 639-1 of every text of the DCC
+  laboratory:                  # name and address: laboratory above
+    email: metrology@al15-lab.example.org
+    city: Kyiv
+    code: null                 # accreditation number / laboratory code; null: not stated
+  manufacturer: {name: AL-15 production, city: Kyiv, country_code: UA}   # of the item
+  customer:                    # the customer of a lot whose lot.yaml names none (in-house)
+    name: AL-15 production line 3 (in-house customer)
+    email: production-line-3@al15-lab.example.org
+    city: Kyiv
+    country_code: UA
+  customers: {}                # lot.yaml customer -> {email, city, country_code}; a named customer must be here
+
 signing:                       # PAdES signature of every certificate (docs/certificates.md)
   pkcs12: null                 # path of the PKCS#12 file (RSA key); null: certificates are unsigned drafts
   passphrase_env: null         # NAME of the environment variable holding its passphrase (never the passphrase)

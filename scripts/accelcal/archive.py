@@ -38,7 +38,8 @@ SERIAL_RE = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,%d}\Z" % (MAX_NAME_CHARS 
 #: serials' output folders (results/<lot>/...) or next to the lots (the register).
 RESERVED_NAMES = ("rejected.json", "lot-summary.csv", "lot-summary.html", "lot-summary.log",
                   "register.sqlite", "register.sqlite-journal", "register.sqlite-wal",
-                  "register.sqlite-shm", "results.json", "certificate.pdf")
+                  "register.sqlite-shm", "results.json", "certificate.pdf",
+                  "certificate.dcc.xml")
 #: The register's file name at the results root (config register.path default): no lot
 #: folder may be called so (nor its -journal/-wal/-shm companions).
 #: Largest lot.yaml read, bytes (a 500-serial lot.yaml is ~40 kB); refused before parsing.

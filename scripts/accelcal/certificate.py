@@ -18,7 +18,10 @@
   the issue date, and the PDF /ID is WeasyPrint's hash of the content.
 * The PDF is PDF/A-3b; ``results.json`` is embedded as an associated file
   with ``/AFRelationship /Data`` (ISO 19005-3), so the certificate carries its
-  machine-readable results.
+  machine-readable results; the Digital Calibration Certificate
+  ``certificate.dcc.xml`` (:mod:`accelcal.dcc`) with ``/AFRelationship
+  /Alternative`` (the same statement in another form), before signing: the PAdES
+  signature covers both.
 """
 from __future__ import annotations
 
@@ -332,6 +335,24 @@ def _deflate_streams(pdf):
         obj.compress = False
     _DEFLATED.clear()
     _DEFLATED.update(kept)
+
+
+def dcc_attachment(dcc_bytes, certificate_id):
+    """The attachment (:func:`html_to_pdf`) of the DCC: ``certificate.dcc.xml``, an
+    associated file with relationship "Alternative" (ISO 19005-3: an alternative
+    representation of the document's content).
+
+    Parameters
+    ----------
+    dcc_bytes : bytes
+        :func:`accelcal.dcc.build` output.
+    certificate_id : str
+    """
+    from .dcc import DSI_VERSION, FILE_NAME, SCHEMA_VERSION
+
+    return {"name": FILE_NAME, "data": dcc_bytes, "relationship": "Alternative",
+            "description": f"Digital Calibration Certificate {certificate_id} (PTB DCC "
+                           f"{SCHEMA_VERSION}, D-SI {DSI_VERSION})"}
 
 
 def render_certificate(context):

@@ -89,10 +89,11 @@ MIGRATIONS = (("pdf_sha256", "CHAR(64) NOT NULL DEFAULT ''"),
               ("software_version", "VARCHAR(200)"),
               ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"),
               ("withdrawn_utc", "VARCHAR(32)"),
-              ("withdrawn_reason", "VARCHAR(2000)"))
+              ("withdrawn_reason", "VARCHAR(2000)"),
+              ("dcc_sha256", "CHAR(64) NOT NULL DEFAULT ''"))
 COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
            "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc",
-           "withdrawn_utc", "withdrawn_reason")
+           "withdrawn_utc", "withdrawn_reason", "dcc_sha256")
 
 
 class RegisterError(RuntimeError):
@@ -195,6 +196,10 @@ class Register:
             uri = Path(target).resolve().as_uri() + "?mode=ro"
             self.db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
             self.db.execute("PRAGMA busy_timeout = 60000")
+            # a register not yet migrated (the issue job migrates it): its columns only
+            have = {d[0] for d in self.db.execute(
+                "SELECT * FROM certificates WHERE 1 = 0").description}
+            self._cols = tuple(c for c in COLUMNS if c in have)
             return
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
@@ -238,25 +243,30 @@ class Register:
         finally:
             self._depth -= 1
 
+    _cols = COLUMNS     # the columns read (fewer in a read-only, older register)
+
     def _row(self, r):
-        return None if r is None else dict(zip(COLUMNS, r))
+        if r is None:
+            return None
+        row = dict(zip(self._cols, r))
+        return {c: row.get(c, "" if c == "dcc_sha256" else None) for c in COLUMNS}
 
     # -- queries ----------------------------------------------------------------------------
     def get(self, cid):
         """The entry of certificate ``cid`` as a dict, or None."""
-        return self._row(self._x(f"SELECT {', '.join(COLUMNS)} FROM certificates "
+        return self._row(self._x(f"SELECT {', '.join(self._cols)} FROM certificates "
                                  "WHERE certificate_id = ?", (cid,)).fetchone())
 
     def by_pdf(self, pdf_sha):
         """Entries whose recorded PDF has sha256 ``pdf_sha``."""
         return [self._row(r) for r in self._x(
-            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE pdf_sha256 = ?",
+            f"SELECT {', '.join(self._cols)} FROM certificates WHERE pdf_sha256 = ?",
             (pdf_sha,)).fetchall()]
 
     def current(self, lot, serial):
         """The latest (not superseded) entry of a serial, or None."""
         return self._row(self._x(
-            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE lot = ? AND serial = ? "
+            f"SELECT {', '.join(self._cols)} FROM certificates WHERE lot = ? AND serial = ? "
             "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
 
     def entries(self, lot=None, serial=None, current_only=False):
@@ -270,7 +280,7 @@ class Register:
             params.append(serial)
         if current_only:
             where.append("superseded_by IS NULL")
-        sql = f"SELECT {', '.join(COLUMNS)} FROM certificates"
+        sql = f"SELECT {', '.join(self._cols)} FROM certificates"
         if where:
             sql += " WHERE " + " AND ".join(where)
         sql += " ORDER BY lot, serial, revision"
@@ -278,8 +288,11 @@ class Register:
 
     # -- issuing ----------------------------------------------------------------------------
     def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
-               software_version=None, legacy_sha=None):
+               software_version=None, legacy_sha=None, dcc_sha=""):
         """Enter an issued certificate (idempotent for an unchanged rerun).
+
+        ``dcc_sha`` is the sha256 of its certificate.dcc.xml ('' when none was made;
+        an entry made before the DCC keeps '').
 
         Returns
         -------
@@ -317,7 +330,7 @@ class Register:
             self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
-                     None, software_version, _utc_now(), None, None))
+                     None, software_version, _utc_now(), None, None, dcc_sha or ""))
             if supersedes:
                 self._x("UPDATE certificates SET superseded_by = ? WHERE certificate_id = ?",
                         (cid, supersedes))
@@ -431,6 +444,9 @@ class Register:
             check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
                   f"embedded revision {res.get('revision')} differs from the registered "
                   f"{entry['revision']}")
+        for c in _dcc_checks(att, entry, None if isinstance(pdf, (bytes, bytearray))
+                             else Path(pdf)):
+            check(*c)
         check(*_signature_check(data, res))
         sup, wd = entry["superseded_by"], entry.get("withdrawn_utc")
         check("current", sup is None and not wd,
@@ -448,6 +464,33 @@ class Register:
 
     def __exit__(self, *_exc):
         self.close()
+
+
+def _dcc_checks(att, entry, pdf_path):
+    """("DCC ...", ok, detail) checks of certificate.dcc.xml against the register's
+    ``dcc_sha256``: the attachment inside the PDF and, for a PDF on disk, the file
+    beside it.  An entry without ``dcc_sha256`` (issued before the DCC) has none."""
+    want = entry.get("dcc_sha256") or ""
+    if not want:
+        return [("DCC", True, "no DCC registered for this certificate (issued without one)")]
+    out = []
+    inner = att.get("certificate.dcc.xml")
+    if inner is None:
+        out.append(("embedded DCC", False, "no certificate.dcc.xml embedded in the PDF"))
+    else:
+        got = hashlib.sha256(inner[0]).hexdigest()
+        out.append(("embedded DCC", got == want and inner[1] == "Alternative",
+                    "sha256 of the embedded certificate.dcc.xml matches" if got == want
+                    and inner[1] == "Alternative" else f"embedded certificate.dcc.xml: sha256 "
+                    f"{got}, relationship {inner[1]}; registered {want}, Alternative"))
+    if pdf_path is not None:
+        beside = pdf_path.with_name("certificate.dcc.xml")
+        got = hashlib.sha256(beside.read_bytes()).hexdigest() if beside.is_file() else None
+        out.append(("DCC beside the PDF", got == want,
+                    f"sha256 of {beside.name} matches" if got == want else
+                    f"{beside} is missing" if got is None else
+                    f"sha256 {got} of {beside.name} differs from the registered {want}"))
+    return out
 
 
 def _signature_check(data, res):

@@ -517,11 +517,14 @@ def nav_block(res):
     return "\n".join(lines)
 
 
-def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256=""):
+def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256="", dcc_bytes=None):
     """PDF/A-3b bytes of the certificate, ``results_bytes`` embedded as results.json.
 
     The attachment is an associated file with relationship "Data"; it is
     omitted only when ``certificate.attach_results`` is false in the config.
+    ``dcc_bytes`` (the DCC, :func:`accelcal.dcc.build`) is embedded as
+    certificate.dcc.xml, relationship "Alternative"
+    (:func:`accelcal.certificate.dcc_attachment`), before the signature.
     Every date inside the PDF is the issue date (byte-reproducible output).
     When results.json's ``signature`` says "signed", the PDF is then PAdES-signed
     (:func:`accelcal.certificate.sign_pdf`: an incremental update carrying the
@@ -535,6 +538,8 @@ def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256=""):
                     "description": f"machine-readable results of certificate "
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
+    if dcc_bytes is not None:
+        att.append(certificate.dcc_attachment(dcc_bytes, res["certificate_id"]))
     assets = {p["name"]: p["data"]
               for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]}
     pdf = certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],

@@ -213,13 +213,24 @@ def _json_value(o, level, parts, _active=None):
     _active.discard(id(o))
 
 
-def _embedded_results(pdf_bytes):
+def _embedded(pdf_bytes, name):
+    """Bytes of the attachment ``name`` of a PDF (None when absent or unreadable)."""
     from . import certificate
 
     try:
-        return certificate.pdf_attachments(pdf_bytes).get("results.json", (None,))[0]
+        return certificate.pdf_attachments(pdf_bytes).get(name, (None,))[0]
     except Exception:  # noqa: BLE001 - unreadable PDF: it is not the issued one anyway
         return None
+
+
+def _previous(register, supersedes):
+    """``{"certificate_id", "pdf_sha256"}`` of the certificate ``supersedes`` names, from
+    the register (the DCC's previousReport), or None."""
+    if not supersedes or register is None:
+        return None
+    e = register.get(supersedes)
+    return None if e is None else {"certificate_id": e["certificate_id"],
+                                   "pdf_sha256": e["pdf_sha256"]}
 
 
 def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, register=None):
@@ -243,18 +254,27 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     Nothing is written to the register here (one writer per run:
     :func:`register_statuses`).
     """
-    from . import report
+    from . import dcc, report
     from .register import certificate_id, content_sha256, legacy_content_sha256
     from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
+    dcc.check(meta, cfg)            # what the DCC needs from the config: before the work
     out = calibrate(lot_dir, meta, serial_entry, cfg, version, cfg_sha)   # the record
     res0 = out.results
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
     sdir = Path(out_dir) / serial
     pdf_path, res_path = sdir / "certificate.pdf", sdir / "results.json"
+    dcc_path = sdir / dcc.FILE_NAME
     action, pdf, rbytes, legacy = None, None, None, None
+
+    def render(res):
+        """results.json, DCC and PDF bytes of ``res`` (the DCC embedded before signing)."""
+        rb = json_bytes(res)
+        xml = dcc.build(res, meta, cfg, _previous(register, res["supersedes"]))
+        return rb, xml, report.certificate_pdf(res, out, meta, cfg, rb, content_sha, xml)
+
     if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
             and legacy_content_sha256(res0, cur["software_version"]) == cur["content_sha256"]:
         # registered by a version whose hash covered the software fields: same statement
@@ -267,10 +287,12 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         on_disk = pdf_path.read_bytes() if pdf_path.is_file() else None
         if on_disk is not None and hashlib.sha256(on_disk).hexdigest() == cur["pdf_sha256"]:
             action, pdf = "kept", on_disk
-            rbytes = _embedded_results(on_disk) or json_bytes(res)
+            # the issued files are the ones embedded in the issued PDF
+            rbytes = _embedded(on_disk, "results.json") or json_bytes(res)
+            xml = _embedded(on_disk, dcc.FILE_NAME) or dcc.build(
+                res, meta, cfg, _previous(register, supersedes))
         else:
-            rbytes = json_bytes(res)
-            pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
+            rbytes, xml, pdf = render(res)
             if hashlib.sha256(pdf).hexdigest() == cur["pdf_sha256"]:
                 action = "restored"
             else:  # the issued file is gone and this software cannot remake it
@@ -282,12 +304,12 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         action = "issued"
     if pdf is None or action == "reissued":
         res = results_json.with_ids(res0, lot, serial, rev, supersedes)
-        rbytes = json_bytes(res)
-        pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
+        rbytes, xml, pdf = render(res)
     cid = certificate_id(lot, serial, rev)
     writes = [] if action == "kept" else [(pdf_path, pdf)]
-    if not res_path.is_file() or res_path.read_bytes() != rbytes:
-        writes.append((res_path, rbytes))
+    for path, data in ((res_path, rbytes), (dcc_path, xml)):
+        if not path.is_file() or path.read_bytes() != data:
+            writes.append((path, data))
     atomic_write_all(writes)
     issued = json.loads(rbytes)
     c = issued["coefficients"]
@@ -307,6 +329,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "notes": list(out.notes),
             "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
+                      "dcc_sha256": hashlib.sha256(xml).hexdigest(),
                       "issue_date": report.issue_date(meta, cfg),
                       "software_version": issued["provenance"]["software_version"],
                       "verified_with": version, "legacy_content_sha256": legacy}}
@@ -478,6 +501,11 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
                 if not p.is_file() or archive.sha256_file(p) != iss["pdf_sha256"]:
                     raise SoftwareFault(f"{p} is missing or is not the file the job made; "
                                         f"{st['certificate_id']} is not registered")
+                x = p.with_name("certificate.dcc.xml")
+                if iss.get("dcc_sha256") and (not x.is_file()
+                                              or archive.sha256_file(x) != iss["dcc_sha256"]):
+                    raise SoftwareFault(f"{x} is missing or is not the file the job made; "
+                                        f"{st['certificate_id']} is not registered")
                 todo.append((st, iss))
     code = fingerprint.code_sha256()
     counts = {"issued": 0, "unchanged": 0, "reverified": 0, "withdrawn": 0}
@@ -487,7 +515,8 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
             state = register.record(iss["lot"], st["serial"], st["revision"],
                                     st["certificate_id"], iss["content_sha256"],
                                     iss["pdf_sha256"], iss["issue_date"], st["supersedes"],
-                                    iss["software_version"], iss.get("legacy_content_sha256"))
+                                    iss["software_version"], iss.get("legacy_content_sha256"),
+                                    dcc_sha=iss.get("dcc_sha256", ""))
             if state == "pdf-differs":
                 raise RegisterError(f"{st['certificate_id']} is registered with other PDF "
                                     "bytes; not entered again")
@@ -541,6 +570,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     registered, no status written).
     """
     from . import register as reg
+    from . import stamps
 
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     meta, error, bad, _ = archive.read_lot(lot_dir)
@@ -561,7 +591,7 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
                 for n in serials]
     for n in serials:
         if n in bad and archive.SERIAL_RE.match(n):
-            for f in ("results.json", "certificate.pdf"):
+            for f in stamps.OUTPUTS:
                 (out_dir / n / f).unlink(missing_ok=True)
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, out_dir) as r:
@@ -697,6 +727,7 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     """
     from . import batches
     from . import register as reg
+    from . import stamps
 
     results_root = Path(results_root)
     manifests = [json.loads(Path(p).read_text()) for p in manifest_paths]
@@ -728,7 +759,7 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
             for name, reasons in lot["rejects"].items():
                 statuses[name] = {"serial": name, "status": "rejected", "reasons": reasons}
                 if archive.SERIAL_RE.match(name):
-                    for f in ("results.json", "certificate.pdf"):
+                    for f in stamps.OUTPUTS:
                         (out / name / f).unlink(missing_ok=True)
             meta = {**lot["fields"], "serials": [{"serial": n} for n in lot["names"]]}
             paths = write_lot_summary(lot["dir"], out, meta, statuses, lot["warnings"], cfg)

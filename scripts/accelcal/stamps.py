@@ -16,7 +16,7 @@ out the same:
   and the relative name and sha256 of every file under the serial's archive
   folder (:func:`accelcal.fingerprint.serial_stamp`);
 * ``status``: the serial's entry of the chunk status (accepted or rejected);
-* ``outputs``: sha256 of results.json and certificate.pdf as written.
+* ``outputs``: sha256 of results.json, certificate.pdf and certificate.dcc.xml as written.
 
 A serial is skipped only when the stamp matches *and* its outputs are still
 there with those hashes.  The stamp is deleted before a serial is processed
@@ -32,7 +32,7 @@ from . import fingerprint
 from .archive import sha256_file
 
 STAMP_NAME = ".stamp.json"
-OUTPUTS = ("results.json", "certificate.pdf")
+OUTPUTS = ("results.json", "certificate.pdf", "certificate.dcc.xml")
 
 #: the stamp and the configuration hash it takes live in :mod:`accelcal.fingerprint`
 #: (one rule for every hash of a run); kept here under the names the stamps use

@@ -1,7 +1,16 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 description: pipeline configuration
 type: object
-required: [archive, results, batch, programme, ingest, sanity, random, hysteresis, uncertainty, decision_rule, limits, laboratory, certificate, register]
+required: [archive, results, batch, programme, ingest, sanity, random, hysteresis, uncertainty, decision_rule, limits, laboratory, certificate, register, dcc]
+$defs:
+  dcc_contact:
+    type: object
+    required: [email, city, country_code]
+    properties:
+      name: {type: string, minLength: 1}
+      email: {type: string, minLength: 1}
+      city: {type: string, minLength: 1}
+      country_code: {type: string, pattern: "^[A-Z]{2}$"}
 properties:
   archive: {type: string}
   results: {type: string}
@@ -109,6 +118,31 @@ properties:
     properties:
       min_baseline_lots: {type: integer, minimum: 2}
       baseline_lots: {type: integer, minimum: 2}
+  dcc:
+    description: "Digital Calibration Certificate (docs/certificates.md); accelcal.dcc_contacts names a missing key"
+    type: object
+    required: [country_code, language, laboratory, manufacturer, customer]
+    properties:
+      country_code: {type: string, pattern: "^[A-Z]{2}$", description: "ISO 3166-1 alpha-2"}
+      language: {type: string, pattern: "^[a-z]{2}$", description: "ISO 639-1"}
+      laboratory:
+        type: object
+        required: [email, city]
+        properties:
+          email: {type: string, minLength: 1}
+          city: {type: string, minLength: 1}
+          code: {type: ["string", "null"]}
+      manufacturer:
+        type: object
+        required: [name]
+        properties:
+          name: {type: string, minLength: 1}
+          city: {type: ["string", "null"]}
+          country_code: {type: ["string", "null"], pattern: "^[A-Z]{2}$"}
+      customer: {$ref: "#/$defs/dcc_contact"}
+      customers:
+        type: object
+        additionalProperties: {$ref: "#/$defs/dcc_contact"}
   signing:
     type: object
     additionalProperties: false
