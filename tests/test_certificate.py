@@ -37,6 +37,9 @@ def run_lot(base, lot, cfg, n=1, seed=5, customer=None):
 def issued(tmp_path_factory):
     base = tmp_path_factory.mktemp("cert")
     cfg = load_cfg()
+    # the DCC needs the named customer's contact (config dcc.customers)
+    cfg["dcc"]["customers"] = {CUSTOMER: {"email": "qa@nav.example.org", "city": "Lviv",
+                                          "country_code": "UA"}}
     out, truths = run_lot(base, "LC-1", cfg, customer=CUSTOMER)
     s = next(iter(truths))
     pdf = (out / s / "certificate.pdf").read_bytes()
@@ -127,11 +130,11 @@ def test_results_json_keeps_what_the_page_leaves_out(issued):
 
 def test_results_json_is_embedded_as_associated_data_file(issued):
     att = certificate.pdf_attachments(issued["pdf"])
-    assert set(att) == {"results.json"}
+    assert set(att) == {"results.json", "certificate.dcc.xml"}
     data, rel = att["results.json"]
     assert data == issued["res_bytes"]            # byte for byte the file beside the PDF
     assert rel == "Data"
-    assert certificate.pdf_catalog_af(issued["pdf"]) == ["results.json"]
+    assert certificate.pdf_catalog_af(issued["pdf"]) == ["results.json", "certificate.dcc.xml"]
 
 
 def test_pdfa3b_is_declared(issued):

@@ -335,6 +335,16 @@ ENTRY_EDITS = {                                # serial -> (lot.yaml entry text,
              "serial 0123 is written without quotes, so YAML reads it as the octal number 83"),
 }
 GOOD_LOT = "LH-GOOD"
+#: text of the good lot's lot.yaml that is markup in XML: the DCC must carry it as text
+XML_TEXT = {"operator": 'I. P </dcc:content><x a="1">&amp;</x> "q" \'a\' ]]>',
+            "model": "OIH-5E <!-- c --> &lt; <?pi x?>", "id": "STAND-2 <![CDATA[ x ]]>"}
+
+
+def xml_hostile(text):
+    """The good lot.yaml with :data:`XML_TEXT` as its operator, first model and stand id."""
+    return (text.replace("operator: I. Petrenko", f"operator: {json.dumps(XML_TEXT['operator'])}")
+            .replace("model: OIH-5E", f"model: {json.dumps(XML_TEXT['model'])}")
+            .replace("  id: STAND-2", f"  id: {json.dumps(XML_TEXT['id'])}"))
 
 
 def lot_text(lot, entries):
@@ -434,7 +444,7 @@ def _build_and_run(base):
 
     # other lots: a good one, lot.yaml damaged in each way, lot.yaml that is no file
     good = lot_text("X", [("AL15-00001", R[sims[-1]])])
-    for lot, (edit, _, _) in {GOOD_LOT: (lambda t: t, 0, 0), **BAD_LOTS}.items():
+    for lot, (edit, _, _) in {GOOD_LOT: (xml_hostile, 0, 0), **BAD_LOTS}.items():
         (arch / lot).mkdir()
         (arch / lot / "lot.yaml").write_text(edit(good.replace("lot: X", f"lot: {lot}")))
         shutil.copytree(scratch / "BASE" / sims[-1], arch / lot / "AL15-00001")
@@ -545,6 +555,26 @@ def test_lot_yaml_not_a_regular_file_or_too_big_is_refused_unread(run):
 def test_good_lot_next_to_the_bad_ones_is_certified(run):
     assert rejected(run, GOOD_LOT) == {}
     assert (run["res"] / GOOD_LOT / "AL15-00001" / "certificate.pdf").is_file()
+
+
+def test_markup_in_lot_yaml_is_text_in_the_dcc(run):
+    from lxml import etree
+
+    from accelcal import certificate
+
+    d = run["res"] / GOOD_LOT / "AL15-00001"
+    xml = (d / "certificate.dcc.xml").read_bytes()
+    assert certificate.pdf_attachments(d / "certificate.pdf")["certificate.dcc.xml"] == (
+        xml, "Alternative")
+    root = etree.fromstring(xml)
+    texts = [e.text or "" for e in root.iter()]
+    assert XML_TEXT["operator"] in texts and XML_TEXT["model"] in texts
+    assert f"test stand {XML_TEXT['id']}" in texts
+    # nothing of it became markup: no element, comment, PI or CDATA section of its own
+    assert {etree.QName(e).namespace for e in root.iter() if isinstance(e.tag, str)} <= {
+        "https://ptb.de/dcc", "https://ptb.de/si"}
+    assert not [e for e in root.iter() if not isinstance(e.tag, str)]
+    assert b"<![CDATA[" not in xml and b"<?pi" not in xml and b"<!--" not in xml
 
 
 def test_hidden_folder_is_not_a_lot(run):
@@ -720,6 +750,9 @@ def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
 
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     cfg["register"] = {**cfg.get("register", {}), "enabled": False}
+    who = "W" * archive.MAX_TEXT_CHARS
+    cfg["dcc"]["customers"] = {who.replace("W", "C"): {"email": "c@x.example.org",
+                                                       "city": "C", "country_code": "UA"}}
     html = []
     real = certificate.html_to_pdf
     monkeypatch.setattr(certificate, "html_to_pdf", lambda h, *a, **k: (html.append(h), real(

@@ -49,7 +49,7 @@ def reg_rows(path):
 def snapshot(res, lot, serials):
     out = {}
     for s in serials:
-        for f in ("results.json", "certificate.pdf"):
+        for f in ("results.json", "certificate.pdf", "certificate.dcc.xml"):
             out[f"{s}/{f}"] = (res / lot / s / f).read_bytes()
     for f in ("lot-summary.csv", "lot-summary.html", "rejected.json"):
         out[f] = (res / lot / f).read_bytes()

@@ -50,7 +50,7 @@ def runs(tmp_path_factory):
 def test_results_and_certificates_are_byte_identical(runs):
     base, a, b, serials = runs
     for s in serials:
-        for f in ("results.json", "certificate.pdf"):
+        for f in ("results.json", "certificate.pdf", "certificate.dcc.xml"):
             x, y = (a / LOT / s / f).read_bytes(), (b / LOT / s / f).read_bytes()
             assert x == y, f"{s}/{f} differs between the two runs"
     for f in ("lot-summary.csv", "lot-summary.html", "rejected.json"):

@@ -176,6 +176,9 @@ def injected(tmp_path_factory):
                                 f"customer: {json.dumps(CUSTOMER)}")
     p.write_text(txt)
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    # the DCC takes the named customer's contact from the configuration
+    cfg["dcc"]["customers"] = {CUSTOMER: {"email": "<a>&@x.example.org", "city": "C",
+                                          "country_code": "UA"}}
     html = []
     orig = certificate.render_certificate
 
@@ -216,6 +219,17 @@ def test_data_text_appears_literally_in_the_pdf(injected):
     text = re.sub(r"\s+", " ", " ".join(certificate.pdf_page_texts(pdf.read_bytes())))
     assert "<b>Bold</b> {{ 7*7 }}" in text
     assert '<img src="file:///etc/passwd">' in text
+
+
+def test_data_text_is_text_in_the_dcc(injected):
+    from lxml import etree
+
+    xml = (injected["out"] / injected["serial"] / "certificate.dcc.xml").read_bytes()
+    root = etree.fromstring(xml)                   # well-formed despite the markup
+    texts = {e.text for e in root.iter()}
+    assert OPERATOR in texts and CUSTOMER in texts and "<a>&@x.example.org" in texts
+    assert not any(etree.QName(e).localname in ("b", "script", "img") for e in root.iter())
+    assert b"&lt;script&gt;" in xml and b"<script>" not in xml
 
 
 def test_data_text_is_escaped_in_the_lot_summary(injected):

@@ -150,7 +150,7 @@ def test_signed_pdf_stays_pdfa3b_with_its_attachment(signed):
     assert certificate._dates_agree(pdf)                   # ModDate == xmp:ModifyDate
     att = certificate.pdf_attachments(pdf)
     assert att["results.json"] == (signed["res_bytes"], "Data")
-    assert certificate.pdf_catalog_af(pdf) == ["results.json"]
+    assert certificate.pdf_catalog_af(pdf) == ["results.json", "certificate.dcc.xml"]
     xmp = certificate.pdf_xmp(pdf)
     assert json.loads(signed["res_bytes"])["certificate_id"] in xmp
 
