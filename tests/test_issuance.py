@@ -118,6 +118,9 @@ def test_deleted_truncated_or_edited_outputs_are_remade_identically_without_new_
     r1 = json.loads((d / s1 / "results.json").read_text())
     r1["coefficients"]["K1"]["value"] *= 1.001                               # edited by hand
     (d / s1 / "results.json").write_text(json.dumps(r1, indent=1) + "\n")  # (its PDF intact)
+    (d / s0 / "certificate.dcc.xml").unlink()                                # DCC deleted
+    x1 = d / s1 / "certificate.dcc.xml"
+    x1.write_bytes(x1.read_bytes().replace(b"<dcc:value>", b"<dcc:value>0", 1))  # DCC edited
     (d / "lot-summary.csv").write_text("serial,status\n")                   # summary edited
     p = smk(world["arch"], res, configfile=world["extra"])
     assert p.returncode == 0, p.stderr[-3000:]
