@@ -514,7 +514,6 @@ def test_old_register_gains_the_column_and_reads_read_only_before(tmp_path):
 # --- the PTB schemas, where they are on this machine ------------------------------------------
 
 def assert_schema_valid(xml):
-    import xmlschema
 
     schema = _schema()
     errors = list(schema.iter_errors(etree.fromstring(xml)))

@@ -43,10 +43,16 @@ NSMAP = {"dcc": DCC_NS, "si": SI_NS, "xsi": XSI_NS}
 _NS = {"dcc": DCC_NS, "si": SI_NS}
 
 
+_CLARK = {}
+
+
 def _q(tag):
-    """Clark name of ``dcc:x`` / ``si:x``."""
-    prefix, _, local = tag.partition(":")
-    return "{%s}%s" % (_NS[prefix], local)
+    """Clark name of ``dcc:x`` / ``si:x`` (kept: ~10,000 elements a document)."""
+    q = _CLARK.get(tag)
+    if q is None:
+        prefix, _, local = tag.partition(":")
+        q = _CLARK[tag] = "{%s}%s" % (_NS[prefix], local)
+    return q
 
 
 class _Doc:
@@ -177,7 +183,7 @@ def interval_u(low, high, p):
 
 
 # ----------------------------------------------------------------------------- the document
-def build(res, meta, cfg, previous=None):
+def build(res, meta, cfg, previous=None, content_sha256=None):
     """The DCC of one certificate, as bytes (UTF-8, XML declaration, indented).
 
     Parameters
@@ -193,6 +199,8 @@ def build(res, meta, cfg, previous=None):
     previous : dict, optional
         ``{"certificate_id", "pdf_sha256"}`` of the certificate this one replaces
         (the register's entry of ``res["supersedes"]``); required when it is set.
+    content_sha256 : str, optional
+        :func:`accelcal.register.content_sha256` of ``res`` when the caller has it.
 
     Returns
     -------
@@ -214,7 +222,11 @@ def build(res, meta, cfg, previous=None):
     root = etree.Element(_q("dcc:digitalCalibrationCertificate"), nsmap=NSMAP)
     root.set("schemaVersion", SCHEMA_VERSION)
     root.set("{%s}schemaLocation" % XSI_NS, SCHEMA_LOCATION)
-    dcc_parts.administrative(doc, root, res, meta, cfg, who, previous)
+    if content_sha256 is None:
+        from .register import content_sha256 as _content_sha256
+
+        content_sha256 = _content_sha256(res)
+    dcc_parts.administrative(doc, root, res, meta, cfg, who, previous, content_sha256)
     dcc_parts.measurement(doc, root, res, meta, cfg)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import re
 
+
 class DccConfigError(RuntimeError):
     """The configuration lacks what the Digital Calibration Certificate requires."""
 

@@ -43,14 +43,14 @@ UNITS = ("Quantities in SI units written in D-SI {v}. results.json states accele
 
 
 # ----------------------------------------------------------------------------- ring 1
-def administrative(doc, root, res, meta, cfg, who, previous):
+def administrative(doc, root, res, meta, cfg, who, previous, content_sha):
     """``administrativeData``: software, core data, item, laboratory, persons, customer,
     statements."""
     from .dcc import DSI_VERSION
 
     a = doc.el(root, "dcc:administrativeData")
     software(doc, doc.el(a, "dcc:dccSoftware"), res)
-    core_data(doc, a, res, meta, who, previous)
+    core_data(doc, a, res, meta, who, previous, content_sha)
     items(doc, a, res, meta, who)
     lab = doc.el(a, "dcc:calibrationLaboratory")
     if who["laboratory"]["code"]:
@@ -77,11 +77,9 @@ def _ident(doc, parent, issuer, value, name, ref=None):
     return i
 
 
-def core_data(doc, a, res, meta, who, previous):
+def core_data(doc, a, res, meta, who, previous, content_sha):
     """``coreData``: country, languages, the certificate id, its revision, dates, place,
     and ``previousReport`` (the replaced certificate, by its PDF's sha256)."""
-    from .register import content_sha256
-
     c = doc.el(a, "dcc:coreData")
     doc.el(c, "dcc:countryCodeISO3166_1", who["country_code"])
     doc.el(c, "dcc:usedLangCodeISO639_1", who["language"])
@@ -92,7 +90,7 @@ def core_data(doc, a, res, meta, who, previous):
            ref="certificateId")
     _ident(doc, ids, "calibrationLaboratory", str(res["revision"]), "revision",
            ref="revision")
-    _ident(doc, ids, "calibrationLaboratory", content_sha256(res),
+    _ident(doc, ids, "calibrationLaboratory", content_sha,
            "sha256 of the statement (results.json without its identifiers; the register's "
            "content_sha256)", ref="contentSha256")
     if res.get("supersedes"):

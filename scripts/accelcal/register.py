@@ -472,7 +472,7 @@ def _dcc_checks(att, entry, pdf_path):
     beside it.  An entry without ``dcc_sha256`` (issued before the DCC) has none."""
     want = entry.get("dcc_sha256") or ""
     if not want:
-        return [("DCC", True, "no DCC registered for this certificate (issued without one)")]
+        return []
     out = []
     inner = att.get("certificate.dcc.xml")
     if inner is None:

@@ -255,7 +255,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     :func:`register_statuses`).
     """
     from . import dcc, report
-    from .register import certificate_id, content_sha256, legacy_content_sha256
+    from .register import content_sha256, legacy_content_sha256
     from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
@@ -272,7 +272,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     def render(res):
         """results.json, DCC and PDF bytes of ``res`` (the DCC embedded before signing)."""
         rb = json_bytes(res)
-        xml = dcc.build(res, meta, cfg, _previous(register, res["supersedes"]))
+        xml = dcc.build(res, meta, cfg, _previous(register, res["supersedes"]), content_sha)
         return rb, xml, report.certificate_pdf(res, out, meta, cfg, rb, content_sha, xml)
 
     if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
@@ -290,7 +290,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             # the issued files are the ones embedded in the issued PDF
             rbytes = _embedded(on_disk, "results.json") or json_bytes(res)
             xml = _embedded(on_disk, dcc.FILE_NAME) or dcc.build(
-                res, meta, cfg, _previous(register, supersedes))
+                res, meta, cfg, _previous(register, supersedes), content_sha)
         else:
             rbytes, xml, pdf = render(res)
             if hashlib.sha256(pdf).hexdigest() == cur["pdf_sha256"]:
@@ -305,18 +305,31 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     if pdf is None or action == "reissued":
         res = results_json.with_ids(res0, lot, serial, rev, supersedes)
         rbytes, xml, pdf = render(res)
-    cid = certificate_id(lot, serial, rev)
     writes = [] if action == "kept" else [(pdf_path, pdf)]
     for path, data in ((res_path, rbytes), (dcc_path, xml)):
         if not path.is_file() or path.read_bytes() != data:
             writes.append((path, data))
     atomic_write_all(writes)
     issued = json.loads(rbytes)
+    return _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, out.notes, {
+        "action": action, "lot": lot, "content_sha256": content_sha,
+        "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
+        "dcc_sha256": hashlib.sha256(xml).hexdigest(),
+        "issue_date": report.issue_date(meta, cfg),
+        "software_version": issued["provenance"]["software_version"],
+        "verified_with": version, "legacy_content_sha256": legacy})
+
+
+def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue):
+    """The batch-manifest status of an accepted serial (:func:`process_one`)."""
+    from .register import certificate_id
+
     c = issued["coefficients"]
     verdicts = [v["verdict"] for v in issued.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
-    return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
+    return {"serial": serial, "status": "accepted",
+            "certificate_id": certificate_id(meta["lot"], serial, rev), "revision": rev,
             # the other serials whose data files are copies of this one's (record_twins)
             "twins": archive.identical_serials(lot_dir, meta, serial),
             # the statement's verdict (issue 11: "partial" when something is not assessed)
@@ -326,13 +339,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
-            "notes": list(out.notes),
-            "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
-                      "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
-                      "dcc_sha256": hashlib.sha256(xml).hexdigest(),
-                      "issue_date": report.issue_date(meta, cfg),
-                      "software_version": issued["provenance"]["software_version"],
-                      "verified_with": version, "legacy_content_sha256": legacy}}
+            "notes": list(notes), "issue": issue}
 
 
 _GC_FROZEN = False
@@ -725,9 +732,8 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     alone.  Writes ``receipt`` (JSON: the register counts and every summary
     file with its sha256, checked when the next run builds its DAG).
     """
-    from . import batches
+    from . import batches, stamps
     from . import register as reg
-    from . import stamps
 
     results_root = Path(results_root)
     manifests = [json.loads(Path(p).read_text()) for p in manifest_paths]
