@@ -356,8 +356,10 @@ def test_signed_statement_names_the_key_holder(issued):
     sig = {"status": "signed", "level": "PAdES B-T", "signer": "CN=O. Kovalenko,O=Lab",
            "issuer": "CN=CA", "serial_number": "1F", "not_after_utc": "2027-01-01T00:00:00Z",
            "certificate_sha256": "cd" * 32}
-    root = etree.fromstring(dcc.build({**issued["res"], "signature": sig}, issued["meta"],
-                                      issued["cfg"]))
+    xml = dcc.build({**issued["res"], "signature": sig}, issued["meta"], issued["cfg"])
+    if XSD_DIR.is_dir():
+        assert_schema_valid(xml)
+    root = etree.fromstring(xml)
     key = root.find(".//dcc:respPerson[@id='accelcal_signingKey']", NS)
     assert key.findtext("dcc:person/dcc:name/dcc:content", namespaces=NS) == sig["signer"]
     assert key.findtext("dcc:cryptElectronicTimeStamp", namespaces=NS) == "true"

@@ -151,6 +151,19 @@ def test_signed_pdf_stays_pdfa3b_with_its_attachment(signed):
     att = certificate.pdf_attachments(pdf)
     assert att["results.json"] == (signed["res_bytes"], "Data")
     assert certificate.pdf_catalog_af(pdf) == ["results.json", "certificate.dcc.xml"]
+    # the DCC is inside the signed revision (embedded before signing): the signature
+    # covering the entire file covers it; it names the key's holder
+    xml = (signed["out"] / signed["serial"] / "certificate.dcc.xml").read_bytes()
+    assert att["certificate.dcc.xml"] == (xml, "Alternative")
+    (v,) = certificate.validate_signatures(pdf)
+    assert v["intact"] and v["coverage"] == "ENTIRE_FILE"
+    from lxml import etree
+
+    holder = etree.fromstring(xml).find(".//{https://ptb.de/dcc}respPerson[@id="
+                                        "'accelcal_signingKey']")
+    signer = json.loads(signed["res_bytes"])["signature"]["signer"]
+    assert "Kovalenko" in signer and "".join(holder.find(
+        "{https://ptb.de/dcc}person").itertext()).strip() == signer
     xmp = certificate.pdf_xmp(pdf)
     assert json.loads(signed["res_bytes"])["certificate_id"] in xmp
 
