@@ -302,7 +302,8 @@ def test_influence_conditions_are_the_runs_setpoints_and_temperatures(issued):
 def test_equipment_with_due_dates_and_stated_calibration_certificates(issued):
     meta = copy.deepcopy(issued["meta"])
     meta["stand"]["calibration_certificates"] = [
-        {"role": "voltmeter", "id": "DKD-K-12345 2026-0117", "laboratory": "Example DKD lab"}]
+        {"role": "voltmeter", "id": "DKD-K-12345 2026-0117", "laboratory": "Example DKD lab"},
+        {"role": "level", "id": "L-77"}]                 # a role without equipment
     root = etree.fromstring(dcc.build(issued["res"], meta, issued["cfg"]))
     eq = root.findall(".//dcc:measuringEquipments/dcc:measuringEquipment", NS)
     assert [e.findtext("dcc:name/dcc:content", namespaces=NS) for e in eq] == [
@@ -314,6 +315,10 @@ def test_equipment_with_due_dates_and_stated_calibration_certificates(issued):
         certs = [i.findtext("dcc:value", namespaces=NS) for i in e.iterfind(
             ".//dcc:identification[@refType='accelcal_calibrationCertificate']", NS)]
         assert certs == (["DKD-K-12345 2026-0117"] if x["role"] == "voltmeter" else [])
+    stand = root.find(".//dcc:measuringEquipments/dcc:identifications", NS)
+    assert [i.findtext("dcc:value", namespaces=NS) for i in stand] == ["L-77"]
+    if XSD_DIR.is_dir():
+        assert_schema_valid(dcc.build(issued["res"], meta, issued["cfg"]))
 
 
 def test_quality_flags_and_conformity_are_stated(issued):

@@ -213,8 +213,7 @@ def statements(doc, a, res, meta, cfg, dsi_version):
     doc.rich(s, "dcc:declaration", "signature",
              f"certificate.pdf, which embeds this file, is digitally signed ({sig.get('level')})"
              f" by {sig.get('signer')}; the signature covers this file." if signed else
-             "UNSIGNED DRAFT: no signing key configured; not valid as an issued certificate "
-             f"({sig.get('reason', '')}).")
+             f"UNSIGNED DRAFT: {sig.get('reason') or 'not signed'}.")
     doc.el(s, "dcc:valid", "true" if signed else "false")
     s = doc.el(sts, "dcc:statement", ref="asFound")
     doc.rich(s, "dcc:declaration", "condition", "Results are as found; no adjustment of the "
@@ -270,20 +269,32 @@ def equipment(doc, mr, meta):
     certs = {}
     for c in stand.get("calibration_certificates") or []:
         certs.setdefault(c.get("role"), []).append(c)
+    roles = {e["role"] for e in stand.get("equipment") or []}
+    other = [c for r, cs in certs.items() if r not in roles for c in cs]
+    if other:     # a certificate of a role without equipment: stated for the stand
+        ids = doc.el(me, "dcc:identifications")
+        for c in other:
+            _ident(doc, ids, "other", str(c.get("id", "")), _cert_words(c),
+                   ref="calibrationCertificate")
     for e in stand.get("equipment") or []:
         q = doc.el(me, "dcc:measuringEquipment", ref="equipment")
         doc.text(q, "dcc:name", e["role"])
         d = doc.rich(q, "dcc:description", "calibration due (ISO 8601 date)",
                      str(e["calibration_due"]), ref="calibrationDue")
         for c in certs.get(e["role"], []):
-            doc.el(d, "dcc:content", f"calibration certificate {c.get('id', '')} of "
-                   f"{c.get('laboratory', '')}", lang=doc.lang)
+            doc.el(d, "dcc:content", _cert_words(c), lang=doc.lang)
         doc.el(q, "dcc:model", e["model"])
         ids = doc.el(q, "dcc:identifications")
         _ident(doc, ids, "manufacturer", str(e["serial"]), "serial number")
         for c in certs.get(e["role"], []):
-            _ident(doc, ids, "other", str(c.get("id", "")), "calibration certificate, "
-                   f"{c.get('laboratory', '')}", ref="calibrationCertificate")
+            _ident(doc, ids, "other", str(c.get("id", "")), _cert_words(c),
+                   ref="calibrationCertificate")
+
+
+def _cert_words(c):
+    """'calibration certificate <id> (<role>) of <laboratory>' of a stated calibration."""
+    lab = f" of {c['laboratory']}" if c.get("laboratory") else ""
+    return f"calibration certificate {c.get('id', '')} ({c.get('role', '')}){lab}"
 
 
 def influence(doc, mr, res, meta):
