@@ -32,12 +32,14 @@ G_N = 9.80665
 pytestmark = pytest.mark.filterwarnings("ignore:The dsi string contains the token")
 XSD_DIR = Path(os.environ.get("ACCELCAL_DCC_XSD_DIR", "/var/cache/accelcal-dcc-xsd"))
 
-# D-SI 2.1.0 simple types (SI_Format.xsd: decimalType, uncertaintyValueType, kValueType,
-# probabilityValueType), as regular expressions over the whole text
-DECIMAL = re.compile(r"\A[-+]?((\d*\.\d+)|(\d+\.\d*)|(\d+\.?))([Ee][-+]?\d+)?\Z")
-UNCERTAINTY = re.compile(r"\A\+?((\d*\.\d+)|(\d+\.\d*)|(\d+\.?))([Ee][-+]?\d+)?\Z")
-K_VALUE = re.compile(r"\A\+?(([1-9]\d*\.\d*)|([1-9]\d*))\Z")
-PROBABILITY = re.compile(r"\A\+?((0(\.\d*)?)|(1(\.0*)?))\Z")
+# D-SI 2.1.0 number formats (SI_Format.xsd decimalType, uncertaintyValueType, kValueType,
+# probabilityValueType), our own expressions of those rules over the whole text: a signed
+# decimal with optional exponent; the same without minus; a factor >= 1 without exponent
+# or leading zero; a probability 0 ... 1 without exponent
+DECIMAL = re.compile(r"\A[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?\Z")
+UNCERTAINTY = re.compile(r"\A\+?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?\Z")
+K_VALUE = re.compile(r"\A\+?[1-9]\d*(\.\d*)?\Z")
+PROBABILITY = re.compile(r"\A\+?(0|0\.\d*|1|1\.0*)\Z")
 
 # required children in order (dcc.xsd 3.1.2, sequences; administrativeData is an xs:all)
 ROOT_ORDER = ["administrativeData", "measurementResults"]
@@ -243,6 +245,32 @@ def test_each_results_unit_is_the_si_unit_of_the_converted_value(unit, base, sca
     assert n == g_power(unit)
     assert DsiUnit(dsi).is_scalable(DsiUnit(base))
     assert DsiUnit(dsi).get_scale_factor(DsiUnit(base)) == pytest.approx(scale)
+
+
+def test_numbers_dsi_cannot_state_are_refused_and_the_others_round_trip():
+    import math
+    import random
+
+    from accelcal import dcc_units
+
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError):
+            dcc_units.number(bad)
+    for bad in (1.0000001, -0.1):
+        with pytest.raises(ValueError):
+            dcc_units.probability(bad)
+    for bad in (0.99, math.nan, math.inf):
+        with pytest.raises(ValueError):
+            dcc_units.coverage_factor(bad)
+    with pytest.raises(dcc_units.UnitError):
+        dcc_units.dsi_unit("furlong/g")
+    assert PROBABILITY.match(dcc_units.probability(1e-05))      # no exponent
+    assert float(dcc_units.probability(1e-05)) == 1e-05
+    rng = random.Random(25)
+    for _ in range(2000):
+        x = rng.uniform(-1, 1) * 10.0 ** rng.randint(-300, 300)
+        t = dcc_units.number(x)
+        assert DECIMAL.match(t) and float(t) == x
 
 
 # --- the same statement as results.json, to the last bit --------------------------------------

@@ -341,7 +341,8 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
     (g,) = man["groups"]
     assert [s["status"] for s in g["serials"]] == ["accepted"]
     assert set(man["files"]) == {f"LY-1/{s['serial']}/{f}" for s in g["serials"]
-                                 for f in ("results.json", "certificate.pdf")}
+                                 for f in ("results.json", "certificate.pdf",
+                                           "certificate.dcc.xml")}
 
 
 @pytest.mark.parametrize("exc", [AttributeError("module 'weasyprint' has no attribute 'HTML'"),

@@ -37,7 +37,6 @@ SCHEMA_VERSION = "3.1.2"
 DSI_VERSION = "2.1.0"
 SCHEMA_LOCATION = f"{DCC_NS} https://ptb.de/dcc/v{SCHEMA_VERSION}/dcc.xsd"
 FILE_NAME = "certificate.dcc.xml"
-MIME_TYPE = "application/xml"
 REF = "accelcal_"
 NSMAP = {"dcc": DCC_NS, "si": SI_NS, "xsi": XSI_NS}
 _NS = {"dcc": DCC_NS, "si": SI_NS}
@@ -238,32 +237,5 @@ def check(meta, cfg):
     dcc_contacts.contacts(meta, cfg)
 
 
-def results_of(xml):
-    """Every ``si:real`` of a DCC as ``{(refType of its result or quantity, label): {...}}``.
-
-    For reading a DCC back (tests, a laboratory's import check): each entry has
-    ``value``, ``unit`` and, where stated, ``U``, ``k``, ``p`` or ``u``, ``low``,
-    ``high`` (floats as written).
-
-    Parameters
-    ----------
-    xml : bytes
-    """
-    root = etree.fromstring(xml)
-    out = {}
-    for r in root.iter(_q("si:real")):
-        owner = next((a for a in r.iterancestors() if a.get("refType")), None)
-        key = (owner.get("refType") if owner is not None else None, r.findtext(_q("si:label")))
-        d = {"value": float(r.findtext(_q("si:value"))), "unit": r.findtext(_q("si:unit"))}
-        for tag, name in (("uncertainty", "U"), ("coverageFactor", "k"),
-                          ("coverageProbability", "p"), ("standardUnc", "u"),
-                          ("intervalMin", "low"), ("intervalMax", "high")):
-            t = r.findtext(".//" + _q("si:" + tag))
-            if t is not None:
-                d[name] = float(t)
-        out.setdefault(key, []).append(d)
-    return out
-
-
-__all__ = ["build", "check", "real", "quantity", "unit_note", "results_of", "product_unit",
-           "FILE_NAME", "MIME_TYPE", "SCHEMA_VERSION", "DSI_VERSION"]
+__all__ = ["build", "check", "real", "quantity", "unit_note", "product_unit", "FILE_NAME",
+           "SCHEMA_VERSION", "DSI_VERSION"]
