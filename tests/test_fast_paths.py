@@ -7,12 +7,11 @@ careful CSV path for the one-pass reader, np.median / np.polyfit / allantools
 for the ingest and noise-identification helpers.
 """
 
-import allantools
 import numpy as np
 import pytest
 
 from accelcal import budget_sources as bsrc
-from accelcal import ingest, model, simulate, stability, temperature
+from accelcal import ingest, model, simulate, temperature
 from accelcal import propagation as prop
 from accelcal import random_components as rcomp
 
@@ -330,18 +329,8 @@ def test_commas_per_line():
 
 
 # ------------------------------------------------------------------------------------
-# ingest helpers and noise identification
+# ingest helpers
 # ------------------------------------------------------------------------------------
-
-def test_median_is_numpy_median_bit_for_bit():
-    rng = np.random.default_rng(7)
-    for n in list(range(1, 30)) + [100, 101, 360]:
-        for _ in range(20):
-            x = rng.normal(rng.normal(), 10.0 ** rng.uniform(-8, 2), n)
-            if rng.random() < 0.3:
-                x = np.round(x, 3)  # ties
-            assert ingest._median(x) == np.median(x)
-
 
 def test_block_trend_equals_the_polyfit_line():
     rng = np.random.default_rng(9)
@@ -352,22 +341,6 @@ def test_block_trend_equals_the_polyfit_line():
         ref = float(np.polyfit(t - t.mean(), x, 1)[0] * np.ptp(t))
         assert ingest.block_trend(t, x) == pytest.approx(ref, rel=1e-9, abs=1e-18)
     assert ingest.block_trend(np.arange(2.0), np.ones(2)) == 0.0
-
-
-def test_noise_identification_is_the_libraries():
-    rng = np.random.default_rng(10)
-    for trial in range(60):
-        n = int(rng.integers(200, 3000))
-        w = rng.standard_normal(n)
-        y = [w, np.cumsum(w), np.diff(np.cumsum(np.cumsum(w)), prepend=0.0),
-             np.cumsum(w) * 1e-3 + w][trial % 4] * 10.0 ** rng.uniform(-9, 0)
-        x = rng.standard_normal(int(rng.integers(2, 500)))
-        assert stability.lag1_acf(x) == allantools.ci.lag1_acf(x)
-        for m in (1, 2, 4, 8):
-            if n // m < 30:
-                continue
-            ref = allantools.autocorr_noise_id(y, m, data_type="freq", dmin=0, dmax=2)[0]
-            assert stability.autocorr_noise_id_freq(y, m, dmin=0, dmax=2) == ref
 
 
 def test_a_bad_value_is_still_named_with_its_line():

@@ -425,3 +425,15 @@ def test_budget_tables_are_built_on_the_report_side_from_the_stated_numbers(eval
                 last = 10.0 ** -(len(cell.split(".")[1]) if "." in cell else 0)
                 assert abs(float(cell) - x * scale) <= 0.5 * last * (1 + 1e-9), (s, key, row)
             assert t["ks"][j] == ub["coefficients"][key]["k"]
+
+
+def test_ar1_product_is_the_correlation_matrix_times_x():
+    """R x without R (two recursions) equals the dense AR(1) matrix rho^|i-j| times x."""
+    rng = np.random.default_rng(5)
+    for rho in (0.0, 0.3, -0.6, 0.95):
+        for shape in ((1,), (2,), (7,), (40, 3)):
+            x = rng.normal(size=shape)
+            i = np.arange(shape[0])
+            R = rho ** np.abs(i[:, None] - i[None, :])
+            np.testing.assert_allclose(rcomp.ar1_product(rho)(x), R @ x, rtol=1e-12,
+                                       atol=1e-12)

@@ -435,31 +435,24 @@ def robust_keep(x, k_mad, floor):
         happens to be small does not lose honest readings, and a block of
         identical readings does not flag its last digit as a spike).
     """
-    return _keep_within(np.abs(x - _median(x)), k_mad, floor)
+    return _keep_within(np.abs(x - np.median(x)), k_mad, floor)
 
 
 def _keep_within(dev, k_mad, floor):
     """:func:`robust_keep` from the absolute deviations from the median."""
-    return dev <= k_mad * max(1.4826 * _median(dev), floor)
-
-
-def _median(x):
-    """``np.median`` of a non-empty 1-D array without NaN: the same value, less overhead."""
-    s = np.sort(x)
-    h = s.size // 2
-    return s[h] if s.size % 2 else (s[h - 1] + s[h]) / 2.0
+    return dev <= k_mad * max(1.4826 * np.median(dev), floor)
 
 
 def _deviations(blocks):
     """|x - median(x)| of each block (None for blocks of fewer than 3 readings)."""
-    return [np.abs(x - _median(x)) if x.size >= 3 else None for x in blocks]
+    return [np.abs(x - np.median(x)) if x.size >= 3 else None for x in blocks]
 
 
 def _pooled_sigma(devs):
     dev = [d for d in devs if d is not None]
     if not dev:
         return 0.0
-    return float(1.4826 * _median(np.concatenate(dev)))
+    return float(1.4826 * np.median(np.concatenate(dev)))
 
 
 def block_trend(t, x):
@@ -643,9 +636,8 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
         for (a, j, s, e), x, dev in zip(seq, xs, devs):
             if a != st:
                 continue
-            # read_table let no NaN through: _median gives np.median's bits, 648 calls a serial
-            bs.temp_C[j - 1] = _median(c["temp_C"][s:e])
-            bs.time_s[j - 1] = _median(t_all[s:e])
+            bs.temp_C[j - 1] = np.median(c["temp_C"][s:e])
+            bs.time_s[j - 1] = np.median(t_all[s:e])
             tt = t_all[s:e]
             n_over = int(np.count_nonzero(over_all[s:e]))
             n_oor = int(np.count_nonzero(oor_all[s:e]))

@@ -17,7 +17,6 @@ All functions are pure; units in every docstring (g = g_n = 9.80665 m/s^2, h, s)
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -36,10 +35,23 @@ def coverage_probability(k):
     return math.erf(k / math.sqrt(2.0))
 
 def chi2_quantile(q, nu):
-    """q-quantile of the chi-square distribution with ``nu`` degrees of freedom."""
-    from scipy.special import chdtri
+    """q-quantile of the chi-square distribution.
 
-    return float(chdtri(nu, 1.0 - q))
+    Parameters
+    ----------
+    q : float
+        Probability, 0..1.
+    nu : float
+        Degrees of freedom (> 0).
+
+    Returns
+    -------
+    float
+        ``scipy.stats.chi2.ppf(q, nu)`` (dimensionless).
+    """
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(q, nu))
 
 
 def t_quantile(q, nu):
@@ -165,10 +177,19 @@ def ar1_product(rho):
     """x -> R x for the AR(1) correlation matrix R[i, j] = rho^|i - j|, without forming R.
 
     R x = f + b - x with the forward recursion f[i] = x[i] + rho f[i-1] and the
-    backward one b[i] = x[i] + rho b[i+1] (:func:`ar1_recursion`, the bits of
-    ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``): O(n) time and
+    backward one b[i] = x[i] + rho b[i+1] (:func:`ar1_recursion`): O(n) time and
     memory for n windows, where the n x n matrix of a month-long launch
-    (26,000 windows of 100 s) would need 5 GB.  ``x``: shape (n,) or (n, m).
+    (26,000 windows of 100 s) would need 5 GB.
+
+    Parameters
+    ----------
+    rho : float
+        Lag-1 correlation of the window means (dimensionless, |rho| < 1).
+
+    Returns
+    -------
+    callable
+        ``x -> R x`` for ``x`` of shape (n,) or (n, m), in the unit of ``x``.
     """
     def prod(x):
         x = np.asarray(x, float)
@@ -176,107 +197,31 @@ def ar1_product(rho):
             return x.copy()
         m = x.reshape(x.shape[0], -1)
         k = m.shape[1]
-        fb = _stack_reversed(m)                     # [x, x reversed]: one sweep for both
-        if _sweep_in_place(fb, rho):
-            out = fb[:, :k] + fb[::-1, k:] - m
-            if np.isfinite(out).all():              # no overflow: the sweep had lfilter's bits
-                return out.reshape(x.shape)
-            fb = _stack_reversed(m)
-        fb = _ar1_recursion_exact(fb, rho)
+        fb = ar1_recursion(np.hstack([m, m[::-1]]), rho)   # one pass: forward and backward
         return (fb[:, :k] + fb[::-1, k:] - m).reshape(x.shape)
 
     return prod
 
 
-def _stack_reversed(m):
-    """[m, m reversed along axis 0], Fortran-ordered (LAPACK's layout)."""
-    k = m.shape[1]
-    fb = np.empty((m.shape[0], 2 * k), order="F")
-    fb[:, :k] = m
-    fb[:, k:] = m[::-1]
-    return fb
-
-
 def ar1_recursion(x, rho):
-    """f[i] = x[i] + rho f[i-1] along axis 0 (f[0] = x[0]), x of shape (n,) or (n, m).
+    """f[i] = x[i] + rho f[i-1] along axis 0 (f[0] = x[0]).
 
-    The bits of ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``, without
-    importing scipy.signal (≈ 0.45 s with the scipy.stats it imports).  lfilter runs
-    the transposed direct form: y[i] = z + 1.0 x[i], then z = x[i] 0.0 - y[i] (-rho),
-    z = +0 at the start (scipy/signal/_lfilter.cc, ``filt``);
-    :func:`_ar1_recursion_exact` does exactly these operations in Python.
+    Parameters
+    ----------
+    x : array_like
+        Shape (n,) or (n, m), any unit.
+    rho : float
+        Recursion coefficient (dimensionless).
 
-    The fast path is LAPACK's tridiagonal solve ``dgttrs`` (scipy.linalg) with
-    the unit lower-bidiagonal factor L (sub-diagonal -rho, no row interchanges)
-    and U = I: its forward sweep b[i+1] = b[i+1] - (-rho) b[i] is one rounded
-    product and one rounded sum per element, which equal lfilter's when every
-    x is finite and non-zero and no value overflows: x - (-rho) f = x + rho f
-    exactly; lfilter's z = x 0.0 - f (-rho) equals rho f when rho f is not
-    zero, and adding the signed zero x 0.0, or a zero z, to a non-zero x leaves
-    x unchanged.  The sweep through U (b[i] = (b[i] - 0 b[i+1] - 0 b[i+2]) / 1)
-    is exact for finite b (a zero of the forward sweep can only be +0, which it
-    keeps).  Otherwise (a zero or non-finite x, n < 3, a non-finite result) the
-    exact loop.  That needs LAPACK's ``dgtts2`` to round each product and sum (no
-    fused multiply-add): so in the pinned scipy's OpenBLAS 0.3.30 (scalar SSE2
-    code, checked by disassembly); ``tests/test_allan_port.py`` compares both
-    paths with lfilter bit for bit, so another build that fused them would fail
-    there, not change a certificate unnoticed.
+    Returns
+    -------
+    ndarray
+        ``scipy.signal.lfilter([1.0], [1.0, -rho], x, axis=0)``, in the unit of ``x``
+        (scipy.signal is imported at the first call).
     """
-    x = np.asarray(x, float)
-    cols = np.array(x.reshape(x.shape[0], -1), order="F")
-    if not (_sweep_in_place(cols, rho) and np.isfinite(cols).all()):
-        cols = _ar1_recursion_exact(x.reshape(x.shape[0], -1), rho)
-    return cols.reshape(x.shape)
+    from scipy.signal import lfilter
 
-
-_DGTTRS = []
-
-
-@functools.lru_cache(maxsize=8)
-def _bidiagonal(n, rho):
-    """dgttrs factors of L (unit diagonal, sub-diagonal -rho) and U = I, n x n."""
-    return (np.full(n - 1, -rho), np.ones(n), np.zeros(n - 1), np.zeros(n - 2),
-            np.arange(1, n + 1, dtype=np.int32))
-
-
-def _sweep_in_place(cols, rho):
-    """The recursion down the columns of the Fortran-ordered ``cols``, in place, by dgttrs.
-
-    Only where it is proven to give lfilter's bits (n >= 3, rho finite, every value
-    finite and non-zero): returns False, ``cols`` untouched, otherwise.  The caller
-    checks the result for overflow.
-    """
-    n = cols.shape[0]
-    rho = float(rho)
-    if n < 3 or not math.isfinite(rho) or not cols.all() or not np.isfinite(cols).all():
-        return False
-    if not _DGTTRS:
-        from scipy.linalg.lapack import dgttrs
-
-        _DGTTRS.append(dgttrs)
-    out, info = _DGTTRS[0](*_bidiagonal(n, rho), cols, overwrite_b=1)
-    if info != 0 or out is not cols and not np.shares_memory(out, cols):
-        raise RuntimeError(f"dgttrs did not sweep in place (info {info})")
-    return True
-
-
-def _ar1_recursion_exact(x, rho):
-    """``lfilter([1.0], [1.0, -rho], x, axis=0)`` operation for operation (Python floats are
-    IEEE doubles: each operation rounds as the C code's)."""
-    x = np.asarray(x, float)
-    cols = x.reshape(x.shape[0], -1)
-    out = np.empty_like(cols)
-    a1 = (-float(rho)) / 1.0                        # a[1] / a[0]
-    b0, b1 = 1.0 / 1.0, 0.0 / 1.0                   # b = [1.0], zero-padded, / a[0]
-    for j in range(cols.shape[1]):
-        z = 0.0
-        ys = []
-        for xk in cols[:, j].tolist():
-            y = z + b0 * xk
-            ys.append(y)
-            z = xk * b1 - y * a1
-        out[:, j] = ys
-    return out.reshape(x.shape)
+    return lfilter([1.0], [1.0, -float(rho)], np.asarray(x, float), axis=0)
 
 
 def _drift_windows(time_s, bias_g, window_s):

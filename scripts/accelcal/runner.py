@@ -111,106 +111,19 @@ def atomic_write_all(items):
 
 
 def json_bytes(obj):
-    """``json.dumps(obj, indent=1, allow_nan=False) + "\\n"`` as UTF-8 (ASCII) bytes.
+    """The JSON text of ``obj`` as written to every file of a run: UTF-8 (ASCII) bytes.
 
-    The same text as the standard library's encoder (which is pure Python when
-    indenting: ≈ 3 ms for a results.json): one recursive pass that formats
-    the scalars of each container in its own loop, with the library's own
-    string escaper and ``float.__repr__`` / ``int.__repr__``.
-    ``tests/test_fast_paths_overhead.py`` compares the two on random documents.
+    Parameters
+    ----------
+    obj : dict or list
+        A JSON document of plain Python types (no NaN or infinity).
+
+    Returns
+    -------
+    bytes
+        ``json.dumps(obj, indent=1, allow_nan=False)`` and a final newline.
     """
-    parts = []
-    _json_value(obj, 0, parts)
-    parts.append("\n")
-    return "".join(parts).encode()
-
-
-_json_str = json.encoder.encode_basestring_ascii    # ensure_ascii=True, as json.dumps
-_INF = float("inf")
-
-
-def _json_float(o):
-    if o != o or o == _INF or o == -_INF:
-        raise ValueError("Out of range float values are not JSON compliant: " + repr(o))
-    return float.__repr__(o)
-
-
-def _json_scalar(o):
-    """JSON text of a scalar (the library's order of tests), or None for a container."""
-    t = type(o)             # the exact common types first (no subclass to tell apart)
-    if t is float:
-        return _json_float(o)
-    if t is str:
-        return _json_str(o)
-    if t is dict or t is list:
-        return None
-    if isinstance(o, str):
-        return _json_str(o)
-    if o is None:
-        return "null"
-    if o is True:
-        return "true"
-    if o is False:
-        return "false"
-    if isinstance(o, int):
-        return int.__repr__(o)
-    if isinstance(o, float):
-        return _json_float(o)
-    if isinstance(o, (list, tuple, dict)):
-        return None
-    raise TypeError(f"Object of type {o.__class__.__name__} is not JSON serializable")
-
-
-def _json_key(k):
-    if isinstance(k, str):
-        return _json_str(k)
-    if isinstance(k, float):
-        return _json_str(_json_float(k))
-    if k is True:
-        return '"true"'
-    if k is False:
-        return '"false"'
-    if k is None:
-        return '"null"'
-    if isinstance(k, int):
-        return _json_str(int.__repr__(k))
-    raise TypeError(f"keys must be str, int, float, bool or None, not {k.__class__.__name__}")
-
-
-def _json_value(o, level, parts, _active=None):
-    text = _json_scalar(o)
-    if text is not None:
-        parts.append(text)
-        return
-    if _active is None:
-        _active = set()
-    if not o:
-        parts.append("{}" if isinstance(o, dict) else "[]")
-        return
-    if id(o) in _active:
-        raise ValueError("Circular reference detected")
-    _active.add(id(o))
-    nl = "\n" + " " * (level + 1)
-    sep = "," + nl
-    is_dict = isinstance(o, dict)
-    parts.append(("{" if is_dict else "[") + nl)
-    first = True
-    for item in o.items() if is_dict else o:
-        if first:
-            first = False
-        else:
-            parts.append(sep)
-        if is_dict:
-            parts.append(_json_key(item[0]))
-            parts.append(": ")
-            item = item[1]
-        text = _json_scalar(item)
-        if text is None:
-            _json_value(item, level + 1, parts, _active)
-        else:
-            parts.append(text)
-    parts.append("\n" + " " * level + ("}" if is_dict else "]"))
-    _active.discard(id(o))
+    return (json.dumps(obj, indent=1, allow_nan=False) + "\n").encode()
 
 
 def _embedded_results(pdf_bytes):

@@ -17,9 +17,10 @@ Definitions (see ``docs/error-model.md``):
   intervals, the bias instability (flat minimum / 0.664) and the white-noise
   (velocity random walk) coefficient read at tau = 1 s.
 
-The Allan deviation, noise identification and EDF code is AllanTools'
-(LGPL-3.0-or-later), ported bit for bit into :mod:`accelcal.allan_port`, which
-keeps that licence; this module only calls it.
+The Allan deviation, the noise identification and the equivalent degrees of
+freedom are the pinned AllanTools' (``allantools.oadev``, ``allantools.ci``),
+imported at the first Allan curve of a process (the import costs ≈ 0.45 s of
+scipy modules; a job that computes none never pays it).
 """
 from __future__ import annotations
 
@@ -27,9 +28,6 @@ import functools
 import math
 
 import numpy as np
-
-from . import allan_port
-from .allan_port import autocorr_noise_id_freq, lag1_acf  # noqa: F401 (re-exported)
 
 #: 1-sigma confidence level of the Allan intervals, erf(1/sqrt 2).
 ONE_SIGMA_CI = math.erf(1.0 / math.sqrt(2.0))
@@ -183,39 +181,50 @@ def _noise_alpha(y, m, last):
     if y.size // m < MIN_NOISE_ID_POINTS:
         return last
     try:
-        a = int(autocorr_noise_id_freq(y, int(m), dmin=0, dmax=2))
+        a = int(_allantools().ci.autocorr_noise_id(y, int(m), data_type="freq", dmin=0,
+                                                   dmax=2)[0])
     except Exception:  # noqa: BLE001 - identification failure: keep the last
         return last
     return int(min(2, max(-2, a)))
+
+
+def _allantools():
+    """The ``allantools`` module, imported at the first use (its scipy imports, ≈ 0.45 s)."""
+    import allantools
+
+    return allantools
 
 
 @functools.lru_cache(maxsize=4096)
 def _edf_greenhall(alpha, m, N):
     """``allantools.edf_greenhall`` of the overlapping ADEV (d = 2), memoised.
 
-    :func:`accelcal.allan_port.edf_greenhall` (the library's code).  A pure
-    function of three integers that costs ≈ 0.3 ms (Greenhall's sums in
+    A pure function of three integers that costs ≈ 0.3 ms (Greenhall's sums in
     Python) and takes the same few values for every launch of a lot's serials.
     An exception (no EDF for that noise type) is raised again on every call.
     """
-    return float(allan_port.edf_greenhall(alpha=alpha, d=2, m=m, N=N, overlapping=True,
-                                          modified=False))
-
-
-@functools.lru_cache(maxsize=4096)
-def _chi2_ppf(q, edf):
-    """``scipy.stats.chi2.ppf(q, edf)`` (:func:`accelcal.allan_port.chi2_ppf`), memoised."""
-    return allan_port.chi2_ppf(q, edf)
+    return float(_allantools().ci.edf_greenhall(alpha=alpha, d=2, m=m, N=N,
+                                                overlapping=True, modified=False))
 
 
 def confidence_interval(dev, edf, ci=ONE_SIGMA_CI):
-    """``allantools.confidence_interval(dev, edf, ci)``: the same arithmetic, same bits.
+    """Chi-squared confidence interval of an Allan deviation (NIST SP1065 eq. 45).
 
-    :func:`accelcal.allan_port.confidence_interval` with the chi-squared
-    quantiles memoised per (level, edf): the EDFs repeat from serial to serial.
-    ``tests/test_fast_paths_overhead.py`` compares it with the library.
+    Parameters
+    ----------
+    dev : float
+        Allan deviation, in the unit of the data (g here).
+    edf : float
+        Equivalent degrees of freedom of ``dev``.
+    ci : float
+        Confidence level (default 1 sigma, 0.683).
+
+    Returns
+    -------
+    (lo, hi) : (float, float)
+        ``allantools.confidence_interval(dev, edf, ci)``, in the unit of ``dev``.
     """
-    return allan_port.confidence_interval(dev, edf, ci, ppf=_chi2_ppf)
+    return _allantools().confidence_interval(dev, edf, ci)
 
 
 def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0.25):
@@ -228,7 +237,7 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
         :func:`regular_series`).
     bias_g : array_like
         Bias, g.  Passed to ``allantools.oadev(..., data_type="freq")``
-        (:func:`accelcal.allan_port.oadev`, the library's code): the
+        (the pinned AllanTools): the
         library's default (``"phase"``) would treat the bias as a time error
         and give a different, wrong curve.
     taus_s : array_like, optional
@@ -254,8 +263,8 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
     rate = 1.0 / dt
     if taus_s is None:
         taus_s = octave_taus(n, dt, max_fraction)
-    taus_out, adev, _err, ns = allan_port.oadev(y, rate=rate, data_type="freq",
-                                                  taus=np.asarray(taus_s, dtype=float))
+    taus_out, adev, _err, ns = _allantools().oadev(y, rate=rate, data_type="freq",
+                                                     taus=np.asarray(taus_s, dtype=float))
     lo, hi, edfs, alphas = [], [], [], []
     alpha = 0
     for tau, dev in zip(taus_out, adev):
@@ -266,7 +275,7 @@ def allan_deviation(time_s, bias_g, taus_s=None, ci=ONE_SIGMA_CI, max_fraction=0
             edf = _edf_greenhall(alpha, m, n + 1)
             a, b = confidence_interval(dev, edf, ci)
         except Exception:  # noqa: BLE001 - fall back to the white-FM simple EDF
-            edf = float(allan_port.edf_simple(n + 1, m, 0))
+            edf = float(_allantools().ci.edf_simple(n + 1, m, 0))
             a, b = confidence_interval(dev, edf, ci)
         lo.append(float(a))
         hi.append(float(b))
