@@ -140,11 +140,11 @@ def measure_reference():
 
 
 # --------------------------------------------------------------------------- breakdown
-STAGES = (("accelcal.serial", "measure", "ingest + solve + T-models + stability"),
-          ("accelcal.serial", "evaluate", "uncertainty + conformity + provenance"),
-          ("accelcal.report", "certificate_context", "certificate context + plots"),
-          ("accelcal.certificate", "render_certificate", "Jinja2 HTML"),
-          ("accelcal.certificate", "html_to_pdf", "WeasyPrint PDF"))
+STAGES = (("accelcal.run.serial", "measure", "ingest + solve + T-models + stability"),
+          ("accelcal.run.serial", "evaluate", "uncertainty + conformity + provenance"),
+          ("accelcal.issuance.report", "certificate_context", "certificate context + plots"),
+          ("accelcal.issuance.cert_render", "render_certificate", "Jinja2 HTML"),
+          ("accelcal.issuance.cert_render", "html_to_pdf", "WeasyPrint PDF"))
 
 
 def breakdown(lot_dir, k):
@@ -154,7 +154,7 @@ def breakdown(lot_dir, k):
 
     import yaml
 
-    from accelcal import runner
+    from accelcal.run import issue_job
 
     cpu = {}
 
@@ -179,10 +179,10 @@ def breakdown(lot_dir, k):
              ["serials"]][:k + 1]
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / Path(lot_dir).name
-        runner.run_chunk(lot_dir, out, names[:1], cfg, Path(tmp) / "warm.json")  # warm-up
+        issue_job.run_chunk(lot_dir, out, names[:1], cfg, Path(tmp) / "warm.json")  # warm-up
         cpu.clear()
         c = time.process_time()
-        runner.run_chunk(lot_dir, out, names[1:], cfg, Path(tmp) / "st.json")
+        issue_job.run_chunk(lot_dir, out, names[1:], cfg, Path(tmp) / "st.json")
         total = time.process_time() - c
     n = len(names) - 1
     return {"serials": n, "total_cpu_s": total / n,
@@ -219,7 +219,7 @@ BATCH_DONE = re.compile(r"^batch done: (\d+) serials \((\d+) processed, (\d+) un
 
 
 def batch_accounting(results):
-    """What a run's batch jobs report in their logs (``runner.run_batch``'s last line).
+    """What a run's batch jobs report in their logs (``batch_job.run_batch``'s last line).
 
     Returns ``{"jobs", "processed", "batch_cpu_s"}``: the CPU time spent inside
     ``run_batch`` (all serials, the first one of each job with its imports included),

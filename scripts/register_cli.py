@@ -26,7 +26,7 @@ import json
 import sys
 from pathlib import Path
 
-from accelcal import register as reg
+from accelcal.issuance import register as reg
 
 ROOT = Path(__file__).resolve().parents[1]
 

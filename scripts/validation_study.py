@@ -30,10 +30,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from accelcal import archive, model, simulate
-from accelcal import random_components as rcomp
-from accelcal.ingest import InputError
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.ingest.csv_tables import InputError
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import model
+from accelcal.uncertainty.evaluation import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -172,7 +174,7 @@ def run_case(args):
         truths = simulate.write_lot(work, "LVAL", 1, seed=seed, truth=truth_ext, stand=stand,
                                     serial_prefix=f"V{scenario[:2].upper()}{i:04d}-")
         serial, tr = next(iter(truths.items()))
-        meta = archive.load_lot(work / "LVAL")
+        meta = lot_reader.load_lot(work / "LVAL")
         entry = meta["serials"][0]
         try:   # data faults: in the solve, or a drift beyond U once U is known
             out = measure(work / "LVAL", meta, entry, cfg)

@@ -36,7 +36,7 @@ LOT = "LBAD-1"
 OVERLOAD = "9.90000000E+37"
 
 
-# --- editing helpers (independent of accelcal.ingest) ---------------------------------------
+# --- editing helpers (independent of accelcal.ingest) -------------------------------------
 
 class CSVFile:
     """A cycle file as a list of lines; ``rows(stroke, pos)`` gives (1-based line, fields)."""
@@ -595,14 +595,14 @@ def good_lot_text():
     (lambda t: "", None, "not a mapping"),
 ])
 def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, message):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader, yaml_reader
 
     text = edit(good_lot_text())
     d = tmp_path / "LU-1"
     d.mkdir()
     (d / "lot.yaml").write_text(text)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     rs = e.value.reasons
     hit = [r for r in rs if message in r["message"]]
     assert hit, rs
@@ -612,46 +612,46 @@ def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, 
 
 
 def test_bad_entry_of_one_serial_rejects_that_serial_only(tmp_path):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
     text = good_lot_text().replace("sense_resistor_ohm: 1000.00", "sense_resistor_ohm: -5")
     d = tmp_path / "LU-1"
     d.mkdir()
     (d / "lot.yaml").write_text(text)
-    meta = archive.load_lot(d)                      # the lot itself is fine
-    bad, _ = archive.serial_checks(meta, d)
+    meta = lot_reader.load_lot(d)                      # the lot itself is fine
+    bad, _ = lot_reader.serial_checks(meta, d)
     (r,) = bad["AL15-00001"]
     assert r["line"] == yaml_line(text, "sense_resistor_ohm: -5")
     assert "serials/0/sense_resistor_ohm: -5 is less than the minimum of 1" in r["message"]
 
 
 def test_non_utf8_lot_yaml(tmp_path):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader, yaml_reader
 
     d = tmp_path / "LU-1"
     d.mkdir()
     (d / "lot.yaml").write_bytes(good_lot_text().encode().replace(b"I. Petrenko", b"I. P\xe9tr"))
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     assert "not UTF-8" in e.value.reasons[0]["message"]
     assert e.value.reasons[0]["line"] == yaml_line(good_lot_text(), "operator")
 
 
 def test_good_lot_yaml_loads_and_dates_are_iso(tmp_path):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
     d = tmp_path / "LU-1"
     d.mkdir()
     (d / "lot.yaml").write_text(good_lot_text())
-    meta = archive.load_lot(d)
+    meta = lot_reader.load_lot(d)
     assert meta["test_date"] == "2026-12-01"
     assert meta["stand"]["equipment"][0]["calibration_due"] == "2027-03-01"
 
 
 def test_programme_requires_setpoints_spanning_the_operating_range():
-    from accelcal import pipeline
+    from accelcal.science import tumble_runs
 
     cfg = {"programme": {"setpoints_C": [20], "operating_range_C": [-40, 80]}}
-    assert pipeline.required_setpoints(cfg, 20.0) == [-40, 20, 80]
+    assert tumble_runs.required_setpoints(cfg, 20.0) == [-40, 20, 80]
     cfg = {"programme": {"setpoints_C": [-40, 80], "operating_range_C": [-40, 80]}}
-    assert pipeline.required_setpoints(cfg, 25.0) == [-40, 25, 80]
+    assert tumble_runs.required_setpoints(cfg, 25.0) == [-40, 25, 80]

@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import runner, simulate, trends
+from accelcal import simulate
+from accelcal.issuance import trends
+from accelcal.run import issue_job
+from accelcal.run.job_files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -75,8 +78,8 @@ def results(tmp_path_factory):
     meta = yaml.safe_load(y.read_text())
     serials = [s["serial"] for s in meta["serials"]]
     out = res / "LP-00"
-    runner.run_chunk(arch / "LP-00", out, serials, cfg, out / ".chunks" / "chunk0.json")
-    runner.lot_summary(arch / "LP-00", out, [out / ".chunks" / "chunk0.json"], cfg)
+    issue_job.run_chunk(arch / "LP-00", out, serials, cfg, out / ".chunks" / "chunk0.json")
+    issue_job.lot_summary(arch / "LP-00", out, [out / ".chunks" / "chunk0.json"], cfg)
     rng = np.random.default_rng(5)
     lots, dates = ["LP-00"], {"LP-00": str(meta["test_date"])}
     for i in range(1, 12):
@@ -98,7 +101,7 @@ def results(tmp_path_factory):
         dates[lot] = f"2026-12-{i + 1:02d}"
     trends.write_trends([res / lot / "lot-summary.csv" for lot in lots], dates,
                         res / "trends.csv", res / "trends.html",
-                        lab=cfg["laboratory"])
+                        lab=cfg["laboratory"], write=atomic_write)
     return {"root": res, "serials": serials, "lots": lots}
 
 

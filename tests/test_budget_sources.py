@@ -13,10 +13,13 @@ import pytest
 import yaml
 from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
 
-from accelcal import archive, model, simulate
-from accelcal import budget_sources as bsrc
-from accelcal import propagation as prop
-from accelcal import random_components as rcomp
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader, yaml_reader
+from accelcal.science import model
+from accelcal.uncertainty.evaluation import budget_sources as bsrc
+from accelcal.uncertainty.evaluation import mc_problem
+from accelcal.uncertainty.evaluation import propagation as prop
+from accelcal.uncertainty.evaluation import random_components as rcomp
 
 R3 = math.sqrt(3.0)
 GAMMA = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
@@ -30,7 +33,7 @@ def _meta(su):
 def problem():
     rng = np.random.default_rng(11)
     tr, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0)
-    return tr, prop.Problem(runs, GAMMA, R, T0), R
+    return tr, mc_problem.Problem(runs, GAMMA, R, T0), R
 
 
 def _by_source(P, su, R, hT=None):
@@ -180,12 +183,12 @@ NEW = {"head_angle_arcsec": 2, "voltmeter_pct_of_reading": 0.0035, "item_tempera
 
 
 def test_schema_accepts_old_and_new_files(tmp_path):
-    old = archive.load_lot(_write_lot(tmp_path / "a", lambda u: None))
+    old = lot_reader.load_lot(_write_lot(tmp_path / "a", lambda u: None))
     assert "head_angle_arcsec" not in old["stand"]["uncertainty"]
-    new = archive.load_lot(_write_lot(tmp_path / "b", lambda u: u.update(NEW)))
+    new = lot_reader.load_lot(_write_lot(tmp_path / "b", lambda u: u.update(NEW)))
     assert new["stand"]["uncertainty"]["head_angle_arcsec"] == 2
     # a new file may drop the older acceleration_setting_g for head_angle_arcsec
-    only = archive.load_lot(_write_lot(tmp_path / "c", lambda u: (
+    only = lot_reader.load_lot(_write_lot(tmp_path / "c", lambda u: (
         u.update(NEW), u.pop("acceleration_setting_g"))))
     inp = bsrc.stand_inputs(only, CFG, 1000.0)
     assert inp["head_g"] == 0 and inp["head_angle_rad"] == pytest.approx(2 * bsrc.ARCSEC_RAD)
@@ -199,19 +202,19 @@ def test_schema_accepts_old_and_new_files(tmp_path):
 ])
 def test_schema_rejects_bad_new_fields(tmp_path, field, value):
     d = _write_lot(tmp_path, lambda u: u.update({field: value}))
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     assert field in str(e.value.reasons)
 
 
 def test_schema_needs_one_head_field(tmp_path):
     d = _write_lot(tmp_path, lambda u: u.pop("acceleration_setting_g"))
-    with pytest.raises(archive.LotError):
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError):
+        lot_reader.load_lot(d)
 
 
 def test_certificate_prints_the_interval_not_plus_minus_U():
-    from accelcal import report
+    from accelcal.issuance import report
 
     coeffs = {"k1": {"value": 21.3, "unit": "ppm", "U": None, "k": None,
                      "coverage_interval": [14.71, 38.27], "coverage_probability": 0.9545},
@@ -230,7 +233,7 @@ def problem5():
     rng = np.random.default_rng(12)
     _, runs, R = simulate_runs(rng, {**DEMO_U, "acceleration_setting_g": 0.0}, 0.0, 0.0,
                                setpoints=(-40, -10, 20, 50, 80))
-    return prop.Problem(runs, GAMMA, R, T0), R
+    return mc_problem.Problem(runs, GAMMA, R, T0), R
 
 
 def test_coverage_factor_from_the_distribution(problem5):

@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import certificate, report, runner, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf, cert_render, formatting, report
+from accelcal.run import issue_job
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -29,7 +31,7 @@ def run_lot(base, lot, cfg, n=1, seed=5, customer=None):
         p = arch / lot / "lot.yaml"
         p.write_text(p.read_text().replace("operator:", f'customer: "{customer}"\noperator:', 1))
     out = base / "results" / lot
-    runner.run_chunk(arch / lot, out, list(truths), cfg, base / f"{lot}.status.json")
+    issue_job.run_chunk(arch / lot, out, list(truths), cfg, base / f"{lot}.status.json")
     return out, truths
 
 
@@ -42,7 +44,7 @@ def issued(tmp_path_factory):
     pdf = (out / s / "certificate.pdf").read_bytes()
     res_bytes = (out / s / "results.json").read_bytes()
     return {"cfg": cfg, "pdf": pdf, "res_bytes": res_bytes, "res": json.loads(res_bytes),
-            "pages": certificate.pdf_page_texts(pdf), "serial": s, "out": out}
+            "pages": cert_pdf.pdf_page_texts(pdf), "serial": s, "out": out}
 
 
 def flat(text):
@@ -126,17 +128,17 @@ def test_results_json_keeps_what_the_page_leaves_out(issued):
 
 
 def test_results_json_is_embedded_as_associated_data_file(issued):
-    att = certificate.pdf_attachments(issued["pdf"])
+    att = cert_pdf.pdf_attachments(issued["pdf"])
     assert set(att) == {"results.json"}
     data, rel = att["results.json"]
     assert data == issued["res_bytes"]            # byte for byte the file beside the PDF
     assert rel == "Data"
-    assert certificate.pdf_catalog_af(issued["pdf"]) == ["results.json"]
+    assert cert_pdf.pdf_catalog_af(issued["pdf"]) == ["results.json"]
 
 
 def test_pdfa3b_is_declared(issued):
-    assert certificate.pdfa_identification(issued["pdf"]) == ("3", "B")
-    xmp = certificate.pdf_xmp(issued["pdf"])
+    assert cert_pdf.pdfa_identification(issued["pdf"]) == ("3", "B")
+    xmp = cert_pdf.pdf_xmp(issued["pdf"])
     assert issued["res"]["certificate_id"] in xmp          # dc:title
     import io
 
@@ -163,7 +165,7 @@ def test_customer_text_is_escaped_not_markup(issued):
     res = issued["res"]
     ctx = _ctx_stub(res, issued["cfg"])
     ctx["meta"]["customer"] = CUSTOMER
-    html = certificate.render_certificate(ctx)
+    html = cert_render.render_certificate(ctx)
     assert "Navigation Systems &lt;Ltd&gt; &amp; Co" in html and "<Ltd>" not in html
     assert CUSTOMER in flat(" ".join(issued["pages"]))   # shown literally in the PDF
 
@@ -188,9 +190,9 @@ def test_nav_block_has_every_coefficient_and_a_valid_crc(issued):
 
 def _nav_boxes(html):
     """(box of the coefficient block, [[(text, line box)] of each column]), laid out."""
-    wp, css, fonts = certificate._weasy()
-    doc = wp.HTML(string=html, base_url=certificate.TEMPLATES.as_uri() + "/",
-                  url_fetcher=certificate._fetcher()).render(stylesheets=[css],
+    wp, css, fonts = cert_render._weasy()
+    doc = wp.HTML(string=html, base_url=cert_render.TEMPLATES.as_uri() + "/",
+                  url_fetcher=cert_render._fetcher()).render(stylesheets=[css],
                                                              font_config=fonts)
     for page in doc.pages:
         for box in page._page_box.descendants():
@@ -215,7 +217,7 @@ def test_printed_coefficient_block_keeps_every_line_in_its_box(issued, serial):
     block = report.nav_block(res)
     ctx = _ctx_stub(res, issued["cfg"])
     ctx.update(nav=report.nav_columns(block))
-    box, cols = _nav_boxes(certificate.render_certificate(ctx))
+    box, cols = _nav_boxes(cert_render.render_certificate(ctx))
     assert len(cols) == 2 and all(cols)
     x1 = box.content_box_x() + box.width + 0.5
     y1 = box.content_box_y() + box.height + 0.5
@@ -274,7 +276,7 @@ def test_two_block_coefficient_columns_draw_what_css_columns_drew(tmp_path):
     imgs = []
     for name, body in (("columns", columns), ("blocks", blocks)):
         pdf = tmp_path / f"{name}.pdf"
-        pdf.write_bytes(certificate.html_to_pdf(page.format(body), variant=None))
+        pdf.write_bytes(cert_render.html_to_pdf(page.format(body), variant=None))
         subprocess.run(["pdftoppm", "-r", "300", "-png", "-singlefile", str(pdf),
                         str(tmp_path / name)], check=True)
         imgs.append(Image.open(tmp_path / f"{name}.png").convert("RGB"))
@@ -283,7 +285,7 @@ def test_two_block_coefficient_columns_draw_what_css_columns_drew(tmp_path):
     # control: the comparison sees a shift of the right column by 0.5 pt
     shifted = blocks.replace(f"margin-top: -{h}pt", f"margin-top: -{float(h) - 0.5:.2f}pt")
     pdf = tmp_path / "shifted.pdf"
-    pdf.write_bytes(certificate.html_to_pdf(page.format(shifted), variant=None))
+    pdf.write_bytes(cert_render.html_to_pdf(page.format(shifted), variant=None))
     subprocess.run(["pdftoppm", "-r", "300", "-png", "-singlefile", str(pdf),
                     str(tmp_path / "shifted")], check=True)
     img = Image.open(tmp_path / "shifted.png").convert("RGB")
@@ -294,7 +296,7 @@ def test_superseding_certificate_names_the_replaced_one(issued):
     """A revision-2 certificate states which certificate it replaces (§7.8.8)."""
     res = copy.deepcopy(issued["res"])
     res.update(certificate_id="CAL/LC-1/X/R2", revision=2, supersedes="CAL/LC-1/X/R1")
-    html = certificate.render_certificate(
+    html = cert_render.render_certificate(
         {**_ctx_stub(res, issued["cfg"]), "r": res})
     assert "replaces certificate CAL/LC-1/X/R1" in html
     assert "withdrawn" in html
@@ -325,11 +327,11 @@ def test_fetcher_refuses_network_and_files_outside_templates(tmp_path):
     secret = tmp_path / "secret.txt"
     secret.write_text("do not embed")
     for url in ("http://example.com/x.png", "https://example.com/x.css",
-                secret.as_uri(), (certificate.TEMPLATES / ".." / "README.md").resolve().as_uri(),
+                secret.as_uri(), (cert_render.TEMPLATES / ".." / "README.md").resolve().as_uri(),
                 "data:text/plain,hello"):
-        with pytest.raises(certificate.FetchRefused):
-            certificate.safe_url_fetcher(url)
-    ok = certificate.safe_url_fetcher((certificate.TEMPLATES / "certificate.css").as_uri())
+        with pytest.raises(cert_render.FetchRefused):
+            cert_render.safe_url_fetcher(url)
+    ok = cert_render.safe_url_fetcher((cert_render.TEMPLATES / "certificate.css").as_uri())
     assert b"@page" in ok.read()
 
 
@@ -342,42 +344,42 @@ def test_html_cannot_pull_files_outside_templates(tmp_path):
     html = (f'<html><head><link rel="stylesheet" href="{css.as_uri()}">'
             f'<link rel="attachment" href="{secret.as_uri()}"></head>'
             '<body><p>x</p></body></html>')
-    pdf = certificate.html_to_pdf(html, variant=None)
-    assert "LEAKED" not in " ".join(certificate.pdf_page_texts(pdf))
-    assert not any(b"LEAKED" in d for d, _ in certificate.pdf_attachments(pdf).values())
+    pdf = cert_render.html_to_pdf(html, variant=None)
+    assert "LEAKED" not in " ".join(cert_pdf.pdf_page_texts(pdf))
+    assert not any(b"LEAKED" in d for d, _ in cert_pdf.pdf_attachments(pdf).values())
 
 
 def test_control_same_html_inside_templates_is_loaded(tmp_path):
     """Control for the test above: the mechanism works for an allowed template asset."""
     html = ('<html><body><p>x</p></body></html>')
     att = [{"name": "a.txt", "data": b"INSIDE", "relationship": "Data"}]
-    pdf = certificate.html_to_pdf(html, attachments=att, variant=None)
-    assert certificate.pdf_attachments(pdf)["a.txt"][0] == b"INSIDE"
+    pdf = cert_render.html_to_pdf(html, attachments=att, variant=None)
+    assert cert_pdf.pdf_attachments(pdf)["a.txt"][0] == b"INSIDE"
 
 
 def test_generated_plots_are_served_to_their_render_only():
     """Plots are <img> of in-memory SVG: served while their document renders, never after."""
     svg = ('<svg xmlns="http://www.w3.org/2000/svg" width="200" height="40" '
            'font-family="CertSans"><text x="5" y="20" font-size="12">PLOT-TEXT-42</text></svg>')
-    name, data = certificate.svg_asset(svg)
-    assert name == certificate.svg_asset(svg)[0] and name.endswith(".svg")
-    html = f'<html><body><p>x</p><img src="{certificate.GENERATED}/{name}"></body></html>'
-    with_plot = certificate.html_to_pdf(html, variant=None, assets={name: data})
-    assert "PLOT-TEXT-42" in " ".join(certificate.pdf_page_texts(with_plot))
-    url = (certificate.TEMPLATES / certificate.GENERATED / name).as_uri()
-    with pytest.raises(certificate.FetchRefused):      # the render is over: nothing is served
-        certificate.safe_url_fetcher(url)
-    without = certificate.html_to_pdf(html, variant=None)
-    assert "PLOT-TEXT-42" not in " ".join(certificate.pdf_page_texts(without))
+    name, data = cert_render.svg_asset(svg)
+    assert name == cert_render.svg_asset(svg)[0] and name.endswith(".svg")
+    html = f'<html><body><p>x</p><img src="{cert_render.GENERATED}/{name}"></body></html>'
+    with_plot = cert_render.html_to_pdf(html, variant=None, assets={name: data})
+    assert "PLOT-TEXT-42" in " ".join(cert_pdf.pdf_page_texts(with_plot))
+    url = (cert_render.TEMPLATES / cert_render.GENERATED / name).as_uri()
+    with pytest.raises(cert_render.FetchRefused):      # the render is over: nothing is served
+        cert_render.safe_url_fetcher(url)
+    without = cert_render.html_to_pdf(html, variant=None)
+    assert "PLOT-TEXT-42" not in " ".join(cert_pdf.pdf_page_texts(without))
 
 
 def test_round_to_U_two_significant_digits_and_matching_value():
-    v, u = report.round_to_U(1.3213640693571493, 2.1e-5)
+    v, u = formatting.round_to_U(1.3213640693571493, 2.1e-5)
     assert (v, u) == ("1.321364", "0.000021")
-    v, u = report.round_to_U(528.926756, 12.34)
+    v, u = formatting.round_to_U(528.926756, 12.34)
     assert (v, u) == ("529", "12")
-    assert report.round_to_U(0.5, None) == ("0.5", "–")
-    assert report.round_to_U(None, 1.0) == ("–", "–")
+    assert formatting.round_to_U(0.5, None) == ("0.5", "–")
+    assert formatting.round_to_U(None, 1.0) == ("–", "–")
 
 
 def test_bundled_fonts_only(issued):
@@ -413,7 +415,7 @@ def test_text_table_aligns_columns_escapes_and_keeps_notes():
             "not evaluated: <b>no</b> data",
             ["bias", "k0", ("-0.00331", "verdict-fail"), "[0.8e-5 … 4.0e-5]", "g"],
             ["cross-coupling on a_i*a_P", "MiP", "4.1e-5", "3.2e-5", "mA/g²"]]
-    out = str(certificate.text_table([["quantity", "symbol", "value", "U (k = 2)", "unit"]],
+    out = str(cert_render.text_table([["quantity", "symbol", "value", "U (k = 2)", "unit"]],
                                      rows, "llrrl"))
     assert "&lt;b&gt;no&lt;/b&gt;" in out
     assert '<span class="verdict-fail">-0.00331</span>' in out

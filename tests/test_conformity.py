@@ -4,9 +4,12 @@ import copy
 import pytest
 import yaml
 
-from accelcal import archive, conformity, runner, simulate
-from accelcal.record import SerialRecord
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.run import job_files
+from accelcal.run.serial import evaluate, measure
+from accelcal.science.record import SerialRecord
+from accelcal.uncertainty.evaluation import conformity
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -227,7 +230,7 @@ def near_limit(tmp_path_factory):
         tr = {"betaT1_ppm_per_degC": beta}
         simulate.write_lot(d, f"LC{i}", n_serials=1, seed=70 + i, truth=tr, stand=stand,
                            spread=False)
-        meta = archive.load_lot(d / f"LC{i}")
+        meta = lot_reader.load_lot(d / f"LC{i}")
         o = measure(d / f"LC{i}", meta, meta["serials"][0], CFG)
         res = evaluate(o, meta, CFG, "test", "0" * 64).results
         out[beta] = res
@@ -259,12 +262,12 @@ def test_verdicts_near_a_limit_end_to_end(near_limit):
 
 
 def test_lot_summary_counts_verdicts_and_yield():
-    from accelcal import report
+    from accelcal.issuance import summary_page
 
     rows = [{"serial": f"S{i}", "status": "accepted", "verdict": v, "key": {}}
             for i, v in enumerate(["pass", "pass", "fail", "inconclusive"])]
     rows.append({"serial": "S9", "status": "rejected", "reasons": []})
-    html = report.summary_html({"lot": "L", "meta": {}, "rows": rows, "rejected": [],
+    html = summary_page.summary_html({"lot": "L", "meta": {}, "rows": rows, "rejected": [],
                                 "warnings": [], "keys": [], "lot_error": None}, CFG)
     assert "pass" in html and "fail" in html and "inconclusive" in html
     assert "40.0 %" in html  # yield: 2 pass of 5 serials listed (the rejected one counts)
@@ -273,14 +276,14 @@ def test_lot_summary_counts_verdicts_and_yield():
 def test_lot_summary_counts_flags_and_partial():
     import re
 
-    from accelcal import report
+    from accelcal.issuance import summary_page
 
     rows = [{"serial": "S1", "status": "accepted", "verdict": "partial", "key": {},
              "flags": ["settling", "settling", "temperature_model_unchecked"]},
             {"serial": "S2", "status": "accepted", "verdict": "pass", "key": {},
              "flags": ["temperature_model_unchecked"]},
             {"serial": "S3", "status": "accepted", "verdict": "pass", "key": {}}]
-    html = report.summary_html({"lot": "L", "meta": {}, "rows": rows, "rejected": [],
+    html = summary_page.summary_html({"lot": "L", "meta": {}, "rows": rows, "rejected": [],
                                 "warnings": [], "keys": [], "lot_error": None}, CFG)
     # serials with each flag (a serial counts once per code), and the partial verdicts
     assert re.search(r"<code>settling</code></td><td class=\"num\">1<", html)
@@ -295,11 +298,11 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     import jsonschema
     from _contracts import spec_schema, spec_schema_with_additions
 
-    from accelcal import certificate, report
+    from accelcal.issuance import cert_pdf, report
 
     stand = {"launches_s": [300, 300, 3 * 3600], "ramp": False, "mounts": ["OA"]}
     simulate.write_lot(tmp_path, "LNA", n_serials=1, seed=21, stand=stand)
-    meta = archive.load_lot(tmp_path / "LNA")
+    meta = lot_reader.load_lot(tmp_path / "LNA")
     s = meta["serials"][0]
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
@@ -324,8 +327,8 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
         res["coefficients"], out, cfg2)}, cfg2)["verdict"] == "inconclusive"
     res.update(revision=1, supersedes=None)
     res["provenance"]["templates_sha256"] = "0" * 64
-    pdf = report.certificate_pdf(res, out, meta, cfg, runner.json_bytes(res))
-    text = " ".join(" ".join(certificate.pdf_page_texts(pdf)).split())
+    pdf = report.certificate_pdf(res, out, meta, cfg, job_files.json_bytes(res))
+    text = " ".join(" ".join(cert_pdf.pdf_page_texts(pdf)).split())
     assert "not assessed" in text and "deltaP (mount PA not tested)" in text
     if st["verdict"] == "partial":
         assert "CONFORMS FOR THE ASSESSED CHARACTERISTICS" in text

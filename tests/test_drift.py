@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, model, pipeline, runner, simulate
-from accelcal.ingest import InputError
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.ingest.csv_tables import InputError
+from accelcal.run import job_files
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import model, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -52,7 +55,7 @@ def lot(tmp, monkeypatch, drift_C, seed=3, name="LDRIFT"):
         monkeypatch.setattr(simulate, "tumble_cycle_csv", drifting_cycle(drift_C))
     truths = simulate.write_lot(tmp, name, 1, seed=seed, stand=STAND)
     monkeypatch.undo()
-    meta = archive.load_lot(tmp / name)
+    meta = lot_reader.load_lot(tmp / name)
     return meta, truths[meta["serials"][0]["serial"]], tmp / name
 
 
@@ -86,7 +89,7 @@ def test_one_degree_drift_no_longer_inflates_k1(steady, drift1, monkeypatch):
     assert k1_steady < 40                                   # ~20 ppm of stroke scatter
     assert k1_drift < 1.5 * k1_steady + 5, (k1_steady, k1_drift)
     # control: without the correction the same data give k1 of some hundreds of ppm
-    monkeypatch.setattr(pipeline, "correct_drift", lambda runs, *a, **k: runs)
+    monkeypatch.setattr(tumble_runs, "correct_drift", lambda runs, *a, **k: runs)
     raw = process(drift1[0], drift1[2]).results["coefficients"]["k1"]["value"]
     assert raw > 150, raw
 
@@ -150,7 +153,7 @@ def test_one_bad_temperature_reading_neither_rejects_nor_moves_the_run(steady, t
 
 def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
     """A flag added by another step (a code this module does not make) survives."""
-    from accelcal import report
+    from accelcal.issuance import report
 
     meta, _, _, out = steady
     out = dataclasses.replace(out, quality_flags=(
@@ -164,7 +167,7 @@ def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
 
 def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     """Six drift flags are printed once each, in words, without a fifth page."""
-    from accelcal import certificate, report
+    from accelcal.issuance import cert_pdf, report
 
     meta, _, _, out = drift1
     cfg = copy.deepcopy(CFG)
@@ -173,8 +176,8 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     res = copy.deepcopy(out.results)
     res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)
     res["provenance"]["templates_sha256"] = "0" * 64
-    pdf = report.certificate_pdf(res, out, meta, cfg, runner.json_bytes(res))
-    pages = certificate.pdf_page_texts(pdf)
+    pdf = report.certificate_pdf(res, out, meta, cfg, job_files.json_bytes(res))
+    pages = cert_pdf.pdf_page_texts(pdf)
     text = " ".join(" ".join(pages).split())
     assert "Temperature drift during a run (temperature_drift)" in text
     for m in ("OA", "PA"):

@@ -10,10 +10,13 @@ for the ingest and noise-identification helpers.
 import numpy as np
 import pytest
 
-from accelcal import budget_sources as bsrc
-from accelcal import ingest, model, simulate, temperature
-from accelcal import propagation as prop
-from accelcal import random_components as rcomp
+from accelcal import simulate
+from accelcal.ingest.csv_tables import csv_tables, robust_stats, stand_files
+from accelcal.science import model, temperature
+from accelcal.uncertainty.evaluation import budget_sources as bsrc
+from accelcal.uncertainty.evaluation import mc_problem
+from accelcal.uncertainty.evaluation import propagation as prop
+from accelcal.uncertainty.evaluation import random_components as rcomp
 
 # ------------------------------------------------------------------------------------
 # drift-slope uncertainty: low-rank traces against the dense M R M
@@ -91,13 +94,13 @@ def problem():
             Y = simulate.output_mA(c, gamma, m, th[None, :] + e)
             Y = Y + rng.normal(0, 2e-6, Y.shape)
             runs.append({"mount": m, "setpoint_C": sp, "temperature_C": T, "Y_mA": Y})
-    return prop.Problem(runs, gamma, 1000.0, 20.0)
+    return mc_problem.Problem(runs, gamma, 1000.0, 20.0)
 
 
 def reference_propagate(P, dY, scale, gamma_ratio, dT, lof):
     """The solve draw by draw with the model's own functions."""
     n = dY.shape[0]
-    out = {k: np.full(n, np.nan) for k in prop.MC_KEYS}
+    out = {k: np.full(n, np.nan) for k in mc_problem.MC_KEYS}
     for d in range(n):
         per = {q: np.full(P.R, np.nan) for q in ("K0", "K1", "K2", "K3", "M", "MiP")}
         for i, m in enumerate(P.mounts):
@@ -109,7 +112,7 @@ def reference_propagate(P, dY, scale, gamma_ratio, dT, lof):
         per["k0"] = per["K0"] / per["K1"]
         per["delta"] = per["M"] / per["K1"]
         fit = {}
-        for s, (set_name, q) in prop.SERIES.items():
+        for s, (set_name, q) in mc_problem.SERIES.items():
             idx = P.sets[set_name]
             h = temperature.hinge_fit(P.dT[idx] + dT[d, idx], per[q][idx] + lof[s][d])
             fit[s] = (h["value_at_T0"], h["slope_above"], h["slope_below"])
@@ -144,7 +147,7 @@ def test_propagate_agrees_with_a_per_draw_solve(problem):
     scale = 1 + rng.normal(0, 1e-4, n)
     gr = 1 + rng.normal(0, 1e-5, n)
     dT = rng.normal(0, 0.1, (n, P.R))
-    lof = {s: rng.normal(0, 1e-6, (n, P.sets[st].size)) for s, (st, _) in prop.SERIES.items()}
+    lof = {s: rng.normal(0, 1e-6, (n, P.sets[st].size)) for s, (st, _) in mc_problem.SERIES.items()}
     ref = reference_propagate(P, dY, scale, gr, dT, lof)
     # every kind of perturbation at once, and each alone (fixed and per-draw temperatures)
     zero = {s: np.zeros_like(v) for s, v in lof.items()}
@@ -162,7 +165,7 @@ def test_propagate_agrees_with_a_per_draw_solve(problem):
     for E, r in cases:
         for EE in (E, E.in_coefficients(P)):
             got = prop.propagate(P, EE)
-            for k in prop.MC_KEYS:
+            for k in mc_problem.MC_KEYS:
                 assert got[k].shape == (n,)
                 scale_k = np.max(np.abs(r[k])) + 1e-300
                 assert np.max(np.abs(got[k] - r[k])) <= 1e-10 * scale_k, k
@@ -209,7 +212,7 @@ def test_hinge_without_support_raises_as_a_general_solver():
     runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": T,
              "Y_mA": np.ones((2, 9)) + 0.01 * np.arange(9)}
             for sp, T in ((-40, -40.0), (20, 20.0), (21, 20.01))]
-    P = prop.Problem(runs, 1.0, 1000.0, 20.0)
+    P = mc_problem.Problem(runs, 1.0, 1000.0, 20.0)
     dT = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.02]]) + P.dT
     with pytest.raises(np.linalg.LinAlgError):
         prop._hinge_batch(P, "all", dT, np.ones((3, 2, 2)))
@@ -221,8 +224,8 @@ def test_hinge_without_support_raises_as_a_general_solver():
 
 def careful(monkeypatch, *args):
     with monkeypatch.context() as m:
-        m.setattr(ingest, "_parse_plain", lambda *a: None)
-        return ingest.read_table(*args)
+        m.setattr(csv_tables, "_parse_plain", lambda *a: None)
+        return csv_tables.read_table(*args)
 
 
 def _number(rng):
@@ -242,7 +245,7 @@ def test_one_pass_reader_gives_the_careful_arrays(monkeypatch):
     rng = np.random.default_rng(6)
     for trial in range(40):
         n = int(rng.integers(1, 400))
-        cols = ingest.CYCLE_COLUMNS if trial % 2 else ingest.RECORD_COLUMNS
+        cols = csv_tables.CYCLE_COLUMNS if trial % 2 else csv_tables.RECORD_COLUMNS
         rows = []
         for i in range(n):
             f = [_number(rng) for _ in cols]
@@ -254,12 +257,12 @@ def test_one_pass_reader_gives_the_careful_arrays(monkeypatch):
         args = (text.encode(), "x.csv", cols, ("stroke",) if "stroke" in cols else ())
         try:
             ref = careful(monkeypatch, *args)
-        except ingest.InputError as e:  # e.g. an exponent beyond the double range
-            with pytest.raises(ingest.InputError) as got:
-                ingest.read_table(*args)
+        except csv_tables.InputError as e:  # e.g. an exponent beyond the double range
+            with pytest.raises(csv_tables.InputError) as got:
+                csv_tables.read_table(*args)
             assert got.value.reasons == e.reasons
             continue
-        got = ingest.read_table(*args)
+        got = csv_tables.read_table(*args)
         assert np.array_equal(got.line, ref.line)
         assert got.reasons == ref.reasons
         for c in cols:
@@ -275,15 +278,15 @@ def test_one_pass_reader_gives_the_careful_arrays(monkeypatch):
                                    "1_000", "1.5 ", "\u00a01.5", "12345678901234567890", ""])
 def test_unusual_values_read_as_by_the_careful_path(monkeypatch, value):
     text = f"time_s,voltage_V,temp_C\n0.0,{value},20.0\n1.0,1.0,20.0\n"
-    args = (text.encode(), "x.csv", ingest.RECORD_COLUMNS)
+    args = (text.encode(), "x.csv", csv_tables.RECORD_COLUMNS)
     try:
         ref = careful(monkeypatch, *args)
-    except ingest.InputError as e:
-        with pytest.raises(ingest.InputError) as got:
-            ingest.read_table(*args)
+    except csv_tables.InputError as e:
+        with pytest.raises(csv_tables.InputError) as got:
+            csv_tables.read_table(*args)
         assert got.value.reasons == e.reasons
         return
-    got = ingest.read_table(*args)
+    got = csv_tables.read_table(*args)
     v, r = got.columns["voltage_V"], ref.columns["voltage_V"]
     assert np.array_equal(v, r) and np.array_equal(np.signbit(v), np.signbit(r))
 
@@ -293,11 +296,11 @@ def test_simulated_files_take_the_one_pass_reader(monkeypatch):
     text = simulate.tumble_cycle_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND, "OA",
                                      20.1, rng, 1000.0)
     lines = [ln for ln in text.split("\n") if ln and not ln.startswith("#")][1:]
-    assert ingest._parse_plain("\n".join(lines), len(lines), ingest.CYCLE_COLUMNS,
+    assert csv_tables._parse_plain("\n".join(lines), len(lines), csv_tables.CYCLE_COLUMNS,
                                ("stroke",)) is not None
-    ref = careful(monkeypatch, text.encode(), "c.csv", ingest.CYCLE_COLUMNS, ("stroke",))
-    got = ingest.read_table(text.encode(), "c.csv", ingest.CYCLE_COLUMNS, ("stroke",))
-    assert all(np.array_equal(got.columns[c], ref.columns[c]) for c in ingest.CYCLE_COLUMNS)
+    ref = careful(monkeypatch, text.encode(), "c.csv", csv_tables.CYCLE_COLUMNS, ("stroke",))
+    got = csv_tables.read_table(text.encode(), "c.csv", csv_tables.CYCLE_COLUMNS, ("stroke",))
+    assert all(np.array_equal(got.columns[c], ref.columns[c]) for c in csv_tables.CYCLE_COLUMNS)
 
 
 def test_block_temperature_and_time_are_numpy_medians_of_the_block():
@@ -307,8 +310,8 @@ def test_block_temperature_and_time_are_numpy_medians_of_the_block():
                                      -39.7, rng, 1000.0)
     cfg = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-7,
            "settle_threshold_V": 5e-5, "settle_action": "flag"}
-    cyc = ingest.parse_cycle(text.encode(), "c.csv", cfg, 10.0)
-    tab = ingest.read_table(text.encode(), "c.csv", ingest.CYCLE_COLUMNS, ("stroke",))
+    cyc = stand_files.parse_cycle(text.encode(), "c.csv", cfg, 10.0)
+    tab = csv_tables.read_table(text.encode(), "c.csv", csv_tables.CYCLE_COLUMNS, ("stroke",))
     c = tab.columns
     seen = 0
     for st in ("FS", "BS"):
@@ -325,7 +328,7 @@ def test_block_temperature_and_time_are_numpy_medians_of_the_block():
 
 def test_commas_per_line():
     lines = ["a,b,c", "", ",", "é,€,,", "x"]
-    assert list(ingest._commas_per_line("\n".join(lines), len(lines))) == [2, 0, 1, 3, 0]
+    assert list(csv_tables._commas_per_line("\n".join(lines), len(lines))) == [2, 0, 1, 3, 0]
 
 
 # ------------------------------------------------------------------------------------
@@ -339,13 +342,13 @@ def test_block_trend_equals_the_polyfit_line():
         t = np.cumsum(rng.uniform(0.1, 2.0, n)) + rng.uniform(0, 1e4)
         x = 1.3 + rng.normal(0, 1e-6, n) + rng.normal(0, 1e-5) * (t - t[0])
         ref = float(np.polyfit(t - t.mean(), x, 1)[0] * np.ptp(t))
-        assert ingest.block_trend(t, x) == pytest.approx(ref, rel=1e-9, abs=1e-18)
-    assert ingest.block_trend(np.arange(2.0), np.ones(2)) == 0.0
+        assert robust_stats.block_trend(t, x) == pytest.approx(ref, rel=1e-9, abs=1e-18)
+    assert robust_stats.block_trend(np.arange(2.0), np.ones(2)) == 0.0
 
 
 def test_a_bad_value_is_still_named_with_its_line():
     text = "time_s,voltage_V,temp_C\n0.0,abc,20.0\n1.0,1.0,20.0\n"
-    with pytest.raises(ingest.InputError) as e:
-        ingest.read_table(text.encode(), "x.csv", ingest.RECORD_COLUMNS)
+    with pytest.raises(csv_tables.InputError) as e:
+        csv_tables.read_table(text.encode(), "x.csv", csv_tables.RECORD_COLUMNS)
     assert e.value.reasons == [{"file": "x.csv", "line": 2,
                                 "message": "voltage_V value 'abc' is not a finite number"}]

@@ -3,7 +3,7 @@
 Each rewritten routine is compared, bit for bit, with a straightforward reference
 on random inputs: the lot-wide search for byte-identical data files against an
 all-pairs comparison of file contents, the in-place sums of
-:meth:`accelcal.propagation.Effects.combine` against ``a + b + ...`` in order, and
+:meth:`accelcal.uncertainty.propagation.Effects.combine` against ``a + b + ...`` in order, and
 the results.json encoder against ``json.dumps(indent=1)``.
 """
 
@@ -15,8 +15,10 @@ import operator
 import numpy as np
 import pytest
 
-from accelcal import archive, runner
-from accelcal import propagation as prop
+from accelcal.archive.lot_reader import copy_check
+from accelcal.run import job_files
+from accelcal.uncertainty.evaluation import mc_problem
+from accelcal.uncertainty.evaluation import propagation as prop
 
 # ------------------------------------------------------------------------------------
 # identical data files: bucketed by size and head against all pairs
@@ -58,7 +60,7 @@ def test_identical_files_equal_an_all_pairs_comparison(tmp_path, seed):
     found = 0
     for n in names:                                   # one process, one memo: as a batch job
         want = all_pairs_identical(lot, names, n)
-        assert archive.identical_files(lot, meta, n) == want
+        assert copy_check.identical_files(lot, meta, n) == want
         found += len(want)
     assert found > 0                                  # the data did contain copies
 
@@ -126,7 +128,7 @@ def test_combine_of_scalars_stays_scalar_arithmetic():
 def test_memoised_edf_is_the_librarys_and_raises_as_it_does():
     import allantools
 
-    from accelcal import stability
+    from accelcal.science import stability
 
     raised = 0
     for alpha in (-3, -2, -1, 0, 1, 2):
@@ -175,7 +177,7 @@ def _random_doc(rng, depth=0):
 def test_json_bytes_refuses_non_finite_floats(bad):
     for doc in (bad, [1, bad], {"a": {"b": bad}}, {bad: 1}):
         with pytest.raises(ValueError):
-            runner.json_bytes(doc)
+            job_files.json_bytes(doc)
 
 
 # ------------------------------------------------------------------------------------
@@ -204,7 +206,8 @@ def _same_table(a, b):
 
 
 def _cycle_file(rng, kind):
-    from accelcal import ingest, simulate
+    from accelcal import simulate
+    from accelcal.ingest.csv_tables import csv_tables
 
     text = simulate.tumble_cycle_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND, "OA",
                                      20.0 + rng.normal(), rng, 1000.0)
@@ -242,7 +245,7 @@ def _cycle_file(rng, kind):
         text = text.replace("voltage_V", "voltage", 1)
     elif kind == "latin1":
         return text.encode("latin-1") + b"\xe9"
-    assert ingest.CYCLE_COLUMNS
+    assert csv_tables.CYCLE_COLUMNS
     return text.encode()
 
 
@@ -252,7 +255,7 @@ KINDS = ["plain", "plain", "plain", "plus", "quote", "word", "nan", "fields", "s
 
 @pytest.mark.parametrize("seed", range(6))
 def test_cycles_read_together_equal_each_read_alone(seed):
-    from accelcal import ingest
+    from accelcal.ingest.csv_tables import csv_tables, stand_files
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 20))
@@ -261,37 +264,37 @@ def test_cycles_read_together_equal_each_read_alone(seed):
     want = []
     for raw, rel in items:
         try:
-            want.append(ingest.read_table(raw, rel, ingest.CYCLE_COLUMNS, ("stroke",)))
-        except ingest.InputError as e:
+            want.append(csv_tables.read_table(raw, rel, csv_tables.CYCLE_COLUMNS, ("stroke",)))
+        except csv_tables.InputError as e:
             want.append(e)
-    got = ingest.read_cycles(items)
+    got = stand_files.read_cycles(items)
     assert len(got) == len(want)
     for i, (a, b) in enumerate(zip(got, want)):
         assert _same_table(a, b), (seed, i, kinds[i])
     cfg = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-8}
     for (raw, rel), t in zip(items, got):        # parse_cycle takes the table as given
         try:
-            want_c = ingest.parse_cycle(raw, rel, cfg, 10.0)
-        except ingest.InputError as e:
-            with pytest.raises(ingest.InputError) as ei:
-                ingest.parse_cycle(raw, rel, cfg, 10.0, table=t)
+            want_c = stand_files.parse_cycle(raw, rel, cfg, 10.0)
+        except csv_tables.InputError as e:
+            with pytest.raises(csv_tables.InputError) as ei:
+                stand_files.parse_cycle(raw, rel, cfg, 10.0, table=t)
             assert ei.value.reasons == e.reasons
             continue
-        got_c = ingest.parse_cycle(raw, rel, cfg, 10.0, table=t)
+        got_c = stand_files.parse_cycle(raw, rel, cfg, 10.0, table=t)
         for st in ("FS", "BS"):
             assert got_c.strokes[st].mean_V.tobytes() == want_c.strokes[st].mean_V.tobytes()
             assert got_c.strokes[st].noise_V == want_c.strokes[st].noise_V
 
 
 def test_plain_cycles_take_the_joined_pass(monkeypatch):
-    from accelcal import ingest
+    from accelcal.ingest.csv_tables import csv_tables, stand_files
 
     rng = np.random.default_rng(5)
     items = [(_cycle_file(rng, "plain"), f"c{i}.csv") for i in range(4)]
     calls = []
-    real = ingest._parse_plain
-    monkeypatch.setattr(ingest, "_parse_plain", lambda *a: calls.append(a[1]) or real(*a))
-    got = ingest.read_cycles(items)
+    real = csv_tables._parse_plain
+    monkeypatch.setattr(csv_tables, "_parse_plain", lambda *a: calls.append(a[1]) or real(*a))
+    got = stand_files.read_cycles(items)
     assert len(calls) == 1 and calls[0] == sum(t.line.size for t in got)
 
 
@@ -326,7 +329,7 @@ def _typed(o):
 def test_clean_equals_the_plain_conversion():
     import collections
 
-    from accelcal import results_json
+    from accelcal.science import results_json
 
     rng = np.random.default_rng(9)
     specials = [float("nan"), float("inf"), -math.inf, np.float64("nan"), np.float32(1.5),
@@ -366,28 +369,28 @@ def _record_file(rng, kind):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_records_read_together_equal_each_read_alone(seed):
-    from accelcal import ingest
+    from accelcal.ingest.csv_tables import csv_tables, stand_files
 
     rng = np.random.default_rng(100 + seed)
     kinds = ["plain"] * 3 if seed == 0 else [str(rng.choice(
         ["plain", "plain", "word", "plus", "back", "overload", "cut"])) for _ in range(4)]
     items = [(_record_file(rng, k), f"S/stability/launch{i + 1}.csv")
              for i, k in enumerate(kinds)]
-    got = ingest.read_records(items)
+    got = stand_files.read_records(items)
     for (raw, rel), t, kind in zip(items, got, kinds):
         try:
-            want = ingest.read_table(raw, rel, ingest.RECORD_COLUMNS)
-        except ingest.InputError as e:
+            want = csv_tables.read_table(raw, rel, csv_tables.RECORD_COLUMNS)
+        except csv_tables.InputError as e:
             want = e
         assert _same_table(t, want), (seed, kind)
         try:
-            want_r = ingest.parse_record(raw, rel, 10.0)
-        except ingest.InputError as e:
-            with pytest.raises(ingest.InputError) as ei:
-                ingest.parse_record(raw, rel, 10.0, table=t)
+            want_r = stand_files.parse_record(raw, rel, 10.0)
+        except csv_tables.InputError as e:
+            with pytest.raises(csv_tables.InputError) as ei:
+                stand_files.parse_record(raw, rel, 10.0, table=t)
             assert ei.value.reasons == e.reasons
             continue
-        got_r = ingest.parse_record(raw, rel, 10.0, table=t)
+        got_r = stand_files.parse_record(raw, rel, 10.0, table=t)
         assert set(got_r) == set(want_r)
         for k, v in want_r.items():
             assert _bits(got_r[k]) == _bits(v) if isinstance(v, np.ndarray) else got_r[k] == v
@@ -411,7 +414,7 @@ def test_fixed_temperature_hinge_equals_the_plain_fill(setpoints, n_use):
     rng = np.random.default_rng(len(setpoints))
     runs = [{"mount": "OA", "setpoint_C": sp, "temperature_C": sp + rng.normal(0, 0.2),
              "Y_mA": np.ones((2, 9)) + 0.01 * np.arange(9)} for sp in setpoints]
-    P = prop.Problem(runs, 1.0, 1000.0, 20.0)
+    P = mc_problem.Problem(runs, 1.0, 1000.0, 20.0)
     assert len(P.use["all"]) == n_use
     m = len(setpoints)
     big = rng.normal(1.0, 0.1, (m, 8, 700))

@@ -19,7 +19,10 @@ import pytest
 import yaml
 from _contracts import spec_schema  # noqa: E402
 
-from accelcal import pipeline, runner, serial, simulate
+from accelcal import simulate
+from accelcal.ingest.csv_tables import csv_tables
+from accelcal.run import issue_job, job_files, serial
+from accelcal.science import tumble_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -123,16 +126,16 @@ def test_faulty_serials_do_not_stop_the_others_and_archive_is_not_written(tmp_pa
     try:
         with monkeypatch.context() as m:
             m.setattr(serial, "measure", flaky)
-            with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
-                runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
+            with pytest.raises(job_files.SoftwareFault, match="simulated software fault"):
+                issue_job.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
         assert not (tmp_path / "st.json").exists()
         assert not (tmp_path / "results" / "register.sqlite").exists()   # nothing registered
         assert (out / names[0] / "certificate.pdf").exists()
         assert not (out / names[1] / "certificate.pdf").exists()
         # the next run (fault gone) retries the faulty serial; the good one is not redone
         t0 = (out / names[0] / "certificate.pdf").stat().st_mtime_ns
-        runner.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
-        runner.lot_summary(arch / "LF-1", out, [tmp_path / "st.json"], load_cfg())
+        issue_job.run_chunk(arch / "LF-1", out, names, load_cfg(), tmp_path / "st.json")
+        issue_job.lot_summary(arch / "LF-1", out, [tmp_path / "st.json"], load_cfg())
     finally:
         _RECORD[0] = None
     assert (out / names[0] / "certificate.pdf").stat().st_mtime_ns == t0
@@ -158,10 +161,10 @@ def test_serial_rejected_on_rerun_loses_its_old_certificate(tmp_path):
     truths = simulate.write_lot(arch, "LF-2", n_serials=1, seed=44, stand=FAST_STAND)
     (s,) = truths
     out = tmp_path / "results" / "LF-2"
-    runner.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
     assert (out / s / "certificate.pdf").exists()
     corrupt_first_cycle(arch / "LF-2", s)
-    runner.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LF-2", out, [s], load_cfg(), tmp_path / "st.json")
     assert json.loads((tmp_path / "st.json").read_text())["serials"][0]["status"] == "rejected"
     assert not (out / s / "certificate.pdf").exists() and not (out / s / "results.json").exists()
 
@@ -256,7 +259,7 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
     target.write_bytes(b"%PDF-1.7 old complete file %%EOF\n")
     old = target.read_bytes()
     code = ("import os, sys, time;"
-            "from accelcal.runner import atomic_write;"
+            "from accelcal.run.batch_job import atomic_write;"
             "os.fsync = lambda fd: (print('syncing', flush=True), time.sleep(120));"
             "atomic_write(sys.argv[1], b'%PDF-1.7 new' + b'x' * (1 << 22))")
     p = subprocess.Popen([sys.executable, "-c", code, str(target)],
@@ -270,17 +273,17 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
 
 
 def test_oversized_input_is_a_reason_not_a_crash(tmp_path, monkeypatch):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LF-3", n_serials=1, seed=46, stand=FAST_STAND)
     (s,) = truths
     lot = arch / "LF-3"
-    monkeypatch.setattr(pipeline.SerialInputs, "max_file_bytes", 20_000)
+    monkeypatch.setattr(tumble_runs.SerialInputs, "max_file_bytes", 20_000)
     big = lot / s / "stability" / "launch3.csv"      # the 900 s launch is the largest file
     assert big.stat().st_size > 20_000
-    meta = archive.load_lot(lot)
-    with pytest.raises(pipeline.InputError) as e:
+    meta = lot_reader.load_lot(lot)
+    with pytest.raises(csv_tables.InputError) as e:
         serial.measure(lot, meta, meta["serials"][0], load_cfg())
     (r,) = e.value.reasons
     assert r["file"] == f"{s}/stability/launch3.csv" and "MiB limit" in r["message"]

@@ -6,7 +6,10 @@ from pathlib import Path
 
 import yaml
 
-from accelcal import archive, batches, certificate, fingerprint, simulate
+from accelcal import simulate
+from accelcal.archive.lot_reader import copy_check, lot_reader, safe_fs
+from accelcal.issuance import cert_render
+from accelcal.run import batches, fingerprint
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -55,8 +58,8 @@ def test_software_hashes_are_computed_once_per_process(monkeypatch):
     fingerprint.code_sha256()
     fingerprint.templates_sha256()
     calls = []
-    monkeypatch.setattr(archive, "sha256_file", lambda p: calls.append(p) or "x")
-    monkeypatch.setattr(certificate, "templates_sha256", lambda: calls.append("t") or "y")
+    monkeypatch.setattr(safe_fs, "sha256_file", lambda p: calls.append(p) or "x")
+    monkeypatch.setattr(cert_render, "templates_sha256", lambda: calls.append("t") or "y")
     a, t = fingerprint.code_sha256(), fingerprint.templates_sha256()
     assert calls == [] and a != "x" and t != "y"
     # the cached values are those of the files (recomputed from scratch they agree)
@@ -76,7 +79,7 @@ def test_code_hash_covers_every_package_source_and_template():
         p for p in (ROOT / "templates").rglob("*") if p.is_file())
     h = hashlib.sha256()
     for p in files:
-        h.update(f"{p.relative_to(ROOT).as_posix()}\0{archive.sha256_file(p)}\n".encode())
+        h.update(f"{p.relative_to(ROOT).as_posix()}\0{safe_fs.sha256_file(p)}\n".encode())
     assert fingerprint.code_sha256() == h.hexdigest()
 
 
@@ -87,13 +90,13 @@ def test_read_lot_is_load_lot_and_serial_checks_in_one_read(tmp_path, monkeypatc
     (d / "lot.yaml").write_text(simulate.lot_yaml_text("LF-1", [(n, 1000.0) for n in names],
                                                        simulate.DEFAULT_STAND))
     (d / "STRAY").mkdir()                               # a folder lot.yaml does not list
-    meta = archive.load_lot(d)
-    bad, warnings = archive.serial_checks(meta, d)
+    meta = lot_reader.load_lot(d)
+    bad, warnings = lot_reader.serial_checks(meta, d)
     reads = []
-    real = archive.read_regular
-    monkeypatch.setattr(archive, "read_regular", lambda *a, **k: reads.append(a[0]) or real(
+    real = safe_fs.read_regular
+    monkeypatch.setattr(safe_fs, "read_regular", lambda *a, **k: reads.append(a[0]) or real(
         *a, **k))
-    got = archive.read_lot(d)
+    got = lot_reader.read_lot(d)
     assert reads == [d / "lot.yaml"]                    # one read of lot.yaml
     assert got == (meta, None, bad, warnings)
     assert set(bad) == {"S-1", "rejected.json"} and "STRAY" in warnings[0]
@@ -104,7 +107,7 @@ def test_read_lot_returns_the_whole_lot_reasons_instead_of_raising(tmp_path):
     d = tmp_path / "LF-2"
     d.mkdir()
     (d / "lot.yaml").write_text("format_version: 7\nlot: LF-2\n")
-    got = archive.read_lot(d)
+    got = lot_reader.read_lot(d)
     assert got.meta is None and got.bad == {} and got.warnings == []
     assert "unknown format_version 7" in got.error[0]["message"] and got.error[0]["line"] == 1
 
@@ -112,11 +115,11 @@ def test_read_lot_returns_the_whole_lot_reasons_instead_of_raising(tmp_path):
 def test_the_plan_and_its_cache_hold_what_read_lot_read(tmp_path):
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LF-3", n_serials=2, seed=4)
-    r = archive.read_lot(arch / "LF-3")
+    r = lot_reader.read_lot(arch / "LF-3")
     for write in (True, False):                         # fresh, then from the cache
         p = batches.plan(arch, tmp_path / "res", CFG, cache=True, write_cache=write)
         (lot,) = p["lots"]
-        assert lot["fields"] == archive.lot_fields(r.meta)
+        assert lot["fields"] == lot_reader.lot_fields(r.meta)
         assert lot["names"] == [s["serial"] for s in r.meta["serials"]]
         assert [e for _, e in p["batches"][0]] == r.meta["serials"][:1]
 
@@ -160,8 +163,8 @@ def test_files_fingerprint_is_the_plain_walk_with_one_lstat_an_entry(tmp_path):
     h = hashlib.sha256()
     seen = []
     for e in groups[0]["entries"]:
-        for p, _k in archive.walk_tree(lot / e["serial"], hidden=True):
-            st = archive.lstat_kind(p)[1]
+        for p, _k in safe_fs.walk_tree(lot / e["serial"], hidden=True):
+            st = safe_fs.lstat_kind(p)[1]
             if st is None:
                 continue
             rel = os.path.relpath(p, lot)
@@ -177,10 +180,10 @@ def test_files_fingerprint_is_the_plain_walk_with_one_lstat_an_entry(tmp_path):
     # the identical-data index: regular files within the size limit, by size
     want = {}
     for name in ("AL15-1", "AL15-2"):
-        for p, k in archive.walk_tree(lot / name):
-            st = archive.lstat_kind(p)[1] if k == "regular file" else None
-            if st is not None and 0 < st.st_size <= archive.MAX_FILE_BYTES:
+        for p, k in safe_fs.walk_tree(lot / name):
+            st = safe_fs.lstat_kind(p)[1] if k == "regular file" else None
+            if st is not None and 0 < st.st_size <= safe_fs.MAX_FILE_BYTES:
                 want.setdefault(st.st_size, []).append(
                     (name, p.relative_to(lot).as_posix(), p))
-    archive._LOT_FILES.clear()
-    assert archive._lot_data_files(lot, ["AL15-1", "AL15-2"])[0] == want
+    copy_check._LOT_FILES.clear()
+    assert copy_check._lot_data_files(lot, ["AL15-1", "AL15-2"])[0] == want

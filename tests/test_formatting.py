@@ -10,8 +10,9 @@ from decimal import Decimal
 import numpy as np
 import pytest
 
-from accelcal import budget_sources, formatting
-from accelcal.formatting import fmt_sig, fmt_u, round_sig, round_to_U
+from accelcal.issuance import formatting
+from accelcal.issuance.formatting import fmt_sig, fmt_u, round_sig, round_to_U
+from accelcal.uncertainty.evaluation import budget_sources
 
 # ------------------------------------------------------------------------------------
 # rounding for the certificate (GUM 7.2.6)

@@ -31,8 +31,11 @@ import numpy as np
 import pytest
 from _contracts import assert_reasons, spec_schema
 
-from accelcal import archive, ingest, simulate, stability
-from accelcal import random_components as rcomp
+from accelcal import simulate
+from accelcal.archive.lot_reader import layout, lot_reader, safe_fs, safe_text, yaml_reader
+from accelcal.ingest.csv_tables import csv_tables, folder_rules, robust_stats, stand_files
+from accelcal.science import stability
+from accelcal.uncertainty.evaluation import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -42,7 +45,7 @@ MARKER = "OUTSIDE-THE-ARCHIVE-7f3a9c"       # in every file outside the archive
 RUN_TIMEOUT_S = 600
 
 
-# --- editing helpers (independent of accelcal.ingest) ---------------------------------------
+# --- editing helpers (independent of accelcal.ingest) -------------------------------------
 
 def lines_of(p):
     return Path(p).read_text().split("\n")
@@ -158,9 +161,9 @@ def c_huge(d, s):
     # a sparse file above the size limit: refused by its size, never read
     p = cyc(d, "PA", "-40", 1)
     with open(p, "r+b") as f:
-        f.truncate(archive.MAX_FILE_BYTES + (1 << 20))
+        f.truncate(safe_fs.MAX_FILE_BYTES + (1 << 20))
     return [(f"{s}/tumble/PA/T-40/cycle1.csv", None, "larger than any stand file can be "
-             f"({archive.MAX_FILE_BYTES >> 20} MiB limit); not read")]
+             f"({safe_fs.MAX_FILE_BYTES >> 20} MiB limit); not read")]
 
 
 def _edit_rows(p, fn):
@@ -484,7 +487,7 @@ def test_damaged_serial_is_refused_with_the_reason_naming_file_and_line(run, nam
     got = rej[name]
     assert_reasons(got, run["expected"][name])   # the damaged file or run, nothing else
     assert not any("internal error" in r["message"] for r in got)
-    assert not (run["res"] / LOT / name / "results.json").exists() if archive.SERIAL_RE.match(
+    assert not (run["res"] / LOT / name / "results.json").exists() if layout.SERIAL_RE.match(
         name) else True
 
 
@@ -576,8 +579,8 @@ def test_identical_data_is_flagged_on_both_serials(run):
         r = json.loads((run["res"] / LOT / s / "results.json").read_text())
         assert not [f for f in r["quality_flags"] if f["code"] == "identical_data"]
     # and the certificate says it in words
-    from accelcal import certificate
-    text = " ".join(certificate.pdf_page_texts(
+    from accelcal.issuance import cert_pdf
+    text = " ".join(cert_pdf.pdf_page_texts(
         (run["res"] / LOT / "AL15-COPYB" / "certificate.pdf").read_bytes()))
     assert "byte-identical to files of serial" in " ".join(text.split())
 
@@ -612,8 +615,8 @@ def refused_value(tmp_path, line_start, written):
     key = line_start.split(": ")[0]
     text = lot_text("LU-1", [("AL15-00001", 1000.0)]).replace(line_start, f"{key}: {written}")
     (tmp_path / "lot.yaml").write_text(text)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(tmp_path)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(tmp_path)
     (r,) = e.value.reasons
     return r, next(i for i, s in enumerate(text.split("\n"), 1) if f"{key}: " in s)
 
@@ -653,13 +656,13 @@ def test_nan_in_any_number_of_lot_yaml_is_refused_never_used(tmp_path):
             d.mkdir()
             (d / "lot.yaml").write_text("\n".join(ls))
             try:
-                meta = archive.load_lot(d)
-            except archive.LotError as e:
+                meta = lot_reader.load_lot(d)
+            except yaml_reader.LotError as e:
                 assert any(key in r["message"] and r["line"] == i + 1 for r in e.reasons), \
                     (key, e.reasons)
                 continue
             # accepted as a lot only when the value belongs to one serial, which is refused
-            bad_serials, _ = archive.serial_checks(meta, d)
+            bad_serials, _ = lot_reader.serial_checks(meta, d)
             assert key == "sense_resistor_ohm" and list(bad_serials) == ["AL15-00001"], key
 
 
@@ -701,13 +704,13 @@ def test_settle_matches_the_refit_per_start_and_is_linear():
         thr = float(rng.uniform(1e-6, 2e-4))
         k_min = int(rng.integers(2, 8))
         ref = next((k for k in range(0, max(m - k_min, 0) + 1)
-                    if abs(ingest.block_trend(t[k:], x[k:])) <= thr), None)
-        assert ingest.settle(t, x, thr, k_min) == ref, trial
+                    if abs(robust_stats.block_trend(t[k:], x[k:])) <= thr), None)
+        assert stand_files.settle(t, x, thr, k_min) == ref, trial
     # 2*10^5 readings that never settle: the search is one pass, not 10^5 refits
     t = np.arange(200_000, dtype=float)
     x = 1e-3 * t
     t0 = time.process_time()
-    assert ingest.settle(t, x, 1e-6, 5) is None
+    assert stand_files.settle(t, x, 1e-6, 5) is None
     assert time.process_time() - t0 < 5.0
 
 
@@ -716,26 +719,27 @@ def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
     inside the page's content box (the cell wraps them)."""
     import yaml
 
-    from accelcal import certificate, runner
+    from accelcal.issuance import cert_render
+    from accelcal.run import issue_job
 
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     cfg["register"] = {**cfg.get("register", {}), "enabled": False}
     html = []
-    real = certificate.html_to_pdf
-    monkeypatch.setattr(certificate, "html_to_pdf", lambda h, *a, **k: (html.append(h), real(
+    real = cert_render.html_to_pdf
+    monkeypatch.setattr(cert_render, "html_to_pdf", lambda h, *a, **k: (html.append(h), real(
         h, *a, **k))[1])
-    who = "W" * archive.MAX_TEXT_CHARS
+    who = "W" * safe_text.MAX_TEXT_CHARS
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LW-1", n_serials=1, seed=9, stand=FAST_STAND)
     p = arch / "LW-1" / "lot.yaml"
     p.write_text(p.read_text().replace("operator: I. Petrenko", f"operator: {who}\n"
                                        f"customer: {who.replace('W', 'C')}"))
-    runner.run_chunk(arch / "LW-1", tmp_path / "res", list(truths), cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LW-1", tmp_path / "res", list(truths), cfg, tmp_path / "st.json")
     (s,) = truths
     assert (tmp_path / "res" / s / "certificate.pdf").is_file() and len(html) == 1
-    wp, css, fonts = certificate._weasy()
-    doc = wp.HTML(string=html[0], base_url=certificate.TEMPLATES.as_uri() + "/",
-                  url_fetcher=certificate._fetcher()).render(stylesheets=[css],
+    wp, css, fonts = cert_render._weasy()
+    doc = wp.HTML(string=html[0], base_url=cert_render.TEMPLATES.as_uri() + "/",
+                  url_fetcher=cert_render._fetcher()).render(stylesheets=[css],
                                                              font_config=fonts)
     seen = {"W": 0, "C": 0}
     for page in doc.pages:
@@ -750,7 +754,7 @@ def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
                 if runs:
                     seen[ch] += sum(map(len, runs))
                     assert box.position_x + box.width <= x1, (text[:40], box.width)
-    assert seen == {"W": archive.MAX_TEXT_CHARS, "C": archive.MAX_TEXT_CHARS}
+    assert seen == {"W": safe_text.MAX_TEXT_CHARS, "C": safe_text.MAX_TEXT_CHARS}
 
 
 def test_folder_named_like_the_register_is_a_lot(tmp_path):
@@ -759,7 +763,7 @@ def test_folder_named_like_the_register_is_a_lot(tmp_path):
     for name in ("register.sqlite", "L1"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "lot.yaml").write_text(lot_text(name, [("AL15-00001", 1000.0)]))
-    assert [p.name for p in archive.discover_lots(tmp_path)] == ["L1", "register.sqlite"]
+    assert [p.name for p in lot_reader.discover_lots(tmp_path)] == ["L1", "register.sqlite"]
 
 
 def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
@@ -784,9 +788,9 @@ def test_deep_folder_nest_neither_recurses_nor_hangs():
     d.mkdir(parents=True)
     try:
         nest(d, 1500, "x.csv")
-        files = archive.serial_files(top / "L", "AL15-1")
+        files = safe_fs.serial_files(top / "L", "AL15-1")
         assert files == []                  # nothing within MAX_DEPTH levels is a file
-        assert [k for _, k in archive.walk_tree(top / "L" / "AL15-1")] == []
+        assert [k for _, k in safe_fs.walk_tree(top / "L" / "AL15-1")] == []
     finally:
         subprocess.run(["rm", "-rf", "--", str(top)], check=False)
 
@@ -796,10 +800,10 @@ def test_folder_of_many_stray_files_gives_a_bounded_rejection(tmp_path):
     d.mkdir(parents=True)
     for i in range(5000):
         (d / f"junk{i:05d}.txt").write_bytes(b"")
-    files, reasons = ingest.run_files(archive.list_dir(d), "AL15-1/stability",
-                                      ingest.LAUNCH_FILE, "launch<n>.csv")
+    files, reasons = folder_rules.run_files(safe_fs.list_dir(d), "AL15-1/stability",
+                                      stand_files.LAUNCH_FILE, "launch<n>.csv")
     assert files == {}
-    assert len(reasons) == ingest.MAX_REASONS_PER_FILE + 1
+    assert len(reasons) == csv_tables.MAX_REASONS_PER_FILE + 1
     assert reasons[-1] == {"file": "AL15-1/stability", "line": None, "message": "... and 4990 "
                            "more unexpected entries in this folder"}
     assert reasons[0]["message"] == ("unexpected regular file 'junk00000.txt' in stability "

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import hysteresis, simulate
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.run.serial import measure
+from accelcal.science import hysteresis
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -20,7 +20,8 @@ import pytest
 import yaml
 from _contracts import spec_schema
 
-from accelcal import batches, simulate
+from accelcal import simulate
+from accelcal.run import batches
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

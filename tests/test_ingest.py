@@ -10,8 +10,8 @@ import io
 import numpy as np
 import pytest
 
-from accelcal import ingest, simulate
-from accelcal.ingest import InputError
+from accelcal import simulate
+from accelcal.ingest.csv_tables import InputError, csv_tables, folder_rules, stand_files
 
 CFG = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-7,
        "settle_threshold_V": 5e-5, "settle_action": "flag"}
@@ -55,7 +55,7 @@ def expected_means(text):
 
 
 def parse(text, cfg=CFG, rel="S/tumble/OA/T+20/cycle1.csv"):
-    return ingest.parse_cycle(text.encode(), rel, cfg, RANGE_V)
+    return stand_files.parse_cycle(text.encode(), rel, cfg, RANGE_V)
 
 
 def reasons_of(text, cfg=CFG):
@@ -84,7 +84,7 @@ def test_good_file_means_counts_and_temperatures():
 
 def test_line_numbers_count_comment_and_header_lines():
     text = cycle_text(comments=("a", "b", "c"))
-    tab = ingest.read_table(text.encode(), "f.csv", ingest.CYCLE_COLUMNS, ("stroke",))
+    tab = csv_tables.read_table(text.encode(), "f.csv", csv_tables.CYCLE_COLUMNS, ("stroke",))
     assert tab.n_comment_lines == 3
     assert list(tab.line[:2]) == [5, 6]  # 3 comments + header, then 1-based
     assert tab.line[-1] == len(text.split("\n")) - 1
@@ -144,7 +144,7 @@ def test_many_bad_values_are_capped_with_a_count():
     for ln, _ in data_lines(text)[:30]:
         text = set_field(text, ln, 4, "x")
     rs = reasons_of(text)
-    assert len(rs) == ingest.MAX_REASONS_PER_FILE + 1
+    assert len(rs) == csv_tables.MAX_REASONS_PER_FILE + 1
     assert "20 more" in rs[-1]["message"]
 
 
@@ -194,7 +194,7 @@ def test_empty_and_header_only_files():
 
 def test_binary_and_non_utf8_files():
     with pytest.raises(InputError) as e:
-        ingest.parse_cycle(b"\xff\xfe\x00t", "f.csv", CFG, RANGE_V)
+        stand_files.parse_cycle(b"\xff\xfe\x00t", "f.csv", CFG, RANGE_V)
     assert "UTF-8" in e.value.reasons[0]["message"]
 
 
@@ -206,7 +206,7 @@ def test_latin1_byte_names_its_line_and_the_byte():
     raw = text.encode().split(b"\n")
     raw[ln - 1] += b" \xb0C"
     with pytest.raises(InputError) as e:
-        ingest.parse_cycle(b"\n".join(raw), "f.csv", CFG, RANGE_V)
+        stand_files.parse_cycle(b"\n".join(raw), "f.csv", CFG, RANGE_V)
     (r,) = e.value.reasons
     assert r["line"] == ln
     assert r["message"].startswith(f"line {ln} is not UTF-8 text: byte 0xB0 (invalid start "
@@ -267,13 +267,13 @@ def test_unsafe_text_from_the_file_is_escaped_in_messages():
     ("warm", "folder", "'warm' is not a setpoint folder like T+20 or T-40"),
 ])
 def test_setpoint_folder_names_are_refused_not_guessed(name, kind, expect):
-    assert ingest.SETPOINT_DIR.match(name) is None or kind != "folder"
-    assert expect in ingest.setpoint_dir_problem(name, kind)
+    assert stand_files.SETPOINT_DIR.match(name) is None or kind != "folder"
+    assert expect in folder_rules.setpoint_dir_problem(name, kind)
 
 
 @pytest.mark.parametrize("name, ok", [("T+20", 20), ("T-40", -40), ("T+0", 0), ("T+125", 125)])
 def test_canonical_setpoint_folders(name, ok):
-    assert int(ingest.SETPOINT_DIR.match(name).group(1)) == ok
+    assert int(stand_files.SETPOINT_DIR.match(name).group(1)) == ok
 
 
 # --- cut-short files -----------------------------------------------------------------------
@@ -470,17 +470,17 @@ def record_text(n=50):
 def test_record_overload_counted_and_few_valid_rejected():
     lines = record_text().split("\n")
     lines[5] = "4.0,9.90000000E+37,20.01"
-    rec = ingest.parse_record("\n".join(lines).encode(), "S/stability/launch1.csv", RANGE_V)
+    rec = stand_files.parse_record("\n".join(lines).encode(), "S/stability/launch1.csv", RANGE_V)
     assert rec["n_overload"] == 1 and rec["time_s"].size == 49 and 4.0 not in rec["time_s"]
     with pytest.raises(InputError) as e:
-        ingest.parse_record(record_text(8).encode(), "S/stability/launch2.csv", RANGE_V)
+        stand_files.parse_record(record_text(8).encode(), "S/stability/launch2.csv", RANGE_V)
     assert "only 8 valid readings" in e.value.reasons[0]["message"]
 
 
 def test_record_cut_short_rejected():
     text = record_text()[:-3]
     with pytest.raises(InputError) as e:
-        ingest.parse_record(text.encode(), "S/stability/launch1.csv", RANGE_V)
+        stand_files.parse_record(text.encode(), "S/stability/launch1.csv", RANGE_V)
     assert e.value.reasons[0]["line"] == 51 and "cut short" in e.value.reasons[0]["message"]
 
 

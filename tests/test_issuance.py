@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import batches, fingerprint, register, runner, simulate
+from accelcal import simulate
+from accelcal.issuance import register
+from accelcal.run import batch_job, batches, fingerprint, job_files
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -322,7 +324,7 @@ def test_lot_grouping_does_not_change_the_jobs(tmp_path):
 
 
 def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader, yaml_reader
 
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LY-1", n_serials=1, seed=18, stand=FAST_STAND)
@@ -332,9 +334,11 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
     def no(*a, **k):
         raise AssertionError("lot.yaml parsed in a batch job")
 
-    for name in ("read_lot", "load_lot", "serial_checks", "serial_lines", "safe_load_yaml"):
-        monkeypatch.setattr(archive, name, no)
-    man = runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res")
+    for mod, name in ((lot_reader, "read_lot"), (lot_reader, "load_lot"),
+                      (lot_reader, "serial_checks"), (lot_reader, "serial_lines"),
+                      (yaml_reader, "safe_load_yaml")):
+        monkeypatch.setattr(mod, name, no)
+    man = batch_job.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res")
     (g,) = man["groups"]
     assert [s["status"] for s in g["serials"]] == ["accepted"]
     assert set(man["files"]) == {f"LY-1/{s['serial']}/{f}" for s in g["serials"]
@@ -349,7 +353,7 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
     the traceback in its log; no status, no stamp, nothing registered."""
     import io
 
-    from accelcal import serial, stamps
+    from accelcal.run import serial, stamps
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LZ-1", n_serials=1, seed=19, stand=FAST_STAND)
@@ -361,8 +365,8 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
     monkeypatch.setattr(serial, "measure", broken)
     p = batches.plan(arch, tmp_path / "res", cfg)
     log = io.StringIO()
-    with pytest.raises(runner.SoftwareFault):
-        runner.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res", log=log)
+    with pytest.raises(job_files.SoftwareFault):
+        batch_job.run_batch(batches.batch_groups(p, 0), cfg, tmp_path / "res", log=log)
     assert "Traceback (most recent call last)" in log.getvalue()
     assert type(exc).__name__ in log.getvalue()
     (s,) = truths
@@ -418,7 +422,7 @@ def test_lock_is_released_when_the_holder_dies(tmp_path):
 
 
 def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypatch):
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
     arch = tmp_path / "archive"
     d = arch / "LP-1"
@@ -434,11 +438,12 @@ def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypa
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     res = tmp_path / "res"
     first = batches.plan(arch, res, cfg, cache=True, write_cache=True)
-    real = archive.load_lot
+    real = lot_reader.load_lot
     with monkeypatch.context() as m:       # the cache is used: lot.yaml is not parsed again
-        m.setattr(archive, "load_lot", lambda *a: (_ for _ in ()).throw(AssertionError("parsed")))
+        m.setattr(lot_reader, "load_lot",
+                  lambda *a: (_ for _ in ()).throw(AssertionError("parsed")))
         assert batches.plan(arch, res, cfg, cache=True) == first
-    assert archive.load_lot is real
+    assert lot_reader.load_lot is real
     write(["S-1", "S-2", "S-3"])           # a serial appended: seen
     p = batches.plan(arch, res, cfg, cache=True, write_cache=True)
     assert p["lots"][0]["names"] == ["S-1", "S-2", "S-3"]

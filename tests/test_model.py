@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from accelcal import model
+from accelcal.science import model
 
 G_N = 9.80665
 GAMMA = 9.8106 / G_N

@@ -12,7 +12,8 @@ import sys
 import pytest
 import yaml
 
-from accelcal import runner, simulate, stamps
+from accelcal import simulate
+from accelcal.run import issue_job, job_files, stamps
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -32,7 +33,7 @@ def mtimes(out):
 
 def run(arch, out, names, cfg, status, capsys):
     calls = []
-    runner.run_chunk(arch / LOT, out, names, cfg, status,
+    issue_job.run_chunk(arch / LOT, out, names, cfg, status,
                      progress=lambda i, n, name, st, skipped: calls.append((i, n, name, skipped)))
     err = capsys.readouterr().err
     return calls, err
@@ -100,9 +101,9 @@ def test_stamps_skip_exactly_the_unchanged_serials(lot, capsys):
 
 def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
     _, arch, names = lot
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
-    meta = archive.load_lot(arch / LOT)
+    meta = lot_reader.load_lot(arch / LOT)
     entry = next(s for s in meta["serials"] if s["serial"] == names[0])
     s0 = stamps.serial_stamp(arch / LOT, meta, entry, "c", "v")
     assert s0 == stamps.serial_stamp(arch / LOT, meta, entry, "c", "v")
@@ -123,7 +124,7 @@ def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
 
 def test_software_fault_is_not_stamped(lot, tmp_path, monkeypatch, capsys):
     _, arch, names = lot
-    from accelcal import serial
+    from accelcal.run import serial
 
     def broken(*a, **k):
         raise ZeroDivisionError("simulated software fault")
@@ -131,7 +132,7 @@ def test_software_fault_is_not_stamped(lot, tmp_path, monkeypatch, capsys):
     out = tmp_path / LOT
     with monkeypatch.context() as m:
         m.setattr(serial, "measure", broken)
-        with pytest.raises(runner.SoftwareFault, match="simulated software fault"):
+        with pytest.raises(job_files.SoftwareFault, match="simulated software fault"):
             run(arch, out, names[:1], load_cfg(), tmp_path / "st.json", capsys)
     assert not (out / names[0] / stamps.STAMP_NAME).exists()
     assert not (tmp_path / "st.json").exists()
@@ -144,7 +145,7 @@ def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monke
     import gc
 
     _, arch, names = lot
-    from accelcal import serial
+    from accelcal.run import serial
 
     seen = []
 
@@ -155,7 +156,7 @@ def test_gc_is_paused_per_serial_and_restored_after_a_fault(lot, tmp_path, monke
     assert gc.isenabled()
     with monkeypatch.context() as m:
         m.setattr(serial, "measure", broken)
-        with pytest.raises(runner.SoftwareFault):
+        with pytest.raises(job_files.SoftwareFault):
             run(arch, tmp_path / LOT, names[:2], load_cfg(), tmp_path / "st.json", capsys)
     assert seen == [False, False]
     assert gc.isenabled()
@@ -192,7 +193,7 @@ def test_a_batch_patches_no_library(tmp_path):
     simulate.write_lot(tmp_path / "arch", "LP-9", n_serials=1, seed=4, stand=FAST_STAND)
     lot_dir = tmp_path / "arch" / "LP-9"
     meta = yaml.safe_load((lot_dir / "lot.yaml").read_text())
-    runner.run_chunk(lot_dir, tmp_path / "res" / "LP-9", [s["serial"] for s in meta["serials"]],
+    issue_job.run_chunk(lot_dir, tmp_path / "res" / "LP-9", [s["serial"] for s in meta["serials"]],
                      load_cfg(), tmp_path / "status.json")
     assert list((tmp_path / "res" / "LP-9").glob("*/certificate.pdf"))
     assert state() == before
@@ -223,38 +224,38 @@ def test_deflate_finisher_keeps_the_content_and_reproducibility():
     import pydyf
     from pypdf import PdfReader
 
-    from accelcal import certificate
+    from accelcal.issuance import cert_pdf, cert_render
 
     html = ("<html><body><h1>Deflate test</h1><p>" + "Scale factor K1 and bias k0. " * 40
             + "</p><table>" + "".join(f"<tr><td>{i}</td><td>{i:064x}</td></tr>"
                                       for i in range(30)) + "</table></body></html>")
-    ours = certificate.html_to_pdf(html, date="2026-12-01")
-    kept = dict(certificate._DEFLATED)               # this render's streams, for the next
+    ours = cert_render.html_to_pdf(html, date="2026-12-01")
+    kept = dict(cert_render._DEFLATED)               # this render's streams, for the next
     assert len(kept) >= 3                            # pages, font subsets, sRGB profile
-    assert certificate.html_to_pdf(html, date="2026-12-01") == ours      # reproducible
-    assert certificate._DEFLATED == kept             # the same streams, reused
+    assert cert_render.html_to_pdf(html, date="2026-12-01") == ours      # reproducible
+    assert cert_render._DEFLATED == kept             # the same streams, reused
     # the same document with pydyf deflating (finisher without the deflate step)
     plain_finish = []
 
     def no_deflate(document, pdf):
-        pdf.catalog["Lang"] = pydyf.String(certificate.PDF_LANG)
+        pdf.catalog["Lang"] = pydyf.String(cert_render.PDF_LANG)
         plain_finish.append(True)
 
-    weasy, css, fonts = certificate._weasy()
-    doc = weasy.HTML(string=html, base_url=certificate.TEMPLATES.as_uri() + "/",
-                     url_fetcher=certificate._fetcher())
-    with certificate._source_date_epoch(certificate.date_epoch("2026-12-01")):
+    weasy, css, fonts = cert_render._weasy()
+    doc = weasy.HTML(string=html, base_url=cert_render.TEMPLATES.as_uri() + "/",
+                     url_fetcher=cert_render._fetcher())
+    with cert_render._source_date_epoch(cert_render.date_epoch("2026-12-01")):
         theirs = doc.write_pdf(stylesheets=[css], font_config=fonts, finisher=no_deflate,
-                               pdf_variant=certificate.PDF_VARIANT)
+                               pdf_variant=cert_render.PDF_VARIANT)
     assert plain_finish
     assert ours != theirs
     assert _streams(ours) == _streams(theirs)
-    assert certificate.pdf_page_texts(ours) == certificate.pdf_page_texts(theirs)
-    assert "Scale factor K1 and bias k0." in certificate.pdf_page_texts(ours)[0]
+    assert cert_pdf.pdf_page_texts(ours) == cert_pdf.pdf_page_texts(theirs)
+    assert "Scale factor K1 and bias k0." in cert_pdf.pdf_page_texts(ours)[0]
     # a stream really is deflated at DEFLATE_LEVEL: the raw page stream re-deflated matches
     content = PdfReader(io.BytesIO(ours)).pages[0]["/Contents"].get_object()
     raw = content.get_data()
-    assert content._data == zlib.compress(raw, certificate.DEFLATE_LEVEL)
+    assert content._data == zlib.compress(raw, cert_render.DEFLATE_LEVEL)
     assert content["/Filter"] == "/FlateDecode"
 
 
@@ -287,7 +288,7 @@ def test_atomic_write_gives_ordinary_file_mode(tmp_path):
     mask = os.umask(0o022)
     os.umask(mask)
     p = tmp_path / "x" / "f.json"
-    runner.atomic_write(p, b"{}")
+    job_files.atomic_write(p, b"{}")
     assert p.read_bytes() == b"{}"
     assert (p.stat().st_mode & 0o777) == (0o666 & ~mask)
     assert [q.name for q in p.parent.iterdir()] == ["f.json"]      # no temporary left

@@ -19,8 +19,9 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import certificate, plots, report, simulate
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.issuance import cert_render, plots, report
+from accelcal.run.serial import measure
 
 ROOT = Path(__file__).resolve().parents[1]
 SVG_NS = "{http://www.w3.org/2000/svg}"
@@ -77,12 +78,12 @@ def _row_pdf(figs_svg, figs_html):
     """PDF of one row of plots (the certificate's stylesheet) lettered in SVG or as HTML."""
     assets, imgs = {}, []
     for svg in figs_svg if figs_html is None else [f.svg for f in figs_html]:
-        name, data = certificate.svg_asset(svg)
+        name, data = cert_render.svg_asset(svg)
         assets[name] = data
-        imgs.append(f'<img class="plot" src="{certificate.GENERATED}/{name}" alt="plot">')
+        imgs.append(f'<img class="plot" src="{cert_render.GENERATED}/{name}" alt="plot">')
     labels = "" if figs_html is None else report.plot_images(figs_html)["labels"]
     html = f'<html><body><div class="plots">{"".join(imgs)}{labels}</div></body></html>'
-    return certificate.html_to_pdf(html, variant=None, assets=assets)
+    return cert_render.html_to_pdf(html, variant=None, assets=assets)
 
 
 TOP_PT = 20 / 25.4 * 72       # the certificate's top page margin: the margin boxes above
@@ -248,6 +249,6 @@ def test_plot_rows_of_the_certificate_template(record):
     """The template puts the images and their labels into the .plots container."""
     row = report.plot_images(report.temperature_plots(record))
     assert len(row["images"]) == 2
-    assert all(i["src"] == f"{certificate.GENERATED}/{i['name']}" for i in row["images"])
+    assert all(i["src"] == f"{cert_render.GENERATED}/{i['name']}" for i in row["images"])
     assert "<text" not in "".join(i["data"].decode() for i in row["images"])
     assert "hinge fit" in str(row["labels"])

@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, pipeline, results_json, series, simulate
-from accelcal.record import SerialRecord
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.issuance import issued_json
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import results_json, serial_flags, series
+from accelcal.science.record import SerialRecord
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
@@ -37,7 +40,7 @@ def snapshot(o):
 def measured(tmp_path_factory):
     d = tmp_path_factory.mktemp("rec")
     simulate.write_lot(d, "LREC", 1, seed=3)
-    meta = archive.load_lot(d / "LREC")
+    meta = lot_reader.load_lot(d / "LREC")
     return measure(d / "LREC", meta, meta["serials"][0], CFG), meta
 
 
@@ -67,7 +70,7 @@ def test_flags_step_returns_the_flags_and_changes_nothing(measured):
     rec, meta = measured
     done = evaluate(rec, meta, CFG, "t", "0" * 64)
     before = snapshot(done)
-    flags = pipeline.finish_flags(done, copy.deepcopy(done.budget), CFG)
+    flags = serial_flags.finish_flags(done, copy.deepcopy(done.budget), CFG)
     assert snapshot(done) == before
     # a second evaluation of an evaluated record lists each flag once, as the first did
     assert flags == list(done.results["quality_flags"]) == list(done.quality_flags)
@@ -98,8 +101,8 @@ def test_every_unit_of_a_results_json_comes_from_the_one_table(measured):
 def test_ids_come_first_and_nothing_else_moves(measured):
     rec, meta = measured
     res = evaluate(rec, meta, CFG, "t", "0" * 64).results
-    st = results_json.statement(res, "a" * 64, {"status": "unsigned draft"})
-    out = results_json.with_ids(st, "LREC", res["serial"], 2, "CAL/LREC/X/R1", "9.9")
+    st = issued_json.statement(res, "a" * 64, {"status": "unsigned draft"})
+    out = issued_json.with_ids(st, "LREC", res["serial"], 2, "CAL/LREC/X/R1", "9.9")
     assert list(out)[:7] == ["format_version", "lot", "serial", "product", "certificate_id",
                              "revision", "supersedes"]
     assert out["certificate_id"] == f"CAL/LREC/{res['serial']}/R2"
@@ -133,14 +136,14 @@ def test_the_fits_are_the_table_s_series_over_the_table_s_runs(measured):
 
 
 def test_uncertainty_propagates_over_the_same_run_sets():
-    """The Monte Carlo's hinge series (propagation.SERIES, RATIO_SERIES) use the table's
+    """The Monte Carlo's hinge series (mc_problem.SERIES, RATIO_SERIES) use the table's
     run sets; a series tested for lack of fit is one of them."""
-    from accelcal import propagation
+    from accelcal.uncertainty.evaluation import mc_problem
 
-    for name in list(propagation.SERIES) + list(propagation.RATIO_SERIES):
-        assert propagation.series_set(name) == series.run_set(name), name
-    assert set(series.LACK_OF_FIT_SERIES) <= set(propagation.SERIES) | set(
-        propagation.RATIO_SERIES)
+    for name in list(mc_problem.SERIES) + list(mc_problem.RATIO_SERIES):
+        assert mc_problem.series_set(name) == series.run_set(name), name
+    assert set(series.LACK_OF_FIT_SERIES) <= set(mc_problem.SERIES) | set(
+        mc_problem.RATIO_SERIES)
 
 
 def test_a_mount_not_tested_is_the_reason_of_its_series():
@@ -155,14 +158,15 @@ def test_a_mount_not_tested_is_the_reason_of_its_series():
 def test_the_certificate_reads_the_record_and_changes_nothing(measured):
     """The last reader (report.certificate_pdf: plots, tables, budget) leaves the record and
     the statement as they were."""
-    from accelcal import certificate, report, runner
+    from accelcal.issuance import cert_signing, report
+    from accelcal.run import job_files
 
     rec, meta = measured
     done = evaluate(rec, meta, CFG, "t", "0" * 64)
-    res = results_json.with_ids(results_json.statement(done.results, "0" * 64,
-                                                       certificate.signature_record(CFG)),
+    res = issued_json.with_ids(issued_json.statement(done.results, "0" * 64,
+                                                       cert_signing.signature_record(CFG)),
                                 "LREC", done.results["serial"], 1, None)
     before, res_before = snapshot(done), snapshot(res)
-    pdf = report.certificate_pdf(res, done, meta, CFG, runner.json_bytes(res))
+    pdf = report.certificate_pdf(res, done, meta, CFG, job_files.json_bytes(res))
     assert pdf.startswith(b"%PDF")
     assert snapshot(done) == before and snapshot(res) == res_before

@@ -5,8 +5,10 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, model, simulate
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.run.serial import measure
+from accelcal.science import model
 
 CFG = yaml.safe_load(open(__file__.rsplit("/tests/", 1)[0] + "/config/config.yaml"))
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -16,7 +18,7 @@ FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 def lot(request, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"arch{request.param}")
     truths = simulate.write_lot(d, "LREC", n_serials=2, seed=request.param, stand=FAST_STAND)
-    meta = archive.load_lot(d / "LREC")
+    meta = lot_reader.load_lot(d / "LREC")
     outs = {s["serial"]: measure(d / "LREC", meta, s, CFG)
             for s in meta["serials"]}
     return truths, outs, meta
@@ -91,7 +93,7 @@ def test_hinge_slopes_recovered(lot):
 def test_pa_mount_absent_gives_not_tested(tmp_path):
     st = {**FAST_STAND, "mounts": ["OA"]}
     simulate.write_lot(tmp_path, "LOA", n_serials=1, seed=5, stand=st)
-    meta = archive.load_lot(tmp_path / "LOA")
+    meta = lot_reader.load_lot(tmp_path / "LOA")
     out = measure(tmp_path / "LOA", meta, meta["serials"][0], copy.deepcopy(CFG))
     c = out.results["coefficients"]
     for k in ("MP", "deltaP", "gammaPT1", "gammaPT2"):

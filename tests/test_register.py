@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import certificate, register, runner, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf, cert_render, register
+from accelcal.run import issue_job
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -22,7 +24,7 @@ def fake_results(lot="L1", serial="S1", k1=1.3, **ids):
 
 
 def revision_for(reg, lot, serial, content_sha):
-    """The revision rule of runner.process_one: same statement -> the current revision,
+    """The revision rule of batch_job.process_one: same statement -> the current revision,
     another one -> the next, superseding the current."""
     cur = reg.current(lot, serial)
     if cur is None:
@@ -33,13 +35,13 @@ def revision_for(reg, lot, serial, content_sha):
 
 
 def issue(reg, res, date="2026-12-01"):
-    """What runner.process_one does with the register, with a tiny PDF."""
+    """What batch_job.process_one does with the register, with a tiny PDF."""
     csha = register.content_sha256(res)
     rev, sup = revision_for(reg, res["lot"], res["serial"], csha)
     cid = register.certificate_id(res["lot"], res["serial"], rev)
     res = {**res, "certificate_id": cid, "revision": rev, "supersedes": sup}
     rbytes = json.dumps(res).encode()
-    pdf = certificate.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
+    pdf = cert_render.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
                                   attachments=[{"name": "results.json", "data": rbytes}],
                                   date=date)
     state = reg.record(res["lot"], res["serial"], rev, cid, csha,
@@ -83,7 +85,7 @@ def test_changed_results_give_a_new_revision_that_supersedes(tmp_path):
         assert e1["superseded_by"] == c2 and e2["supersedes"] == c1
         assert e2["superseded_by"] is None
         assert [e["certificate_id"] for e in reg.entries()] == [c1, c2]   # old entry kept
-        assert json.loads(certificate.pdf_attachments(p2)["results.json"][0])["supersedes"] == c1
+        assert json.loads(cert_pdf.pdf_attachments(p2)["results.json"][0])["supersedes"] == c1
         # reverting to the first data is again a change: revision 3, not a reuse of R1
         c4, _, _ = issue(reg, fake_results(k1=1.3))
         assert c4 == "CAL/L1/S1/R3" and reg.get(c2)["superseded_by"] == c4
@@ -240,15 +242,15 @@ def two_runs(tmp_path_factory):
     truths = simulate.write_lot(arch, "LR-1", n_serials=1, seed=8, stand=FAST_STAND)
     s = next(iter(truths))
     out = base / "results" / "LR-1"
-    runner.run_chunk(arch / "LR-1", out, [s], cfg, base / "st1.json")
+    issue_job.run_chunk(arch / "LR-1", out, [s], cfg, base / "st1.json")
     first = (out / s / "certificate.pdf").read_bytes()
     (base / "first.pdf").write_bytes(first)
     # unchanged rerun into a fresh results folder, same (lab) register
     out2 = base / "results2" / "LR-1"
-    runner.run_chunk(arch / "LR-1", out2, [s], cfg, base / "st2.json")
+    issue_job.run_chunk(arch / "LR-1", out2, [s], cfg, base / "st2.json")
     again = (out2 / s / "certificate.pdf").read_bytes()
     bump_one_reading(arch / "LR-1" / s / "tumble" / "OA" / "T+20" / "cycle1.csv")
-    runner.run_chunk(arch / "LR-1", out, [s], cfg, base / "st3.json")
+    issue_job.run_chunk(arch / "LR-1", out, [s], cfg, base / "st3.json")
     return {"base": base, "cfg": cfg, "serial": s, "first": first, "again": again,
             "new": (out / s / "certificate.pdf").read_bytes(),
             "new_res": json.loads((out / s / "results.json").read_text()),
@@ -265,7 +267,7 @@ def test_runner_new_data_new_revision_names_the_old(two_runs):
     res = two_runs["new_res"]
     assert res["certificate_id"] == new_id and res["revision"] == 2
     assert res["supersedes"] == old_id
-    text = " ".join(" ".join(certificate.pdf_page_texts(two_runs["new"])).split())
+    text = " ".join(" ".join(cert_pdf.pdf_page_texts(two_runs["new"])).split())
     assert f"replaces certificate {old_id}" in text
     with register.Register(two_runs["reg"]) as reg:
         rows = reg.entries(serial=s)
@@ -297,7 +299,7 @@ def issued_once(tmp_path, lot, seed):
     arch = tmp_path / "archive"
     (s,) = simulate.write_lot(arch, lot, n_serials=1, seed=seed, stand=FAST_STAND)
     out = tmp_path / "results" / lot
-    runner.run_chunk(arch / lot, out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / lot, out, [s], cfg, tmp_path / "st.json")
     return cfg, arch, s, out
 
 
@@ -308,7 +310,7 @@ def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
     first = json.loads((out / s / "results.json").read_text())
     # unchanged rerun with the file intact: kept, nothing new
     (out / s / ".stamp.json").unlink()
-    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "kept" and st["certificate_id"] == first["certificate_id"]
     db = sqlite3.connect(tmp_path / "reg.sqlite")
@@ -317,7 +319,7 @@ def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
     db.commit()
     db.close()
     (out / s / "certificate.pdf").unlink()
-    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "reissued"
     assert st["certificate_id"] == f"CAL/LR-2/{s}/R2" and st["supersedes"] == f"CAL/LR-2/{s}/R1"
@@ -343,7 +345,7 @@ def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp
     db.close()
     # what the old version wrote: its version in the provenance (the PDF stays the one issued)
     (out / s / ".stamp.json").unlink()
-    runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
     with register.Register(tmp_path / "reg.sqlite") as reg:
         (row,) = reg.entries(serial=s)
         assert row["certificate_id"] == res["certificate_id"]

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from accelcal import certificate, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf, cert_render
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -63,8 +64,8 @@ def test_no_absolute_paths_or_clock_inside(runs):
     for s in serials:
         res = (a / LOT / s / "results.json").read_text()
         pdf = (a / LOT / s / "certificate.pdf").read_bytes()
-        inside = [res, " ".join(certificate.pdf_page_texts(pdf)), certificate.pdf_xmp(pdf)]
-        inside += [d.decode() for d, _ in certificate.pdf_attachments(pdf).values()]
+        inside = [res, " ".join(cert_pdf.pdf_page_texts(pdf)), cert_pdf.pdf_xmp(pdf)]
+        inside += [d.decode() for d, _ in cert_pdf.pdf_attachments(pdf).values()]
         for text in inside:
             assert str(base) not in text and "/tmp" not in text
         for f in json.loads(res)["provenance"]["inputs"]:
@@ -93,8 +94,8 @@ def test_same_process_renders_twice_identically():
     """Font subsets and PDF ids do not depend on what was rendered before in the process."""
     html = "<html><body><h1>x</h1><p>µ ° ± Ω ≤ αβγ</p></body></html>"
     att = [{"name": "results.json", "data": b"{}", "relationship": "Data"}]
-    one = certificate.html_to_pdf(html, attachments=att, date="2026-12-01")
-    certificate.html_to_pdf("<html><body><p>other text Ж</p></body></html>")
-    two = certificate.html_to_pdf(html, attachments=att, date="2026-12-01")
+    one = cert_render.html_to_pdf(html, attachments=att, date="2026-12-01")
+    cert_render.html_to_pdf("<html><body><p>other text Ж</p></body></html>")
+    two = cert_render.html_to_pdf(html, attachments=att, date="2026-12-01")
     assert one == two
-    assert certificate.html_to_pdf(html, attachments=att, date="2026-12-02") != one
+    assert cert_render.html_to_pdf(html, attachments=att, date="2026-12-02") != one

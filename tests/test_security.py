@@ -17,7 +17,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import archive, certificate, fingerprint, runner, simulate
+from accelcal import simulate
+from accelcal.archive.lot_reader import layout, lot_reader, safe_text, yaml_reader
+from accelcal.issuance import cert_pdf, cert_render
+from accelcal.run import fingerprint, issue_job
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -94,8 +97,8 @@ def test_python_tags_are_refused_with_a_clear_error(tmp_path, tag):
     marker = tmp_path / "pwned"
     text = good_yaml().replace("product: AL-15", "product: " + tag.format(marker=marker))
     d = write_lot_yaml(tmp_path, text)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     (r,) = e.value.reasons
     assert r["file"] == "lot.yaml" and r["line"] == 3
     assert "tag" in r["message"] and "not allowed" in r["message"]
@@ -108,16 +111,16 @@ def test_yaml_aliases_refused_no_billion_laughs(tmp_path):
         f"{c}: &{c} [*{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}]\n"
         for p, c in zip("abcdefgh", "bcdefghi"))
     d = write_lot_yaml(tmp_path, good_yaml() + bomb)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     assert "aliases" in e.value.reasons[0]["message"]
 
 
 def test_duplicate_keys_refused_with_line(tmp_path):
     text = good_yaml() + "serials:\n  - {serial: AL15-00002, sense_resistor_ohm: 1000}\n"
     d = write_lot_yaml(tmp_path, text)
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(d)
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(d)
     (r,) = e.value.reasons
     first = next(i for i, s in enumerate(text.split("\n"), 1) if s.startswith("serials:"))
     assert "duplicate key 'serials'" in r["message"] and f"first on line {first}" in r["message"]
@@ -136,13 +139,13 @@ def test_only_safe_yaml_loading_in_the_code():
 @pytest.mark.parametrize("name", ["../AL15-1", "a/b", "AL15-1\n", "", ".hidden", "-x",
                                   "a b", "AL15\u00e4", "x;rm -rf", "$(id)", "C:\\x"])
 def test_serial_names_outside_the_rule_are_rejected(name):
-    assert not archive.SERIAL_RE.match(name)
+    assert not layout.SERIAL_RE.match(name)
 
 
 @pytest.mark.parametrize("name", ["AL15-00123", "a", "9.x_y-z", "A..B", "A" * 64])
 def test_serial_names_inside_the_rule_are_accepted(name):
-    assert archive.SERIAL_RE.match(name)
-    assert archive.serial_name_problem(name) is None
+    assert layout.SERIAL_RE.match(name)
+    assert layout.serial_name_problem(name) is None
 
 
 @pytest.mark.parametrize("name, why", [
@@ -151,9 +154,9 @@ def test_serial_names_inside_the_rule_are_accepted(name):
     ("register.sqlite", "output file"), ("certificate.pdf", "output file"),
     ("AL15-1\u202e", "is not allowed"), ("AL15-\ud800", "is not allowed"), (83, "is not text")])
 def test_serial_names_that_cannot_be_paths_are_refused_with_the_cause(name, why):
-    msg = archive.serial_name_problem(name)
+    msg = layout.serial_name_problem(name)
     assert msg is not None and why in msg
-    assert archive.show(msg, 10**4) == msg   # the message itself carries no unsafe character
+    assert safe_text.show(msg, 10**4) == msg   # the message itself carries no unsafe character
 
 
 # --- rendering: data text is inert, nothing foreign is fetched --------------------------------
@@ -177,14 +180,14 @@ def injected(tmp_path_factory):
     p.write_text(txt)
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     html = []
-    orig = certificate.render_certificate
+    orig = cert_render.render_certificate
 
     def capture(ctx):
         html.append(orig(ctx))
         return html[-1]
 
     mp = _pytest.MonkeyPatch()
-    mp.setattr(certificate, "render_certificate", capture)
+    mp.setattr(cert_render, "render_certificate", capture)
     out = base / "results" / "LSEC-1"
     status = base / "status.json"
     # the templates' hash is computed once per process: forget it, so this run reads the
@@ -192,8 +195,8 @@ def injected(tmp_path_factory):
     fingerprint.templates_sha256.cache_clear()
     try:
         with recording_opens() as opened:
-            runner.run_chunk(arch / "LSEC-1", out, list(truths), cfg, status)
-            runner.lot_summary(arch / "LSEC-1", out, [status], cfg)
+            issue_job.run_chunk(arch / "LSEC-1", out, list(truths), cfg, status)
+            issue_job.lot_summary(arch / "LSEC-1", out, [status], cfg)
             opened = list(opened)
     finally:
         mp.undo()
@@ -213,7 +216,7 @@ def test_data_text_is_escaped_in_the_certificate_html(injected):
 
 def test_data_text_appears_literally_in_the_pdf(injected):
     pdf = injected["out"] / injected["serial"] / "certificate.pdf"
-    text = re.sub(r"\s+", " ", " ".join(certificate.pdf_page_texts(pdf.read_bytes())))
+    text = re.sub(r"\s+", " ", " ".join(cert_pdf.pdf_page_texts(pdf.read_bytes())))
     assert "<b>Bold</b> {{ 7*7 }}" in text
     assert '<img src="file:///etc/passwd">' in text
 
@@ -229,12 +232,12 @@ def test_processing_never_opened_the_file_named_in_data(injected):
     assert "/etc/passwd" not in opened
     # control: the detector does see the archive files and the templates being read
     assert any("/archive/LSEC-1/" in p for p in opened)
-    assert any(p.startswith(str(certificate.TEMPLATES.resolve())) for p in opened)
+    assert any(p.startswith(str(cert_render.TEMPLATES.resolve())) for p in opened)
 
 
 def test_every_template_is_autoescaped():
-    env = certificate.env()
-    for t in sorted(certificate.TEMPLATES.glob("*.j2")):
+    env = cert_render.env()
+    for t in sorted(cert_render.TEMPLATES.glob("*.j2")):
         ae = env.autoescape(t.name) if callable(env.autoescape) else env.autoescape
         assert ae is True, t.name
     assert env.from_string("{{ x }}").render(x="<i>") == "&lt;i&gt;"
@@ -243,8 +246,8 @@ def test_every_template_is_autoescaped():
 def test_img_file_url_and_relative_escape_are_not_opened(tmp_path):
     secret = tmp_path / "secret.svg"
     secret.write_text('<svg xmlns="http://www.w3.org/2000/svg" width="10" height="10"/>')
-    inside = certificate.TEMPLATES / "certificate.css"
-    depth = len(certificate.TEMPLATES.resolve().parts) - 1
+    inside = cert_render.TEMPLATES / "certificate.css"
+    depth = len(cert_render.TEMPLATES.resolve().parts) - 1
     html = ('<html><body><p>x</p>'
             '<img src="file:///etc/passwd">'
             f'<img src="{secret.as_uri()}">'
@@ -252,7 +255,7 @@ def test_img_file_url_and_relative_escape_are_not_opened(tmp_path):
             f'<img src="{inside.as_uri()}">'            # control: allowed, so it is opened
             '</body></html>')
     with recording_opens() as opened:
-        certificate.html_to_pdf(html, variant=None)
+        cert_render.html_to_pdf(html, variant=None)
         opened = list(opened)
     assert "/etc/passwd" not in opened
     assert str(secret.resolve()) not in opened
@@ -266,9 +269,9 @@ def test_http_references_are_not_fetched(http_server):
             '</style></head>'
             f'<body><p>x</p><img src="{url}/d.png"><object data="{url}/e"></object>'
             f'<a href="{url}/f">link</a></body></html>')
-    pdf = certificate.html_to_pdf(html, variant=None)
+    pdf = cert_render.html_to_pdf(html, variant=None)
     assert hits == []
-    assert "FETCHED-FROM-NETWORK" not in " ".join(certificate.pdf_page_texts(pdf))
+    assert "FETCHED-FROM-NETWORK" not in " ".join(cert_pdf.pdf_page_texts(pdf))
     # control: the server does answer
     assert b"FETCHED" in urllib.request.urlopen(f"{url}/control", timeout=5).read()
     assert hits == ["/control"]

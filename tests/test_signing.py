@@ -18,7 +18,9 @@ from cryptography.hazmat.primitives.asymmetric import ec, rsa
 from cryptography.hazmat.primitives.serialization import pkcs12
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from accelcal import certificate, register, runner, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf, cert_render, cert_signing, register
+from accelcal.run import issue_job, job_files
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -84,7 +86,7 @@ def run_lot(base, lot, cfg, n=1, seed=7, reuse=True):
     out = base / "results" / lot
     serials = [s["serial"] for s in yaml.safe_load((arch / lot / "lot.yaml").read_text())
                ["serials"]]
-    runner.run_chunk(arch / lot, out, serials, cfg, base / f"{lot}.status.json")
+    issue_job.run_chunk(arch / lot, out, serials, cfg, base / f"{lot}.status.json")
     return out, serials
 
 
@@ -112,14 +114,14 @@ def unsigned(tmp_path_factory):
 
 
 def xmp_producer(pdf):
-    m = re.search(r'pdf:Producer(?:="|>)([^"<]*)', certificate.pdf_xmp(pdf))
+    m = re.search(r'pdf:Producer(?:="|>)([^"<]*)', cert_pdf.pdf_xmp(pdf))
     return m.group(1) if m else None
 
 
 # --- signed -------------------------------------------------------------------------------
 
 def test_signed_certificate_validates_against_the_signer_certificate(signed, key):
-    sigs = certificate.validate_signatures(signed["pdf"], trust_der=[der(key["cert"])])
+    sigs = cert_signing.validate_signatures(signed["pdf"], trust_der=[der(key["cert"])])
     assert len(sigs) == 1
     s = sigs[0]
     assert s["intact"] and s["valid"] and s["trusted"] and s["coverage"] == "ENTIRE_FILE"
@@ -128,7 +130,7 @@ def test_signed_certificate_validates_against_the_signer_certificate(signed, key
 
 def test_signature_from_another_key_is_not_trusted_against_ours(signed, key):
     other_key, other = make_cert("Somebody else")
-    sigs = certificate.validate_signatures(signed["pdf"], trust_der=[der(other)])
+    sigs = cert_signing.validate_signatures(signed["pdf"], trust_der=[der(other)])
     assert not sigs[0]["trusted"] and not sigs[0]["ok"]
 
 
@@ -142,21 +144,21 @@ def test_results_json_records_the_signer(signed, key):
 
 def test_signed_pdf_stays_pdfa3b_with_its_attachment(signed):
     pdf = signed["pdf"]
-    assert certificate.pdfa_identification(pdf) == ("3", "B")
-    assert pdf.startswith(b"%PDF-1.7") and certificate.pdf_version(pdf) == "1.7"
-    info = certificate.pdf_info(pdf)
+    assert cert_pdf.pdfa_identification(pdf) == ("3", "B")
+    assert pdf.startswith(b"%PDF-1.7") and cert_pdf.pdf_version(pdf) == "1.7"
+    info = cert_pdf.pdf_info(pdf)
     assert info["/Producer"] == xmp_producer(pdf)          # PDF/A: Info == XMP
     assert "pyHanko" in info["/Producer"]
-    assert certificate._dates_agree(pdf)                   # ModDate == xmp:ModifyDate
-    att = certificate.pdf_attachments(pdf)
+    assert cert_pdf._dates_agree(pdf)                   # ModDate == xmp:ModifyDate
+    att = cert_pdf.pdf_attachments(pdf)
     assert att["results.json"] == (signed["res_bytes"], "Data")
-    assert certificate.pdf_catalog_af(pdf) == ["results.json"]
-    xmp = certificate.pdf_xmp(pdf)
+    assert cert_pdf.pdf_catalog_af(pdf) == ["results.json"]
+    xmp = cert_pdf.pdf_xmp(pdf)
     assert json.loads(signed["res_bytes"])["certificate_id"] in xmp
 
 
 def test_signed_signature_box_names_the_signer(signed):
-    last = re.sub(r"\s+", " ", certificate.pdf_page_texts(signed["pdf"])[-1])
+    last = re.sub(r"\s+", " ", cert_pdf.pdf_page_texts(signed["pdf"])[-1])
     assert "Digitally signed, PAdES B-B" in last and "O. Kovalenko" in last
     assert "UNSIGNED DRAFT" not in last
 
@@ -196,8 +198,8 @@ def test_file_signed_by_another_key_fails_the_signature_check(signed, key, tmp_p
     cfg = {**signed["cfg"], "signing": {"pkcs12": str(p), "passphrase_env": "OTHER_PASS"}}
     # strip back to the unsigned revision: the bytes before the signature's update
     first = signed["pdf"][: signed["pdf"].index(b"%%EOF") + 6]
-    other = certificate.sign_pdf(first, cfg)
-    assert certificate.validate_signatures(other)[0]["ok"]      # a good signature ...
+    other = cert_signing.sign_pdf(first, cfg)
+    assert cert_signing.validate_signatures(other)[0]["ok"]      # a good signature ...
     name, ok, detail = register._signature_check(other, json.loads(signed["res_bytes"]))
     assert not ok and "not the recorded signer certificate" in detail   # ... by someone else
 
@@ -265,10 +267,10 @@ def test_pades_b_t_with_the_configured_timestamp_server(signed, key, tsa_url, tm
     assert tsa_url["seen"] and set(tsa_url["seen"]) == {"application/timestamp-query"}
     assert json.loads((out / serials[0] / "results.json").read_bytes())["signature"][
         "level"] == "PAdES B-T"
-    s = certificate.validate_signatures(pdf, trust_der=[der(key["cert"]),
+    s = cert_signing.validate_signatures(pdf, trust_der=[der(key["cert"]),
                                                         der(tsa_url["cert"])])[0]
     assert s["ok"] and s["timestamp"]
-    assert certificate.pdf_info(pdf)["/Producer"] == xmp_producer(pdf)
+    assert cert_pdf.pdf_info(pdf)["/Producer"] == xmp_producer(pdf)
     with register.open_register(cfg, out) as reg:
         v = reg.verify_pdf(pdf)
     assert v["ok"] and "timestamped" in next(c for c in v["checks"]
@@ -279,13 +281,13 @@ def test_pades_b_t_with_the_configured_timestamp_server(signed, key, tsa_url, tm
 
 def test_passphrase_only_from_the_environment(key, monkeypatch):
     monkeypatch.delenv(ENV, raising=False)
-    certificate._SIGNER.clear()
+    cert_pdf._SIGNER.clear()
     cfg = signing_cfg(key)
-    with pytest.raises(certificate.SigningError, match=ENV):
-        certificate.signature_record(cfg)
+    with pytest.raises(cert_signing.SigningError, match=ENV):
+        cert_signing.signature_record(cfg)
     monkeypatch.setenv(ENV, "Xq9-" + PASSPHRASE)
-    with pytest.raises(certificate.SigningError) as e:
-        certificate.signature_record(cfg)
+    with pytest.raises(cert_signing.SigningError) as e:
+        cert_signing.signature_record(cfg)
     assert "Xq9-" not in str(e.value) and PASSPHRASE not in str(e.value)
     schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "config.schema.yaml").read_text())
     bad = {**load_cfg(), "signing": {"pkcs12": "k.p12", "passphrase": PASSPHRASE}}
@@ -301,26 +303,26 @@ def test_ec_key_is_refused_it_would_make_the_pdf_version_2(tmp_path, monkeypatch
     p = write_p12(tmp_path / "ec.p12", k, c, "x")
     monkeypatch.setenv("EC_PASS", "x")
     cfg = {**load_cfg(), "signing": {"pkcs12": str(p), "passphrase_env": "EC_PASS"}}
-    with pytest.raises(certificate.SigningError, match="RSA"):
-        certificate.signature_record(cfg)
+    with pytest.raises(cert_signing.SigningError, match="RSA"):
+        cert_signing.signature_record(cfg)
     # what would happen: the signed file declares PDF 2.0
     from pyhanko.pdf_utils.incremental_writer import IncrementalPdfFileWriter
     from pyhanko.sign import fields, signers
 
-    first = certificate.html_to_pdf("<html><body><p>x</p></body></html>", date="2026-12-01")
+    first = cert_render.html_to_pdf("<html><body><p>x</p></body></html>", date="2026-12-01")
     signer = signers.SimpleSigner.load_pkcs12_data(p.read_bytes(), [], passphrase=b"x")
     out = signers.sign_pdf(IncrementalPdfFileWriter(io.BytesIO(first)),
                            signers.PdfSignatureMetadata(
                                field_name="S", subfilter=fields.SigSeedSubFilter.PADES),
                            signer=signer).getvalue()
-    assert certificate.pdf_version(first) == "1.7" and certificate.pdf_version(out) == "2.0"
+    assert cert_pdf.pdf_version(first) == "1.7" and cert_pdf.pdf_version(out) == "2.0"
 
 
 def test_unusable_key_fails_the_job_not_one_serial(key, tmp_path, monkeypatch, capfd):
     """A software/environment fault: the job fails (issue 12), the serial is not rejected."""
     monkeypatch.delenv(ENV, raising=False)
-    certificate._SIGNER.clear()
-    with pytest.raises(runner.SoftwareFault):
+    cert_pdf._SIGNER.clear()
+    with pytest.raises(job_files.SoftwareFault):
         run_lot(tmp_path, "LK-1", signing_cfg(key))
     assert not list((tmp_path / "results").rglob("certificate.pdf"))
     err = capfd.readouterr().err
@@ -332,10 +334,10 @@ def test_unusable_key_fails_the_job_not_one_serial(key, tmp_path, monkeypatch, c
 
 def test_without_key_the_certificate_is_an_unsigned_draft(unsigned):
     assert unsigned["res"]["signature"]["status"] == "unsigned draft"
-    assert certificate.validate_signatures(unsigned["pdf"]) == []
-    last = re.sub(r"\s+", " ", certificate.pdf_page_texts(unsigned["pdf"])[-1])
+    assert cert_signing.validate_signatures(unsigned["pdf"]) == []
+    last = re.sub(r"\s+", " ", cert_pdf.pdf_page_texts(unsigned["pdf"])[-1])
     assert "UNSIGNED DRAFT" in last
-    info = certificate.pdf_info(unsigned["pdf"])
+    info = cert_pdf.pdf_info(unsigned["pdf"])
     assert info["/Producer"] == xmp_producer(unsigned["pdf"])
     with register.open_register(load_cfg(), unsigned["out"]) as reg:
         v = reg.verify_pdf(unsigned["pdf"])

@@ -3,7 +3,7 @@ import hashlib
 from pathlib import Path
 
 from accelcal import simulate
-from accelcal.serial import evaluate, measure
+from accelcal.run.serial import evaluate, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,12 +48,12 @@ def test_demo_lot_verdicts(tmp_path):
     against its simulated truth (not against numbers taken from the pipeline)."""
     import yaml
 
-    from accelcal import archive
+    from accelcal.archive.lot_reader import lot_reader
 
     cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
     cfg["uncertainty"]["mc_draws"] = 2000
     lot = ROOT / "demo/archive/LDEMO-001"
-    meta = archive.load_lot(lot)
+    meta = lot_reader.load_lot(lot)
     truths = simulate.write_lot(tmp_path, "LDEMO-001", 4, seed=1, truth=simulate.DEMO_TRUTH,
                                 serial_truths=simulate.DEMO_SERIAL_TRUTHS)
     verdicts = {}

@@ -11,8 +11,10 @@ import pytest
 import scipy.stats
 import yaml
 
-from accelcal import report, simulate, stability
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.issuance import report
+from accelcal.run.serial import measure
+from accelcal.science import stability
 
 CFG_PATH = "config/config.yaml"
 

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import model, pipeline, report, results_json, series, simulate, temperature
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.issuance import report
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import model, results_json, serial_flags, series, temperature
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -312,7 +314,7 @@ def test_lack_of_fit_flag_is_family_wise(tmp_path, monkeypatch):
         ub["lack_of_fit_tests"] = {s: (0.5, d) for s, (_, d) in ub["lack_of_fit_tests"].items()}
         ub["lack_of_fit_tests"]["k0"] = (p, ub["lack_of_fit_tests"]["k0"][1])
         o = copy.deepcopy(out)
-        return [f["code"] for f in pipeline.finish_flags(o, ub, cfg)]
+        return [f["code"] for f in serial_flags.finish_flags(o, ub, cfg)]
 
     assert "temperature_model_lack_of_fit" not in codes_with(0.02)
     assert "temperature_model_lack_of_fit" in codes_with(0.001)

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from accelcal import simulate, trends
+from accelcal import simulate
+from accelcal.issuance import trends
+from accelcal.run.job_files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -212,7 +214,8 @@ def test_write_trends_files(tmp_path):
     lots = {f"L{i:03d}": lot_rows(rng, k1_factor=1.1 if i == 8 else 1.0) for i in range(10)}
     paths = write_summaries(tmp_path, lots)
     dates = {lot: f"2026-10-{i + 1:02d}" for i, lot in enumerate(lots)}
-    trends.write_trends(paths, dates, tmp_path / "trends.csv", tmp_path / "trends.html")
+    trends.write_trends(paths, dates, tmp_path / "trends.csv", tmp_path / "trends.html",
+                        write=atomic_write)
     table = list(csv.DictReader((tmp_path / "trends.csv").open()))
     assert [r["lot"] for r in table] == list(lots)
     assert [r["flags"] != "" for r in table].count(True) >= 1
@@ -263,7 +266,7 @@ def test_rule_writes_trends_and_a_lot_rerun_updates_them(tmp_path):
 
 
 def _reg_rows(res):
-    from accelcal import register
+    from accelcal.issuance import register
     with register.Register(res / ".accelcal" / "register.sqlite") as r:
         return [(e["certificate_id"], e["content_sha256"], e["pdf_sha256"]) for e in r.entries()]
 

@@ -14,12 +14,16 @@ import pytest
 import yaml
 from _contracts import spec_schema  # noqa: E402
 
-from accelcal import archive, formatting, model, simulate
-from accelcal import budget_sources as bsrc
-from accelcal import propagation as prop
-from accelcal import random_components as rcomp
-from accelcal import uncertainty as unc
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.issuance import formatting
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import model
+from accelcal.uncertainty.evaluation import budget_sources as bsrc
+from accelcal.uncertainty.evaluation import evaluation as unc
+from accelcal.uncertainty.evaluation import mc_problem
+from accelcal.uncertainty.evaluation import propagation as prop
+from accelcal.uncertainty.evaluation import random_components as rcomp
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -37,7 +41,7 @@ DEMO_U = {"acceleration_setting_g": 2e-5, "voltmeter_pct_of_range": 0.003,
 def lot(tmp_path_factory):
     d = tmp_path_factory.mktemp("unc")
     truths = simulate.write_lot(d, "LUNC", n_serials=2, seed=41, stand=FAST_STAND)
-    meta = archive.load_lot(d / "LUNC")
+    meta = lot_reader.load_lot(d / "LUNC")
     outs = {s["serial"]: measure(d / "LUNC", meta, s, CFG)
             for s in meta["serials"]}
     return truths, outs, meta
@@ -50,7 +54,7 @@ def evaluated(lot):
 
 
 def _problem(out):
-    return prop.Problem(out.runs, out.gamma, out.R_ohm,
+    return mc_problem.Problem(out.runs, out.gamma, out.R_ohm,
                        out.results["reference_temperature_C"])
 
 
@@ -61,11 +65,11 @@ def test_nominal_model_reproduces_the_pipeline(lot):
         nom = prop.propagate(_problem(out), prop.Effects(1))
         c = out.results["coefficients"]
         n = 0
-        for k in prop.MC_KEYS:
+        for k in mc_problem.MC_KEYS:
             if c[k]["value"] is not None:
                 assert nom[k][0] == pytest.approx(c[k]["value"], rel=1e-9, abs=1e-15), k
                 n += 1
-        assert n == len(prop.MC_KEYS)
+        assert n == len(mc_problem.MC_KEYS)
 
 
 def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
@@ -111,16 +115,16 @@ def test_same_archive_gives_bit_identical_U(lot, evaluated):
     again = unc.evaluate(outs[s], meta, CFG)
     for k, u in evaluated[s]["coefficients"].items():
         assert again["coefficients"][k]["U"] == u["U"], k  # exact, not approx
-    assert prop.serial_seed(CFG["uncertainty"]["seed"], "A") != prop.serial_seed(
+    assert mc_problem.serial_seed(CFG["uncertainty"]["seed"], "A") != mc_problem.serial_seed(
         CFG["uncertainty"]["seed"], "B")
-    assert prop.serial_seed(1, "A") != prop.serial_seed(2, "A")
+    assert mc_problem.serial_seed(1, "A") != mc_problem.serial_seed(2, "A")
 
 
 def test_monte_carlo_agrees_with_first_order_gum(evaluated):
     """GUM S1 validation in the spirit of its clause 8: MC and the law of propagation agree."""
     for ub in evaluated.values():
         for k, u in ub["u"].items():
-            if k in prop.MC_KEYS:
+            if k in mc_problem.MC_KEYS:
                 assert u == pytest.approx(ub["u_gum"][k], rel=0.03), k
                 # and every source's contribution separately (where it is not ~0)
                 for b in ub["budget"][k]:
@@ -130,7 +134,7 @@ def test_monte_carlo_agrees_with_first_order_gum(evaluated):
 
 def test_budget_adds_up_in_quadrature(evaluated):
     for ub in evaluated.values():
-        for k in prop.MC_KEYS:
+        for k in mc_problem.MC_KEYS:
             if k in ub["u"]:
                 rss = math.sqrt(sum(b["u"] ** 2 for b in ub["budget"][k]))
                 assert rss == pytest.approx(ub["u"][k], rel=0.03), k
@@ -304,22 +308,22 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
                       "uncertainty": {**su, "resolution_V": res_V}}}
     cfg = {"uncertainty": {"sense_resistor_resolution_ohm": r_res}}
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
-    err = {k: [] for k in prop.MC_KEYS}
-    us = {k: [] for k in prop.MC_KEYS}
-    Us = {k: [] for k in prop.MC_KEYS}
+    err = {k: [] for k in mc_problem.MC_KEYS}
+    us = {k: [] for k in mc_problem.MC_KEYS}
+    Us = {k: [] for k in mc_problem.MC_KEYS}
     for _ in range(n_serials):
         tr, runs, R = simulate_runs(rng, su, g_lim, r_res, **kw)
-        P = prop.Problem(runs, gamma, R, T0)
+        P = mc_problem.Problem(runs, gamma, R, T0)
         nom = prop.propagate(P, prop.Effects(1))
         src = bsrc.build_sources(P, bsrc.stand_inputs(meta, cfg, R))
         mc = prop.monte_carlo(P, src, draws, rng, per_source=False)
         t = truth_coefficients(tr)
-        for k in prop.MC_KEYS:
+        for k in mc_problem.MC_KEYS:
             err[k].append(nom[k][0] - t[k])
             us[k].append(mc["u"][k])
             Us[k].append(mc["U_p"][k])
     out = {}
-    for k in prop.MC_KEYS:
+    for k in mc_problem.MC_KEYS:
         e, u, U = np.array(err[k]), np.array(us[k]), np.array(Us[k])
         # coverage of the pipeline's U (k from the distribution) and of a fixed 2u
         out[k] = {"coverage": float(np.mean(np.abs(e) <= U)),
@@ -375,12 +379,12 @@ def test_more_setpoints_and_hinge_lack_of_fit():
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
     sps = (-40, -10, 20, 50, 80)
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps)
-    P = prop.Problem(runs, gamma, R, T0)
+    P = mc_problem.Problem(runs, gamma, R, T0)
     src = bsrc.build_sources(P, bsrc.stand_inputs(meta, CFG, R))
     straight = prop.lack_of_fit(P, src, np.random.default_rng(1))
     _, runs_c, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps,
                                  curvature_ppm_per_degC2=0.2)
-    Pc = prop.Problem(runs_c, gamma, R, T0)
+    Pc = mc_problem.Problem(runs_c, gamma, R, T0)
     srcc = bsrc.build_sources(Pc, bsrc.stand_inputs(meta, CFG, R))
     curved = prop.lack_of_fit(Pc, srcc, np.random.default_rng(1))
     # 0.2 ppm/degC^2 bends K1 by up to 720 ppm at the ends, far beyond the run noise
@@ -400,7 +404,7 @@ def test_mount_pa_absent_leaves_its_coefficients_null():
     rng = np.random.default_rng(4)
     meta = {"stand": {"g_local_m_s2": 9.8106, "uncertainty": DEMO_U}}
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, mounts=("OA",))
-    P = prop.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
+    P = mc_problem.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
     src = bsrc.build_sources(P, bsrc.stand_inputs(meta, CFG, R))
     mc = prop.monte_carlo(P, src, 500, rng)
     assert "deltaP" not in mc["u"] and "MP" not in mc["u"] and "gammaPT1" not in mc["u"]

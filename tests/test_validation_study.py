@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import archive, simulate
-from accelcal import propagation as prop
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.archive.lot_reader import lot_reader
+from accelcal.run.serial import measure
+from accelcal.uncertainty.evaluation import mc_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -31,7 +32,7 @@ CROSS = {"Kpp_g_per_g2": 40e-6, "Kipp_g_per_g3": 30e-6, "Koo_g_per_g2": -25e-6,
 def _solve(tmp_path, truth=None, stand=None, seed=5):
     truths = simulate.write_lot(tmp_path, "L", 1, seed=seed, stand={**QUIET, **(stand or {})},
                                 truth=truth)
-    meta = archive.load_lot(tmp_path / "L")
+    meta = lot_reader.load_lot(tmp_path / "L")
     out = measure(tmp_path / "L", meta, meta["serials"][0], CFG)
     return truths[meta["serials"][0]["serial"]], out
 
@@ -47,7 +48,7 @@ def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
     t = simulate.reported_truth(tr, QUIET)
     c = out.results["coefficients"]
     plain = simulate.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
-    for k in prop.MC_KEYS:
+    for k in mc_problem.MC_KEYS:
         scale = {"K1": 1e-8, "betaT1": 1e-4, "betaT2": 1e-4}.get(k, 1e-8)
         if k.startswith(("lambda", "gamma")):
             scale = 1e-10
@@ -119,7 +120,7 @@ def test_small_study_coverage_and_bias(small_study):
     a, _ = small_study
     assert a["accepted"] == 16
     c = a["coefficients"]
-    for k in prop.MC_KEYS:
+    for k in mc_problem.MC_KEYS:
         assert c[k]["coverage"] >= 13 / 16, (k, c[k])
         assert abs(c[k]["bias_in_u"]) < 2.5, (k, c[k])
     for k in ("k0L", "p", "gammaD", "k0D", "k1"):

@@ -1,0 +1,20 @@
+"""accelcal: AL-15 accelerometer calibration, from the test stand's archive to signed certificates.
+
+Sub-packages, in the order they may import one another (an arrow only ever runs down
+this list, never back up; docs/architecture.md):
+
+* :mod:`accelcal.archive` -- safe reads of the archive, the lot.yaml loader and schema,
+  layout rules, copies across a lot;
+* :mod:`accelcal.ingest` -- the stand's CSV tables and files, robust statistics;
+* :mod:`accelcal.science` -- the measurement model, temperature fits, series, hysteresis,
+  stability, the measurement steps and flags, the per-serial record, results.json fields;
+* :mod:`accelcal.uncertainty` -- error sources, propagation, random components,
+  conformity;
+* :mod:`accelcal.issuance` -- register, certificate render/PDF/signing, report, plots,
+  formatting, lot summary, trends, the issued results.json;
+* :mod:`accelcal.run` -- plan and batches, fingerprints, stamps, the per-serial
+  orchestrator, the batch and issue jobs, atomic writes.
+
+:mod:`accelcal.simulate` (test archives from a known truth) is a command, not product
+code: no product module imports it, and it is outside ``code_sha256``.
+"""

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from accelcal.model import G_N_M_S2, inputs_g, position_angles_rad
+from accelcal.science.model import G_N_M_S2, inputs_g, position_angles_rad
 
 #: Typical AL-15 values (paper, "estimations model") used as the default truth;
 #: betaT and sigmaL are set inside the product limits (the paper's own 520 ppm/degC
@@ -532,7 +532,7 @@ def reported_truth(truth, stand=None):
     dict
         {key: value} in results.json units for the MC_KEYS coefficients.
     """
-    from accelcal import temperature
+    from accelcal.science import temperature
 
     st = {**EXTENSIONS, **DEFAULT_STAND, **(stand or {})}
     T0 = float(st["reference_temperature_C"])

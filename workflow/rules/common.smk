@@ -4,9 +4,9 @@
 # The package accelcal is installed in the venv (pyproject.toml; `make` installs it).
 from pathlib import Path
 
-from accelcal import batches as _batches
-from accelcal import fingerprint as _fingerprint
-from accelcal import register as _register
+from accelcal.issuance import register as _register
+from accelcal.run import batches as _batches
+from accelcal.run import fingerprint as _fingerprint
 from snakemake.exceptions import WorkflowError
 
 ARCHIVE = Path(config["archive"])

@@ -1,4 +1,4 @@
-"""Snakemake entry point of rule calibrate_batch (thin: see accelcal.runner.run_batch).
+"""Snakemake entry point of rule calibrate_batch (thin: see accelcal.run.batch_job.run_batch).
 
 Opens with the job's log: it gets every line of the run and, on a fault, the
 traceback (written before the log is closed); the job then exits non-zero.
@@ -7,7 +7,8 @@ import os
 import sys
 from pathlib import Path
 
-from accelcal.runner import atomic_write, job_log, json_bytes, run_batch
+from accelcal.run.batch_job import run_batch
+from accelcal.run.job_files import atomic_write, job_log, json_bytes
 
 sm = snakemake  # noqa: F821 - injected by Snakemake's script directive
 

@@ -1,4 +1,4 @@
-"""Snakemake entry point of rule issue (thin: see accelcal.runner.issue_run, accelcal.trends).
+"""Snakemake entry point of rule issue (thin: accelcal.run.issue_job, accelcal.issuance.trends).
 
 The run's one writer of the register, then every lot's summary files, then the
 trends across lots from those summaries.  A fault is written with its traceback
@@ -6,8 +6,9 @@ to the job's log before it is closed; the job then exits non-zero, nothing of th
 register's transaction is kept, and Snakemake removes the receipt and the trends
 files, so the next run redoes the job.
 """
-from accelcal.runner import issue_run, job_log
-from accelcal.trends import write_trends
+from accelcal.issuance.trends import write_trends
+from accelcal.run.issue_job import issue_run
+from accelcal.run.job_files import atomic_write, job_log
 
 sm = snakemake  # noqa: F821 - injected by Snakemake's script directive
 with job_log(sm.log[0]) as log:
@@ -16,5 +17,5 @@ with job_log(sm.log[0]) as log:
     print(f"register: {counts}", file=log)
     write_trends(list(sm.params.summaries), dict(sm.params.test_dates), sm.output.trends_csv,
                  sm.output.trends_html, dict(sm.params.trends),
-                 dict(sm.config).get("laboratory", {}))
+                 dict(sm.config).get("laboratory", {}), write=atomic_write)
     print("trends: written", file=log)
