@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal import simulate, simulate_truth
+from accelcal.archive import lot_reader
 from accelcal.ingest.csv_tables import InputError
 from accelcal.run.serial import evaluate, measure
 from accelcal.science import model
-from accelcal.uncertainty.evaluation import random_components as rcomp
+from accelcal.uncertainty import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -184,7 +184,7 @@ def run_case(args):
     finally:
         shutil.rmtree(work, ignore_errors=True)
     st_full = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
-    t = simulate.reported_truth(tr, st_full)
+    t = simulate_truth.reported_truth(tr, st_full)
     t.update(random_truth(tr, st_full, cfg, tr["sense_resistor_ohm"]))
     rows = {}
     for k, e in res["coefficients"].items():

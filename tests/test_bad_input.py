@@ -595,7 +595,7 @@ def good_lot_text():
     (lambda t: "", None, "not a mapping"),
 ])
 def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, message):
-    from accelcal.archive.lot_reader import lot_reader, yaml_reader
+    from accelcal.archive import lot_reader, yaml_reader
 
     text = edit(good_lot_text())
     d = tmp_path / "LU-1"
@@ -612,7 +612,7 @@ def test_broken_lot_yaml_is_a_lot_error_naming_the_line(tmp_path, edit, needle, 
 
 
 def test_bad_entry_of_one_serial_rejects_that_serial_only(tmp_path):
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     text = good_lot_text().replace("sense_resistor_ohm: 1000.00", "sense_resistor_ohm: -5")
     d = tmp_path / "LU-1"
@@ -626,7 +626,7 @@ def test_bad_entry_of_one_serial_rejects_that_serial_only(tmp_path):
 
 
 def test_non_utf8_lot_yaml(tmp_path):
-    from accelcal.archive.lot_reader import lot_reader, yaml_reader
+    from accelcal.archive import lot_reader, yaml_reader
 
     d = tmp_path / "LU-1"
     d.mkdir()
@@ -638,7 +638,7 @@ def test_non_utf8_lot_yaml(tmp_path):
 
 
 def test_good_lot_yaml_loads_and_dates_are_iso(tmp_path):
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     d = tmp_path / "LU-1"
     d.mkdir()

@@ -14,12 +14,12 @@ import yaml
 from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader, yaml_reader
+from accelcal.archive import lot_reader, yaml_reader
 from accelcal.science import model
-from accelcal.uncertainty.evaluation import budget_sources as bsrc
-from accelcal.uncertainty.evaluation import mc_problem
-from accelcal.uncertainty.evaluation import propagation as prop
-from accelcal.uncertainty.evaluation import random_components as rcomp
+from accelcal.uncertainty import budget_sources as bsrc
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
+from accelcal.uncertainty import random_components as rcomp
 
 R3 = math.sqrt(3.0)
 GAMMA = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2

@@ -5,11 +5,11 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal.archive import lot_reader
 from accelcal.run import job_files
 from accelcal.run.serial import evaluate, measure
 from accelcal.science.record import SerialRecord
-from accelcal.uncertainty.evaluation import conformity
+from accelcal.uncertainty import conformity
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))

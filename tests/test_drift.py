@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal.archive import lot_reader
 from accelcal.ingest.csv_tables import InputError
 from accelcal.run import job_files
 from accelcal.run.serial import evaluate, measure

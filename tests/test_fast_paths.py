@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from accelcal import simulate
-from accelcal.ingest.csv_tables import csv_tables, robust_stats, stand_files
+from accelcal.ingest import csv_tables, robust_stats, stand_files
 from accelcal.science import model, temperature
-from accelcal.uncertainty.evaluation import budget_sources as bsrc
-from accelcal.uncertainty.evaluation import mc_problem
-from accelcal.uncertainty.evaluation import propagation as prop
-from accelcal.uncertainty.evaluation import random_components as rcomp
+from accelcal.uncertainty import budget_sources as bsrc
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
+from accelcal.uncertainty import random_components as rcomp
 
 # ------------------------------------------------------------------------------------
 # drift-slope uncertainty: low-rank traces against the dense M R M

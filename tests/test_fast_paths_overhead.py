@@ -15,10 +15,10 @@ import operator
 import numpy as np
 import pytest
 
-from accelcal.archive.lot_reader import copy_check
+from accelcal.archive import copy_check
 from accelcal.run import job_files
-from accelcal.uncertainty.evaluation import mc_problem
-from accelcal.uncertainty.evaluation import propagation as prop
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
 
 # ------------------------------------------------------------------------------------
 # identical data files: bucketed by size and head against all pairs
@@ -207,7 +207,7 @@ def _same_table(a, b):
 
 def _cycle_file(rng, kind):
     from accelcal import simulate
-    from accelcal.ingest.csv_tables import csv_tables
+    from accelcal.ingest import csv_tables
 
     text = simulate.tumble_cycle_csv(simulate.DEFAULT_TRUTH, simulate.DEFAULT_STAND, "OA",
                                      20.0 + rng.normal(), rng, 1000.0)
@@ -255,7 +255,7 @@ KINDS = ["plain", "plain", "plain", "plus", "quote", "word", "nan", "fields", "s
 
 @pytest.mark.parametrize("seed", range(6))
 def test_cycles_read_together_equal_each_read_alone(seed):
-    from accelcal.ingest.csv_tables import csv_tables, stand_files
+    from accelcal.ingest import csv_tables, stand_files
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 20))
@@ -287,7 +287,7 @@ def test_cycles_read_together_equal_each_read_alone(seed):
 
 
 def test_plain_cycles_take_the_joined_pass(monkeypatch):
-    from accelcal.ingest.csv_tables import csv_tables, stand_files
+    from accelcal.ingest import csv_tables, stand_files
 
     rng = np.random.default_rng(5)
     items = [(_cycle_file(rng, "plain"), f"c{i}.csv") for i in range(4)]
@@ -369,7 +369,7 @@ def _record_file(rng, kind):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_records_read_together_equal_each_read_alone(seed):
-    from accelcal.ingest.csv_tables import csv_tables, stand_files
+    from accelcal.ingest import csv_tables, stand_files
 
     rng = np.random.default_rng(100 + seed)
     kinds = ["plain"] * 3 if seed == 0 else [str(rng.choice(

@@ -20,7 +20,7 @@ import yaml
 from _contracts import spec_schema  # noqa: E402
 
 from accelcal import simulate
-from accelcal.ingest.csv_tables import csv_tables
+from accelcal.ingest import csv_tables
 from accelcal.run import issue_job, job_files, serial
 from accelcal.science import tumble_runs
 
@@ -273,7 +273,7 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
 
 
 def test_oversized_input_is_a_reason_not_a_crash(tmp_path, monkeypatch):
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LF-3", n_serials=1, seed=46, stand=FAST_STAND)

@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import copy_check, lot_reader, safe_fs
+from accelcal.archive import copy_check, lot_reader, safe_fs
 from accelcal.issuance import cert_render
 from accelcal.run import batches, fingerprint
 
@@ -69,13 +69,20 @@ def test_software_hashes_are_computed_once_per_process(monkeypatch):
     assert fingerprint.code_sha256() == a and fingerprint.templates_sha256() == t
 
 
-def test_code_hash_covers_every_package_source_and_template():
-    names = {p.relative_to(ROOT).as_posix() for p in (ROOT / "scripts" / "accelcal").glob("*.py")}
-    assert "scripts/accelcal/fingerprint.py" in names and "scripts/accelcal/runner.py" in names
+def test_code_hash_covers_every_product_module_and_template_but_not_the_simulator():
+    pkg = ROOT / "scripts" / "accelcal"
+    every = {p.relative_to(pkg).as_posix() for p in pkg.rglob("*.py")}
+    product = {p.relative_to(pkg).as_posix() for p in fingerprint.product_sources()}
+    # every module of every sub-package, __init__ included; the simulator left out
+    for sub in ("archive", "ingest", "science", "uncertainty", "issuance", "run"):
+        assert f"{sub}/__init__.py" in product
+        assert {n for n in every if n.startswith(sub + "/")} <= product
+    assert "run/fingerprint.py" in product and "science/model.py" in product
+    assert every - product == {"simulate.py", "simulate_truth.py"}
     # computed over name + sha256 of each: the same list hashed here gives the same value
     import hashlib
 
-    files = sorted((ROOT / "scripts" / "accelcal").glob("*.py")) + sorted(
+    files = sorted(pkg / n for n in product) + sorted(
         p for p in (ROOT / "templates").rglob("*") if p.is_file())
     h = hashlib.sha256()
     for p in files:

@@ -12,7 +12,7 @@ import pytest
 
 from accelcal.issuance import formatting
 from accelcal.issuance.formatting import fmt_sig, fmt_u, round_sig, round_to_U
-from accelcal.uncertainty.evaluation import budget_sources
+from accelcal.uncertainty import budget_sources
 
 # ------------------------------------------------------------------------------------
 # rounding for the certificate (GUM 7.2.6)

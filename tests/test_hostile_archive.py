@@ -32,10 +32,10 @@ import pytest
 from _contracts import assert_reasons, spec_schema
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import layout, lot_reader, safe_fs, safe_text, yaml_reader
-from accelcal.ingest.csv_tables import csv_tables, folder_rules, robust_stats, stand_files
+from accelcal.archive import layout, lot_reader, safe_fs, safe_text, yaml_reader
+from accelcal.ingest import csv_tables, folder_rules, robust_stats, stand_files
 from accelcal.science import stability
-from accelcal.uncertainty.evaluation import random_components as rcomp
+from accelcal.uncertainty import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

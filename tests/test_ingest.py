@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from accelcal import simulate
-from accelcal.ingest.csv_tables import InputError, csv_tables, folder_rules, stand_files
+from accelcal.ingest import csv_tables, folder_rules, stand_files
+from accelcal.ingest.csv_tables import InputError
 
 CFG = {"min_readings": 5, "spike_k_mad": 6.0, "resolution_V": 1e-7,
        "settle_threshold_V": 5e-5, "settle_action": "flag"}

@@ -324,7 +324,7 @@ def test_lot_grouping_does_not_change_the_jobs(tmp_path):
 
 
 def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
-    from accelcal.archive.lot_reader import lot_reader, yaml_reader
+    from accelcal.archive import lot_reader, yaml_reader
 
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LY-1", n_serials=1, seed=18, stand=FAST_STAND)
@@ -422,7 +422,7 @@ def test_lock_is_released_when_the_holder_dies(tmp_path):
 
 
 def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypatch):
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     arch = tmp_path / "archive"
     d = arch / "LP-1"

@@ -101,7 +101,7 @@ def test_stamps_skip_exactly_the_unchanged_serials(lot, capsys):
 
 def test_stamp_covers_entry_files_and_lot_fields_not_the_serial_list(lot):
     _, arch, names = lot
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     meta = lot_reader.load_lot(arch / LOT)
     entry = next(s for s in meta["serials"] if s["serial"] == names[0])

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal.archive import lot_reader
 from accelcal.issuance import issued_json
 from accelcal.run.serial import evaluate, measure
 from accelcal.science import results_json, serial_flags, series
@@ -138,7 +138,7 @@ def test_the_fits_are_the_table_s_series_over_the_table_s_runs(measured):
 def test_uncertainty_propagates_over_the_same_run_sets():
     """The Monte Carlo's hinge series (mc_problem.SERIES, RATIO_SERIES) use the table's
     run sets; a series tested for lack of fit is one of them."""
-    from accelcal.uncertainty.evaluation import mc_problem
+    from accelcal.uncertainty import mc_problem
 
     for name in list(mc_problem.SERIES) + list(mc_problem.RATIO_SERIES):
         assert mc_problem.series_set(name) == series.run_set(name), name

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal.archive import lot_reader
 from accelcal.run.serial import measure
 from accelcal.science import model
 

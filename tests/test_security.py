@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import layout, lot_reader, safe_text, yaml_reader
+from accelcal.archive import layout, lot_reader, safe_text, yaml_reader
 from accelcal.issuance import cert_pdf, cert_render
 from accelcal.run import fingerprint, issue_job
 

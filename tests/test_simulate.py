@@ -48,7 +48,7 @@ def test_demo_lot_verdicts(tmp_path):
     against its simulated truth (not against numbers taken from the pipeline)."""
     import yaml
 
-    from accelcal.archive.lot_reader import lot_reader
+    from accelcal.archive import lot_reader
 
     cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
     cfg["uncertainty"]["mc_draws"] = 2000

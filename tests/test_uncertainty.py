@@ -15,15 +15,15 @@ import yaml
 from _contracts import spec_schema  # noqa: E402
 
 from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal.archive import lot_reader
 from accelcal.issuance import formatting
 from accelcal.run.serial import evaluate, measure
 from accelcal.science import model
-from accelcal.uncertainty.evaluation import budget_sources as bsrc
-from accelcal.uncertainty.evaluation import evaluation as unc
-from accelcal.uncertainty.evaluation import mc_problem
-from accelcal.uncertainty.evaluation import propagation as prop
-from accelcal.uncertainty.evaluation import random_components as rcomp
+from accelcal.uncertainty import budget_sources as bsrc
+from accelcal.uncertainty import evaluation as unc
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
+from accelcal.uncertainty import random_components as rcomp
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))

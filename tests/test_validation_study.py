@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from accelcal import simulate
-from accelcal.archive.lot_reader import lot_reader
+from accelcal import simulate, simulate_truth
+from accelcal.archive import lot_reader
 from accelcal.run.serial import measure
-from accelcal.uncertainty.evaluation import mc_problem
+from accelcal.uncertainty import mc_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -45,9 +45,9 @@ def test_noise_free_cross_axis_data_give_the_composites_exactly(tmp_path):
     cross-axis terms move k0, k2, k3 and K1 by 15..40 ug/g^n.
     """
     tr, out = _solve(tmp_path, CROSS)
-    t = simulate.reported_truth(tr, QUIET)
+    t = simulate_truth.reported_truth(tr, QUIET)
     c = out.results["coefficients"]
-    plain = simulate.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
+    plain = simulate_truth.reported_truth({k: v for k, v in tr.items() if k not in CROSS}, QUIET)
     for k in mc_problem.MC_KEYS:
         scale = {"K1": 1e-8, "betaT1": 1e-4, "betaT2": 1e-4}.get(k, 1e-8)
         if k.startswith(("lambda", "gamma")):

@@ -3,7 +3,7 @@
 :func:`parse_cycle` / :func:`read_cycles` turn cycle files into per-position block
 statistics (:class:`CycleData`, voltages in V, temperatures in degC, times in s);
 :func:`parse_record` / :func:`read_records` read launch and thermal records.  Bad data
-is an :class:`~accelcal.ingest.csv_tables.csv_tables.InputError` naming file and line.
+is an :class:`~accelcal.ingest.csv_tables.InputError` naming file and line.
 """
 from __future__ import annotations
 

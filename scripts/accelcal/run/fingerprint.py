@@ -44,8 +44,8 @@ LOCATION_KEYS = ("archive", "results", "batch", "trends")
 #: (:func:`accelcal.run.stamps.incoming_twins`): in the serial's stamp and its batch's fingerprint
 TWINS_NAME = ".twins.json"
 #: modules of the package that are not product code (relative to scripts/accelcal): the
-#: simulator of test archives, a command outside :func:`code_sha256`
-NOT_PRODUCT = ("simulate.py",)
+#: simulator of test archives (a command) and its truth tables, outside :func:`code_sha256`
+NOT_PRODUCT = ("simulate.py", "simulate_truth.py")
 #: keys inside a statement-relevant section that only locate a file
 LOCATION_SUBKEYS = {"register": ("path",)}
 
@@ -137,7 +137,7 @@ def lot_reader_sha256():
     Returns
     -------
     str
-        Hex sha256 over the modules of :mod:`accelcal.archive.lot_reader` and
+        Hex sha256 over the modules of :mod:`accelcal.archive` and
         :mod:`accelcal.run.batches` (names and bytes).
     """
     h = hashlib.sha256()
