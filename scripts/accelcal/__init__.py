@@ -1,7 +1,8 @@
 """accelcal: AL-15 accelerometer calibration, from the test stand's archive to signed certificates.
 
-Sub-packages, in the order they may import one another (an arrow only ever runs down
-this list, never back up; docs/architecture.md):
+Sub-packages, lowest layer first: a module imports its own sub-package and those listed
+before it, never one listed after (no arrow runs back up; ``tests/test_layout.py``,
+docs/architecture.md):
 
 * :mod:`accelcal.archive` -- safe reads of the archive, the lot.yaml loader and schema,
   layout rules, copies across a lot;
