@@ -259,7 +259,7 @@ def test_atomic_write_killed_mid_write_keeps_the_old_file(tmp_path):
     target.write_bytes(b"%PDF-1.7 old complete file %%EOF\n")
     old = target.read_bytes()
     code = ("import os, sys, time;"
-            "from accelcal.run.batch_job import atomic_write;"
+            "from accelcal.run.job_files import atomic_write;"
             "os.fsync = lambda fd: (print('syncing', flush=True), time.sleep(120));"
             "atomic_write(sys.argv[1], b'%PDF-1.7 new' + b'x' * (1 << 22))")
     p = subprocess.Popen([sys.executable, "-c", code, str(target)],

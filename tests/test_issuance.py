@@ -401,13 +401,14 @@ def test_statement_excludes_software_fields_only():
 def test_lock_is_released_when_the_holder_dies(tmp_path):
     lock = tmp_path / "run.lock"
     code = ("import sys, time;"
-            "from accelcal import batches; batches.lock_run([sys.argv[1]], ['the results folder']);"
+            "from accelcal.run import batches;"
+            "batches.lock_run([sys.argv[1]], ['the results folder']);"
             "print('locked', flush=True); time.sleep(60)")
     holder = subprocess.Popen([sys.executable, "-c", code, str(lock)],
                               stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "locked"
-        probe = ("import sys\nfrom accelcal import batches\n"
+        probe = ("import sys\nfrom accelcal.run import batches\n"
                  "try:\n batches.lock_run([sys.argv[1]], ['the results folder'])\n"
                  "except batches.RunLocked as e:\n print(e); sys.exit(3)")
         p = subprocess.run([sys.executable, "-c", probe, str(lock)],

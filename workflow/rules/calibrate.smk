@@ -2,8 +2,8 @@
 # No inputs: params carry what decides a rerun -- the name, size and mtime of every file of
 # the batch's serials, their lot.yaml entries and lot-level fields, the configuration, the
 # code and the version.  Inside a rerun batch, serials whose stamp is unchanged are skipped
-# (scripts/accelcal/stamps.py).  The output is a manifest of every file the job vouches for,
-# checked when the next run builds its DAG (scripts/accelcal/batches.py).
+# (scripts/accelcal/run/stamps.py).  The output is a manifest of every file the job vouches for,
+# checked when the next run builds its DAG (scripts/accelcal/run/batches.py).
 
 
 rule calibrate_batch:
