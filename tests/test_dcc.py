@@ -21,7 +21,9 @@ import pytest
 import yaml
 from lxml import etree
 
-from accelcal import certificate, dcc, dcc_contacts, register, runner, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf, dcc, dcc_contacts, register
+from accelcal.run import issue_job, job_files
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -74,7 +76,7 @@ def issued(tmp_path_factory):
     cfg = load_cfg()
     out = base / "results" / "LX-1"
     t0 = time.perf_counter()
-    runner.run_chunk(arch / "LX-1", out, list(truths), cfg, base / "status.json")
+    issue_job.run_chunk(arch / "LX-1", out, list(truths), cfg, base / "status.json")
     wall = time.perf_counter() - t0
     (s,) = truths
     d = out / s
@@ -124,11 +126,11 @@ def si(x, unit):
 # --- the file and the PDF ---------------------------------------------------------------------
 
 def test_dcc_is_beside_and_attached_as_alternative_with_results_json_kept(issued):
-    att = certificate.pdf_attachments(issued["pdf"])
+    att = cert_pdf.pdf_attachments(issued["pdf"])
     assert att["certificate.dcc.xml"] == (issued["xml"], "Alternative")
     assert att["results.json"] == (issued["res_bytes"], "Data")
-    assert certificate.pdf_catalog_af(issued["pdf"]) == ["results.json", "certificate.dcc.xml"]
-    assert certificate.pdfa_identification(issued["pdf"]) == ("3", "B")
+    assert cert_pdf.pdf_catalog_af(issued["pdf"]) == ["results.json", "certificate.dcc.xml"]
+    assert cert_pdf.pdfa_identification(issued["pdf"]) == ("3", "B")
 
 
 def test_rebuilt_from_the_same_statement_byte_identical(issued):
@@ -239,7 +241,7 @@ def test_each_results_unit_is_the_si_unit_of_the_converted_value(unit, base, sca
     """dsiunits: the written unit is the SI dimension of (value in unit) x g_n^n."""
     from dsi_unit import DsiUnit
 
-    from accelcal.dcc_units import dsi_unit
+    from accelcal.issuance.dcc_units import dsi_unit
 
     dsi, n = dsi_unit(unit)
     assert n == g_power(unit)
@@ -251,7 +253,7 @@ def test_numbers_dsi_cannot_state_are_refused_and_the_others_round_trip():
     import math
     import random
 
-    from accelcal import dcc_units
+    from accelcal.issuance import dcc_units
 
     for bad in (math.nan, math.inf, -math.inf):
         with pytest.raises(ValueError):
@@ -496,8 +498,8 @@ def test_missing_config_fails_the_job_and_withdraws_nothing(issued, tmp_path):
     arch = issued["base"] / "archive"
     before = (issued["out"] / issued["serial"] / "certificate.pdf").read_bytes()
     cfg["batch"] = {**cfg.get("batch", {}), "reuse_unchanged": False}
-    with pytest.raises(runner.SoftwareFault, match="dcc.laboratory.email"):
-        runner.run_chunk(arch / "LX-1", issued["out"], [issued["serial"]], cfg,
+    with pytest.raises(job_files.SoftwareFault, match="dcc.laboratory.email"):
+        issue_job.run_chunk(arch / "LX-1", issued["out"], [issued["serial"]], cfg,
                          tmp_path / "status.json")
     assert (issued["out"] / issued["serial"] / "certificate.pdf").read_bytes() == before
     with register.open_register(issued["cfg"], issued["out"]) as r:
