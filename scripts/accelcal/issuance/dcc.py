@@ -102,6 +102,11 @@ def real(doc, parent, label, value, unit, unc=None):
     unc : dict, optional
         ``{"U", "k", "p"}`` (expanded uncertainty) or ``{"u", "low", "high", "p"}``
         (coverage interval), in ``unit``.
+
+    Returns
+    -------
+    lxml.etree._Element
+        The ``si:real``.
     """
     dsi, n = dsi_unit(unit)
     r = doc.el(parent, "si:real")
@@ -123,7 +128,32 @@ def real(doc, parent, label, value, unit, unc=None):
 
 
 def quantity(doc, parent, name, label, value, unit, unc=None, ref=None):
-    """A ``dcc:quantity`` holding :func:`real` (or ``noQuantity`` when value is None)."""
+    """A ``dcc:quantity`` holding :func:`real` (or ``noQuantity`` when value is None).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    parent : lxml.etree._Element
+        Element the new one is appended to.
+    name : str
+        Human-readable name of the quantity.
+    label : str
+        results.json key of the value.
+    value : float or None
+        In ``unit``; None: ``noQuantity``.
+    unit : str
+        results.json unit (``mA/g``, ``g``, ``degC``, ``1`` ...).
+    unc : dict, optional
+        As :func:`real`.
+    ref : str, optional
+        ``refType`` suffix (``accelcal_<ref>``).
+
+    Returns
+    -------
+    lxml.etree._Element
+        The ``dcc:quantity``.
+    """
     q = doc.el(parent, "dcc:quantity", ref=ref)
     doc.text(q, "dcc:name", name)
     if value is None:
@@ -134,7 +164,17 @@ def quantity(doc, parent, name, label, value, unit, unc=None, ref=None):
 
 
 def unit_note(unit):
-    """Words on how a results.json unit is written in the DCC (the names say so)."""
+    """Words on how a results.json unit is written in the DCC (the names say so).
+
+    Parameters
+    ----------
+    unit : str
+        results.json unit (``mA/g``, ``g``, ``degC``, ``1`` ...).
+
+    Returns
+    -------
+    str
+    """
     dsi, n = dsi_unit(unit)
     if n == 0:
         return f"results.json unit {unit}; here {dsi}"
@@ -148,6 +188,20 @@ def coefficient_uncertainty(e, res, key):
     A numeric ``U`` gives the expanded uncertainty with its ``k`` and coverage
     probability; a null ``U`` with ``coverage_interval`` gives the interval with the
     standard uncertainty ``u`` (the entry's, else the budget's).
+
+    Parameters
+    ----------
+    e : dict
+        results.json coefficient entry.
+    res : dict
+        results.json of the certificate.
+    key : str
+        Coefficient key.
+
+    Returns
+    -------
+    dict or None
+        ``unc`` of :func:`real` (``u_derived`` true where u is not in results.json).
     """
     budget = res.get("uncertainty_budget") or {}
     p = e.get("coverage_probability", budget.get("coverage_probability"))
@@ -175,7 +229,19 @@ DERIVED_U = ("standardUnc is not stated in results.json for this interval: it is
 
 def interval_u(low, high, p):
     """(high - low) / (2 z_p): the standard uncertainty of a normal distribution whose
-    central interval of probability ``p`` is as wide as [low, high] (same unit)."""
+    central interval of probability ``p`` is as wide as [low, high] (same unit).
+
+    Parameters
+    ----------
+    low, high : float
+        Ends of the coverage interval (any unit; u in the same).
+    p : float
+        Coverage probability.
+
+    Returns
+    -------
+    float
+    """
     from statistics import NormalDist
 
     return (float(high) - float(low)) / (2.0 * NormalDist().inv_cdf((1.0 + float(p)) / 2.0))
@@ -233,7 +299,15 @@ def build(res, meta, cfg, previous=None, content_sha256=None):
 def check(meta, cfg):
     """Raise :class:`accelcal.dcc_contacts.DccConfigError` when the DCC cannot be complete
     for this lot and configuration (before a serial is processed: the message names the
-    config key)."""
+    config key).
+
+    Parameters
+    ----------
+    meta : dict
+        lot.yaml of the lot.
+    cfg : dict
+        Pipeline configuration.
+    """
     dcc_contacts.contacts(meta, cfg)
 
 

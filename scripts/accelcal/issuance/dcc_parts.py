@@ -45,7 +45,27 @@ UNITS = ("Quantities in SI units written in D-SI {v}. results.json states accele
 # ----------------------------------------------------------------------------- ring 1
 def administrative(doc, root, res, meta, cfg, who, previous, content_sha):
     """``administrativeData``: software, core data, item, laboratory, persons, customer,
-    statements."""
+    statements.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    root : lxml.etree._Element
+        The ``digitalCalibrationCertificate`` element.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    cfg : dict
+        Pipeline configuration.
+    who : dict
+        :func:`accelcal.issuance.dcc_contacts.contacts` result.
+    previous : dict or None
+        ``{"certificate_id", "pdf_sha256"}`` of the replaced certificate.
+    content_sha : str
+        sha256 of the statement (:func:`accelcal.issuance.register.content_sha256`).
+    """
     from .dcc import DSI_VERSION
 
     a = doc.el(root, "dcc:administrativeData")
@@ -62,7 +82,17 @@ def administrative(doc, root, res, meta, cfg, who, previous, content_sha):
 
 
 def software(doc, parent, res):
-    """One ``software``: accelcal and its version (the issuing one)."""
+    """One ``software``: accelcal and its version (the issuing one).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    parent : lxml.etree._Element
+        Element the new one is appended to.
+    res : dict
+        results.json of the certificate.
+    """
     s = doc.el(parent, "dcc:software", ref="software")
     doc.text(s, "dcc:name", "accelcal (AL-15 calibration pipeline)")
     doc.el(s, "dcc:release", res["provenance"]["software_version"])
@@ -79,7 +109,25 @@ def _ident(doc, parent, issuer, value, name, ref=None):
 
 def core_data(doc, a, res, meta, who, previous, content_sha):
     """``coreData``: country, languages, the certificate id, its revision, dates, place,
-    and ``previousReport`` (the replaced certificate, by its PDF's sha256)."""
+    and ``previousReport`` (the replaced certificate, by its PDF's sha256).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    a : lxml.etree._Element
+        ``administrativeData``.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    who : dict
+        :func:`accelcal.issuance.dcc_contacts.contacts` result.
+    previous : dict or None
+        ``{"certificate_id", "pdf_sha256"}`` of the replaced certificate.
+    content_sha : str
+        sha256 of the statement (:func:`accelcal.issuance.register.content_sha256`).
+    """
     c = doc.el(a, "dcc:coreData")
     doc.el(c, "dcc:countryCodeISO3166_1", who["country_code"])
     doc.el(c, "dcc:usedLangCodeISO639_1", who["language"])
@@ -110,7 +158,21 @@ def core_data(doc, a, res, meta, who, previous, content_sha):
 
 
 def items(doc, a, res, meta, who):
-    """``items``: the accelerometer (product, serial, lot, manufacturer, sense resistor)."""
+    """``items``: the accelerometer (product, serial, lot, manufacturer, sense resistor).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    a : lxml.etree._Element
+        ``administrativeData``.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    who : dict
+        :func:`accelcal.issuance.dcc_contacts.contacts` result.
+    """
     entry = next((s for s in meta.get("serials", []) if s.get("serial") == res["serial"]), {})
     it = doc.el(doc.el(a, "dcc:items"), "dcc:item")
     doc.text(it, "dcc:name", f"{res['product']} pendulous navigation accelerometer")
@@ -132,7 +194,23 @@ def items(doc, a, res, meta, who):
 
 
 def contact(doc, parent, tag, c):
-    """A ``contactType``: name, e-mail, location (city, country, address)."""
+    """A ``contactType``: name, e-mail, location (city, country, address).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    parent : lxml.etree._Element
+        Element the new one is appended to.
+    tag : str
+        ``dcc:customer`` or ``dcc:contact``.
+    c : dict
+        Contact: ``name``, ``email``, ``city``, ``country_code`` (``address``).
+
+    Returns
+    -------
+    lxml.etree._Element
+    """
     e = doc.el(parent, tag)
     doc.text(e, "dcc:name", c["name"])
     doc.el(e, "dcc:eMail", c["email"])
@@ -146,7 +224,21 @@ def contact(doc, parent, tag, c):
 
 def persons(doc, a, res, meta, cfg):
     """``respPersons``: the authoriser (main signer), the operator, and the holder of the
-    signing key when the certificate is signed (from results.json ``signature``)."""
+    signing key when the certificate is signed (from results.json ``signature``).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    a : lxml.etree._Element
+        ``administrativeData``.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    cfg : dict
+        Pipeline configuration.
+    """
     rp = doc.el(a, "dcc:respPersons")
     sig = res.get("signature") or {}
     signed = sig.get("status") == "signed"
@@ -183,7 +275,23 @@ CONFORMITY = {"pass": "pass", "fail": "fail"}
 
 def statements(doc, a, res, meta, cfg, dsi_version):
     """``statements``: conformity with the decision rule, traceability, date of issue,
-    signature status, units."""
+    signature status, units.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    a : lxml.etree._Element
+        ``administrativeData``.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    cfg : dict
+        Pipeline configuration.
+    dsi_version : str
+        D-SI version named in the units statement.
+    """
     from .report import issue_date
 
     sts = doc.el(a, "dcc:statements")
@@ -225,7 +333,21 @@ def statements(doc, a, res, meta, cfg, dsi_version):
 # ----------------------------------------------------------------------------- ring 2
 def measurement(doc, root, res, meta, cfg):
     """``measurementResults``: one result with methods, software, equipment, influence
-    conditions, every coefficient and the metadata (flags, conformity)."""
+    conditions, every coefficient and the metadata (flags, conformity).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    root : lxml.etree._Element
+        The ``digitalCalibrationCertificate`` element.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    cfg : dict
+        Pipeline configuration.
+    """
     from . import dcc_results
 
     mr = doc.el(doc.el(root, "dcc:measurementResults"), "dcc:measurementResult")
@@ -241,7 +363,17 @@ def measurement(doc, root, res, meta, cfg):
 
 def methods(doc, mr, res):
     """``usedMethods``: the tumble, the model of the paper, the temperature model, the
-    conventions, the uncertainty evaluation."""
+    conventions, the uncertainty evaluation.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    mr : lxml.etree._Element
+        ``measurementResult``.
+    res : dict
+        results.json of the certificate.
+    """
     um = doc.el(mr, "dcc:usedMethods")
     for ref, name, text in (("tumbleMethod", "8-point tumble method", METHOD_TUMBLE),
                             ("paperModel", "metrological model of the accelerometer",
@@ -262,7 +394,17 @@ def methods(doc, mr, res):
 
 def equipment(doc, mr, meta):
     """``measuringEquipments``: the test stand's equipment, calibration due dates, and the
-    calibration certificates lot.yaml states (``stand.calibration_certificates``)."""
+    calibration certificates lot.yaml states (``stand.calibration_certificates``).
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    mr : lxml.etree._Element
+        ``measurementResult``.
+    meta : dict
+        lot.yaml of the lot.
+    """
     stand = meta.get("stand") or {}
     me = doc.el(mr, "dcc:measuringEquipments")
     doc.text(me, "dcc:name", f"test stand {stand.get('id', '')}")
@@ -299,7 +441,19 @@ def _cert_words(c):
 
 def influence(doc, mr, res, meta):
     """``influenceConditions``: g_local, T0, each run's setpoint with its measured
-    temperature, the sense resistor."""
+    temperature, the sense resistor.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    mr : lxml.etree._Element
+        ``measurementResult``.
+    res : dict
+        results.json of the certificate.
+    meta : dict
+        lot.yaml of the lot.
+    """
     ic = doc.el(mr, "dcc:influenceConditions")
     c = doc.el(ic, "dcc:influenceCondition", ref="gLocal")
     doc.text(c, "dcc:name", "local gravity g_local at the stand")

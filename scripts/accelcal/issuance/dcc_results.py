@@ -16,7 +16,17 @@ def _labels():
 
 def results(doc, mr, res):
     """``results``: one ``result`` per coefficient (results.json order), refType
-    ``accelcal_<key>``; the compensation block when results.json has one."""
+    ``accelcal_<key>``; the compensation block when results.json has one.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    mr : lxml.etree._Element
+        ``measurementResult``.
+    res : dict
+        results.json of the certificate.
+    """
     labels = _labels()
     rs = doc.el(mr, "dcc:results")
     for key, e in res["coefficients"].items():
@@ -39,7 +49,17 @@ def results(doc, mr, res):
 def compensation(doc, rs, res):
     """The ``compensation`` block of results.json as a result ``accelcal_compensation``:
     the model (text), T0, the tested range, the parameters (SI), their covariance matrix
-    (unit: the product of the two parameters' units, SI), the model term."""
+    (unit: the product of the two parameters' units, SI), the model term.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    rs : lxml.etree._Element
+        ``results``.
+    res : dict
+        results.json of the certificate.
+    """
     comp = res["compensation"]
     co = res["coefficients"]
     params = list(comp.get("parameters") or [])
@@ -82,7 +102,21 @@ def compensation(doc, rs, res):
 
 
 def covariance_quantity(doc, parent, pi, pj, ui, uj, x):
-    """One covariance element, label ``cov(pi,pj)``, in the SI product unit."""
+    """One covariance element, label ``cov(pi,pj)``, in the SI product unit.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    parent : lxml.etree._Element
+        Element the new one is appended to.
+    pi, pj : str
+        Parameter keys of the row and the column.
+    ui, uj : str
+        Their results.json units.
+    x : dict
+        One ``conformity`` entry of results.json.
+    """
     dsi, n = product_unit(ui, uj)
     q = doc.el(parent, "dcc:quantity")
     doc.text(q, "dcc:name", f"cov({pi}, {pj})")
@@ -94,7 +128,17 @@ def covariance_quantity(doc, parent, pi, pj, ui, uj, x):
 
 def metadata(doc, mr, res):
     """``measurementMetaData``: each quality flag (refType ``accelcal_qualityFlag``, its
-    code as the name) and the conformity of each characteristic."""
+    code as the name) and the conformity of each characteristic.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    mr : lxml.etree._Element
+        ``measurementResult``.
+    res : dict
+        results.json of the certificate.
+    """
     flags = res.get("quality_flags") or []
     conf = res.get("conformity") or []
     if not flags and not conf:
@@ -110,7 +154,17 @@ def metadata(doc, mr, res):
 
 
 def characteristic(doc, md, x):
-    """The conformity of one characteristic: requirement, verdict, value with U."""
+    """The conformity of one characteristic: requirement, verdict, value with U.
+
+    Parameters
+    ----------
+    doc : _Doc
+        The element builder (language of the texts).
+    md : lxml.etree._Element
+        ``measurementMetaData``.
+    x : dict
+        One ``conformity`` entry of results.json.
+    """
     from .dcc_parts import CONFORMITY
 
     m = doc.el(md, "dcc:metaData", ref="conformity")

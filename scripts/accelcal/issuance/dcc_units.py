@@ -79,7 +79,18 @@ def _write(tokens):
 @functools.lru_cache(maxsize=None)
 def checked(dsi):
     """``dsi`` when dsiunits (the pinned D-SI parser) reads it as a valid D-SI unit without
-    a warning; :class:`UnitError` otherwise."""
+    a warning; :class:`UnitError` otherwise.
+
+    Parameters
+    ----------
+    dsi : str
+        D-SI unit string.
+
+    Returns
+    -------
+    str
+        ``dsi``.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")     # its findings are in .warnings as well
         from dsi_unit import DsiUnit
@@ -115,7 +126,18 @@ def dsi_unit(unit):
 
 @functools.lru_cache(maxsize=None)
 def product_unit(unit_a, unit_b):
-    """D-SI unit and power of g_n of the product of two results.json units (covariances)."""
+    """D-SI unit and power of g_n of the product of two results.json units (covariances).
+
+    Parameters
+    ----------
+    unit_a, unit_b : str
+        results.json units.
+
+    Returns
+    -------
+    (str, int)
+        D-SI unit and power of g_n (SI value = value x g_n^n).
+    """
     ta, na = _parse(unit_a)
     tb, nb = _parse(unit_b)
     tokens = dict(ta)
@@ -132,6 +154,10 @@ def to_si(value, n):
     value : float
     n : int
         Power of g_n in the results.json unit (:func:`dsi_unit`).
+
+    Returns
+    -------
+    float
     """
     return float(value) if n == 0 else float(value) * G_N_M_S2 ** n
 
@@ -143,6 +169,15 @@ def number(x):
     ------
     ValueError
         NaN or an infinity (D-SI has no form for them; results.json has null instead).
+
+    Parameters
+    ----------
+    x : dict
+        One ``conformity`` entry of results.json.
+
+    Returns
+    -------
+    str
     """
     x = float(x)
     if not math.isfinite(x):
@@ -151,7 +186,17 @@ def number(x):
 
 
 def probability(p):
-    """D-SI probability text (``0.9545``): a number in [0, 1] without exponent."""
+    """D-SI probability text (``0.9545``): a number in [0, 1] without exponent.
+
+    Parameters
+    ----------
+    p : float
+        Coverage probability.
+
+    Returns
+    -------
+    str
+    """
     p = float(p)
     if not 0.0 <= p <= 1.0:
         raise ValueError(f"coverage probability {p!r} is outside [0, 1]")
@@ -162,7 +207,17 @@ def probability(p):
 
 
 def coverage_factor(k):
-    """D-SI coverage factor text: at least 1, without exponent (``2.0``, ``2.2621``)."""
+    """D-SI coverage factor text: at least 1, without exponent (``2.0``, ``2.2621``).
+
+    Parameters
+    ----------
+    k : float
+        Coverage factor.
+
+    Returns
+    -------
+    str
+    """
     k = float(k)
     if not (math.isfinite(k) and k >= 1.0):
         raise ValueError(f"coverage factor {k!r} is not a number >= 1")

@@ -69,19 +69,18 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
     :func:`register_statuses`).
     """
     from ..issuance import dcc, report
-    from ..issuance.register import content_sha256, legacy_content_sha256
+    from ..issuance.register import content_sha256
     from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
-    dcc.check(meta, cfg)            # what the DCC needs from the config: before the work
+    dcc.check(meta, cfg)            # the config has what the DCC needs: checked first
     out = calibrate(lot_dir, meta, serial_entry, cfg, version, cfg_sha)   # the record
     res0 = out.results
     content_sha = content_sha256(res0)
     cur = None if register is None else register.current(lot, serial)
-    sdir = Path(out_dir) / serial
-    pdf_path, res_path = sdir / "certificate.pdf", sdir / "results.json"
-    dcc_path = sdir / dcc.FILE_NAME
-    action, pdf, rbytes, legacy = None, None, None, None
+    pdf_path, res_path, dcc_path = (Path(out_dir) / serial / f for f in (
+        "certificate.pdf", "results.json", dcc.FILE_NAME))
+    action, pdf, rbytes = None, None, None
 
     def render(res):
         """results.json, DCC and PDF bytes of ``res`` (the DCC embedded before signing)."""
@@ -89,11 +88,7 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         xml = dcc.build(res, meta, cfg, _previous(register, res["supersedes"]), content_sha)
         return rb, xml, report.certificate_pdf(res, out, meta, cfg, rb, content_sha, xml)
 
-    if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
-            and legacy_content_sha256(res0, cur["software_version"]) == cur["content_sha256"]:
-        # registered by a version whose hash covered the software fields: same statement
-        legacy = cur["content_sha256"]
-        cur = {**cur, "content_sha256": content_sha}
+    cur, legacy = _legacy(cur, res0, content_sha)
     if cur is not None and not cur.get("withdrawn_utc") and cur["content_sha256"] == content_sha:
         rev, supersedes = cur["revision"], cur["supersedes"]
         issued_by = cur.get("software_version") or version
@@ -132,6 +127,18 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         "issue_date": report.issue_date(meta, cfg),
         "software_version": issued["provenance"]["software_version"],
         "verified_with": version, "legacy_content_sha256": legacy})
+
+
+def _legacy(cur, res0, content_sha):
+    """(current entry, legacy hash): an entry registered by a version whose content hash
+    covered the software fields has the same statement; its entry is read with this
+    version's hash, the old one returned to be replaced in the register (else None)."""
+    from ..issuance.register import legacy_content_sha256
+
+    if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
+            and legacy_content_sha256(res0, cur["software_version"]) == cur["content_sha256"]:
+        return {**cur, "content_sha256": content_sha}, cur["content_sha256"]
+    return cur, None
 
 
 def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue):
