@@ -273,7 +273,7 @@ def build(res, meta, cfg, previous=None, content_sha256=None):
 
     Raises
     ------
-    accelcal.dcc_contacts.DccConfigError
+    accelcal.issuance.dcc_contacts.DccConfigError
         The configuration lacks what the DCC requires (for this lot's customer); the
         message names the config key.
     """
@@ -297,7 +297,7 @@ def build(res, meta, cfg, previous=None, content_sha256=None):
 
 
 def check(meta, cfg):
-    """Raise :class:`accelcal.dcc_contacts.DccConfigError` when the DCC cannot be complete
+    """Raise :class:`accelcal.issuance.dcc_contacts.DccConfigError` when the DCC cannot be complete
     for this lot and configuration (before a serial is processed: the message names the
     config key).
 

@@ -1,8 +1,8 @@
-"""The two rings of the DCC that :func:`accelcal.dcc.build` writes: administrative data
+"""The two rings of the DCC that :func:`accelcal.issuance.dcc.build` writes: administrative data
 and the measurement result (element order as in the PTB schema 3.1.2).
 
 Every function takes the element builder (``doc``), the parent element and the same
-results.json dict the PDF states; none formats a number itself (:mod:`accelcal.dcc_units`).
+results.json dict the PDF states; none formats a number itself (:mod:`accelcal.issuance.dcc_units`).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The results and metadata of the DCC's measurement result: every coefficient of
 results.json with its uncertainty, the compensation block, the quality flags and the
-conformity of each characteristic (:func:`accelcal.dcc.build`)."""
+conformity of each characteristic (:func:`accelcal.issuance.dcc.build`)."""
 from __future__ import annotations
 
 from .dcc import DERIVED_U, coefficient_uncertainty, quantity, real, unit_note
