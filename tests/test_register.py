@@ -6,13 +6,42 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _pgserver
 import pytest
 import yaml
 
-from accelcal import certificate, register, runner, simulate
+from accelcal import certificate, register, register_db, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_kind(request):
+    """The register's engines: every test taking ``loc`` runs on both."""
+    return request.param
+
+
+@pytest.fixture
+def new_loc(db_kind, tmp_path):
+    """A factory of locations of new empty registers on the engine under test."""
+    n = iter(range(100))
+    return lambda: (tmp_path / f"reg{next(n)}.sqlite" if db_kind == "sqlite"
+                    else _pgserver.fresh_url())
+
+
+@pytest.fixture
+def loc(new_loc):
+    return new_loc()
+
+
+def raw(loc, sql, params=()):
+    """Run one statement on the register behind ``loc`` as its administrator would."""
+    c = register_db.Connection(loc)
+    try:
+        c.tx(lambda: c.x(sql, params))
+    finally:
+        c.close()
 
 
 def fake_results(lot="L1", serial="S1", k1=1.3, **ids):
@@ -64,8 +93,8 @@ def test_content_hash_ignores_id_fields_and_formatting():
     assert h != register.content_sha256(fake_results(k1=1.3000001))
 
 
-def test_unchanged_rerun_issues_nothing_new(tmp_path):
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+def test_unchanged_rerun_issues_nothing_new(loc):
+    with register.Register(loc) as reg:
         cid1, pdf1, st1 = issue(reg, fake_results())
         cid2, pdf2, st2 = issue(reg, fake_results())
         assert (cid1, st1) == ("CAL/L1/S1/R1", "issued")
@@ -73,8 +102,8 @@ def test_unchanged_rerun_issues_nothing_new(tmp_path):
         assert len(reg.entries()) == 1
 
 
-def test_changed_results_give_a_new_revision_that_supersedes(tmp_path):
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+def test_changed_results_give_a_new_revision_that_supersedes(loc):
+    with register.Register(loc) as reg:
         c1, p1, _ = issue(reg, fake_results(k1=1.3))
         c2, p2, s2 = issue(reg, fake_results(k1=1.31))
         c3, p3, s3 = issue(reg, fake_results(k1=1.31))        # rerun of the new data
@@ -92,8 +121,8 @@ def test_changed_results_give_a_new_revision_that_supersedes(tmp_path):
         assert c5 == "CAL/L1/S2/R1"
 
 
-def test_verify_pdf(tmp_path):
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+def test_verify_pdf(loc, new_loc):
+    with register.Register(loc) as reg:
         c1, p1, _ = issue(reg, fake_results(k1=1.3))
         ok = reg.verify_pdf(p1)
         assert ok["ok"] and ok["certificate_id"] == c1
@@ -111,12 +140,12 @@ def test_verify_pdf(tmp_path):
             "signature": True, "current": False}
         assert reg.verify_pdf(p2)["ok"]
         # a certificate from another register is unknown here
-    with register.Register(tmp_path / "other.sqlite") as other:
+    with register.Register(new_loc()) as other:
         assert not other.verify_pdf(p2)["ok"]
 
 
-def test_conflicting_content_under_an_existing_id_is_refused(tmp_path):
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+def test_conflicting_content_under_an_existing_id_is_refused(loc):
+    with register.Register(loc) as reg:
         issue(reg, fake_results(k1=1.3))
         cid = register.certificate_id("L1", "S1", 1)
         with pytest.raises(register.RegisterError):
@@ -128,8 +157,8 @@ def test_conflicting_content_under_an_existing_id_is_refused(tmp_path):
 
 
 def test_withdrawn_certificate_fails_verification_and_comes_back_only_as_a_new_revision(
-        tmp_path):
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+        loc):
+    with register.Register(loc) as reg:
         res = fake_results()
         c1, pdf1, _ = issue(reg, res)
         assert reg.verify_pdf(pdf1)["ok"]
@@ -151,43 +180,79 @@ def test_withdrawn_certificate_fails_verification_and_comes_back_only_as_a_new_r
         assert reg.get(c2)["withdrawn_utc"] is None
 
 
-def test_a_register_of_the_previous_schema_gains_the_withdrawal_columns(tmp_path):
-    path = tmp_path / "old.sqlite"
-    db = sqlite3.connect(path)
-    db.execute("CREATE TABLE certificates (certificate_id VARCHAR(300) PRIMARY KEY, lot "
-               "VARCHAR(120) NOT NULL, serial VARCHAR(120) NOT NULL, revision INTEGER NOT NULL,"
-               " content_sha256 CHAR(64) NOT NULL, pdf_sha256 CHAR(64) NOT NULL, issue_date "
-               "CHAR(10) NOT NULL, supersedes VARCHAR(300), superseded_by VARCHAR(300), "
-               "software_version VARCHAR(200), recorded_utc VARCHAR(32) NOT NULL, "
-               "UNIQUE (lot, serial, revision))")
-    db.execute("INSERT INTO certificates VALUES ('CAL/L/S/R1', 'L', 'S', 1, ?, ?, '2026-01-01',"
-               " NULL, NULL, 'accelcal 0.0.9', '2026-01-01T00:00:00Z')", ("a" * 64, "b" * 64))
-    db.execute("CREATE TABLE register_info (name VARCHAR(60) PRIMARY KEY, value VARCHAR(200) "
-               "NOT NULL)")
-    db.execute("INSERT INTO register_info VALUES ('schema_version', '2')")
-    db.commit()
-    db.close()
-    with register.Register(path) as reg:
+SCHEMA_3 = [  # the register as schema version 3 wrote it (before the DCC hash)
+    "CREATE TABLE certificates (certificate_id VARCHAR(300) PRIMARY KEY, lot VARCHAR(120) "
+    "NOT NULL, serial VARCHAR(120) NOT NULL, revision INTEGER NOT NULL, content_sha256 "
+    "CHAR(64) NOT NULL, pdf_sha256 CHAR(64) NOT NULL, issue_date CHAR(10) NOT NULL, "
+    "supersedes VARCHAR(300), superseded_by VARCHAR(300), software_version VARCHAR(200), "
+    "recorded_utc VARCHAR(32) NOT NULL, withdrawn_utc VARCHAR(32), withdrawn_reason "
+    "VARCHAR(2000), UNIQUE (lot, serial, revision))",
+    "CREATE TABLE verifications (certificate_id VARCHAR(300) NOT NULL, software_version "
+    "VARCHAR(200) NOT NULL, code_sha256 CHAR(64) NOT NULL, recorded_utc VARCHAR(32) NOT "
+    "NULL, PRIMARY KEY (certificate_id, software_version, code_sha256))",
+    "CREATE TABLE register_info (name VARCHAR(60) PRIMARY KEY, value VARCHAR(200) NOT NULL)",
+    "INSERT INTO register_info VALUES ('schema_version', '3')",
+]
+
+
+def columns(loc, table="certificates"):
+    c = register_db.Connection(loc, readonly=True)
+    try:
+        return [d[0] for d in c.x(f"SELECT * FROM {table} WHERE 1 = 0").description]
+    finally:
+        c.close()
+
+
+def test_a_register_of_schema_3_is_migrated_to_4_keeping_its_rows(loc):
+    for sql in SCHEMA_3:
+        raw(loc, sql)
+    raw(loc, "INSERT INTO certificates VALUES ('CAL/L/S/R1', 'L', 'S', 1, ?, ?, '2026-01-01', "
+        "NULL, NULL, 'accelcal 0.0.9', '2026-01-01T00:00:00Z', NULL, NULL)",
+        ("a" * 64, "b" * 64))
+    # a chunk job of the new software reads the old register before any migration
+    with register.Register(loc, readonly=True) as ro:
+        e = ro.current("L", "S")
+        assert e["dcc_sha256"] == "" and e["pdf_sha256"] == "b" * 64
+        with pytest.raises(register.RegisterError):   # read only: no write goes through
+            ro.withdraw("L", "S", "no")
+    assert "dcc_sha256" not in columns(loc)
+    with register.Register(loc) as reg:
         e = reg.get("CAL/L/S/R1")
         assert e["content_sha256"] == "a" * 64 and e["withdrawn_utc"] is None
+        assert e["dcc_sha256"] == ""
         assert reg.withdraw("L", "S", "gone") == "CAL/L/S/R1"
-    db = sqlite3.connect(path)
-    assert db.execute("SELECT value FROM register_info WHERE name = 'schema_version'"
-                      ).fetchone() == (register.SCHEMA_VERSION,)
-    db.close()
+        assert reg.conn.version() == register.SCHEMA_VERSION == 4
+        applied = reg._x("SELECT version FROM schema_migrations ORDER BY version").fetchall()
+        assert [r[0] for r in applied] == [4]      # only what the register lacked
+    assert columns(loc)[-1] == "dcc_sha256"
 
 
-def test_schema_is_plain_sql_with_the_required_columns(tmp_path):
-    register.Register(tmp_path / "reg.sqlite").close()
-    db = sqlite3.connect(tmp_path / "reg.sqlite")
-    cols = {r[1] for r in db.execute("PRAGMA table_info(certificates)")}
-    assert {"certificate_id", "lot", "serial", "revision", "content_sha256", "issue_date",
-            "supersedes", "superseded_by", "pdf_sha256", "withdrawn_utc",
-            "withdrawn_reason"} <= cols
+def test_a_new_register_has_every_migration_and_refuses_a_newer_schema(loc):
+    register.Register(loc).close()
+    assert set(register.COLUMNS) == set(columns(loc))
+    assert set(columns(loc, "verifications")) == set(register.VERIFICATION_COLUMNS)
+    with register.Register(loc) as reg:    # opening again applies nothing more
+        rows = reg._x("SELECT version, description FROM schema_migrations ORDER BY "
+                      "version").fetchall()
+        assert [r[0] for r in rows] == [m[0] for m in register_db.MIGRATIONS] == [1, 2, 3, 4]
+    raw(loc, "UPDATE register_info SET value = '5' WHERE name = 'schema_version'")
+    for readonly in (False, True):
+        with pytest.raises(register.RegisterError, match="schema version 5, newer"):
+            register.Register(loc, readonly=readonly)
+
+
+def test_locations_parse_and_a_url_with_a_password_is_refused_without_showing_it():
     assert register.parse_location("sqlite:///abs/r.db") == ("sqlite", "/abs/r.db")
+    assert register.parse_location("sqlite:rel/r.db") == ("sqlite", "rel/r.db")
     assert register.parse_location("postgresql://h/db")[0] == "postgresql"
-    with pytest.raises(register.RegisterError):
-        register.Register("postgresql://localhost/register")
+    for url in ("postgresql://lab:s3cr3t-pw@db.example/register",
+                "postgresql:///register?host=/run/postgresql&password=s3cr3t-pw"):
+        for call in (lambda: register.Register(url),
+                     lambda: register.register_location({"register": {"path": url}}, "r")):
+            with pytest.raises(register.RegisterError, match="carries a password") as e:
+                call()
+            assert "s3cr3t-pw" not in str(e.value) and "***" in str(e.value)
+    assert register.redact("postgresql://u:pw@h/d") == "postgresql://u:***@h/d"
 
 
 def test_register_of_an_earlier_version_is_upgraded_in_place(tmp_path):
@@ -231,11 +296,12 @@ def bump_one_reading(cycle_csv):
     cycle_csv.write_text("\n".join(lines) + "\n")
 
 
-@pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
+@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+def two_runs(tmp_path_factory, request):
     base = tmp_path_factory.mktemp("reg")
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    cfg["register"] = {"enabled": True, "path": str(base / "lab" / "register.sqlite")}
+    cfg["register"] = {"enabled": True, "path": str(base / "lab" / "register.sqlite")
+                       if request.param == "sqlite" else _pgserver.fresh_url()}
     arch = base / "archive"
     truths = simulate.write_lot(arch, "LR-1", n_serials=1, seed=8, stand=FAST_STAND)
     s = next(iter(truths))
@@ -289,11 +355,11 @@ def test_cli_list_and_verify(two_runs):
     assert p.returncode == 1 and "superseded by" in p.stdout, p.stdout + p.stderr
 
 
-def issued_once(tmp_path, lot, seed):
+def issued_once(tmp_path, loc, lot, seed):
     """A one-serial lot run once in-process with its own register: (cfg, archive, serial,
     lot results folder)."""
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    cfg["register"] = {"enabled": True, "path": str(tmp_path / "reg.sqlite")}
+    cfg["register"] = {"enabled": True, "path": str(loc)}
     arch = tmp_path / "archive"
     (s,) = simulate.write_lot(arch, lot, n_serials=1, seed=seed, stand=FAST_STAND)
     out = tmp_path / "results" / lot
@@ -301,50 +367,44 @@ def issued_once(tmp_path, lot, seed):
     return cfg, arch, s, out
 
 
-def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path):
+def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path, loc):
     """Same statement, file lost, and the registered PDF bytes cannot be reproduced (as
     after a renderer change): the next revision is issued, superseding the lost one."""
-    cfg, arch, s, out = issued_once(tmp_path, "LR-2", 9)
+    cfg, arch, s, out = issued_once(tmp_path, loc, "LR-2", 9)
     first = json.loads((out / s / "results.json").read_text())
     # unchanged rerun with the file intact: kept, nothing new
     (out / s / ".stamp.json").unlink()
     runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "kept" and st["certificate_id"] == first["certificate_id"]
-    db = sqlite3.connect(tmp_path / "reg.sqlite")
-    db.execute("UPDATE certificates SET pdf_sha256 = ? WHERE certificate_id = ?",
-               ("0" * 64, first["certificate_id"]))   # the registered bytes: not reproducible
-    db.commit()
-    db.close()
+    raw(loc, "UPDATE certificates SET pdf_sha256 = ? WHERE certificate_id = ?",
+        ("0" * 64, first["certificate_id"]))   # the registered bytes: not reproducible
     (out / s / "certificate.pdf").unlink()
     runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "reissued"
     assert st["certificate_id"] == f"CAL/LR-2/{s}/R2" and st["supersedes"] == f"CAL/LR-2/{s}/R1"
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+    with register.Register(loc) as reg:
         rows = reg.entries(serial=s)
         assert [r["content_sha256"] for r in rows] == [rows[0]["content_sha256"]] * 2
         assert rows[0]["superseded_by"] == rows[1]["certificate_id"]
         assert reg.verify_pdf(out / s / "certificate.pdf")["ok"]
 
 
-def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp_path):
+def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp_path, loc):
     """Registers before schema 2 hashed the software version too: the same statement found
     again keeps the certificate and the entry's hash becomes the statement hash."""
-    cfg, arch, s, out = issued_once(tmp_path, "LR-3", 10)
+    cfg, arch, s, out = issued_once(tmp_path, loc, "LR-3", 10)
     res = json.loads((out / s / "results.json").read_text())
     statement = register.content_sha256(res)
     old = register.legacy_content_sha256(res, "accelcal 208f052")
     assert old != statement
-    db = sqlite3.connect(tmp_path / "reg.sqlite")
-    db.execute("UPDATE certificates SET content_sha256 = ?, software_version = ?",
-               (old, "accelcal 208f052"))
-    db.commit()
-    db.close()
+    raw(loc, "UPDATE certificates SET content_sha256 = ?, software_version = ?",
+        (old, "accelcal 208f052"))
     # what the old version wrote: its version in the provenance (the PDF stays the one issued)
     (out / s / ".stamp.json").unlink()
     runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
-    with register.Register(tmp_path / "reg.sqlite") as reg:
+    with register.Register(loc) as reg:
         (row,) = reg.entries(serial=s)
         assert row["certificate_id"] == res["certificate_id"]
         assert row["content_sha256"] == statement

@@ -36,67 +36,40 @@ Rules (ISO/IEC 17025 §7.8.8):
   transaction, after checking that each file exists with the hash it enters
   (docs/certificates.md, "One writer").
 
+* A certificate issued with a Digital Calibration Certificate records the DCC's
+  sha256 (``dcc_sha256``; '' without one): :meth:`Register.verify_pdf` then checks
+  the ``certificate.dcc.xml`` embedded in the PDF and the one beside it.
+
 The register is addressed by a path or URL (``sqlite:///abs/path``,
-``sqlite:relative/path``; ``postgresql://...`` is reserved: the SQL below uses
-only standard types and statements, the paramstyle and the transaction start
-are the only dialect-specific parts, see :class:`Dialect`).
+``sqlite:relative/path``, ``postgresql://user@host/db``, a Unix socket as
+``postgresql://user@/db?host=/run/postgresql``).  Schema, migrations, locks and
+retries: :mod:`accelcal.register_db` (the same queries on both engines).
 """
 from __future__ import annotations
 
-import datetime as _dt
+import csv
 import hashlib
 import json
-import sqlite3
 from pathlib import Path
+
+from .register_db import (  # noqa: F401
+    COLUMNS,
+    SCHEMA_VERSION,
+    VERIFICATION_COLUMNS,
+    Connection,
+    RegisterError,
+    check_no_password,
+    clean_row,
+    parse_location,
+    redact,
+)
+from .register_db import utc_now as _utc_now
 
 ID_KEYS = ("certificate_id", "revision", "supersedes")
 #: provenance fields that name the software, not the statement (excluded from the hash)
 SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
-SCHEMA_VERSION = "3"
-
-SCHEMA = [
-    """CREATE TABLE IF NOT EXISTS certificates (
-    certificate_id   VARCHAR(300) PRIMARY KEY,
-    lot              VARCHAR(120) NOT NULL,
-    serial           VARCHAR(120) NOT NULL,
-    revision         INTEGER NOT NULL,
-    content_sha256   CHAR(64) NOT NULL,
-    pdf_sha256       CHAR(64) NOT NULL,
-    issue_date       CHAR(10) NOT NULL,
-    supersedes       VARCHAR(300),
-    superseded_by    VARCHAR(300),
-    software_version VARCHAR(200),
-    recorded_utc     VARCHAR(32) NOT NULL,
-    withdrawn_utc    VARCHAR(32),
-    withdrawn_reason VARCHAR(2000),
-    UNIQUE (lot, serial, revision)
-)""",
-    """CREATE TABLE IF NOT EXISTS verifications (
-    certificate_id   VARCHAR(300) NOT NULL,
-    software_version VARCHAR(200) NOT NULL,
-    code_sha256      CHAR(64) NOT NULL,
-    recorded_utc     VARCHAR(32) NOT NULL,
-    PRIMARY KEY (certificate_id, software_version, code_sha256)
-)""",
-    """CREATE TABLE IF NOT EXISTS register_info (
-    name  VARCHAR(60) PRIMARY KEY,
-    value VARCHAR(200) NOT NULL
-)""",
-]
-# columns added after the first register version: (name, declaration for ALTER TABLE)
-MIGRATIONS = (("pdf_sha256", "CHAR(64) NOT NULL DEFAULT ''"),
-              ("superseded_by", "VARCHAR(300)"),
-              ("software_version", "VARCHAR(200)"),
-              ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"),
-              ("withdrawn_utc", "VARCHAR(32)"),
-              ("withdrawn_reason", "VARCHAR(2000)"))
-COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
-           "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc",
-           "withdrawn_utc", "withdrawn_reason")
-
-
-class RegisterError(RuntimeError):
-    """The register refuses an operation (conflicting content, unsupported URL)."""
+#: the DCC's file name, embedded in the PDF and beside it (issue 25)
+DCC_NAME = "certificate.dcc.xml"
 
 
 def certificate_id(lot, serial, revision):
@@ -140,123 +113,67 @@ def content_sha256(res):
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-class Dialect:
-    """What differs between database engines: placeholder style and locking."""
-
-    name = "sqlite"
-    placeholder = "?"
-    begin = "BEGIN IMMEDIATE"   # take the write lock up front (no lost updates)
-
-    def sql(self, text):
-        return text if self.placeholder == "?" else text.replace("?", self.placeholder)
-
-
-def _utc_now():
-    # the register (not the certificate) records when an entry was written
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def parse_location(loc):
-    """(dialect name, target) of a register path or URL."""
-    s = str(loc)
-    if s.startswith(("postgresql://", "postgres://")):
-        return "postgresql", s
-    if s.startswith("sqlite:///"):
-        return "sqlite", s[len("sqlite://"):]
-    if s.startswith("sqlite:"):
-        return "sqlite", s[len("sqlite:"):]
-    return "sqlite", s
-
-
 class Register:
     """The register of issued certificates.
 
     Parameters
     ----------
     location : str or path
-        SQLite file path, ``sqlite:`` URL, or (reserved) ``postgresql://`` URL.
+        SQLite file path, ``sqlite:`` URL, or ``postgresql://`` URL (no password in
+        it: PGPASSWORD or ~/.pgpass).
+    readonly : bool
+        Read only (chunk jobs pick revisions): no migration, no write.
     """
 
     def __init__(self, location, readonly=False):
-        kind, target = parse_location(location)
-        if kind == "postgresql":
-            try:
-                import psycopg  # noqa: F401
-            except ImportError:
-                raise RegisterError(
-                    "register URL is PostgreSQL but no PostgreSQL driver (psycopg) is "
-                    "installed; the schema and queries are portable, add the driver and a "
-                    "connect() here") from None
-            raise RegisterError("PostgreSQL registers are not wired up yet")
-        self.dialect = Dialect()
-        self.location = target
+        self.conn = Connection(location, readonly=readonly)
+        self.dialect = self.conn.dialect
+        self.location = self.conn.target
         self.readonly = readonly
-        if readonly:  # chunk jobs: read to pick revisions, never write (one writer per run)
-            uri = Path(target).resolve().as_uri() + "?mode=ro"
-            self.db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
-            self.db.execute("PRAGMA busy_timeout = 60000")
-            return
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
-        self.db.execute("PRAGMA busy_timeout = 60000")
-        self._tx(lambda: [self._x(s) for s in SCHEMA] + [self._migrate()]
-                 + [self._x("INSERT INTO register_info (name, value) SELECT ?, ? WHERE NOT "
-                            "EXISTS (SELECT 1 FROM register_info WHERE name = ?)",
-                            ("schema_version", SCHEMA_VERSION, "schema_version")),
-                    # a register migrated above now has this version's columns
-                    self._x("UPDATE register_info SET value = ? WHERE name = ?",
-                            (SCHEMA_VERSION, "schema_version"))])
-
-    def _migrate(self):
-        """Add columns missing from a register created by an earlier version (kept rows)."""
-        cur = self._x("SELECT * FROM certificates WHERE 1 = 0")   # portable: DB-API description
-        have = {d[0] for d in cur.description}
-        for col, decl in MIGRATIONS:
-            if col not in have:
-                self._x(f"ALTER TABLE certificates ADD COLUMN {col} {decl}")
-        self._x("CREATE INDEX IF NOT EXISTS certificates_pdf ON certificates (pdf_sha256)")
+        self.exists = True
+        if readonly:
+            self.exists = self.conn.dialect.has_table(self.conn.x, "certificates")
+            if not self.exists:   # nothing issued yet: every serial starts at revision 1
+                return
+            if self.conn.version() > SCHEMA_VERSION:
+                raise RegisterError(f"register {self.conn.where} has schema version "
+                                    f"{self.conn.version()}, newer than this software's "
+                                    f"{SCHEMA_VERSION}")
+            self.conn.load_columns()
+        else:
+            self.conn.migrate()
+        self._select = self.conn.select_list()
 
     # -- plumbing ---------------------------------------------------------------------------
     def _x(self, sql, params=()):
-        return self.db.execute(self.dialect.sql(sql), params)
-
-    _depth = 0
+        return self.conn.x(sql, params)
 
     def _tx(self, fn):
-        """``fn()`` in a write transaction; nested calls join the outer one."""
-        if self._depth:
-            return fn()
-        self.db.execute(self.dialect.begin)
-        self._depth += 1
-        try:
-            out = fn()
-            self.db.execute("COMMIT")
-            return out
-        except BaseException:
-            self.db.execute("ROLLBACK")
-            raise
-        finally:
-            self._depth -= 1
+        return self.conn.tx(fn)
 
     def _row(self, r):
-        return None if r is None else dict(zip(COLUMNS, r))
+        return clean_row(COLUMNS, r)
+
+    def _lock(self, lot, serial):
+        """The serial's lock, for the rest of the transaction (PostgreSQL)."""
+        self.conn.lock_serial(lot, serial)
 
     # -- queries ----------------------------------------------------------------------------
     def get(self, cid):
         """The entry of certificate ``cid`` as a dict, or None."""
-        return self._row(self._x(f"SELECT {', '.join(COLUMNS)} FROM certificates "
+        return self._row(self._x(f"SELECT {self._select} FROM certificates "
                                  "WHERE certificate_id = ?", (cid,)).fetchone())
 
     def by_pdf(self, pdf_sha):
         """Entries whose recorded PDF has sha256 ``pdf_sha``."""
         return [self._row(r) for r in self._x(
-            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE pdf_sha256 = ?",
-            (pdf_sha,)).fetchall()]
+            f"SELECT {self._select} FROM certificates WHERE pdf_sha256 = ? ORDER BY "
+            + self.dialect.order("certificate_id"), (pdf_sha,)).fetchall()]
 
     def current(self, lot, serial):
         """The latest (not superseded) entry of a serial, or None."""
         return self._row(self._x(
-            f"SELECT {', '.join(COLUMNS)} FROM certificates WHERE lot = ? AND serial = ? "
+            f"SELECT {self._select} FROM certificates WHERE lot = ? AND serial = ? "
             "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
 
     def entries(self, lot=None, serial=None, current_only=False):
@@ -270,16 +187,22 @@ class Register:
             params.append(serial)
         if current_only:
             where.append("superseded_by IS NULL")
-        sql = f"SELECT {', '.join(COLUMNS)} FROM certificates"
+        sql = f"SELECT {self._select} FROM certificates"
         if where:
             sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY lot, serial, revision"
+        sql += " ORDER BY " + self.dialect.order("lot", "serial", "revision")
         return [self._row(r) for r in self._x(sql, tuple(params)).fetchall()]
 
     # -- issuing ----------------------------------------------------------------------------
     def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
-               software_version=None, legacy_sha=None):
+               software_version=None, legacy_sha=None, dcc_sha=""):
         """Enter an issued certificate (idempotent for an unchanged rerun).
+
+        Parameters
+        ----------
+        dcc_sha : str
+            sha256 (hex) of the certificate's DCC (``certificate.dcc.xml``), '' when
+            it has none; kept with a new entry (an existing one keeps its own).
 
         Returns
         -------
@@ -299,6 +222,7 @@ class Register:
             raise RegisterError(f"certificate id {cid} does not match {lot}/{serial}/R{rev}")
 
         def work():
+            self._lock(lot, serial)
             row = self.get(cid)
             if row is not None:
                 if legacy_sha is not None and row["content_sha256"] == legacy_sha:
@@ -317,7 +241,7 @@ class Register:
             self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
-                     None, software_version, _utc_now(), None, None))
+                     None, software_version, _utc_now(), None, None, dcc_sha or ""))
             if supersedes:
                 self._x("UPDATE certificates SET superseded_by = ? WHERE certificate_id = ?",
                         (cid, supersedes))
@@ -333,6 +257,7 @@ class Register:
         still identifies a copy); ``reason`` says why (at most 2,000 characters).
         """
         def work():
+            self._lock(lot, serial)
             cur = self.current(lot, serial)
             if cur is None or cur["withdrawn_utc"]:
                 return None
@@ -344,66 +269,82 @@ class Register:
         return self._tx(work)
 
     def reverified(self, cid, software_version, code_sha256=""):
-        """Record that ``cid`` was re-verified (same statement) with this software."""
+        """Record that ``cid`` was re-verified (same statement) with this software.
+
+        Returns True when this (version, code) was not yet recorded for ``cid``.
+        """
         def work():
-            have = self._x("SELECT 1 FROM verifications WHERE certificate_id = ? AND "
-                           "software_version = ? AND code_sha256 = ?",
-                           (cid, software_version, code_sha256)).fetchone()
-            if have is None:
-                self._x("INSERT INTO verifications (certificate_id, software_version, "
-                        "code_sha256, recorded_utc) VALUES (?, ?, ?, ?)",
-                        (cid, software_version, code_sha256, _utc_now()))
-                return True
-            return False
+            cur = self._x("INSERT INTO verifications (certificate_id, software_version, "
+                          "code_sha256, recorded_utc) VALUES (?, ?, ?, ?) ON CONFLICT "
+                          "(certificate_id, software_version, code_sha256) DO NOTHING",
+                          (cid, software_version, code_sha256, _utc_now()))
+            return cur.rowcount == 1
 
         return self._tx(work)
 
     def verifications(self, cid=None):
         """Re-verifications recorded (all, or of one certificate), oldest first."""
-        sql = ("SELECT certificate_id, software_version, code_sha256, recorded_utc FROM "
-               "verifications" + (" WHERE certificate_id = ?" if cid else "")
-               + " ORDER BY recorded_utc, certificate_id, software_version")
-        cols = ("certificate_id", "software_version", "code_sha256", "recorded_utc")
-        return [dict(zip(cols, r)) for r in self._x(sql, (cid,) if cid else ()).fetchall()]
+        sql = (f"SELECT {', '.join(VERIFICATION_COLUMNS)} FROM verifications"
+               + (" WHERE certificate_id = ?" if cid else "") + " ORDER BY "
+               + self.dialect.order("recorded_utc", "certificate_id", "software_version"))
+        return [clean_row(VERIFICATION_COLUMNS, r)
+                for r in self._x(sql, (cid,) if cid else ()).fetchall()]
 
     def transaction(self, fn):
-        """Run ``fn()`` in one write transaction (all or nothing)."""
+        """Run ``fn()`` in one write transaction (all or nothing).
+
+        On PostgreSQL ``fn`` may run more than once (a serialization failure or a
+        deadlock retries the whole transaction): it must start from its own state.
+        """
         return self._tx(fn)
 
+    def lock_serials(self, keys):
+        """Take the locks of (lot, serial) ``keys`` in one order (no deadlock between runs).
+
+        Call inside :meth:`transaction`; a no-op on SQLite.
+        """
+        for lot, serial in sorted(set(keys)):
+            self._lock(lot, serial)
+
+    def is_empty(self):
+        """Whether the register holds no certificate and no re-verification."""
+        return (self._x("SELECT COUNT(*) FROM certificates").fetchone()[0] == 0
+                and self._x("SELECT COUNT(*) FROM verifications").fetchone()[0] == 0)
+
     # -- verification -----------------------------------------------------------------------
-    def verify_pdf(self, pdf):
+    def verify_pdf(self, pdf, dcc_path=None):
         """Check a certificate PDF against the register.
 
         Checks: the PDF's sha256 is the one recorded for its id; the embedded
         results.json (if any) has the recorded content hash and names the same
-        id; the certificate has not been superseded.
+        id and revision; the signature; when the entry records a DCC hash, the
+        ``certificate.dcc.xml`` embedded in the PDF and the one beside the PDF
+        (or ``dcc_path``) both have it; the certificate is neither superseded
+        nor withdrawn.
+
+        Parameters
+        ----------
+        pdf : path or bytes
+            The certificate PDF.
+        dcc_path : path, optional
+            The DCC file to check; default ``certificate.dcc.xml`` beside ``pdf``.
 
         Returns
         -------
         dict
-            ``ok`` (bool), ``certificate_id``, ``checks`` (list of
+            ``ok`` (bool), ``certificate_id``, ``pdf_sha256``, ``checks`` (list of
             ``{"check", "ok", "detail"}``), ``entry`` (register row or None).
         """
-        from . import certificate as cert
-
         data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+        if dcc_path is None and not isinstance(pdf, (bytes, bytearray)):
+            dcc_path = Path(pdf).with_name(DCC_NAME)
         pdf_sha = hashlib.sha256(data).hexdigest()
         checks = []
 
         def check(name, ok, detail):
             checks.append({"check": name, "ok": bool(ok), "detail": detail})
 
-        res = None
-        try:
-            att = cert.pdf_attachments(data)
-        except Exception as e:  # not a PDF, or damaged
-            att = {}
-            check("readable PDF", False, f"cannot read the PDF: {e}")
-        if "results.json" in att:
-            try:
-                res = json.loads(att["results.json"][0])
-            except ValueError as e:
-                check("embedded results.json", False, f"not valid JSON: {e}")
+        res, att = _embedded(data, check)
         cid = res.get("certificate_id") if isinstance(res, dict) else None
         entry = self.get(cid) if cid else None
         if entry is None:
@@ -418,20 +359,10 @@ class Register:
         check("PDF hash", pdf_sha == entry["pdf_sha256"],
               "sha256 of the file matches the register" if pdf_sha == entry["pdf_sha256"]
               else f"sha256 {pdf_sha} differs from the registered {entry['pdf_sha256']}")
-        if res is not None:
-            csha = content_sha256(res)
-            check("embedded results", csha == entry["content_sha256"],
-                  "content hash of the embedded results.json matches" if csha ==
-                  entry["content_sha256"] else f"content hash {csha} differs from the "
-                  f"registered {entry['content_sha256']}")
-        else:
-            check("embedded results", False, "no results.json embedded in the PDF")
-        if isinstance(res, dict):
-            rev_ok = res.get("revision") == entry["revision"]
-            check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
-                  f"embedded revision {res.get('revision')} differs from the registered "
-                  f"{entry['revision']}")
+        _content_checks(check, res, entry)
         check(*_signature_check(data, res))
+        if entry.get("dcc_sha256"):
+            _dcc_checks(check, entry["dcc_sha256"], att, dcc_path)
         sup, wd = entry["superseded_by"], entry.get("withdrawn_utc")
         check("current", sup is None and not wd,
               f"superseded by {sup}; this certificate is withdrawn" if sup
@@ -440,14 +371,119 @@ class Register:
         return {"ok": all(c["ok"] for c in checks), "certificate_id": entry["certificate_id"],
                 "pdf_sha256": pdf_sha, "checks": checks, "entry": entry}
 
+    # -- copy and audit ---------------------------------------------------------------------
+    def copy_from(self, source):
+        """Copy every row of register ``source`` here, values as they are (one transaction).
+
+        Refuses a target that is not empty.  Returns (certificates, verifications)
+        copied, checked row by row against the source after the copy.
+        """
+        certs, vers = source.entries(), source.verifications()
+
+        def work():
+            if not self.is_empty():
+                raise RegisterError(f"register {self.conn.where} is not empty: a "
+                                    "migration only fills an empty register")
+            for e in certs:
+                self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
+                        f"({', '.join('?' * len(COLUMNS))})", tuple(e[c] for c in COLUMNS))
+            for v in vers:
+                self._x(f"INSERT INTO verifications ({', '.join(VERIFICATION_COLUMNS)}) "
+                        "VALUES (?, ?, ?, ?)", tuple(v[c] for c in VERIFICATION_COLUMNS))
+
+        self._tx(work)
+        if self.entries() != certs or sorted(map(str, self.verifications())) != \
+                sorted(map(str, vers)):
+            raise RegisterError(f"register {self.conn.where}: the copy differs from the "
+                                "source after the migration")
+        return len(certs), len(vers)
+
+    def export_csv(self, out):
+        """Write the whole register as CSV to text stream ``out`` (an audit).
+
+        One header, then one line per certificate (``record`` = "certificate",
+        every column) and one per re-verification (``record`` = "verification":
+        certificate_id, software_version, code_sha256, recorded_utc), in the
+        register's order.  Returns the lines written (header excluded).
+        """
+        head = ["record", *COLUMNS, "code_sha256"]
+        w = csv.writer(out, lineterminator="\n")
+        w.writerow(head)
+        n = 0
+        for e in self.entries():
+            w.writerow(["certificate", *("" if e[c] is None else e[c] for c in COLUMNS), ""])
+            n += 1
+        for v in self.verifications():
+            row = dict.fromkeys(head, "")
+            row.update(v, record="verification")
+            w.writerow([row[h] for h in head])
+            n += 1
+        return n
+
     def close(self):
-        self.db.close()
+        """Close the connection."""
+        self.conn.close()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *_exc):
         self.close()
+
+
+def _embedded(data, check):
+    """(results.json as parsed or None, attachments) of PDF bytes; failures as checks."""
+    from . import certificate as cert
+
+    res = None
+    try:
+        att = cert.pdf_attachments(data)
+    except Exception as e:  # not a PDF, or damaged
+        att = {}
+        check("readable PDF", False, f"cannot read the PDF: {e}")
+    if "results.json" in att:
+        try:
+            res = json.loads(att["results.json"][0])
+        except ValueError as e:
+            check("embedded results.json", False, f"not valid JSON: {e}")
+    return res, att
+
+
+def _content_checks(check, res, entry):
+    """The embedded results' content hash and revision against the entry."""
+    if res is not None:
+        csha = content_sha256(res)
+        check("embedded results", csha == entry["content_sha256"],
+              "content hash of the embedded results.json matches" if csha ==
+              entry["content_sha256"] else f"content hash {csha} differs from the "
+              f"registered {entry['content_sha256']}")
+    else:
+        check("embedded results", False, "no results.json embedded in the PDF")
+    if isinstance(res, dict):
+        rev_ok = res.get("revision") == entry["revision"]
+        check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
+              f"embedded revision {res.get('revision')} differs from the registered "
+              f"{entry['revision']}")
+
+
+def _dcc_checks(check, want, att, dcc_path):
+    """The DCC embedded in the PDF and the one beside it, against the registered sha256."""
+    if DCC_NAME in att:
+        got = hashlib.sha256(att[DCC_NAME][0]).hexdigest()
+        check("DCC embedded", got == want, f"embedded {DCC_NAME} matches the register"
+              if got == want else f"embedded {DCC_NAME} has sha256 {got}, the register "
+              f"{want}")
+    else:
+        check("DCC embedded", False, f"no {DCC_NAME} embedded in the PDF; the register "
+              f"records DCC sha256 {want}")
+    if dcc_path is None:
+        check("DCC file", False, f"no {DCC_NAME} given beside the PDF (PDF given as bytes)")
+    elif not Path(dcc_path).is_file():
+        check("DCC file", False, f"no {DCC_NAME} beside the PDF ({dcc_path})")
+    else:
+        got = hashlib.sha256(Path(dcc_path).read_bytes()).hexdigest()
+        check("DCC file", got == want, f"{dcc_path} matches the register" if got == want
+              else f"{dcc_path} has sha256 {got}, the register {want}")
 
 
 def _signature_check(data, res):
@@ -499,6 +535,7 @@ def register_location(cfg, results_root):
     runs: the register is the laboratory's record, results folders are not.
     """
     p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
+    check_no_password(p)   # a password in config.yaml is refused before anything runs
     kind, target = parse_location(p)
     if kind != "sqlite" or Path(target).is_absolute():
         return p
@@ -515,4 +552,8 @@ def open_register(cfg, results_dir, readonly=False):
     kind, target = parse_location(loc)
     if readonly and kind == "sqlite" and not Path(target).is_file():
         return None
-    return Register(loc, readonly=readonly)
+    r = Register(loc, readonly=readonly)
+    if not r.exists:
+        r.close()
+        return None
+    return r
