@@ -6,11 +6,21 @@ Usage (from the repository root)::
     .venv/bin/python scripts/register_cli.py list [--lot L] [--serial S] [--current]
         [--verifications]
     .venv/bin/python scripts/register_cli.py verify results/LDEMO-001/AL15-00001/certificate.pdf
+    .venv/bin/python scripts/register_cli.py export [--output register.csv]
+    .venv/bin/python scripts/register_cli.py migrate --from results/.accelcal/register.sqlite \
+        --to 'postgresql://accelcal@db.lab/register'
 
 The register is found as the pipeline finds it: ``register.path`` of the
 configuration (default ``config/config.yaml``), relative paths taken under the
 results root (``--results``, default the configuration's ``results``).
-``--register PATH_OR_URL`` names it directly.
+``--register PATH_OR_URL`` names it directly (a ``postgresql://`` URL without a
+password: libpq reads it from PGPASSWORD or ~/.pgpass).
+
+``export`` writes the whole register as CSV (one line per certificate, every
+column, then one per re-verification; docs/certificates.md) for an audit.
+``migrate`` copies a register (every id, revision, supersession, verification and
+withdrawal, values as recorded) into an empty one, e.g. SQLite to PostgreSQL; it
+refuses a target that holds anything and checks the copy row by row.
 
 ``verify`` exits 0 when every PDF given is registered, byte-identical to the
 registered file, carries the registered results (content hash of the
@@ -90,6 +100,45 @@ def cmd_verify(r, args):
     return 0 if ok_all else 1
 
 
+def cmd_export(r, args):
+    if args.output:
+        with open(args.output, "w", newline="", encoding="utf-8") as f:
+            n = r.export_csv(f)
+        print(f"{n} lines written to {args.output}", file=sys.stderr)
+    else:
+        r.export_csv(sys.stdout)
+    return 0
+
+
+def cmd_migrate(args):
+    kind, target = reg.parse_location(args.source)
+    if kind == "sqlite" and not Path(target).is_file():
+        print(f"no register at {target}", file=sys.stderr)
+        return 2
+    with reg.Register(args.source, readonly=True) as src, reg.Register(args.target) as dst:
+        n, v = dst.copy_from(src)
+    print(f"copied {n} certificates and {v} re-verifications from {reg.redact(args.source)} "
+          f"to {reg.redact(args.target)}")
+    return 0
+
+
+def run(args):
+    """The command of ``args``; a register's refusal or fault is a message, exit 2."""
+    if args.cmd == "migrate":
+        return cmd_migrate(args)
+    loc = locate(args)
+    kind, target = reg.parse_location(loc)
+    if kind == "sqlite" and not Path(target).exists():
+        print(f"no register at {target}", file=sys.stderr)
+        return 2
+    cmd = {"list": cmd_list, "verify": cmd_verify, "export": cmd_export}[args.cmd]
+    with reg.Register(loc, readonly=True) as r:
+        if not r.exists:
+            print(f"no register at {reg.redact(loc)} (nothing issued)", file=sys.stderr)
+            return 2
+        return cmd(r, args)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "config" / "config.yaml"))
@@ -106,14 +155,18 @@ def main(argv=None):
                    help="also list the software versions that re-verified each certificate")
     p = sub.add_parser("verify", help="verify certificate PDFs against the register")
     p.add_argument("pdf", nargs="+")
+    p = sub.add_parser("export", help="the whole register as CSV (audit)")
+    p.add_argument("--output", "-o", help="CSV file (default: standard output)")
+    p = sub.add_parser("migrate", help="copy a register into an empty one (SQLite -> "
+                                       "PostgreSQL)")
+    p.add_argument("--from", dest="source", required=True, help="source register (path/URL)")
+    p.add_argument("--to", dest="target", required=True, help="empty target register")
     args = ap.parse_args(argv)
-    loc = locate(args)
-    kind, target = reg.parse_location(loc)
-    if kind == "sqlite" and not Path(target).exists():
-        print(f"no register at {target}", file=sys.stderr)
+    try:
+        return run(args)
+    except reg.RegisterError as e:
+        print(f"register_cli: {e}", file=sys.stderr)
         return 2
-    with reg.Register(loc) as r:
-        return cmd_list(r, args) if args.cmd == "list" else cmd_verify(r, args)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Register of issued certificates: deterministic ids, revisions, supersession, verification."""
 import hashlib
 import json
+import os
 import sqlite3
 import subprocess
 import sys
@@ -247,8 +248,8 @@ def test_locations_parse_and_a_url_with_a_password_is_refused_without_showing_it
     assert register.parse_location("postgresql://h/db")[0] == "postgresql"
     for url in ("postgresql://lab:s3cr3t-pw@db.example/register",
                 "postgresql:///register?host=/run/postgresql&password=s3cr3t-pw"):
-        for call in (lambda: register.Register(url),
-                     lambda: register.register_location({"register": {"path": url}}, "r")):
+        for call in (lambda u=url: register.Register(u),
+                     lambda u=url: register.register_location({"register": {"path": u}}, "r")):
             with pytest.raises(register.RegisterError, match="carries a password") as e:
                 call()
             assert "s3cr3t-pw" not in str(e.value) and "***" in str(e.value)
@@ -296,7 +297,11 @@ def bump_one_reading(cycle_csv):
     cycle_csv.write_text("\n".join(lines) + "\n")
 
 
-@pytest.fixture(scope="module", params=["sqlite", "postgresql"])
+# the pipeline cases on PostgreSQL: make test-slow (the register's own cases run on both)
+ENGINES_SLOW_PG = ["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)]
+
+
+@pytest.fixture(scope="module", params=ENGINES_SLOW_PG)
 def two_runs(tmp_path_factory, request):
     base = tmp_path_factory.mktemp("reg")
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -367,6 +372,7 @@ def issued_once(tmp_path, loc, lot, seed):
     return cfg, arch, s, out
 
 
+@pytest.mark.parametrize("db_kind", ENGINES_SLOW_PG, indirect=True)
 def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path, loc):
     """Same statement, file lost, and the registered PDF bytes cannot be reproduced (as
     after a renderer change): the next revision is issued, superseding the lost one."""
@@ -391,6 +397,7 @@ def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path, loc):
         assert reg.verify_pdf(out / s / "certificate.pdf")["ok"]
 
 
+@pytest.mark.parametrize("db_kind", ENGINES_SLOW_PG, indirect=True)
 def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp_path, loc):
     """Registers before schema 2 hashed the software version too: the same statement found
     again keeps the certificate and the entry's hash becomes the statement hash."""
@@ -408,3 +415,149 @@ def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp
         (row,) = reg.entries(serial=s)
         assert row["certificate_id"] == res["certificate_id"]
         assert row["content_sha256"] == statement
+
+
+# --- DCC hash (interface with issue 25) -------------------------------------------------
+
+DCC_XML = (b'<?xml version="1.0" encoding="UTF-8"?>\n<dcc:digitalCalibrationCertificate '
+           b'xmlns:dcc="https://ptb.de/dcc"><dcc:administrativeData/>'
+           b'</dcc:digitalCalibrationCertificate>\n')
+
+
+def issue_with_dcc(reg, res, folder, dcc=DCC_XML, embed=True, date="2026-12-01"):
+    """A certificate whose PDF embeds ``dcc`` (or not), written with the DCC beside it."""
+    csha = register.content_sha256(res)
+    cid = register.certificate_id(res["lot"], res["serial"], 1)
+    res = {**res, "certificate_id": cid, "revision": 1, "supersedes": None}
+    att = [{"name": "results.json", "data": json.dumps(res).encode()}]
+    if embed:
+        att.append({"name": register.DCC_NAME, "data": dcc})
+    pdf = certificate.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
+                                  attachments=att, date=date)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "certificate.pdf").write_bytes(pdf)
+    (folder / register.DCC_NAME).write_bytes(dcc)
+    state = reg.record(res["lot"], res["serial"], 1, cid, csha, hashlib.sha256(pdf).hexdigest(),
+                       date, None, "t", dcc_sha=hashlib.sha256(DCC_XML).hexdigest())
+    return folder / "certificate.pdf", state
+
+
+def dcc_checks(out):
+    return {c["check"]: c["ok"] for c in out["checks"] if c["check"].startswith("DCC")}
+
+
+def test_a_registered_dcc_is_checked_inside_the_pdf_and_beside_it(loc, tmp_path):
+    want = hashlib.sha256(DCC_XML).hexdigest()
+    with register.Register(loc) as reg:
+        pdf, state = issue_with_dcc(reg, fake_results(serial="S1"), tmp_path / "S1")
+        assert state == "issued" and reg.get("CAL/L1/S1/R1")["dcc_sha256"] == want
+        out = reg.verify_pdf(pdf)
+        assert out["ok"] and dcc_checks(out) == {"DCC embedded": True, "DCC file": True}
+        # the file beside the PDF altered (one byte), then gone
+        (pdf.parent / register.DCC_NAME).write_bytes(DCC_XML.replace(b"UTF-8", b"utf-8"))
+        out = reg.verify_pdf(pdf)
+        assert not out["ok"] and dcc_checks(out) == {"DCC embedded": True, "DCC file": False}
+        assert want in next(c["detail"] for c in out["checks"] if c["check"] == "DCC file")
+        (pdf.parent / register.DCC_NAME).unlink()
+        assert dcc_checks(reg.verify_pdf(pdf)) == {"DCC embedded": True, "DCC file": False}
+        # given as bytes: nothing beside it to check, unless named
+        assert dcc_checks(reg.verify_pdf(pdf.read_bytes()))["DCC file"] is False
+        dcc = tmp_path / "elsewhere.xml"
+        dcc.write_bytes(DCC_XML)
+        assert reg.verify_pdf(pdf.read_bytes(), dcc_path=dcc)["ok"]
+        # a PDF that embeds another DCC, or none, than the register records
+        pdf2, _ = issue_with_dcc(reg, fake_results(serial="S2"), tmp_path / "S2",
+                                 dcc=DCC_XML + b"\n")
+        assert dcc_checks(reg.verify_pdf(pdf2)) == {"DCC embedded": False, "DCC file": False}
+        pdf3, _ = issue_with_dcc(reg, fake_results(serial="S3"), tmp_path / "S3", embed=False)
+        out = reg.verify_pdf(pdf3)
+        assert not out["ok"] and dcc_checks(out) == {"DCC embedded": False, "DCC file": True}
+        # a certificate without a DCC: no DCC check at all
+        _, plain, _ = issue(reg, fake_results(serial="S4"))
+        assert reg.get("CAL/L1/S4/R1")["dcc_sha256"] == ""
+        assert reg.verify_pdf(plain)["ok"] and dcc_checks(reg.verify_pdf(plain)) == {}
+
+
+def cli(*args, env=None):
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "register_cli.py"), *args],
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_cli_verify_checks_the_dcc_and_export_lists_every_row(loc, tmp_path):
+    with register.Register(loc) as reg:
+        pdf, _ = issue_with_dcc(reg, fake_results(serial="S1"), tmp_path / "S1")
+        reg.reverified("CAL/L1/S1/R1", "accelcal 9.9", "c" * 64)
+        reg.withdraw("L1", "S1", "a, quoted \"reason\"")
+    p = cli("--register", str(loc), "verify", str(pdf))
+    assert p.returncode == 1 and "[FAIL] current: withdrawn" in p.stdout, p.stdout + p.stderr
+    assert "[ok] DCC embedded" in p.stdout and "[ok] DCC file" in p.stdout
+    (pdf.parent / register.DCC_NAME).write_bytes(b"<other/>")
+    p = cli("--register", str(loc), "verify", str(pdf))
+    assert "[FAIL] DCC file" in p.stdout
+    out = tmp_path / "audit.csv"
+    p = cli("--register", str(loc), "export", "--output", str(out))
+    assert p.returncode == 0, p.stderr
+    import csv
+    rows = list(csv.DictReader(out.open(newline="")))
+    assert [r["record"] for r in rows] == ["certificate", "verification"]
+    assert rows[0]["certificate_id"] == "CAL/L1/S1/R1" and rows[0]["withdrawn_reason"] == \
+        'a, quoted "reason"' and rows[0]["dcc_sha256"] == hashlib.sha256(DCC_XML).hexdigest()
+    assert rows[1]["software_version"] == "accelcal 9.9" and rows[1]["code_sha256"] == "c" * 64
+
+
+def test_migrate_copies_every_row_and_refuses_a_non_empty_target(loc, tmp_path):
+    src = tmp_path / "src.sqlite"
+    with register.Register(src) as reg:
+        issue(reg, fake_results(k1=1.3))
+        issue(reg, fake_results(k1=1.31))                 # R2 supersedes R1
+        issue(reg, fake_results(serial="S2"))
+        reg.withdraw("L1", "S2", "rejected later")
+        reg.reverified("CAL/L1/S1/R2", "accelcal 2", "d" * 64)
+        want_rows, want_ver = reg.entries(), reg.verifications()
+    p = cli("migrate", "--from", str(src), "--to", str(loc))
+    assert p.returncode == 0 and "copied 3 certificates and 1 re-verifications" in p.stdout, \
+        p.stdout + p.stderr
+    with register.Register(loc) as reg:
+        assert reg.entries() == want_rows and reg.verifications() == want_ver
+        assert reg.get("CAL/L1/S1/R1")["superseded_by"] == "CAL/L1/S1/R2"
+        assert reg.current("L1", "S2")["withdrawn_reason"] == "rejected later"
+    p = cli("migrate", "--from", str(src), "--to", str(loc))     # the target now holds rows
+    assert p.returncode == 2 and "is not empty" in p.stderr
+    with register.Register(loc) as reg:
+        assert reg.entries() == want_rows
+
+
+def test_a_server_that_is_down_or_a_wrong_password_fails_loudly_and_never_shows_it(
+        tmp_path, monkeypatch):
+    s = _pgserver.server()
+    down = f"postgresql://accelcal@/register?host={tmp_path}"    # no server on that socket
+    with pytest.raises(register.RegisterError, match="cannot connect to the register") as e:
+        register.Register(down)
+    assert str(tmp_path) in str(e.value)
+    monkeypatch.delenv("PGPASSFILE")
+    monkeypatch.setenv("PGPASSWORD", "wrong-pw-7f3a")
+    with pytest.raises(register.RegisterError, match="password authentication failed") as e:
+        register.Register(s["PGTEST_URL"])
+    assert "wrong-pw-7f3a" not in str(e.value)
+    p = cli("--register", s["PGTEST_URL"], "list", env={**os.environ})
+    assert p.returncode == 2 and "password authentication failed" in p.stderr
+    assert "wrong-pw-7f3a" not in p.stdout + p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_connection_dropped_mid_transaction_enters_nothing_and_the_retry_completes():
+    url = _pgserver.fresh_url()
+    with register.Register(url) as reg:
+        pid = reg._x("SELECT pg_backend_pid()").fetchone()[0]
+
+        def work():
+            for n in ("S1", "S2"):
+                issue(reg, fake_results(serial=n))
+            _pgserver.admin(f"SELECT pg_terminate_backend({pid})")   # the server drops us
+            issue(reg, fake_results(serial="S3"))
+
+        with pytest.raises(register.RegisterError, match="rolled back"):
+            reg.transaction(work)
+    with register.Register(url) as reg:
+        assert reg.entries() == []                        # nothing half-entered
+        reg.transaction(lambda: [issue(reg, fake_results(serial=n)) for n in ("S1", "S2")])
+        assert [e["serial"] for e in reg.entries()] == ["S1", "S2"]

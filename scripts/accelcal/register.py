@@ -298,14 +298,6 @@ class Register:
         """
         return self._tx(fn)
 
-    def lock_serials(self, keys):
-        """Take the locks of (lot, serial) ``keys`` in one order (no deadlock between runs).
-
-        Call inside :meth:`transaction`; a no-op on SQLite.
-        """
-        for lot, serial in sorted(set(keys)):
-            self._lock(lot, serial)
-
     def is_empty(self):
         """Whether the register holds no certificate and no re-verification."""
         return (self._x("SELECT COUNT(*) FROM certificates").fetchone()[0] == 0

@@ -483,6 +483,7 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
     counts = {"issued": 0, "unchanged": 0, "reverified": 0, "withdrawn": 0}
 
     def work():
+        counts.update(dict.fromkeys(counts, 0))   # a retried transaction starts afresh
         for st, iss in todo:
             state = register.record(iss["lot"], st["serial"], st["revision"],
                                     st["certificate_id"], iss["content_sha256"],
