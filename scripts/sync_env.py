@@ -16,6 +16,11 @@ pandas 3 switches its string columns to pyarrow and every job imports it).
    (≈ 0.06-0.1 s a process).  Only files whose bytecode is out of date are
    written; a stale file is never used (Python checks the source's mtime and
    size), so this only saves time.
+
+It refuses to run (exit status 2, nothing installed or removed) under any
+interpreter but the project's own venv, ``.venv/bin/python`` of this checkout:
+run with a system or another project's Python it would uninstall whatever that
+environment holds beyond the pins.
 """
 import compileall
 import importlib.metadata
@@ -71,7 +76,32 @@ def pip(*args):
                    check=True)
 
 
+def foreign_interpreter(prefix=None, base_prefix=None, venv=ROOT / ".venv"):
+    """Why this interpreter is not the project's venv (a message), or None when it is.
+
+    Parameters
+    ----------
+    prefix, base_prefix : str, optional
+        ``sys.prefix`` and ``sys.base_prefix`` (default: this interpreter's).
+    venv : path
+        The project's venv (``.venv`` of this checkout).
+    """
+    prefix = sys.prefix if prefix is None else prefix
+    base_prefix = sys.base_prefix if base_prefix is None else base_prefix
+    if prefix == base_prefix:
+        return f"{prefix} is not a virtual environment"
+    if Path(prefix).resolve() != Path(venv).resolve():
+        return f"{prefix} is not this project's venv {venv}"
+    return None
+
+
 def main():
+    why = foreign_interpreter()
+    if why is not None:
+        print(f"sync_env: refusing to touch {sys.executable}: {why} (run it as "
+              f"{ROOT / '.venv' / 'bin' / 'python'} {Path(__file__).name}, or `make env`)",
+              file=sys.stderr)
+        return 2
     pins = read_pins()
     wrong, extra = differences(pins, installed())
     if wrong:

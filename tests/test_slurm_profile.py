@@ -4,7 +4,8 @@ The real cluster test is scripts/slurm-test-cluster.sh (`make test-slurm`, root)
 these checks need no SLURM: the pins agree with the plugins' requirements, every
 profile key is an option of this Snakemake with the plugin, and a dry run through the
 profile gives each rule the resources the profile sets, with partition and account
-taken from the documented environment variables.
+taken from the documented environment variables when they are exported and the
+cluster's defaults (none given) when they are not.
 """
 import os
 import re
@@ -52,8 +53,18 @@ def test_profile_keys_are_options_of_this_snakemake():
         assert f"--{key}" in options, f"profiles/slurm: unknown option {key}"
 
 
+SITE_VARS = ("AL15_SLURM_PARTITION", "AL15_SLURM_ACCOUNT")
+
+
 def dry_run_resources(env_extra, tmp_path):
-    env = {**os.environ, **env_extra}
+    """{rule: [resources of each job]} of a dry run through the profile.
+
+    ``env_extra``: variables to set; a value None removes the variable.  Fails unless
+    the dry run lists the workflow's jobs (a regex that matched nothing would make
+    every check below vacuous).
+    """
+    env = {k: v for k, v in os.environ.items() if k not in SITE_VARS}
+    env.update({k: v for k, v in env_extra.items() if v is not None})
     r = subprocess.run(
         [str(ROOT / ".venv" / "bin" / "snakemake"), "--profile", "profiles/slurm",
          "--dry-run", "--config", f"results={tmp_path / 'results'}"],
@@ -63,6 +74,9 @@ def dry_run_resources(env_extra, tmp_path):
     for rule, res in re.findall(r"^(?:local)?rule (\w+):\n(?:    .*\n)*?    resources: (.*)$",
                                 r.stdout, re.M):
         out.setdefault(rule, []).append(dict(kv.split("=", 1) for kv in res.split(", ")))
+    # the demo lot (4 serials, batch.min_jobs = 2): two calibration jobs, one issue job
+    assert len(out.get("calibrate_batch", [])) >= 2 and len(out.get("issue", [])) == 1, (
+        f"the dry run's jobs were not found (rules parsed: {sorted(out)}):\n{r.stdout}")
     return out
 
 
@@ -78,12 +92,14 @@ def test_dry_run_gives_each_rule_its_resources(tmp_path):
             assert job["slurm_partition"] == "part-x" and job["slurm_account"] == "acct-y"
             for k in ("mem_mb", "runtime", "cpus_per_task"):
                 assert int(job[k]) == want[k], (rule, k, job[k], want[k])
-    # the demo lot (4 serials, batch.min_jobs = 2) gives more than one calibration job
-    assert sum(len(j) for r, j in got.items() if r.startswith("calibrate")) >= 2
 
 
-def test_empty_variables_mean_cluster_defaults(tmp_path):
-    got = dry_run_resources({"AL15_SLURM_PARTITION": "", "AL15_SLURM_ACCOUNT": ""}, tmp_path)
+@pytest.mark.parametrize("value", [None, ""], ids=["unset", "empty"])
+def test_without_site_variables_the_cluster_defaults_are_used(value, tmp_path):
+    """No variable exported (or exported empty): no partition and no account reach the
+    plugin, which then submits to the cluster's default partition without an account
+    (scripts/slurm-test-cluster.sh proves that on a real cluster)."""
+    got = dry_run_resources(dict.fromkeys(SITE_VARS, value), tmp_path)
     for jobs in got.values():
         for job in jobs:
             assert job["slurm_partition"] == "" and job["slurm_account"] == ""

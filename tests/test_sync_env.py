@@ -30,3 +30,34 @@ def test_pins_are_read_normalized_and_a_loose_line_is_refused_with_its_line(tmp_
     req.write_text("numpy==2.0.0\npandas>=3\n")
     with pytest.raises(SystemExit, match=r"requirements.txt:2: not an exact pin"):
         se.read_pins(req)
+
+
+def test_an_interpreter_other_than_the_project_venv_is_refused(tmp_path):
+    se = load_script("sync_env")
+    venv = se.ROOT / ".venv"
+    assert se.foreign_interpreter(str(venv), "/usr") is None
+    assert "not a virtual environment" in se.foreign_interpreter("/usr", "/usr")
+    assert "not this project's venv" in se.foreign_interpreter(str(tmp_path / "other"), "/usr")
+
+
+def test_run_by_another_python_it_changes_nothing_and_says_why(tmp_path):
+    """The system Python (not a venv) and another venv: exit 2 before any pip call."""
+    import subprocess
+    import sys
+
+    se = load_script("sync_env")
+    base = getattr(sys, "_base_executable", None) or "/usr/bin/python3"
+    other = tmp_path / "other-venv"
+    subprocess.run([base, "-m", "venv", "--without-pip", str(other)], check=True, timeout=120)
+    for py in (base, str(other / "bin" / "python")):
+        before = subprocess.run([py, "-c", "import importlib.metadata as m; print(sorted("
+                                 "d.metadata['Name'] for d in m.distributions()))"],
+                                capture_output=True, text=True, timeout=60).stdout
+        p = subprocess.run([py, str(se.ROOT / "scripts" / "sync_env.py")], capture_output=True,
+                           text=True, timeout=120)
+        assert p.returncode == 2 and "refusing to touch" in p.stderr, p.stderr
+        assert "uninstalling" not in p.stderr
+        after = subprocess.run([py, "-c", "import importlib.metadata as m; print(sorted("
+                                "d.metadata['Name'] for d in m.distributions()))"],
+                               capture_output=True, text=True, timeout=60).stdout
+        assert before == after

@@ -1,6 +1,7 @@
 # SLURM cluster profile (issue 14; set-up, sizing and measurements: docs/cluster.md).
-#   export AL15_SLURM_PARTITION=compute AL15_SLURM_ACCOUNT=metrology   # "" = cluster default / none
 #   .venv/bin/snakemake --profile profiles/slurm --config archive=/data/archive results=/data/results
+# (default partition, no account; a site that needs them first exports
+#   AL15_SLURM_PARTITION=compute AL15_SLURM_ACCOUNT=metrology)
 # Run it on the login node from the checkout on the shared file system: every job is
 # submitted with sbatch and re-runs this checkout's .venv/bin/python -m snakemake on its node.
 executor: slurm
@@ -13,12 +14,13 @@ rerun-incomplete: true
 printshellcmds: false
 latency-wait: 60               # outputs written on a node may show late on the shared FS
 
-# Partition and account: the site's, from the environment (they must be set, "" allowed:
-# "" partition = the cluster's default partition, "" account = none). An unset variable
-# reaches sbatch as the literal "$AL15_SLURM_PARTITION", which sbatch rejects by name.
+# Partition and account: the cluster's default partition and no account, unless the site
+# exports AL15_SLURM_PARTITION / AL15_SLURM_ACCOUNT (overrides; unset or "" = default).
+# Snakemake evaluates these values as Python expressions (its `$VAR` expansion would pass
+# an unset variable on as the literal "$AL15_SLURM_PARTITION", which sbatch rejects).
 default-resources:
-  slurm_partition: "'$AL15_SLURM_PARTITION'"
-  slurm_account: "'$AL15_SLURM_ACCOUNT'"
+  slurm_partition: "__import__('os').environ.get('AL15_SLURM_PARTITION', '')"
+  slurm_account: "__import__('os').environ.get('AL15_SLURM_ACCOUNT', '')"
   mem_mb: 1000
   runtime: 30
   cpus_per_task: 1
