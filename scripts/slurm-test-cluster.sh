@@ -1,20 +1,27 @@
 #!/usr/bin/env bash
-# Real test of the SLURM profile (issue 14, docs/cluster.md): bring up a one-node SLURM
-# cluster on this machine (Debian's slurm-wlm and munge, daemons started directly: no
-# systemd), run an archive through `snakemake --profile profiles/slurm`, run the same
-# archive locally with `--cores 2`, and require
+# Real test of the SLURM profile (issues 14, 26, 27; docs/cluster.md): bring up a one-node
+# SLURM cluster on this machine (Debian's slurm-wlm and munge, daemons started directly:
+# no systemd) and a PostgreSQL server (scripts/pg-test-server.sh: Unix socket, password
+# in a pgpass file), run an archive through `snakemake --profile profiles/slurm` twice
+# with the register on that server -- first as the profile is, no site variable exported
+# (every sbatch call must name the cluster's default partition and no account), then
+# with AL15_SLURM_PARTITION exported (every call must name that partition) into a second
+# results folder -- run the same archive locally with `--cores 2` and its own SQLite
+# register, and require
 #   * the same outputs, byte for byte: every results.json, certificate.pdf,
 #     lot-summary.csv, lot-summary.html and rejected.json, the results root's
-#     trends.csv and trends.html, and the same register rows (the time a row was
-#     recorded aside; each run has its own register under its results root, so both
-#     issue R1);
+#     trends.csv and trends.html, of both SLURM runs, and the same register rows (the
+#     time a row was recorded aside) in PostgreSQL as in the local SQLite register;
+#     the second SLURM run issued nothing (the same archive in another results folder:
+#     found registered, re-verified);
 #   * every job Snakemake gave the executor was submitted to SLURM, started and ended
 #     with exit status 0 in slurmctld's log, the calibration (calibrate_batch) jobs
 #     among them; the register writer (issue, which also writes the trends) ran as a
 #     local job.
 # It prints the wall time of both runs, where each SLURM job's time went and the load
 # of the (possibly shared) machine: docs/cluster.md quotes these figures.
-# The daemons it started are stopped by PID on exit, failure included.
+# The daemons it started are stopped by PID on exit, failure included (PostgreSQL by
+# scripts/pg-test-server.sh stop, which stops it by its PID).
 #
 # Usage (root, from anywhere):  scripts/slurm-test-cluster.sh [ARCHIVE]   (default demo/archive)
 #   KEEP=1          keep the temporary folder (configuration, logs, both result trees)
@@ -67,9 +74,10 @@ cleanup() {
         kill -0 "$pid" 2>/dev/null && kill -9 "$pid" 2>/dev/null
         wait "$pid" 2>/dev/null
     done
+    [ -d "$T/pg" ] && "$ROOT/scripts/pg-test-server.sh" stop "$T/pg"
     if [ "$rc" != 0 ]; then
         say "logs of the failed run:"
-        tail -n 30 "$T"/log/slurmctld.log "$T"/log/slurmd.log "$T"/slurm-run.log 2>/dev/null
+        tail -n 30 "$T"/log/slurmctld.log "$T"/log/slurmd.log "$T"/slurm-run*.log 2>/dev/null
         find "$T/slurm-logs" -name '*.log' -exec tail -n 20 {} + 2>/dev/null
     fi
     if [ "${KEEP:-0}" = 1 ] || [ "$rc" != 0 ]; then
@@ -134,6 +142,7 @@ ReturnToService=2
 MinJobAge=300
 $NODE_LINE NodeAddr=127.0.0.1 State=UNKNOWN
 PartitionName=al15 Nodes=$HOST Default=YES MaxTime=INFINITE State=UP
+PartitionName=al15x Nodes=$HOST Default=NO MaxTime=INFINITE State=UP
 EOF
 export SLURM_CONF="$T/slurm.conf"
 
@@ -146,6 +155,14 @@ cat >"$T/bin/srun" <<EOF
 SLURM_CONF="$T/slurm.conf" exec $(command -v srun) "\$@"
 EOF
 chmod 755 "$T/bin/srun"
+# every sbatch call is logged (one line per call; \$SBATCH_LOG names the run's file), so
+# that the checks see which partition and account each job was submitted with
+cat >"$T/bin/sbatch" <<EOF
+#!/bin/sh
+printf '%s\n' "\$*" >>"\${SBATCH_LOG:-$T/sbatch.log}"
+exec $(command -v sbatch) "\$@"
+EOF
+chmod 755 "$T/bin/sbatch"
 export PATH="$T/bin:$PATH"
 
 slurmctld -D -f "$T/slurm.conf" >"$T/log/slurmctld.out" 2>&1 &
@@ -160,10 +177,16 @@ done
 sinfo -h -N -o '%T' | grep -qx idle || die "node $HOST not idle: $(sinfo -h -N -o '%T %E')"
 say "cluster up: $NODE_LINE (munged ${PIDS[0]}, slurmctld ${PIDS[1]}, slurmd ${PIDS[2]})"
 
-# --- the same archive through SLURM and locally ---------------------------------------
-# Each run writes its own results tree, and so its own register (register.path is
-# relative to the results root): both issue R1 and can be compared row by row.
-export AL15_SLURM_PARTITION=al15 AL15_SLURM_ACCOUNT=
+# --- the register: PostgreSQL on a Unix socket, its password in a pgpass file ---------
+eval "$("$ROOT/scripts/pg-test-server.sh" start "$T/pg")"
+export PGPASSFILE="$PGTEST_PASSFILE"     # libpq reads it in the issue job and on the nodes
+printf 'register:\n  enabled: true\n  path: "%s"\n' "$PGTEST_URL" >"$T/register-pg.yaml"
+say "register on PostgreSQL $PGTEST_PID: $PGTEST_URL"
+
+# --- the same archive through SLURM (twice) and locally -------------------------------
+# The SLURM runs write the PostgreSQL register; the local run its own SQLite register
+# under its results root: both issue R1 and can be compared row by row.
+unset AL15_SLURM_PARTITION AL15_SLURM_ACCOUNT     # the profile as it is
 # the machine may be shared: CPU seconds that all its processes used during each run
 busy() { awk '/^cpu /{ printf "%.1f", ($2 + $3 + $4 + $7 + $8) / 100 }' /proc/stat; }
 # the CPU seconds of this shell's finished children (the two Snakemake runs)
@@ -194,14 +217,22 @@ PIDS+=("$SAMPLER")
 read -r load0 _ </proc/loadavg
 c0=$(busy) s0=$(reaped $$)
 t0=$(date +%s.%N)
-timeout "$SLURM_TIMEOUT" "$SMK" --profile profiles/slurm \
+SBATCH_LOG="$T/sbatch-default.log" timeout "$SLURM_TIMEOUT" "$SMK" --profile profiles/slurm \
     --slurm-logdir "$T/slurm-logs" --slurm-keep-successful-logs \
+    --configfile "$T/register-pg.yaml" \
     --config archive="$ARCHIVE" results="$T/results-slurm" >"$T/slurm-run.log" 2>&1 \
     || die "the SLURM run failed (rc $?)"
 t1=$(date +%s.%N)
 c1=$(busy) s1=$(reaped $$)
 kill "$SAMPLER"; wait "$SAMPLER" 2>/dev/null || true
 read -r jobs_cpu jobs_procs <"$T/jobs-cpu.txt"
+# the site variables as overrides: another partition, into another results folder
+AL15_SLURM_PARTITION=al15x AL15_SLURM_ACCOUNT= SBATCH_LOG="$T/sbatch-override.log" \
+    timeout "$SLURM_TIMEOUT" "$SMK" --profile profiles/slurm \
+    --slurm-logdir "$T/slurm-logs2" --configfile "$T/register-pg.yaml" \
+    --config archive="$ARCHIVE" results="$T/results-slurm2" >"$T/slurm-run2.log" 2>&1 \
+    || die "the SLURM run with AL15_SLURM_PARTITION=al15x failed (rc $?)"
+t1b=$(date +%s.%N)
 "$SMK" --cores 2 --config archive="$ARCHIVE" results="$T/results-local" \
     >"$T/local-run.log" 2>&1 || { tail -n 30 "$T/local-run.log"; die "the local run failed"; }
 t2=$(date +%s.%N)
@@ -209,15 +240,17 @@ c2=$(busy) s2=$(reaped $$)
 read -r load1 _ </proc/loadavg
 
 # --- checks ----------------------------------------------------------------------------
-"$PY" - "$T" "$ARCHIVE" <<'EOF' || die "outputs or SLURM log do not match (above)"
+"$PY" - "$T" "$ARCHIVE" "$PGTEST_URL" <<'EOF' || die "outputs or SLURM log do not match (above)"
+import json
 import re
-import sqlite3
 import sys
 from datetime import datetime
 from pathlib import Path
 
-T, archive = Path(sys.argv[1]), Path(sys.argv[2])
-a, b = T / "results-slurm", T / "results-local"
+from accelcal import register
+
+T, archive, pg_url = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+a, b, a2 = T / "results-slurm", T / "results-local", T / "results-slurm2"
 bad = []
 
 # --- the outputs of the contract, byte for byte -----------------------------------------
@@ -230,13 +263,16 @@ def files(root, names):
                   if p.is_file() and p.name in names)
 
 
-fa, fb = files(a, CONTRACT), files(b, CONTRACT)
-if fa != fb:
+fa, fb, fa2 = files(a, CONTRACT), files(b, CONTRACT), files(a2, CONTRACT)
+if fa != fb or fa2 != fb:
     bad.append(f"different outputs: only SLURM {sorted(set(fa) - set(fb))}, "
-               f"only local {sorted(set(fb) - set(fa))}")
+               f"only local {sorted(set(fb) - set(fa))}, second SLURM run "
+               f"{sorted(set(fa2) ^ set(fb))}")
 for rel in sorted(set(fa) & set(fb)):
     if (a / rel).read_bytes() != (b / rel).read_bytes():
         bad.append(f"differs: {rel}")
+    if (a2 / rel).is_file() and (a2 / rel).read_bytes() != (b / rel).read_bytes():
+        bad.append(f"differs in the second SLURM run: {rel}")
 count = {n: sum(r.endswith("/" + n) or r == n for r in fa) for n in CONTRACT}
 lots = [p.parent.name for p in archive.glob("*/lot.yaml")]
 if not count["certificate.pdf"] or count["certificate.pdf"] != count["results.json"] \
@@ -256,23 +292,37 @@ other_diff = [r for r in other
               if not (b / r).is_file() or (a / r).read_bytes() != (b / r).read_bytes()]
 
 
-# --- the register: same rows (when each row was recorded aside) ---------------------
-def rows(db):
-    con = sqlite3.connect(db)
-    cols = [c[1] for c in con.execute("PRAGMA table_info(certificates)")]
-    keep = [c for c in cols if not c.endswith("_utc")]
-    return sorted(con.execute(f"SELECT {', '.join(keep)} FROM certificates"))
+# --- the register: same rows in PostgreSQL as in the local SQLite register (when each
+#     row was recorded aside); the second SLURM run entered nothing new -----------------
+def rows(loc):
+    with register.Register(loc, readonly=True) as r:
+        return [{k: v for k, v in e.items() if not k.endswith("_utc")} for e in r.entries()]
 
 
-regs = [str(p.relative_to(a)) for p in a.rglob("register.sqlite")]
 n_rows = 0
-if len(regs) != 1 or not (b / regs[0]).is_file():
-    bad.append(f"register: {regs} under the SLURM results (one expected, also locally)")
+if list(a.rglob("register.sqlite")) or list(a2.rglob("register.sqlite")):
+    bad.append("a SQLite register under the SLURM results: the PostgreSQL one was not used")
+local_reg = b / ".accelcal" / "register.sqlite"
+if not local_reg.is_file():
+    bad.append(f"no local register at {local_reg}")
 else:
-    ra, rb = rows(a / regs[0]), rows(b / regs[0])
+    ra, rb = rows(pg_url), rows(local_reg)
     n_rows = len(ra)
     if ra != rb or n_rows != count["certificate.pdf"]:
         bad.append(f"register rows differ or miss certificates ({len(ra)} / {len(rb)})")
+counts = [json.loads((r / ".accelcal" / "issued.json").read_text())["register"]
+          for r in (a, a2)]
+if counts[0]["issued"] != n_rows or counts[1]["issued"] != 0 \
+        or counts[1]["unchanged"] != n_rows:
+    bad.append(f"register counts of the two SLURM runs: {counts} ({n_rows} certificates)")
+
+# --- partitions and accounts: the profile as it is, then the variables as overrides -----
+for name, want in (("sbatch-default.log", "al15"), ("sbatch-override.log", "al15x")):
+    calls = (T / name).read_text().splitlines() if (T / name).is_file() else []
+    parts = [m.group(1) if (m := re.search(r"(?:^| )-p (\S+)", c)) else None for c in calls]
+    if not calls or set(parts) != {want} or any(re.search(r"(?:^| )-A ", c) for c in calls):
+        bad.append(f"{name}: {len(calls)} sbatch calls, partitions {sorted(map(str, set(parts)))}"
+                   f" (want {want} in every call, and no account)")
 
 # --- every pipeline job Snakemake gave the executor ran through SLURM, status 0 -------
 log = (T / "slurm-run.log").read_text()
@@ -354,9 +404,9 @@ print(f"[slurm-test] {len(fa)} outputs compared ({count['certificate.pdf']} cert
       + ("all identical, every job completed with status 0" if not bad else "MISMATCH"))
 sys.exit(1 if bad else 0)
 EOF
-awk -v a="$t0" -v b="$t1" -v c="$t2" -v p="$c0" -v q="$c1" -v r="$c2" -v l0="$load0" -v l1="$load1" \
+awk -v a="$t0" -v b="$t1" -v bb="$t1b" -v c="$t2" -v p="$c0" -v q="$c1" -v r="$c2" -v l0="$load0" -v l1="$load1" \
     -v s0="$s0" -v s1="$s1" -v s2="$s2" -v j="$jobs_cpu" -v jp="$jobs_procs" -v n="$(nproc)" 'BEGIN {
-    printf "[slurm-test] wall time: SLURM %.1f s, local --cores 2 %.1f s\n", b - a, c - b
+    printf "[slurm-test] wall time: SLURM %.1f s, local --cores 2 %.1f s (second SLURM run, nothing to issue: %.1f s)\n", b - a, c - bb, bb - b
     printf "[slurm-test] CPU s of the runs: SLURM %.1f (jobs >= %.1f in %d processes + Snakemake on the login side %.1f), local %.1f\n", j + s1 - s0, j, jp, s1 - s0, s2 - s1
     printf "[slurm-test] CPU s used by the whole machine: %.1f during SLURM, %.1f during local (%d cores); 1-min load %s before, %s after\n", q - p, r - q, n, l0, l1 }'
 say "PASS"

@@ -110,7 +110,7 @@ def test_runs_at_once_on_one_register_lose_nothing_and_issue_nothing_twice(tmp_p
     assert finish([start(tmp_path, a, ra1, url, env), start(tmp_path, a, ra2, url, env)]) \
         == [0, 0]
     with register.Register(url) as reg:
-        revs = reg.entries(serial=sa[0])
+        revs = reg.entries(lot="LA-1", serial=sa[0])
         assert [e["revision"] for e in revs] == [1, 2]
         assert revs[0]["superseded_by"] == revs[1]["certificate_id"]
     assert sorted([receipt_counts(ra1)["issued"], receipt_counts(ra2)["issued"]]) == [0, 1]
@@ -131,7 +131,7 @@ def test_runs_at_once_on_one_register_lose_nothing_and_issue_nothing_twice(tmp_p
             assert finish([start(tmp_path, arch, res, url, env)]) == [0], \
                 log_of(tmp_path, res)[-3000:]
     with register.Register(url) as reg:
-        revs = reg.entries(serial=sa[0])
+        revs = reg.entries(lot="LA-1", serial=sa[0])
         assert [e["revision"] for e in revs] == [1, 2, 3, 4]
         assert [e["superseded_by"] for e in revs[:3]] == [e["certificate_id"] for e in revs[1:]]
         assert len({e["content_sha256"] for e in revs}) == 4
