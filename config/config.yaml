@@ -108,3 +108,4 @@ trends:                        # SPC across lots: results/trends.{csv,html} (doc
 register:
   enabled: true
   path: .accelcal/register.sqlite   # relative: under the results root (hidden: never a lot)
+  # or postgresql://user@host/db (no password here: PGPASSWORD or ~/.pgpass; docs/certificates.md)

@@ -102,7 +102,7 @@ properties:
     type: object
     properties:
       enabled: {type: boolean, default: true}
-      path: {type: string, minLength: 1, description: "file path or URL; relative: under the results root"}
+      path: {type: string, minLength: 1, description: "SQLite file path or sqlite: URL (relative: under the results root), or a postgresql:// URL without a password (PGPASSWORD or ~/.pgpass)"}
   trends:
     type: object
     additionalProperties: false
