@@ -99,7 +99,13 @@ class RegisterError(RuntimeError):
 
 
 def utc_now():
-    """Now, UTC, as the register records it (``YYYY-MM-DDTHH:MM:SSZ``)."""
+    """Now, as the register records it.
+
+    Returns
+    -------
+    str
+        UTC time ``YYYY-MM-DDTHH:MM:SSZ``.
+    """
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
@@ -132,20 +138,53 @@ _PARAM_PW = re.compile(r"(password\s*=\s*)('[^']*'|[^&\s]*)", re.I)
 
 
 def redact(loc):
-    """A register location safe for a message or a log: any password replaced by ***."""
+    """A register location safe for a message or a log.
+
+    Parameters
+    ----------
+    loc : str or path
+        Register path or URL.
+
+    Returns
+    -------
+    str
+        ``loc`` with any password (``user:pw@``, ``password=pw``) replaced by ``***``.
+    """
     s = _USERINFO_PW.sub(r"\1:***@", str(loc))
     return _PARAM_PW.sub(r"\1***", s)
 
 
 def scrub(text):
-    """Text of a driver error without a password (URL forms, ``PGPASSWORD``'s value)."""
+    """Text of a driver error without a password.
+
+    Parameters
+    ----------
+    text : str or Exception
+        A message (a driver's error).
+
+    Returns
+    -------
+    str
+        The message with URL passwords and ``PGPASSWORD``'s value replaced by ``***``.
+    """
     s = redact(str(text))
     pw = os.environ.get("PGPASSWORD")
     return s.replace(pw, "***") if pw else s
 
 
 def check_no_password(loc):
-    """Refuse a PostgreSQL URL that carries a password (config and command line)."""
+    """Refuse a PostgreSQL URL that carries a password (config and command line).
+
+    Parameters
+    ----------
+    loc : str or path
+        Register path or URL (a SQLite location passes).
+
+    Raises
+    ------
+    RegisterError
+        The URL carries a password, or is not a valid libpq URL (password redacted).
+    """
     kind, url = parse_location(loc)
     if kind != "postgresql":
         return
@@ -166,7 +205,18 @@ def check_no_password(loc):
 
 
 def lock_keys(lot, serial):
-    """The two int4 keys of the advisory lock of one serial (namespace, hash)."""
+    """The two int4 keys of the advisory lock of one serial.
+
+    Parameters
+    ----------
+    lot, serial : str
+        The serial's lot id and serial name.
+
+    Returns
+    -------
+    tuple of int
+        (:data:`LOCK_NAMESPACE`, the first 4 bytes of sha256("lot/serial") as int4).
+    """
     h = hashlib.sha256(f"{lot}/{serial}".encode()).digest()
     return LOCK_NAMESPACE, int.from_bytes(h[:4], "big", signed=True)
 
@@ -259,7 +309,18 @@ class PostgresDialect(Dialect):
 
 
 def dialect_for(kind):
-    """The :class:`Dialect` of ``kind`` ("sqlite" or "postgresql")."""
+    """The engine of a register.
+
+    Parameters
+    ----------
+    kind : str
+        "sqlite" or "postgresql" (:func:`parse_location`).
+
+    Returns
+    -------
+    Dialect
+        :class:`Dialect` or :class:`PostgresDialect` (psycopg imported only then).
+    """
     if kind == "sqlite":
         return Dialect()
     try:
@@ -405,7 +466,20 @@ class Connection:
 
 
 def clean_row(cols, r):
-    """A row as a dict; CHAR(n) values without PostgreSQL's blank padding."""
+    """A row as a dict; CHAR(n) values without PostgreSQL's blank padding.
+
+    Parameters
+    ----------
+    cols : sequence of str
+        Column names, in the row's order.
+    r : tuple or None
+        A row as the driver returns it.
+
+    Returns
+    -------
+    dict or None
+        ``{column: value}``, None for no row.
+    """
     if r is None:
         return None
     return {c: v.rstrip(" ") if c in CHAR_COLUMNS and isinstance(v, str) else v
