@@ -2,6 +2,7 @@
 import hashlib
 import json
 import os
+import shutil
 import sqlite3
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import _pgserver
 import pytest
 import yaml
 
-from accelcal import certificate, register, register_db, runner, simulate
+from accelcal import archive, certificate, register, register_db, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -561,3 +562,50 @@ def test_a_connection_dropped_mid_transaction_enters_nothing_and_the_retry_compl
         assert reg.entries() == []                        # nothing half-entered
         reg.transaction(lambda: [issue(reg, fake_results(serial=n)) for n in ("S1", "S2")])
         assert [e["serial"] for e in reg.entries()] == ["S1", "S2"]
+
+
+def batch_only(arch, lot, out, cfg):
+    """What a batch job does for one lot (run_chunk without the register write)."""
+    meta, error, bad, _ = archive.read_lot(arch / lot)
+    group = {"lot_dir": str(arch / lot), "out_dir": str(out), "entries": meta["serials"],
+             "fields": archive.lot_fields(meta),
+             "data_serials": [s["serial"] for s in meta["serials"]]}
+    return runner.run_batch([group], cfg, out.parent, log=open(os.devnull, "w"))
+
+
+@pytest.mark.parametrize("db_kind", ENGINES_SLOW_PG, indirect=True)
+def test_the_later_of_two_runs_that_chose_the_same_revision_is_refused_then_redone(
+        tmp_path, loc):
+    """Two runs read the register before either writes it and both choose R1 of one
+    serial with different statements: the first enters it, the second is refused with
+    the serial named, its batch manifest is set aside and the serial's stamp removed, so
+    its next run issues R2 superseding the other run's R1."""
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["register"] = {"enabled": True, "path": str(loc)}
+    a, b = tmp_path / "arch-a", tmp_path / "arch-b"
+    (s,) = simulate.write_lot(a, "LC-1", n_serials=1, seed=12, stand=FAST_STAND)
+    shutil.copytree(a, b)
+    bump_one_reading(b / "LC-1" / s / "tumble" / "OA" / "T+20" / "cycle1.csv")
+    register.Register(loc).close()
+    out_a, out_b = tmp_path / "res-a" / "LC-1", tmp_path / "res-b" / "LC-1"
+    man_a, man_b = batch_only(a, "LC-1", out_a, cfg), batch_only(b, "LC-1", out_b, cfg)
+    with register.Register(loc) as reg:
+        assert runner.register_statuses(reg, out_a.parent, [man_a])["issued"] == 1
+        with pytest.raises(register.RegisterConflict, match="other content") as e:
+            runner.register_statuses(reg, out_b.parent, [man_b])
+        assert e.value.keys == [("LC-1", s)]
+        assert [r["content_sha256"] for r in reg.entries()] == \
+            [man_a["groups"][0]["serials"][0]["issue"]["content_sha256"]]
+    path = tmp_path / "batch0.json"
+    path.write_text(json.dumps({**man_b, "groups": [{**man_b["groups"][0],
+                                                      "out_dir": "LC-1"}]}))
+    assert (out_b / s / ".stamp.json").is_file()
+    runner.set_aside_stale(out_b.parent, [path], e.value.keys, log=open(os.devnull, "w"))
+    assert not path.exists() and path.with_name("batch0.json.stale").is_file()
+    assert not (out_b / s / ".stamp.json").exists()
+    man_b = batch_only(b, "LC-1", out_b, cfg)             # the next run of b
+    st = man_b["groups"][0]["serials"][0]
+    assert (st["revision"], st["supersedes"]) == (2, f"CAL/LC-1/{s}/R1")
+    with register.Register(loc) as reg:
+        assert runner.register_statuses(reg, out_b.parent, [man_b])["issued"] == 1
+        assert [r["revision"] for r in reg.entries()] == [1, 2]

@@ -72,6 +72,18 @@ SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
 DCC_NAME = "certificate.dcc.xml"
 
 
+class RegisterConflict(RegisterError):
+    """Another run entered the serial first: the revision this run chose is stale.
+
+    ``keys``: the (lot, serial) of this run's certificates that no longer fit the
+    register (:meth:`Register.stale`), filled in by the caller that knows them all.
+    """
+
+    def __init__(self, message, keys=()):
+        super().__init__(message)
+        self.keys = list(keys)
+
+
 def certificate_id(lot, serial, revision):
     """Deterministic certificate id ``CAL/<lot>/<serial>/R<revision>``."""
     return f"CAL/{lot}/{serial}/R{int(revision)}"
@@ -231,13 +243,14 @@ class Register:
                             "= ?", (content_sha, cid))
                     row["content_sha256"] = content_sha
                 if row["content_sha256"] != content_sha:
-                    raise RegisterError(f"{cid} is already registered with other content; "
-                                        "rerun to issue a new revision")
+                    raise RegisterConflict(f"{cid} is already registered with other content; "
+                                           "rerun to issue a new revision", [(lot, serial)])
                 return "unchanged" if row["pdf_sha256"] == pdf_sha else "pdf-differs"
             cur = self.current(lot, serial)
             if (cur["certificate_id"] if cur else None) != supersedes:
-                raise RegisterError(f"{cid}: expected to supersede {supersedes}, but the "
-                                    f"current entry is {cur and cur['certificate_id']}")
+                raise RegisterConflict(f"{cid}: expected to supersede {supersedes}, but the "
+                                       f"current entry is {cur and cur['certificate_id']}",
+                                       [(lot, serial)])
             self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
@@ -297,6 +310,33 @@ class Register:
         deadlock retries the whole transaction): it must start from its own state.
         """
         return self._tx(fn)
+
+    def stale(self, items):
+        """The certificates of a run that no longer fit the register (another run was first).
+
+        Parameters
+        ----------
+        items : iterable of tuple
+            (lot, serial, certificate_id, content_sha256, supersedes, legacy sha or None)
+            of each certificate a run is about to enter.
+
+        Returns
+        -------
+        list of tuple
+            (lot, serial) of those whose id is registered with other content, or whose
+            new id would not supersede the serial's current entry.
+        """
+        out = []
+        for lot, serial, cid, csha, sup, legacy in items:
+            row = self.get(cid)
+            if row is not None:
+                if row["content_sha256"] not in (csha, legacy):
+                    out.append((lot, serial))
+                continue
+            cur = self.current(lot, serial)
+            if (cur["certificate_id"] if cur else None) != sup:
+                out.append((lot, serial))
+        return out
 
     def is_empty(self):
         """Whether the register holds no certificate and no re-verification."""

@@ -464,7 +464,7 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
     dict
         counts per action ("issued", "unchanged", "reverified", "withdrawn").
     """
-    from .register import RegisterError
+    from .register import RegisterConflict, RegisterError
 
     results_root = Path(results_root)
     todo = []
@@ -498,8 +498,50 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
         for lot, serial, reason in withdrawals:
             counts["withdrawn"] += register.withdraw(lot, serial, reason) is not None
 
-    register.transaction(work)
+    try:
+        register.transaction(work)
+    except RegisterConflict as e:   # another run was first: name all that are now stale
+        e.keys = register.stale([(iss["lot"], st["serial"], st["certificate_id"],
+                                  iss["content_sha256"], st["supersedes"],
+                                  iss.get("legacy_content_sha256")) for st, iss in todo])
+        raise
     return counts
+
+
+def set_aside_stale(results_root, manifest_paths, keys, log=None):
+    """After a :class:`~accelcal.register.RegisterConflict`: make the next run redo them.
+
+    Every batch manifest naming one of ``keys`` ((lot, serial) of certificates another
+    run registered first) is renamed ``*.stale`` and those serials' stamps removed, so
+    that the next run processes them again against the register as it now is (the next
+    revision, superseding the other run's).
+
+    Parameters
+    ----------
+    results_root : path
+        The run's results root.
+    manifest_paths : list of path
+        The run's batch manifests.
+    keys : iterable of (str, str)
+        (lot, serial) to redo.
+    log : file, optional
+        Where to say what was set aside (default stderr).
+    """
+    from . import stamps
+
+    keys, log = set(keys), log or sys.stderr
+    for path in map(Path, manifest_paths):
+        hit = False
+        for g in json.loads(path.read_text())["groups"]:
+            for st in g["serials"]:
+                if (g["lot"], st["serial"]) in keys:
+                    stamps.clear(Path(results_root) / g["out_dir"], st["serial"])
+                    print(f"accelcal: {g['lot']}/{st['serial']}: another run registered it "
+                          f"first; {path.name} set aside, the next run processes it again",
+                          file=log)
+                    hit = True
+        if hit:
+            os.replace(path, path.with_name(path.name + ".stale"))
 
 
 def withdrawn_serials(manifests, plan_lots=()):
@@ -707,8 +749,12 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     counts = None
     if cfg.get("register", {}).get("enabled", True):
         with reg.open_register(cfg, results_root / "_") as r:
-            counts = register_statuses(r, results_root, manifests,
-                                       withdrawn_serials(manifests, p["lots"]))
+            try:
+                counts = register_statuses(r, results_root, manifests,
+                                           withdrawn_serials(manifests, p["lots"]))
+            except reg.RegisterConflict as e:
+                set_aside_stale(results_root, manifest_paths, e.keys)
+                raise
     by_out = {}
     for m in manifests:
         for g in m["groups"]:
