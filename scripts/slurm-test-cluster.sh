@@ -247,7 +247,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from accelcal import register
+from accelcal.issuance import register
 
 T, archive, pg_url = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
 a, b, a2 = T / "results-slurm", T / "results-local", T / "results-slurm2"

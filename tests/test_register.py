@@ -12,7 +12,10 @@ import _pgserver
 import pytest
 import yaml
 
-from accelcal import archive, certificate, register, register_db, runner, simulate
+from accelcal import simulate
+from accelcal.archive import lot_reader
+from accelcal.issuance import cert_pdf, cert_render, register, register_db
+from accelcal.run import batch_job, issue_job
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
@@ -53,7 +56,7 @@ def fake_results(lot="L1", serial="S1", k1=1.3, **ids):
 
 
 def revision_for(reg, lot, serial, content_sha):
-    """The revision rule of runner.process_one: same statement -> the current revision,
+    """The revision rule of batch_job.process_one: same statement -> the current revision,
     another one -> the next, superseding the current."""
     cur = reg.current(lot, serial)
     if cur is None:
@@ -64,13 +67,13 @@ def revision_for(reg, lot, serial, content_sha):
 
 
 def issue(reg, res, date="2026-12-01"):
-    """What runner.process_one does with the register, with a tiny PDF."""
+    """What batch_job.process_one does with the register, with a tiny PDF."""
     csha = register.content_sha256(res)
     rev, sup = revision_for(reg, res["lot"], res["serial"], csha)
     cid = register.certificate_id(res["lot"], res["serial"], rev)
     res = {**res, "certificate_id": cid, "revision": rev, "supersedes": sup}
     rbytes = json.dumps(res).encode()
-    pdf = certificate.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
+    pdf = cert_render.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
                                   attachments=[{"name": "results.json", "data": rbytes}],
                                   date=date)
     state = reg.record(res["lot"], res["serial"], rev, cid, csha,
@@ -114,7 +117,7 @@ def test_changed_results_give_a_new_revision_that_supersedes(loc):
         assert e1["superseded_by"] == c2 and e2["supersedes"] == c1
         assert e2["superseded_by"] is None
         assert [e["certificate_id"] for e in reg.entries()] == [c1, c2]   # old entry kept
-        assert json.loads(certificate.pdf_attachments(p2)["results.json"][0])["supersedes"] == c1
+        assert json.loads(cert_pdf.pdf_attachments(p2)["results.json"][0])["supersedes"] == c1
         # reverting to the first data is again a change: revision 3, not a reuse of R1
         c4, _, _ = issue(reg, fake_results(k1=1.3))
         assert c4 == "CAL/L1/S1/R3" and reg.get(c2)["superseded_by"] == c4
@@ -312,15 +315,15 @@ def two_runs(tmp_path_factory, request):
     truths = simulate.write_lot(arch, "LR-1", n_serials=1, seed=8, stand=FAST_STAND)
     s = next(iter(truths))
     out = base / "results" / "LR-1"
-    runner.run_chunk(arch / "LR-1", out, [s], cfg, base / "st1.json")
+    issue_job.run_chunk(arch / "LR-1", out, [s], cfg, base / "st1.json")
     first = (out / s / "certificate.pdf").read_bytes()
     (base / "first.pdf").write_bytes(first)
     # unchanged rerun into a fresh results folder, same (lab) register
     out2 = base / "results2" / "LR-1"
-    runner.run_chunk(arch / "LR-1", out2, [s], cfg, base / "st2.json")
+    issue_job.run_chunk(arch / "LR-1", out2, [s], cfg, base / "st2.json")
     again = (out2 / s / "certificate.pdf").read_bytes()
     bump_one_reading(arch / "LR-1" / s / "tumble" / "OA" / "T+20" / "cycle1.csv")
-    runner.run_chunk(arch / "LR-1", out, [s], cfg, base / "st3.json")
+    issue_job.run_chunk(arch / "LR-1", out, [s], cfg, base / "st3.json")
     return {"base": base, "cfg": cfg, "serial": s, "first": first, "again": again,
             "new": (out / s / "certificate.pdf").read_bytes(),
             "new_res": json.loads((out / s / "results.json").read_text()),
@@ -337,7 +340,7 @@ def test_runner_new_data_new_revision_names_the_old(two_runs):
     res = two_runs["new_res"]
     assert res["certificate_id"] == new_id and res["revision"] == 2
     assert res["supersedes"] == old_id
-    text = " ".join(" ".join(certificate.pdf_page_texts(two_runs["new"])).split())
+    text = " ".join(" ".join(cert_pdf.pdf_page_texts(two_runs["new"])).split())
     assert f"replaces certificate {old_id}" in text
     with register.Register(two_runs["reg"]) as reg:
         rows = reg.entries(serial=s)
@@ -369,7 +372,7 @@ def issued_once(tmp_path, loc, lot, seed):
     arch = tmp_path / "archive"
     (s,) = simulate.write_lot(arch, lot, n_serials=1, seed=seed, stand=FAST_STAND)
     out = tmp_path / "results" / lot
-    runner.run_chunk(arch / lot, out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / lot, out, [s], cfg, tmp_path / "st.json")
     return cfg, arch, s, out
 
 
@@ -381,13 +384,13 @@ def test_lost_file_that_cannot_be_remade_identically_is_reissued(tmp_path, loc):
     first = json.loads((out / s / "results.json").read_text())
     # unchanged rerun with the file intact: kept, nothing new
     (out / s / ".stamp.json").unlink()
-    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "kept" and st["certificate_id"] == first["certificate_id"]
     raw(loc, "UPDATE certificates SET pdf_sha256 = ? WHERE certificate_id = ?",
         ("0" * 64, first["certificate_id"]))   # the registered bytes: not reproducible
     (out / s / "certificate.pdf").unlink()
-    runner.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-2", out, [s], cfg, tmp_path / "st.json")
     st = json.loads((tmp_path / "st.json").read_text())["serials"][0]
     assert st["issue"]["action"] == "reissued"
     assert st["certificate_id"] == f"CAL/LR-2/{s}/R2" and st["supersedes"] == f"CAL/LR-2/{s}/R1"
@@ -411,7 +414,7 @@ def test_entry_of_a_register_that_hashed_the_version_is_upgraded_not_revised(tmp
         (old, "accelcal 208f052"))
     # what the old version wrote: its version in the provenance (the PDF stays the one issued)
     (out / s / ".stamp.json").unlink()
-    runner.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
+    issue_job.run_chunk(arch / "LR-3", out, [s], cfg, tmp_path / "st.json")
     with register.Register(loc) as reg:
         (row,) = reg.entries(serial=s)
         assert row["certificate_id"] == res["certificate_id"]
@@ -433,7 +436,7 @@ def issue_with_dcc(reg, res, folder, dcc=DCC_XML, embed=True, date="2026-12-01")
     att = [{"name": "results.json", "data": json.dumps(res).encode()}]
     if embed:
         att.append({"name": register.DCC_NAME, "data": dcc})
-    pdf = certificate.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
+    pdf = cert_render.html_to_pdf(f"<html><body><p>{cid}</p></body></html>",
                                   attachments=att, date=date)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "certificate.pdf").write_bytes(pdf)
@@ -566,11 +569,11 @@ def test_a_connection_dropped_mid_transaction_enters_nothing_and_the_retry_compl
 
 def batch_only(arch, lot, out, cfg):
     """What a batch job does for one lot (run_chunk without the register write)."""
-    meta, error, bad, _ = archive.read_lot(arch / lot)
+    meta, error, bad, _ = lot_reader.read_lot(arch / lot)
     group = {"lot_dir": str(arch / lot), "out_dir": str(out), "entries": meta["serials"],
-             "fields": archive.lot_fields(meta),
+             "fields": lot_reader.lot_fields(meta),
              "data_serials": [s["serial"] for s in meta["serials"]]}
-    return runner.run_batch([group], cfg, out.parent, log=open(os.devnull, "w"))
+    return batch_job.run_batch([group], cfg, out.parent, log=open(os.devnull, "w"))
 
 
 @pytest.mark.parametrize("db_kind", ENGINES_SLOW_PG, indirect=True)
@@ -590,9 +593,9 @@ def test_the_later_of_two_runs_that_chose_the_same_revision_is_refused_then_redo
     out_a, out_b = tmp_path / "res-a" / "LC-1", tmp_path / "res-b" / "LC-1"
     man_a, man_b = batch_only(a, "LC-1", out_a, cfg), batch_only(b, "LC-1", out_b, cfg)
     with register.Register(loc) as reg:
-        assert runner.register_statuses(reg, out_a.parent, [man_a])["issued"] == 1
+        assert issue_job.register_statuses(reg, out_a.parent, [man_a])["issued"] == 1
         with pytest.raises(register.RegisterConflict, match="other content") as e:
-            runner.register_statuses(reg, out_b.parent, [man_b])
+            issue_job.register_statuses(reg, out_b.parent, [man_b])
         assert e.value.keys == [("LC-1", s)]
         assert [r["content_sha256"] for r in reg.entries()] == \
             [man_a["groups"][0]["serials"][0]["issue"]["content_sha256"]]
@@ -600,12 +603,12 @@ def test_the_later_of_two_runs_that_chose_the_same_revision_is_refused_then_redo
     path.write_text(json.dumps({**man_b, "groups": [{**man_b["groups"][0],
                                                       "out_dir": "LC-1"}]}))
     assert (out_b / s / ".stamp.json").is_file()
-    runner.set_aside_stale(out_b.parent, [path], e.value.keys, log=open(os.devnull, "w"))
+    issue_job.set_aside_stale(out_b.parent, [path], e.value.keys, log=open(os.devnull, "w"))
     assert not path.exists() and path.with_name("batch0.json.stale").is_file()
     assert not (out_b / s / ".stamp.json").exists()
     man_b = batch_only(b, "LC-1", out_b, cfg)             # the next run of b
     st = man_b["groups"][0]["serials"][0]
     assert (st["revision"], st["supersedes"]) == (2, f"CAL/LC-1/{s}/R1")
     with register.Register(loc) as reg:
-        assert runner.register_statuses(reg, out_b.parent, [man_b])["issued"] == 1
+        assert issue_job.register_statuses(reg, out_b.parent, [man_b])["issued"] == 1
         assert [r["revision"] for r in reg.entries()] == [1, 2]

@@ -17,7 +17,8 @@ import psycopg
 import pytest
 import yaml
 
-from accelcal import register, register_db, simulate
+from accelcal import simulate
+from accelcal.issuance import register, register_db
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")

@@ -1,0 +1,591 @@
+"""Register of issued certificates (SQLite by default; portable SQL for PostgreSQL later).
+
+One row per issued certificate::
+
+    certificate_id  lot  serial  revision  content_sha256  pdf_sha256  issue_date
+    supersedes  superseded_by  software_version  recorded_utc  withdrawn_utc
+    withdrawn_reason
+
+Rules (ISO/IEC 17025 §7.8.8):
+
+* Ids are deterministic, ``CAL/<lot>/<serial>/R<revision>``. Lot and serial
+  names can never contain "/" (archive format), so the id is unique and can
+  be parsed back.
+* The *content hash* (column ``content_sha256``) is the hash of what the
+  certificate **states** (:func:`content_sha256`): the canonical JSON of
+  results.json without the fields that name the certificate itself
+  (certificate_id, revision, supersedes) and without the fields that only say
+  which software made it (``provenance.software_version``,
+  ``provenance.templates_sha256``).  Rerunning unchanged data -- with the same
+  or with a new software version -- gives the same hash and therefore the same
+  id: nothing new is issued; a new software version is recorded in the table
+  ``verifications`` (the certificate was re-verified with it).
+* A changed statement (values, uncertainties, verdicts, flags, inputs, the
+  configuration that defines the method) gives a new revision with a new id;
+  the new row names the id it supersedes and the old row is kept, marked
+  ``superseded_by``.
+* A certificate whose serial is rejected on a later run (its data corrected the
+  wrong way, its folder gone: the run deletes its results.json and PDF) is
+  **withdrawn**: its row is kept, with ``withdrawn_utc`` and
+  ``withdrawn_reason`` (:meth:`Register.withdraw`); :meth:`Register.verify_pdf`
+  fails a copy of it.  When the serial is accepted again, the next revision is
+  issued and supersedes the withdrawn one (a withdrawn certificate never comes
+  back under its own id).
+* One writer per run: chunk jobs only read the register (to pick revisions);
+  the pipeline's ``issue`` job enters every certificate of the run in one
+  transaction, after checking that each file exists with the hash it enters
+  (docs/certificates.md, "One writer").
+
+* A certificate issued with a Digital Calibration Certificate records the DCC's
+  sha256 (``dcc_sha256``; '' without one): :meth:`Register.verify_pdf` then checks
+  the ``certificate.dcc.xml`` embedded in the PDF and the one beside it.
+
+The register is addressed by a path or URL (``sqlite:///abs/path``,
+``sqlite:relative/path``, ``postgresql://user@host/db``, a Unix socket as
+``postgresql://user@/db?host=/run/postgresql``).  Schema, migrations, locks and
+retries: :mod:`accelcal.issuance.register_db` (the same queries on both engines).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+
+from .register_db import (  # noqa: F401
+    COLUMNS,
+    SCHEMA_VERSION,
+    VERIFICATION_COLUMNS,
+    Connection,
+    RegisterError,
+    check_no_password,
+    clean_row,
+    parse_location,
+    redact,
+)
+from .register_db import utc_now as _utc_now
+
+ID_KEYS = ("certificate_id", "revision", "supersedes")
+#: provenance fields that name the software, not the statement (excluded from the hash)
+SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
+#: the DCC's file name, embedded in the PDF and beside it (issue 25)
+DCC_NAME = "certificate.dcc.xml"
+
+
+class RegisterConflict(RegisterError):
+    """Another run entered the serial first: the revision this run chose is stale.
+
+    ``keys``: the (lot, serial) of this run's certificates that no longer fit the
+    register (:meth:`Register.stale`), filled in by the caller that knows them all.
+    """
+
+    def __init__(self, message, keys=()):
+        super().__init__(message)
+        self.keys = list(keys)
+
+
+def certificate_id(lot, serial, revision):
+    """Deterministic certificate id ``CAL/<lot>/<serial>/R<revision>``."""
+    return f"CAL/{lot}/{serial}/R{int(revision)}"
+
+
+def statement(res):
+    """What a certificate states: results.json without its id and software fields.
+
+    Kept: values, uncertainties, verdicts, flags and notes, the inputs (names
+    and sha256), the configuration hash (test programme, limits, decision rule,
+    uncertainty settings: the method), the method texts.  Removed: ``certificate_id``,
+    ``revision``, ``supersedes`` and ``provenance.software_version`` /
+    ``templates_sha256`` / ``code_sha256`` (docs/certificates.md, "The statement").
+    """
+    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    prov = body.get("provenance")
+    if isinstance(prov, dict):
+        body["provenance"] = {k: v for k, v in prov.items() if k not in SOFTWARE_KEYS}
+    return body
+
+
+def legacy_content_sha256(res, software_version):
+    """The content hash of registers before schema 2 (whole provenance, version included)
+    of ``res`` as version ``software_version`` would have written it."""
+    body = {k: v for k, v in res.items() if k not in ID_KEYS}
+    body["provenance"] = {**body["provenance"], "software_version": software_version}
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def content_sha256(res):
+    """sha256 (hex) of the statement of a results.json (:func:`statement`).
+
+    Canonical JSON (sorted keys, no whitespace, NaN forbidden), so the hash
+    does not depend on the formatting of results.json.
+    """
+    body = statement(res)
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class Register:
+    """The register of issued certificates.
+
+    Parameters
+    ----------
+    location : str or path
+        SQLite file path, ``sqlite:`` URL, or ``postgresql://`` URL (no password in
+        it: PGPASSWORD or ~/.pgpass).
+    readonly : bool
+        Read only (chunk jobs pick revisions): no migration, no write.
+    """
+
+    def __init__(self, location, readonly=False):
+        self.conn = Connection(location, readonly=readonly)
+        self.dialect = self.conn.dialect
+        self.location = self.conn.target
+        self.readonly = readonly
+        self.exists = True
+        if readonly:
+            self.exists = self.conn.dialect.has_table(self.conn.x, "certificates")
+            if not self.exists:   # nothing issued yet: every serial starts at revision 1
+                return
+            if self.conn.version() > SCHEMA_VERSION:
+                raise RegisterError(f"register {self.conn.where} has schema version "
+                                    f"{self.conn.version()}, newer than this software's "
+                                    f"{SCHEMA_VERSION}")
+            self.conn.load_columns()
+        else:
+            self.conn.migrate()
+        self._select = self.conn.select_list()
+
+    # -- plumbing ---------------------------------------------------------------------------
+    def _x(self, sql, params=()):
+        return self.conn.x(sql, params)
+
+    def _tx(self, fn):
+        return self.conn.tx(fn)
+
+    def _row(self, r):
+        return clean_row(COLUMNS, r)
+
+    def _lock(self, lot, serial):
+        """The serial's lock, for the rest of the transaction (PostgreSQL)."""
+        self.conn.lock_serial(lot, serial)
+
+    # -- queries ----------------------------------------------------------------------------
+    def get(self, cid):
+        """The entry of certificate ``cid`` as a dict, or None."""
+        return self._row(self._x(f"SELECT {self._select} FROM certificates "
+                                 "WHERE certificate_id = ?", (cid,)).fetchone())
+
+    def by_pdf(self, pdf_sha):
+        """Entries whose recorded PDF has sha256 ``pdf_sha``."""
+        return [self._row(r) for r in self._x(
+            f"SELECT {self._select} FROM certificates WHERE pdf_sha256 = ? ORDER BY "
+            + self.dialect.order("certificate_id"), (pdf_sha,)).fetchall()]
+
+    def current(self, lot, serial):
+        """The latest (not superseded) entry of a serial, or None."""
+        return self._row(self._x(
+            f"SELECT {self._select} FROM certificates WHERE lot = ? AND serial = ? "
+            "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
+
+    def entries(self, lot=None, serial=None, current_only=False):
+        """All entries (optionally of one lot / serial), ordered by lot, serial, revision."""
+        where, params = [], []
+        if lot is not None:
+            where.append("lot = ?")
+            params.append(lot)
+        if serial is not None:
+            where.append("serial = ?")
+            params.append(serial)
+        if current_only:
+            where.append("superseded_by IS NULL")
+        sql = f"SELECT {self._select} FROM certificates"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY " + self.dialect.order("lot", "serial", "revision")
+        return [self._row(r) for r in self._x(sql, tuple(params)).fetchall()]
+
+    # -- issuing ----------------------------------------------------------------------------
+    def record(self, lot, serial, rev, cid, content_sha, pdf_sha, issue_date, supersedes,
+               software_version=None, legacy_sha=None, dcc_sha=""):
+        """Enter an issued certificate (idempotent for an unchanged rerun).
+
+        Parameters
+        ----------
+        dcc_sha : str
+            sha256 (hex) of the certificate's DCC (``certificate.dcc.xml``), '' when
+            it has none; kept with a new entry (an existing one keeps its own).
+
+        Returns
+        -------
+        str
+            "issued" (new entry), "unchanged" (same id, same content and PDF),
+            or "pdf-differs" (same id and content, but other PDF bytes than
+            recorded: the recorded hash is kept, verification of the new file
+            will fail).
+
+        Raises
+        ------
+        RegisterError
+            The id exists with other content, or ``supersedes`` is no longer
+            the current entry of the serial (a concurrent issue).
+        """
+        if cid != certificate_id(lot, serial, rev):
+            raise RegisterError(f"certificate id {cid} does not match {lot}/{serial}/R{rev}")
+
+        def work():
+            self._lock(lot, serial)
+            row = self.get(cid)
+            if row is not None:
+                if legacy_sha is not None and row["content_sha256"] == legacy_sha:
+                    # entered by a version that hashed the whole provenance: same statement
+                    self._x("UPDATE certificates SET content_sha256 = ? WHERE certificate_id "
+                            "= ?", (content_sha, cid))
+                    row["content_sha256"] = content_sha
+                if row["content_sha256"] != content_sha:
+                    raise RegisterConflict(f"{cid} is already registered with other content; "
+                                           "rerun to issue a new revision", [(lot, serial)])
+                return "unchanged" if row["pdf_sha256"] == pdf_sha else "pdf-differs"
+            cur = self.current(lot, serial)
+            if (cur["certificate_id"] if cur else None) != supersedes:
+                raise RegisterConflict(f"{cid}: expected to supersede {supersedes}, but the "
+                                       f"current entry is {cur and cur['certificate_id']}",
+                                       [(lot, serial)])
+            self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
+                    f"({', '.join('?' * len(COLUMNS))})",
+                    (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
+                     None, software_version, _utc_now(), None, None, dcc_sha or ""))
+            if supersedes:
+                self._x("UPDATE certificates SET superseded_by = ? WHERE certificate_id = ?",
+                        (cid, supersedes))
+            return "issued"
+
+        return self._tx(work)
+
+    def withdraw(self, lot, serial, reason):
+        """Withdraw the serial's current certificate (its serial is now rejected).
+
+        Returns the certificate id withdrawn, or None when the serial has no entry
+        or its current one is already withdrawn.  The row is kept (its PDF hash
+        still identifies a copy); ``reason`` says why (at most 2,000 characters).
+        """
+        def work():
+            self._lock(lot, serial)
+            cur = self.current(lot, serial)
+            if cur is None or cur["withdrawn_utc"]:
+                return None
+            self._x("UPDATE certificates SET withdrawn_utc = ?, withdrawn_reason = ? WHERE "
+                    "certificate_id = ?", (_utc_now(), str(reason)[:2000],
+                                           cur["certificate_id"]))
+            return cur["certificate_id"]
+
+        return self._tx(work)
+
+    def reverified(self, cid, software_version, code_sha256=""):
+        """Record that ``cid`` was re-verified (same statement) with this software.
+
+        Returns True when this (version, code) was not yet recorded for ``cid``.
+        """
+        def work():
+            cur = self._x("INSERT INTO verifications (certificate_id, software_version, "
+                          "code_sha256, recorded_utc) VALUES (?, ?, ?, ?) ON CONFLICT "
+                          "(certificate_id, software_version, code_sha256) DO NOTHING",
+                          (cid, software_version, code_sha256, _utc_now()))
+            return cur.rowcount == 1
+
+        return self._tx(work)
+
+    def verifications(self, cid=None):
+        """Re-verifications recorded (all, or of one certificate), oldest first."""
+        sql = (f"SELECT {', '.join(VERIFICATION_COLUMNS)} FROM verifications"
+               + (" WHERE certificate_id = ?" if cid else "") + " ORDER BY "
+               + self.dialect.order("recorded_utc", "certificate_id", "software_version"))
+        return [clean_row(VERIFICATION_COLUMNS, r)
+                for r in self._x(sql, (cid,) if cid else ()).fetchall()]
+
+    def transaction(self, fn):
+        """Run ``fn()`` in one write transaction (all or nothing).
+
+        On PostgreSQL ``fn`` may run more than once (a serialization failure or a
+        deadlock retries the whole transaction): it must start from its own state.
+        """
+        return self._tx(fn)
+
+    def stale(self, items):
+        """The certificates of a run that no longer fit the register (another run was first).
+
+        Parameters
+        ----------
+        items : iterable of tuple
+            (lot, serial, certificate_id, content_sha256, supersedes, legacy sha or None)
+            of each certificate a run is about to enter.
+
+        Returns
+        -------
+        list of tuple
+            (lot, serial) of those whose id is registered with other content, or whose
+            new id would not supersede the serial's current entry.
+        """
+        out = []
+        for lot, serial, cid, csha, sup, legacy in items:
+            row = self.get(cid)
+            if row is not None:
+                if row["content_sha256"] not in (csha, legacy):
+                    out.append((lot, serial))
+                continue
+            cur = self.current(lot, serial)
+            if (cur["certificate_id"] if cur else None) != sup:
+                out.append((lot, serial))
+        return out
+
+    def is_empty(self):
+        """Whether the register holds no certificate and no re-verification."""
+        return (self._x("SELECT COUNT(*) FROM certificates").fetchone()[0] == 0
+                and self._x("SELECT COUNT(*) FROM verifications").fetchone()[0] == 0)
+
+    # -- verification -----------------------------------------------------------------------
+    def verify_pdf(self, pdf, dcc_path=None):
+        """Check a certificate PDF against the register.
+
+        Checks: the PDF's sha256 is the one recorded for its id; the embedded
+        results.json (if any) has the recorded content hash and names the same
+        id and revision; the signature; when the entry records a DCC hash, the
+        ``certificate.dcc.xml`` embedded in the PDF and the one beside the PDF
+        (or ``dcc_path``) both have it; the certificate is neither superseded
+        nor withdrawn.
+
+        Parameters
+        ----------
+        pdf : path or bytes
+            The certificate PDF.
+        dcc_path : path, optional
+            The DCC file to check; default ``certificate.dcc.xml`` beside ``pdf``.
+
+        Returns
+        -------
+        dict
+            ``ok`` (bool), ``certificate_id``, ``pdf_sha256``, ``checks`` (list of
+            ``{"check", "ok", "detail"}``), ``entry`` (register row or None).
+        """
+        data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+        if dcc_path is None and not isinstance(pdf, (bytes, bytearray)):
+            dcc_path = Path(pdf).with_name(DCC_NAME)
+        pdf_sha = hashlib.sha256(data).hexdigest()
+        checks = []
+
+        def check(name, ok, detail):
+            checks.append({"check": name, "ok": bool(ok), "detail": detail})
+
+        res, att = _embedded(data, check)
+        cid = res.get("certificate_id") if isinstance(res, dict) else None
+        entry = self.get(cid) if cid else None
+        if entry is None:
+            hits = self.by_pdf(pdf_sha)
+            entry = hits[0] if hits else None
+            cid = entry["certificate_id"] if entry else cid
+        if entry is None:
+            check("registered", False, f"no entry for {cid or 'this file'} in the register")
+            return {"ok": False, "certificate_id": cid, "pdf_sha256": pdf_sha,
+                    "checks": checks, "entry": None}
+        check("registered", True, f"{entry['certificate_id']} issued {entry['issue_date']}")
+        check("PDF hash", pdf_sha == entry["pdf_sha256"],
+              "sha256 of the file matches the register" if pdf_sha == entry["pdf_sha256"]
+              else f"sha256 {pdf_sha} differs from the registered {entry['pdf_sha256']}")
+        _content_checks(check, res, entry)
+        check(*_signature_check(data, res))
+        if entry.get("dcc_sha256"):
+            _dcc_checks(check, entry["dcc_sha256"], att, dcc_path)
+        sup, wd = entry["superseded_by"], entry.get("withdrawn_utc")
+        check("current", sup is None and not wd,
+              f"superseded by {sup}; this certificate is withdrawn" if sup
+              else f"withdrawn {wd}: {entry.get('withdrawn_reason') or 'no reason recorded'}"
+              if wd else "not superseded, not withdrawn")
+        return {"ok": all(c["ok"] for c in checks), "certificate_id": entry["certificate_id"],
+                "pdf_sha256": pdf_sha, "checks": checks, "entry": entry}
+
+    # -- copy and audit ---------------------------------------------------------------------
+    def copy_from(self, source):
+        """Copy every row of register ``source`` here, values as they are (one transaction).
+
+        Refuses a target that is not empty.  Returns (certificates, verifications)
+        copied, checked row by row against the source after the copy.
+        """
+        certs, vers = source.entries(), source.verifications()
+
+        def work():
+            if not self.is_empty():
+                raise RegisterError(f"register {self.conn.where} is not empty: a "
+                                    "migration only fills an empty register")
+            for e in certs:
+                self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
+                        f"({', '.join('?' * len(COLUMNS))})", tuple(e[c] for c in COLUMNS))
+            for v in vers:
+                self._x(f"INSERT INTO verifications ({', '.join(VERIFICATION_COLUMNS)}) "
+                        "VALUES (?, ?, ?, ?)", tuple(v[c] for c in VERIFICATION_COLUMNS))
+
+        self._tx(work)
+        if self.entries() != certs or sorted(map(str, self.verifications())) != \
+                sorted(map(str, vers)):
+            raise RegisterError(f"register {self.conn.where}: the copy differs from the "
+                                "source after the migration")
+        return len(certs), len(vers)
+
+    def export_csv(self, out):
+        """Write the whole register as CSV to text stream ``out`` (an audit).
+
+        One header, then one line per certificate (``record`` = "certificate",
+        every column) and one per re-verification (``record`` = "verification":
+        certificate_id, software_version, code_sha256, recorded_utc), in the
+        register's order.  Returns the lines written (header excluded).
+        """
+        head = ["record", *COLUMNS, "code_sha256"]
+        w = csv.writer(out, lineterminator="\n")
+        w.writerow(head)
+        n = 0
+        for e in self.entries():
+            w.writerow(["certificate", *("" if e[c] is None else e[c] for c in COLUMNS), ""])
+            n += 1
+        for v in self.verifications():
+            row = dict.fromkeys(head, "")
+            row.update(v, record="verification")
+            w.writerow([row[h] for h in head])
+            n += 1
+        return n
+
+    def close(self):
+        """Close the connection."""
+        self.conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc):
+        self.close()
+
+
+def _embedded(data, check):
+    """(results.json as parsed or None, attachments) of PDF bytes; failures as checks."""
+    from . import cert_pdf
+
+    res = None
+    try:
+        att = cert_pdf.pdf_attachments(data)
+    except Exception as e:  # not a PDF, or damaged
+        att = {}
+        check("readable PDF", False, f"cannot read the PDF: {e}")
+    if "results.json" in att:
+        try:
+            res = json.loads(att["results.json"][0])
+        except ValueError as e:
+            check("embedded results.json", False, f"not valid JSON: {e}")
+    return res, att
+
+
+def _content_checks(check, res, entry):
+    """The embedded results' content hash and revision against the entry."""
+    if res is not None:
+        csha = content_sha256(res)
+        check("embedded results", csha == entry["content_sha256"],
+              "content hash of the embedded results.json matches" if csha ==
+              entry["content_sha256"] else f"content hash {csha} differs from the "
+              f"registered {entry['content_sha256']}")
+    else:
+        check("embedded results", False, "no results.json embedded in the PDF")
+    if isinstance(res, dict):
+        rev_ok = res.get("revision") == entry["revision"]
+        check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
+              f"embedded revision {res.get('revision')} differs from the registered "
+              f"{entry['revision']}")
+
+
+def _dcc_checks(check, want, att, dcc_path):
+    """The DCC embedded in the PDF and the one beside it, against the registered sha256."""
+    if DCC_NAME in att:
+        got = hashlib.sha256(att[DCC_NAME][0]).hexdigest()
+        check("DCC embedded", got == want, f"embedded {DCC_NAME} matches the register"
+              if got == want else f"embedded {DCC_NAME} has sha256 {got}, the register "
+              f"{want}")
+    else:
+        check("DCC embedded", False, f"no {DCC_NAME} embedded in the PDF; the register "
+              f"records DCC sha256 {want}")
+    if dcc_path is None:
+        check("DCC file", False, f"no {DCC_NAME} given beside the PDF (PDF given as bytes)")
+    elif not Path(dcc_path).is_file():
+        check("DCC file", False, f"no {DCC_NAME} beside the PDF ({dcc_path})")
+    else:
+        got = hashlib.sha256(Path(dcc_path).read_bytes()).hexdigest()
+        check("DCC file", got == want, f"{dcc_path} matches the register" if got == want
+              else f"{dcc_path} has sha256 {got}, the register {want}")
+
+
+def _signature_check(data, res):
+    """("signature", ok, detail): the PDF signature against results.json ``signature``.
+
+    Signed: exactly the PAdES signature(s) pyHanko validates as intact, valid and
+    covering the whole file, made with the signer certificate whose sha256
+    results.json records.  Unsigned draft: no signature in the file (reported as
+    such; a draft is not an issued, signed certificate).
+    """
+    from . import cert_pdf, cert_signing
+
+    rec = (res or {}).get("signature") if isinstance(res, dict) else None
+    status = (rec or {}).get("status")
+    try:
+        sigs = cert_signing.validate_signatures(data)
+    except Exception as e:  # damaged signature dictionary, unreadable CMS
+        return "signature", False, f"cannot validate the signature: {e}"
+    if status == cert_pdf.SIGNED:
+        if not sigs:
+            return "signature", False, "results.json says signed, but the PDF has no signature"
+        bad = [s for s in sigs if not s["ok"]]
+        if bad:
+            b = bad[0]
+            return "signature", False, (f"signature {b['field']} not valid (intact "
+                                        f"{b['intact']}, valid {b['valid']}, coverage "
+                                        f"{b['coverage']})")
+        want = rec.get("certificate_sha256")
+        last = sigs[-1]
+        if last["signer"]["certificate_sha256"] != want:
+            return "signature", False, (f"signed by {last['signer']['subject']} (certificate "
+                                        f"sha256 {last['signer']['certificate_sha256']}), "
+                                        f"not the recorded signer certificate {want}")
+        return "signature", True, (f"{rec.get('level')} by {last['signer']['subject']}, "
+                                   f"signed {last['signing_time']}, covers the whole file"
+                                   + (", timestamped" if last["timestamp"] else ""))
+    if sigs:
+        return "signature", False, "the PDF carries a signature but results.json has no " \
+                                   "signed status"
+    return "signature", True, f"no signature: {status or 'no signature status'} (not signed)"
+
+
+def register_location(cfg, results_root):
+    """Where the register lives: ``cfg['register']['path']`` (path or URL).
+
+    A relative path is taken relative to the results root (the folder holding
+    the lot folders), so by default every results folder has its own register
+    next to its lots. For production set an absolute path or URL shared by all
+    runs: the register is the laboratory's record, results folders are not.
+    """
+    p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
+    check_no_password(p)   # a password in config.yaml is refused before anything runs
+    kind, target = parse_location(p)
+    if kind != "sqlite" or Path(target).is_absolute():
+        return p
+    return str(Path(results_root) / target)
+
+
+def open_register(cfg, results_dir, readonly=False):
+    """Open the register named in config; ``results_dir`` is a lot's output folder.
+
+    ``readonly``: for reading only; None when the register does not exist yet
+    (nothing issued: every serial starts at revision 1).
+    """
+    loc = register_location(cfg, Path(results_dir).parent)
+    kind, target = parse_location(loc)
+    if readonly and kind == "sqlite" and not Path(target).is_file():
+        return None
+    r = Register(loc, readonly=readonly)
+    if not r.exists:
+        r.close()
+        return None
+    return r
