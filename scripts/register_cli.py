@@ -54,6 +54,20 @@ def locate(args):
 
 
 def cmd_list(r, args):
+    """List the register's entries (a table, or JSON).
+
+    Parameters
+    ----------
+    r : accelcal.issuance.register.Register
+        The register (read only).
+    args : argparse.Namespace
+        The command line.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     rows = r.entries(lot=args.lot, serial=args.serial, current_only=args.current)
     if args.json:
         print(json.dumps(rows, indent=1))
@@ -86,6 +100,20 @@ def cmd_list(r, args):
 
 
 def cmd_verify(r, args):
+    """Verify certificate PDFs against the register.
+
+    Parameters
+    ----------
+    r : accelcal.issuance.register.Register
+        The register (read only).
+    args : argparse.Namespace
+        The command line.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     ok_all = True
     for p in args.pdf:
         out = r.verify_pdf(Path(p))
@@ -101,6 +129,20 @@ def cmd_verify(r, args):
 
 
 def cmd_export(r, args):
+    """Write the whole register as CSV.
+
+    Parameters
+    ----------
+    r : accelcal.issuance.register.Register
+        The register (read only).
+    args : argparse.Namespace
+        The command line.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     if args.output:
         with open(args.output, "w", newline="", encoding="utf-8") as f:
             n = r.export_csv(f)
@@ -111,6 +153,18 @@ def cmd_export(r, args):
 
 
 def cmd_migrate(args):
+    """Copy the register ``--from`` into the empty register ``--to``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The command line.
+
+    Returns
+    -------
+    int
+        Exit status (2: no source).
+    """
     kind, target = reg.parse_location(args.source)
     if kind == "sqlite" and not Path(target).is_file():
         print(f"no register at {target}", file=sys.stderr)
@@ -123,7 +177,18 @@ def cmd_migrate(args):
 
 
 def run(args):
-    """The command of ``args``; a register's refusal or fault is a message, exit 2."""
+    """Run the command of ``args``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The command line.
+
+    Returns
+    -------
+    int
+        Exit status (2: no register).
+    """
     if args.cmd == "migrate":
         return cmd_migrate(args)
     loc = locate(args)

@@ -85,6 +85,11 @@ def foreign_interpreter(prefix=None, base_prefix=None, venv=ROOT / ".venv"):
         ``sys.prefix`` and ``sys.base_prefix`` (default: this interpreter's).
     venv : path
         The project's venv (``.venv`` of this checkout).
+
+    Returns
+    -------
+    str or None
+        Why it is not the project's venv; None when it is.
     """
     prefix = sys.prefix if prefix is None else prefix
     base_prefix = sys.base_prefix if base_prefix is None else base_prefix

@@ -1,8 +1,10 @@
 """What is issued: certificates (render, PDF, signature), register, report, summaries, trends.
 
 Owns: :mod:`~accelcal.issuance.register` (issued certificates, revisions),
-:mod:`~accelcal.issuance.register_db` (the register's schema, migrations and engines:
-SQLite, PostgreSQL through psycopg),
+:mod:`~accelcal.issuance.register_db` (the register's schema, migrations, connection),
+:mod:`~accelcal.issuance.register_engines` (register locations, secrets kept out of
+messages, the SQLite and PostgreSQL dialects), :mod:`~accelcal.issuance.register_verify`
+(the checks of a PDF's contents: results.json, DCC, signature),
 :mod:`~accelcal.issuance.issued_json` (statement and ids of results.json),
 :mod:`~accelcal.issuance.formatting` (the one rounding rule, budget tables),
 :mod:`~accelcal.issuance.plots`, :mod:`~accelcal.issuance.report` (the certificate's

@@ -28,17 +28,24 @@ it needs from a database, identical for both engines:
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
-import os
-import re
 import sqlite3
 import time
-from pathlib import Path
+
+from .register_engines import (  # noqa: F401 - the register's names, in one place
+    LOCK_NAMESPACE,
+    Dialect,
+    PostgresDialect,
+    RegisterError,
+    check_no_password,
+    dialect_for,
+    lock_keys,
+    parse_location,
+    redact,
+    scrub,
+)
 
 #: schema version this software writes (the last migration)
 SCHEMA_VERSION = 4
-#: advisory lock namespace of the register on PostgreSQL (first key of the two-key form)
-LOCK_NAMESPACE = 0x41313530          # "A150"
 #: attempts of a transaction that hit a serialization failure or a deadlock
 RETRIES = 5
 
@@ -94,10 +101,6 @@ MIGRATIONS_TABLE = """CREATE TABLE IF NOT EXISTS schema_migrations (
 )"""
 
 
-class RegisterError(RuntimeError):
-    """The register refuses an operation (conflicting content, unusable location, fault)."""
-
-
 def utc_now():
     """Now, as the register records it.
 
@@ -107,227 +110,6 @@ def utc_now():
         UTC time ``YYYY-MM-DDTHH:MM:SSZ``.
     """
     return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def parse_location(loc):
-    """(dialect name, target) of a register path or URL.
-
-    Parameters
-    ----------
-    loc : str or path
-        SQLite file path, ``sqlite:///abs/path``, ``sqlite:rel/path``, or a libpq URL
-        ``postgresql://[user@][host][:port]/dbname[?host=/socket/dir&...]``.
-
-    Returns
-    -------
-    tuple
-        ("sqlite", file path) or ("postgresql", the URL as given).
-    """
-    s = str(loc)
-    if s.startswith(("postgresql://", "postgres://")):
-        return "postgresql", s
-    if s.startswith("sqlite:///"):
-        return "sqlite", s[len("sqlite://"):]
-    if s.startswith("sqlite:"):
-        return "sqlite", s[len("sqlite:"):]
-    return "sqlite", s
-
-
-_USERINFO_PW = re.compile(r"(://[^:/@?#]*):[^@/?#]*@")
-_PARAM_PW = re.compile(r"(password\s*=\s*)('[^']*'|[^&\s]*)", re.I)
-
-
-def redact(loc):
-    """A register location safe for a message or a log.
-
-    Parameters
-    ----------
-    loc : str or path
-        Register path or URL.
-
-    Returns
-    -------
-    str
-        ``loc`` with any password (``user:pw@``, ``password=pw``) replaced by ``***``.
-    """
-    s = _USERINFO_PW.sub(r"\1:***@", str(loc))
-    return _PARAM_PW.sub(r"\1***", s)
-
-
-def scrub(text):
-    """Text of a driver error without a password.
-
-    Parameters
-    ----------
-    text : str or Exception
-        A message (a driver's error).
-
-    Returns
-    -------
-    str
-        The message with URL passwords and ``PGPASSWORD``'s value replaced by ``***``.
-    """
-    s = redact(str(text))
-    pw = os.environ.get("PGPASSWORD")
-    return s.replace(pw, "***") if pw else s
-
-
-def check_no_password(loc):
-    """Refuse a PostgreSQL URL that carries a password (config and command line).
-
-    Parameters
-    ----------
-    loc : str or path
-        Register path or URL (a SQLite location passes).
-
-    Raises
-    ------
-    RegisterError
-        The URL carries a password, or is not a valid libpq URL (password redacted).
-    """
-    kind, url = parse_location(loc)
-    if kind != "postgresql":
-        return
-    try:
-        from psycopg.conninfo import conninfo_to_dict
-
-        params = conninfo_to_dict(url)
-    except ImportError:
-        params = {"password": ""} if redact(url) != url else {}
-    except Exception as e:  # malformed URL: libpq's message, scrubbed
-        raise RegisterError(f"register {redact(url)}: not a valid PostgreSQL URL: "
-                            f"{scrub(e)}") from None
-    if "password" in params:
-        raise RegisterError(
-            f"register {redact(url)}: the URL carries a password; give it to libpq in "
-            "the environment (PGPASSWORD) or in ~/.pgpass (PGPASSFILE), never in "
-            "config.yaml or on a command line")
-
-
-def lock_keys(lot, serial):
-    """The two int4 keys of the advisory lock of one serial.
-
-    Parameters
-    ----------
-    lot, serial : str
-        The serial's lot id and serial name.
-
-    Returns
-    -------
-    tuple of int
-        (:data:`LOCK_NAMESPACE`, the first 4 bytes of sha256("lot/serial") as int4).
-    """
-    h = hashlib.sha256(f"{lot}/{serial}".encode()).digest()
-    return LOCK_NAMESPACE, int.from_bytes(h[:4], "big", signed=True)
-
-
-class Dialect:
-    """SQLite: ``?`` placeholders, the file's write lock, no per-serial lock."""
-
-    name = "sqlite"
-    placeholder = "?"
-    begin = "BEGIN IMMEDIATE"    # take the write lock up front (no lost updates)
-    retryable = ()
-
-    def sql(self, text):
-        """``text`` with this engine's placeholders."""
-        return text if self.placeholder == "?" else text.replace("?", self.placeholder)
-
-    def order(self, *cols):
-        """ORDER BY list sorting text by code point (as SQLite's BINARY collation)."""
-        return ", ".join(cols)
-
-    def lock_serial(self, execute, lot, serial):
-        """Nothing to take: BEGIN IMMEDIATE holds the whole file."""
-
-    def lock_migrations(self, execute):
-        """Nothing to take: BEGIN IMMEDIATE holds the whole file."""
-
-    def connect(self, target, readonly):
-        """A DB-API connection in autocommit mode (transactions are explicit)."""
-        if readonly:   # chunk jobs: read to pick revisions, never write (one writer per run)
-            uri = Path(target).resolve().as_uri() + "?mode=ro"
-            db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
-        else:
-            Path(target).parent.mkdir(parents=True, exist_ok=True)
-            db = sqlite3.connect(target, timeout=60, isolation_level=None)
-        db.execute("PRAGMA busy_timeout = 60000")
-        return db
-
-    def has_table(self, execute, name):
-        """Whether table ``name`` exists."""
-        return execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?",
-                       (name,)).fetchone() is not None
-
-    def describe(self, target):
-        """The location for messages."""
-        return str(target)
-
-
-class PostgresDialect(Dialect):
-    """PostgreSQL through psycopg 3: ``%s`` placeholders, advisory locks, retries."""
-
-    name = "postgresql"
-    placeholder = "%s"
-    begin = "BEGIN ISOLATION LEVEL READ COMMITTED"
-
-    def __init__(self):
-        import psycopg
-
-        self.psycopg = psycopg
-        self.retryable = (psycopg.errors.SerializationFailure,
-                          psycopg.errors.DeadlockDetected)
-
-    def order(self, *cols):
-        return ", ".join(f'{c} COLLATE "C"' if c not in ("revision",) else c for c in cols)
-
-    def lock_serial(self, execute, lot, serial):
-        execute("SELECT pg_advisory_xact_lock(?, ?)", lock_keys(lot, serial))
-
-    def lock_migrations(self, execute):
-        execute("SELECT pg_advisory_xact_lock(?, ?)", (LOCK_NAMESPACE, 0))
-
-    def connect(self, target, readonly):
-        check_no_password(target)
-        try:
-            db = self.psycopg.connect(target, autocommit=True, connect_timeout=20,
-                                      application_name="accelcal-register")
-        except self.psycopg.Error as e:
-            raise RegisterError(f"cannot connect to the register {redact(target)}: "
-                                f"{scrub(e).strip()}") from None
-        # a writer waiting for another run's lock gives up loudly after 10 minutes
-        db.execute("SET lock_timeout = '600s'")
-        if readonly:
-            db.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
-        return db
-
-    def has_table(self, execute, name):
-        return execute("SELECT to_regclass(?) IS NOT NULL", (name,)).fetchone()[0]
-
-    def describe(self, target):
-        return redact(target)
-
-
-def dialect_for(kind):
-    """The engine of a register.
-
-    Parameters
-    ----------
-    kind : str
-        "sqlite" or "postgresql" (:func:`parse_location`).
-
-    Returns
-    -------
-    Dialect
-        :class:`Dialect` or :class:`PostgresDialect` (psycopg imported only then).
-    """
-    if kind == "sqlite":
-        return Dialect()
-    try:
-        return PostgresDialect()
-    except ImportError:
-        raise RegisterError("register URL is PostgreSQL but psycopg is not installed "
-                            "(requirements.txt pins it: make env)") from None
 
 
 class Connection:
@@ -352,7 +134,19 @@ class Connection:
         self.columns = set()
 
     def x(self, sql, params=()):
-        """Execute ``sql`` (``?`` placeholders) and return the cursor."""
+        """Execute one statement.
+
+        Parameters
+        ----------
+        sql : str
+            SQL with ``?`` placeholders.
+        params : tuple
+            Its parameters.
+
+        Returns
+        -------
+        cursor
+        """
         try:
             return self.db.execute(self.dialect.sql(sql), params)
         except self._driver_errors() as e:
@@ -366,6 +160,19 @@ class Connection:
 
     def tx(self, fn):
         """``fn()`` in one write transaction (all or nothing); nested calls join it.
+
+        Parameters
+        ----------
+        fn : callable
+            The transaction's work (may run again after a serialization failure).
+
+        Returns
+        -------
+        object
+            What ``fn`` returns.
+
+        Notes
+        -----
 
         On PostgreSQL a serialization failure or a deadlock runs ``fn`` again in a
         new transaction (up to :data:`RETRIES` times); any other driver error --
@@ -405,11 +212,23 @@ class Connection:
             self._depth -= 1
 
     def lock_serial(self, lot, serial):
-        """Take the serial's lock for the current transaction (PostgreSQL)."""
+        """Take the serial's lock for the current transaction (PostgreSQL).
+
+        Parameters
+        ----------
+        lot, serial : str
+            The serial.
+        """
         self.dialect.lock_serial(self.x, lot, serial)
 
     def version(self):
-        """The register's schema version (0: none recorded, or no register yet)."""
+        """The register's schema version.
+
+        Returns
+        -------
+        int
+            0 when none is recorded, or no register yet.
+        """
         if not self.dialect.has_table(self.x, "register_info"):
             return 0
         row = self.x("SELECT value FROM register_info WHERE name = ?",
@@ -456,7 +275,13 @@ class Connection:
         self.columns = {d[0] for d in cur.description}
 
     def select_list(self):
-        """SELECT list of :data:`COLUMNS`; columns the register lacks read as defaults."""
+        """SELECT list of :data:`COLUMNS`.
+
+        Returns
+        -------
+        str
+            Column list; columns the register lacks read as their defaults.
+        """
         return ", ".join(c if c in self.columns else f"{ABSENT.get(c, 'NULL')} AS {c}"
                          for c in COLUMNS)
 
