@@ -1,6 +1,10 @@
 """What is issued: certificates (render, PDF, signature), register, report, summaries, trends.
 
 Owns: :mod:`~accelcal.issuance.register` (issued certificates, revisions),
+:mod:`~accelcal.issuance.register_db` (the register's schema, migrations, connection),
+:mod:`~accelcal.issuance.register_engines` (register locations, secrets kept out of
+messages, the SQLite and PostgreSQL dialects), :mod:`~accelcal.issuance.register_verify`
+(the checks of a PDF's contents: results.json, DCC, signature),
 :mod:`~accelcal.issuance.issued_json` (statement and ids of results.json),
 :mod:`~accelcal.issuance.formatting` (the one rounding rule, budget tables),
 :mod:`~accelcal.issuance.plots`, :mod:`~accelcal.issuance.report` (the certificate's
@@ -12,6 +16,6 @@ Calibration Certificate, with dcc_parts, dcc_results, dcc_units, dcc_contacts),
 (lot-summary.html) and :mod:`~accelcal.issuance.trends` (across lots).
 
 May import: :mod:`accelcal.science`, :mod:`accelcal.uncertainty` (and what they may),
-Jinja2, WeasyPrint, pyHanko, pypdf, lxml, dsiunits.  Files are written only through a ``write``
+Jinja2, WeasyPrint, pyHanko, pypdf, lxml, dsiunits, psycopg.  Files are written only through a ``write``
 callable that the caller (:mod:`accelcal.run`) passes, or into the register.
 """

@@ -36,68 +36,51 @@ Rules (ISO/IEC 17025 §7.8.8):
   transaction, after checking that each file exists with the hash it enters
   (docs/certificates.md, "One writer").
 
+* A certificate issued with a Digital Calibration Certificate records the DCC's
+  sha256 (``dcc_sha256``; '' without one): :meth:`Register.verify_pdf` then checks
+  the ``certificate.dcc.xml`` embedded in the PDF and the one beside it.
+
 The register is addressed by a path or URL (``sqlite:///abs/path``,
-``sqlite:relative/path``; ``postgresql://...`` is reserved: the SQL below uses
-only standard types and statements, the paramstyle and the transaction start
-are the only dialect-specific parts, see :class:`Dialect`).
+``sqlite:relative/path``, ``postgresql://user@host/db``, a Unix socket as
+``postgresql://user@/db?host=/run/postgresql``).  Schema, migrations, locks and
+retries: :mod:`accelcal.issuance.register_db` (the same queries on both engines).
 """
 from __future__ import annotations
 
-import datetime as _dt
+import csv
 import hashlib
 import json
-import sqlite3
 from pathlib import Path
+
+from .register_db import (  # noqa: F401
+    COLUMNS,
+    SCHEMA_VERSION,
+    VERIFICATION_COLUMNS,
+    Connection,
+    RegisterError,
+    check_no_password,
+    clean_row,
+    parse_location,
+    redact,
+)
+from .register_db import utc_now as _utc_now
+from .register_verify import DCC_NAME, _dcc_checks, _embedded, _signature_check  # noqa: F401
 
 ID_KEYS = ("certificate_id", "revision", "supersedes")
 #: provenance fields that name the software, not the statement (excluded from the hash)
 SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
-SCHEMA_VERSION = "3"
-
-SCHEMA = [
-    """CREATE TABLE IF NOT EXISTS certificates (
-    certificate_id   VARCHAR(300) PRIMARY KEY,
-    lot              VARCHAR(120) NOT NULL,
-    serial           VARCHAR(120) NOT NULL,
-    revision         INTEGER NOT NULL,
-    content_sha256   CHAR(64) NOT NULL,
-    pdf_sha256       CHAR(64) NOT NULL,
-    issue_date       CHAR(10) NOT NULL,
-    supersedes       VARCHAR(300),
-    superseded_by    VARCHAR(300),
-    software_version VARCHAR(200),
-    recorded_utc     VARCHAR(32) NOT NULL,
-    withdrawn_utc    VARCHAR(32),
-    withdrawn_reason VARCHAR(2000),
-    UNIQUE (lot, serial, revision)
-)""",
-    """CREATE TABLE IF NOT EXISTS verifications (
-    certificate_id   VARCHAR(300) NOT NULL,
-    software_version VARCHAR(200) NOT NULL,
-    code_sha256      CHAR(64) NOT NULL,
-    recorded_utc     VARCHAR(32) NOT NULL,
-    PRIMARY KEY (certificate_id, software_version, code_sha256)
-)""",
-    """CREATE TABLE IF NOT EXISTS register_info (
-    name  VARCHAR(60) PRIMARY KEY,
-    value VARCHAR(200) NOT NULL
-)""",
-]
-# columns added after the first register version: (name, declaration for ALTER TABLE)
-MIGRATIONS = (("pdf_sha256", "CHAR(64) NOT NULL DEFAULT ''"),
-              ("superseded_by", "VARCHAR(300)"),
-              ("software_version", "VARCHAR(200)"),
-              ("recorded_utc", "VARCHAR(32) NOT NULL DEFAULT ''"),
-              ("withdrawn_utc", "VARCHAR(32)"),
-              ("withdrawn_reason", "VARCHAR(2000)"),
-              ("dcc_sha256", "CHAR(64) NOT NULL DEFAULT ''"))
-COLUMNS = ("certificate_id", "lot", "serial", "revision", "content_sha256", "pdf_sha256",
-           "issue_date", "supersedes", "superseded_by", "software_version", "recorded_utc",
-           "withdrawn_utc", "withdrawn_reason", "dcc_sha256")
 
 
-class RegisterError(RuntimeError):
-    """The register refuses an operation (conflicting content, unsupported URL)."""
+class RegisterConflict(RegisterError):
+    """Another run entered the serial first: the revision this run chose is stale.
+
+    ``keys``: the (lot, serial) of this run's certificates that no longer fit the
+    register (:meth:`Register.stale`), filled in by the caller that knows them all.
+    """
+
+    def __init__(self, message, keys=()):
+        super().__init__(message)
+        self.keys = list(keys)
 
 
 def certificate_id(lot, serial, revision):
@@ -141,132 +124,67 @@ def content_sha256(res):
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-class Dialect:
-    """What differs between database engines: placeholder style and locking."""
-
-    name = "sqlite"
-    placeholder = "?"
-    begin = "BEGIN IMMEDIATE"   # take the write lock up front (no lost updates)
-
-    def sql(self, text):
-        return text if self.placeholder == "?" else text.replace("?", self.placeholder)
-
-
-def _utc_now():
-    # the register (not the certificate) records when an entry was written
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def parse_location(loc):
-    """(dialect name, target) of a register path or URL."""
-    s = str(loc)
-    if s.startswith(("postgresql://", "postgres://")):
-        return "postgresql", s
-    if s.startswith("sqlite:///"):
-        return "sqlite", s[len("sqlite://"):]
-    if s.startswith("sqlite:"):
-        return "sqlite", s[len("sqlite:"):]
-    return "sqlite", s
-
-
 class Register:
     """The register of issued certificates.
 
     Parameters
     ----------
     location : str or path
-        SQLite file path, ``sqlite:`` URL, or (reserved) ``postgresql://`` URL.
+        SQLite file path, ``sqlite:`` URL, or ``postgresql://`` URL (no password in
+        it: PGPASSWORD or ~/.pgpass).
+    readonly : bool
+        Read only (chunk jobs pick revisions): no migration, no write.
     """
 
     def __init__(self, location, readonly=False):
-        kind, target = parse_location(location)
-        if kind == "postgresql":
-            try:
-                import psycopg  # noqa: F401
-            except ImportError:
-                raise RegisterError(
-                    "register URL is PostgreSQL but no PostgreSQL driver (psycopg) is "
-                    "installed; the schema and queries are portable, add the driver and a "
-                    "connect() here") from None
-            raise RegisterError("PostgreSQL registers are not wired up yet")
-        self.dialect = Dialect()
-        self.location = target
+        self.conn = Connection(location, readonly=readonly)
+        self.dialect = self.conn.dialect
+        self.location = self.conn.target
         self.readonly = readonly
-        if readonly:  # chunk jobs: read to pick revisions, never write (one writer per run)
-            uri = Path(target).resolve().as_uri() + "?mode=ro"
-            self.db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
-            self.db.execute("PRAGMA busy_timeout = 60000")
-            # a register not yet migrated (the issue job migrates it): its columns only
-            have = {d[0] for d in self.db.execute(
-                "SELECT * FROM certificates WHERE 1 = 0").description}
-            self._cols = tuple(c for c in COLUMNS if c in have)
-            return
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(target, timeout=60, isolation_level=None)
-        self.db.execute("PRAGMA busy_timeout = 60000")
-        self._tx(lambda: [self._x(s) for s in SCHEMA] + [self._migrate()]
-                 + [self._x("INSERT INTO register_info (name, value) SELECT ?, ? WHERE NOT "
-                            "EXISTS (SELECT 1 FROM register_info WHERE name = ?)",
-                            ("schema_version", SCHEMA_VERSION, "schema_version")),
-                    # a register migrated above now has this version's columns
-                    self._x("UPDATE register_info SET value = ? WHERE name = ?",
-                            (SCHEMA_VERSION, "schema_version"))])
-
-    def _migrate(self):
-        """Add columns missing from a register created by an earlier version (kept rows)."""
-        cur = self._x("SELECT * FROM certificates WHERE 1 = 0")   # portable: DB-API description
-        have = {d[0] for d in cur.description}
-        for col, decl in MIGRATIONS:
-            if col not in have:
-                self._x(f"ALTER TABLE certificates ADD COLUMN {col} {decl}")
-        self._x("CREATE INDEX IF NOT EXISTS certificates_pdf ON certificates (pdf_sha256)")
+        self.exists = True
+        if readonly:
+            self.exists = self.conn.dialect.has_table(self.conn.x, "certificates")
+            if not self.exists:   # nothing issued yet: every serial starts at revision 1
+                return
+            if self.conn.version() > SCHEMA_VERSION:
+                raise RegisterError(f"register {self.conn.where} has schema version "
+                                    f"{self.conn.version()}, newer than this software's "
+                                    f"{SCHEMA_VERSION}")
+            self.conn.load_columns()
+        else:
+            self.conn.migrate()
+        self._select = self.conn.select_list()
 
     # -- plumbing ---------------------------------------------------------------------------
     def _x(self, sql, params=()):
-        return self.db.execute(self.dialect.sql(sql), params)
-
-    _depth = 0
+        return self.conn.x(sql, params)
 
     def _tx(self, fn):
-        """``fn()`` in a write transaction; nested calls join the outer one."""
-        if self._depth:
-            return fn()
-        self.db.execute(self.dialect.begin)
-        self._depth += 1
-        try:
-            out = fn()
-            self.db.execute("COMMIT")
-            return out
-        except BaseException:
-            self.db.execute("ROLLBACK")
-            raise
-        finally:
-            self._depth -= 1
-
-    _cols = COLUMNS     # the columns read (fewer in a read-only, older register)
+        return self.conn.tx(fn)
 
     def _row(self, r):
-        if r is None:
-            return None
-        row = dict(zip(self._cols, r))
-        return {c: row.get(c, "" if c == "dcc_sha256" else None) for c in COLUMNS}
+        return clean_row(COLUMNS, r)
+
+    def _lock(self, lot, serial):
+        """The serial's lock, for the rest of the transaction (PostgreSQL)."""
+        self.conn.lock_serial(lot, serial)
 
     # -- queries ----------------------------------------------------------------------------
     def get(self, cid):
         """The entry of certificate ``cid`` as a dict, or None."""
-        return self._row(self._x(f"SELECT {', '.join(self._cols)} FROM certificates "
+        return self._row(self._x(f"SELECT {self._select} FROM certificates "
                                  "WHERE certificate_id = ?", (cid,)).fetchone())
 
     def by_pdf(self, pdf_sha):
         """Entries whose recorded PDF has sha256 ``pdf_sha``."""
         return [self._row(r) for r in self._x(
-            f"SELECT {', '.join(self._cols)} FROM certificates WHERE pdf_sha256 = ?",
-            (pdf_sha,)).fetchall()]
+            f"SELECT {self._select} FROM certificates WHERE pdf_sha256 = ? ORDER BY "
+            + self.dialect.order("certificate_id"), (pdf_sha,)).fetchall()]
 
     def current(self, lot, serial):
         """The latest (not superseded) entry of a serial, or None."""
         return self._row(self._x(
-            f"SELECT {', '.join(self._cols)} FROM certificates WHERE lot = ? AND serial = ? "
+            f"SELECT {self._select} FROM certificates WHERE lot = ? AND serial = ? "
             "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
 
     def entries(self, lot=None, serial=None, current_only=False):
@@ -280,10 +198,10 @@ class Register:
             params.append(serial)
         if current_only:
             where.append("superseded_by IS NULL")
-        sql = f"SELECT {', '.join(self._cols)} FROM certificates"
+        sql = f"SELECT {self._select} FROM certificates"
         if where:
             sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY lot, serial, revision"
+        sql += " ORDER BY " + self.dialect.order("lot", "serial", "revision")
         return [self._row(r) for r in self._x(sql, tuple(params)).fetchall()]
 
     # -- issuing ----------------------------------------------------------------------------
@@ -291,8 +209,11 @@ class Register:
                software_version=None, legacy_sha=None, dcc_sha=""):
         """Enter an issued certificate (idempotent for an unchanged rerun).
 
-        ``dcc_sha`` is the sha256 of its certificate.dcc.xml ('' when none was made;
-        an entry made before the DCC keeps '').
+        Parameters
+        ----------
+        dcc_sha : str
+            sha256 (hex) of the certificate's DCC (``certificate.dcc.xml``), '' when
+            it has none; kept with a new entry (an existing one keeps its own).
 
         Returns
         -------
@@ -312,6 +233,7 @@ class Register:
             raise RegisterError(f"certificate id {cid} does not match {lot}/{serial}/R{rev}")
 
         def work():
+            self._lock(lot, serial)
             row = self.get(cid)
             if row is not None:
                 if legacy_sha is not None and row["content_sha256"] == legacy_sha:
@@ -320,13 +242,14 @@ class Register:
                             "= ?", (content_sha, cid))
                     row["content_sha256"] = content_sha
                 if row["content_sha256"] != content_sha:
-                    raise RegisterError(f"{cid} is already registered with other content; "
-                                        "rerun to issue a new revision")
+                    raise RegisterConflict(f"{cid} is already registered with other content; "
+                                           "rerun to issue a new revision", [(lot, serial)])
                 return "unchanged" if row["pdf_sha256"] == pdf_sha else "pdf-differs"
             cur = self.current(lot, serial)
             if (cur["certificate_id"] if cur else None) != supersedes:
-                raise RegisterError(f"{cid}: expected to supersede {supersedes}, but the "
-                                    f"current entry is {cur and cur['certificate_id']}")
+                raise RegisterConflict(f"{cid}: expected to supersede {supersedes}, but the "
+                                       f"current entry is {cur and cur['certificate_id']}",
+                                       [(lot, serial)])
             self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (cid, lot, serial, int(rev), content_sha, pdf_sha, issue_date, supersedes,
@@ -346,6 +269,7 @@ class Register:
         still identifies a copy); ``reason`` says why (at most 2,000 characters).
         """
         def work():
+            self._lock(lot, serial)
             cur = self.current(lot, serial)
             if cur is None or cur["withdrawn_utc"]:
                 return None
@@ -357,66 +281,106 @@ class Register:
         return self._tx(work)
 
     def reverified(self, cid, software_version, code_sha256=""):
-        """Record that ``cid`` was re-verified (same statement) with this software."""
+        """Record that ``cid`` was re-verified (same statement) with this software.
+
+        Returns True when this (version, code) was not yet recorded for ``cid``.
+        """
         def work():
-            have = self._x("SELECT 1 FROM verifications WHERE certificate_id = ? AND "
-                           "software_version = ? AND code_sha256 = ?",
-                           (cid, software_version, code_sha256)).fetchone()
-            if have is None:
-                self._x("INSERT INTO verifications (certificate_id, software_version, "
-                        "code_sha256, recorded_utc) VALUES (?, ?, ?, ?)",
-                        (cid, software_version, code_sha256, _utc_now()))
-                return True
-            return False
+            cur = self._x("INSERT INTO verifications (certificate_id, software_version, "
+                          "code_sha256, recorded_utc) VALUES (?, ?, ?, ?) ON CONFLICT "
+                          "(certificate_id, software_version, code_sha256) DO NOTHING",
+                          (cid, software_version, code_sha256, _utc_now()))
+            return cur.rowcount == 1
 
         return self._tx(work)
 
     def verifications(self, cid=None):
         """Re-verifications recorded (all, or of one certificate), oldest first."""
-        sql = ("SELECT certificate_id, software_version, code_sha256, recorded_utc FROM "
-               "verifications" + (" WHERE certificate_id = ?" if cid else "")
-               + " ORDER BY recorded_utc, certificate_id, software_version")
-        cols = ("certificate_id", "software_version", "code_sha256", "recorded_utc")
-        return [dict(zip(cols, r)) for r in self._x(sql, (cid,) if cid else ()).fetchall()]
+        sql = (f"SELECT {', '.join(VERIFICATION_COLUMNS)} FROM verifications"
+               + (" WHERE certificate_id = ?" if cid else "") + " ORDER BY "
+               + self.dialect.order("recorded_utc", "certificate_id", "software_version"))
+        return [clean_row(VERIFICATION_COLUMNS, r)
+                for r in self._x(sql, (cid,) if cid else ()).fetchall()]
 
     def transaction(self, fn):
-        """Run ``fn()`` in one write transaction (all or nothing)."""
+        """Run ``fn()`` in one write transaction (all or nothing).
+
+        On PostgreSQL ``fn`` may run more than once (a serialization failure or a
+        deadlock retries the whole transaction): it must start from its own state.
+        """
         return self._tx(fn)
 
+    def stale(self, items):
+        """The certificates of a run that no longer fit the register (another run was first).
+
+        Parameters
+        ----------
+        items : iterable of tuple
+            (lot, serial, certificate_id, content_sha256, supersedes, legacy sha or None)
+            of each certificate a run is about to enter.
+
+        Returns
+        -------
+        list of tuple
+            (lot, serial) of those whose id is registered with other content, or whose
+            new id would not supersede the serial's current entry.
+        """
+        out = []
+        for lot, serial, cid, csha, sup, legacy in items:
+            row = self.get(cid)
+            if row is not None:
+                if row["content_sha256"] not in (csha, legacy):
+                    out.append((lot, serial))
+                continue
+            cur = self.current(lot, serial)
+            if (cur["certificate_id"] if cur else None) != sup:
+                out.append((lot, serial))
+        return out
+
+    def is_empty(self):
+        """Whether the register holds no certificate and no re-verification.
+
+        Returns
+        -------
+        bool
+        """
+        return (self._x("SELECT COUNT(*) FROM certificates").fetchone()[0] == 0
+                and self._x("SELECT COUNT(*) FROM verifications").fetchone()[0] == 0)
+
     # -- verification -----------------------------------------------------------------------
-    def verify_pdf(self, pdf):
+    def verify_pdf(self, pdf, dcc_path=None):
         """Check a certificate PDF against the register.
 
         Checks: the PDF's sha256 is the one recorded for its id; the embedded
         results.json (if any) has the recorded content hash and names the same
-        id; the certificate has not been superseded.
+        id and revision; the signature; when the entry records a DCC hash, the
+        ``certificate.dcc.xml`` embedded in the PDF and the one beside the PDF
+        (or ``dcc_path``) both have it; the certificate is neither superseded
+        nor withdrawn.
+
+        Parameters
+        ----------
+        pdf : path or bytes
+            The certificate PDF.
+        dcc_path : path, optional
+            The DCC file to check; default ``certificate.dcc.xml`` beside ``pdf``.
 
         Returns
         -------
         dict
-            ``ok`` (bool), ``certificate_id``, ``checks`` (list of
+            ``ok`` (bool), ``certificate_id``, ``pdf_sha256``, ``checks`` (list of
             ``{"check", "ok", "detail"}``), ``entry`` (register row or None).
         """
-        from . import cert_pdf
-
         data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
+        if dcc_path is None and not isinstance(pdf, (bytes, bytearray)):
+            dcc_path = Path(pdf).with_name(DCC_NAME)
         pdf_sha = hashlib.sha256(data).hexdigest()
         checks = []
 
         def check(name, ok, detail):
             checks.append({"check": name, "ok": bool(ok), "detail": detail})
 
-        res = None
-        try:
-            att = cert_pdf.pdf_attachments(data)
-        except Exception as e:  # not a PDF, or damaged
-            att = {}
-            check("readable PDF", False, f"cannot read the PDF: {e}")
-        if "results.json" in att:
-            try:
-                res = json.loads(att["results.json"][0])
-            except ValueError as e:
-                check("embedded results.json", False, f"not valid JSON: {e}")
+        res, att = _embedded(data, check)
         cid = res.get("certificate_id") if isinstance(res, dict) else None
         entry = self.get(cid) if cid else None
         if entry is None:
@@ -431,23 +395,10 @@ class Register:
         check("PDF hash", pdf_sha == entry["pdf_sha256"],
               "sha256 of the file matches the register" if pdf_sha == entry["pdf_sha256"]
               else f"sha256 {pdf_sha} differs from the registered {entry['pdf_sha256']}")
-        if res is not None:
-            csha = content_sha256(res)
-            check("embedded results", csha == entry["content_sha256"],
-                  "content hash of the embedded results.json matches" if csha ==
-                  entry["content_sha256"] else f"content hash {csha} differs from the "
-                  f"registered {entry['content_sha256']}")
-        else:
-            check("embedded results", False, "no results.json embedded in the PDF")
-        if isinstance(res, dict):
-            rev_ok = res.get("revision") == entry["revision"]
-            check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
-                  f"embedded revision {res.get('revision')} differs from the registered "
-                  f"{entry['revision']}")
-        for c in _dcc_checks(att, entry, None if isinstance(pdf, (bytes, bytearray))
-                             else Path(pdf)):
-            check(*c)
+        _content_checks(check, res, entry)
         check(*_signature_check(data, res))
+        if entry.get("dcc_sha256"):
+            _dcc_checks(check, entry["dcc_sha256"], att, dcc_path)
         sup, wd = entry["superseded_by"], entry.get("withdrawn_utc")
         check("current", sup is None and not wd,
               f"superseded by {sup}; this certificate is withdrawn" if sup
@@ -456,8 +407,83 @@ class Register:
         return {"ok": all(c["ok"] for c in checks), "certificate_id": entry["certificate_id"],
                 "pdf_sha256": pdf_sha, "checks": checks, "entry": entry}
 
+    # -- copy and audit ---------------------------------------------------------------------
+    def copy_from(self, source):
+        """Copy every row of register ``source`` here, values as they are (one transaction).
+
+        Parameters
+        ----------
+        source : Register
+            The register to copy (read only is enough).
+
+        Returns
+        -------
+        tuple of int
+            (certificates, re-verifications) copied, checked row by row against the
+            source after the copy.
+
+        Raises
+        ------
+        RegisterError
+            This register is not empty, or the copy differs from the source.
+        """
+        certs, vers = source.entries(), source.verifications()
+
+        def work():
+            if not self.is_empty():
+                raise RegisterError(f"register {self.conn.where} is not empty: a "
+                                    "migration only fills an empty register")
+            for e in certs:
+                self._x(f"INSERT INTO certificates ({', '.join(COLUMNS)}) VALUES "
+                        f"({', '.join('?' * len(COLUMNS))})", tuple(e[c] for c in COLUMNS))
+            for v in vers:
+                self._x(f"INSERT INTO verifications ({', '.join(VERIFICATION_COLUMNS)}) "
+                        "VALUES (?, ?, ?, ?)", tuple(v[c] for c in VERIFICATION_COLUMNS))
+
+        self._tx(work)
+        if self.entries() != certs or sorted(map(str, self.verifications())) != \
+                sorted(map(str, vers)):
+            raise RegisterError(f"register {self.conn.where}: the copy differs from the "
+                                "source after the migration")
+        return len(certs), len(vers)
+
+    def export_csv(self, out):
+        """Write the whole register as CSV (an audit).
+
+        Parameters
+        ----------
+        out : text stream
+            Where to write (opened with ``newline=""``).
+
+        Returns
+        -------
+        int
+            Lines written, header excluded.
+
+        Notes
+        -----
+        One header, then one line per certificate (``record`` = "certificate",
+        every column) and one per re-verification (``record`` = "verification":
+        certificate_id, software_version, code_sha256, recorded_utc), in the
+        register's order.
+        """
+        head = ["record", *COLUMNS, "code_sha256"]
+        w = csv.writer(out, lineterminator="\n")
+        w.writerow(head)
+        n = 0
+        for e in self.entries():
+            w.writerow(["certificate", *("" if e[c] is None else e[c] for c in COLUMNS), ""])
+            n += 1
+        for v in self.verifications():
+            row = dict.fromkeys(head, "")
+            row.update(v, record="verification")
+            w.writerow([row[h] for h in head])
+            n += 1
+        return n
+
     def close(self):
-        self.db.close()
+        """Close the connection."""
+        self.conn.close()
 
     def __enter__(self):
         return self
@@ -465,73 +491,21 @@ class Register:
     def __exit__(self, *_exc):
         self.close()
 
-
-def _dcc_checks(att, entry, pdf_path):
-    """("DCC ...", ok, detail) checks of certificate.dcc.xml against the register's
-    ``dcc_sha256``: the attachment inside the PDF and, for a PDF on disk, the file
-    beside it.  An entry without ``dcc_sha256`` (issued before the DCC) has none."""
-    want = entry.get("dcc_sha256") or ""
-    if not want:
-        return []
-    out = []
-    inner = att.get("certificate.dcc.xml")
-    if inner is None:
-        out.append(("embedded DCC", False, "no certificate.dcc.xml embedded in the PDF"))
+def _content_checks(check, res, entry):
+    """The embedded results' content hash and revision against the entry."""
+    if res is not None:
+        csha = content_sha256(res)
+        check("embedded results", csha == entry["content_sha256"],
+              "content hash of the embedded results.json matches" if csha ==
+              entry["content_sha256"] else f"content hash {csha} differs from the "
+              f"registered {entry['content_sha256']}")
     else:
-        got = hashlib.sha256(inner[0]).hexdigest()
-        out.append(("embedded DCC", got == want and inner[1] == "Alternative",
-                    "sha256 of the embedded certificate.dcc.xml matches" if got == want
-                    and inner[1] == "Alternative" else f"embedded certificate.dcc.xml: sha256 "
-                    f"{got}, relationship {inner[1]}; registered {want}, Alternative"))
-    if pdf_path is not None:
-        beside = pdf_path.with_name("certificate.dcc.xml")
-        got = hashlib.sha256(beside.read_bytes()).hexdigest() if beside.is_file() else None
-        out.append(("DCC beside the PDF", got == want,
-                    f"sha256 of {beside.name} matches" if got == want else
-                    f"{beside} is missing" if got is None else
-                    f"sha256 {got} of {beside.name} differs from the registered {want}"))
-    return out
-
-
-def _signature_check(data, res):
-    """("signature", ok, detail): the PDF signature against results.json ``signature``.
-
-    Signed: exactly the PAdES signature(s) pyHanko validates as intact, valid and
-    covering the whole file, made with the signer certificate whose sha256
-    results.json records.  Unsigned draft: no signature in the file (reported as
-    such; a draft is not an issued, signed certificate).
-    """
-    from . import cert_pdf, cert_signing
-
-    rec = (res or {}).get("signature") if isinstance(res, dict) else None
-    status = (rec or {}).get("status")
-    try:
-        sigs = cert_signing.validate_signatures(data)
-    except Exception as e:  # damaged signature dictionary, unreadable CMS
-        return "signature", False, f"cannot validate the signature: {e}"
-    if status == cert_pdf.SIGNED:
-        if not sigs:
-            return "signature", False, "results.json says signed, but the PDF has no signature"
-        bad = [s for s in sigs if not s["ok"]]
-        if bad:
-            b = bad[0]
-            return "signature", False, (f"signature {b['field']} not valid (intact "
-                                        f"{b['intact']}, valid {b['valid']}, coverage "
-                                        f"{b['coverage']})")
-        want = rec.get("certificate_sha256")
-        last = sigs[-1]
-        if last["signer"]["certificate_sha256"] != want:
-            return "signature", False, (f"signed by {last['signer']['subject']} (certificate "
-                                        f"sha256 {last['signer']['certificate_sha256']}), "
-                                        f"not the recorded signer certificate {want}")
-        return "signature", True, (f"{rec.get('level')} by {last['signer']['subject']}, "
-                                   f"signed {last['signing_time']}, covers the whole file"
-                                   + (", timestamped" if last["timestamp"] else ""))
-    if sigs:
-        return "signature", False, "the PDF carries a signature but results.json has no " \
-                                   "signed status"
-    return "signature", True, f"no signature: {status or 'no signature status'} (not signed)"
-
+        check("embedded results", False, "no results.json embedded in the PDF")
+    if isinstance(res, dict):
+        rev_ok = res.get("revision") == entry["revision"]
+        check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
+              f"embedded revision {res.get('revision')} differs from the registered "
+              f"{entry['revision']}")
 
 def register_location(cfg, results_root):
     """Where the register lives: ``cfg['register']['path']`` (path or URL).
@@ -542,6 +516,7 @@ def register_location(cfg, results_root):
     runs: the register is the laboratory's record, results folders are not.
     """
     p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
+    check_no_password(p)   # a password in config.yaml is refused before anything runs
     kind, target = parse_location(p)
     if kind != "sqlite" or Path(target).is_absolute():
         return p
@@ -558,4 +533,8 @@ def open_register(cfg, results_dir, readonly=False):
     kind, target = parse_location(loc)
     if readonly and kind == "sqlite" and not Path(target).is_file():
         return None
-    return Register(loc, readonly=readonly)
+    r = Register(loc, readonly=readonly)
+    if not r.exists:
+        r.close()
+        return None
+    return r
