@@ -515,17 +515,17 @@ def test_register_holds_the_dcc_hash_and_verify_checks_inside_and_beside(issued,
         assert e["dcc_sha256"] == hashlib.sha256(issued["xml"]).hexdigest()
         v = r.verify_pdf(d / "certificate.pdf")
         assert v["ok"], v["checks"]
-        assert {c["check"] for c in v["checks"]} >= {"embedded DCC", "DCC beside the PDF"}
+        assert {c["check"] for c in v["checks"]} >= {"DCC embedded", "DCC file"}
         copy_dir = tmp_path / "copy"
         copy_dir.mkdir()
         (copy_dir / "certificate.pdf").write_bytes(issued["pdf"])
         (copy_dir / "certificate.dcc.xml").write_bytes(issued["xml"].replace(b"UA", b"DE", 1))
         v = r.verify_pdf(copy_dir / "certificate.pdf")
         bad = [c["check"] for c in v["checks"] if not c["ok"]]
-        assert not v["ok"] and bad == ["DCC beside the PDF"]
+        assert not v["ok"] and bad == ["DCC file"]
         (copy_dir / "certificate.dcc.xml").unlink()
         assert [c["check"] for c in r.verify_pdf(copy_dir / "certificate.pdf")["checks"]
-                if not c["ok"]] == ["DCC beside the PDF"]
+                if not c["ok"]] == ["DCC file"]
 
 
 def test_old_register_gains_the_column_and_reads_read_only_before(tmp_path):
