@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from accelcal import certificate, simulate
+from accelcal import certificate, fingerprint, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -23,9 +23,13 @@ def run_snakemake(archive, results, env=None):
     assert p.returncode == 0, p.stderr[-3000:]
 
 
-def versions(results):
-    return {json.loads(p.read_text())["provenance"]["software_version"]
-            for p in Path(results).glob(f"{LOT}/*/results.json")}
+def software(results):
+    """The (software_version, templates_sha256) pairs of the lot's results.json."""
+    out = set()
+    for p in Path(results).glob(f"{LOT}/*/results.json"):
+        prov = json.loads(p.read_text())["provenance"]
+        out.add((prov["software_version"], prov["templates_sha256"]))
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -33,17 +37,18 @@ def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("repro")
     arch = base / "archive"
     truths = simulate.write_lot(arch, LOT, n_serials=2, seed=31, stand=FAST_STAND)
-    for attempt in range(3):
-        a = base / f"results-first-{attempt}"
-        b = base / f"the-other-results-folder-{attempt}"
-        run_snakemake(arch, a)
-        # a different SOURCE_DATE_EPOCH in the environment must not matter either
-        run_snakemake(arch, b, env={"SOURCE_DATE_EPOCH": "1234567890"})
-        # the software version (git describe) may move if the checkout changes between the
-        # two runs (development in progress): the property is about the same software
-        if len(versions(a) | versions(b)) == 1:
-            return base, a, b, list(truths)
-    pytest.skip("checkout kept changing between the two runs")
+    a, b = base / "results-first", base / "the-other-results-folder"
+    code_before = fingerprint.code_sha256()
+    run_snakemake(arch, a)
+    # a different SOURCE_DATE_EPOCH in the environment must not matter either
+    run_snakemake(arch, b, env={"SOURCE_DATE_EPOCH": "1234567890"})
+    # the property is about the same software: a checkout edited during the test cannot
+    # check it, and that is a failure (never a skip: a skipped check reads as a pass)
+    if fingerprint.code_sha256() != code_before or len(software(a) | software(b)) != 1:
+        pytest.fail("the checkout changed between the two runs (code, templates or VERSION): "
+                    "reproducibility could not be checked; rerun on a quiet checkout")
+    assert len(list(a.glob(f"{LOT}/*/results.json"))) == len(truths) == 2
+    return base, a, b, list(truths)
 
 
 @pytest.mark.slow

@@ -1,38 +1,73 @@
-"""A lock left by a killed run does not stop the next run (scripts/unlock_stale.py)."""
+"""A lock left by a killed run does not stop the next run (scripts/unlock_stale.py).
+
+The script works on the checkout it lies in (its ``ROOT``): the tests copy it into a
+temporary checkout of their own (a one-rule Snakefile), so the real checkout's
+``.snakemake/locks`` is never touched and a real run in the checkout cannot change
+the outcome.
+"""
+import shutil
 import subprocess
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+import pytest
+from _scripts import SCRIPTS
 
 
-def test_stale_lock_is_removed_and_live_lock_kept(tmp_path):
-    locks = ROOT / ".snakemake" / "locks"
-    locks.mkdir(parents=True, exist_ok=True)
+@pytest.fixture
+def checkout(tmp_path):
+    """A minimal checkout: scripts/unlock_stale.py, a Snakefile, a stale input lock."""
+    root = tmp_path / "checkout"
+    (root / "scripts").mkdir(parents=True)
+    shutil.copy2(SCRIPTS / "unlock_stale.py", root / "scripts" / "unlock_stale.py")
+    (root / "Snakefile").write_text('rule all:\n    input: []\n')
+    locks = root / ".snakemake" / "locks"
+    locks.mkdir(parents=True)
     fake = locks / "0.input.lock"
     fake.write_text(str(tmp_path / "some-input") + "\n")
+    return root, fake
+
+
+def unlock(root):
+    return subprocess.run([sys.executable, str(root / "scripts" / "unlock_stale.py")],
+                          cwd=root, capture_output=True, text=True, timeout=120)
+
+
+def test_stale_lock_is_removed(checkout):
+    root, fake = checkout
+    p = unlock(root)
+    assert p.returncode == 0, p.stderr
+    assert "stale" in p.stderr
+    assert not fake.exists()
+
+
+def test_no_lock_nothing_said(checkout):
+    root, fake = checkout
+    fake.unlink()
+    p = unlock(root)
+    assert p.returncode == 0 and p.stderr == ""
+
+
+# `snakemake ...` and `python scripts/run_snakemake.py ...` (make run / batch)
+@pytest.mark.parametrize("name", ["snakemake", "run_snakemake.py"])
+def test_live_lock_is_kept(checkout, tmp_path, name):
+    root, fake = checkout
+    fake_smk = tmp_path / name
+    fake_smk.write_text("import time; time.sleep(60)\n")
+    live = subprocess.Popen([sys.executable, str(fake_smk)], cwd=root)
     try:
-        p = subprocess.run([sys.executable, str(ROOT / "scripts" / "unlock_stale.py")],
-                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+        p = unlock(root)
         assert p.returncode == 0, p.stderr
-        assert "stale" in p.stderr
-        assert not fake.exists()
-        # a lock with a snakemake process running here is kept
-        locks.mkdir(parents=True, exist_ok=True)
-        fake.write_text("x\n")
-        # `snakemake ...` and `python scripts/run_snakemake.py ...` (make run / batch)
-        for name in ("snakemake", "run_snakemake.py"):
-            fake_smk = tmp_path / name
-            fake_smk.write_text("import time; time.sleep(30)\n")
-            live = subprocess.Popen([sys.executable, str(fake_smk)], cwd=ROOT)
-            try:
-                p = subprocess.run([sys.executable, str(ROOT / "scripts" / "unlock_stale.py")],
-                                   cwd=ROOT, capture_output=True, text=True, timeout=120)
-                assert p.returncode == 0
-                assert "lock kept" in p.stderr, name
-                assert fake.exists()
-            finally:
-                live.kill()
-                live.wait()
+        assert "lock kept" in p.stderr, name
+        assert fake.exists()
     finally:
-        fake.unlink(missing_ok=True)
+        live.kill()
+        live.wait()
+    # the same process running in another folder is not a run of this checkout
+    live = subprocess.Popen([sys.executable, str(fake_smk)], cwd=tmp_path)
+    try:
+        p = unlock(root)
+        assert p.returncode == 0, p.stderr
+        assert "stale" in p.stderr and not fake.exists()
+    finally:
+        live.kill()
+        live.wait()

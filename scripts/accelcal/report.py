@@ -605,4 +605,10 @@ def summary_html(ctx, cfg):
     ctx.setdefault("meta", None)
     ctx.setdefault("keys", [])
     ctx.setdefault("units", {})
+    from . import summary_table
+
+    ctx["table"] = [summary_table.table_row(r, ctx["keys"]) for r in rows]
+    ctx["filters"] = summary_table.filter_choices(ctx["table"])
+    ctx["no_flag"] = summary_table.NO_FLAG
+    ctx["units"] = {k: pretty_unit(u) for k, u in ctx["units"].items()}
     return certificate.render_summary(ctx)

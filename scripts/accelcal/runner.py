@@ -60,6 +60,10 @@ def _umask():
 
 _FILE_MODE = 0o666 & ~_umask()
 
+#: Coefficients of a serial's status and lot-summary row (their CSV columns in this order).
+SUMMARY_KEYS = ("K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
+                "lambdaT2", "k0L", "k1")
+
 
 def atomic_write(path, data: bytes):
     """Write ``data`` to ``path`` via a temporary file and rename.
@@ -301,9 +305,11 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
             "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
-            "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
-                                              "betaT1", "betaT2", "lambdaT1", "lambdaT2",
-                                              "k0L", "k1") if k in c},
+            "key": {k: c[k]["value"] for k in SUMMARY_KEYS if k in c},
+            # U (or the chi-square interval) of each, for the lot summary's rounding
+            "key_uncertainty": {k: {"U": c[k].get("U"), "k": c[k].get("k"),
+                                    "coverage_interval": c[k].get("coverage_interval")}
+                                for k in SUMMARY_KEYS if k in c},
             "notes": list(out.notes),
             "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
@@ -662,8 +668,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
         if st["status"] == "rejected":
             rejected.append({"serial": name, "reasons": st["reasons"]})
     atomic_write(out_dir / "rejected.json", json_bytes(rejected))
-    keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
-            "lambdaT2", "k0L", "k1"]
+    keys = list(SUMMARY_KEYS)
     units = {k: results_json.COEFF_UNITS[k] for k in keys}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
