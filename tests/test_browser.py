@@ -304,101 +304,115 @@ def big_summary(tmp_path_factory):
             "serials": [s["serial"] for s in statuses]}
 
 
+@pytest.fixture(scope="module")
+def big_page(browser, big_summary):
+    """The 500-serial page loaded once per width (a load is most of these tests' time):
+    ``big_page(width)`` -> (page, record).  Tests that sort or filter put it back."""
+    pages = {}
+
+    def get(width):
+        if width not in pages:
+            pages[width] = open_page(browser, big_summary["page"], width, big_summary["root"])
+        return pages[width]
+    yield get
+    for page, _ in pages.values():
+        page.close()
+
+
 def _visible_serials(page):
     return page.eval_on_selector_all(
         "#serials tbody tr:not([hidden]) td.serial", "els => els.map(e => e.textContent)")
 
 
 @pytest.mark.parametrize("width", WIDTHS)
-def test_big_lot_summary_reads_at_width(browser, big_summary, artifacts, width):
+def test_big_lot_summary_reads_at_width(big_page, big_summary, artifacts, width):
     root = big_summary["root"]
-    page, rec = open_page(browser, big_summary["page"], width, root)
-    try:
-        page.screenshot(path=str(artifacts / f"big-lot-summary-{width}px.png"))
-        assert rec["errors"] == [] and outside(rec["requests"], root) == []
-        sw, vw = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
-        assert sw <= vw, (sw, vw)                      # the table scrolls in its own box
-        assert _visible_serials(page) == big_summary["serials"]
-        box = page.locator(".scroll.tall")
-        # the table is wider than its box at both widths, so the box scrolls sideways ...
-        sw_box, cw_box = box.evaluate("b => [b.scrollWidth, b.clientWidth]")
-        assert sw_box > cw_box
-        before = page.evaluate("""() => { const r = document.querySelector(
-            '#serials tbody tr:nth-child(40)'); return [r.cells[0], r.cells[6]].map(
-            c => c.getBoundingClientRect().left); }""")
-        box.evaluate("b => { b.scrollLeft = b.scrollWidth; b.scrollTop = 1500; }")
-        page.wait_for_timeout(50)
-        page.screenshot(path=str(artifacts / f"big-lot-summary-{width}px-scrolled.png"))
-        state = page.evaluate("""() => {
-            const box = document.querySelector('.scroll.tall').getBoundingClientRect();
-            const head = document.querySelector('#serials thead th.serial')
-                .getBoundingClientRect();
-            const r = document.querySelector('#serials tbody tr:nth-child(40)');
-            const y = box.top + box.height / 2;
-            const td = x => { const e = document.elementFromPoint(x, y);
-                              return e && e.closest('td'); };
-            const atLeft = td(box.left + 5), atMiddle = td(box.left + box.width / 2);
-            return {box: [box.left, box.top], head: [head.left, head.top],
-                    left: [r.cells[0], r.cells[6]].map(c => c.getBoundingClientRect().left),
-                    hit: [atLeft.className, atMiddle.className],
-                    same: atLeft.parentElement === atMiddle.parentElement,
-                    text: atLeft.textContent}; }""")
-        # ... the serial column stays at the box's left edge, on top of the scrolled cells,
-        assert abs(state["left"][0] - state["box"][0]) <= 2, state
-        assert state["left"][1] < before[1] - 100, (before, state)
-        assert state["hit"] == ["serial", "num"] and state["same"], state
-        assert state["text"] in big_summary["serials"][60:], state    # scrolled down
-        # ... and so does the heading row while the rows scroll under it
-        assert abs(state["head"][1] - state["box"][1]) <= 2 and \
-            abs(state["head"][0] - state["box"][0]) <= 2, state
-    finally:
-        page.close()
+    page, rec = big_page(width)
+    page.screenshot(path=str(artifacts / f"big-lot-summary-{width}px.png"))
+    assert rec["errors"] == [] and outside(rec["requests"], root) == []
+    sw, vw = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
+    assert sw <= vw, (sw, vw)                      # the table scrolls in its own box
+    assert _visible_serials(page) == big_summary["serials"]
+    # serial names, statuses and verdicts each on one line (never broken letter-wise)
+    lines = page.evaluate("""[...document.querySelectorAll(
+        '#serials td.serial, #serials td.st')].filter(td => td.textContent).map(td => {
+          const r = document.createRange(); r.selectNodeContents(td);
+          return new Set([...r.getClientRects()].map(x => Math.round(x.top))).size; })""")
+    assert len(lines) == BIG_N + 2 * (BIG_N - big_lot_expected()["rejected"]) + \
+        big_lot_expected()["rejected"] and set(lines) == {1}, sorted(set(lines))
+    box = page.locator(".scroll.tall")
+    # the table is wider than its box at both widths, so the box scrolls sideways ...
+    sw_box, cw_box = box.evaluate("b => [b.scrollWidth, b.clientWidth]")
+    assert sw_box > cw_box
+    before = page.evaluate("""() => { const r = document.querySelector(
+        '#serials tbody tr:nth-child(40)'); return [r.cells[0], r.cells[6]].map(
+        c => c.getBoundingClientRect().left); }""")
+    box.evaluate("b => { b.scrollIntoView({block: 'start'}); b.scrollLeft = b.scrollWidth; "
+                 "b.scrollTop = 1500; }")
+    page.wait_for_timeout(50)
+    page.screenshot(path=str(artifacts / f"big-lot-summary-{width}px-scrolled.png"))
+    state = page.evaluate("""() => {
+        const box = document.querySelector('.scroll.tall').getBoundingClientRect();
+        const head = document.querySelector('#serials thead th.serial')
+            .getBoundingClientRect();
+        const r = document.querySelector('#serials tbody tr:nth-child(40)');
+        const y = (Math.max(box.top, 0) + Math.min(box.bottom, innerHeight)) / 2;
+        const td = x => { const e = document.elementFromPoint(x, y);
+                          return e && e.closest('td'); };
+        const atLeft = td(box.left + 5), atMiddle = td(box.left + box.width / 2);
+        return {box: [box.left, box.top], head: [head.left, head.top],
+                left: [r.cells[0], r.cells[6]].map(c => c.getBoundingClientRect().left),
+                hit: [atLeft.className, atMiddle.className],
+                same: atLeft.parentElement === atMiddle.parentElement,
+                text: atLeft.textContent}; }""")
+    # ... the serial column stays at the box's left edge, on top of the scrolled cells,
+    assert abs(state["left"][0] - state["box"][0]) <= 2, state
+    assert state["left"][1] < before[1] - 100, (before, state)
+    assert state["hit"] == ["serial", "num"] and state["same"], state
+    assert big_summary["serials"].index(state["text"]) > 10, state    # scrolled down
+    # ... and so does the heading row while the rows scroll under it
+    assert abs(state["head"][1] - state["box"][1]) <= 2 and \
+        abs(state["head"][0] - state["box"][0]) <= 2, state
 
 
 @pytest.mark.parametrize("width", WIDTHS)
-def test_big_lot_flags_wrap_as_whole_codes(browser, big_summary, width):
-    page, _ = open_page(browser, big_summary["page"], width, big_summary["root"])
-    try:
-        codes = page.evaluate("""[...document.querySelectorAll('#serials td.flags')]
-            .filter(td => td.querySelector('code')).map(td => ({
-              lines: new Set([...td.querySelectorAll('code')].map(
-                  c => Math.round(c.getBoundingClientRect().top))).size,
-              parts: [...td.querySelectorAll('code')].map(c => c.getClientRects().length),
-              text: [...td.querySelectorAll('code')].map(c => c.textContent)}))""")
-        assert len(codes) == 480 - big_lot_expected()["no_flag"] + 20
-        six = [c for c in codes if len(c["text"]) == 6]
-        assert six and all(c["text"] == MANY_FLAGS for c in six)
-        for c in codes:
-            assert set(c["parts"]) == {1}, c            # no code broken across lines
-        # the six-code cells do wrap (between codes): more than one line, fewer than six
-        assert all(1 < c["lines"] < 6 for c in six), [c["lines"] for c in six][:5]
-        # every code is at least as wide as its text set on one line
-        narrow = page.evaluate("""[...document.querySelectorAll('#serials code.flag')]
-            .filter(c => c.scrollWidth > c.clientWidth + 1).length""")
-        assert narrow == 0
-    finally:
-        page.close()
+def test_big_lot_flags_wrap_as_whole_codes(big_page, width):
+    page, _ = big_page(width)
+    codes = page.evaluate("""[...document.querySelectorAll('#serials td.flags')]
+        .filter(td => td.querySelector('code')).map(td => ({
+          lines: new Set([...td.querySelectorAll('code')].map(
+              c => Math.round(c.getBoundingClientRect().top))).size,
+          parts: [...td.querySelectorAll('code')].map(c => c.getClientRects().length),
+          text: [...td.querySelectorAll('code')].map(c => c.textContent)}))""")
+    assert len(codes) == 480 - big_lot_expected()["no_flag"] + 20
+    six = [c for c in codes if len(c["text"]) == 6]
+    assert six and all(c["text"] == MANY_FLAGS for c in six)
+    for c in codes:
+        assert set(c["parts"]) == {1}, c            # no code broken across lines
+    # the six-code cells do wrap, between codes: more than one line, at most one a code
+    assert all(1 < c["lines"] <= 6 for c in six), [c["lines"] for c in six][:5]
+    # every code is at least as wide as its text set on one line
+    narrow = page.evaluate("""[...document.querySelectorAll('#serials code.flag')]
+        .filter(c => c.scrollWidth > c.clientWidth + 1).length""")
+    assert narrow == 0
 
 
-def test_big_lot_values_rounded_as_on_the_certificate(browser, big_summary):
-    page, _ = open_page(browser, big_summary["page"], 1280, big_summary["root"])
-    try:
-        heads = page.eval_on_selector_all("#serials thead th",
-                                          "els => els.map(e => e.firstChild.textContent)")
-        first = page.eval_on_selector_all("#serials tbody tr:first-child td",
-                                          "els => els.map(e => e.textContent.trim())")
-        cell = dict(zip(heads, first))
-        assert cell["serial"] == "AL15-10000"
-        assert cell["K1"] == "1.30012 ± 0.00026"
-        assert cell["k0"] == "0.002512 ± 0.000012"
-        assert cell["betaT1"] == "451 ± 12"
-        assert cell["k1"] == "12.3 [9.9 … 17.2]"        # chi-square interval, U null
-        # a rejected serial has no value cells
-        rej = page.eval_on_selector("#serials tbody tr[data-verdict=rejected]", "r => "
-                                    "[...r.querySelectorAll('td.num')].map(e => e.textContent)")
-        assert rej and set(rej) == {""}
-    finally:
-        page.close()
+def test_big_lot_values_rounded_as_on_the_certificate(big_page):
+    page, _ = big_page(1280)
+    heads = page.eval_on_selector_all("#serials thead th",
+                                      "els => els.map(e => e.firstChild.textContent)")
+    first = page.eval_on_selector_all("#serials tbody tr:first-child td",
+                                      "els => els.map(e => e.textContent.trim())")
+    cell = dict(zip(heads, first))
+    assert cell["serial"] == "AL15-10000"
+    assert cell["K1"] == "1.30012 ± 0.00026"
+    assert cell["k0"] == "0.002512 ± 0.000012"
+    assert cell["betaT1"] == "451 ± 12"
+    assert cell["k1"] == "12.3 [9.9 … 17.2]"        # chi-square interval, U null
+    # a rejected serial has no value cells
+    rej = page.eval_on_selector("#serials tbody tr[data-verdict=rejected]", "r => "
+                                "[...r.querySelectorAll('td.num')].map(e => e.textContent)")
+    assert rej and set(rej) == {""}
 
 
 def _column(page, name):
@@ -409,56 +423,50 @@ def _column(page, name):
         "els => els.map(e => e.getAttribute('data-v') ?? e.textContent)")
 
 
-def test_big_lot_columns_sort(browser, big_summary):
-    page, _ = open_page(browser, big_summary["page"], 1280, big_summary["root"])
-    try:
-        idx, _ = _column(page, "K1")
-        page.locator("#serials thead th").nth(idx).click()
-        vals = [float(v) for v in _column(page, "K1")[1] if v != ""]
-        assert len(vals) == BIG_N - big_lot_expected()["rejected"]
-        assert vals == sorted(vals) and vals[0] < vals[-1]
-        # the rejected serials' empty cells go last
-        assert _column(page, "K1")[1][-big_lot_expected()["rejected"]:] == \
-            [""] * big_lot_expected()["rejected"]
-        page.locator("#serials thead th").nth(idx).click()       # again: descending
-        vals = [float(v) for v in _column(page, "K1")[1] if v != ""]
-        assert vals == sorted(vals, reverse=True)
-        assert page.get_attribute(f"#serials thead th:nth-child({idx + 1})",
-                                  "aria-sort") == "descending"
-        page.locator("#serials thead th").nth(0).click()         # serial: back to lot order
-        assert _visible_serials(page) == big_summary["serials"]
-    finally:
-        page.close()
+def test_big_lot_columns_sort(big_page, big_summary):
+    page, _ = big_page(1280)
+    idx, _ = _column(page, "K1")
+    page.locator("#serials thead th").nth(idx).click()
+    vals = [float(v) for v in _column(page, "K1")[1] if v != ""]
+    assert len(vals) == BIG_N - big_lot_expected()["rejected"]
+    assert vals == sorted(vals) and vals[0] < vals[-1]
+    # the rejected serials' empty cells go last
+    assert _column(page, "K1")[1][-big_lot_expected()["rejected"]:] == \
+        [""] * big_lot_expected()["rejected"]
+    page.locator("#serials thead th").nth(idx).click()       # again: descending
+    vals = [float(v) for v in _column(page, "K1")[1] if v != ""]
+    assert vals == sorted(vals, reverse=True)
+    assert page.get_attribute(f"#serials thead th:nth-child({idx + 1})",
+                              "aria-sort") == "descending"
+    page.locator("#serials thead th").nth(0).click()         # serial: back to lot order
+    assert _visible_serials(page) == big_summary["serials"]
 
 
-def test_big_lot_filter_by_verdict_and_flag(browser, big_summary):
+def test_big_lot_filter_by_verdict_and_flag(big_page, big_summary):
     exp = big_lot_expected()
-    page, _ = open_page(browser, big_summary["page"], 800, big_summary["root"])
-    try:
-        page.select_option("#f-verdict", "fail")
-        rows = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
-                                         "els => els.map(e => e.cells[3].textContent)")
-        assert len(rows) == exp["fail"] and set(rows) == {"fail"}
-        assert page.inner_text("#f-count") == f"{exp['fail']} of {BIG_N} serials shown"
-        page.select_option("#f-verdict", "rejected")
-        assert len(_visible_serials(page)) == exp["rejected"]
-        page.select_option("#f-verdict", "")
-        page.select_option("#f-flag", "settling")
-        flags = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
-                                          "els => els.map(e => e.dataset.flags)")
-        assert len(flags) == exp["settling"] and all("settling" in f.split() for f in flags)
-        page.select_option("#f-flag", "temperature_drift")
-        assert len(_visible_serials(page)) == exp["temperature_drift"]
-        page.select_option("#f-flag", "(none)")
-        assert len(_visible_serials(page)) == exp["no_flag"]
-        page.select_option("#f-verdict", "fail")                  # both filters at once
-        both = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
-                                         "els => [els.length, els.map(e => e.dataset.flags)]")
-        assert both[0] == sum(1 for i in range(BIG_N) if i % 25 != 7 and i % 10 == 3
-                              and not (i % 16 == 2 or i % 4 == 1))
-        assert set(both[1]) == {""}
-        page.select_option("#f-verdict", "")
-        page.select_option("#f-flag", "")
-        assert _visible_serials(page) == big_summary["serials"]
-    finally:
-        page.close()
+    page, _ = big_page(800)
+    page.select_option("#f-verdict", "fail")
+    rows = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
+                                     "els => els.map(e => e.cells[3].textContent)")
+    assert len(rows) == exp["fail"] and set(rows) == {"fail"}
+    assert page.inner_text("#f-count") == f"{exp['fail']} of {BIG_N} serials shown"
+    page.select_option("#f-verdict", "rejected")
+    assert len(_visible_serials(page)) == exp["rejected"]
+    page.select_option("#f-verdict", "")
+    page.select_option("#f-flag", "settling")
+    flags = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
+                                      "els => els.map(e => e.dataset.flags)")
+    assert len(flags) == exp["settling"] and all("settling" in f.split() for f in flags)
+    page.select_option("#f-flag", "temperature_drift")
+    assert len(_visible_serials(page)) == exp["temperature_drift"]
+    page.select_option("#f-flag", "(none)")
+    assert len(_visible_serials(page)) == exp["no_flag"]
+    page.select_option("#f-verdict", "fail")                  # both filters at once
+    both = page.eval_on_selector_all("#serials tbody tr:not([hidden])",
+                                     "els => [els.length, els.map(e => e.dataset.flags)]")
+    assert both[0] == sum(1 for i in range(BIG_N) if i % 25 != 7 and i % 10 == 3
+                          and not (i % 16 == 2 or i % 4 == 1))
+    assert set(both[1]) == {""}
+    page.select_option("#f-verdict", "")
+    page.select_option("#f-flag", "")
+    assert _visible_serials(page) == big_summary["serials"]

@@ -1,6 +1,7 @@
 """End-to-end: Snakemake on a simulated archive with two lots; output contract."""
 import csv
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -47,7 +48,8 @@ def test_every_lot_and_serial_has_its_outputs(done):
         assert rej == []
         rows = list(csv.DictReader(open(d / "lot-summary.csv")))
         assert [r["serial"] for r in rows] == list(tr)
-        assert (d / "lot-summary.html").read_text().count("<tr>") >= len(tr)
+        html = (d / "lot-summary.html").read_text()
+        assert re.findall(r'<td class="serial">([^<]*)</td>', html) == list(tr)
         for s in tr:
             r = json.loads((d / s / "results.json").read_text())
             # an OA-only lot leaves deltaP "not assessed": the documented addition to v1
