@@ -66,8 +66,9 @@ lint: env
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/snakefmt --check Snakefile workflow/rules
 
-# make bench                 N = 100 200 500, lots grouping (20 lots x 3 vs 1 x 60), lot.yaml of
-#                            1,000 / 5,000 / 10,000 serials (about 15 minutes on 2 cores)
+# make bench                 marginal cost per serial (slope N -> 2N, N = 125 250 500) and fixed
+#                            cost (one-serial runs) apart, lots grouping (20 lots x 3 vs 1 x 60),
+#                            lot.yaml of 1,000 / 5,000 / 10,000 serials (about 20 min on 2 cores)
 # BENCH_N="20 40" make bench  quick mode; BENCH_ARGS="--breakdown 0 --grouping 0 --lotyaml" skips
 bench: env
 	$(PY) scripts/benchmark.py $(BENCH_ARGS)
