@@ -5,7 +5,6 @@ We run as root, so permission bits prove nothing: the archive tests compare the
 sha256 of every file (and the list of files and folders) before and after, and
 an audit hook records every write-type file operation of the process.
 """
-import hashlib
 import json
 import os
 import signal
@@ -18,6 +17,7 @@ import jsonschema
 import pytest
 import yaml
 from _contracts import spec_schema  # noqa: E402
+from _shared import corrupt_first_cycle
 
 from accelcal import pipeline, runner, serial, simulate
 
@@ -33,22 +33,6 @@ def load_cfg():
 def snakemake_cmd(arch, res, *extra):
     return [SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config", f"archive={arch}",
             f"results={res}", *extra]
-
-
-def tree_state(root):
-    """{relative path: sha256 or 'dir'} of everything under root."""
-    out = {}
-    for p in sorted(Path(root).rglob("*")):
-        rel = p.relative_to(root).as_posix()
-        out[rel] = "dir" if p.is_dir() else hashlib.sha256(p.read_bytes()).hexdigest()
-    return out
-
-
-def corrupt_first_cycle(lot_dir, serial):
-    p = lot_dir / serial / "tumble" / "OA" / "T+20" / "cycle1.csv"
-    lines = p.read_text().split("\n")
-    lines[10] = lines[10].replace(",FS,", ",FS,x")
-    p.write_text("\n".join(lines))
 
 
 # --- archive never written -------------------------------------------------------------------
@@ -80,23 +64,13 @@ def _audit(event, args):
 sys.addaudithook(_audit)
 
 
-def test_pipeline_on_read_only_archive_changes_nothing(tmp_path):
-    arch = tmp_path / "archive"
-    truths = simulate.write_lot(arch, "LRO-1", n_serials=2, seed=41, stand=FAST_STAND)
-    corrupt_first_cycle(arch / "LRO-1", list(truths)[1])
-    before = tree_state(arch)
-    subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
-    try:
-        p = subprocess.run(snakemake_cmd(arch, tmp_path / "results"), cwd=ROOT,
-                           capture_output=True, text=True, timeout=600)
-    finally:
-        subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
-    assert p.returncode == 0, p.stderr[-3000:]
-    assert tree_state(arch) == before          # same files, same bytes, nothing added
-    res = tmp_path / "results" / "LRO-1"
-    s_good, s_bad = list(truths)
-    assert (res / s_good / "certificate.pdf").exists()
-    assert [r["serial"] for r in json.loads((res / "rejected.json").read_text())] == [s_bad]
+def test_pipeline_on_read_only_archive_changes_nothing(shared_run):
+    """The session's shared run (conftest.py) had its archive read-only: lot LRO-1."""
+    assert shared_run["archive_after"] == shared_run["archive_before"]   # same files, bytes
+    ro = shared_run["readonly"]
+    res = shared_run["results"] / ro["lot"]
+    assert (res / ro["good"] / "certificate.pdf").exists()
+    assert [r["serial"] for r in json.loads((res / "rejected.json").read_text())] == [ro["bad"]]
 
 
 # --- one bad serial never stops the others ---------------------------------------------------

@@ -762,6 +762,9 @@ def test_folder_named_like_the_register_is_a_lot(tmp_path):
     assert [p.name for p in archive.discover_lots(tmp_path)] == ["L1", "register.sqlite"]
 
 
+# a Snakemake run of its own: make test-slow; the fast suite runs a lot folder named
+# 'Lot [7] {x} é' (spaces, brackets, braces, non-ASCII) in test_issuance.py's odd_archive
+@pytest.mark.slow
 def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LS-1", n_serials=1, seed=21, stand=FAST_STAND)

@@ -8,6 +8,7 @@ go with the grouping.  Run through Snakemake with one serial per batch job.
 """
 from __future__ import annotations
 
+import io
 import json
 import re
 import shutil
@@ -20,7 +21,7 @@ import pytest
 import yaml
 from _contracts import spec_schema
 
-from accelcal import batches, simulate
+from accelcal import batches, runner, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -34,7 +35,9 @@ def flags_of(res, serial):
     return [f for f in r["quality_flags"] if f["code"] == "identical_data"]
 
 
-def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_path):
+def copied_lot(tmp_path):
+    """A lot of 3 serials listed (a 4th simulated, listed later) whose last serial's folder
+    is a copy of the first's, a config of one serial per batch job, and the plan."""
     arch, res = tmp_path / "archive", tmp_path / "results"
     truths = simulate.write_lot(arch, LOT, n_serials=4, seed=4242, stand=FAST_STAND)
     first, middle, last, extra = sorted(truths)
@@ -52,10 +55,35 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
     shutil.copytree(arch / LOT / first, arch / LOT / last)
     cfgfile = tmp_path / "batch.yaml"
     cfgfile.write_text("batch:\n  serials_per_job: 1\n  min_jobs: 1\n")
-
-    # the plan puts each serial in a batch of its own, and every batch carries the lot
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     cfg["batch"] = {"serials_per_job": 1, "min_jobs": 1}
+    return arch, res, (first, middle, last, extra), list_serials, cfgfile, cfg
+
+
+def test_copy_between_serials_of_different_batches_is_flagged_on_both_in_process(tmp_path):
+    """The plan and the batch jobs' work in-process (the Snakemake run is the slow test
+    below): each serial in a batch of its own, every batch carries the lot's list of
+    serials with data, and the copy is flagged on both serials, not on the third."""
+    arch, res, (first, middle, last, _), _, _, cfg = copied_lot(tmp_path)
+    p = batches.plan(arch, res, cfg)
+    assert [[e["serial"] for _, e in b] for b in p["batches"]] == [[first], [middle], [last]]
+    for i in range(3):
+        (g,) = batches.batch_groups(p, i)
+        assert g["data_serials"] == [first, middle, last]
+        runner.run_batch([g], cfg, res, log=io.StringIO())
+    n_files = sum(1 for _ in (arch / LOT / first).rglob("*.csv"))
+    for s, other in ((first, last), (last, first)):
+        (f,) = flags_of(res, s)
+        assert f"{n_files} data files of {s} are byte-identical to files of serial {other}" \
+            in f["message"], f["message"]
+    assert flags_of(res, middle) == []
+
+
+@pytest.mark.slow
+def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_path):
+    """Through Snakemake, one serial per batch job (3 jobs, then a rerun)."""
+    arch, res, (first, middle, last, extra), list_serials, cfgfile, cfg = copied_lot(tmp_path)
+    # the plan puts each serial in a batch of its own, and every batch carries the lot
     p = batches.plan(arch, res, cfg)
     assert [[e["serial"] for _, e in b] for b in p["batches"]] == [[first], [middle], [last]]
     for i in range(3):

@@ -447,6 +447,9 @@ def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypa
     assert "no data folder S-3/" in p["lots"][0]["rejects"]["S-3"][0]["message"]
 
 
+# long (4 Snakemake runs): make test-slow; the same register behaviour is tested in-process
+# (test_register.py, test_withdrawn_certificate_fails_verification_and_comes_back_...)
+@pytest.mark.slow
 def test_a_serial_rejected_on_a_later_run_has_its_certificate_withdrawn_then_reissued(tmp_path):
     """Data corrected the wrong way: the rerun rejects the serial, deletes its certificate
     and marks the registered one withdrawn (with the reason), so a kept copy no longer

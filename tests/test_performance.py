@@ -258,6 +258,10 @@ def test_deflate_finisher_keeps_the_content_and_reproducibility():
     assert content["/Filter"] == "/FlateDecode"
 
 
+def lot_names(lot_dir):
+    return [e["serial"] for e in yaml.safe_load((lot_dir / "lot.yaml").read_text())["serials"]]
+
+
 def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
     """Dry runs of 7 serials: 3 a job -> 3 jobs; 25 a job but min_jobs 2 -> 2; min_jobs 1 -> 1."""
     arch = tmp_path / "archive"
@@ -276,9 +280,19 @@ def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
         line = next(ln for ln in text.splitlines() if ln.startswith("calibrate_batch"))
         return int(line.split()[1])
 
+    # the workflow's DAG once (a dry run is a Snakemake start); the plan it is built from
+    # in-process for all three settings
     assert n_chunks({"serials_per_job": 3, "min_jobs": 2}) == 3
-    assert n_chunks({"serials_per_job": 25, "min_jobs": 2}) == 2
-    assert n_chunks({"serials_per_job": 25, "min_jobs": 1}) == 1
+    from accelcal import batches
+
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    for batch, n in (({"serials_per_job": 3, "min_jobs": 2}, 3),
+                     ({"serials_per_job": 25, "min_jobs": 2}, 2),
+                     ({"serials_per_job": 25, "min_jobs": 1}, 1)):
+        plan = batches.plan(arch, tmp_path / "res", {**cfg, "batch": batch})
+        assert len(plan["batches"]) == n, batch
+        assert sorted(e["serial"] for b in plan["batches"] for _, e in b) == \
+            sorted(lot_names(arch / "LPERF-7"))
 
 
 def test_atomic_write_gives_ordinary_file_mode(tmp_path):

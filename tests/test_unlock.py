@@ -32,9 +32,22 @@ def unlock(root):
                           cwd=root, capture_output=True, text=True, timeout=120)
 
 
-def test_stale_lock_is_removed(checkout):
+def fake_run(tmp_path, name, cwd):
+    """A process whose command line names ``name`` (snakemake / run_snakemake.py), in ``cwd``."""
+    script = tmp_path / name
+    script.write_text("import time; time.sleep(60)\n")
+    return subprocess.Popen([sys.executable, str(script)], cwd=cwd)
+
+
+def test_stale_lock_is_removed(checkout, tmp_path):
     root, fake = checkout
-    p = unlock(root)
+    # a run in another folder is not a run of this checkout: the lock is still stale
+    other = fake_run(tmp_path, "snakemake", tmp_path)
+    try:
+        p = unlock(root)
+    finally:
+        other.kill()
+        other.wait()
     assert p.returncode == 0, p.stderr
     assert "stale" in p.stderr
     assert not fake.exists()
@@ -51,23 +64,12 @@ def test_no_lock_nothing_said(checkout):
 @pytest.mark.parametrize("name", ["snakemake", "run_snakemake.py"])
 def test_live_lock_is_kept(checkout, tmp_path, name):
     root, fake = checkout
-    fake_smk = tmp_path / name
-    fake_smk.write_text("import time; time.sleep(60)\n")
-    live = subprocess.Popen([sys.executable, str(fake_smk)], cwd=root)
+    live = fake_run(tmp_path, name, root)
     try:
         p = unlock(root)
-        assert p.returncode == 0, p.stderr
-        assert "lock kept" in p.stderr, name
-        assert fake.exists()
     finally:
         live.kill()
         live.wait()
-    # the same process running in another folder is not a run of this checkout
-    live = subprocess.Popen([sys.executable, str(fake_smk)], cwd=tmp_path)
-    try:
-        p = unlock(root)
-        assert p.returncode == 0, p.stderr
-        assert "stale" in p.stderr and not fake.exists()
-    finally:
-        live.kill()
-        live.wait()
+    assert p.returncode == 0, p.stderr
+    assert "lock kept" in p.stderr, name
+    assert fake.exists()

@@ -107,6 +107,8 @@ def small_study():
     return agg["main"], results
 
 
+# the small study (about 10 s on 2 idle cores): make test-slow, CI runs it
+@pytest.mark.slow
 def test_small_study_coverage_and_bias(small_study):
     """16 serials of the rich scenario (all extensions on).
 
@@ -128,6 +130,8 @@ def test_small_study_coverage_and_bias(small_study):
     assert c["k0"]["bias"] < -50e-6
 
 
+# the small study (about 10 s on 2 idle cores): make test-slow, CI runs it
+@pytest.mark.slow
 def test_small_study_counts_flag_codes(small_study):
     a, results = small_study
     assert set(vs.KNOWN_FLAGS) <= set(a["flags"])
@@ -136,6 +140,8 @@ def test_small_study_counts_flag_codes(small_study):
     assert all(0.0 <= v <= 1.0 for v in a["flags"].values())
 
 
+# the small study (about 10 s on 2 idle cores): make test-slow, CI runs it
+@pytest.mark.slow
 def test_small_study_coverage_factor_and_flag_rate(small_study):
     """Issue 11: k from each coefficient's distribution.  delta/M (fixture alignment,
     rectangular, dominant) get k near p*sqrt(3) = 1.65, the many-source K1, K3, betaT

@@ -10,13 +10,10 @@ import jsonschema
 import pytest
 from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
 
-from accelcal import simulate
-
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 # what `make run` / `make batch` run: snakemake's command line, ended at once
 RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
-FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 
 
 def run_snakemake(archive, results, *extra):
@@ -26,15 +23,9 @@ def run_snakemake(archive, results, *extra):
 
 
 @pytest.fixture(scope="module")
-def done(tmp_path_factory):
-    base = tmp_path_factory.mktemp("wf")
-    arch = base / "archive"
-    t1 = simulate.write_lot(arch, "LA-1", n_serials=2, seed=21, stand=FAST_STAND)
-    t2 = simulate.write_lot(arch, "LB-2", n_serials=1, seed=22,
-                            stand={**FAST_STAND, "mounts": ["OA"], "ramp": False})
-    p = run_snakemake(arch, base / "results")
-    assert p.returncode == 0, p.stderr[-3000:]
-    return base, {"LA-1": t1, "LB-2": t2}
+def done(shared_run):
+    """The session's shared run (conftest.py): lots LA-1 and LB-2 are this module's."""
+    return shared_run["base"], shared_run["truths"]
 
 
 def test_every_lot_and_serial_has_its_outputs(done):
