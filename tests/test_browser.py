@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import runner, simulate, trends
+from accelcal import simulate
+from accelcal.issuance import trends
+from accelcal.run import issue_job
+from accelcal.run.job_files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -75,8 +78,8 @@ def results(tmp_path_factory):
     meta = yaml.safe_load(y.read_text())
     serials = [s["serial"] for s in meta["serials"]]
     out = res / "LP-00"
-    runner.run_chunk(arch / "LP-00", out, serials, cfg, out / ".chunks" / "chunk0.json")
-    runner.lot_summary(arch / "LP-00", out, [out / ".chunks" / "chunk0.json"], cfg)
+    issue_job.run_chunk(arch / "LP-00", out, serials, cfg, out / ".chunks" / "chunk0.json")
+    issue_job.lot_summary(arch / "LP-00", out, [out / ".chunks" / "chunk0.json"], cfg)
     rng = np.random.default_rng(5)
     lots, dates = ["LP-00"], {"LP-00": str(meta["test_date"])}
     for i in range(1, 12):
@@ -98,7 +101,7 @@ def results(tmp_path_factory):
         dates[lot] = f"2026-12-{i + 1:02d}"
     trends.write_trends([res / lot / "lot-summary.csv" for lot in lots], dates,
                         res / "trends.csv", res / "trends.html",
-                        lab=cfg["laboratory"])
+                        lab=cfg["laboratory"], write=atomic_write)
     return {"root": res, "serials": serials, "lots": lots}
 
 
@@ -288,7 +291,7 @@ def big_lot_expected():
 
 @pytest.fixture(scope="module")
 def big_summary(tmp_path_factory):
-    """lot-summary.html of a 500-serial lot written by runner.write_lot_summary."""
+    """lot-summary.html of a 500-serial lot written by issue_job.write_lot_summary."""
     base = tmp_path_factory.mktemp("big")
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     rng = np.random.default_rng(500)
@@ -298,7 +301,7 @@ def big_summary(tmp_path_factory):
             "serials": [{"serial": s["serial"], "sense_resistor_ohm": 1000.0}
                         for s in statuses]}
     out = base / BIG_LOT
-    runner.write_lot_summary(base / "archive" / BIG_LOT, out, meta,
+    issue_job.write_lot_summary(base / "archive" / BIG_LOT, out, meta,
                              {s["serial"]: s for s in statuses}, [], cfg)
     return {"root": base, "page": out / "lot-summary.html",
             "serials": [s["serial"] for s in statuses]}

@@ -21,7 +21,8 @@ import pytest
 import yaml
 from _contracts import spec_schema
 
-from accelcal import batches, runner, simulate
+from accelcal import simulate
+from accelcal.run import batch_job, batches
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -70,7 +71,7 @@ def test_copy_between_serials_of_different_batches_is_flagged_on_both_in_process
     for i in range(3):
         (g,) = batches.batch_groups(p, i)
         assert g["data_serials"] == [first, middle, last]
-        runner.run_batch([g], cfg, res, log=io.StringIO())
+        batch_job.run_batch([g], cfg, res, log=io.StringIO())
     n_files = sum(1 for _ in (arch / LOT / first).rglob("*.csv"))
     for s, other in ((first, last), (last, first)):
         (f,) = flags_of(res, s)
