@@ -29,6 +29,17 @@ POOL_PARTS = 2          # simulation processes
 SEED = 20261207
 LOT_PREFIX = "LBENCH"
 
+#: the targets (docs/performance.md, "The benchmark"; 2 cores)
+TARGETS = {
+    "slope_over_ref": 0.6,          # marginal wall per serial <= 0.6 x reference render
+    "fixed_s": 8.0,                 # a run of one serial, wall s
+    "noop_s": 5.0,                  # no-op rerun of the 500-serial lot
+    "noop_at_n": 500,               # ... the size that target is defined at
+    "peak_rss_MB": 600.0,           # largest single process, largest N
+    "grouping": 1.15,               # T(20 lots x 3) / T(1 lot x 60)   (issue 12)
+    "lotyaml_linear": 1.5,          # slope ratio of T(listed serials): 1 linear, ~2.5 quadratic
+}
+
 # --------------------------------------------------------------------------- reference
 REF_CSS = ("@page { size: A4; margin: 20mm } body { font-family: sans-serif; font-size: 8pt } "
            "table { border-collapse: collapse; width: 100% } "
@@ -56,7 +67,13 @@ def _ref_table(tag, rows=40):
 
 
 def reference_html():
-    """The reference document: 3 A4 pages, a 40-row table twice, 4 plots of 2,000 points."""
+    """The reference document: 3 A4 pages, a 40-row table twice, 4 plots of 2,000 points.
+
+    Returns
+    -------
+    str
+        The HTML of the reference document.
+    """
     return (f"<html><head><style>{REF_CSS}</style></head><body><h2>Reference document</h2>"
             f"<p>{'Lorem ipsum dolor sit amet. ' * 4}</p>{_ref_table('A')}"
             f"<h1>Second table</h1>{_ref_table('B')}<h1>Plots</h1><div class=plots>"
@@ -64,7 +81,18 @@ def reference_html():
 
 
 def reference_render(repeats=3):
-    """Median wall time (s) of ``repeats`` warm renders of the reference document."""
+    """Median wall time (s) of ``repeats`` warm renders of the reference document.
+
+    Parameters
+    ----------
+    repeats : int
+        Timed renders after one warm-up.
+
+    Returns
+    -------
+    dict
+        ``median_s``, ``times_s``, ``cpu_median_s`` (s) and ``pages``.
+    """
     import io
 
     import weasyprint
@@ -93,7 +121,13 @@ def reference_render(repeats=3):
 
 
 def measure_reference():
-    """Run :func:`reference_render` in a fresh interpreter (no state shared with us)."""
+    """Run :func:`reference_render` in a fresh interpreter (no state shared with us).
+
+    Returns
+    -------
+    dict
+        :func:`reference_render`'s result.
+    """
     out = subprocess.run([sys.executable, __file__, "--reference-only"], capture_output=True,
                          text=True, check=True, cwd=ROOT)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -108,7 +142,20 @@ STAGES = (("accelcal.run.serial", "measure", "ingest + solve + T-models + stabil
 
 
 def breakdown(lot_dir, k):
-    """CPU seconds per serial of each stage, in one warm process (like a chunk job)."""
+    """CPU seconds per serial of each stage, in one warm process (like a chunk job).
+
+    Parameters
+    ----------
+    lot_dir : str or Path
+        A lot of at least ``k + 1`` serials.
+    k : int
+        Serials timed (after one warm-up serial).
+
+    Returns
+    -------
+    dict
+        ``serials``, ``total_cpu_s`` and ``stages`` ({stage: CPU s per serial}).
+    """
     import importlib
     import tempfile
 
@@ -156,6 +203,20 @@ def measure_breakdown(lot_dir, k, parallel=1):
     difference to one alone is what the cores' sharing (caches, memory bandwidth,
     SMT siblings) adds to a serial's CPU time in a run.  Returns the mean of the
     processes (``runs``: each one's result).
+
+    Parameters
+    ----------
+    lot_dir : str or Path
+        As :func:`breakdown`.
+    k : int
+        As :func:`breakdown`.
+    parallel : int
+        Processes at once (1 or 2).
+
+    Returns
+    -------
+    dict
+        :func:`breakdown`'s result (the mean of the processes; ``runs``: each one's).
     """
     cmd = [sys.executable, __file__, "--breakdown-only", str(lot_dir), str(k)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
@@ -185,6 +246,16 @@ def batch_accounting(results):
     ``run_batch`` (all serials, the first one of each job with its imports included),
     summed over the jobs; the rest of a run's CPU time is interpreter start-up of the
     jobs, Snakemake and the issue job (register, summaries, trends).
+
+    Parameters
+    ----------
+    results : Path
+        A run's results root.
+
+    Returns
+    -------
+    dict
+        ``jobs``, ``processed`` and ``batch_cpu_s`` (s).
     """
     jobs = processed = 0
     cpu = 0.0
@@ -222,7 +293,21 @@ def _simulate_part(args):
 
 
 def ensure_pool(work, n_needed):
-    """Simulated serials for every lot of the benchmark; reused when still valid."""
+    """Simulated serials for every lot of the benchmark; reused when still valid.
+
+    Parameters
+    ----------
+    work : Path
+        The benchmark's work folder.
+    n_needed : int
+        Serials the benchmark needs.
+
+    Returns
+    -------
+    tuple
+        ``(pool, serials, simulate_s)``: the pool folder, its serials (interleaved parts)
+        and the seconds spent simulating (0 when reused).
+    """
     import yaml
 
     pool = work / "pool"
@@ -255,7 +340,24 @@ def ensure_pool(work, n_needed):
 
 
 def build_lot(pool, serials, archive, lot):
-    """Lot folder of ``serials`` (hard links into the pool) and its lot.yaml."""
+    """Lot folder of ``serials`` (hard links into the pool) and its lot.yaml.
+
+    Parameters
+    ----------
+    pool : Path
+        The simulated pool (:func:`ensure_pool`).
+    serials : list of dict
+        The lot's serials (pool entries).
+    archive : Path
+        Archive root.
+    lot : str
+        Lot id (and folder name).
+
+    Returns
+    -------
+    Path
+        The lot folder.
+    """
     lot_dir = archive / lot
     lot_dir.mkdir(parents=True, exist_ok=True)
     for s in serials:
@@ -269,6 +371,17 @@ def build_lot(pool, serials, archive, lot):
 
 
 def write_lot_yaml(lot_dir, lot, serials):
+    """Write ``lot_dir/lot.yaml`` listing ``serials`` (atomically).
+
+    Parameters
+    ----------
+    lot_dir : Path
+        Lot folder.
+    lot : str
+        Lot id.
+    serials : list of dict
+        Pool entries (``serial``, ``sense_resistor_ohm``).
+    """
     from accelcal import simulate
 
     text = simulate.lot_yaml_text(lot, [(s["serial"], s["sense_resistor_ohm"]) for s in serials],
@@ -297,6 +410,21 @@ def run_measured(cmd, cwd, sample_s=0.1):
     Also the CPU time the *other* processes of the machine used meanwhile
     (``others_cpu_s``, from /proc/stat) and the hypervisor's steal time: the
     load a shared machine put on the measurement.
+
+    Parameters
+    ----------
+    cmd : list of str
+        Command line.
+    cwd : Path
+        Its working folder.
+    sample_s : float
+        RSS sampling period, s.
+
+    Returns
+    -------
+    dict
+        ``wall_s``, ``cpu_s``, ``others_cpu_s``, ``steal_s`` (s), ``peak_rss_MB``,
+        ``peak_tree_rss_MB``, ``returncode``, ``output``.
     """
     import psutil
 
@@ -356,139 +484,70 @@ def run_measured(cmd, cwd, sample_s=0.1):
 
 def snakemake_cmd(archive, results, cores):
     # what `make batch` runs (scripts/run_snakemake.py: snakemake, ended at once)
+    """The pipeline's command line (what ``make batch`` runs).
+
+    Parameters
+    ----------
+    archive : Path
+        Archive root.
+    results : Path
+        Results root.
+    cores : int
+        ``--cores``.
+
+    Returns
+    -------
+    list of str
+    """
     return [sys.executable, str(ROOT / "scripts" / "run_snakemake.py"), "--cores", str(cores),
             "--quiet", "rules", "--config", f"archive={archive}", f"results={results}"]
 
 
 def output_mtimes(results, lot):
+    """Modification times of a lot's results.json files.
+
+    Parameters
+    ----------
+    results : Path
+        Results root.
+    lot : str
+        Lot folder.
+
+    Returns
+    -------
+    dict
+        {serial: st_mtime_ns}.
+    """
     d = results / lot
     return {p.parent.name: p.stat().st_mtime_ns for p in d.glob("*/results.json")}
 
 
 def changed(before, after):
+    """Serials whose results.json was rewritten between two :func:`output_mtimes`.
+
+    Parameters
+    ----------
+    before : dict
+        Earlier mtimes.
+    after : dict
+        Later mtimes.
+
+    Returns
+    -------
+    list of str
+    """
     return sorted(s for s, m in after.items() if before.get(s) != m)
 
 
-# --------------------------------------------------------------------------- issue 12
-def bench_grouping(pool, serials, work, cores, log, lots=20, per_lot=3):
-    """T(``lots`` lots of ``per_lot`` serials) / T(1 lot of the same serials) (issue 12)."""
-    n = lots * per_lot
-    out = {}
-    for kind in ("one_lot", "many_lots"):
-        base = work / f"grouping-{kind}"
-        if base.exists():
-            shutil.rmtree(base)
-        archive, results = base / "archive", base / "results"
-        if kind == "one_lot":
-            build_lot(pool, serials[:n], archive, f"{LOT_PREFIX}-G1")
-        else:
-            for k in range(lots):
-                build_lot(pool, serials[k * per_lot:(k + 1) * per_lot], archive,
-                          f"{LOT_PREFIX}-G{k + 1:02d}")
-        r = run_measured(snakemake_cmd(archive, results, cores), ROOT)
-        if r["returncode"] != 0:
-            raise SystemExit(f"pipeline failed ({kind}):\n{r['output'][-4000:]}")
-        r["n_results"] = len(list(results.glob("*/*/results.json")))
-        r["jobs"] = r["output"].count("Rule: calibrate_batch")
-        r.pop("output")
-        out[kind] = r
-        log(f"grouping: {kind}: {r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU, "
-            f"{r['jobs']} batch jobs, {r['n_results']} results.json")
-    out["ratio"] = out["many_lots"]["wall_s"] / out["one_lot"]["wall_s"]
-    out["cpu_ratio"] = out["many_lots"]["cpu_s"] / out["one_lot"]["cpu_s"]
-    out["lots"], out["per_lot"] = lots, per_lot
-    return out
-
-
-def bench_lotyaml(pool, serials, work, cores, log, sizes=(1000, 5000, 10000), with_data=4,
-                  repeats=3):
-    """A lot.yaml listing N serials of which ``with_data`` have data folders (issue 12).
-
-    The others are rejected from lot.yaml alone ("no data folder"), so the
-    run's work is the same; what grows with N is reading and checking lot.yaml
-    (once per run) and the lot's summary.  Measured: the full run, the no-op
-    rerun (DAG only), and the batch jobs' own time from their logs.
-
-    The growth being judged (≈ 0.4 CPU ms per listed serial: ≈ 4 s at 10,000) is
-    small against a run's fixed ≈ 9 CPU s, whose noise on a shared VM is ±1 s: one
-    run per size made the slope ratio swing 0.8-1.6 for the same code.  So every
-    size is run ``repeats`` times, the sizes interleaved (1,000, 5,000, 10,000,
-    1,000, ...: a slow minute of the machine spreads over all sizes), and the
-    figure judged is the **median** per size of the run's CPU time **outside the
-    batch jobs** (their CPU time, from their logs, is the same work of 4 serials
-    at every size and only adds noise; it is reported on its own).
-    """
-    from accelcal import simulate
-
-    out = {"with_data": with_data, "repeats": repeats, "rows": []}
-    runs = {n: [] for n in sizes}
-    for rep in range(repeats):
-        for n in sizes:
-            base = work / f"lotyaml-{n}"
-            if base.exists():
-                shutil.rmtree(base)
-            archive, results = base / "archive", base / "results"
-            lot_dir = build_lot(pool, serials[:with_data], archive, f"{LOT_PREFIX}-Y")
-            names = [(s["serial"], s["sense_resistor_ohm"]) for s in serials[:with_data]]
-            names += [(f"AL15-X{i:06d}", 1000.0) for i in range(n - with_data)]
-            (lot_dir / "lot.yaml").write_text(simulate.lot_yaml_text(
-                f"{LOT_PREFIX}-Y", names, simulate.DEFAULT_STAND))
-            cmd = snakemake_cmd(archive, results, cores)
-            full = run_measured(cmd, ROOT)
-            if full["returncode"] != 0:
-                raise SystemExit(f"pipeline failed (lot.yaml {n}):\n{full['output'][-4000:]}")
-            noop = run_measured(cmd, ROOT)
-            jobs = []
-            for lg in sorted((results / ".accelcal" / "logs").glob("batch*.log")):
-                for line in lg.read_text().splitlines():
-                    if line.startswith("batch done:"):   # "... in 2.6 s (2.3 s CPU)": CPU s
-                        jobs.append(float(line.split(" in ")[1].split("(")[1].split()[0]))
-            for r in (full, noop):
-                r.pop("output")
-            runs[n].append({"full": full, "noop": noop, "batch_job_s": jobs,
-                            "outside_cpu_s": full["cpu_s"] - sum(jobs)})
-            log(f"lot.yaml of {n} serials ({with_data} with data), run {rep + 1}/{repeats}: "
-                f"{full['wall_s']:.1f} s ({full['cpu_s']:.1f} CPU s, of which outside the "
-                f"batch jobs {full['cpu_s'] - sum(jobs):.1f}), no-op {noop['wall_s']:.1f} s")
-    return _lotyaml_summary(out, runs, sizes)
-
-
-def _lotyaml_summary(out, runs, sizes):
-    """Medians per size of :func:`bench_lotyaml`'s runs, the cost per listed serial and
-    the slope ratio (into ``out``, returned)."""
-    def med(rs, f):
-        return statistics.median(f(r) for r in rs)
-
-    for n in sizes:
-        rs = runs[n]
-        out["rows"].append({
-            "listed": n, "runs": rs,
-            "full": {"wall_s": med(rs, lambda r: r["full"]["wall_s"]),
-                     "cpu_s": med(rs, lambda r: r["full"]["cpu_s"])},
-            "noop": {"wall_s": med(rs, lambda r: r["noop"]["wall_s"]),
-                     "cpu_s": med(rs, lambda r: r["noop"]["cpu_s"])},
-            "batch_jobs_cpu_s": med(rs, lambda r: sum(r["batch_job_s"])),
-            "jobs": max(len(r["batch_job_s"]) for r in rs),
-            "outside_cpu_s": med(rs, lambda r: r["outside_cpu_s"]),
-            "outside_cpu_spread_s": (min(r["outside_cpu_s"] for r in rs),
-                                     max(r["outside_cpu_s"] for r in rs))})
-    rows = out["rows"]
-    a, b = rows[0], rows[-1]
-    # cost of a listed serial: the growth of the run (outside the batch jobs) per serial listed
-    out["per_listed_ms"] = 1e3 * (b["outside_cpu_s"] - a["outside_cpu_s"]) / (
-        b["listed"] - a["listed"])
-    # linearity: slope of the upper interval over slope of the lower one (1 for O(N); a cost
-    # growing as N^2 gives (N3 + N2) / (N2 + N1), 2.5 for 1,000 / 5,000 / 10,000)
-    out["slope_ratio"] = None
-    if len(rows) >= 3:
-        x1, x2, x3 = (r["listed"] for r in rows[-3:])
-        t1, t2, t3 = (r["outside_cpu_s"] for r in rows[-3:])
-        out["slope_ratio"] = ((t3 - t2) / (x3 - x2)) / max(1e-9, (t2 - t1) / (x2 - x1))
-    out["batch_job_ratio"] = b["batch_jobs_cpu_s"] / max(1e-9, a["batch_jobs_cpu_s"])
-    return out
-
-
 def machine_facts():
+    """What the report says about the machine.
+
+    Returns
+    -------
+    dict
+        ``date``, ``nproc``, ``cpu``, ``mem_GiB``, ``python``, ``weasyprint``, ``load_avg``,
+        ``platform``.
+    """
     model = platform.processor()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -513,7 +572,18 @@ def machine_facts():
 
 
 def main(argv=None):
-    """``--reference-only`` or ``--breakdown-only LOT_DIR K``: one JSON line on stdout."""
+    """``--reference-only`` or ``--breakdown-only LOT_DIR K``: one JSON line on stdout.
+
+    Parameters
+    ----------
+    argv : list of str or None
+        Arguments (None: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--reference-only"]:
         print(json.dumps(reference_render()))

@@ -46,10 +46,8 @@ from bench_lib import (  # noqa: E402
     LOT_PREFIX,
     POOL_PARTS,
     ROOT,
-    STAGES,
+    TARGETS,
     batch_accounting,
-    bench_grouping,
-    bench_lotyaml,
     build_lot,
     changed,
     ensure_pool,
@@ -60,18 +58,10 @@ from bench_lib import (  # noqa: E402
     run_measured,
     snakemake_cmd,
 )
+from bench_lots import bench_grouping, bench_lotyaml  # noqa: E402
+from bench_report import print_report  # noqa: E402
 
 DEFAULT_SIZES = (125, 250, 500)
-
-TARGETS = {
-    "slope_over_ref": 0.6,          # marginal wall per serial <= 0.6 x reference render
-    "fixed_s": 8.0,                 # a run of one serial, wall s
-    "noop_s": 5.0,                  # no-op rerun of the 500-serial lot
-    "noop_at_n": 500,               # ... the size that target is defined at
-    "peak_rss_MB": 600.0,           # largest single process, largest N
-    "grouping": 1.15,               # T(20 lots x 3) / T(1 lot x 60)   (issue 12)
-    "lotyaml_linear": 1.5,          # slope ratio of T(listed serials): 1 linear, ~2.5 quadratic
-}
 
 
 # --------------------------------------------------------------------------- the runs
@@ -80,6 +70,28 @@ def full_run(n, cmd, results, lot, log, k=None):
 
     Returns the run's measurements, the reference (mean of before and after) and
     ``per_serial_over_ref``.
+
+    Parameters
+    ----------
+    n : int
+        Serials in the lot.
+    cmd : list of str
+        The pipeline's command line (:func:`snakemake_cmd`).
+    results : Path
+        Results folder (removed first).
+    lot : str
+        Lot id.
+    log : callable
+        ``log(message)``: progress on stderr.
+    k : int, optional
+        Run number, for the log.
+
+    Returns
+    -------
+    dict
+        ``full`` (:func:`run_measured`: wall s, CPU s, peak RSS MB ...), ``reference``
+        (``median_s``, ``cpu_median_s``: mean of before and after, s), ``results`` (number of
+        results.json), ``accounting`` (:func:`batch_accounting`) and ``per_serial_over_ref``.
     """
     if results.exists():
         shutil.rmtree(results)
@@ -111,6 +123,30 @@ def bench_size(n, pool, serials, work, cores, log, repeats=1):
     results folder with its own reference render: the row's figures are those of the
     run with the median ratio (on a shared machine, runs of the same code differ by
     ±0.04 in the ratio; the no-op and +1 reruns follow the last run).
+
+    Parameters
+    ----------
+    n : int
+        Lot size.
+    pool : Path
+        The simulated pool (:func:`ensure_pool`).
+    serials : list of dict
+        The pool's serials (``part``, ``serial``, ``sense_resistor_ohm``), in order.
+    work : Path
+        The benchmark's work folder.
+    cores : int
+        ``--cores`` of the pipeline runs.
+    log : callable
+        ``log(message)``: progress on stderr.
+    repeats : int
+        Full runs at this size.
+
+    Returns
+    -------
+    dict
+        The row: ``N``, ``runs`` (each ``wall_s``, ``cpu_s``, ``reference_s``), the median
+        run's ``full`` and ``reference``, ``noop``, ``noop_changed``, ``add_one`` (each with
+        ``reprocessed``), ``accounting``, per-serial figures.
     """
     lot = f"{LOT_PREFIX}-{n:04d}"
     base = work / f"N{n:04d}"
@@ -164,6 +200,27 @@ def bench_fixed(pool, serials, work, cores, log, repeats=3):
     Each run goes into a fresh results folder (:func:`full_run`, with its own
     reference render), so every run pays the whole start-up: Snakemake, the batch
     job's interpreter, imports and cold first serial, the issue job, the exit.
+
+    Parameters
+    ----------
+    pool : Path
+        The simulated pool (:func:`ensure_pool`).
+    serials : list of dict
+        The pool's serials (``part``, ``serial``, ``sense_resistor_ohm``), in order.
+    work : Path
+        The benchmark's work folder.
+    cores : int
+        ``--cores`` of the pipeline runs.
+    log : callable
+        ``log(message)``: progress on stderr.
+    repeats : int
+        One-serial runs.
+
+    Returns
+    -------
+    dict
+        ``wall_s`` (median, s), ``walls_s``, ``cpu_s``, ``reference_s``, ``over_ref``,
+        ``results`` (results.json of the least successful run), ``repeats``.
     """
     lot = f"{LOT_PREFIX}-F"
     base = work / "fixed"
@@ -232,6 +289,11 @@ def verdicts(rows, slopes, fixed=None, grouping=None, lotyaml=None):
     fixed, grouping, lotyaml : dict or None
         :func:`bench_fixed`, :func:`bench_grouping`, :func:`bench_lotyaml`; None when
         skipped.
+
+    Returns
+    -------
+    list of tuple
+        ``(description, measured, target, ok)``; ``measured`` None when not measured.
     """
     t = TARGETS
     out = [(f"marginal wall per serial N={s['N']} -> {s['2N']} / reference render "
@@ -275,147 +337,19 @@ def verdicts(rows, slopes, fixed=None, grouping=None, lotyaml=None):
     return out
 
 
-def format_verdict(v):
-    """One line of the verdict list: PASS / FAIL / NOT MEASURED."""
-    what, measured, target, ok = v
-    if measured is None:
-        return f"NOT MEASURED  {what} (target <= {target:g})"
-    return f"{'PASS' if ok else 'FAIL'}  {what}: {measured:.3g} (target <= {target:g})"
-
-
-# --------------------------------------------------------------------------- the report
-def size_table(rows, cores):
-    """Markdown table of the full runs, the no-op and the +1 serial reruns per size."""
-    hdr = ("| N | wall s (runs) | CPU s | reference render s | wall / ref | per-serial wall / ref "
-           f"| per-serial CPU / ({cores} x ref CPU) | peak RSS MB, largest process "
-           "| no-op rerun s | +1 serial rerun s (serials reprocessed) "
-           "| other processes' CPU during the run, cores |")
-    out = [hdr, "|" + "---|" * (hdr.count("|") - 1)]
-    for r in rows:
-        adds = " / ".join(f"{a['wall_s']:.1f} ({len(a['reprocessed'])})" for a in r["add_one"])
-        runs = " / ".join(f"{x['wall_s']:.1f}" for x in r["runs"])
-        ref, f = r["reference"], r["full"]
-        others = "–" if f["others_cpu_s"] is None else f"{f['others_cpu_s'] / f['wall_s']:.2f}"
-        out.append(f"| {r['N']} | {f['wall_s']:.1f} ({runs}) | {f['cpu_s']:.1f} | "
-                   f"{ref['median_s']:.3f} | {f['wall_s'] / ref['median_s']:.1f} | "
-                   f"{r['per_serial_over_ref']:.2f} | {r['cpu_estimate_over_ref']:.2f} | "
-                   f"{f['peak_rss_MB']:.0f} | {r['noop']['wall_s']:.2f} | {adds} | {others} |")
-    return "\n".join(out)
-
-
-def cost_table(slopes, fixed):
-    """Markdown table: marginal cost per pair (N, 2N) and the fixed cost, apart."""
-    out = ["| figure | reference renders | s | target |", "|---|---|---|---|"]
-    for s in slopes:
-        out.append(f"| marginal wall per serial, N = {s['N']} → {s['2N']} (pairs of runs "
-                   f"{s['spread'][0]:.2f}–{s['spread'][1]:.2f}) | **{s['slope_over_ref']:.2f}** | "
-                   f"{s['slope_s']:.3f} | ≤ {TARGETS['slope_over_ref']} × ref |")
-    for s in slopes:
-        out.append(f"| fixed cost extrapolated from N = {s['N']} → {s['2N']} | – | "
-                   f"{s['intercept_s']:.1f} | – |")
-    if fixed:
-        out.append(f"| **fixed cost: a one-serial run** (median of {fixed['repeats']}: "
-                   + " / ".join(f"{w:.2f}" for w in fixed["walls_s"]) + f" s; "
-                   f"{fixed['cpu_s']:.1f} CPU s) | {fixed['over_ref']:.1f} | "
-                   f"**{fixed['wall_s']:.2f}** | ≤ {TARGETS['fixed_s']:g} s |")
-    return "\n".join(out)
-
-
-def print_breakdown(bd):
-    """Where a serial's CPU time goes in one warm process (``--breakdown``)."""
-    ref_cpu = bd["reference"]["cpu_median_s"]
-    print(f"\nWhere a serial's time goes (CPU s per serial, one warm process, "
-          f"{bd['serials']} serials; reference render {ref_cpu:.3f} CPU s):\n")
-    print("| stage | CPU s per serial | x reference render |")
-    print("|---|---|---|")
-    rest = bd["total_cpu_s"]
-    for _, name, what in STAGES:
-        v = bd["stages"].get(name, 0.0)
-        rest -= v
-        print(f"| {what} (`{name}`) | {v:.3f} | {v / ref_cpu:.2f} |")
-    print(f"| rest (file hashing, stamps, writes; register off) | {rest:.3f} | "
-          f"{rest / ref_cpu:.2f} |")
-    print(f"| **total** | **{bd['total_cpu_s']:.3f}** | **{bd['total_cpu_s'] / ref_cpu:.2f}** |")
-    if "pair" in bd:
-        pr = bd["pair"]
-        print(f"\nThe same, two processes at once (as the 2 batch jobs of a run): "
-              f"{pr['total_cpu_s']:.3f} CPU s per serial, "
-              f"x{pr['total_cpu_s'] / bd['total_cpu_s']:.2f} the process alone.")
-
-
-def print_accounting(rows, bd):
-    """Where a run's CPU time goes: inside the batch jobs' run_batch and outside."""
-    print("\nWhere a run's CPU time goes (CPU s per serial; inside the batch jobs' run_batch, "
-          "from their logs, the first serial of each job and its imports included):\n")
-    print("| N | whole run | inside run_batch | batch jobs | outside (job start-up, Snakemake, "
-          "issue) | warm process (breakdown) |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        ac, n = r["accounting"], r["N"]
-        warm = f"{bd['total_cpu_s']:.3f}" if bd else "–"
-        inside = ac["batch_cpu_s"] / ac["processed"] if ac["processed"] else float("nan")
-        print(f"| {n} | {r['per_serial_cpu_s']:.3f} | {inside:.3f} | {ac['jobs']} | "
-              f"{ac['outside_cpu_s'] / n:.3f} | {warm} |")
-
-
-def print_grouping(g, cores):
-    """The grouping runs (20 lots of 3 against 1 lot of 60)."""
-    n = g["lots"] * g["per_lot"]
-    print(f"\nGrouping into lots: {g['lots']} lots x {g['per_lot']} serials vs 1 lot x {n}, "
-          f"--cores {cores}:\n")
-    print("| archive | wall s | CPU s | batch jobs |")
-    print("|---|---|---|---|")
-    for k, label in (("one_lot", f"1 lot x {n}"), ("many_lots", f"{g['lots']} lots x "
-                                                                f"{g['per_lot']}")):
-        print(f"| {label} | {g[k]['wall_s']:.1f} | {g[k]['cpu_s']:.1f} | {g[k]['jobs']} |")
-    print(f"\n**T({g['lots']} x {g['per_lot']}) / T(1 x {n}) = {g['ratio']:.2f}** "
-          f"(CPU {g['cpu_ratio']:.2f}; target <= {TARGETS['grouping']})")
-
-
-def print_lotyaml(ly):
-    """The lot.yaml size runs (medians per size)."""
-    print(f"\nlot.yaml size: one lot, {ly['with_data']} serials with data, the rest listed "
-          "without a data folder:\n")
-    print("| serials listed | full run s (CPU s) | CPU s outside the batch jobs (min-max) "
-          "| no-op rerun s (CPU s) | batch jobs CPU s (from their logs) |")
-    print("|---|---|---|---|---|")
-    for r in ly["rows"]:
-        lo, hi = r["outside_cpu_spread_s"]
-        print(f"| {r['listed']} | {r['full']['wall_s']:.1f} ({r['full']['cpu_s']:.1f}) | "
-              f"**{r['outside_cpu_s']:.1f}** ({lo:.1f}-{hi:.1f}) | "
-              f"{r['noop']['wall_s']:.1f} ({r['noop']['cpu_s']:.1f}) | "
-              f"{r['batch_jobs_cpu_s']:.1f} ({r['jobs']} jobs) |")
-    sr = ly["slope_ratio"]
-    print(f"\n(medians of {ly['repeats']} runs per size, the sizes interleaved) per listed "
-          f"serial: {ly['per_listed_ms']:.2f} CPU ms outside the batch jobs; slope ratio "
-          + ("-" if sr is None else f"{sr:.2f}") + " (1: linear; 2.5: quadratic)")
-
-
-def print_report(rep, vs):
-    """The whole report on stdout (markdown tables, then the verdicts)."""
-    m, cores = rep["machine"], rep["cores"]
-    print(f"\nMachine: {m['nproc']} x {m['cpu']}, {m['mem_GiB']} GiB, Python {m['python']}, "
-          f"WeasyPrint {m['weasyprint']}, {m['date']}; pipeline run with --cores {cores}; "
-          f"load average at start {', '.join(f'{x:.2f}' for x in m['load_avg'])}, at the end "
-          f"{', '.join(f'{x:.2f}' for x in m['load_avg_end'])}\n")
-    print(cost_table(rep["slopes"], rep["fixed"]))
-    print()
-    print(size_table(rep["rows"], cores))
-    if rep["breakdown"]:
-        print_breakdown(rep["breakdown"])
-    if rep["rows"]:
-        print_accounting(rep["rows"], rep["breakdown"])
-    if rep["grouping"]:
-        print_grouping(rep["grouping"], cores)
-    if rep["lotyaml"]:
-        print_lotyaml(rep["lotyaml"])
-    print()
-    for v in vs:
-        print(format_verdict(v))
-
-
 # --------------------------------------------------------------------------- main
 def parse_args(argv):
+    """The command line (``$BENCH_N`` gives the default sizes).
+
+    Parameters
+    ----------
+    argv : list of str or None
+        Arguments (None: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    argparse.Namespace
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     env_n = os.environ.get("BENCH_N", "").split()
     ap.add_argument("--sizes", type=int, nargs="+",
@@ -447,7 +381,23 @@ def parse_args(argv):
 
 
 def run_all(a, work, log):
-    """Every measurement the arguments ask for; the report dict (without verdicts)."""
+    """Every measurement the arguments ask for; the report dict (without verdicts).
+
+    Parameters
+    ----------
+    a : argparse.Namespace
+        :func:`parse_args`.
+    work : Path
+        The benchmark's work folder.
+    log : callable
+        ``log(message)``: progress on stderr.
+
+    Returns
+    -------
+    dict
+        ``machine``, ``cores``, ``rows``, ``slopes``, ``fixed``, ``breakdown``, ``grouping``,
+        ``lotyaml``, ``targets``, ``simulate_s``.
+    """
     facts = machine_facts()
     log(f"{facts['nproc']} CPUs ({facts['cpu']}), load {facts['load_avg']}; sizes {a.sizes}")
     sizes = sorted(set(a.sizes))
@@ -478,6 +428,18 @@ def run_all(a, work, log):
 
 
 def main(argv=None):
+    """Run the benchmark, write ``bench.json``, print the report and the verdicts.
+
+    Parameters
+    ----------
+    argv : list of str or None
+        Arguments (None: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 1 under ``--strict`` when a target is not met or not measured.
+    """
     a = parse_args(argv)
     work = Path(a.workdir).resolve()
     work.mkdir(parents=True, exist_ok=True)
