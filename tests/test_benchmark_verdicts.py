@@ -12,6 +12,11 @@ def b():
     return load_script("benchmark")
 
 
+@pytest.fixture(scope="module")
+def report(b):
+    return load_script("bench_report")     # importable once benchmark put scripts/ on the path
+
+
 def _row(n, walls, refs, noop=1.0, reprocessed=1, rss=200.0):
     """A bench_size row whose runs took ``walls`` s with reference renders ``refs`` s."""
     runs = [{"wall_s": w, "cpu_s": 2 * w, "reference_s": r, "per_serial_over_ref": w / n / r}
@@ -120,13 +125,13 @@ def test_plus_one_serial_must_reprocess_exactly_one(b):
     assert _by(vs, "+1 serial reprocesses only that serial, N=40")[3]
 
 
-def test_what_was_not_measured_fails_and_says_so(b):
+def test_what_was_not_measured_fails_and_says_so(b, report):
     rows = [_row(20, [8.0], [0.35]), _row(30, [10.0], [0.35])]      # no N, 2N pair
     vs = b.verdicts(rows, b.marginal(rows), None, None)
     missing = [v for v in vs if v[1] is None]
     assert {v[0].split(":")[0].split(" (")[0] for v in missing} == {
         "marginal wall per serial", "fixed cost", "T(20 lots x 3) / T(1 lot x 60)"}
     assert all(v[3] is False for v in missing)
-    assert all(b.format_verdict(v).startswith("NOT MEASURED") for v in missing)
-    assert b.format_verdict(("x", 0.5, 0.6, True)) == "PASS  x: 0.5 (target <= 0.6)"
-    assert b.format_verdict(("x", 0.7, 0.6, False)).startswith("FAIL")
+    assert all(report.format_verdict(v).startswith("NOT MEASURED") for v in missing)
+    assert report.format_verdict(("x", 0.5, 0.6, True)) == "PASS  x: 0.5 (target <= 0.6)"
+    assert report.format_verdict(("x", 0.7, 0.6, False)).startswith("FAIL")
