@@ -43,7 +43,22 @@ def lot_statistics(rows):
 
 
 def summary_html(ctx, cfg):
-    """HTML of the lot summary: table of serials, distributions, rejected serials."""
+    """HTML of the lot summary: table of serials, distributions, rejected serials.
+
+    Parameters
+    ----------
+    ctx : dict
+        ``lot``, ``rows`` (each serial's status, in lot.yaml order), ``rejected``,
+        ``warnings``, ``lot_error``; optional ``meta`` (lot.yaml), ``keys`` (the
+        coefficient columns) and ``units`` ({key: results.json unit}).
+    cfg : dict
+        The configuration (its ``laboratory``).
+
+    Returns
+    -------
+    str
+        The page (self-contained HTML).
+    """
     rows = ctx["rows"]
     acc = [r for r in rows if r["status"] == "accepted"]
     stats = lot_statistics(rows)
