@@ -12,8 +12,8 @@ context and PDF), :mod:`~accelcal.issuance.cert_render` (templates, WeasyPrint P
 :mod:`~accelcal.issuance.cert_pdf` (reading a PDF back),
 :mod:`~accelcal.issuance.cert_signing` (PAdES), :mod:`~accelcal.issuance.dcc` (the Digital
 Calibration Certificate, with dcc_parts, dcc_results, dcc_units, dcc_contacts),
-:mod:`~accelcal.issuance.summary_page`
-(lot-summary.html) and :mod:`~accelcal.issuance.trends` (across lots).
+:mod:`~accelcal.issuance.summary_page` (lot-summary.html; its serials table
+:mod:`~accelcal.issuance.summary_table`) and :mod:`~accelcal.issuance.trends` (across lots).
 
 May import: :mod:`accelcal.science`, :mod:`accelcal.uncertainty` (and what they may),
 Jinja2, WeasyPrint, pyHanko, pypdf, lxml, dsiunits, psycopg.  Files are written only through a ``write``

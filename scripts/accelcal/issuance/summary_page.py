@@ -1,11 +1,12 @@
-"""The lot summary page (lot-summary.html): histograms, lot statistics, the HTML.
+"""The lot summary page (lot-summary.html): histograms, lot statistics, the HTML
+(the serials table: :mod:`~accelcal.issuance.summary_table`).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from . import cert_render, plots
-from .report import SUMMARY_DISTS
+from . import cert_render, plots, summary_table
+from .report import SUMMARY_DISTS, pretty_unit
 
 
 def histogram_svg(values, label, unit):
@@ -42,7 +43,22 @@ def lot_statistics(rows):
 
 
 def summary_html(ctx, cfg):
-    """HTML of the lot summary: table of serials, distributions, rejected serials."""
+    """HTML of the lot summary: table of serials, distributions, rejected serials.
+
+    Parameters
+    ----------
+    ctx : dict
+        ``lot``, ``rows`` (each serial's status, in lot.yaml order), ``rejected``,
+        ``warnings``, ``lot_error``; optional ``meta`` (lot.yaml), ``keys`` (the
+        coefficient columns) and ``units`` ({key: results.json unit}).
+    cfg : dict
+        The configuration (its ``laboratory``).
+
+    Returns
+    -------
+    str
+        The page (self-contained HTML).
+    """
     rows = ctx["rows"]
     acc = [r for r in rows if r["status"] == "accepted"]
     stats = lot_statistics(rows)
@@ -63,4 +79,9 @@ def summary_html(ctx, cfg):
     ctx.setdefault("meta", None)
     ctx.setdefault("keys", [])
     ctx.setdefault("units", {})
+    # the serials table: values rounded as on the certificates, sort keys, filter choices
+    ctx["table"] = [summary_table.table_row(r, ctx["keys"]) for r in rows]
+    ctx["filters"] = summary_table.filter_choices(ctx["table"])
+    ctx["no_flag"] = summary_table.NO_FLAG
+    ctx["units"] = {k: pretty_unit(u) for k, u in ctx["units"].items()}
     return cert_render.render_summary(ctx)

@@ -26,6 +26,33 @@ from ..science import results_json
 from . import fingerprint
 from .job_files import SoftwareFault, atomic_write, atomic_write_all, json_bytes
 
+#: Coefficients of a serial's status and lot-summary row (their CSV columns in this order).
+SUMMARY_KEYS = ("K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
+                "lambdaT2", "k0L", "k1")
+
+
+def summary_values(coefficients):
+    """The lot-summary fields of a serial's status.
+
+    Parameters
+    ----------
+    coefficients : dict
+        results.json ``coefficients`` (each ``value``, ``U``, ``k``,
+        ``coverage_interval`` in its unit, :data:`accelcal.science.results_json.COEFF_UNITS`).
+
+    Returns
+    -------
+    dict
+        ``key``: {name: value} of :data:`SUMMARY_KEYS` (the CSV's columns);
+        ``key_uncertainty``: {name: {"U", "k", "coverage_interval"}}, so that the summary
+        page rounds each value as its certificate does.
+    """
+    c = coefficients
+    return {"key": {k: c[k]["value"] for k in SUMMARY_KEYS if k in c},
+            "key_uncertainty": {k: {"U": c[k].get("U"), "k": c[k].get("k"),
+                                    "coverage_interval": c[k].get("coverage_interval")}
+                                for k in SUMMARY_KEYS if k in c}}
+
 
 def _embedded(pdf_bytes, name):
     """Bytes of the attachment ``name`` of a PDF (None when absent or unreadable)."""
@@ -157,9 +184,7 @@ def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue)
             "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
-            "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
-                                              "betaT1", "betaT2", "lambdaT1", "lambdaT2",
-                                              "k0L", "k1") if k in c},
+            **summary_values(c),
             "notes": list(notes), "issue": issue}
 
 

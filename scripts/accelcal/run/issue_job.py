@@ -17,7 +17,7 @@ from pathlib import Path
 from ..archive import layout, lot_reader, safe_fs
 from ..science import results_json
 from . import fingerprint, stamps
-from .batch_job import run_batch
+from .batch_job import SUMMARY_KEYS, run_batch
 from .job_files import SoftwareFault, atomic_write, json_bytes, write_if_changed
 
 
@@ -278,8 +278,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
         if st["status"] == "rejected":
             rejected.append({"serial": name, "reasons": st["reasons"]})
     atomic_write(out_dir / "rejected.json", json_bytes(rejected))
-    keys = ["K1", "k0", "k2", "k3", "deltaO", "deltaP", "betaT1", "betaT2", "lambdaT1",
-            "lambdaT2", "k0L", "k1"]
+    keys = list(SUMMARY_KEYS)
     units = {k: results_json.COEFF_UNITS[k] for k in keys}
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
