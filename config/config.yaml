@@ -51,6 +51,12 @@ hysteresis:
   bin_C: 2.0                   # temperature bins averaging the readout noise, degC
   min_per_bin: 3               # readings a bin needs to count
   dwell_fraction: 0.1          # |dT/dt| below this fraction of the ramp rate: dwell, no leg
+  # the item's thermal lag behind the chamber sensor on the ramp (issue 23): estimated from
+  # the ramp when it runs at two or more rates; otherwise this stated lag with its limit
+  # (rectangular), the laboratory's characterisation of the item in its fixture
+  thermal_lag_s: 0.0           # stated lag, s (0: not characterised)
+  thermal_lag_limit_s: 120.0   # its limit of error, s (ingest.thermal_lag_s, the drift bound)
+  lag_max_s: 600.0             # upper end of the search for the lag from the ramp, s
 
 uncertainty:                   # see docs/uncertainty.md
   coverage_factor: 2.0         # sets the coverage probability erf(k/sqrt2) = 95.45 % of every U

@@ -43,7 +43,11 @@ Sources (``SOURCES``, in budget order), all per serial:
                 a = g_local/g_n * cos(theta);
 ``hysteresis``  temperature hysteresis (thermal history unknown): two-point
                 +-hT/2 on the bias of the runs of a setpoint (both mounts),
-                independent between setpoints; only when hT was measured;
+                independent between setpoints; only when hT was measured, only
+                on the runs whose branch is unknown (issue 23);
+``hysteresis_correction`` thermal history known: the runs on a branch corrected
+                by -+hT/2, the error of that correction -+e/2 (e ~ N(0, u(hT)),
+                one hT for every run: correlated);
 ``hinge``       lack of fit of the hinge model (only with more runs than
                 hinge parameters): normal per run, std from the hinge residual
 
@@ -57,6 +61,8 @@ import math
 import numpy as np
 
 from . import model
+from .hysteresis_sources import LABELS as HYSTERESIS_LABELS
+from .hysteresis_sources import hysteresis_sources
 from .propagation import ATTITUDE_CLASS, CLASS_SLICES, Effects, series_set
 from .random_components import coverage_probability, t_quantile
 
@@ -77,7 +83,7 @@ SOURCES = {
     "fixture": "fixture alignment (item on its fixture)",
     "resistor": "sense-resistor value",
     "g_local": "local gravity g_local",
-    "hysteresis": "temperature hysteresis hT (thermal history unknown)",
+    **HYSTERESIS_LABELS,
     "hinge": "hinge-model lack of fit",
 }
 
@@ -369,28 +375,9 @@ def build_sources(P, inp, lof_std=None):
             lambda rng, n: _draw(rng, dist, gl, (n, 1)),
             lambda x: Effects(x.shape[0], gamma_ratio=(g0 + x[:, 0]) / g0), dist,
             f"+-{gl:.3g} m/s^2")
-    hT = inp.get("hT_g", 0.0)
-    if hT > 0:
-        # unknown thermal history: the runs at a setpoint sit on the heating or the cooling
-        # branch of the loop, saturated after the programme's excursions of tens of degC
-        # (loop width ~8 degC): +-hT/2 with equal probability (two-point, u = hT/2, the
-        # largest variance any distribution within +-hT/2 has).  Shared by the runs of
-        # both mounts at one setpoint (a chamber programme repeats its path for each
-        # mount), independent between setpoints; a bias shift, K1_r * x on every position
-        # mean (all in K0)
-        a_h = hT / 2.0
-        K1r = P.beta_s[:, 1]
-        ns = len(P.sp_unique)
-
-        def hyst_eff(x):
-            dB = np.zeros((P.R, 6, x.shape[0]))
-            dB[:, 0, :] = K1r[:, None] * x[:, P.sp_index].T
-            return Effects(x.shape[0], dB=dB)
-
-        src["hysteresis"] = Source(
-            "hysteresis", (ns,), a_h,
-            lambda rng, n: a_h * (2.0 * rng.integers(0, 2, (n, ns)) - 1.0), hyst_eff,
-            "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
+    # hysteresis: worst pattern where the order is unknown, u(hT) of the correction where
+    # it is known (issue 23, accelcal.hysteresis_sources)
+    src.update(hysteresis_sources(P, inp, Source, Effects))
     if lof_std:
         names = sorted(lof_std)
         sizes = [P.sets[series_set(s)].size for s in names]

@@ -105,7 +105,7 @@ def branch(temp_C, bias_g, edges_C, min_per_bin):
     return sT[ok] / cnt[ok], sb[ok] / cnt[ok], cnt[ok]
 
 
-def hysteresis(time_s, bias_g, temp_C, T0, cfg):
+def hysteresis(time_s, bias_g, temp_C, T0, cfg, bin_temp_C=None):
     """Full width hT of the temperature hysteresis loop of the bias, g.
 
     Parameters
@@ -122,6 +122,10 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg):
     cfg : dict
         ``hysteresis`` config: ``bin_C`` (degC), ``min_per_bin``; optional
         ``dwell_fraction``, ``smooth_n``.
+    bin_temp_C : array_like, optional
+        Temperatures the bias is binned against (the item's, corrected for its
+        thermal lag: :func:`item_temperature`); default ``temp_C``.  The legs
+        are always taken from the chamber sensor's ``temp_C``.
 
     Returns
     -------
@@ -139,6 +143,8 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg):
     m = int(cfg.get("min_per_bin", 3))
     legs = split_legs(time_s, T, smooth_n=cfg.get("smooth_n"),
                       dwell_fraction=cfg.get("dwell_fraction", 0.1), min_span_C=w)
+    if bin_temp_C is not None:
+        T = np.asarray(bin_temp_C, dtype=float)
     none = {"entry": {"value": None, "unit": "g", "U": None, "k": None,
                       "reason": "thermal ramp has no temperature covered by both a heating "
                                 "and a cooling leg"}, "legs": [], "grid_C": []}
@@ -164,7 +170,7 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg):
         if Tm.size >= 2:
             r = b[idx] - np.interp(T[idx], Tm, bm)
             var.append(float(np.var(r, ddof=1)) / float(np.median(cnt)))
-    best = (-1.0, None, None)
+    best = (-1.0, None, None, None)
     for i, li in enumerate(legs):
         for j, lj in enumerate(legs):
             if li["direction"] != 1 or lj["direction"] != -1:
@@ -173,7 +179,8 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg):
             if np.any(np.isfinite(sep)):
                 k = int(np.nanargmax(sep))
                 if sep[k] > best[0]:
-                    best = (float(sep[k]), (i, j), float(grid[k]))
+                    best = (float(sep[k]), (i, j), float(grid[k]),
+                            float(curves[j][k] - curves[i][k]))
     out_legs = [{"direction": "heating" if lg["direction"] == 1 else "cooling",
                  "T_C": grid.tolist(), "bias_g": c.tolist()} for lg, c in zip(legs, curves)]
     if best[1] is None:
@@ -183,4 +190,230 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg):
     return {"entry": {"value": best[0], "unit": "g", "U": None, "k": None, "note": note},
             "grid_C": grid.tolist(), "legs": out_legs, "width_g": best[0],
             "pair": list(best[1]), "at_C": best[2],
+            # cooling minus heating: the sign of each branch's offset from the centre
+            "signed_width_g": best[3],
             "noise_g": float(np.sqrt(2.0 * np.mean(var))) if var else None}
+
+
+# --------------------------------------------------------------------------------------
+# the item's thermal lag (issue 23): the item follows the chamber sensor with a time
+# constant tau; on a ramp at rate r its bias is read about r*tau behind, which opens a
+# loop of lambdaT*tau*(|r_heat| + |r_cool|) that is not hysteresis
+# --------------------------------------------------------------------------------------
+
+def item_temperature(time_s, temp_C, tau_s):
+    """Temperature of an item following the sensor's with a first-order lag ``tau_s``.
+
+    Exact for a sensor temperature linear between readings:
+    y_i = T_i - r_i*tau + (y_{i-1} - T_{i-1} + r_i*tau) * exp(-dt/tau), r_i the
+    slope between readings i-1 and i; y_0 = T_0 (the item settled at the start).
+
+    Parameters
+    ----------
+    time_s, temp_C : array_like
+        Reading times (s) and sensor temperatures (degC).
+    tau_s : float
+        Time constant, s (0: the sensor's temperature itself).
+
+    Returns
+    -------
+    ndarray
+        Item temperature at each reading, degC.
+    """
+    t = np.asarray(time_s, dtype=float)
+    T = np.asarray(temp_C, dtype=float)
+    if tau_s <= 0 or T.size < 2:
+        return T.copy()
+    dt = np.diff(t)
+    e = np.exp(-dt / tau_s)
+    g = tau_s / dt * (1.0 - e)               # y_i = (1-g) T_i + (g-e) T_{i-1} + e y_{i-1}
+    a, c = 1.0 - g, g - e
+    if np.ptp(dt) <= 1e-9 * dt[0]:           # regular sampling: one IIR filter
+        from scipy.signal import lfilter
+
+        x = a[0] * T[1:] + c[0] * T[:-1]
+        y, _ = lfilter([1.0], [1.0, -e[0]], x, zi=[e[0] * T[0]])
+        return np.concatenate([T[:1], y])
+    y = np.empty_like(T)
+    y[0] = T[0]
+    for i in range(1, T.size):
+        y[i] = a[i - 1] * T[i] + c[i - 1] * T[i - 1] + e[i - 1] * y[i - 1]
+    return y
+
+
+def rate_classes(time_s, temp_C, smooth_n=None, min_n=20):
+    """Ramp-rate class of every reading: (signed class id or 0, median |rate| per class).
+
+    Readings are grouped by the magnitude of the smoothed dT/dt in steps of 20 %
+    (log scale) and by direction; classes with fewer than ``min_n`` readings, and
+    dwell, get 0.  Returns (ndarray of int class ids, {id: median |rate| degC/s}).
+    """
+    t = np.asarray(time_s, dtype=float)
+    T = np.asarray(temp_C, dtype=float)
+    k = smooth_n or max(5, T.size // 200)
+    r = np.gradient(_smooth(T, k), t)
+    typical = np.median(np.abs(r[r != 0])) if np.any(r != 0) else 0.0
+    moving = np.abs(r) > 0.1 * typical
+    mag = np.zeros(T.size, dtype=int)
+    mag[moving] = np.round(np.log(np.abs(r[moving])) / np.log(1.2)).astype(int)
+    ids = np.where(moving, np.sign(r).astype(int) * (1000 + mag), 0)
+    rates = {}
+    # a class must be a ramp of its own: the turn-arounds and a change of rate pass
+    # through intermediate rates for a few readings, where the loop is not saturated
+    min_n = max(min_n, int(0.05 * np.count_nonzero(moving)))
+    for c in np.unique(ids[ids != 0]):
+        sel = ids == c
+        if sel.sum() < min_n:
+            ids[sel] = 0
+        else:
+            rates[int(c)] = float(np.median(np.abs(r[sel])))
+    return ids, rates
+
+
+def _lag_residuals(tau_s, t, b, T, classes, rates, edges, min_per_bin, skip):
+    """Differences between same-direction branches at different rates, lag ``tau_s``.
+
+    Returns (ndarray of bin-mean differences, g; weights of the bins).
+    """
+    Ti = item_temperature(t, T, tau_s)
+    curves = {}
+    grid = 0.5 * (edges[1:] + edges[:-1])
+    for c in rates:
+        sel = (classes == c) & ~skip
+        if sel.sum() < min_per_bin:
+            continue
+        # bin means interpolated at the bin centres (as hysteresis() does): the bias
+        # slope inside a bin does not enter the comparison of two classes
+        Tm, bm, _ = branch(Ti[sel], b[sel], edges, min_per_bin)
+        y = np.full(grid.size, np.nan)
+        if Tm.size >= 2:
+            inside = (grid >= Tm[0]) & (grid <= Tm[-1])
+            y[inside] = np.interp(grid[inside], Tm, bm)
+        curves[c] = y
+    out = []
+    cs = sorted(curves)
+    for x, c1 in enumerate(cs):
+        for c2 in cs[x + 1:]:
+            if np.sign(c1) != np.sign(c2) or max(rates[c1], rates[c2]) < 1.2 * min(
+                    rates[c1], rates[c2]):
+                continue
+            out.append(curves[c1] - curves[c2])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def estimate_lag(time_s, bias_g, temp_C, cfg):
+    """The item's thermal lag from a ramp at two or more rates, or None with one rate.
+
+    At the right lag the branches of one direction coincide whatever the rate
+    (a lag shifts a branch by lambdaT * r * tau, hysteresis does not depend on r):
+    tau minimises the squared differences, in bins of the lag-corrected item
+    temperature, between the branches of each direction at different rates.
+    Readings before the first turn-around are left out (the first leg starts from
+    the item's stored state, which no other leg shares).  u(tau) from the
+    curvature of the sum of squares (Gauss-Newton, residual variance from the fit).
+
+    Parameters
+    ----------
+    time_s, bias_g, temp_C : array_like
+        The ramp (s, g, degC).
+    cfg : dict
+        ``hysteresis`` config: ``bin_C``, ``min_per_bin``, optional
+        ``lag_max_s`` (upper end of the search, s; default 600).
+
+    Returns
+    -------
+    dict or None
+        ``tau_s``, ``u_tau_s`` (s), ``rates_C_per_min`` (the classes' rates),
+        ``n`` (bin differences used).
+    """
+    t = np.asarray(time_s, dtype=float)
+    b = np.asarray(bias_g, dtype=float)
+    T = np.asarray(temp_C, dtype=float)
+    classes, rates = rate_classes(t, T, cfg.get("smooth_n"))
+    mags = sorted(set(round(v, 12) for v in rates.values()))
+    if len(mags) < 2 or max(mags) < 1.2 * min(mags):
+        return None
+    legs = split_legs(t, T, smooth_n=cfg.get("smooth_n"), min_span_C=float(cfg["bin_C"]))
+    skip = np.zeros(T.size, dtype=bool)
+    if len(legs) > 1:
+        skip[:legs[1]["index"][0]] = True
+    w = float(cfg["bin_C"])
+    edges = np.arange(np.floor(T.min() / w) * w - w, T.max() + 2 * w, w)
+    m = int(cfg.get("min_per_bin", 3))
+    hi = float(cfg.get("lag_max_s", 600.0))
+
+    def sse(tau):
+        r = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip)
+        r = r[np.isfinite(r)]
+        return float(np.mean(r * r)) if r.size else np.inf
+
+    grid = np.linspace(0.0, hi, 61)
+    vals = [sse(x) for x in grid]
+    j = int(np.argmin(vals))
+    from scipy.optimize import minimize_scalar
+
+    lo_b, hi_b = grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]
+    tau = float(minimize_scalar(sse, bounds=(lo_b, hi_b), method="bounded",
+                                options={"xatol": 1e-3}).x) if hi_b > lo_b else float(grid[j])
+    # Gauss-Newton standard uncertainty on a fixed set of bins
+    h = max(1.0, 0.01 * hi)
+    r0 = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip)
+    rp = _lag_residuals(tau + h, t, b, T, classes, rates, edges, m, skip)
+    rm = _lag_residuals(max(tau - h, 0.0), t, b, T, classes, rates, edges, m, skip)
+    ok = np.isfinite(r0) & np.isfinite(rp) & np.isfinite(rm)
+    J = (rp[ok] - rm[ok]) / (tau + h - max(tau - h, 0.0))
+    n = int(ok.sum())
+    s2 = float(np.sum(r0[ok] ** 2)) / max(n - 1, 1)
+    jj = float(J @ J)
+    if not jj > 0:               # the branches do not depend on tau: nothing to estimate
+        return None
+    u_tau = float(np.sqrt(s2 / jj))
+    return {"tau_s": tau, "u_tau_s": u_tau, "n": n,
+            "rates_C_per_min": sorted({float(f"{60.0 * v:.2g}") for v in rates.values()})}
+
+
+def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg):
+    """hT with the item's thermal lag removed, and the lag's effect for the budget.
+
+    The lag is estimated from the ramp when it was run at two or more rates
+    (:func:`estimate_lag`); otherwise it is the configured ``thermal_lag_s``
+    (the laboratory's characterisation of the item in its fixture, default 0)
+    with its limit ``thermal_lag_limit_s`` (rectangular).  hT is found against
+    the item's temperature (:func:`item_temperature`); the effect of u(tau) on
+    hT is the change of hT over one standard uncertainty of tau.
+
+    Returns
+    -------
+    dict
+        :func:`hysteresis` result with ``lag``: ``tau_s``, ``u_tau_s`` (s),
+        ``source`` ('ramp at two rates' or 'configured'), ``effect_g`` (hT
+        with the correction minus hT without, g), ``u_hT_g`` (g, the effect of
+        u(tau) on hT).
+    """
+    est = estimate_lag(time_s, bias_g, temp_C, cfg)
+    if est is not None:
+        tau, u_tau, src = est["tau_s"], est["u_tau_s"], (
+            "estimated from the ramp at " + ", ".join(f"{r:.2g}" for r in
+                                                     est["rates_C_per_min"]) + " degC/min")
+    else:
+        tau = float(cfg.get("thermal_lag_s", 0.0))
+        u_tau = float(cfg.get("thermal_lag_limit_s", 120.0)) / np.sqrt(3.0)
+        src = (f"configured hysteresis.thermal_lag_s = {tau:g} s, limit "
+               f"{float(cfg.get('thermal_lag_limit_s', 120.0)):g} s (rectangular)")
+    plain = hysteresis(time_s, bias_g, temp_C, T0, cfg) if tau > 0 else None
+    hy = hysteresis(time_s, bias_g, temp_C, T0, cfg,
+                    bin_temp_C=item_temperature(time_s, temp_C, tau) if tau > 0 else None)
+    if hy.get("width_g") is None:
+        return {**hy, "lag": {"tau_s": tau, "u_tau_s": u_tau, "source": src}}
+    u_h = 0.0
+    if np.isfinite(u_tau) and u_tau > 0:
+        hp = hysteresis(time_s, bias_g, temp_C, T0, cfg,
+                        bin_temp_C=item_temperature(time_s, temp_C, tau + u_tau))
+        if hp.get("width_g") is not None:
+            u_h = abs(hp["width_g"] - hy["width_g"])
+    else:
+        u_h = float("inf") if not np.isfinite(u_tau) else 0.0
+    eff = 0.0 if plain is None or plain.get("width_g") is None else \
+        hy["width_g"] - plain["width_g"]
+    return {**hy, "lag": {"tau_s": tau, "u_tau_s": u_tau, "source": src,
+                          "effect_g": eff, "u_hT_g": u_h}}

@@ -418,6 +418,9 @@ class CycleData:
     temp_mean_C: float
     temp_min_C: float
     temp_max_C: float
+    started_utc_s: float | None = None   #: POSIX time of ``# started_utc:``, s (None: none)
+    started_utc_line: int | None = None  #: its line in the file
+    duration_s: float = 0.0              #: last time_s of the file, s
 
 
 def robust_keep(x, k_mad, floor):
@@ -699,7 +702,16 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
     if reasons:
         raise InputError(reasons)
     T = c["temp_C"]
-    return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()))
+    t0, t0_line = _started(raw, rel)
+    return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()),
+                     t0, t0_line, float(t_all[-1]))
+
+
+def _started(raw, rel):
+    """(POSIX time, line) of the file's ``# started_utc:`` line (:mod:`accelcal.history`)."""
+    from . import history   # history imports this module
+
+    return history.started_utc(raw, rel)
 
 
 def read_records(items):
@@ -748,8 +760,11 @@ def parse_record(raw, rel, range_V, min_readings=10, table=None):
         raise InputError([reason(rel, None, f"only {int(keep.sum())} valid readings "
                                  f"({int(over.sum())} overload, {int(oor.sum())} out of "
                                  f"range), at least {min_readings} required")])
+    t0, t0_line = _started(raw, rel)
     return {"time_s": c["time_s"][keep], "voltage_V": v[keep], "temp_C": c["temp_C"][keep],
-            "n_overload": int(over.sum()), "n_out_of_range": int(oor.sum()), "file": rel}
+            "n_overload": int(over.sum()), "n_out_of_range": int(oor.sum()), "file": rel,
+            "started_utc_s": t0, "started_utc_line": t0_line,
+            "duration_s": float(c["time_s"][-1])}
 
 
 #: Setpoint folders exactly as the contract writes them: sign, whole degC in ASCII digits

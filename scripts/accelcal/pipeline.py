@@ -838,16 +838,9 @@ def stability_step(launches, cond, K1, tm, cfg):
 def hysteresis_step(ramp, cond, tm, cfg):
     """Step 6: temperature hysteresis of the bias from the thermal ramp.
 
-    Returns (hysteresis result or None, results.json entry of hT).  The bias is
-    in g with the temperature model of K1 at each reading's temperature.
+    Returns (hysteresis result or None, results.json entry of hT): the item's
+    thermal lag removed, :func:`accelcal.hysteresis_steps.ramp_hysteresis`.
     """
-    from . import hysteresis
+    from . import hysteresis_steps
 
-    if ramp is None:
-        return None, entry("hT", None, "no thermal ramp (thermal/ramp.csv) in the archive")
-    h1 = tm["K1"]
-    K1_T = temperature.hinge_eval(ramp["temp_C"] - cond.T0_C, h1["value_at_T0"],
-                                  h1["slope_above"], h1["slope_below"])
-    hyst = hysteresis.hysteresis(ramp["time_s"], ramp["voltage_V"] / cond.R_ohm * 1e3 / K1_T,
-                                 ramp["temp_C"], cond.T0_C, cfg["hysteresis"])
-    return hyst, hyst["entry"]
+    return hysteresis_steps.ramp_hysteresis(ramp, cond, tm, cfg)

@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import archive, conformity, fingerprint, pipeline, results_json, uncertainty
+from . import (archive, conformity, fingerprint, hysteresis_steps, pipeline, results_json,
+               uncertainty)
 from .ingest import InputError
 from .record import SerialRecord
 
@@ -54,7 +55,8 @@ def measure(lot_dir, meta, serial_entry, cfg):
     T0, gamma = cond.T0_C, cond.gamma
     data = pipeline.ingest_serial(lot_dir, meta, cond, cfg)                       # 1
     runs, reasons, notes, flags = pipeline.solve_runs(data.tumble, cond, cfg)     # 2
-    reasons = [*data.reasons_before, *reasons, *data.reasons_after]
+    hist, more = hysteresis_steps.history_step(data, cond, cfg)   # order of the runs
+    reasons = [*data.reasons_before, *reasons, *data.reasons_after, *more]
     if reasons:
         raise InputError(reasons)
     reasons = pipeline.reference_run_reasons(runs, cond)
@@ -66,6 +68,16 @@ def measure(lot_dir, meta, serial_entry, cfg):
     for _ in range(2):
         runs = pipeline.correct_drift(runs, tm, T0, gamma)
         tm = pipeline.temperature_models(runs, T0)
+    hyst = None
+    if hist["known"] and data.ramp is not None:
+        # 6 first: the thermal history is known, so every run on a branch is moved to the
+        # loop's centre (-+hT/2) before the temperature fits, which are then made again
+        hyst, hT_entry = pipeline.hysteresis_step(data.ramp, cond, tm, cfg)
+        runs = hysteresis_steps.correct_runs(runs, hist, hyst, gamma)
+        tm = pipeline.temperature_models(runs, T0)
+        for _ in range(2):
+            runs = pipeline.correct_drift(runs, tm, T0, gamma)
+            tm = pipeline.temperature_models(runs, T0)
     reasons = pipeline.residual_reasons(runs, cond, cfg)
     if reasons:
         raise InputError(reasons)
@@ -74,12 +86,17 @@ def measure(lot_dir, meta, serial_entry, cfg):
     coeffs.update(pipeline.stroke_components(runs, cond, K1, cfg))                # 5
     stab, launches_g, T0_corr = pipeline.stability_step(data.launches, cond, K1, tm, cfg)
     coeffs.update(stab["coefficients"])
-    hyst, coeffs["hT"] = pipeline.hysteresis_step(data.ramp, cond, tm, cfg)      # 6
+    if hyst is None:
+        hyst, hT_entry = pipeline.hysteresis_step(data.ramp, cond, tm, cfg)      # 6
+    coeffs["hT"] = hT_entry
     flags = flags + pipeline.programme_flags(runs, data.launches, cfg, cond.serial)
     # byte-identical data files (a copy error on the stand): flagged, see docs/validation.md
     same = archive.identical_data_flags(lot_dir, meta, cond.serial)
     flags, notes = flags + same, notes + [f["message"] for f in same]
     results = results_json.measured(meta, cond.serial, coeffs, runs, tm, flags, stab, T0_corr)
+    th = hysteresis_steps.history_results(runs, hist, hyst)
+    if th is not None:
+        results = {**results, "thermal_history": th}
     return SerialRecord(results=results, runs=tuple(runs), tmodels=tm, stability=stab,
                         hysteresis=hyst, input_hashes=data.input_hashes,
                         launches_g=tuple(launches_g), gamma=gamma, R_ohm=cond.R_ohm,

@@ -149,11 +149,29 @@ def random_uncertainties(record, cfg, k):
                 f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
     hy = record.hysteresis or {}
     if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
-        U = k * float(hy["noise_g"])
+        u_n, u_lag = hT_standard_uncertainty(hy)
+        U = k * math.hypot(u_n, u_lag)
         v = res["hT"]["value"]
-        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference",
+        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference"
+            + (" and of the thermal-lag correction" if u_lag > 0 else ""),
             "readout noise of the ramp's bin means")
+        if u_lag > 0 and "hT" in got:   # the item's thermal lag and its effect (issue 23)
+            lag = hy["lag"]
+            got["hT"]["budget"] = [
+                {"source": "readout noise of the ramp's bin means", "u": u_n,
+                 "distribution": "normal"},
+                {"source": f"item's thermal lag tau = {lag['tau_s']:.3g} s, u(tau) = "
+                           f"{lag['u_tau_s']:.3g} s ({lag['source']})", "u": u_lag,
+                 "distribution": "normal" if "ramp" in lag["source"] else "rectangular"}]
     return got
+
+
+def hT_standard_uncertainty(hyst):
+    """(u from the ramp's readout noise, u from the thermal-lag correction) of hT, g."""
+    hy = hyst or {}
+    u_n = float(hy.get("noise_g") or 0.0)
+    u_lag = float((hy.get("lag") or {}).get("u_hT_g") or 0.0)
+    return u_n, u_lag if np.isfinite(u_lag) else float("inf")
 
 
 # --------------------------------------------------------------------------------------
@@ -202,6 +220,13 @@ def evaluate(record, meta, cfg, n_draws=None):
     P = Problem(record.runs, record.gamma, record.R_ohm, res["reference_temperature_C"])
     hT = (coeffs.get("hT") or {}).get("value")
     inp = stand_inputs(meta, cfg, record.R_ohm, hT)
+    # issue 23: u(hT) for the correction of the runs on a known branch
+    inp = {**inp, "hT_u_g": math.hypot(*hT_standard_uncertainty(record.hysteresis))}
+    if any("hysteresis_correction_g" in r for r in record.runs):
+        inp["notes"] = {**inp["notes"], "hysteresis": (
+            f"measured loop width hT = {hT:.3g} g; thermal history known (started_utc): "
+            "each run on a branch corrected to the loop's centre by -+hT/2, "
+            f"u(hT) = {inp['hT_u_g']:.3g} g in the budget")}
     sources = build_sources(P, inp)
     lof_tests = {}
     lof = lack_of_fit(P, sources, rng, tests=lof_tests)

@@ -64,6 +64,9 @@ properties:
       bin_C: {type: number, exclusiveMinimum: 0}
       min_per_bin: {type: integer, minimum: 1}
       dwell_fraction: {type: number, minimum: 0, exclusiveMaximum: 1}
+      thermal_lag_s: {type: number, minimum: 0, description: "stated lag of the item behind the chamber sensor on a single-rate ramp, s"}
+      thermal_lag_limit_s: {type: number, minimum: 0, description: "limit of error of thermal_lag_s, s (rectangular)"}
+      lag_max_s: {type: number, exclusiveMinimum: 0, description: "upper end of the search for the lag from a ramp at two or more rates, s"}
   uncertainty:
     type: object
     required: [coverage_factor, mc_draws, seed]
