@@ -164,6 +164,8 @@ def order(tumble, launches, ramp, T0_C):
                        "file": first.file, "line": first.started_utc_line,
                        "start_s": first.started_utc_s,
                        "end_s": max(c.started_utc_s + c.duration_s for c in stamped),
+                       "end_file": max(stamped, key=lambda c: c.started_utc_s
+                                       + c.duration_s).file,
                        "parts": [(c.started_utc_s, c.started_utc_s + c.duration_s, c.file,
                                   c.started_utc_line) for c in stamped]})
     for rec, kind in [(L, "launch") for L in launches] + ([(ramp, "ramp")] if ramp else []):
@@ -172,7 +174,7 @@ def order(tumble, launches, ramp, T0_C):
         t = rec["started_utc_s"]
         events.append({"kind": kind, "key": None, "setpoint_C": float(T0_C),
                        "file": rec["file"], "line": rec["started_utc_line"], "start_s": t,
-                       "end_s": t + rec["duration_s"],
+                       "end_s": t + rec["duration_s"], "end_file": rec["file"],
                        "parts": [(t, t + rec["duration_s"], rec["file"],
                                   rec["started_utc_line"])],
                        "end_state": rec.get("ramp_end")})
@@ -218,7 +220,7 @@ def _overlaps(events):
         if b["start_s"] < a["end_s"]:
             reasons.append(reason(b["file"], b["line"], f"run starts at "
                                   f"{format_stamp(b['start_s'])}, before the end of the run of "
-                                  f"{a['file']} ({format_stamp(a['end_s'])}, its start + last "
+                                  f"{a['end_file']} ({format_stamp(a['end_s'])}, its start + last "
                                   "time_s): the runs' times overlap"))
     return reasons
 

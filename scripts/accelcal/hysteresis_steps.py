@@ -155,3 +155,32 @@ def history_results(runs, hist, hyst):
                               "effect_on_hT_g": lag.get("effect_g"),
                               "u_hT_g": lag.get("u_hT_g")}
     return out
+
+
+def certificate_rows(results):
+    """What the certificate prints of ``thermal_history`` (None when results.json has none).
+
+    Returns
+    -------
+    dict or None
+        ``rows`` [[run, started (UTC), branch, correction µg]] of the tumble runs in
+        time order, ``method`` (text), ``lag`` (text or None).
+    """
+    th = results.get("thermal_history")
+    if not th:
+        return None
+    rows = []
+    for r in th["runs"]:
+        if r["kind"] != "tumble":
+            continue
+        corr = r.get("correction_g")
+        rows.append([f"{r['mount']} {r['setpoint_C']:+d} °C", r["started_utc"],
+                     r.get("branch") or "unknown",
+                     "–" if corr is None else f"{corr * 1e6:+.1f}"])
+    lag = th.get("thermal_lag")
+    lag_txt = None
+    if lag:
+        lag_txt = (f"item's thermal lag on the ramp τ = {lag['tau_s']:.3g} s "
+                   f"(u = {lag['u_tau_s']:.2g} s, {lag['source']}); its effect on hT, "
+                   f"u = {1e6 * (lag.get('u_hT_g') or 0.0):.2g} µg, is in U(hT)")
+    return {"rows": rows, "method": th["method"], "lag": lag_txt}

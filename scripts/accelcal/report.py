@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import certificate, conformity, plots, temperature
+from . import certificate, conformity, hysteresis_steps, plots, temperature
 from .formatting import round_to_U, with_budget_tables
 
 COEFF_ROWS = [
@@ -439,6 +439,7 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
                               "inconclusive": verdicts.count("inconclusive"),
                               "not_assessed": verdicts.count("not assessed")},
         "flags": flag_rows(res),
+        "thermal": hysteresis_steps.certificate_rows(res),   # issue 23: branches of the runs
         "k0_range": k0_range_text(res),
         "conv": conventions(res),
         "drift": {"lag_s": cfg["ingest"].get("thermal_lag_s", 120.0),
