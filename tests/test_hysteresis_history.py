@@ -201,3 +201,83 @@ def test_known_order_recovers_k0_and_lambdaT_without_the_worst_pattern(tmp_path,
     assert [r["branch"] for r in th["runs"] if r["kind"] == "tumble"] == [
         "neither", "heating", "cooling", "heating", "heating", "cooling"]
     assert unknown.results.get("thermal_history") is None
+
+
+# ------------------------------------------------------------------------ thermal lag
+
+def _ramp(stand, seed=0, noise=True):
+    st = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
+    if not noise:
+        st = {**st, "noise_g": 0.0, "temp_noise_C": 0.0}
+    tr = simulate.DEFAULT_TRUTH
+    txt = simulate.thermal_ramp_csv(tr, st, 1000.0, np.random.default_rng(seed))
+    a = np.loadtxt(txt.splitlines(), delimiter=",", skiprows=1)
+    t, V, T = a.T
+    K1 = np.array([simulate.coefficients_at(tr, x, 20, "OA")["K1"] for x in T])
+    return t, V / 1000.0 * 1e3 / K1, T, tr
+
+
+def test_item_temperature_is_the_first_order_lag_of_the_simulator():
+    """Two implementations of the same exact solution (IIR filter, step loop) agree."""
+    st = {**simulate.DEFAULT_STAND, "ramp_rates_C_per_min": [1.0, 0.4]}
+    t, T = simulate.ramp_temperature_profile(st)
+    from accelcal import hysteresis
+
+    y = hysteresis.item_temperature(t, T, 120.0)
+    assert np.max(np.abs(y - simulate.lagged(t, T, 120.0))) < 1e-9
+    # on a steady ramp the item is r * tau behind: 1 degC/min * 120 s = 2 degC
+    i = np.searchsorted(t, 1800.0)
+    assert T[i] - y[i] == pytest.approx(2.0, abs=1e-6)
+    assert np.array_equal(hysteresis.item_temperature(t, T, 0.0), T)
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 120.0])
+def test_lag_estimated_from_a_ramp_at_two_rates(lag_s):
+    from accelcal import hysteresis
+
+    cfg = CFG["hysteresis"]
+    t, b, T, tr = _ramp({"ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": lag_s})
+    est = hysteresis.estimate_lag(t, b, T, cfg)
+    assert est is not None and est["rates_C_per_min"] == [0.5, 1.0]
+    assert abs(est["tau_s"] - lag_s) <= max(3 * est["u_tau_s"], 3.0)
+    hy = hysteresis.hysteresis_with_lag(t, b, T, 20.0, cfg)
+    assert hy["width_g"] == pytest.approx(tr["hT_g"], abs=12e-6)
+    if lag_s:
+        # uncorrected, the lag closes the loop by lambdaT*tau*(r1 + r2): 80 ug for the
+        # widest pair (both legs at 0.5 degC/min, lambdaT ~ -40 ug/degC)
+        plain = hysteresis.hysteresis(t, b, T, 20.0, cfg)
+        assert plain["width_g"] < tr["hT_g"] - 50e-6
+        assert hy["lag"]["effect_g"] > 50e-6
+
+
+def test_lag_at_one_rate_is_the_configured_one_and_covered_by_U(tmp_path):
+    """One rate: tau is the configured 0 s +- 120 s; U(hT) must cover a real 120 s lag."""
+    stand = {**FAST, "ramp": True, "thermal_lag_s": 120.0}
+    ev, _ = _evaluated(tmp_path, stand, "R")
+    hT = ev.results["coefficients"]["hT"]
+    truth = simulate.DEFAULT_TRUTH["hT_g"]
+    assert abs(hT["value"] - truth) > 80e-6            # the lag is not removed ...
+    assert abs(hT["value"] - truth) <= hT["U"]         # ... but it is in U
+    src = [b["source"] for b in ev.budget["budget"]["hT"]]
+    assert any("thermal lag" in s for s in src)
+
+
+def test_simulator_writes_a_consistent_history(tmp_path):
+    stand = {**HIST, "ramp": True}
+    meta, tr = _lot(tmp_path, stand)
+    s = meta["serials"][0]["serial"]
+    files = sorted((tmp_path / "L" / s).rglob("*.csv"))
+    stamps = {}
+    for f in files:
+        t, line = history.started_utc(f.read_bytes(), f.name)
+        assert line == 1, f
+        stamps[f.relative_to(tmp_path / "L" / s).as_posix()] = t
+    # launches first, then OA +20, +80, -40, PA ..., the ramp last (history_events)
+    order = sorted(stamps, key=stamps.get)
+    assert order[0] == "stability/launch1.csv" and order[-1] == "thermal/ramp.csv"
+    runs = [p.split("/")[1:3] for p in order if p.startswith("tumble") and "cycle1" in p]
+    assert runs == [["OA", "T+20"], ["OA", "T+80"], ["OA", "T-40"], ["PA", "T+20"],
+                    ["PA", "T+80"], ["PA", "T-40"]]
+    # the branches the simulator applied are those the spec's rule gives for that path
+    assert tr["branches"] == {("OA", 20): 0.0, ("OA", 80): -1.0, ("OA", -40): 1.0,
+                              ("PA", 20): -1.0, ("PA", 80): -1.0, ("PA", -40): 1.0}
