@@ -90,6 +90,26 @@ SCENARIOS = {
                  ("settling",)),
 }
 
+#: Issue 23 (thermal history, thermal lag): the chamber path T0 first (the T0 run of mount
+#: OA on neither branch), up, down; the ramp at two rates (the lag is estimated from it).
+HISTORY_PATH = [20, 50, 80, -10, -40]
+HISTORY = {"setpoints_C": FIVE, "hysteresis_in_runs": True, "setpoint_order": HISTORY_PATH,
+           "ramp_rates_C_per_min": [1.0, 0.5]}
+SCENARIOS.update({
+    "history_known": ("five setpoints, hysteresis acting on the runs by branch, every file "
+                      "with started_utc (the order known: runs corrected by -+hT/2), ramp at "
+                      "1 and 0.5 degC/min", {}, {**HISTORY, "started_utc": True}, ()),
+    "history_unknown": ("as history_known (the same chamber path and branches), the files "
+                        "without started_utc: the worst branch pattern in U", {},
+                        {**HISTORY, "history_order": "path"}, ()),
+    "thermal_lag": ("as history_known with the item lagging the chamber sensor by 120 s "
+                    "(a fake loop of ~100..160 ug on the ramp): the lag estimated from the "
+                    "ramp's two rates and removed", {},
+                    {**HISTORY, "started_utc": True, "thermal_lag_s": 120.0}, ()),
+})
+#: scenarios whose truth includes hT (the simulator's saturated loop width)
+HT_SCENARIOS = ("history_known", "history_unknown", "thermal_lag")
+
 KNOWN_FLAGS = ("temperature_drift", "temperature_model_lack_of_fit",
                "temperature_model_unchecked", "drift_extrapolated", "settling")
 
@@ -128,6 +148,9 @@ def draw_case(scenario, seed, quick=False):
         "lot_uncertainty": {**u, "resolution_V": q},
         **st_ext,
     }
+    if stand.get("history_order") == "path":   # the chamber path, files without started_utc
+        stand["history_order"] = simulate.history_events(
+            {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand})
     sps = stand.get("setpoints_C", simulate.DEFAULT_STAND["setpoints_C"])
     stand["temp_sensor_errors_C"] = {sp: float(rng.uniform(-1, 1) * u["temperature_C"])
                                      for sp in sps}
@@ -184,6 +207,8 @@ def run_case(args):
     st_full = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
     t = simulate.reported_truth(tr, st_full)
     t.update(random_truth(tr, st_full, cfg, tr["sense_resistor_ohm"]))
+    if scenario in HT_SCENARIOS:
+        t["hT"] = tr["hT_g"]
     rows = {}
     for k, e in res["coefficients"].items():
         if k not in t or e.get("value") is None:
@@ -251,7 +276,8 @@ UNITS = {"K0": ("µA", 1e3), "K1": ("ppm", "rel"), "K2": ("nA", 1e6), "K3": ("nA
          "lambdaT2": ("µg/°C", 1e6), "betaT1": ("ppm/°C", 1), "betaT2": ("ppm/°C", 1),
          "gammaOT1": ("µrad/°C", 1e6), "gammaOT2": ("µrad/°C", 1e6),
          "gammaPT1": ("µrad/°C", 1e6), "gammaPT2": ("µrad/°C", 1e6), "k0L": ("µg", 1e6),
-         "p": ("µg", 1e6), "k1": ("ppm", 1), "gammaD": ("µg/h", 1e6), "k0D": ("µg", 1e6)}
+         "p": ("µg", 1e6), "k1": ("ppm", 1), "gammaD": ("µg/h", 1e6), "k0D": ("µg", 1e6),
+         "hT": ("µg", 1e6)}
 
 
 def markdown(agg, meta):
@@ -263,7 +289,7 @@ def markdown(agg, meta):
         if a["rejected"]:
             lines += ["Rejected: " + "; ".join(f"{v} × {k}" for k, v in
                                                a["rejection_reasons"].items()), ""]
-        if sc == "main" or len(agg) == 1:
+        if sc == "main" or len(agg) == 1 or sc in HT_SCENARIOS:
             lines += ["| coefficient | n | bias | ± s.e. | bias / u | rms error | mean u | "
                       "mean k | coverage |", "|---|---|---|---|---|---|---|---|---|"]
             for k, c in a["coefficients"].items():
@@ -334,9 +360,13 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
     ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
     ap.add_argument("--json", help="write every figure to this file")
+    ap.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS),
+                    help="only these scenarios (default: all)")
     a = ap.parse_args(argv)
     t = time.time()
     scen = ["main"] + ([s for s in SCENARIOS if s != "main"] if a.flag_serials > 0 else [])
+    if a.scenarios:
+        scen = a.scenarios
     agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen)
     meta = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit_id(),
             "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2)}

@@ -112,7 +112,7 @@ def correct_runs(runs, hist, hyst, gamma):
     for r in runs:
         br = hist["branches"].get((r["mount"], r["setpoint_C"]))
         s = history.branch_offset_sign(br)
-        corr = -s * d / 2.0
+        corr = -s * d / 2.0 + 0.0      # no "-0.0" for a run on neither branch
         K1 = float(r["lsq"]["coeffs"]["K1"])
         Y = np.asarray(r["Y_raw_mA"], float) + K1 * corr
         new = resolved({**r, "Y_raw_mA": Y}, Y, gamma)
