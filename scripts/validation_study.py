@@ -150,7 +150,7 @@ def draw_case(scenario, seed, quick=False):
     }
     if stand.get("history_order") == "path":   # the chamber path, files without started_utc
         stand["history_order"] = simulate.history_events(
-            {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand})
+            {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand, "history_order": None})
     sps = stand.get("setpoints_C", simulate.DEFAULT_STAND["setpoints_C"])
     stand["temp_sensor_errors_C"] = {sp: float(rng.uniform(-1, 1) * u["temperature_C"])
                                      for sp in sps}

@@ -281,3 +281,45 @@ def test_simulator_writes_a_consistent_history(tmp_path):
     # the branches the simulator applied are those the spec's rule gives for that path
     assert tr["branches"] == {("OA", 20): 0.0, ("OA", 80): -1.0, ("OA", -40): 1.0,
                               ("PA", 20): -1.0, ("PA", 80): -1.0, ("PA", -40): 1.0}
+
+
+# ------------------------------------------------------------- through the product
+
+@pytest.mark.slow
+def test_snakemake_lot_with_history_into_pdfs(tmp_path):
+    """A simulated lot with started_utc, hysteresis in the runs and a lagging item,
+    through Snakemake into results.json (schema-valid) and certificate PDFs that print
+    the branches."""
+    import json
+    import subprocess
+    import sys
+
+    import jsonschema
+    from pypdf import PdfReader
+
+    stand = {"launches_s": [300, 300, 900], "ramp": True, "hysteresis_in_runs": True,
+             "setpoint_order": [20, 80, -40], "started_utc": True,
+             "ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": 120.0}
+    truths = simulate.write_lot(tmp_path / "archive", "LHIST-1", 2, seed=31, stand=stand)
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_snakemake.py"), "--cores",
+                        "2", "--quiet", "rules", "--config", f"archive={tmp_path / 'archive'}",
+                        f"results={tmp_path / 'results'}"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = tmp_path / "results" / "LHIST-1"
+    assert json.loads((out / "rejected.json").read_text()) == []
+    from _contracts import spec_schema_with_additions
+
+    schema = spec_schema_with_additions("results.schema.json")
+    st = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
+    for serial, tr in truths.items():
+        res = json.loads((out / serial / "results.json").read_text())
+        jsonschema.validate(res, schema)
+        t = simulate.reported_truth(tr, st)
+        assert abs(res["coefficients"]["k0"]["value"] - t["k0"]) <= 6e-6
+        th = res["thermal_history"]
+        assert th["order_known"] and th["corrected"]
+        assert th["thermal_lag"]["tau_s"] == pytest.approx(120.0, abs=6.0)
+        text = "".join(pg.extract_text() for pg in PdfReader(out / serial /
+                                                               "certificate.pdf").pages)
+        assert "Thermal history" in text and "neither" in text and "cooling" in text

@@ -210,7 +210,7 @@ def _overlaps(events):
     reasons = []
     for ev in events:            # the cycle files of one run one after the other
         parts = sorted(ev["parts"])
-        for (s0, e0, f0, _), (s1, _, f1, ln1) in zip(parts, parts[1:]):
+        for (_, e0, f0, _), (s1, _, f1, ln1) in zip(parts, parts[1:]):
             if s1 < e0:
                 reasons.append(reason(f1, ln1, f"started_utc {format_stamp(s1)} is before "
                                       f"the end of {f0} ({format_stamp(e0)}, its start + "

@@ -709,7 +709,7 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
 
 def _started(raw, rel):
     """(POSIX time, line) of the file's ``# started_utc:`` line (:mod:`accelcal.history`)."""
-    from . import history   # history imports this module
+    from . import history  # history imports this module
 
     return history.started_utc(raw, rel)
 

@@ -27,8 +27,15 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import (archive, conformity, fingerprint, hysteresis_steps, pipeline, results_json,
-               uncertainty)
+from . import (
+    archive,
+    conformity,
+    fingerprint,
+    hysteresis_steps,
+    pipeline,
+    results_json,
+    uncertainty,
+)
 from .ingest import InputError
 from .record import SerialRecord
 
