@@ -323,3 +323,33 @@ def test_snakemake_lot_with_history_into_pdfs(tmp_path):
         text = "".join(pg.extract_text() for pg in PdfReader(out / serial /
                                                                "certificate.pdf").pages)
         assert "Thermal history" in text and "neither" in text and "cooling" in text
+
+
+def test_worst_pattern_only_on_the_runs_of_unknown_branch(tmp_path):
+    """Sources on a mixed record: the two-point term acts on the unknown runs only, the
+    correction's u(hT) on the corrected runs on a branch only (never on 'neither')."""
+    from accelcal import budget_sources
+    from accelcal.propagation import Effects, Problem
+
+    runs, hist, cond, tr = _solved(tmp_path, HIST, "M")
+    corr = hysteresis_steps.correct_runs(runs, hist, {"signed_width_g": tr["hT_g"]},
+                                         cond.gamma)
+    # the PA runs as if their order were unknown (no correction made)
+    mixed = [r if r["mount"] == "OA" else
+             {k: v for k, v in r.items() if not k.startswith("hysteresis_")}
+             for r in corr]
+    P = Problem(mixed, cond.gamma, cond.R_ohm, cond.T0_C)
+    src = budget_sources.hysteresis_sources(P, {"hT_g": 3e-4, "hT_u_g": 1e-5},
+                                            budget_sources.Source, Effects)
+    assert set(src) == {"hysteresis", "hysteresis_correction"}
+    assert src["hysteresis"].shape == (3,)           # the PA setpoints -40, 20, 80
+    x = np.ones((1, 3))
+    dB = src["hysteresis"].effects(x).dB[:, 0, 0]
+    is_pa = np.array([r["mount"] == "PA" for r in mixed])
+    assert np.all(dB[~is_pa] == 0) and np.all(dB[is_pa] != 0)
+    dBc = src["hysteresis_correction"].effects(np.ones((1, 1))).dB[:, 0, 0]
+    K1 = P.beta_s[:, 1]
+    # OA: +20 neither (0), +80 heating (+e/2), -40 cooling (-e/2); PA: nothing
+    want = {("OA", 20): 0.0, ("OA", 80): 0.5, ("OA", -40): -0.5}
+    for i, r in enumerate(mixed):
+        assert dBc[i] == pytest.approx(want.get((r["mount"], r["setpoint_C"]), 0.0) * K1[i])
