@@ -57,6 +57,7 @@ hysteresis:
   thermal_lag_s: 0.0           # stated lag, s (0: not characterised)
   thermal_lag_limit_s: 120.0   # its limit of error, s (ingest.thermal_lag_s, the drift bound)
   lag_max_s: 600.0             # upper end of the search for the lag from the ramp, s
+  lag_exclude_C: 30.0          # readings this close to their leg's turn-around: not in the lag fit
 
 uncertainty:                   # see docs/uncertainty.md
   coverage_factor: 2.0         # sets the coverage probability erf(k/sqrt2) = 95.45 % of every U

@@ -213,21 +213,24 @@ def _ramp(stand, seed=0, noise=True):
     txt = simulate.thermal_ramp_csv(tr, st, 1000.0, np.random.default_rng(seed))
     a = np.loadtxt(txt.splitlines(), delimiter=",", skiprows=1)
     t, V, T = a.T
-    K1 = np.array([simulate.coefficients_at(tr, x, 20, "OA")["K1"] for x in T])
-    return t, V / 1000.0 * 1e3 / K1, T, tr
+
+    def to_bias(T_C):   # the output in g with the true K1 at temperature T_C
+        return V / 1000.0 * 1e3 / (tr["K1_mA_per_g"] * (1 + 1e-6 * simulate.hinge(
+            np.asarray(T_C) - 20.0, tr["betaT1_ppm_per_degC"], tr["betaT2_ppm_per_degC"])))
+    return t, to_bias(T), T, tr, to_bias
 
 
 def test_item_temperature_is_the_first_order_lag_of_the_simulator():
     """Two implementations of the same exact solution (IIR filter, step loop) agree."""
-    st = {**simulate.DEFAULT_STAND, "ramp_rates_C_per_min": [1.0, 0.4]}
+    st = {**simulate.DEFAULT_STAND, "ramp_rates_C_per_min": [2.0, 1.5]}
     t, T = simulate.ramp_temperature_profile(st)
     from accelcal import hysteresis
 
     y = hysteresis.item_temperature(t, T, 120.0)
     assert np.max(np.abs(y - simulate.lagged(t, T, 120.0))) < 1e-9
-    # on a steady ramp the item is r * tau behind: 1 degC/min * 120 s = 2 degC
-    i = np.searchsorted(t, 1800.0)
-    assert T[i] - y[i] == pytest.approx(2.0, abs=1e-6)
+    # on a steady ramp the item is r * tau behind: 2 degC/min * 120 s = 4 degC
+    i = np.searchsorted(t, 1500.0)
+    assert T[i] - y[i] == pytest.approx(4.0, abs=1e-4)    # start transient 4 e^(-12.5)
     assert np.array_equal(hysteresis.item_temperature(t, T, 0.0), T)
 
 
@@ -236,12 +239,13 @@ def test_lag_estimated_from_a_ramp_at_two_rates(lag_s):
     from accelcal import hysteresis
 
     cfg = CFG["hysteresis"]
-    t, b, T, tr = _ramp({"ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": lag_s})
-    est = hysteresis.estimate_lag(t, b, T, cfg)
+    t, b, T, tr, to_bias = _ramp({"ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": lag_s})
+    est = hysteresis.estimate_lag(t, b, T, cfg, to_bias)
     assert est is not None and est["rates_C_per_min"] == [0.5, 1.0]
     assert abs(est["tau_s"] - lag_s) <= max(3 * est["u_tau_s"], 3.0)
-    hy = hysteresis.hysteresis_with_lag(t, b, T, 20.0, cfg)
-    assert hy["width_g"] == pytest.approx(tr["hT_g"], abs=12e-6)
+    hy = hysteresis.hysteresis_with_lag(t, b, T, 20.0, cfg, to_bias)
+    # within the max-of-noise bias of the widest separation (a few noise_g)
+    assert hy["width_g"] == pytest.approx(tr["hT_g"], abs=3 * hy["noise_g"] + 1e-6)
     if lag_s:
         # uncorrected, the lag closes the loop by lambdaT*tau*(r1 + r2): 80 ug for the
         # widest pair (both legs at 0.5 degC/min, lambdaT ~ -40 ug/degC)
@@ -353,3 +357,19 @@ def test_worst_pattern_only_on_the_runs_of_unknown_branch(tmp_path):
     want = {("OA", 20): 0.0, ("OA", 80): 0.5, ("OA", -40): -0.5}
     for i, r in enumerate(mixed):
         assert dBc[i] == pytest.approx(want.get((r["mount"], r["setpoint_C"]), 0.0) * K1[i])
+
+
+def test_noise_free_lagged_ramp_gives_the_loop_width_with_the_items_K1():
+    """Noise free, lag known: hT against the item's temperature, the output converted with
+    K1 at the item's temperature, is the simulator's saturated width (to 0.5 ug); with K1
+    at the sensor's temperature it would be off by 2 * k0 * betaT * r * tau (~6 ug)."""
+    from accelcal import hysteresis
+
+    cfg = {**CFG["hysteresis"], "thermal_lag_s": 120.0}
+    t, b, T, tr, to_bias = _ramp({"thermal_lag_s": 120.0}, noise=False)
+    hy = hysteresis.hysteresis_with_lag(t, b, T, 20.0, cfg, to_bias)
+    assert hy["lag"]["source"].startswith("configured")
+    assert hy["width_g"] == pytest.approx(tr["hT_g"], abs=0.5e-6)
+    wrong = hysteresis.hysteresis(t, b, T, 20.0, cfg,
+                                  bin_temp_C=hysteresis.item_temperature(t, T, 120.0))
+    assert abs(wrong["width_g"] - tr["hT_g"]) > 4e-6

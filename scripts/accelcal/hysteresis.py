@@ -270,12 +270,14 @@ def rate_classes(time_s, temp_C, smooth_n=None, min_n=20):
     return ids, rates
 
 
-def _lag_residuals(tau_s, t, b, T, classes, rates, edges, min_per_bin, skip):
+def _lag_residuals(tau_s, t, b, T, classes, rates, edges, min_per_bin, skip, to_bias=None):
     """Differences between same-direction branches at different rates, lag ``tau_s``.
 
-    Returns (ndarray of bin-mean differences, g; weights of the bins).
+    Returns an ndarray of the bin-curve differences, g (NaN where a bin is missing).
     """
     Ti = item_temperature(t, T, tau_s)
+    if to_bias is not None:
+        b = to_bias(Ti)
     curves = {}
     grid = 0.5 * (edges[1:] + edges[:-1])
     for c in rates:
@@ -301,7 +303,7 @@ def _lag_residuals(tau_s, t, b, T, classes, rates, edges, min_per_bin, skip):
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def estimate_lag(time_s, bias_g, temp_C, cfg):
+def estimate_lag(time_s, bias_g, temp_C, cfg, to_bias=None):
     """The item's thermal lag from a ramp at two or more rates, or None with one rate.
 
     At the right lag the branches of one direction coincide whatever the rate
@@ -309,7 +311,9 @@ def estimate_lag(time_s, bias_g, temp_C, cfg):
     tau minimises the squared differences, in bins of the lag-corrected item
     temperature, between the branches of each direction at different rates.
     Readings before the first turn-around are left out (the first leg starts from
-    the item's stored state, which no other leg shares).  u(tau) from the
+    the item's stored state, which no other leg shares), and so are readings within
+    ``lag_exclude_C`` (default 30 degC) of their leg's start (the loop is not
+    saturated there, and differently at each rate).  u(tau) from the
     curvature of the sum of squares (Gauss-Newton, residual variance from the fit).
 
     Parameters
@@ -319,6 +323,9 @@ def estimate_lag(time_s, bias_g, temp_C, cfg):
     cfg : dict
         ``hysteresis`` config: ``bin_C``, ``min_per_bin``, optional
         ``lag_max_s`` (upper end of the search, s; default 600).
+    to_bias : callable, optional
+        Bias (g) from the item's temperature (degC): the output converted with the
+        scale factor at the item's temperature; default ``bias_g`` as given.
 
     Returns
     -------
@@ -337,13 +344,20 @@ def estimate_lag(time_s, bias_g, temp_C, cfg):
     skip = np.zeros(T.size, dtype=bool)
     if len(legs) > 1:
         skip[:legs[1]["index"][0]] = True
+    # near a turn-around the item's path (it turns later, and short of the sensor's
+    # extreme, by a rate-dependent amount) leaves the loop unsaturated differently at
+    # each rate: only readings lag_exclude_C or more from their leg's start count
+    excl = float(cfg.get("lag_exclude_C", 30.0))
+    for leg in legs:
+        idx = leg["index"]
+        skip[idx[np.abs(T[idx] - T[idx[0]]) < excl]] = True
     w = float(cfg["bin_C"])
     edges = np.arange(np.floor(T.min() / w) * w - w, T.max() + 2 * w, w)
     m = int(cfg.get("min_per_bin", 3))
     hi = float(cfg.get("lag_max_s", 600.0))
 
     def sse(tau):
-        r = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip)
+        r = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip, to_bias)
         r = r[np.isfinite(r)]
         return float(np.mean(r * r)) if r.size else np.inf
 
@@ -357,9 +371,9 @@ def estimate_lag(time_s, bias_g, temp_C, cfg):
                                 options={"xatol": 1e-3}).x) if hi_b > lo_b else float(grid[j])
     # Gauss-Newton standard uncertainty on a fixed set of bins
     h = max(1.0, 0.01 * hi)
-    r0 = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip)
-    rp = _lag_residuals(tau + h, t, b, T, classes, rates, edges, m, skip)
-    rm = _lag_residuals(max(tau - h, 0.0), t, b, T, classes, rates, edges, m, skip)
+    r0 = _lag_residuals(tau, t, b, T, classes, rates, edges, m, skip, to_bias)
+    rp = _lag_residuals(tau + h, t, b, T, classes, rates, edges, m, skip, to_bias)
+    rm = _lag_residuals(max(tau - h, 0.0), t, b, T, classes, rates, edges, m, skip, to_bias)
     ok = np.isfinite(r0) & np.isfinite(rp) & np.isfinite(rm)
     J = (rp[ok] - rm[ok]) / (tau + h - max(tau - h, 0.0))
     n = int(ok.sum())
@@ -372,7 +386,7 @@ def estimate_lag(time_s, bias_g, temp_C, cfg):
             "rates_C_per_min": sorted({float(f"{60.0 * v:.2g}") for v in rates.values()})}
 
 
-def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg):
+def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg, to_bias=None):
     """hT with the item's thermal lag removed, and the lag's effect for the budget.
 
     The lag is estimated from the ramp when it was run at two or more rates
@@ -381,6 +395,10 @@ def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg):
     with its limit ``thermal_lag_limit_s`` (rectangular).  hT is found against
     the item's temperature (:func:`item_temperature`); the effect of u(tau) on
     hT is the change of hT over one standard uncertainty of tau.
+    ``to_bias`` (callable, item temperature degC -> bias g): the output converted
+    with the scale factor at the item's temperature, not the sensor's (a ramp's
+    r*tau of 2 degC moves K1 by betaT*r*tau, ~9e-4, i.e. ~3 ug of a 3 mg bias,
+    opposite on the two legs); default ``bias_g`` as given.
 
     Returns
     -------
@@ -390,7 +408,7 @@ def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg):
         with the correction minus hT without, g), ``u_hT_g`` (g, the effect of
         u(tau) on hT).
     """
-    est = estimate_lag(time_s, bias_g, temp_C, cfg)
+    est = estimate_lag(time_s, bias_g, temp_C, cfg, to_bias)
     if est is not None:
         tau, u_tau, src = est["tau_s"], est["u_tau_s"], (
             "estimated from the ramp at " + ", ".join(f"{r:.2g}" for r in
@@ -400,15 +418,21 @@ def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg):
         u_tau = float(cfg.get("thermal_lag_limit_s", 120.0)) / np.sqrt(3.0)
         src = (f"configured hysteresis.thermal_lag_s = {tau:g} s, limit "
                f"{float(cfg.get('thermal_lag_limit_s', 120.0)):g} s (rectangular)")
+    def at_lag(x):
+        """hysteresis() against the item's temperature for a lag x (s)."""
+        if x <= 0:
+            return hysteresis(time_s, bias_g, temp_C, T0, cfg)
+        Ti = item_temperature(time_s, temp_C, x)
+        return hysteresis(time_s, bias_g if to_bias is None else to_bias(Ti), temp_C, T0,
+                          cfg, bin_temp_C=Ti)
+
     plain = hysteresis(time_s, bias_g, temp_C, T0, cfg) if tau > 0 else None
-    hy = hysteresis(time_s, bias_g, temp_C, T0, cfg,
-                    bin_temp_C=item_temperature(time_s, temp_C, tau) if tau > 0 else None)
+    hy = at_lag(tau)
     if hy.get("width_g") is None:
         return {**hy, "lag": {"tau_s": tau, "u_tau_s": u_tau, "source": src}}
     u_h = 0.0
     if np.isfinite(u_tau) and u_tau > 0:
-        hp = hysteresis(time_s, bias_g, temp_C, T0, cfg,
-                        bin_temp_C=item_temperature(time_s, temp_C, tau + u_tau))
+        hp = at_lag(tau + u_tau)
         if hp.get("width_g") is not None:
             u_h = abs(hp["width_g"] - hy["width_g"])
     else:

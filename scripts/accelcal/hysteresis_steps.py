@@ -63,11 +63,16 @@ def ramp_hysteresis(ramp, cond, tm, cfg):
     if ramp is None:
         return None, entry("hT", None, "no thermal ramp (thermal/ramp.csv) in the archive")
     h1 = tm["K1"]
-    K1_T = temperature.hinge_eval(ramp["temp_C"] - cond.T0_C, h1["value_at_T0"],
-                                  h1["slope_above"], h1["slope_below"])
-    hyst = hysteresis.hysteresis_with_lag(ramp["time_s"],
-                                          ramp["voltage_V"] / cond.R_ohm * 1e3 / K1_T,
-                                          ramp["temp_C"], cond.T0_C, cfg["hysteresis"])
+    I_mA = ramp["voltage_V"] / cond.R_ohm * 1e3
+
+    def to_bias(T_C):
+        """The output in g with K1 at temperature T_C (the item's, once lag-corrected)."""
+        return I_mA / temperature.hinge_eval(T_C - cond.T0_C, h1["value_at_T0"],
+                                             h1["slope_above"], h1["slope_below"])
+
+    hyst = hysteresis.hysteresis_with_lag(ramp["time_s"], to_bias(ramp["temp_C"]),
+                                          ramp["temp_C"], cond.T0_C, cfg["hysteresis"],
+                                          to_bias)
     e = hyst["entry"]
     lag = hyst.get("lag") or {}
     if e.get("value") is not None and lag.get("tau_s", 0.0) > 0:

@@ -67,6 +67,7 @@ properties:
       thermal_lag_s: {type: number, minimum: 0, description: "stated lag of the item behind the chamber sensor on a single-rate ramp, s"}
       thermal_lag_limit_s: {type: number, minimum: 0, description: "limit of error of thermal_lag_s, s (rectangular)"}
       lag_max_s: {type: number, exclusiveMinimum: 0, description: "upper end of the search for the lag from a ramp at two or more rates, s"}
+      lag_exclude_C: {type: number, minimum: 0, description: "readings closer than this to their leg's turn-around are left out of the lag estimate, degC"}
   uncertainty:
     type: object
     required: [coverage_factor, mc_draws, seed]
