@@ -105,6 +105,29 @@ def branch(temp_C, bias_g, edges_C, min_per_bin):
     return sT[ok] / cnt[ok], sb[ok] / cnt[ok], cnt[ok]
 
 
+def _leg_curves(legs, T, b, edges, grid, m):
+    """Each leg's bin curve on ``grid`` (NaN outside its range) and its noise variances.
+
+    Returns (list of ndarrays, g; list of the variance of a bin mean per leg, g^2).
+    """
+    curves, var = [], []
+    for leg in legs:
+        idx = leg["index"]
+        Tm, bm, cnt = branch(T[idx], b[idx], edges, m)
+        y = np.full(grid.size, np.nan)
+        if Tm.size >= 2:
+            inside = (grid >= Tm[0]) & (grid <= Tm[-1])
+            y[inside] = np.interp(grid[inside], Tm, bm)
+        elif Tm.size == 1:
+            y[np.argmin(np.abs(grid - Tm[0]))] = bm[0]
+        curves.append(y)
+        # readout scatter of this leg about its own smoothed branch
+        if Tm.size >= 2:
+            r = b[idx] - np.interp(T[idx], Tm, bm)
+            var.append(float(np.var(r, ddof=1)) / float(np.median(cnt)))
+    return curves, var
+
+
 def hysteresis(time_s, bias_g, temp_C, T0, cfg, bin_temp_C=None):
     """Full width hT of the temperature hysteresis loop of the bias, g.
 
@@ -155,21 +178,7 @@ def hysteresis(time_s, bias_g, temp_C, T0, cfg, bin_temp_C=None):
     if edges.size < 2:
         return none
     grid = 0.5 * (edges[1:] + edges[:-1])
-    curves, var = [], []
-    for leg in legs:
-        idx = leg["index"]
-        Tm, bm, cnt = branch(T[idx], b[idx], edges, m)
-        y = np.full(grid.size, np.nan)
-        if Tm.size >= 2:
-            inside = (grid >= Tm[0]) & (grid <= Tm[-1])
-            y[inside] = np.interp(grid[inside], Tm, bm)
-        elif Tm.size == 1:
-            y[np.argmin(np.abs(grid - Tm[0]))] = bm[0]
-        curves.append(y)
-        # readout scatter of this leg about its own smoothed branch
-        if Tm.size >= 2:
-            r = b[idx] - np.interp(T[idx], Tm, bm)
-            var.append(float(np.var(r, ddof=1)) / float(np.median(cnt)))
+    curves, var = _leg_curves(legs, T, b, edges, grid, m)
     best = (-1.0, None, None, None)
     for i, li in enumerate(legs):
         for j, lj in enumerate(legs):
@@ -333,9 +342,7 @@ def estimate_lag(time_s, bias_g, temp_C, cfg, to_bias=None):
         ``tau_s``, ``u_tau_s`` (s), ``rates_C_per_min`` (the classes' rates),
         ``n`` (bin differences used).
     """
-    t = np.asarray(time_s, dtype=float)
-    b = np.asarray(bias_g, dtype=float)
-    T = np.asarray(temp_C, dtype=float)
+    t, b, T = (np.asarray(x, dtype=float) for x in (time_s, bias_g, temp_C))
     classes, rates = rate_classes(t, T, cfg.get("smooth_n"))
     mags = sorted(set(round(v, 12) for v in rates.values()))
     if len(mags) < 2 or max(mags) < 1.2 * min(mags):
@@ -362,8 +369,7 @@ def estimate_lag(time_s, bias_g, temp_C, cfg, to_bias=None):
         return float(np.mean(r * r)) if r.size else np.inf
 
     grid = np.linspace(0.0, hi, 61)
-    vals = [sse(x) for x in grid]
-    j = int(np.argmin(vals))
+    j = int(np.argmin([sse(x) for x in grid]))
     from scipy.optimize import minimize_scalar
 
     lo_b, hi_b = grid[max(j - 1, 0)], grid[min(j + 1, grid.size - 1)]
