@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, history, hysteresis_steps, pipeline, simulate
-from accelcal.ingest import InputError
-from accelcal.serial import evaluate, measure
+from accelcal import simulate, simulate_truth
+from accelcal.archive import lot_reader
+from accelcal.ingest import history
+from accelcal.ingest.csv_tables import InputError
+from accelcal.run.serial import evaluate, measure
+from accelcal.science import hysteresis_steps, measure_steps, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
@@ -102,7 +105,7 @@ def test_overlapping_runs_rejected_naming_the_later_file_and_line():
 
 def _lot(tmp_path, stand, seed=5, name="L", truth=None):
     truths = simulate.write_lot(tmp_path, name, 1, seed=seed, stand=stand, truth=truth)
-    meta = archive.load_lot(tmp_path / name)
+    meta = lot_reader.load_lot(tmp_path / name)
     return meta, truths[meta["serials"][0]["serial"]]
 
 
@@ -131,9 +134,9 @@ def test_bad_and_overlapping_started_utc_in_an_archive_reject_the_serial(tmp_pat
 
 def _solved(tmp_path, stand, name):
     meta, tr = _lot(tmp_path, stand, name=name)
-    cond = pipeline.conditions(meta, meta["serials"][0])
-    data = pipeline.ingest_serial(tmp_path / name, meta, cond, CFG)
-    runs, reasons, _, _ = pipeline.solve_runs(data.tumble, cond, CFG)
+    cond = measure_steps.conditions(meta, meta["serials"][0])
+    data = measure_steps.ingest_serial(tmp_path / name, meta, cond, CFG)
+    runs, reasons, _, _ = measure_steps.solve_runs(data.tumble, cond, CFG)
     assert not reasons
     hist, reasons = hysteresis_steps.history_step(data, cond, CFG)
     assert not reasons
@@ -159,8 +162,8 @@ def test_correction_by_half_hT_recovers_the_no_hysteresis_runs_exactly(tmp_path)
             assert ca[key] == pytest.approx(cb[key], abs=2e-9), (a["mount"], a["setpoint_C"])
         moved += abs(raw_h[(a["mount"], a["setpoint_C"])]["K0"] - cb["K0"]) > 1e-4
     assert moved == 5      # every run but OA +20 (neither branch) carried hT/2 * K1
-    tm_c = pipeline.temperature_models(corr, cond.T0_C)
-    tm_0 = pipeline.temperature_models(runs_0, cond.T0_C)
+    tm_c = tumble_runs.temperature_models(corr, cond.T0_C)
+    tm_0 = tumble_runs.temperature_models(runs_0, cond.T0_C)
     for key in ("value_at_T0", "slope_above", "slope_below"):
         # to the 10 nV digit of the files (~1e-8 g a reading, ~1e-10 g in a run mean)
         assert tm_c["k0"][key] == pytest.approx(tm_0["k0"][key], abs=1e-9)
@@ -172,7 +175,7 @@ def _evaluated(tmp_path, stand, name, truth=None, seed=5):
     cfg = {**CFG, "uncertainty": {**CFG["uncertainty"], "mc_draws": 2000}}
     ev = evaluate(rec, meta, cfg, "t", "0" * 64)
     st = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
-    return ev, simulate.reported_truth(tr, st)
+    return ev, simulate_truth.reported_truth(tr, st)
 
 
 @pytest.mark.parametrize("seed", [5, 6])
@@ -224,7 +227,7 @@ def test_item_temperature_is_the_first_order_lag_of_the_simulator():
     """Two implementations of the same exact solution (IIR filter, step loop) agree."""
     st = {**simulate.DEFAULT_STAND, "ramp_rates_C_per_min": [2.0, 1.5]}
     t, T = simulate.ramp_temperature_profile(st)
-    from accelcal import hysteresis
+    from accelcal.science import hysteresis
 
     y = hysteresis.item_temperature(t, T, 120.0)
     assert np.max(np.abs(y - simulate.lagged(t, T, 120.0))) < 1e-9
@@ -236,7 +239,7 @@ def test_item_temperature_is_the_first_order_lag_of_the_simulator():
 
 @pytest.mark.parametrize("lag_s", [0.0, 120.0])
 def test_lag_estimated_from_a_ramp_at_two_rates(lag_s):
-    from accelcal import hysteresis
+    from accelcal.science import hysteresis
 
     cfg = CFG["hysteresis"]
     t, b, T, tr, to_bias = _ramp({"ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": lag_s})
@@ -319,7 +322,7 @@ def test_snakemake_lot_with_history_into_pdfs(tmp_path):
     for serial, tr in truths.items():
         res = json.loads((out / serial / "results.json").read_text())
         jsonschema.validate(res, schema)
-        t = simulate.reported_truth(tr, st)
+        t = simulate_truth.reported_truth(tr, st)
         assert abs(res["coefficients"]["k0"]["value"] - t["k0"]) <= 6e-6
         th = res["thermal_history"]
         assert th["order_known"] and th["corrected"]
@@ -332,8 +335,9 @@ def test_snakemake_lot_with_history_into_pdfs(tmp_path):
 def test_worst_pattern_only_on_the_runs_of_unknown_branch(tmp_path):
     """Sources on a mixed record: the two-point term acts on the unknown runs only, the
     correction's u(hT) on the corrected runs on a branch only (never on 'neither')."""
-    from accelcal import budget_sources
-    from accelcal.propagation import Effects, Problem
+    from accelcal.uncertainty import budget_sources
+    from accelcal.uncertainty.mc_problem import Problem
+    from accelcal.uncertainty.propagation import Effects
 
     runs, hist, cond, tr = _solved(tmp_path, HIST, "M")
     corr = hysteresis_steps.correct_runs(runs, hist, {"signed_width_g": tr["hT_g"]},
@@ -363,7 +367,7 @@ def test_noise_free_lagged_ramp_gives_the_loop_width_with_the_items_K1():
     """Noise free, lag known: hT against the item's temperature, the output converted with
     K1 at the item's temperature, is the simulator's saturated width (to 0.5 ug); with K1
     at the sensor's temperature it would be off by 2 * k0 * betaT * r * tau (~6 ug)."""
-    from accelcal import hysteresis
+    from accelcal.science import hysteresis
 
     cfg = {**CFG["hysteresis"], "thermal_lag_s": 120.0}
     t, b, T, tr, to_bias = _ramp({"thermal_lag_s": 120.0}, noise=False)

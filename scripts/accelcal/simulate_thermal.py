@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from accelcal.model import G_N_M_S2
+from accelcal.science.model import G_N_M_S2
 
 
 def ramp_temperature_profile(stand):
@@ -144,7 +144,7 @@ def stamp_line(starts, key):
     """The started_utc comment of one file (empty list when none is written)."""
     if starts is None or key not in starts:
         return []
-    from accelcal.history import format_stamp
+    from accelcal.ingest.history import format_stamp
 
     return [f"started_utc: {format_stamp(starts[key])}"]
 
