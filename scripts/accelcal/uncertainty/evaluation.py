@@ -223,6 +223,7 @@ def evaluate(record, meta, cfg, n_draws=None):
     inp = stand_inputs(meta, cfg, record.R_ohm, hT)
     # issue 23: u(hT) for the correction of the runs on a known branch
     inp = {**inp, "hT_u_g": math.hypot(*hT_standard_uncertainty(record.hysteresis))}
+    inp["hT_U_g"] = k * inp["hT_u_g"] if hT is not None else 0.0
     if any("hysteresis_correction_g" in r for r in record.runs):
         inp["notes"] = {**inp["notes"], "hysteresis": (
             f"measured loop width hT = {hT:.3g} g; thermal history known (started_utc): "

@@ -31,7 +31,8 @@ def hysteresis_sources(P, inp, Source, Effects):
         Its ``runs`` carry ``hysteresis_branch`` where the order was known.
     inp : dict
         Stand inputs: ``hT_g`` (measured loop width, g; 0 without a ramp),
-        ``hT_u_g`` (standard uncertainty of hT, g).
+        ``hT_u_g`` (standard uncertainty of hT, g), ``hT_U_g`` (its expanded
+        uncertainty, g: the worst pattern is taken at hT + U(hT)).
     Source, Effects : classes
         :class:`accelcal.uncertainty.budget_sources.Source`,
         :class:`accelcal.uncertainty.propagation.Effects`.
@@ -55,7 +56,9 @@ def hysteresis_sources(P, inp, Source, Effects):
         # largest variance any distribution within +-hT/2 has).  Shared by the runs of
         # both mounts at one setpoint, independent between setpoints; only the runs whose
         # branch is unknown; a bias shift, K1_r * x on every position mean (all in K0)
-        a_h = hT / 2.0
+        # the worst pattern with the loop width at the upper end of its interval (hT + U):
+        # an uncharacterised thermal lag on a single-rate ramp narrows the measured loop
+        a_h = (hT + float(inp.get("hT_U_g") or 0.0)) / 2.0
         sps = sorted({P.setpoints[i] for i in np.flatnonzero(unknown)})
         idx = np.array([sps.index(s) if unknown[i] else 0 for i, s in enumerate(P.setpoints)])
         ns = len(sps)
@@ -68,7 +71,7 @@ def hysteresis_sources(P, inp, Source, Effects):
         out["hysteresis"] = Source(
             "hysteresis", (ns,), a_h,
             lambda rng, n: a_h * (2.0 * rng.integers(0, 2, (n, ns)) - 1.0), hyst_eff,
-            "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
+            "two-point", f"+-{a_h:.3g} g ((hT + U(hT))/2) on the bias, per setpoint")
     uh = float(inp.get("hT_u_g") or 0.0)
     s_known = np.where(unknown, 0.0, sign)
     if uh > 0 and np.any(s_known != 0):
