@@ -38,7 +38,7 @@ def imported_subpackages(path):
 
 def test_every_module_lives_in_a_layer():
     top = {p.name for p in PKG.glob("*.py")}
-    assert top == {"__init__.py", "simulate.py", "simulate_truth.py"}
+    assert top == {"__init__.py", "simulate.py", "simulate_thermal.py", "simulate_truth.py"}
     assert {p.name for p in PKG.iterdir() if p.is_dir() and p.name != "__pycache__"} == set(ORDER)
 
 

@@ -37,6 +37,15 @@ from pathlib import Path
 import numpy as np
 
 from accelcal.science.model import G_N_M_S2, inputs_g, position_angles_rad
+from accelcal.simulate_thermal import (  # noqa: F401 - part of this module's interface
+    history_events,
+    lagged,
+    path_branches,
+    ramp_temperature_profile,
+    stamp_line,
+    start_times,
+    thermal_ramp_csv,
+)
 
 #: Typical AL-15 values (paper, "estimations model") used as the default truth;
 #: betaT and sigmaL are set inside the product limits (the paper's own 520 ppm/degC
@@ -114,6 +123,13 @@ EXTENSIONS = {
     "sense_resistor_error_ohm": 0.0,  # true - stated resistor value
     "g_local_error_m_s2": 0.0,       # true - stated local gravity
     "lot_uncertainty": None,         # stand.uncertainty lines of lot.yaml {key: value}
+    # issue 23: thermal history.  started_utc: every file opens with '# started_utc:';
+    # history_order: the events in chamber order (None: the launches at T0, then the tumble
+    # runs mount by mount in setpoint_order, then the ramp); with either, a run's
+    # hysteresis branch (hysteresis_in_runs) follows that path as archive-format.md says
+    "started_utc": False,
+    "history_order": None,
+    "ramp_rates_C_per_min": None,    # one ramp loop per rate (None: ramp_rate_C_per_min)
 }
 
 OVERLOAD = "9.90000000E+37"
@@ -270,7 +286,8 @@ def _gauss_markov(n, dt, sigma, tau, rng):
     return x
 
 
-def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng):
+def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng,
+                         header_comment=None):
     """Text of one stability launch: position 3 of mount OA at T0."""
     T0 = stand["reference_temperature_C"]
     gamma = stand["g_local_m_s2"] / G_N_M_S2
@@ -288,47 +305,9 @@ def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng):
     volt = bias_g * c["K1"] * 1e-3 * R_ohm
     if extensions_on(stand):
         volt = voltmeter_reading(volt, stand)
-    return "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, T], ["%.1f", "%.8f", "%.3f"])
-
-
-def ramp_temperature_profile(stand):
-    """Chamber temperature of the thermal ramp: T0 -> Tmax -> Tmin -> T0 (degC, s)."""
-    T0 = stand["reference_temperature_C"]
-    Tmin, Tmax = min(stand["setpoints_C"]), max(stand["setpoints_C"])
-    rate = stand["ramp_rate_C_per_min"] / 60.0
-    legs = [(T0, Tmax), (Tmax, Tmin), (Tmin, T0)]
-    dt = stand["ramp_sample_s"]
-    T = [np.array([T0], dtype=float)]
-    for a, b in legs:
-        n = int(round(abs(b - a) / rate / dt))
-        T.append(np.linspace(a, b, n + 1)[1:])
-    T = np.concatenate(T)
-    return np.arange(T.size) * dt, T
-
-
-def thermal_ramp_csv(truth, stand, R_ohm, rng):
-    """Text of ramp.csv with a hysteresis loop of full width truth['hT_g']."""
-    T0 = stand["reference_temperature_C"]
-    gamma = stand["g_local_m_s2"] / G_N_M_S2
-    t, T = ramp_temperature_profile(stand)
-    # hysteresis state relaxes towards -1 when heating and +1 when cooling
-    h = np.zeros(T.size)
-    w = stand["hysteresis_width_C"]
-    for i in range(1, T.size):
-        dTi = T[i] - T[i - 1]
-        target = -1.0 if dTi > 0 else 1.0
-        h[i] = target + (h[i - 1] - target) * np.exp(-abs(dTi) / w)
-    volt = np.empty(T.size)
-    for i, Ti in enumerate(T):  # coefficients per sample: few thousand samples
-        c = coefficients_at(truth, Ti, T0, "OA")
-        volt[i] = (c["K0"] + c["M"] * gamma + 0.5 * truth["hT_g"] * h[i] * c["K1"]) * 1e-3 * R_ohm
-        if "Kcc" in c:
-            volt[i] += c["Kcc"] * gamma**2 * 1e-3 * R_ohm
-    volt += rng.normal(0.0, stand["noise_g"], T.size) * truth["K1_mA_per_g"] * 1e-3 * R_ohm
-    if extensions_on(stand):
-        volt = voltmeter_reading(volt, stand)
-    Tm = T + rng.normal(0.0, stand["temp_noise_C"], T.size)
-    return "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, Tm], ["%.1f", "%.8f", "%.3f"])
+    head = "".join(f"# {line}\n" for line in (header_comment or []))
+    return head + "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, T],
+                                                          ["%.1f", "%.8f", "%.3f"])
 
 
 def serial_truth(base_truth, rng, spread=True):
@@ -419,7 +398,9 @@ def _run_context(stand, mount, sp, rng, R_ohm, head, fixture):
     item = rng.uniform(-1.0, 1.0) * stand["item_offset_limit_C"] \
         if stand.get("item_offset_limit_C") else 0.0
     sens = (stand.get("temp_sensor_errors_C") or {}).get(sp, 0.0)
-    h = thermal_history(stand)[(mount, sp)] if stand.get("hysteresis_in_runs") else 0.0
+    path = stand.get("started_utc") or stand.get("history_order")
+    h = ((path_branches(stand) if path else thermal_history(stand))[(mount, sp)]
+         if stand.get("hysteresis_in_runs") else 0.0)
     return {"dtheta": dth, "drift_C_per_s": rate, "item_offset_C": item,
             "sensor_error_C": sens, "h_state": h,
             "gamma_true": (stand["g_local_m_s2"] + stand.get("g_local_error_m_s2", 0.0))
@@ -427,12 +408,17 @@ def _run_context(stand, mount, sp, rng, R_ohm, head, fixture):
             "R_true": R_ohm + stand.get("sense_resistor_error_ohm", 0.0)}
 
 
-def write_serial(serial_dir, truth, stand, R_ohm, rng):
+def write_serial(serial_dir, truth, stand, R_ohm, rng, test_date="2026-12-01"):
     """Write every file of one serial; returns the run temperatures used (for tests)."""
     serial_dir = Path(serial_dir)
     runs = {}
     ext = extensions_on(stand)
     ctxs = {}
+    starts = None
+    if stand.get("started_utc"):
+        from accelcal.ingest.history import parse_stamp
+
+        starts = start_times(stand, parse_stamp(f"{test_date}T08:00:00Z"))
     for mount in stand["mounts"]:
         for sp in stand["setpoints_C"]:
             T_run = sp + rng.normal(0.0, stand["chamber_offset_C"])
@@ -449,8 +435,10 @@ def write_serial(serial_dir, truth, stand, R_ohm, rng):
                 if ctx is not None:   # time of the cycle's start from the run's middle
                     ctx["t0_s"] = (c - 1 - stand["cycles"] / 2.0) * cycle_duration_s(stand)
                 txt = tumble_cycle_csv(truth, stand, mount, T_run, rng, R_ohm,
-                                       header_comment=[f"stand simulator, mount {mount}",
-                                                       f"setpoint {sp:+d} C, cycle {c}"],
+                                       header_comment=[
+                                           *stamp_line(starts, ((mount, sp), c)),
+                                           f"stand simulator, mount {mount}",
+                                           f"setpoint {sp:+d} C, cycle {c}"],
                                        ctx=ctx)
                 (d / f"cycle{c}.csv").write_text(txt)
     R_w = R_ohm + stand.get("sense_resistor_error_ohm", 0.0) if ext else R_ohm
@@ -458,12 +446,16 @@ def write_serial(serial_dir, truth, stand, R_ohm, rng):
     d.mkdir(parents=True, exist_ok=True)
     offsets = rng.normal(0.0, truth["sigmaL_g"], len(stand["launches_s"]))
     for n, (dur, off) in enumerate(zip(stand["launches_s"], offsets), start=1):
-        (d / f"launch{n}.csv").write_text(stability_launch_csv(truth, stand, R_w, dur, off, rng))
+        (d / f"launch{n}.csv").write_text(stability_launch_csv(
+            truth, stand, R_w, dur, off, rng, stamp_line(starts, ("launch", n))))
     if stand.get("ramp"):
         d = serial_dir / "thermal"
         d.mkdir(parents=True, exist_ok=True)
-        (d / "ramp.csv").write_text(thermal_ramp_csv(truth, stand, R_w, rng))
+        (d / "ramp.csv").write_text(thermal_ramp_csv(truth, stand, R_w, rng,
+                                                     stamp_line(starts, "ramp")))
     info = {"run_temperatures_C": runs, "launch_offsets_g": offsets.tolist()}
+    if stand.get("hysteresis_in_runs"):
+        info["branches"] = {k: c["h_state"] for k, c in ctxs.items()}
     if ext:
         info["run_context"] = ctxs
     return info

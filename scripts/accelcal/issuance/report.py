@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..science import temperature
+from ..science import hysteresis_steps, temperature
 from ..uncertainty import conformity
 from . import cert_pdf, cert_render, cert_signing, plots
 from .formatting import round_to_U, with_budget_tables
@@ -441,6 +441,7 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
                               "inconclusive": verdicts.count("inconclusive"),
                               "not_assessed": verdicts.count("not assessed")},
         "flags": flag_rows(res),
+        "thermal": hysteresis_steps.certificate_rows(res),   # issue 23: branches of the runs
         "k0_range": k0_range_text(res),
         "conv": conventions(res),
         "drift": {"lag_s": cfg["ingest"].get("thermal_lag_s", 120.0),
