@@ -165,8 +165,37 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
     if isinstance(tab, InputError):
         raise tab
     c = tab.columns
-    pos, stroke, v, ln = c["position"], c["stroke"], c["voltage_V"], tab.line
     reasons = list(tab.reasons)
+    seq = _cycle_blocks(tab, rel, reasons)
+    v = c["voltage_V"]
+    over_all = v >= 0.99 * OVERLOAD_V
+    oor_all = (~over_all) & (np.abs(v) > range_V)
+    valid = ~(over_all | oor_all)
+    # the valid readings of each block (views where nothing is excluded) and their
+    # deviations from the block median, shared by the pooled floor and the spike rule
+    xs = [v[s:e] if valid[s:e].all() else v[s:e][valid[s:e]] for _, _, s, e in seq]
+    devs = _deviations(xs)
+    rule = {"floor": max(cfg.get("resolution_V", 1e-8), _pooled_sigma(devs)),
+            "action": cfg.get("settle_action", "flag"),
+            "thr": cfg.get("settle_threshold_V", np.inf), "nmin": cfg["min_readings"],
+            "k_mad": cfg.get("spike_k_mad", 6.0)}
+    masks = (over_all, oor_all, valid)
+    strokes = {st: _stroke_stats(st, seq, xs, devs, tab, masks, rel, rule, reasons)
+               for st in ("FS", "BS")}
+    if reasons:
+        raise InputError(reasons)
+    T = c["temp_C"]
+    return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()))
+
+
+def _cycle_blocks(tab, rel, reasons):
+    """The blocks (stroke, position, start row, end row) of a cycle table, checked.
+
+    Bad positions and strokes, and blocks out of the order FS 1..9 then BS 9..1, raise
+    :class:`InputError` (with the table's own ``reasons``, which are extended).
+    """
+    c, ln = tab.columns, tab.line
+    pos, stroke = c["position"], c["stroke"]
     badpos = np.flatnonzero((pos != np.round(pos)) | (pos < 1) | (pos > 9))
     _capped(reasons, badpos, lambda i: reason(rel, ln[i], f"position {pos[i]:g} is not an "
                                               "integer 1..9"), rel, "bad positions")
@@ -184,85 +213,88 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
     order = _block_order_reasons(rel, seq, ln)
     if order:
         raise InputError(reasons + order)
-    strokes = {}
-    over_all = v >= 0.99 * OVERLOAD_V
-    oor_all = (~over_all) & (np.abs(v) > range_V)
-    valid = ~(over_all | oor_all)
+    return seq
+
+
+def _stroke_stats(st, seq, xs, devs, tab, masks, rel, rule, reasons):
+    """:class:`BlockStats` of one stroke: position means (V), counts, noise; reasons added."""
+    c, ln = tab.columns, tab.line
+    over_all, oor_all, valid = masks
     t_all = c["time_s"]
-    # the valid readings of each block (views where nothing is excluded) and their
-    # deviations from the block median, shared by the pooled floor and the spike rule
-    xs = [v[s:e] if valid[s:e].all() else v[s:e][valid[s:e]] for _, _, s, e in seq]
-    devs = _deviations(xs)
-    res_floor = max(cfg.get("resolution_V", 1e-8), _pooled_sigma(devs))
-    action = cfg.get("settle_action", "flag")
-    thr = cfg.get("settle_threshold_V", np.inf)
-    nmin = cfg["min_readings"]
-    k_mad = cfg.get("spike_k_mad", 6.0)
-    for st in ("FS", "BS"):
-        means = np.full(9, np.nan)
-        n_used = np.zeros(9, int)
-        bs = BlockStats(means, n_used)
-        bs.temp_C, bs.time_s = np.full(9, np.nan), np.full(9, np.nan)
-        ss, nn = 0.0, 0
-        for (a, j, s, e), x, dev in zip(seq, xs, devs):
-            if a != st:
-                continue
-            bs.temp_C[j - 1] = np.median(c["temp_C"][s:e])
-            bs.time_s[j - 1] = np.median(t_all[s:e])
-            tt = t_all[s:e]
-            n_over = int(np.count_nonzero(over_all[s:e]))
-            n_oor = int(np.count_nonzero(oor_all[s:e]))
-            bs.n_overload += n_over
-            bs.n_out_of_range += n_oor
-            excl = []
-            if n_over or n_oor:
-                tt = tt[valid[s:e]]
-            if n_over:
-                excl.append(f"{n_over} overload")
-            if n_oor:
-                excl.append(f"{n_oor} out of range")
-            if x.size >= 3:
-                keep = _keep_within(dev, k_mad, res_floor)
-                n_sp = x.size - int(np.count_nonzero(keep))
-                if n_sp:
-                    excl.append(f"{n_sp} spikes")
-                    x, tt = x[keep], tt[keep]
-                bs.n_spikes += n_sp
-            where = f"{st} position {j} (lines {ln[s]}-{ln[e - 1]})"
-            if x.size < nmin:
-                why = f" after excluding {', '.join(excl)}" if excl else ""
-                reasons.append(reason(rel, ln[s], f"{where}: {x.size} valid readings{why}, at "
-                                      f"least {nmin} required"))
-                continue
-            trend = block_trend(tt, x)
-            if abs(trend) > thr:
-                if action == "reject":
-                    reasons.append(reason(rel, ln[s], f"{where} has not settled: the reading "
-                                          f"drifts {trend:.3g} V across the block (limit "
-                                          f"{thr:g} V)"))
-                    continue
-                if action == "trim":
-                    k = settle(tt, x, thr, nmin)
-                    if k is None:
-                        reasons.append(reason(rel, ln[s], f"{where} has not settled: the "
-                                              f"reading drifts {trend:.3g} V across the block "
-                                              f"and trimming its start leaves fewer than "
-                                              f"{nmin} settled readings"))
-                        continue
-                    bs.n_trimmed += k
-                    x, tt = x[k:], tt[k:]
-                bs.unsettled.append(int(j))
-            m = x.mean()
-            means[j - 1] = m
-            n_used[j - 1] = x.size
-            ss += float(np.sum((x - m) ** 2))
-            nn += x.size - 1
-        bs.noise_V = np.sqrt(ss / nn) if nn > 0 else float("nan")
-        strokes[st] = bs
-    if reasons:
-        raise InputError(reasons)
-    T = c["temp_C"]
-    return CycleData(rel, strokes, float(T.mean()), float(T.min()), float(T.max()))
+    means = np.full(9, np.nan)
+    n_used = np.zeros(9, int)
+    bs = BlockStats(means, n_used)
+    bs.temp_C, bs.time_s = np.full(9, np.nan), np.full(9, np.nan)
+    ss, nn = 0.0, 0
+    for (a, j, s, e), x, dev in zip(seq, xs, devs):
+        if a != st:
+            continue
+        bs.temp_C[j - 1] = np.median(c["temp_C"][s:e])
+        bs.time_s[j - 1] = np.median(t_all[s:e])
+        tt = t_all[s:e]
+        n_over = int(np.count_nonzero(over_all[s:e]))
+        n_oor = int(np.count_nonzero(oor_all[s:e]))
+        bs.n_overload += n_over
+        bs.n_out_of_range += n_oor
+        excl = []
+        if n_over or n_oor:
+            tt = tt[valid[s:e]]
+        if n_over:
+            excl.append(f"{n_over} overload")
+        if n_oor:
+            excl.append(f"{n_oor} out of range")
+        if x.size >= 3:
+            keep = _keep_within(dev, rule["k_mad"], rule["floor"])
+            n_sp = x.size - int(np.count_nonzero(keep))
+            if n_sp:
+                excl.append(f"{n_sp} spikes")
+                x, tt = x[keep], tt[keep]
+            bs.n_spikes += n_sp
+        where = f"{st} position {j} (lines {ln[s]}-{ln[e - 1]})"
+        x = _settled(x, tt, excl, where, rule, bs, j, reasons,
+                     lambda msg, line=ln[s]: reason(rel, line, msg))
+        if x is None:
+            continue
+        m = x.mean()
+        means[j - 1] = m
+        n_used[j - 1] = x.size
+        ss += float(np.sum((x - m) ** 2))
+        nn += x.size - 1
+    bs.noise_V = np.sqrt(ss / nn) if nn > 0 else float("nan")
+    return bs
+
+
+def _settled(x, tt, excl, where, rule, bs, j, reasons, say):
+    """The readings of a block to average (V), or None with its reason appended.
+
+    Too few readings, or not settled under ``settle_action`` "reject" (or "trim" that
+    leaves too few), reject the block; "trim" drops the unsettled start; an unsettled
+    block is listed in ``bs.unsettled``.  ``say(message)``: the reason, naming the
+    block's file and first line.
+    """
+    nmin, thr = rule["nmin"], rule["thr"]
+    if x.size < nmin:
+        why = f" after excluding {', '.join(excl)}" if excl else ""
+        reasons.append(say(f"{where}: {x.size} valid readings{why}, at least {nmin} "
+                           "required"))
+        return None
+    trend = block_trend(tt, x)
+    if abs(trend) > thr:
+        if rule["action"] == "reject":
+            reasons.append(say(f"{where} has not settled: the reading drifts {trend:.3g} V "
+                               f"across the block (limit {thr:g} V)"))
+            return None
+        if rule["action"] == "trim":
+            k = settle(tt, x, thr, nmin)
+            if k is None:
+                reasons.append(say(f"{where} has not settled: the reading drifts "
+                                   f"{trend:.3g} V across the block and trimming its start "
+                                   f"leaves fewer than {nmin} settled readings"))
+                return None
+            bs.n_trimmed += k
+            x = x[k:]
+        bs.unsettled.append(int(j))
+    return x
 
 
 def read_records(items):

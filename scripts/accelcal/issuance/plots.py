@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from html import escape
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -121,6 +122,48 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
     """
     if lettering not in ("svg", "html"):
         raise ValueError(f"lettering must be 'svg' or 'html', not {lettering!r}")
+    f = _frame(series, width, height, title, logx, logy, errorbars, y2label, ymin)
+    labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
+              for i, s in enumerate(series) if s.get("label")]
+    cols = 2 if all(len(lab) <= 28 for lab, _ in labels) else 1
+    full_h = height + 13 * ((len(labels) + cols - 1) // cols) + (4 if labels else 0)
+    cv = _Canvas(lettering, [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" '
+                             f'height="{full_h}" viewBox="0 0 {width} {full_h}" '
+                             f'font-family="{FONT}" class="plot">'])
+    if title:
+        cv.text("title", f'<text x="{f.L}" y="14" font-size="11" font-weight="bold">'
+                f'{escape(title)}</text>', f.L, 14, title, 11, bold=True)
+    _axes(cv, f, xlabel, ylabel, y2label, width, height)
+    _marks(cv, f, series, errorbars)
+    # legend below the axes (two entries per row when they fit): it never hides data
+    for j, (lab, c) in enumerate(labels):
+        xx = f.L + (f.pw // 2) * (j % cols)
+        yy = height + 13 * (j // cols) + 10
+        cv.out.append(f'<rect x="{xx}" y="{yy - 6}" width="10" height="3" fill="{c}"/>')
+        cv.text("legend", f'<text x="{xx + 14}" y="{yy}" font-size="10">{escape(lab)}</text>',
+                xx + 14, yy, lab, 10)
+    cv.out.append("</svg>")
+    svg = "\n".join(cv.out)
+    if lettering == "svg":
+        return svg
+    return Figure(svg, width, full_h, tuple(cv.texts))
+
+
+class _Canvas:
+    """The SVG elements of a chart and its labels (:class:`Label`), as they are drawn."""
+
+    def __init__(self, lettering, out):
+        self.lettering, self.out, self.texts = lettering, out, []
+
+    def text(self, role, svg, x, y, s, size, anchor="start", fill=None, bold=False, rotate=0):
+        """One label: its :class:`Label`, and its SVG ``<text>`` (lettering "svg")."""
+        self.texts.append(Label(x, y, s, size, anchor, fill, bold, rotate, role))
+        if self.lettering == "svg":
+            self.out.append(svg)
+
+
+def _frame(series, width, height, title, logx, logy, errorbars, y2label, ymin):
+    """Margins (px), axis ranges and ticks of a chart, and its data-to-pixel maps."""
     L, R, T, B = 58, (48 if y2label else 12), 24 if title else 10, 40
     pw, ph = width - L - R, height - T - B
     tx = (lambda v: np.log10(v)) if logx else (lambda v: np.asarray(v, dtype=float))
@@ -154,104 +197,82 @@ def svg_plot(series, xlabel, ylabel, title="", width=400, height=215, logx=False
         z0, z1, zt = _axis(float(zs.min()), float(zs.max()), False, 3)
         if z1 == z0:
             z1 = z0 + 1
+    return SimpleNamespace(
+        L=L, T=T, pw=pw, ph=ph, tx=tx, ty=ty, logx=logx, logy=logy, s2=s2,
+        x0=x0, x1=x1, xt=xt, y0=y0, y1=y1, yt=yt, z0=z0, z1=z1, zt=zt,
+        px=lambda v: L + (v - x0) / (x1 - x0) * pw,
+        py=lambda v: T + ph - (v - y0) / (y1 - y0) * ph,
+        pz=lambda v: T + ph - (v - z0) / (z1 - z0) * ph)
 
-    def px(v):
-        return L + (v - x0) / (x1 - x0) * pw
 
-    def py(v):
-        return T + ph - (v - y0) / (y1 - y0) * ph
-
-    def pz(v):
-        return T + ph - (v - z0) / (z1 - z0) * ph
-
-    labels = [(s.get("label"), s.get("color", COLORS[i % len(COLORS)]))
-              for i, s in enumerate(series) if s.get("label")]
-    cols = 2 if all(len(lab) <= 28 for lab, _ in labels) else 1
-    full_h = height + 13 * ((len(labels) + cols - 1) // cols) + (4 if labels else 0)
-    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{full_h}" '
-           f'viewBox="0 0 {width} {full_h}" font-family="{FONT}" class="plot">']
-    texts = []
-
-    def text(role, svg, x, y, s, size, anchor="start", fill=None, bold=False, rotate=0):
-        """One label: its :class:`Label`, and its SVG ``<text>`` (lettering "svg")."""
-        texts.append(Label(x, y, s, size, anchor, fill, bold, rotate, role))
-        if lettering == "svg":
-            out.append(svg)
-
-    if title:
-        text("title", f'<text x="{L}" y="14" font-size="11" font-weight="bold">'
-             f'{escape(title)}</text>', L, 14, title, 11, bold=True)
+def _axes(cv, f, xlabel, ylabel, y2label, width, height):
+    """The grid, the frame, the tick labels and the axis labels of a chart."""
+    L, T, pw, ph = f.L, f.T, f.pw, f.ph
     grid, ticks = [], []
-    for v in xt:
-        if x0 <= v <= x1:
-            X = px(v)
+    for v in f.xt:
+        if f.x0 <= v <= f.x1:
+            X = f.px(v)
             grid.append(f"M{X:.1f},{T}V{T + ph}")
-            lab = f"1e{v}" if logx else _fmt(v)
+            lab = f"1e{v}" if f.logx else _fmt(v)
             ticks.append(("xtick", f'<text x="{X:.1f}" y="{T + ph + 14}" text-anchor="middle" '
                           f'font-size="10" fill="#333">{lab}</text>',
                           X, T + ph + 14, lab, 10, "middle", "#333"))
-    for v in yt:
-        if y0 <= v <= y1:
-            Y = py(v)
+    for v in f.yt:
+        if f.y0 <= v <= f.y1:
+            Y = f.py(v)
             grid.append(f"M{L},{Y:.1f}H{L + pw}")
-            lab = f"1e{v}" if logy else _fmt(v)
+            lab = f"1e{v}" if f.logy else _fmt(v)
             ticks.append(("ytick", f'<text x="{L - 4}" y="{Y + 3:.1f}" text-anchor="end" '
                           f'font-size="10" fill="#333">{lab}</text>',
                           L - 4, Y + 3, lab, 10, "end", "#333"))
-    out.append(f'<path d="{"".join(grid)}" fill="none" stroke="#ddd" stroke-width="0.5"/>')
-    out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
-               'stroke="#444" stroke-width="0.6"/>')
+    cv.out.append(f'<path d="{"".join(grid)}" fill="none" stroke="#ddd" stroke-width="0.5"/>')
+    cv.out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
+                  'stroke="#444" stroke-width="0.6"/>')
     for t in ticks:
-        text(*t)
-    text("xlabel", f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
-         f'font-size="11" fill="#111">{escape(xlabel)}</text>',
-         L + pw / 2, height - 6, xlabel, 11, "middle", "#111")
-    text("ylabel", f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
-         f'text-anchor="middle" font-size="11" fill="#111">{escape(ylabel)}</text>',
-         12, T + ph / 2, ylabel, 11, "middle", "#111", rotate=-90)
-    if s2:
-        for v in zt:
-            if z0 <= v <= z1:
-                text("y2tick", f'<text x="{L + pw + 4}" y="{pz(v) + 3:.1f}" font-size="10" '
-                     f'fill="#333">{_fmt(v)}</text>', L + pw + 4, pz(v) + 3, _fmt(v), 10,
-                     fill="#333")
-        text("y2label", f'<text transform="translate({width - 8},{T + ph / 2:.1f}) rotate(90)" '
-             f'text-anchor="middle" font-size="11" fill="#111">{escape(y2label)}</text>',
-             width - 8, T + ph / 2, y2label, 11, "middle", "#111", rotate=90)
+        cv.text(*t)
+    cv.text("xlabel", f'<text x="{L + pw / 2:.1f}" y="{height - 6}" text-anchor="middle" '
+            f'font-size="11" fill="#111">{escape(xlabel)}</text>',
+            L + pw / 2, height - 6, xlabel, 11, "middle", "#111")
+    cv.text("ylabel", f'<text transform="translate(12,{T + ph / 2:.1f}) rotate(-90)" '
+            f'text-anchor="middle" font-size="11" fill="#111">{escape(ylabel)}</text>',
+            12, T + ph / 2, ylabel, 11, "middle", "#111", rotate=-90)
+    if f.s2:
+        for v in f.zt:
+            if f.z0 <= v <= f.z1:
+                cv.text("y2tick", f'<text x="{L + pw + 4}" y="{f.pz(v) + 3:.1f}" '
+                        f'font-size="10" fill="#333">{_fmt(v)}</text>', L + pw + 4,
+                        f.pz(v) + 3, _fmt(v), 10, fill="#333")
+        cv.text("y2label", f'<text transform="translate({width - 8},{T + ph / 2:.1f}) '
+                f'rotate(90)" text-anchor="middle" font-size="11" fill="#111">'
+                f'{escape(y2label)}</text>',
+                width - 8, T + ph / 2, y2label, 11, "middle", "#111", rotate=90)
+
+
+def _marks(cv, f, series, errorbars):
+    """The lines and markers of every series, and the error bars."""
     for i, s in enumerate(series):
         c = s.get("color", COLORS[i % len(COLORS)])
         style = s.get("style", "line")
         if style == "none":
             continue
         x, y = decimate(s["x"], s["y"])
-        X = px(tx(x))
-        Y = pz(np.asarray(y, float)) if s.get("axis", 1) == 2 else py(ty(y))
+        X = f.px(f.tx(x))
+        Y = f.pz(np.asarray(y, float)) if s.get("axis", 1) == 2 else f.py(f.ty(y))
         ok = np.isfinite(X) & np.isfinite(Y)
         X, Y = X[ok], Y[ok]
         if style in ("line", "both") and X.size > 1:
             pts = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(X, Y))
             dash = ' stroke-dasharray="4,3"' if s.get("dash") else ""
-            out.append(f'<polyline points="{pts}" fill="none" stroke="{c}" '
-                       f'stroke-width="1"{dash}/>')
+            cv.out.append(f'<polyline points="{pts}" fill="none" stroke="{c}" '
+                          f'stroke-width="1"{dash}/>')
         if style in ("points", "both") and X.size:
             d = "".join(f"M{a - 2:.1f},{b - 2:.1f}h4v4h-4z" for a, b in zip(X, Y))
-            out.append(f'<path d="{d}" fill="{c}" class="mk"/>')
+            cv.out.append(f'<path d="{d}" fill="{c}" class="mk"/>')
     if errorbars:
+        px, py, tx, ty = f.px, f.py, f.tx, f.ty
         d = "".join(f"M{float(px(tx(x))):.1f},{float(py(ty(lo))):.1f}V{float(py(ty(hi))):.1f}"
                     for x, lo, hi in errorbars)
-        out.append(f'<path d="{d}" stroke="#333" stroke-width="0.8" class="eb"/>')
-    # legend below the axes (two entries per row when they fit): it never hides data
-    for j, (lab, c) in enumerate(labels):
-        xx = L + (pw // 2) * (j % cols)
-        yy = height + 13 * (j // cols) + 10
-        out.append(f'<rect x="{xx}" y="{yy - 6}" width="10" height="3" fill="{c}"/>')
-        text("legend", f'<text x="{xx + 14}" y="{yy}" font-size="10">{escape(lab)}</text>',
-             xx + 14, yy, lab, 10)
-    out.append("</svg>")
-    svg = "\n".join(out)
-    if lettering == "svg":
-        return svg
-    return Figure(svg, width, full_h, tuple(texts))
+        cv.out.append(f'<path d="{d}" stroke="#333" stroke-width="0.8" class="eb"/>')
 
 
 # --- plot lettering as HTML (the certificate) -------------------------------------------

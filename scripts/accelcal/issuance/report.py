@@ -73,6 +73,28 @@ def table_rows(coeffs, rows):
     return out
 
 
+def _hinge_curve(h):
+    """(x, y) of a hinge fit: its two segments through T0 (degC, unit of the fit)."""
+    dT = np.asarray(h["dT_C"], dtype=float)
+    xs = np.array([min(dT.min(), 0.0), 0.0, max(dT.max(), 0.0)])
+    return xs, temperature.hinge_eval(xs, h["value_at_T0"], h["slope_above"],
+                                      h["slope_below"])
+
+
+def _mount_points(h, scale, label_fmt="runs, mount {}"):
+    """Run values of a hinge fit (times ``scale``) as point series, one per mount."""
+    dT = np.asarray(h["dT_C"], dtype=float)
+    y = np.asarray(h["y"], dtype=float) * scale
+    mounts = [m for m, _ in h.get("runs", [])] or ["OA"] * dT.size
+    pts = []
+    for m, col in (("OA", "#c0392b"), ("PA", "#2e7d32")):
+        sel = np.array([x == m for x in mounts])
+        if sel.any():
+            pts.append({"x": dT[sel], "y": y[sel], "label": label_fmt.format(m),
+                        "style": "points", "color": col})
+    return pts
+
+
 def temperature_plots(record, lettering="html"):
     """Certificate plots in the spirit of the paper's Fig. 3.
 
@@ -85,29 +107,18 @@ def temperature_plots(record, lettering="html"):
     the loop sits on the k0 scale.  The base-plane errors' models are in the
     temperature-model table (and in results.json ``temperature_models``).
 
-    ``lettering``: as :func:`accelcal.issuance.plots.svg_plot`; "html" (the certificate) returns
-    :class:`accelcal.issuance.plots.Figure`, "svg" SVG text.
+    Parameters
+    ----------
+    record : accelcal.science.record.SerialRecord
+        The evaluated record (its ``tmodels``, ``hysteresis``, ``gamma`` and results).
+    lettering : str
+        As :func:`accelcal.issuance.plots.svg_plot`: "html" (the certificate) or "svg".
+
+    Returns
+    -------
+    list
+        Two :class:`accelcal.issuance.plots.Figure` ("html") or SVG texts ("svg").
     """
-    def _hinge_curve(h):
-        """(x, y) of a hinge fit: its two segments through T0 (degC, unit of the fit)."""
-        dT = np.asarray(h["dT_C"], dtype=float)
-        xs = np.array([min(dT.min(), 0.0), 0.0, max(dT.max(), 0.0)])
-        return xs, temperature.hinge_eval(xs, h["value_at_T0"], h["slope_above"],
-                                          h["slope_below"])
-
-    def _mount_points(h, scale, label_fmt="runs, mount {}"):
-        """Run values of a hinge fit as point series, one per mount."""
-        dT = np.asarray(h["dT_C"], dtype=float)
-        y = np.asarray(h["y"], dtype=float) * scale
-        mounts = [m for m, _ in h.get("runs", [])] or ["OA"] * dT.size
-        pts = []
-        for m, col in (("OA", "#c0392b"), ("PA", "#2e7d32")):
-            sel = np.array([x == m for x in mounts])
-            if sel.any():
-                pts.append({"x": dT[sel], "y": y[sel], "label": label_fmt.format(m),
-                            "style": "points", "color": col})
-        return pts
-
     tm = record.tmodels
     res = record.results
     c = res["coefficients"]

@@ -310,14 +310,38 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
     def py(v):
         return T + ph - (v - y0) / (y1 - y0) * ph
 
+    geo = {"L": L, "T": T, "pw": pw, "ph": ph, "H": H, "n": n, "px": px, "py": py}
+    _chart_axes(out, rows, [v for v in ticks if y0 <= v <= y1], ylabel, geo)
+    _chart_lines(out, pts, geo, clip)
+    _chart_points(out, rows, pts, geo)
+    for k, (lab, color, kind) in enumerate(legend):
+        X, Y = L + (k % 2) * (pw / 2), H + 12 + 16 * (k // 2)
+        if kind == "point":
+            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="3.2" fill="{color}"/>')
+        elif kind == "ring":
+            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="6" fill="none" stroke="{color}" '
+                       f'stroke-width="2"/>')
+        else:
+            out.append(f'<path d="M{X},{Y - 4}h18" stroke="{color}" stroke-width="1.2"'
+                       + (' stroke-dasharray="4,3"' if kind == "dash" else "") + "/>")
+        out.append(f'<text x="{X + 24}" y="{Y}" font-size="11" class="legend">'
+                   f'{escape(lab)}</text>')
+    out.append("</svg>")
+    return "".join(out)
+
+
+def _chart_axes(out, rows, ticks, ylabel, geo):
+    """Frame, grid, y tick labels, the lot names on the x axis and the axis labels."""
+    from html import escape
+
+    L, T, pw, ph, H, n, px, py = (geo[k] for k in ("L", "T", "pw", "ph", "H", "n", "px", "py"))
     out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
                f'stroke="#888" stroke-width="0.8"/>')
-    grid = "".join(f"M{L},{py(v):.1f}H{L + pw}" for v in ticks if y0 <= v <= y1)
+    grid = "".join(f"M{L},{py(v):.1f}H{L + pw}" for v in ticks)
     out.append(f'<path d="{grid}" stroke="#e3e3e3" stroke-width="0.8"/>')
     for v in ticks:
-        if y0 <= v <= y1:
-            out.append(f'<text x="{L - 5}" y="{py(v) + 4:.1f}" text-anchor="end" '
-                       f'font-size="11" fill="#333">{_fmt(v, 4)}</text>')
+        out.append(f'<text x="{L - 5}" y="{py(v) + 4:.1f}" text-anchor="end" '
+                   f'font-size="11" fill="#333">{_fmt(v, 4)}</text>')
     step = max(1, math.ceil(n / 24))       # at most ~24 lot labels
     for i, r in enumerate(rows):
         if i % step == 0:
@@ -329,6 +353,13 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                f'lot, in test-date order</text>')
     out.append(f'<text x="14" y="{T + ph / 2}" text-anchor="middle" font-size="11" '
                f'transform="rotate(-90 14 {T + ph / 2})">{escape(ylabel)}</text>')
+
+
+def _chart_lines(out, pts, geo, clip):
+    """The limit lines (steps per lot), the centre line and the line of the lot values."""
+    from .plots import COLORS
+
+    L, pw, n, px, py = geo["L"], geo["pw"], geo["n"], geo["px"], geo["py"]
 
     def steps(get):
         d, pen = [], False
@@ -356,6 +387,15 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                    f"{px(i):.1f},{py(p['value']):.1f}"
                    for i, p in enumerate(pts) if p["value"] is not None)
     out.append(f'<path d="{line}" fill="none" stroke="{COLORS[0]}" stroke-width="1.2"/>')
+
+
+def _chart_points(out, rows, pts, geo):
+    """The lot values as points with a tooltip; the lots where a rule fired ringed."""
+    from html import escape
+
+    from .plots import COLORS
+
+    px, py, T = geo["px"], geo["py"], geo["T"]
     for i, p in enumerate(pts):
         if p["value"] is None:
             continue
@@ -370,20 +410,6 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                        f'class="rule">{",".join(p["rules"])}</text>')
         out.append(f'<circle cx="{X:.1f}" cy="{Y:.1f}" r="3.2" fill="{COLORS[0]}">'
                    f'<title>{escape(tip)}</title></circle>')
-    for k, (lab, color, kind) in enumerate(legend):
-        X, Y = L + (k % 2) * (pw / 2), H + 12 + 16 * (k // 2)
-        if kind == "point":
-            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="3.2" fill="{color}"/>')
-        elif kind == "ring":
-            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="6" fill="none" stroke="{color}" '
-                       f'stroke-width="2"/>')
-        else:
-            out.append(f'<path d="M{X},{Y - 4}h18" stroke="{color}" stroke-width="1.2"'
-                       + (' stroke-dasharray="4,3"' if kind == "dash" else "") + "/>")
-        out.append(f'<text x="{X + 24}" y="{Y}" font-size="11" class="legend">'
-                   f'{escape(lab)}</text>')
-    out.append("</svg>")
-    return "".join(out)
 
 
 def html_text(rows, charts, settings=None, lab=None):

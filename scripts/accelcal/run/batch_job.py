@@ -55,19 +55,74 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
       never comes back under its own id.
 
     Nothing is written to the register here (one writer per run:
-    :func:`register_statuses`).
+    :func:`accelcal.run.issue_job.register_statuses`).
+
+    Parameters
+    ----------
+    lot_dir, out_dir : path
+        The lot's archive folder and its results folder.
+    meta : dict
+        Validated lot.yaml (:func:`accelcal.archive.lot_reader.read_lot`).
+    serial_entry : dict
+        The serial's lot.yaml entry.
+    cfg : dict
+        Configuration.
+    version, cfg_sha : str
+        Software version and configuration hash of the statement.
+    register : accelcal.issuance.register.Register, optional
+        Read-only register (None: every serial is revision 1).
+
+    Returns
+    -------
+    dict
+        The serial's status: ``status`` "accepted", ``certificate_id``, ``revision``,
+        ``supersedes``, ``verdict``, ``flags``, ``key`` values, ``notes``, ``twins`` and
+        ``issue`` (action, hashes, issue date, versions).
     """
-    from ..issuance import report
-    from ..issuance.register import certificate_id, content_sha256, legacy_content_sha256
+    from ..issuance.register import certificate_id, content_sha256
     from .serial import calibrate
 
     serial, lot = serial_entry["serial"], meta["lot"]
     out = calibrate(lot_dir, meta, serial_entry, cfg, version, cfg_sha)   # the record
-    res0 = out.results
-    content_sha = content_sha256(res0)
-    cur = None if register is None else register.current(lot, serial)
+    content_sha = content_sha256(out.results)
     sdir = Path(out_dir) / serial
     pdf_path, res_path = sdir / "certificate.pdf", sdir / "results.json"
+    cur = None if register is None else register.current(lot, serial)
+    action, rev, supersedes, pdf, rbytes, res, legacy = _issue(
+        out, serial, meta, cfg, version, cur, content_sha, pdf_path)
+    writes = [] if action == "kept" else [(pdf_path, pdf)]
+    if not res_path.is_file() or res_path.read_bytes() != rbytes:
+        writes.append((res_path, rbytes))
+    atomic_write_all(writes)
+    issued = json.loads(rbytes)
+    status = _status(out, res, issued, lot_dir, meta, serial)
+    status.update(certificate_id=certificate_id(lot, serial, rev), revision=rev,
+                  supersedes=supersedes)
+    status["issue"] = {"action": action, "lot": lot, "content_sha256": content_sha,
+                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
+                       "issue_date": _report().issue_date(meta, cfg),
+                       "software_version": issued["provenance"]["software_version"],
+                       "verified_with": version, "legacy_content_sha256": legacy}
+    return status
+
+
+def _report():
+    """:mod:`accelcal.issuance.report`, imported at the first certificate (WeasyPrint)."""
+    from ..issuance import report
+
+    return report
+
+
+def _issue(out, serial, meta, cfg, version, cur, content_sha, pdf_path):
+    """The revision and the certificate of a serial against the register's entry ``cur``.
+
+    Returns (action, revision, supersedes, pdf bytes, results.json bytes, results, the
+    legacy content hash or None): see :func:`process_one`.
+    """
+    from ..issuance.register import legacy_content_sha256
+
+    res0, lot = out.results, meta["lot"]
+    report = _report()
     action, pdf, rbytes, legacy = None, None, None, None
     if cur is not None and cur["content_sha256"] != content_sha and cur.get("software_version") \
             and legacy_content_sha256(res0, cur["software_version"]) == cur["content_sha256"]:
@@ -98,32 +153,26 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
         res = issued_json.with_ids(res0, lot, serial, rev, supersedes)
         rbytes = json_bytes(res)
         pdf = report.certificate_pdf(res, out, meta, cfg, rbytes, content_sha)
-    cid = certificate_id(lot, serial, rev)
-    writes = [] if action == "kept" else [(pdf_path, pdf)]
-    if not res_path.is_file() or res_path.read_bytes() != rbytes:
-        writes.append((res_path, rbytes))
-    atomic_write_all(writes)
-    issued = json.loads(rbytes)
+    return action, rev, supersedes, pdf, rbytes, res, legacy
+
+
+def _status(out, res, issued, lot_dir, meta, serial):
+    """The manifest's status fields of an accepted serial (verdict, flags, key values)."""
     c = issued["coefficients"]
     verdicts = [v["verdict"] for v in issued.get("conformity", [])]
     overall = "fail" if "fail" in verdicts else "inconclusive" if "inconclusive" in verdicts \
         else "pass"
-    return {"serial": serial, "status": "accepted", "certificate_id": cid, "revision": rev,
+    return {"serial": serial, "status": "accepted", "certificate_id": None, "revision": None,
             # the other serials whose data files are copies of this one's (record_twins)
             "twins": copy_check.identical_serials(lot_dir, meta, serial),
             # the statement's verdict (issue 11: "partial" when something is not assessed)
-            "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
+            "supersedes": None, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
             "key": {k: c[k]["value"] for k in ("K1", "k0", "k2", "k3", "deltaO", "deltaP",
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
-            "notes": list(out.notes),
-            "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
-                      "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
-                      "issue_date": report.issue_date(meta, cfg),
-                      "software_version": issued["provenance"]["software_version"],
-                      "verified_with": version, "legacy_content_sha256": legacy}}
+            "notes": list(out.notes)}
 
 
 _GC_FROZEN = False
@@ -190,12 +239,12 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
 
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
-    version = fingerprint.software_version()
-    cfg_sha = fingerprint.config_sha256(cfg)       # the statement's (results.json)
-    cfg_fp = fingerprint.run_config_sha256(cfg)    # what decides a rerun (the stamps)
-    reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
+    run = {"cfg": cfg, "version": fingerprint.software_version(),
+           "cfg_sha": fingerprint.config_sha256(cfg),       # the statement's (results.json)
+           "cfg_fp": fingerprint.run_config_sha256(cfg),    # what decides a rerun (the stamps)
+           "reuse": cfg.get("batch", {}).get("reuse_unchanged", True)}
     results_root = Path(results_root)
-    register = _open_read_only(cfg, results_root)
+    register = run["register"] = _open_read_only(cfg, results_root)
     faults, manifest = [], {"groups": [], "files": {}}
     n = sum(len(g["entries"]) for g in groups)
     i = n_skipped = 0
@@ -209,32 +258,10 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
             for entry in g["entries"]:
                 i += 1
                 name = entry["serial"]
-                stamp = fingerprint.serial_stamp(lot_dir, meta, entry, cfg_fp, version,
-                                                 stamps.incoming_twins(out_dir, name))
-                st = stamps.load_current(out_dir, name, stamp) if reuse else None
-                if st is not None and st["status"] == "accepted" and "issue" not in st:
-                    st = None  # recorded by a version without the register fields
-                skipped = st is not None
+                st, skipped = _serial_status(lot_dir, out_dir, meta, entry, run, log, faults)
+                if st is None:
+                    continue                        # a fault: reported, the job fails below
                 n_skipped += skipped
-                if not skipped:
-                    stamps.clear(out_dir, name)
-                    try:
-                        with _gc_paused():
-                            st = process_one(lot_dir, out_dir, meta, entry, cfg, version,
-                                             cfg_sha, register)
-                    except InputError as e:
-                        st = {"serial": name, "status": "rejected", "reasons": e.reasons}
-                    except Exception:  # noqa: BLE001 - a fault: reported, job fails below
-                        tb = traceback.format_exc()
-                        print(f"[{meta['lot']}] {name}: SOFTWARE FAULT (not a data problem; "
-                              f"retried by the next run):\n{tb}", file=log, flush=True)
-                        faults.append(f"{meta['lot']}/{name}: {tb.strip().splitlines()[-1]}")
-                        continue
-                    if st["status"] == "rejected":
-                        # a rejected serial has no results.json and no certificate
-                        for f in stamps.OUTPUTS:
-                            (out_dir / name / f).unlink(missing_ok=True)
-                    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
                 statuses.append(st)
                 if st["status"] == "accepted":
                     for f in stamps.OUTPUTS:
@@ -260,3 +287,41 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                             "nothing of this job is registered, the next run retries): "
                             + "; ".join(faults))
     return manifest
+
+
+def _serial_status(lot_dir, out_dir, meta, entry, run, log, faults):
+    """One serial of a batch: its recorded status when unchanged, else processed.
+
+    ``run``: the batch's configuration, version, hashes, ``reuse`` and read-only
+    ``register``.  Returns (status, skipped); (None, False) after a software fault,
+    which is printed with its traceback to ``log`` and appended to ``faults``.
+    """
+    from . import stamps
+
+    name = entry["serial"]
+    stamp = fingerprint.serial_stamp(lot_dir, meta, entry, run["cfg_fp"], run["version"],
+                                     stamps.incoming_twins(out_dir, name))
+    st = stamps.load_current(out_dir, name, stamp) if run["reuse"] else None
+    if st is not None and st["status"] == "accepted" and "issue" not in st:
+        st = None  # recorded by a version without the register fields
+    if st is not None:
+        return st, True
+    stamps.clear(out_dir, name)
+    try:
+        with _gc_paused():
+            st = process_one(lot_dir, out_dir, meta, entry, run["cfg"], run["version"],
+                             run["cfg_sha"], run["register"])
+    except InputError as e:
+        st = {"serial": name, "status": "rejected", "reasons": e.reasons}
+    except Exception:  # noqa: BLE001 - a fault: reported, job fails in run_batch
+        tb = traceback.format_exc()
+        print(f"[{meta['lot']}] {name}: SOFTWARE FAULT (not a data problem; "
+              f"retried by the next run):\n{tb}", file=log, flush=True)
+        faults.append(f"{meta['lot']}/{name}: {tb.strip().splitlines()[-1]}")
+        return None, False
+    if st["status"] == "rejected":
+        # a rejected serial has no results.json and no certificate
+        for f in stamps.OUTPUTS:
+            (out_dir / name / f).unlink(missing_ok=True)
+    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
+    return st, False

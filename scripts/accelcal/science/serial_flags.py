@@ -137,15 +137,35 @@ def finish_flags(record, ub, cfg):
     ub : dict
         :func:`accelcal.uncertainty.evaluation.evaluate` result.
     cfg : dict
+        Configuration (``ingest``: thermal_lag_s, drift_flag_fraction_of_U,
+        drift_reject_fraction_of_U).
 
     Returns
     -------
     list of dict
         Every flag of the serial, in certificate order (results.json ``quality_flags``).
     """
+    # the codes made here are made anew: a second evaluation of the same serial (an
+    # evaluated record) must not list them twice
+    flags = [f for f in record.quality_flags
+             if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
+    drift_flags, reasons = _drift_checks(record, ub, cfg["ingest"])
+    if reasons:
+        raise InputError(reasons)
+    flags += drift_flags
+    flags += _lack_of_fit_flags(record, ub)
+    order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
+    flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
+    return flags
+
+
+def _drift_checks(record, ub, ing):
+    """``temperature_drift`` flags and the reasons rejecting runs (see :func:`finish_flags`).
+
+    ``ing``: the ``ingest`` configuration.  Returns (flags, reasons).
+    """
     res = record.results
     c = res["coefficients"]
-    ing = cfg["ingest"]
     tau = float(ing.get("thermal_lag_s", 120.0))
     f_flag = float(ing.get("drift_flag_fraction_of_U", 1.0 / 3.0))
     f_rej = float(ing.get("drift_reject_fraction_of_U", 1.0))
@@ -155,11 +175,7 @@ def finish_flags(record, ub, cfg):
     # hinge model, and the widening that scatter causes must not excuse the drift itself
     UK1 = _U_without_lack_of_fit(ub, "K1")
     Uk0 = _U_without_lack_of_fit(ub, "k0")
-    # the codes made here are made anew: a second evaluation of the same serial (an
-    # evaluated record) must not list them twice
-    flags = [f for f in record.quality_flags
-             if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
-    reasons = []
+    flags, reasons = [], []
     for r in record.runs:
         rate = abs(float(r["drift_rate_C_per_s"]))
         dT = r["temperature_C"] - T0
@@ -193,33 +209,37 @@ def finish_flags(record, ub, cfg):
             flags.append(flag("temperature_drift", f"{what} ({why}; flagged above "
                               f"{f_flag:.2g} x U; position means corrected to the run's "
                               "mean temperature)", rel))
-    if reasons:
-        raise InputError(reasons)
+    return flags, reasons
+
+
+def _lack_of_fit_flags(record, ub):
+    """``temperature_model_lack_of_fit`` flags (four or more setpoints; :func:`finish_flags`)."""
+    res = record.results
     n_sp = len({int(r["setpoint_C"]) for r in record.runs})
     lof = ub.get("lack_of_fit") or {}
     tests = ub.get("lack_of_fit_tests")
-    if n_sp >= 4:
-        names = [s for s in series.LACK_OF_FIT_SERIES if s in lof]
-        if tests is not None:
-            # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
-            # series tested (Sidak over the m series; U is widened at 5 % per series,
-            # the flag marks only what is significant for the serial as a whole)
-            m = sum(1 for s in series.LACK_OF_FIT_SERIES if s in tests)
-            a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
-            names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
-            level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
-                     f"{100 * a_s:.2g} % for each of the {m} series tested")
-        else:
-            level = "chi-square test at 5 %"
-        for name in names:
-            sd, dof = lof[name]
-            unit = COEFF_UNITS.get(name, "")
-            flags.append(flag("temperature_model_lack_of_fit",
-                              f"{name}: the piecewise-linear temperature model does not "
-                              f"explain the runs within their uncertainty "
-                              f"({level}, {dof} degrees of freedom); the "
-                              f"excess scatter, {sd:.3g} {unit} per run, is included in U",
-                              f"{res['serial']}/tumble"))
-    order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
-    flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
-    return flags
+    if n_sp < 4:
+        return []
+    names = [s for s in series.LACK_OF_FIT_SERIES if s in lof]
+    if tests is not None:
+        # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
+        # series tested (Sidak over the m series; U is widened at 5 % per series,
+        # the flag marks only what is significant for the serial as a whole)
+        m = sum(1 for s in series.LACK_OF_FIT_SERIES if s in tests)
+        a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
+        names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
+        level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
+                 f"{100 * a_s:.2g} % for each of the {m} series tested")
+    else:
+        level = "chi-square test at 5 %"
+    out = []
+    for name in names:
+        sd, dof = lof[name]
+        unit = COEFF_UNITS.get(name, "")
+        out.append(flag("temperature_model_lack_of_fit",
+                        f"{name}: the piecewise-linear temperature model does not "
+                        f"explain the runs within their uncertainty "
+                        f"({level}, {dof} degrees of freedom); the "
+                        f"excess scatter, {sd:.3g} {unit} per run, is included in U",
+                        f"{res['serial']}/tumble"))
+    return out

@@ -103,6 +103,41 @@ def _draw(rng, distribution, limit, shape):
 # inputs: what lot.yaml and the config say about the stand
 # --------------------------------------------------------------------------------------
 
+def _voltmeter_limits(su, ucfg, notes):
+    """(offset limit V, gain limit relative) of the voltmeter; ``notes["voltmeter"]`` set."""
+    pct = float(su["voltmeter_pct_of_range"])
+    rng_V = float(su["voltmeter_range_V"])
+    e_V = pct / 100.0 * rng_V
+    if su.get("voltmeter_pct_of_reading") is not None:
+        # "% of reading + % of range": each term once (archive format, optional fields)
+        pr = float(su["voltmeter_pct_of_reading"])
+        notes["voltmeter"] = (f"{pr:g} % of reading (a gain) + {pct:g} % of the {rng_V:g} V "
+                              f"range = {e_V:.3g} V (an offset common to every reading)")
+        return e_V, pr / 100.0
+    # older files: one combined limit, read as config uncertainty.voltmeter_error says
+    mode = ucfg.get("voltmeter_error", "both")
+    notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, one combined "
+                          "limit acting as "
+                          + {"both": "an offset or a gain (unknown which: each counted, "
+                                     "with the full limit)",
+                             "offset": "an offset", "gain": "a gain"}[mode])
+    return (e_V if mode in ("both", "offset") else 0.0,
+            pct / 100.0 if mode in ("both", "gain") else 0.0)
+
+
+def _head_limits(su, notes):
+    """(acceleration-setting limit g, head angle limit rad); ``notes["head"]`` set."""
+    if su.get("head_angle_arcsec") is not None:
+        notes["head"] = ("stand.uncertainty.head_angle_arcsec: an angle error per graduation, "
+                         "the same in every run on the head"
+                         + ("; acceleration_setting_g not used (the same error stated twice)"
+                            if "acceleration_setting_g" in su else ""))
+        return 0.0, float(su["head_angle_arcsec"]) * ARCSEC_RAD
+    notes["head"] = ("stand.uncertainty.acceleration_setting_g (older form): along IA, "
+                     "per position and run")
+    return float(su["acceleration_setting_g"]), 0.0
+
+
 def stand_inputs(meta, cfg, R_ohm, hT_g=None):
     """Limits of error of the Type B inputs (half-widths) and their distribution.
 
@@ -135,35 +170,8 @@ def stand_inputs(meta, cfg, R_ohm, hT_g=None):
     ucfg = cfg.get("uncertainty", {})
     dist = su.get("distribution", "rectangular")
     notes = {}
-    pct = float(su["voltmeter_pct_of_range"])
-    rng_V = float(su["voltmeter_range_V"])
-    e_V = pct / 100.0 * rng_V
-    if su.get("voltmeter_pct_of_reading") is not None:
-        # "% of reading + % of range": each term once (archive format, optional fields)
-        pr = float(su["voltmeter_pct_of_reading"])
-        volt_offset, volt_gain = e_V, pr / 100.0
-        notes["voltmeter"] = (f"{pr:g} % of reading (a gain) + {pct:g} % of the {rng_V:g} V "
-                              f"range = {e_V:.3g} V (an offset common to every reading)")
-    else:
-        # older files: one combined limit, read as config uncertainty.voltmeter_error says
-        mode = ucfg.get("voltmeter_error", "both")
-        volt_offset = e_V if mode in ("both", "offset") else 0.0
-        volt_gain = pct / 100.0 if mode in ("both", "gain") else 0.0
-        notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, one combined "
-                              "limit acting as "
-                              + {"both": "an offset or a gain (unknown which: each counted, "
-                                         "with the full limit)",
-                                 "offset": "an offset", "gain": "a gain"}[mode])
-    if su.get("head_angle_arcsec") is not None:
-        head_g, head_rad = 0.0, float(su["head_angle_arcsec"]) * ARCSEC_RAD
-        notes["head"] = ("stand.uncertainty.head_angle_arcsec: an angle error per graduation, "
-                         "the same in every run on the head"
-                         + ("; acceleration_setting_g not used (the same error stated twice)"
-                            if "acceleration_setting_g" in su else ""))
-    else:
-        head_g, head_rad = float(su["acceleration_setting_g"]), 0.0
-        notes["head"] = ("stand.uncertainty.acceleration_setting_g (older form): along IA, "
-                         "per position and run")
+    volt_offset, volt_gain = _voltmeter_limits(su, ucfg, notes)
+    head_g, head_rad = _head_limits(su, notes)
     res = su.get("resolution_V", cfg.get("ingest", {}).get("resolution_V", 1e-7))
     notes["resolution"] = ("stand.uncertainty.resolution_V" if "resolution_V" in su
                            else "config ingest.resolution_V")
@@ -230,13 +238,25 @@ def build_sources(P, inp, lof_std=None):
 
     Returns
     -------
-    dict {key: Source} in SOURCES order.
+    dict
+        {key: :class:`Source`} in :data:`SOURCES` order; every width in the unit of the
+        source's input (V, g, rad, degC, ohm, m/s^2).
     """
     dist = inp["distribution"]
-    R_ = P.R_ohm
-    src = {}
+    src = {"typeA": _typeA_source(P)}
+    _head_sources(P, inp, dist, src)
+    _reading_sources(P, inp, dist, src)
+    _temperature_sources(P, inp, dist, src)
+    _rotation_sources(P, inp, dist, src)
+    _scale_sources(P, inp, dist, src)
+    _hysteresis_source(P, inp, src)
+    if lof_std:
+        src["hinge"] = _lack_of_fit_source(P, lof_std)
+    return {k: src[k] for k in SOURCES if k in src}
 
-    # Type A: normal scaled by sqrt(nu / chi2_nu) per run and attitude class
+
+def _typeA_source(P):
+    """Type A: normal scaled by sqrt(nu / chi2_nu) per run and attitude class (mA)."""
     nu = P.nuA
     infl = np.where(nu > 2, np.sqrt(nu / np.maximum(nu - 2, 1e-9)), np.nan)
     small = ~np.isfinite(infl)
@@ -259,11 +279,14 @@ def build_sources(P, inp, lof_std=None):
                 x[:, :, sl] *= s3[:, :, c, None]
         return x
 
-    src["typeA"] = Source("typeA", (P.R, 9), P.sigA * infl, sampleA,
-                          lambda x: Effects(x.shape[0], dY=x), "normal (scaled t)",
-                          "pure-error scatter of the strokes per position, pooled per "
-                          "attitude class")
+    return Source("typeA", (P.R, 9), P.sigA * infl, sampleA,
+                  lambda x: Effects(x.shape[0], dY=x), "normal (scaled t)",
+                  "pure-error scatter of the strokes per position, pooled per "
+                  "attitude class")
 
+
+def _head_sources(P, inp, dist, src):
+    """The dividing head: acceleration setting per position and run (g), or angle (rad)."""
     if inp["head_g"] > 0:
         a = inp["head_g"]
         pos = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0])
@@ -297,6 +320,11 @@ def build_sources(P, inp, lof_std=None):
                                    lambda rng, n: _draw(rng, dist, ha, (n, 8)), head_angle_eff,
                                    dist, f"+-{ha / ARCSEC_RAD:g} arcsec per graduation, "
                                    "common to every run")
+
+
+def _reading_sources(P, inp, dist, src):
+    """The voltmeter: offset (V), gain (relative) and resolution (V) of the readings."""
+    R_ = P.R_ohm
     e = inp["volt_offset_V"]
     if e > 0:
         src["volt_offset"] = Source(
@@ -320,6 +348,10 @@ def build_sources(P, inp, lof_std=None):
             lambda rng, n: rng.uniform(-hr, hr, (n, P.R, 9)),
             lambda x: Effects(x.shape[0], dY=x / R_ * 1e3), "rectangular",
             f"+-{hr:.3g} V on each position mean")
+
+
+def _temperature_sources(P, inp, dist, src):
+    """Chamber temperature per setpoint and item temperature per run (degC)."""
     tl = inp["temperature_C"]
     if tl > 0:
         ns = len(P.sp_unique)
@@ -336,6 +368,10 @@ def build_sources(P, inp, lof_std=None):
             "item_temperature", (P.R,), half_width(ti, dist),
             lambda rng, n: _draw(rng, dist, ti, (n, P.R)),
             lambda x: Effects(x.shape[0], dT=x), dist, f"+-{ti:g} degC per run")
+
+
+def _rotation_sources(P, inp, dist, src):
+    """Rotations about the spindle (rad): levelling per run, the fixture per mount."""
     lv = inp["level_rad"]
     dBdth = np.einsum("rpj,rj->rp", P.Xs, P.dYdth)   # dY = eps * dY/dtheta, through the solve
     if lv > 0:
@@ -355,6 +391,11 @@ def build_sources(P, inp, lof_std=None):
         src["fixture"] = Source("fixture", (2,), half_width(fx, dist),
                                 lambda rng, n: _draw(rng, dist, fx, (n, 2)), fixture_eff, dist,
                                 f"+-{fx:.3g} rad rotation of the item per mount")
+
+
+def _scale_sources(P, inp, dist, src):
+    """Scale errors: the sense resistor (ohm) and local gravity (m/s^2)."""
+    R_ = P.R_ohm
     rl = inp["resistor_ohm"]
     if rl > 0:
         src["resistor"] = Source(
@@ -370,6 +411,10 @@ def build_sources(P, inp, lof_std=None):
             lambda rng, n: _draw(rng, dist, gl, (n, 1)),
             lambda x: Effects(x.shape[0], gamma_ratio=(g0 + x[:, 0]) / g0), dist,
             f"+-{gl:.3g} m/s^2")
+
+
+def _hysteresis_source(P, inp, src):
+    """The thermal history: which branch of the hysteresis loop a setpoint's runs sit on (g)."""
     hT = inp.get("hT_g", 0.0)
     if hT > 0:
         # unknown thermal history: the runs at a setpoint sit on the heating or the cooling
@@ -392,24 +437,26 @@ def build_sources(P, inp, lof_std=None):
             "hysteresis", (ns,), a_h,
             lambda rng, n: a_h * (2.0 * rng.integers(0, 2, (n, ns)) - 1.0), hyst_eff,
             "two-point", f"+-{a_h:.3g} g (hT/2) on the bias, per setpoint")
-    if lof_std:
-        names = sorted(lof_std)
-        sizes = [P.sets[series_set(s)].size for s in names]
-        offs = np.cumsum([0] + sizes)
-        std = np.concatenate([np.full(sz, lof_std[s][0]) for s, sz in zip(names, sizes)])
-        dofs = np.concatenate([np.full(sz, lof_std[s][1]) for s, sz in zip(names, sizes)])
-        linfl = np.sqrt(np.where(dofs > 2, dofs / np.maximum(dofs - 2, 1e-9), 3.0))
 
-        def lof_sample(rng, n):
-            z = rng.standard_normal((n, offs[-1]))
-            chi = rng.chisquare(np.broadcast_to(dofs, (n, offs[-1])))
-            return z * std * np.sqrt(dofs / chi)
 
-        def lof_eff(x):
-            return Effects(x.shape[0], lof={s: x[:, offs[j]:offs[j + 1]]
-                                            for j, s in enumerate(names)})
+def _lack_of_fit_source(P, lof_std):
+    """The hinge residual in excess of the per-run sources (series units), per run."""
+    names = sorted(lof_std)
+    sizes = [P.sets[series_set(s)].size for s in names]
+    offs = np.cumsum([0] + sizes)
+    std = np.concatenate([np.full(sz, lof_std[s][0]) for s, sz in zip(names, sizes)])
+    dofs = np.concatenate([np.full(sz, lof_std[s][1]) for s, sz in zip(names, sizes)])
+    linfl = np.sqrt(np.where(dofs > 2, dofs / np.maximum(dofs - 2, 1e-9), 3.0))
 
-        src["hinge"] = Source("hinge", (int(offs[-1]),), std * linfl, lof_sample, lof_eff,
-                              "normal (scaled t)", "hinge residual in excess of the per-run "
-                              "sources, per run")
-    return {k: src[k] for k in SOURCES if k in src}
+    def lof_sample(rng, n):
+        z = rng.standard_normal((n, offs[-1]))
+        chi = rng.chisquare(np.broadcast_to(dofs, (n, offs[-1])))
+        return z * std * np.sqrt(dofs / chi)
+
+    def lof_eff(x):
+        return Effects(x.shape[0], lof={s: x[:, offs[j]:offs[j + 1]]
+                                        for j, s in enumerate(names)})
+
+    return Source("hinge", (int(offs[-1]),), std * linfl, lof_sample, lof_eff,
+                  "normal (scaled t)", "hinge residual in excess of the per-run "
+                  "sources, per run")

@@ -54,15 +54,39 @@ def random_uncertainties(record, cfg, k):
 
     Returns
     -------
-    dict {key: {"U", "k", "interval", "U_basis", "budget": [entries]}}
+    dict
+        {key: {"U", "k", "U_upper", "interval", "coverage_probability", "U_basis",
+        "budget": [entries]}}, in the unit of each coefficient (results.json).
     """
     res = record.results["coefficients"]
     p = coverage_probability(k)
-    rc = cfg["random"]
-    tP = rc["tP"]
-    T0 = record.results["reference_temperature_C"]
     got = {}
+    put = _putter(res, got, k, p)
+    rc = cfg["random"]
+    _stroke_components(record, res, rc["tP"], p, put)
+    UL, UD, UF = _launch_components(record, res, rc, p, put)
+    if "k0_random" in res and res["k0_random"].get("value") is not None and all(
+            x is not None for x in (UL, UD, UF)):
+        f = rc["eq3_factor"]
+        parts = [(res[c]["value"], U) for c, U in (("k0L", UL), ("k0D", UD), ("k0F", UF))]
+        v = res["k0_random"]["value"]
+        if v > 0:
+            U = f * f / v * math.sqrt(sum((x * u) ** 2 for x, u in parts))
+            put("k0_random", U, (max(v - U, 0.0), v + U),
+                "first-order combination of the U of k0L, k0D, k0F (eq. 3)",
+                "k0L, k0D and k0F")
+    _bias_instability(record, res, p, put)
+    hy = record.hysteresis or {}
+    if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
+        U = k * float(hy["noise_g"])
+        v = res["hT"]["value"]
+        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference",
+            "readout noise of the ramp's bin means")
+    return got
 
+
+def _putter(res, got, k, p):
+    """``put(key, U, interval, basis, source)``: one random component's entry into ``got``."""
     def put(key, U, interval, basis, source):
         if key in res and res[key].get("value") is not None and np.isfinite(U):
             asym = key in ASYMMETRIC
@@ -75,7 +99,12 @@ def random_uncertainties(record, cfg, k):
                         "budget": [{"source": source,
                                     "u": None if asym else float(U) / k,
                                     "distribution": basis}]}
+    return put
 
+
+def _stroke_components(record, res, tP, p, put):
+    """k1 (ppm) and p (g): the chi-square intervals of the scatter at T0."""
+    T0 = record.results["reference_temperature_C"]
     t0_runs = [r for r in record.runs if abs(r["setpoint_C"] - T0) < 0.5]
     # k1 = tP * sigma of K1 between strokes (ppm)
     if "k1" in res and res["k1"].get("value") is not None and t0_runs:
@@ -91,6 +120,11 @@ def random_uncertainties(record, cfg, k):
         U, iv = sigma_U(s, nu, p, tP)
         put("p", U, iv, f"upper side of the chi-square interval, nu = {nu}",
             "reading-to-reading noise statistics")
+
+
+def _launch_components(record, res, rc, p, put):
+    """k0L, gammaD, k0D, k0F from the launches; returns their U (g; None if not made)."""
+    tP = rc["tP"]
     st = record.stability or {}
     det = st.get("details", {})
     L = record.launches_g or []
@@ -101,60 +135,70 @@ def random_uncertainties(record, cfg, k):
         UL, iv = sigma_U(s, nu, p, tP)
         put("k0L", UL, iv, f"upper side of the chi-square interval, nu = {nu}",
             f"statistics of {nu + 1} launch means")
-    if L and "gammaD" in res and res["gammaD"].get("value") is not None:
-        i = det.get("longest_launch", 0)
-        t, b = np.asarray(L[i][0], float), np.asarray(L[i][1], float)
-        d = drift_slope_uncertainty(t, b, rc["window_s"])
-        if d is not None:
-            kt = t_quantile(0.5 + p / 2, d["nu_eff"])
-            Ug = kt * d["u_g_per_h"]
-            g = res["gammaD"]["value"]
-            basis = (f"Student t, nu_eff = {d['nu_eff']:.1f} (window means, lag-1 "
-                     f"autocorrelation {d['rho']:.2f})")
-            put("gammaD", Ug, (g - Ug, g + Ug), basis, "drift-line fit of the longest launch")
-            if "k0D" in res and res["k0D"].get("value") is not None:
-                UD = Ug * rc["horizon_h"]
-                v = res["k0D"]["value"]
-                put("k0D", UD, (max(v - UD, 0.0), v + UD), basis + f", times {rc['horizon_h']:g} h",
-                    "drift-line fit of the longest launch")
-            if "k0F" in res and res["k0F"].get("value") is not None and d["nu_F"] >= 1:
-                sF = res["k0F"]["value"] / tP
-                UF, iv = sigma_U(sF, d["nu_F"], p, tP)
-                put("k0F", UF, iv, f"upper side of the chi-square interval, nu_eff = "
-                    f"{d['nu_F']:.1f}", "statistics of the window means")
-    if "k0_random" in res and res["k0_random"].get("value") is not None and all(
-            x is not None for x in (UL, UD, UF)):
-        f = rc["eq3_factor"]
-        parts = [(res[c]["value"], U) for c, U in (("k0L", UL), ("k0D", UD), ("k0F", UF))]
-        v = res["k0_random"]["value"]
-        if v > 0:
-            U = f * f / v * math.sqrt(sum((x * u) ** 2 for x, u in parts))
-            put("k0_random", U, (max(v - U, 0.0), v + U),
-                "first-order combination of the U of k0L, k0D, k0F (eq. 3)",
-                "k0L, k0D and k0F")
+    if not (L and "gammaD" in res and res["gammaD"].get("value") is not None):
+        return UL, UD, UF
+    i = det.get("longest_launch", 0)
+    t, b = np.asarray(L[i][0], float), np.asarray(L[i][1], float)
+    d = drift_slope_uncertainty(t, b, rc["window_s"])
+    if d is None:
+        return UL, UD, UF
+    kt = t_quantile(0.5 + p / 2, d["nu_eff"])
+    Ug = kt * d["u_g_per_h"]
+    g = res["gammaD"]["value"]
+    basis = (f"Student t, nu_eff = {d['nu_eff']:.1f} (window means, lag-1 "
+             f"autocorrelation {d['rho']:.2f})")
+    put("gammaD", Ug, (g - Ug, g + Ug), basis, "drift-line fit of the longest launch")
+    if "k0D" in res and res["k0D"].get("value") is not None:
+        UD = Ug * rc["horizon_h"]
+        v = res["k0D"]["value"]
+        put("k0D", UD, (max(v - UD, 0.0), v + UD), basis + f", times {rc['horizon_h']:g} h",
+            "drift-line fit of the longest launch")
+    if "k0F" in res and res["k0F"].get("value") is not None and d["nu_F"] >= 1:
+        sF = res["k0F"]["value"] / tP
+        UF, iv = sigma_U(sF, d["nu_F"], p, tP)
+        put("k0F", UF, iv, f"upper side of the chi-square interval, nu_eff = "
+            f"{d['nu_F']:.1f}", "statistics of the window means")
+    return UL, UD, UF
+
+
+def _bias_instability(record, res, p, put):
+    """bias_instability (g): the chi-square interval of the Allan deviation at its minimum."""
+    st = record.stability or {}
     al = record.results.get("allan") or st.get("allan")
-    if al and "bias_instability" in res and res["bias_instability"].get("value") is not None:
-        ad = np.asarray(al["adev_g"], float)
-        j = int(np.argmin(ad))
-        edf = (al.get("edf") or [None] * ad.size)[j]
-        if edf is None or not np.isfinite(edf):
-            n = int(al.get("n_samples", 0)) or None
-            m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
-            edf = max((n - 2 * m) / m, 1.0) if n else None
-        if edf:
-            lo, hi = sigma_interval(float(ad[j]), float(edf), p)
-            v = res["bias_instability"]["value"]
-            scale = v / float(ad[j])
-            put("bias_instability", (hi - ad[j]) * scale, (lo * scale, hi * scale),
-                f"upper side of the chi-square interval of the Allan deviation, "
-                f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
-    hy = record.hysteresis or {}
-    if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
-        U = k * float(hy["noise_g"])
-        v = res["hT"]["value"]
-        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference",
-            "readout noise of the ramp's bin means")
-    return got
+    if not (al and "bias_instability" in res and res["bias_instability"].get("value")
+            is not None):
+        return
+    ad = np.asarray(al["adev_g"], float)
+    j = int(np.argmin(ad))
+    edf = (al.get("edf") or [None] * ad.size)[j]
+    if edf is None or not np.isfinite(edf):
+        n = int(al.get("n_samples", 0)) or None
+        m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
+        edf = max((n - 2 * m) / m, 1.0) if n else None
+    if edf:
+        lo, hi = sigma_interval(float(ad[j]), float(edf), p)
+        v = res["bias_instability"]["value"]
+        scale = v / float(ad[j])
+        put("bias_instability", (hi - ad[j]) * scale, (lo * scale, hi * scale),
+            f"upper side of the chi-square interval of the Allan deviation, "
+            f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
+
+
+def _mc_coefficient(key, mc, k, n, method):
+    """U, k, coverage interval and U basis of a coefficient from the Monte Carlo ``mc``."""
+    u = mc["u"][key]
+    lo, hi = mc["interval"][key]
+    kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
+    if method == "distribution" and u > 0:
+        # the coverage factor of the combined error's own distribution, rounded up
+        # to 0.01 so that U = k * u holds exactly with the printed k
+        kk = max(math.ceil(mc["U_p"][key] / u * 100.0 - 1e-9) / 100.0, 1.0)
+        basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
+                 f"({n} draws, GUM S1): the interval centred on the value holding "
+                 f"{100 * coverage_probability(k):.2f} % of the draws")
+        if key in mc["hysteresis_worst"]:
+            basis += ", covering the worst hysteresis branch pattern with the other sources"
+    return {"U": kk * u, "k": kk, "coverage_interval": [lo, hi], "U_basis": basis}
 
 
 # --------------------------------------------------------------------------------------
@@ -220,19 +264,7 @@ def evaluate(record, meta, cfg, n_draws=None):
         if e is None or e.get("value") is None or key not in mc["u"]:
             continue
         u = mc["u"][key]
-        lo, hi = mc["interval"][key]
-        kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
-        if method == "distribution" and u > 0:
-            # the coverage factor of the combined error's own distribution, rounded up
-            # to 0.01 so that U = k * u holds exactly with the printed k
-            kk = max(math.ceil(mc["U_p"][key] / u * 100.0 - 1e-9) / 100.0, 1.0)
-            basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
-                     f"({n} draws, GUM S1): the interval centred on the value holding "
-                     f"{100 * coverage_probability(k):.2f} % of the draws")
-            if key in mc["hysteresis_worst"]:
-                basis += ", covering the worst hysteresis branch pattern with the other sources"
-        result["coefficients"][key] = {
-            "U": kk * u, "k": kk, "coverage_interval": [lo, hi], "U_basis": basis}
+        result["coefficients"][key] = _mc_coefficient(key, mc, k, n, method)
         result["u"][key] = u
         result["u_gum"][key] = u_gum.get(key)
         result["budget"][key] = [

@@ -178,6 +178,32 @@ def _hinge_solve(P, set_name, dT, Y):
     return c
 
 
+def _coefficients_of_fits(fits):
+    """The reported coefficients from the hinge fits (value at T0, slopes), as the pipeline.
+
+    ``fits``: {series: ndarray (3, n) or (3, 1)} of :func:`_hinge_batch`; returns
+    {coefficient: ndarray} in results.json units (mA, g, rad, ppm/degC, g/degC).
+    """
+    out = {}
+    K1 = fits["K1"][0]
+    out["K1"] = K1
+    for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3")):
+        out[small] = fits[small][0]
+        out[big] = fits[small][0] * K1
+    out["lambdaT1"], out["lambdaT2"] = fits["k0"][1], fits["k0"][2]
+    out["betaT1"] = fits["K1"][1] * 1e6 / K1
+    out["betaT2"] = fits["K1"][2] * 1e6 / K1
+    if "MO" in fits:
+        out["deltaO"], out["deltaIP"] = fits["deltaO"][0], fits["deltaIP"][0]
+        out["MO"], out["MiP"] = out["deltaO"] * K1, out["deltaIP"] * K1
+        out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][1], fits["deltaO"][2]
+    if "MP" in fits:
+        out["deltaP"] = fits["deltaP"][0]
+        out["MP"] = out["deltaP"] * K1
+        out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][1], fits["deltaP"][2]
+    return out
+
+
 def propagate(P, E, per_run=False):
     """Re-run the whole solve on perturbed inputs, vectorised over draws.
 
@@ -244,23 +270,7 @@ def propagate(P, E, per_run=False):
                                      Y)[:, 0]
             if key in RATIO_SERIES:
                 series[key] = Y[:, 0]
-    out = {}
-    K1 = fits["K1"][0]
-    out["K1"] = K1
-    for big, small in (("K0", "k0"), ("K2", "k2"), ("K3", "k3")):
-        out[small] = fits[small][0]
-        out[big] = fits[small][0] * K1
-    out["lambdaT1"], out["lambdaT2"] = fits["k0"][1], fits["k0"][2]
-    out["betaT1"] = fits["K1"][1] * 1e6 / K1
-    out["betaT2"] = fits["K1"][2] * 1e6 / K1
-    if "MO" in fits:
-        out["deltaO"], out["deltaIP"] = fits["deltaO"][0], fits["deltaIP"][0]
-        out["MO"], out["MiP"] = out["deltaO"] * K1, out["deltaIP"] * K1
-        out["gammaOT1"], out["gammaOT2"] = fits["deltaO"][1], fits["deltaO"][2]
-    if "MP" in fits:
-        out["deltaP"] = fits["deltaP"][0]
-        out["MP"] = out["deltaP"] * K1
-        out["gammaPT1"], out["gammaPT2"] = fits["deltaP"][1], fits["deltaP"][2]
+    out = _coefficients_of_fits(fits)
     for k, v in out.items():
         if v.shape != (n,):
             out[k] = np.broadcast_to(v, (n,))
