@@ -60,11 +60,13 @@ test-slow: env
 test-slurm: env
 	scripts/slurm-test-cluster.sh
 
-# snakemake --lint, ruff (config in pyproject.toml), snakefmt on the Snakefile and rules
+# snakemake --lint, ruff (config in pyproject.toml), snakefmt on the Snakefile and rules, and
+# our own rules (scripts/lint_code.py: modules <= 600 lines, functions <= 80, numpy docstrings)
 lint: env
 	$(SMK) --lint
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/snakefmt --check Snakefile workflow/rules
+	$(PY) scripts/lint_code.py
 
 # make bench                 N = 100 200 500, lots grouping (20 lots x 3 vs 1 x 60), lot.yaml of
 #                            1,000 / 5,000 / 10,000 serials (about 15 minutes on 2 cores)
