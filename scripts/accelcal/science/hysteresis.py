@@ -89,6 +89,15 @@ def split_legs(time_s, temp_C, smooth_n=None, dwell_fraction=0.1, min_span_C=1.0
 def branch(temp_C, bias_g, edges_C, min_per_bin):
     """Bin-averaged branch of one leg.
 
+    Parameters
+    ----------
+    temp_C, bias_g : array_like
+        Temperature (degC) and bias (g) of each reading of the leg.
+    edges_C : array_like
+        Bin edges, degC.
+    min_per_bin : int
+        Fewest readings a bin must hold to be kept.
+
     Returns
     -------
     (T_mean_C, b_mean_g, count) : ndarrays over the bins with at least

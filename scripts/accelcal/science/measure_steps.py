@@ -49,7 +49,20 @@ class Conditions:
 
 
 def conditions(meta, serial_entry):
-    """:class:`Conditions` of a serial from lot.yaml (``meta``) and its entry."""
+    """:class:`Conditions` of a serial from lot.yaml (``meta``) and its entry.
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml.
+    serial_entry : dict
+        The serial's lot.yaml entry.
+
+    Returns
+    -------
+    Conditions
+        Serial, sense resistor (ohm), T0 (degC), g_local (m/s^2), gamma, voltmeter range (V).
+    """
     g_local = float(meta["stand"]["g_local_m_s2"])
     return Conditions(serial=serial_entry["serial"],
                       R_ohm=float(serial_entry["sense_resistor_ohm"]),
@@ -83,6 +96,23 @@ def ingest_serial(lot_dir, meta, cond, cfg):
     Raises :class:`~accelcal.ingest.csv_tables.InputError` at once for a serial name or
     folder that must not be used (never let a bad name become a path); every
     other problem is a reason of the result.
+
+    Returns
+    -------
+    Ingested
+        Input hashes, the tumble runs (parsed cycles and reasons), launches, ramp and
+        every reason found.
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    meta : dict
+        Validated lot.yaml.
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    cfg : dict
+        Configuration (config/config.yaml).
     """
     serial, T0, range_V = cond.serial, cond.T0_C, cond.range_V
     why = layout.serial_name_problem(serial)
@@ -151,7 +181,22 @@ def _opened(item):
 
 
 def launch_files(inp, cfg, cond):
-    """Stability launches of a serial: (reasons, parsed launches in launch order)."""
+    """Stability launches of a serial: (reasons, parsed launches in launch order).
+
+    Parameters
+    ----------
+    inp : accelcal.science.tumble_runs.SerialInputs
+        The serial's folder.
+    cfg : dict
+        Configuration (config/config.yaml).
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+
+    Returns
+    -------
+    (list of dict, list)
+        Reasons, and the parsed launches (times s, voltage V, temperature degC).
+    """
     serial = cond.serial
     reasons, launches = [], []
     sdir = inp.root / "stability"
@@ -186,6 +231,15 @@ def launch_files(inp, cfg, cond):
 
 def solve_runs(tumble, cond, cfg):
     """Step 2: solve every tumble run whose files parsed and check it is plausible.
+
+    Parameters
+    ----------
+    tumble : sequence of ((mount, setpoint), cycles, reasons)
+        The parsed runs of :func:`ingest_serial`.
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    cfg : dict
+        Configuration (config/config.yaml).
 
     Returns
     -------
@@ -222,14 +276,42 @@ def solve_runs(tumble, cond, cfg):
 
 
 def reference_run_reasons(runs, cond):
-    """Reasons when no tumble run was made at the reference temperature (none when one was)."""
+    """Reasons when no tumble run was made at the reference temperature (none when one was).
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+
+    Returns
+    -------
+    list of dict
+        One reason when no run is at T0, else empty.
+    """
     if any(abs(r["setpoint_C"] - cond.T0_C) < 0.5 for r in runs):
         return []
     return [reason(cond.serial, None, "no tumble run at the reference temperature")]
 
 
 def residual_reasons(runs, cond, cfg):
-    """Step 4's check: runs whose drift-corrected position means do not fit eq. 1."""
+    """Step 4's check: runs whose drift-corrected position means do not fit eq. 1.
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    cfg : dict
+        Configuration (config/config.yaml).
+
+    Returns
+    -------
+    list of dict
+        Reasons of the runs whose rms residual exceeds ``sanity.max_residual_g``.
+    """
     return [x for r in runs for x in physics_checks(
         r, cfg, f"{cond.serial}/tumble/{r['mount']}/T{r['setpoint_C']:+d}",
         parts=("residual",))]
@@ -240,6 +322,17 @@ def coefficients_at_T0(tm):
 
     The ratios are the fitted quantities; the mA coefficients at T0 are their
     products with K1(T0), so K0/K1 = k0 etc. hold exactly at T0.
+
+    Returns
+    -------
+    dict
+        {key: :func:`accelcal.science.results_json.entry`} of the coefficients at T0 and
+        the temperature slopes (betaT in ppm/degC, lambdaT in g/degC, gammaT in rad/degC).
+
+    Parameters
+    ----------
+    tm : dict
+        Hinge fits per series (:func:`accelcal.science.tumble_runs.temperature_models`).
     """
     at = {k: float(h["value_at_T0"]) for k, h in tm.items()}
     K1 = at["K1"]
@@ -271,6 +364,22 @@ def stroke_components(runs, cond, K1, cfg):
 
     k1 = tP x the std of the per-stroke K1 about each run's mean (relative, pooled
     over the T0 runs); p = tP x the reading-to-reading noise, in g with K1(T0).
+
+    Returns
+    -------
+    dict
+        results.json entries of ``k1`` (ppm) and ``p`` (g).
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    K1 : float
+        Scale factor at T0, mA/g.
+    cfg : dict
+        Configuration (config/config.yaml).
     """
     tP = cfg["random"]["tP"]
     t0_runs = [r for r in runs if abs(r["setpoint_C"] - cond.T0_C) < 0.5]
@@ -284,6 +393,19 @@ def stroke_components(runs, cond, K1, cfg):
 
 def stability_step(launches, cond, K1, tm, cfg):
     """Step 5b: the stability launches in g at T0 and their random components (eq. 3).
+
+    Parameters
+    ----------
+    launches : list
+        Parsed launches (times s, voltage V, temperature degC).
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    K1 : float
+        Scale factor at T0, mA/g.
+    tm : dict
+        Hinge fits per series (:func:`accelcal.science.tumble_runs.temperature_models`).
+    cfg : dict
+        Configuration (config/config.yaml).
 
     Returns
     -------
@@ -302,6 +424,23 @@ def hysteresis_step(ramp, cond, tm, cfg):
 
     Returns (hysteresis result or None, results.json entry of hT).  The bias is
     in g with the temperature model of K1 at each reading's temperature.
+
+    Returns
+    -------
+    (dict or None, dict)
+        :func:`accelcal.science.hysteresis.hysteresis` result (or None) and the
+        results.json entry of hT (g).
+
+    Parameters
+    ----------
+    ramp : dict or None
+        The thermal ramp (time_s, voltage_V, temp_C), or None when not recorded.
+    cond : Conditions
+        The serial's test conditions from lot.yaml (:func:`conditions`).
+    tm : dict
+        Hinge fits per series (:func:`accelcal.science.tumble_runs.temperature_models`).
+    cfg : dict
+        Configuration (config/config.yaml).
     """
     from . import hysteresis
 

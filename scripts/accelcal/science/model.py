@@ -43,7 +43,18 @@ POSITIONS = np.arange(1, 10)
 
 
 def position_angles_rad(positions=POSITIONS):
-    """Nominal dividing-head angle of positions 1..9, (J-1)*45 deg, in rad."""
+    """Nominal dividing-head angle of positions 1..9, (J-1)*45 deg, in rad.
+
+    Parameters
+    ----------
+    positions : array_like
+        Position numbers 1..9 (default: all nine).
+
+    Returns
+    -------
+    ndarray
+        Angles, rad.
+    """
     return (np.asarray(positions, dtype=float) - 1.0) * (np.pi / 4.0)
 
 
@@ -57,6 +68,11 @@ def inputs_g(gamma, mount, theta_rad):
     mount : {"OA", "PA"}
     theta_rad : array_like
         Dividing-head angle, rad.
+
+    Returns
+    -------
+    (ai, aP, aO) : tuple of ndarray
+        Input-axis, pendulous-axis and output-axis accelerations, g.
     """
     theta = np.asarray(theta_rad, dtype=float)
     ai = gamma * np.cos(theta)
@@ -70,7 +86,22 @@ def inputs_g(gamma, mount, theta_rad):
 
 
 def design_matrix(gamma, mount, theta_rad=None):
-    """Design matrix of eq. 1 for one mount (rows: positions, columns: PARAMS[mount])."""
+    """Design matrix of eq. 1 for one mount (rows: positions, columns: PARAMS[mount]).
+
+    Parameters
+    ----------
+    gamma : float
+        g_local / g_n, dimensionless.
+    mount : {"OA", "PA"}
+        The mount of the run.
+    theta_rad : array_like, optional
+        Dividing-head angles, rad (default: the nine nominal positions).
+
+    Returns
+    -------
+    ndarray, shape (n positions, len(PARAMS[mount]))
+        Columns 1, a_i, a_i^2, a_i^3, the cross input (and a_i*a_P on OA); inputs in g.
+    """
     if theta_rad is None:
         theta_rad = position_angles_rad()
     ai, aP, aO = inputs_g(gamma, mount, theta_rad)
@@ -81,7 +112,24 @@ def design_matrix(gamma, mount, theta_rad=None):
 
 
 def evaluate(coeffs, gamma, mount, theta_rad=None):
-    """Output current (mA) of eq. 1 at the nominal positions for ``coeffs`` (dict)."""
+    """Output current (mA) of eq. 1 at the nominal positions for ``coeffs`` (dict).
+
+    Parameters
+    ----------
+    coeffs : dict
+        Coefficients of eq. 1 by name (mA, mA/g, mA/g^2, ...); missing ones are 0.
+    gamma : float
+        g_local / g_n, dimensionless.
+    mount : {"OA", "PA"}
+        The mount of the run.
+    theta_rad : array_like, optional
+        Dividing-head angles, rad (default: the nine nominal positions).
+
+    Returns
+    -------
+    ndarray
+        Output current at each position, mA.
+    """
     X = design_matrix(gamma, mount, theta_rad)
     beta = np.array([coeffs.get(p, 0.0) for p in PARAMS[mount]])
     return X @ beta
@@ -92,6 +140,20 @@ def lsq_operator(gamma, mount, n_strokes=1):
 
     The least-squares solution is linear in the data; precomputing L lets the
     Monte Carlo evaluate 10^4 fits with one matrix product.
+
+    Returns
+    -------
+    ndarray, shape (len(PARAMS[mount]), 9 * n_strokes)
+        The pseudo-inverse of the stacked design matrix (coefficients per mA).
+
+    Parameters
+    ----------
+    gamma : float
+        g_local / g_n, dimensionless.
+    mount : {"OA", "PA"}
+        The mount of the run.
+    n_strokes : int
+        Strokes stacked in y (each nine position means, mA).
     """
     X = np.tile(design_matrix(gamma, mount), (n_strokes, 1))
     return np.linalg.pinv(X)
@@ -182,7 +244,20 @@ def solve_closed_form(Y_mA, gamma, mount):
 
 
 def closed_form_operator(gamma, mount):
-    """Matrix C with closed-form coefficients = C @ (Y1..Y9), for error analysis."""
+    """Matrix C with closed-form coefficients = C @ (Y1..Y9), for error analysis.
+
+    Parameters
+    ----------
+    gamma : float
+        g_local / g_n, dimensionless.
+    mount : {"OA", "PA"}
+        The mount of the run.
+
+    Returns
+    -------
+    ndarray, shape (len(PARAMS[mount]), 9)
+        Coefficients (mA, mA/g, ... as PARAMS[mount]) per mA of each position mean.
+    """
     cf = solve_closed_form(np.eye(9)[:, None, :], gamma, mount)
     return np.array([cf[p] for p in PARAMS[mount]])
 
@@ -191,6 +266,20 @@ def solve_per_stroke(Y_mA, gamma, mount):
     """Least-squares coefficients of every stroke separately, shape (n_strokes,) each.
 
     Used for the scale-factor instability k1 (scatter between strokes).
+
+    Returns
+    -------
+    dict
+        {coefficient name: ndarray (n_strokes,)} in the units of eq. 1 (mA, mA/g, ...).
+
+    Parameters
+    ----------
+    Y_mA : array_like, shape (n_strokes, 9)
+        Position means of each stroke, mA.
+    gamma : float
+        g_local / g_n, dimensionless.
+    mount : {"OA", "PA"}
+        The mount of the run.
     """
     Y = np.asarray(Y_mA, dtype=float)
     L = lsq_operator(gamma, mount, 1)

@@ -46,6 +46,22 @@ def entry(key, value, reason_text=None, U=None, k=None):
     """One coefficient entry of results.json (unit from :data:`COEFF_UNITS`).
 
     ``reason_text`` is used only when ``value`` is missing (null with reason).
+
+    Returns
+    -------
+    dict
+        ``value``, ``unit``, ``U``, ``k`` (and ``reason`` when null).
+
+    Parameters
+    ----------
+    key : str
+        Coefficient name (a key of :data:`COEFF_UNITS`).
+    value : float or None
+        Value in the coefficient's unit; None or NaN for a null entry.
+    reason_text : str, optional
+        Why the value is null.
+    U, k : float, optional
+        Expanded uncertainty (the coefficient's unit) and coverage factor.
     """
     if value is None or (isinstance(value, float) and not np.isfinite(value)):
         return {"value": None, "unit": COEFF_UNITS[key], "U": None, "k": None,
@@ -55,7 +71,18 @@ def entry(key, value, reason_text=None, U=None, k=None):
 
 
 def clean(o):
-    """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN)."""
+    """numpy scalars -> Python, NaN -> None, recursively (JSON has no NaN).
+
+    Parameters
+    ----------
+    o : object
+        A value of a results.json being built (dicts, lists, numpy scalars and arrays).
+
+    Returns
+    -------
+    object
+        The same structure in JSON types; NaN and infinity become None.
+    """
     t = type(o)     # the common exact types first: ≈ 3,000 values a results.json
     if t is float:
         return o if math.isfinite(o) else None
@@ -123,7 +150,18 @@ def temperature_models(fits):
 
 
 def per_temperature(run):
-    """One ``per_temperature[]`` item: a solved run's eq. 1 solution (:data:`PER_RUN_UNITS`)."""
+    """One ``per_temperature[]`` item: a solved run's eq. 1 solution (:data:`PER_RUN_UNITS`).
+
+    Parameters
+    ----------
+    run : dict
+        A solved run (:func:`accelcal.science.tumble_runs.solve_run`).
+
+    Returns
+    -------
+    dict
+        The ``per_temperature[]`` item (coefficients in :data:`PER_RUN_UNITS`, residuals in mA).
+    """
     c = run["lsq"]["coeffs"]
     return {
         "mount": run["mount"], "setpoint_C": int(run["setpoint_C"]),
@@ -140,7 +178,19 @@ def per_temperature(run):
 
 
 def drift_correction(run):
-    """One ``drift_correction[]`` item: the run's drift rate and block temperatures."""
+    """One ``drift_correction[]`` item: the run's drift rate and block temperatures.
+
+    Parameters
+    ----------
+    run : dict
+        A solved run (``drift_rate_C_per_s`` in degC/s, ``block_T_C`` in degC).
+
+    Returns
+    -------
+    dict
+        ``mount``, ``setpoint_C``, ``rate_C_per_h`` (degC/h), ``block_T_resid_sd_C`` and
+        ``block_T_span_C`` (degC).
+    """
     return {"mount": run["mount"], "setpoint_C": int(run["setpoint_C"]),
             "rate_C_per_h": float(run["drift_rate_C_per_s"] * 3600.0),
             "block_T_resid_sd_C": float(run["block_T_resid_sd_C"]),
@@ -153,6 +203,18 @@ def stability_launches(details, T0_correction_g):
     ``details``: :func:`accelcal.science.stability.random_components` ``details``;
     ``T0_correction_g``: lambdaT * (median launch temperature - T0) removed
     from each launch (:func:`accelcal.science.serial_flags.launches_at_T0`).
+
+    Returns
+    -------
+    dict or None
+        results.json ``stability_launches`` (means in g, window in s, 1-based longest launch).
+
+    Parameters
+    ----------
+    details : dict
+        ``details`` of :func:`accelcal.science.stability.random_components`.
+    T0_correction_g : list of float
+        Per-launch correction to T0, g.
     """
     if details.get("launch_means_g") is None:
         return None
@@ -187,6 +249,11 @@ def measured(meta, serial, coefficients, runs, fits, flags, stability, T0_correc
         :func:`accelcal.science.stability.random_components` result.
     T0_correction_g : list of float
         Per-launch correction to T0, g.
+
+    Returns
+    -------
+    dict
+        results.json without U, conformity and provenance, keys in the documented order.
     """
     results = {
         "format_version": 1,
@@ -216,6 +283,20 @@ def with_uncertainty(results, ub, flags):
     ``ub``: :func:`accelcal.uncertainty.evaluation.evaluate` result; a coefficient with a
     value gets ``U``, ``k`` and, where evaluated, ``coverage_interval``,
     ``coverage_probability``, ``U_basis`` (in that order).
+
+    Returns
+    -------
+    dict
+        A new results dict: U, k and intervals in the coefficients, ``quality_flags``.
+
+    Parameters
+    ----------
+    results : dict
+        :func:`measured` result.
+    ub : dict
+        :func:`accelcal.uncertainty.evaluation.evaluate` result.
+    flags : list of dict
+        Every quality flag, in certificate order.
     """
     coeffs = {}
     for key, e in results["coefficients"].items():
@@ -234,6 +315,19 @@ def budget_record(ub, coeffs):
     ``u`` values are standard uncertainties in the coefficient's unit; the
     certificate prints the main coefficients' budget, this holds all of them,
     with the first-order (JCGM 100) cross-check where evaluated.
+
+    Returns
+    -------
+    dict
+        results.json ``uncertainty_budget``: method, draws, seed (a string), coverage
+        probability and, per coefficient, its unit, u, u_first_order and sources.
+
+    Parameters
+    ----------
+    ub : dict
+        :func:`accelcal.uncertainty.evaluation.evaluate` result.
+    coeffs : dict
+        results.json ``coefficients`` (their units).
     """
     keep = ("source", "key", "u", "u_gum", "distribution", "model")
     per = {}
@@ -250,7 +344,24 @@ def budget_record(ub, coeffs):
 
 
 def provenance(lot_yaml_sha256, input_hashes, version, cfg_sha):
-    """``provenance``: every input with its sha256, the software version, the config hash."""
+    """``provenance``: every input with its sha256, the software version, the config hash.
+
+    Parameters
+    ----------
+    lot_yaml_sha256 : str
+        sha256 (hex) of lot.yaml.
+    input_hashes : dict
+        {file relative to the lot folder: sha256} of every file read.
+    version : str
+        Software version (``accelcal <VERSION>``).
+    cfg_sha : str
+        :func:`accelcal.run.fingerprint.config_sha256` of the configuration.
+
+    Returns
+    -------
+    dict
+        results.json ``provenance``.
+    """
     return {"inputs": [{"file": "lot.yaml", "sha256": lot_yaml_sha256}]
             + [{"file": f, "sha256": h} for f, h in sorted(input_hashes.items())],
             "software_version": version, "config_sha256": cfg_sha}
@@ -259,7 +370,26 @@ def provenance(lot_yaml_sha256, input_hashes, version, cfg_sha):
 def evaluated(results, ub, conformity, conformity_statement, prov):
     """The statement without certificate id: ``results`` (from :func:`with_uncertainty`)
     plus uncertainty_budget, conformity, conformity_statement and provenance, in JSON
-    types (:func:`clean`)."""
+    types (:func:`clean`).
+
+    Returns
+    -------
+    dict
+        The statement without certificate id, in JSON types.
+
+    Parameters
+    ----------
+    results : dict
+        :func:`with_uncertainty` result.
+    ub : dict
+        :func:`accelcal.uncertainty.evaluation.evaluate` result.
+    conformity : list of dict
+        results.json ``conformity`` (:func:`accelcal.uncertainty.conformity.judge`).
+    conformity_statement : dict
+        The serial's statement of conformity.
+    prov : dict
+        :func:`provenance` result.
+    """
     return clean({**results, "uncertainty_budget": budget_record(ub, results["coefficients"]),
                   "conformity": conformity, "conformity_statement": conformity_statement,
                   "provenance": prov})

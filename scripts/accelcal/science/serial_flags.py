@@ -22,7 +22,24 @@ FLAG_CODES = ("temperature_drift", "temperature_model_lack_of_fit",
 
 
 def flag(code, message, file=None, line=None):
-    """One quality flag: ``{code, message, file, line}`` (file relative to the lot folder)."""
+    """One quality flag: ``{code, message, file, line}`` (file relative to the lot folder).
+
+    Parameters
+    ----------
+    code : str
+        One of :data:`FLAG_CODES`.
+    message : str
+        What the line operator reads.
+    file : str, optional
+        File or folder relative to the lot folder.
+    line : int, optional
+        1-based line.
+
+    Returns
+    -------
+    dict
+        The flag.
+    """
     assert code in FLAG_CODES, code
     return {"code": code, "message": message, "file": file, "line": line}
 
@@ -31,6 +48,20 @@ def settling_flags(unsettled, threshold_V, action):
     """One ``settling`` flag per cycle file with blocks that had not settled.
 
     ``unsettled`` lists (file, stroke, position) of one run.
+
+    Returns
+    -------
+    list of dict
+        One ``settling`` flag per cycle file.
+
+    Parameters
+    ----------
+    unsettled : list of (str, str, int)
+        (file, stroke, position) of the run's unsettled blocks.
+    threshold_V : float
+        Settling threshold, V (config ``ingest.settle_threshold_V``).
+    action : str
+        ``ingest.settle_action`` ("flag" or "trim").
     """
     by_file = {}
     for f, st, j in unsettled:
@@ -55,9 +86,28 @@ def launches_at_T0(launches, R_ohm, K1, h_k0, T0):
     correction is small, and a per-reading correction would add the
     temperature sensor's noise (and every bad reading) to the bias record.
 
+    Parameters
+    ----------
+    launches : list
+        Parsed launches (times s, voltage V, temperature degC).
+    R_ohm : float
+        Sense resistor, ohm.
+    K1 : float
+        Scale factor at T0, mA/g.
+    h_k0 : dict
+        Hinge fit of k0 (g; slopes g/degC).
+    T0 : float
+        Reference temperature, degC.
+
     Returns
     -------
     (list of (time_s, bias_g, temp_C), list of the corrections in g)
+
+    Returns
+    -------
+    (list, list of float)
+        Launches as (time_s, bias_g, temp_C) corrected to T0, and each launch's
+        correction, g.
     """
     out, corr = [], []
     for L in launches:
@@ -70,7 +120,24 @@ def launches_at_T0(launches, R_ohm, K1, h_k0, T0):
 
 def programme_flags(runs, launches, cfg, serial):
     """Flags known before the uncertainty evaluation: temperature_model_unchecked and
-    drift_extrapolated."""
+    drift_extrapolated.
+
+    Returns
+    -------
+    list of dict
+        ``temperature_model_unchecked`` and ``drift_extrapolated`` flags.
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    launches : list
+        Parsed launches.
+    cfg : dict
+        Configuration (config/config.yaml).
+    serial : str
+        The serial (flags name its folders).
+    """
     out = []
     sps = sorted({int(r["setpoint_C"]) for r in runs})
     if len(sps) <= 3:

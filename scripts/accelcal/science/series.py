@@ -32,23 +32,72 @@ LACK_OF_FIT_SERIES = ("k0", "K1", "k2", "k3", "deltaO", "deltaP")
 
 
 def run_set(name):
-    """Run set ("all", "OA" or "PA") of the series ``name``."""
+    """Run set ("all", "OA" or "PA") of the series ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A series of :data:`SERIES` (K0 ... deltaP, k2, k3).
+
+    Returns
+    -------
+    str
+        "all", "OA" or "PA".
+    """
     return SERIES[name][0]
 
 
 def runs_of(name, runs):
-    """The runs (in their order) that feed the series ``name``."""
+    """The runs (in their order) that feed the series ``name``.
+
+    Parameters
+    ----------
+    name : str
+        A series of :data:`SERIES` (K0 ... deltaP, k2, k3).
+    runs : sequence of dict
+        Solved runs (each with ``mount``).
+
+    Returns
+    -------
+    list of dict
+        The runs of the series' mounts, in their order.
+    """
     mounts = RUN_SETS[run_set(name)]
     return [r for r in runs if r["mount"] in mounts]
 
 
 def per_run_value(name, coeffs):
-    """The series' quantity for one run from its eq. 1 coefficients ``coeffs``."""
+    """The series' quantity for one run from its eq. 1 coefficients ``coeffs``.
+
+    Parameters
+    ----------
+    name : str
+        A series of :data:`SERIES` (K0 ... deltaP, k2, k3).
+    coeffs : dict
+        The run's eq. 1 coefficients (mA, mA/g, ...).
+
+    Returns
+    -------
+    float
+        The series' quantity for the run, in its unit
+        (:data:`accelcal.science.results_json.COEFF_UNITS`).
+    """
     _, num, den = SERIES[name]
     return coeffs[num] if den is None else coeffs[num] / coeffs[den]
 
 
 def absent_reason(name):
-    """Why a series' coefficient is null when no run feeds it (its mount was not tested)."""
+    """Why a series' coefficient is null when no run feeds it (its mount was not tested).
+
+    Parameters
+    ----------
+    name : str
+        A series of :data:`SERIES` (K0 ... deltaP, k2, k3).
+
+    Returns
+    -------
+    str or None
+        The null reason ("mount PA not tested"); None for a series over both mounts.
+    """
     s = run_set(name)
     return None if s == "all" else f"mount {s} not tested"

@@ -95,6 +95,15 @@ def window_means(time_s, values, window_s):
 
     Windows start at ``time_s[0]``; a trailing partial window is dropped.
 
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    values : array_like
+        Readings, any unit.
+    window_s : float
+        Window length, s.
+
     Returns
     -------
     ndarray
@@ -118,6 +127,20 @@ def fluctuation_sigma(time_s, bias_g, window_s):
     Averaging over ``window_s`` first keeps the white readout noise from
     masquerading as low-frequency fluctuation (its contribution falls as
     1/sqrt(readings per window)).  NaN with fewer than two full windows.
+
+    Returns
+    -------
+    float
+        sigma_F, g (NaN with fewer than two full windows).
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    bias_g : array_like
+        Bias, g.
+    window_s : float
+        Averaging window, s.
     """
     t = np.asarray(time_s, dtype=float)
     y = np.asarray(bias_g, dtype=float)
@@ -140,6 +163,13 @@ def regular_series(time_s, values):
     The sample interval is the median time step.  Readings dropped at ingest
     (overload codes, out-of-range) leave holes; they are filled by linear
     interpolation in time so that the Allan estimator sees evenly spaced data.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    values : array_like
+        Readings (bias, g).
 
     Returns
     -------
@@ -166,7 +196,22 @@ def regular_series(time_s, values):
 
 
 def octave_taus(n, dt_s, max_fraction=0.25):
-    """Octave averaging times dt * 2^j up to ``max_fraction`` of the record length, s."""
+    """Octave averaging times dt * 2^j up to ``max_fraction`` of the record length, s.
+
+    Parameters
+    ----------
+    n : int
+        Samples in the record.
+    dt_s : float
+        Sample interval, s.
+    max_fraction : float
+        Longest tau as a fraction of the record length.
+
+    Returns
+    -------
+    ndarray
+        Averaging times, s.
+    """
     m_max = max(1, int(math.floor(n * max_fraction)))
     return dt_s * 2.0 ** np.arange(0, int(math.floor(math.log2(m_max))) + 1)
 
@@ -300,6 +345,11 @@ def noise_terms(allan):
     flicker floor sigma = 0.664 B), g.  If the minimum is at the longest
     tau the floor is not resolved and the value is an upper bound (flagged).
 
+    Parameters
+    ----------
+    allan : dict
+        :func:`allan_deviation` result (``tau_s`` in s, ``adev_g`` in g).
+
     Returns
     -------
     dict
@@ -331,6 +381,13 @@ def launch_means(launches, window_s=None):
     (s; None: the shortest launch's duration), so that the drift within the
     long launch does not masquerade as launch-to-launch non-repeatability.
 
+    Parameters
+    ----------
+    launches : list of (ndarray, ndarray, ndarray)
+        Each launch's reading times (s), bias (g) and temperatures (degC).
+    window_s : float, optional
+        Averaging window from power-on, s (default: the shortest launch's duration).
+
     Returns
     -------
     (list of float, float)
@@ -346,7 +403,18 @@ def launch_means(launches, window_s=None):
 
 
 def longest_launch(launches):
-    """Index of the longest launch (by time span; the first on ties)."""
+    """Index of the longest launch (by time span; the first on ties).
+
+    Parameters
+    ----------
+    launches : list of (ndarray, ndarray, ndarray)
+        Each launch's reading times (s), bias (g) and temperatures (degC).
+
+    Returns
+    -------
+    int
+        0-based index of the launch with the longest time span.
+    """
     return max(range(len(launches)),
                key=lambda i: (launches[i][0][-1] - launches[i][0][0], -i))
 

@@ -17,7 +17,18 @@ import numpy as np
 
 
 def hinge_design(dT_C):
-    """Columns [1, max(dT,0), min(dT,0)] for temperature offsets ``dT_C`` (degC)."""
+    """Columns [1, max(dT,0), min(dT,0)] for temperature offsets ``dT_C`` (degC).
+
+    Parameters
+    ----------
+    dT_C : array_like
+        T - T0 of each run, degC.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Design matrix of the hinge model (1, degC, degC).
+    """
     dT = np.asarray(dT_C, dtype=float)
     return np.column_stack([np.ones_like(dT), np.maximum(dT, 0.0), np.minimum(dT, 0.0)])
 
@@ -27,6 +38,16 @@ def hinge_operator(dT_C):
 
     Columns with no support (no run above, or none below T0) are dropped and
     their rows are NaN.  Linear in y, so Monte Carlo draws reuse it.
+
+    Returns
+    -------
+    ndarray, shape (3, n)
+        Rows value at T0, slope above, slope below (per unit of y, per degC for the slopes).
+
+    Parameters
+    ----------
+    dT_C : array_like
+        T - T0 of each run, degC.
     """
     X = hinge_design(dT_C)
     use = [0] + [j for j in (1, 2) if np.any(X[:, j] != 0.0)]
@@ -74,7 +95,22 @@ def hinge_fit(dT_C, y):
 
 
 def hinge_eval(dT_C, value_at_T0, slope_above, slope_below):
-    """Evaluate the hinge model at ``dT_C``."""
+    """Evaluate the hinge model at ``dT_C``.
+
+    Parameters
+    ----------
+    dT_C : array_like
+        T - T0, degC.
+    value_at_T0 : float
+        Value at T0, in the unit of the modelled quantity.
+    slope_above, slope_below : float
+        Slopes for dT > 0 and dT < 0, unit per degC (NaN: no support, taken as 0).
+
+    Returns
+    -------
+    ndarray
+        The model's values, in the unit of ``value_at_T0``.
+    """
     dT = np.asarray(dT_C, dtype=float)
     return value_at_T0 + np.where(dT > 0, np.nan_to_num(slope_above), 0.0) * dT \
         + np.where(dT < 0, np.nan_to_num(slope_below), 0.0) * dT

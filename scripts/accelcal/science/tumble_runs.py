@@ -27,6 +27,18 @@ class SerialInputs:
         self.hashes = {}
 
     def rel(self, p):
+        """Path of ``p`` relative to the lot folder, as reasons name files.
+
+        Parameters
+        ----------
+        p : path
+            A path inside the lot folder.
+
+        Returns
+        -------
+        str
+            POSIX relative path.
+        """
         return Path(p).relative_to(self.lot_dir).as_posix()
 
     #: largest input file read, bytes (a stand file is a few MB; anything far larger is not one)
@@ -37,6 +49,16 @@ class SerialInputs:
 
         :func:`accelcal.archive.safe_fs.read_regular`: never follows a link, never opens a
         FIFO, socket or device, the size is checked before reading.
+
+        Returns
+        -------
+        bytes
+            The file's content (its sha256 recorded in ``hashes``).
+
+        Parameters
+        ----------
+        p : path
+            A file inside the serial's folder.
         """
         try:
             raw = safe_fs.read_regular(p, self.max_file_bytes)
@@ -48,6 +70,11 @@ class SerialInputs:
 
 def discover_runs(inp):
     """Tumble runs present in the serial's folder.
+
+    Parameters
+    ----------
+    inp : SerialInputs
+        The serial's folder.
 
     Returns
     -------
@@ -97,7 +124,20 @@ def discover_runs(inp):
 
 def required_setpoints(cfg, T0):
     """Setpoints (whole degC) every tested mount must have: the configured ones, T0 and the
-    ends of the operating range."""
+    ends of the operating range.
+
+    Returns
+    -------
+    list of int
+        Setpoints, whole degC, sorted.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration (config/config.yaml).
+    T0 : float
+        Reference temperature, degC.
+    """
     prog = cfg["programme"]
     sps = set(int(x) for x in prog["setpoints_C"]) | {int(round(T0))}
     sps |= {int(round(x)) for x in prog.get("operating_range_C", [])}
@@ -111,6 +151,22 @@ def check_programme(runs, cfg, inp, T0):
     be present; an optional mount (PA) may be absent entirely ("not tested"),
     but a mount that is present must be complete: every required setpoint
     with at least ``min_cycles`` cycle files.
+
+    Returns
+    -------
+    list of dict
+        Reasons (file, line, message) for every missing run or cycle.
+
+    Parameters
+    ----------
+    runs : dict
+        {(mount, setpoint degC): cycle files} (:func:`discover_runs`).
+    cfg : dict
+        Configuration (config/config.yaml).
+    inp : SerialInputs
+        The serial's folder.
+    T0 : float
+        Reference temperature, degC.
     """
     prog = cfg["programme"]
     reasons = []
@@ -144,6 +200,11 @@ def block_temperatures(cycles):
     cycle is robust to single readings and to the sensor's resolution steps,
     unlike the max - min span of the raw readings; the run's drift rate is the
     largest |b_c| of its cycles.
+
+    Parameters
+    ----------
+    cycles : list of accelcal.ingest.stand_files.CycleData
+        The run's cycle files, in cycle order.
 
     Returns
     -------
@@ -179,14 +240,50 @@ def block_temperatures(cycles):
 
 
 def resolved(run, Y, gamma):
-    """A copy of ``run`` solved again from position means ``Y`` (n_strokes, 9) mA."""
+    """A copy of ``run`` solved again from position means ``Y`` (n_strokes, 9) mA.
+
+    Parameters
+    ----------
+    run : dict
+        A solved run.
+    Y : ndarray, shape (n_strokes, 9)
+        Position means, mA.
+    gamma : float
+        g_local / g_n.
+
+    Returns
+    -------
+    dict
+        The run with ``Y_mA``, ``lsq``, ``cf`` and ``per_stroke`` of ``Y``.
+    """
     return {**run, "Y_mA": Y, "lsq": model.solve_lsq(Y, gamma, run["mount"]),
             "cf": model.solve_closed_form(Y, gamma, run["mount"]),
             "per_stroke": model.solve_per_stroke(Y, gamma, run["mount"])}
 
 
 def solve_run(mount, setpoint, cycles, R_ohm, gamma):
-    """Solve one tumble run (all cycles and strokes together)."""
+    """Solve one tumble run (all cycles and strokes together).
+
+    Parameters
+    ----------
+    mount : {"OA", "PA"}
+        The run's mount.
+    setpoint : int
+        Chamber setpoint, degC.
+    cycles : list of accelcal.ingest.stand_files.CycleData
+        The run's cycle files, in cycle order (position means in V).
+    R_ohm : float
+        Sense resistor, ohm.
+    gamma : float
+        g_local / g_n.
+
+    Returns
+    -------
+    dict
+        The solved run: position means ``Y_mA`` (mA), eq. 1 least-squares ``lsq`` and
+        closed-form ``cf`` solutions, per-stroke coefficients, temperatures (degC), block
+        temperatures and drift rate (degC/s), noise (mA), counts and files.
+    """
     Y = []
     for cd in cycles:
         for st in ("FS", "BS"):
@@ -236,6 +333,11 @@ def physics_checks(run, cfg, rel, parts=("values", "residual")):
         ``abs_delta_rad`` (rad).
     rel : str
         Run folder relative to the lot folder.
+
+    Returns
+    -------
+    list of dict
+        Reasons (file, line, message); empty when the run is plausible.
     """
     s = cfg["sanity"]
     c = run["lsq"]["coeffs"]
@@ -292,6 +394,13 @@ def physics_checks(run, cfg, rel, parts=("values", "residual")):
 def temperature_models(runs, T0):
     """Hinge fit of every series of :data:`accelcal.science.series.SERIES` that has runs.
 
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    T0 : float
+        Reference temperature, degC.
+
     Returns
     -------
     dict
@@ -323,6 +432,17 @@ def correct_drift(runs, tm, T0, gamma):
     base-plane slopes (gammaT, ~1e-6 rad/degC) are not corrected.  Always from
     the raw position means (``Y_raw_mA``), so calling it again with refitted
     models iterates.
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`solve_run`).
+    tm : dict
+        Hinge fits (:func:`temperature_models`; K1 in mA/g, k0 in g).
+    T0 : float
+        Reference temperature, degC.
+    gamma : float
+        g_local / g_n.
 
     Returns
     -------
