@@ -88,6 +88,18 @@ def half_width(limit, distribution):
 
     ``rectangular``: limit/sqrt(3); ``normal``: the limit is read as a 95 %
     (k = 2) bound, limit/2.
+
+    Returns
+    -------
+    float
+        Standard uncertainty, in the unit of ``limit``.
+
+    Parameters
+    ----------
+    limit : float
+        Limit of error, in the input's unit.
+    distribution : str
+        "rectangular" or "normal".
     """
     return limit / (2.0 if distribution == "normal" else math.sqrt(3.0))
 

@@ -48,7 +48,20 @@ RANGE_CHARACTERISTIC = "operating_range_C"
 
 
 def guard_band(U, rule):
-    """Guard band w (unit of U) of ``rule``; None when the rule needs U and U is absent."""
+    """Guard band w (unit of U) of ``rule``; None when the rule needs U and U is absent.
+
+    Parameters
+    ----------
+    U : float or None
+        Expanded uncertainty, in the characteristic's unit.
+    rule : dict
+        The decision rule (config ``conformity.decision_rule``: ``name``, ``guard_factor``).
+
+    Returns
+    -------
+    float or None
+        The guard band w, in the unit of U.
+    """
     if rule["name"] == "simple":
         return 0.0
     if U is None or not math.isfinite(U):
@@ -94,6 +107,22 @@ def decide_interval(iv, lo, hi, rule, value=None):
     when not given) are scaled by ``guard_factor`` (1: the interval itself);
     "pass" when it lies inside [lo, hi], "fail" when wholly outside,
     "inconclusive" otherwise.  Simple rule: the value alone.
+
+    Returns
+    -------
+    str
+        "pass", "fail" or "inconclusive".
+
+    Parameters
+    ----------
+    iv : sequence of float
+        Coverage interval [low, high], in the characteristic's unit.
+    lo, hi : float or None
+        Limits (None: no such limit), same unit.
+    rule : dict
+        The decision rule (config ``conformity.decision_rule``: ``name``, ``guard_factor``).
+    value : float, optional
+        The measured value (default: the interval's midpoint).
     """
     a, b = float(iv[0]), float(iv[1])
     v = 0.5 * (a + b) if value is None else float(value)
@@ -107,7 +136,18 @@ def decide_interval(iv, lo, hi, rule, value=None):
 
 
 def abs_interval(iv):
-    """Interval of |x| for x in ``iv``."""
+    """Interval of |x| for x in ``iv``.
+
+    Parameters
+    ----------
+    iv : sequence of float
+        [low, high], in the unit of x.
+
+    Returns
+    -------
+    list of float
+        [low, high] of |x|, same unit.
+    """
     a, b = float(iv[0]), float(iv[1])
     if a >= 0:
         return [a, b]
@@ -117,7 +157,20 @@ def abs_interval(iv):
 
 
 def conditions_text(key, record):
-    """Conditions under which a characteristic holds, e.g. 'at T0 = 20 degC'."""
+    """Conditions under which a characteristic holds, e.g. 'at T0 = 20 degC'.
+
+    Parameters
+    ----------
+    key : str
+        Coefficient name.
+    record : accelcal.science.record.SerialRecord
+        The serial's record (its results and runs).
+
+    Returns
+    -------
+    str
+        E.g. "at T0 = 20 degC" or the temperature span of a slope (degC).
+    """
     res = record.results
     T0 = res.get("reference_temperature_C")
     runs = record.runs
@@ -147,6 +200,11 @@ def k0_over_range(record):
     The model is piecewise linear, so the extremes lie at the coldest and
     warmest run temperatures or at T0.
 
+    Parameters
+    ----------
+    record : accelcal.science.record.SerialRecord
+        The serial's record (its results and runs).
+
     Returns
     -------
     dict
@@ -170,7 +228,20 @@ def k0_over_range(record):
 
 
 def requirement_text(lim, unit):
-    """Human-readable requirement, e.g. '|k0| <= 0.005 g' or '1.2 <= K1 <= 1.5 mA/g'."""
+    """Human-readable requirement, e.g. '|k0| <= 0.005 g' or '1.2 <= K1 <= 1.5 mA/g'.
+
+    Parameters
+    ----------
+    lim : dict
+        A configured limit (``characteristic``, ``min``/``max``, ``abs`` or ``covers``).
+    unit : str
+        Unit of the characteristic.
+
+    Returns
+    -------
+    str
+        The requirement as printed.
+    """
     key = lim["characteristic"]
     if key == RANGE_CHARACTERISTIC:
         lo, hi = lim["covers"]
@@ -191,6 +262,18 @@ def operating_range(record, lim):
     ``lim['covers']`` (degC).  No measurement uncertainty enters (the
     setpoints are the programme; measured run temperatures, within the
     ingest tolerance of their setpoint, are reported alongside).
+
+    Returns
+    -------
+    dict
+        The conformity entry of the programme's temperature span (verdict, measured spans).
+
+    Parameters
+    ----------
+    record : accelcal.science.record.SerialRecord
+        The serial's record (its results and runs).
+    lim : dict
+        The limit entry with ``covers`` [low, high], degC.
     """
     lo, hi = (float(x) for x in lim["covers"])
     runs = record.runs
@@ -292,7 +375,20 @@ def judge(coeffs, record, cfg):
 
 def not_assessed(coeffs, cfg):
     """Configured characteristics that could not be assessed, with the reason and whether
-    the configuration marks them required."""
+    the configuration marks them required.
+
+    Returns
+    -------
+    list of dict
+        {characteristic, reason, required} of each configured characteristic not assessed.
+
+    Parameters
+    ----------
+    coeffs : dict
+        results.json ``coefficients``.
+    cfg : dict
+        The ``conformity`` configuration (``limits``).
+    """
     out = []
     for lim in cfg["limits"]:
         key = lim["characteristic"]
@@ -315,6 +411,16 @@ def overall(conformity):
     "fail" if any characteristic fails; else "inconclusive" if any is, or if a
     required characteristic is not assessed; else "partial" if any is not
     assessed (conforms for the assessed characteristics); else "pass".
+
+    Returns
+    -------
+    str
+        "pass", "partial", "inconclusive" or "fail".
+
+    Parameters
+    ----------
+    conformity : list of dict
+        results.json ``conformity`` entries (``verdict``, ``required``).
     """
     v = [c["verdict"] for c in conformity]
     if "fail" in v:
@@ -328,7 +434,20 @@ def overall(conformity):
 
 
 def statement_text(verdict, not_assessed_keys):
-    """The overall statement in words."""
+    """The overall statement in words.
+
+    Parameters
+    ----------
+    verdict : str
+        :func:`overall` verdict.
+    not_assessed_keys : list of str
+        Characteristics not assessed.
+
+    Returns
+    -------
+    str
+        The statement in words.
+    """
     na = ", ".join(not_assessed_keys)
     if verdict == "pass":
         return "conforms to the limits listed"
@@ -342,6 +461,13 @@ def statement_text(verdict, not_assessed_keys):
 
 def statement(res, cfg):
     """Conformity statement for results.json and the certificate.
+
+    Parameters
+    ----------
+    res : dict
+        results.json with ``conformity``.
+    cfg : dict
+        The ``conformity`` configuration.
 
     Returns
     -------

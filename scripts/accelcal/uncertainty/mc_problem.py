@@ -34,7 +34,18 @@ RATIO_SERIES = {"k2": (series.run_set("k2"), 3), "k3": (series.run_set("k3"), 4)
 
 
 def series_set(name):
-    """Run set of a hinge series tested for lack of fit (SERIES or RATIO_SERIES)."""
+    """Run set of a hinge series tested for lack of fit (SERIES or RATIO_SERIES).
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SERIES` or :data:`RATIO_SERIES`.
+
+    Returns
+    -------
+    str
+        "all", "OA" or "PA".
+    """
     return SERIES[name][0] if name in SERIES else RATIO_SERIES[name][0]
 QUANTITIES = ("k0",) + COEF_ROWS + ("delta",)
 
@@ -59,6 +70,18 @@ def serial_seed(seed, serial):
 
     The same archive and configuration give the same draws, hence the same U
     bit for bit; different serials get independent streams.
+
+    Returns
+    -------
+    int
+        Seed in [0, 2^64).
+
+    Parameters
+    ----------
+    seed : int
+        Configured seed (``uncertainty.seed``).
+    serial : str
+        Serial name.
     """
     h = hashlib.sha256(f"accelcal-uncertainty|{int(seed)}|{serial}".encode()).digest()
     return int.from_bytes(h[:8], "big")
@@ -192,7 +215,20 @@ class Problem:
         self.mount_index = np.array([("OA", "PA").index(m) for m in self.mounts], int)
 
     def output_at(self, i, theta_rad):
-        """Eq. 1 output (mA) of run ``i`` with its nominal coefficients at angles ``theta_rad``."""
+        """Eq. 1 output (mA) of run ``i`` with its nominal coefficients at angles ``theta_rad``.
+
+        Parameters
+        ----------
+        i : int
+            Run index.
+        theta_rad : array_like
+            Dividing-head angles, rad.
+
+        Returns
+        -------
+        ndarray
+            Output current, mA.
+        """
         b = self.beta[i]
         g = self.gamma
         ai, s = g * np.cos(theta_rad), g * np.sin(theta_rad)

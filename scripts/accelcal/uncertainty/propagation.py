@@ -58,7 +58,18 @@ class Effects:
 
     @staticmethod
     def combine(effects):
-        """One Effects holding the sum (product for scales) of several."""
+        """One Effects holding the sum (product for scales) of several.
+
+        Parameters
+        ----------
+        effects : list of Effects
+            Perturbations of the same ``n`` draws.
+
+        Returns
+        -------
+        Effects
+            Their sum (dY, dB, dT, lack of fit added; scales and gamma ratios multiplied).
+        """
         n = effects[0].n
         out = Effects(n)
         # a sum starts as the first term itself (shared, never written) and becomes an
@@ -89,7 +100,18 @@ class Effects:
         return out
 
     def in_coefficients(self, P):
-        """The same Effects with ``dY`` mapped into ``dB`` (done once, reused by sums)."""
+        """The same Effects with ``dY`` mapped into ``dB`` (done once, reused by sums).
+
+        Parameters
+        ----------
+        P : accelcal.uncertainty.mc_problem.Problem
+            The serial's problem.
+
+        Returns
+        -------
+        Effects
+            ``self`` when it has no ``dY``, else a new Effects with ``dY`` mapped into ``dB`` (mA).
+        """
         if self.dY is None:
             return self
         return Effects(self.n, scale=self.scale, gamma_ratio=self.gamma_ratio, dT=self.dT,
@@ -296,6 +318,25 @@ def lack_of_fit(P, sources, rng, n=2000, tests=None):
 
     ``tests`` (a dict, optional) receives {series: (p-value, dof)} of every
     series tested, for the family-wise flag (pipeline.finish_flags).
+
+    Returns
+    -------
+    dict
+        {series: (excess std in the series' unit, dof)} of the series with a significant
+        lack of fit.
+
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+        The serial's problem.
+    sources : dict
+        {key: :class:`accelcal.uncertainty.budget_sources.Source`}.
+    rng : numpy.random.Generator
+        Draws of the per-run sources.
+    n : int
+        Draws for the predicted per-run variance.
+    tests : dict, optional
+        Receives {series: (p-value, dof)}.
     """
     from scipy.special import chdtrc
     out = {}
@@ -351,6 +392,15 @@ def gum_first_order(P, sources, keys=MC_KEYS):
     perturbing one elementary input at a time by +-1 standard deviation;
     u^2 = sum (c_i u_i)^2 (inputs independent).
 
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+        The serial's problem.
+    sources : dict
+        {key: :class:`accelcal.uncertainty.budget_sources.Source`}.
+    keys : sequence of str
+        Coefficients (default :data:`accelcal.uncertainty.mc_problem.MC_KEYS`).
+
     Returns
     -------
     (u, u_by_source) : {key: float}, {key: {source: float}} in results units.
@@ -385,6 +435,23 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
     """GUM S1 Monte Carlo: all sources together and each source alone (same draws).
 
     ``per_source=False`` skips the one-source-at-a-time passes (budget).
+
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+        The serial's problem.
+    sources : dict
+        {key: :class:`accelcal.uncertainty.budget_sources.Source`}.
+    n : int
+        Draws.
+    rng : numpy.random.Generator
+        The serial's generator (:func:`accelcal.uncertainty.mc_problem.serial_seed`).
+    k : float
+        Coverage factor of the intervals.
+    keys : sequence of str
+        Coefficients.
+    per_source : bool
+        Also the one-source-at-a-time standard deviations.
 
     Returns
     -------
@@ -437,6 +504,21 @@ def expanded_from_draws(P, sources, effs, keys, V, p):
     (each setpoint on either branch) combined with the other sources, i.e.
     U >= the p-quantile of |h_worst + (Y_rest - y)|, with h_worst the pattern
     of the 2^ns (ns the setpoints) whose effect on the coefficient is largest.
+
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+        The serial's problem.
+    sources : dict
+        {key: :class:`accelcal.uncertainty.budget_sources.Source`}.
+    effs : dict
+        {source: Effects} of the draws.
+    keys : sequence of str
+        Coefficients to evaluate.
+    V : dict
+        {key: ndarray (n,)} of the coefficients with all sources, results.json units.
+    p : float
+        Coverage probability.
 
     Returns
     -------

@@ -31,7 +31,18 @@ ASYMMETRIC = ("k0L", "k0F", "k1", "p")
 # --------------------------------------------------------------------------------------
 
 def coverage_probability(k):
-    """Coverage probability of +-k standard deviations of a normal distribution."""
+    """Coverage probability of +-k standard deviations of a normal distribution.
+
+    Parameters
+    ----------
+    k : float
+        Coverage factor.
+
+    Returns
+    -------
+    float
+        erf(k / sqrt 2).
+    """
     return math.erf(k / math.sqrt(2.0))
 
 def chi2_quantile(q, nu):
@@ -55,7 +66,20 @@ def chi2_quantile(q, nu):
 
 
 def t_quantile(q, nu):
-    """q-quantile of Student's t with ``nu`` (real, > 0) degrees of freedom."""
+    """q-quantile of Student's t with ``nu`` (real, > 0) degrees of freedom.
+
+    Parameters
+    ----------
+    q : float
+        Probability, 0..1.
+    nu : float
+        Degrees of freedom (real, > 0).
+
+    Returns
+    -------
+    float
+        ``scipy.special.stdtrit(nu, q)`` (dimensionless).
+    """
     from scipy.special import stdtrit
 
     return float(stdtrit(nu, q))
@@ -65,6 +89,15 @@ def sigma_interval(s, nu, p):
     """Two-sided interval at coverage ``p`` for a standard deviation estimated as ``s``.
 
     ``s`` has ``nu`` degrees of freedom (nu * s^2 / sigma^2 ~ chi2_nu).
+
+    Parameters
+    ----------
+    s : float
+        Estimated standard deviation, any unit.
+    nu : float
+        Its degrees of freedom.
+    p : float
+        Coverage probability.
 
     Returns
     -------
@@ -123,6 +156,15 @@ def drift_slope_uncertainty(time_s, bias_g, window_s):
     sums over products of n x 2 and 2 x n factors, and the product of R with
     [A, P'] is two first-order recursions (:func:`ar1_product`): O(n) time and
     memory per rho, never an n x n matrix.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    bias_g : array_like
+        Bias, g.
+    window_s : float
+        Averaging window, s.
 
     Returns
     -------
