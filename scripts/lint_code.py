@@ -2,7 +2,8 @@
 
 * a module of more than :data:`MAX_MODULE_LINES` lines,
 * a function (or method, nested ones included) of more than :data:`MAX_FUNCTION_LINES`
-  lines (from its ``def`` or first decorator to its last line),
+  lines (from its ``def`` or first decorator to its last line, its docstring not
+  counted: documentation is never a reason to split a function),
 * a public function or method (no leading underscore, in a public class) whose docstring
   is not numpy-style: a ``Parameters`` section when it takes parameters (``self`` and
   ``cls`` aside) and a ``Returns`` (or ``Yields``) section when it returns a value,
@@ -40,6 +41,15 @@ TODO_FILE = ROOT / "scripts" / "lint_code_todo.txt"
 def _section(doc, name):
     """True when ``doc`` has the numpy-style section ``name`` (title, dashes below)."""
     return re.search(rf"^\s*{name}\s*\n\s*-{{3,}}\s*$", doc, re.M) is not None
+
+
+def _docstring_lines(fn):
+    """Lines of ``fn``'s docstring (0 without one)."""
+    first = fn.body[0] if fn.body else None
+    if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+            and isinstance(first.value.value, str):
+        return first.end_lineno - first.lineno + 1
+    return 0
 
 
 def _returns_value(fn):
@@ -141,7 +151,7 @@ def check_file(path):
     for n in ast.walk(tree):
         if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)):
             start = min([n.lineno] + [d.lineno for d in n.decorator_list])
-            length = n.end_lineno - start + 1
+            length = n.end_lineno - start + 1 - _docstring_lines(n)
             if length > MAX_FUNCTION_LINES:
                 out.append(f"{rel}:{n.lineno}: function {n.name} of {length} lines "
                            f"(at most {MAX_FUNCTION_LINES}): split it")

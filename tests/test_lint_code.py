@@ -82,3 +82,7 @@ def test_long_functions_and_modules_are_refused(tmp_path):
     assert any("module of 601 lines" in p for p in problems(tmp_path, big))
     ok = "\n".join(f"X{i} = {i}" for i in range(lint.MAX_MODULE_LINES)) + "\n"
     assert problems(tmp_path, ok) == []
+    # the docstring does not count: 80 lines of code under a long docstring pass
+    doc = '    """Long.\n\n' + "    text\n" * 40 + '    """\n'
+    code = "\n".join(f"    x{i} = {i}" for i in range(lint.MAX_FUNCTION_LINES - 2))
+    assert problems(tmp_path, f"def _f():\n{doc}{code}\n    return x0\n") == []

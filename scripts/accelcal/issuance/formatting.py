@@ -44,6 +44,18 @@ def round_at(x, exponent):
     back as the same float, the digits results.json states) is rounded, not
     its binary value: 0.125 -> 0.13 at exponent -2 (``f"{0.125:.2f}"`` gives
     0.12, the binary value's round-half-even).  ``x`` finite.
+
+    Returns
+    -------
+    decimal.Decimal
+        The rounded value.
+
+    Parameters
+    ----------
+    x : float
+        A number.
+    exponent : int
+        The decimal place, 10**exponent.
     """
     return Decimal(repr(float(x))).quantize(Decimal(1).scaleb(exponent), rounding=ROUND_HALF_UP)
 
@@ -88,6 +100,18 @@ def fmt_sig(v, digits=6):
 
     The templates' ``sig`` filter.  ``%g`` form: trailing zeros dropped,
     exponent form below 1e-4 and from 10**digits (``1.5e-05``, ``1.23457e+06``).
+
+    Returns
+    -------
+    str
+        The printed number.
+
+    Parameters
+    ----------
+    v : float or None
+        A number, any unit.
+    digits : int
+        Significant digits.
     """
     if v is None:
         return "–"
@@ -106,6 +130,18 @@ def round_to_U(value, U):
     (e.g. ``("9.14e-5", "0.12e-5")``).  A list value (a range, e.g. the
     programme's temperature span) is printed as ``lo … hi`` (six significant
     digits each); a value without U (None, zero or not finite) to seven.
+
+    Returns
+    -------
+    (str, str)
+        The printed value and U.
+
+    Parameters
+    ----------
+    value : float or sequence of float
+        The value (or an interval), in the coefficient's unit.
+    U : float or None
+        Expanded uncertainty, same unit.
     """
     if isinstance(value, (list, tuple)):
         return " … ".join(fmt_sig(x, 6) for x in value), "–"
@@ -127,7 +163,18 @@ def round_to_U(value, U):
 
 def fmt_u(x):
     """A standard uncertainty of the budget table: two significant digits, every
-    integer digit kept (131, not 130: the tables as issued), '–' for None."""
+    integer digit kept (131, not 130: the tables as issued), '–' for None.
+
+    Returns
+    -------
+    str
+        The printed uncertainty.
+
+    Parameters
+    ----------
+    x : float or None
+        A standard uncertainty, in its coefficient's unit.
+    """
     if x is None or not math.isfinite(x):
         return "–"
     if x == 0:
@@ -208,7 +255,20 @@ def budget_tables(ub, coeffs):
 
 def with_budget_tables(ub, coeffs):
     """The budget of :func:`accelcal.uncertainty.evaluation.evaluate` with its certificate tables
-    (``tables``, :func:`budget_tables`) added: what the template reads as ``budget``."""
+    (``tables``, :func:`budget_tables`) added: what the template reads as ``budget``.
+
+    Returns
+    -------
+    dict
+        ``ub`` with ``tables`` added (a new dict).
+
+    Parameters
+    ----------
+    ub : dict
+        :func:`accelcal.uncertainty.evaluation.evaluate` result.
+    coeffs : dict
+        results.json ``coefficients``.
+    """
     if not ub:
         return ub
     return {**ub, "tables": budget_tables(ub, coeffs)}

@@ -215,10 +215,6 @@ def _open_read_only(cfg, results_root):
 def run_batch(groups, cfg, results_root, progress=None, log=None):
     """Process the serials of a batch (possibly of several lots); return the manifest.
 
-    ``groups``: list of ``{"lot_dir", "out_dir", "fields", "entries"}`` (the
-    lot-level fields of lot.yaml and this batch's serial entries of the lot,
-    from :func:`accelcal.run.batches.batch_groups`): lot.yaml is not read again.
-
     A serial whose stamp (:mod:`accelcal.run.stamps`: inputs, lot.yaml entry and
     lot fields, config, version and code) matches the one recorded with its
     outputs is not processed again.  Bad data rejects the serial (its reasons in
@@ -227,6 +223,21 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
     the other serials are still processed, and :class:`SoftwareFault` is raised
     at the end: no manifest, nothing registered, the job fails and the next run
     retries the serial (it has no stamp).
+
+    Parameters
+    ----------
+    groups : list of dict
+        ``{"lot_dir", "out_dir", "fields", "entries"}`` per lot: the lot-level fields
+        of lot.yaml and the batch's entries (:func:`accelcal.run.batches.batch_groups`;
+        lot.yaml is not read again).
+    cfg : dict
+        Configuration.
+    results_root : path
+        The results folder.
+    progress : callable, optional
+        ``progress(i, n, serial, status, skipped)`` after each serial.
+    log : file, optional
+        Where progress and faults are written (default stderr).
 
     Returns
     -------

@@ -26,6 +26,11 @@ def job_log(path):
 
     A fault's traceback is written to the log before it is closed (issue 12: the
     log of a failed job says why), then the exception goes on and the job fails.
+
+    Parameters
+    ----------
+    path : path
+        The job's log file (appended to).
     """
     with open(path, "w") as log:
         sys.stderr = log
@@ -53,6 +58,13 @@ def atomic_write(path, data: bytes):
 
     The file gets the mode of an ordinarily created file (0666 less the umask),
     not mkstemp's 0600: certificates are meant to be read by others.
+
+    Parameters
+    ----------
+    path : path
+        Target file.
+    data : bytes
+        Its new content.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -75,6 +87,11 @@ def atomic_write_all(items):
 
     A full disk (or any write error) shows before any target is replaced: a
     certificate and its results.json are never left from two different runs.
+
+    Parameters
+    ----------
+    items : iterable of (path, bytes)
+        Targets and their new contents.
     """
     staged = []
     try:
@@ -114,7 +131,20 @@ def json_bytes(obj):
 
 
 def write_if_changed(path, data: bytes):
-    """atomic_write unless the file already holds exactly ``data`` (its mtime is kept)."""
+    """atomic_write unless the file already holds exactly ``data`` (its mtime is kept).
+
+    Parameters
+    ----------
+    path : path
+        Target file.
+    data : bytes
+        Its content.
+
+    Returns
+    -------
+    bool
+        True when the file was written.
+    """
     path = Path(path)
     try:
         if path.stat().st_size == len(data) and path.read_bytes() == data:

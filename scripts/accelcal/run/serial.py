@@ -100,6 +100,24 @@ def evaluate(record, meta, cfg, version, cfg_sha):
     ``version`` and ``cfg_sha``); ``budget`` the
     :func:`accelcal.uncertainty.evaluation.evaluate` result.  Raises
     :class:`~accelcal.ingest.csv_tables.InputError` for a run whose drift exceeds U.
+
+    Returns
+    -------
+    accelcal.science.record.SerialRecord
+        A new, evaluated record.
+
+    Parameters
+    ----------
+    record : accelcal.science.record.SerialRecord
+        The measured record (:func:`measure`).
+    meta : dict
+        Validated lot.yaml (with ``_sha256``).
+    cfg : dict
+        Configuration.
+    version : str
+        Software version (``accelcal <VERSION>``).
+    cfg_sha : str
+        :func:`accelcal.run.fingerprint.config_sha256` of ``cfg``.
     """
     ub = uncertainty.evaluate(record, meta, cfg)                                  # 7
     flags = serial_flags.finish_flags(record, ub, cfg)                                # 8

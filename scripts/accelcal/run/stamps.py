@@ -41,7 +41,22 @@ config_fingerprint = fingerprint.run_config_sha256
 
 
 def load_current(out_dir, serial, stamp):
-    """The recorded status when the stamp matches and the outputs are intact, else None."""
+    """The recorded status when the stamp matches and the outputs are intact, else None.
+
+    Parameters
+    ----------
+    out_dir : path
+        The lot's results folder.
+    serial : str
+        Serial name.
+    stamp : str
+        The serial's current stamp (:func:`accelcal.run.fingerprint.serial_stamp`).
+
+    Returns
+    -------
+    dict or None
+        The recorded status, or None (the serial is processed again).
+    """
     sdir = Path(out_dir) / serial
     try:
         rec = json.loads((sdir / STAMP_NAME).read_text())
@@ -71,6 +86,18 @@ def incoming_twins(out_dir, serial):
     a copy of this one that this serial's own certificate does not flag (the copy
     check of a serial only sees the serials that exist when it runs); it enters the
     serial's stamp, so the next run processes the serial again and flags the copy.
+
+    Returns
+    -------
+    list of str or None
+        The copies' serial names, sorted; None when none are recorded.
+
+    Parameters
+    ----------
+    out_dir : path
+        The lot's results folder.
+    serial : str
+        Serial name.
     """
     try:
         v = json.loads((Path(out_dir) / serial / TWINS_NAME).read_text())
@@ -80,7 +107,15 @@ def incoming_twins(out_dir, serial):
 
 
 def clear(out_dir, serial):
-    """Remove a serial's stamp (before it is processed again)."""
+    """Remove a serial's stamp (before it is processed again).
+
+    Parameters
+    ----------
+    out_dir : path
+        The lot's results folder.
+    serial : str
+        Serial name.
+    """
     try:
         (Path(out_dir) / serial / STAMP_NAME).unlink()
     except FileNotFoundError:
@@ -88,7 +123,21 @@ def clear(out_dir, serial):
 
 
 def record(out_dir, serial, stamp, status, write):
-    """Write the stamp after the outputs; ``write(path, bytes)`` writes atomically."""
+    """Write the stamp after the outputs; ``write(path, bytes)`` writes atomically.
+
+    Parameters
+    ----------
+    out_dir : path
+        The lot's results folder.
+    serial : str
+        Serial name.
+    stamp : str
+        The serial's stamp.
+    status : dict
+        Its status (JSON types).
+    write : callable
+        ``write(path, bytes)``, atomic.
+    """
     sdir = Path(out_dir) / serial
     outputs = {name: sha256_file(sdir / name) for name in OUTPUTS if (sdir / name).is_file()}
     rec = {"stamp": stamp, "status": status, "outputs": outputs}
