@@ -53,6 +53,15 @@ def identical_files(lot_dir, meta, serial):
     folder, so the check does not depend on how the serials are batched), else
     the serials of ``meta["serials"]``.
 
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    meta : dict
+        Validated lot.yaml (with ``_data_serials``: the serials with data).
+    serial : str
+        Serial name.
+
     Returns
     -------
     list of (file, twin) : relative names (lot folder), ``file`` under ``serial``
@@ -101,7 +110,22 @@ def identical_files(lot_dir, meta, serial):
 
 def identical_serials(lot_dir, meta, serial):
     """Sorted names of the other serials of the lot with a file identical to one of
-    ``serial``'s (:func:`identical_files`; memoised, so cheap after it)."""
+    ``serial``'s (:func:`identical_files`; memoised, so cheap after it).
+
+    Returns
+    -------
+    list of str
+        The other serials' names.
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    meta : dict
+        Validated lot.yaml (with ``_data_serials``: the serials with data).
+    serial : str
+        Serial name.
+    """
     return sorted({twin.split("/", 1)[0] for _, twin in identical_files(lot_dir, meta, serial)}
                   - {serial})
 
@@ -111,6 +135,20 @@ def identical_data_flags(lot_dir, meta, serial):
 
     One flag per other serial whose files are copies (naming the first file and the
     count), one per pair of identical files within the serial itself.
+
+    Returns
+    -------
+    list of dict
+        ``identical_data`` quality flags (file relative to the lot folder).
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    meta : dict
+        Validated lot.yaml (with ``_data_serials``: the serials with data).
+    serial : str
+        Serial name.
     """
     pairs = identical_files(lot_dir, meta, serial)
     by_twin = {}

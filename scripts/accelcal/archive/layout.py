@@ -28,6 +28,16 @@ def serial_name_problem(name):
     Outside ``[A-Za-z0-9][A-Za-z0-9._-]*``, longer than MAX_NAME_CHARS, or the name
     of a file the pipeline writes (``rejected.json``, ``lot-summary.csv``,
     ``register.sqlite`` ..., compared without case: case-insensitive file systems).
+
+    Returns
+    -------
+    str or None
+        The reason (a message), or None for an allowed name.
+
+    Parameters
+    ----------
+    name : object
+        A serial or lot name as lot.yaml gives it.
     """
     if not isinstance(name, str):
         return f"serial name {show(repr(name), 60)} is not text"

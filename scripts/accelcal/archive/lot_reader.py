@@ -57,6 +57,17 @@ def read_lot(lot_dir):
     the in-process runner and the stamps (through the plan's lot fields); batch
     jobs never call it (their serials' entries come as params).  Never raises
     for bad data: a bad lot comes back with ``error`` set, so the other lots go on.
+
+    Returns
+    -------
+    LotReading
+        (meta, error, bad, warnings): meta None and error the reasons when the lot cannot
+        be read; ``bad`` {serial: reasons}; ``warnings`` for the lot summary.
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
     """
     try:
         meta, index = _load_lot(lot_dir)
@@ -175,7 +186,18 @@ def _lot_text(lot_dir):
 
 
 def serial_lines(lot_dir):
-    """1-based line of every item of ``serials`` in lot.yaml (list; None where unknown)."""
+    """1-based line of every item of ``serials`` in lot.yaml (list; None where unknown).
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+
+    Returns
+    -------
+    list of int or None
+        1-based lines of the ``serials`` items, in lot.yaml order.
+    """
     text = _lot_text(lot_dir)
     return [] if text is None else _serial_lines_of(_line_index(text))
 
@@ -199,6 +221,15 @@ def serial_checks(meta, lot_dir, lines=None):
 
     ``lines``: the 1-based line of every serial item (:func:`read_lot` passes
     those of its parse; else lot.yaml is read again for them).
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml.
+    lot_dir : path
+        The lot's archive folder.
+    lines : list, optional
+        :func:`serial_lines` (read again when not given).
 
     Returns
     -------
@@ -240,6 +271,18 @@ def equipment_overdue(meta, lot_dir=None):
     Such a lot's data may be fine, but no certificate can be issued on
     equipment out of calibration (traceability is broken).  With ``lot_dir``
     each reason names the line of the equipment in lot.yaml.
+
+    Returns
+    -------
+    list of dict
+        Reasons (file lot.yaml, line, message).
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml (``test_date``, ``stand.equipment``).
+    lot_dir : path, optional
+        The lot's folder (the reasons then name the line of lot.yaml).
     """
     out = []
     overdue = [(i, e) for i, e in enumerate(meta["stand"]["equipment"])
@@ -268,6 +311,16 @@ def discover_lots(archive):
     A folder named like the register (``register.sqlite``) is a lot like any
     other: the register lives in the results root's hidden state folder
     (``.accelcal/``), where no lot's outputs can be.
+
+    Returns
+    -------
+    list
+        The lot folders (paths), sorted, and the entries refused at the top (as lots).
+
+    Parameters
+    ----------
+    archive : path
+        The archive folder.
     """
     root = Path(archive)
     out = []
@@ -285,5 +338,15 @@ def lot_fields(meta):
 
     ``_data_serials`` (the lot's serials with data, for the copy check) is left out
     like ``serials``: a serial added to the lot changes no other serial's stamp.
+
+    Returns
+    -------
+    dict
+        Its lot-level fields (a new dict).
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml.
     """
     return {k: v for k, v in meta.items() if k not in ("serials", "_sha256", "_data_serials")}

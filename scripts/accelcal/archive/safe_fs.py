@@ -33,12 +33,34 @@ _KINDS = ((_stat.S_ISREG, "regular file"), (_stat.S_ISDIR, "folder"),
 
 
 def kind_of(mode):
-    """What an ``st_mode`` is: 'regular file', 'folder', 'symbolic link', 'FIFO (named pipe)'."""
+    """What an ``st_mode`` is: 'regular file', 'folder', 'symbolic link', 'FIFO (named pipe)'.
+
+    Parameters
+    ----------
+    mode : int
+        ``st_mode`` of an lstat.
+
+    Returns
+    -------
+    str
+        The kind, in words.
+    """
     return next((name for test, name in _KINDS if test(mode)), "special file")
 
 
 def lstat_kind(path):
-    """(kind, stat result) of ``path`` without following a link; (None, None) if absent."""
+    """(kind, stat result) of ``path`` without following a link; (None, None) if absent.
+
+    Parameters
+    ----------
+    path : path
+        An entry of the archive.
+
+    Returns
+    -------
+    (str or None, os.stat_result or None)
+        The kind (:func:`kind_of`) and the lstat result.
+    """
     try:
         st = os.lstat(path)
     except (FileNotFoundError, NotADirectoryError):
@@ -49,7 +71,20 @@ def lstat_kind(path):
 
 
 def refusal(kind, wanted="a regular file"):
-    """Why an entry of ``kind`` is not used where ``wanted`` belongs (a message fragment)."""
+    """Why an entry of ``kind`` is not used where ``wanted`` belongs (a message fragment).
+
+    Parameters
+    ----------
+    kind : str or None
+        The entry's kind (:func:`kind_of`; None: absent).
+    wanted : str
+        What belongs there ("a regular file", "a folder").
+
+    Returns
+    -------
+    str
+        The message fragment, e.g. "is a symbolic link, not a regular file; not read".
+    """
     if kind is None:
         return "does not exist"
     if kind == "symbolic link":
@@ -63,6 +98,18 @@ def serial_folder_problem(lot_dir, serial):
     """Why ``lot_dir/serial`` is not a serial's data folder (a message), None when it is one.
 
     Used where the run is planned and where a serial is processed: one message for both.
+
+    Returns
+    -------
+    str or None
+        The message, or None for a real folder.
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    serial : str
+        Serial name (already checked: :func:`accelcal.archive.layout.serial_name_problem`).
     """
     kind, _ = lstat_kind(Path(lot_dir) / serial)
     if kind == "folder":
@@ -73,7 +120,18 @@ def serial_folder_problem(lot_dir, serial):
 
 
 def size_text(n):
-    """A size in MiB: '312 MiB', '1.5 MiB', '0.0191 MiB'."""
+    """A size in MiB: '312 MiB', '1.5 MiB', '0.0191 MiB'.
+
+    Parameters
+    ----------
+    n : int
+        Size, bytes.
+
+    Returns
+    -------
+    str
+        The size in MiB, in words.
+    """
     v = n / 2**20
     return f"{v:.0f} MiB" if v >= 10 else f"{v:.1f} MiB" if v >= 1 else f"{v:.3g} MiB"
 
@@ -91,6 +149,20 @@ def read_regular(path, max_bytes=MAX_FILE_BYTES, prefix=None):
     swapped for a link or a FIFO in between neither is followed nor blocks) and
     re-checked with ``fstat``; the size is checked before reading and the read stops
     at ``max_bytes`` + 1 bytes whatever the file claims.
+
+    Returns
+    -------
+    bytes
+        The content (or its first ``prefix`` bytes).
+
+    Parameters
+    ----------
+    path : path
+        A file of the archive.
+    max_bytes : int
+        Largest size read, bytes (larger files are refused unread).
+    prefix : int, optional
+        Read only the first ``prefix`` bytes.
 
     Raises
     ------
@@ -155,12 +227,35 @@ def list_dir(path, hidden=False):
     Hidden entries (``.name``: ``.snapshot``, ``.DS_Store``) are left out unless
     ``hidden``.  The caller checks first that ``path`` itself is a real folder
     (:func:`lstat_kind`); an unreadable folder gives [].
+
+    Returns
+    -------
+    list of (str, str)
+        (name, kind), sorted by name.
+
+    Parameters
+    ----------
+    path : path
+        A real folder.
+    hidden : bool
+        Also the hidden entries.
     """
     return [(name, k) for name, k, _st in _scan(path, hidden)]
 
 
 def is_real_dir(path):
-    """True when ``path`` is a folder itself (not a link to one)."""
+    """True when ``path`` is a folder itself (not a link to one).
+
+    Parameters
+    ----------
+    path : path
+        An entry of the archive.
+
+    Returns
+    -------
+    bool
+        True for a folder that is not a link.
+    """
     return lstat_kind(path)[0] == "folder"
 
 
@@ -171,6 +266,18 @@ def serial_files(lot_dir, serial):
     regular file within the size limit (others contribute their kind and size), so
     a FIFO or a link to /dev/zero cannot hang it and no byte outside the archive
     is read.
+
+    Returns
+    -------
+    list of (str, str)
+        (name relative to the serial's folder, sha256 hex or the entry's kind and size).
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    serial : str
+        Serial name.
     """
     lot_dir = Path(lot_dir)
     out = []
@@ -194,7 +301,22 @@ MAX_DEPTH = 6
 
 def walk_tree(root, hidden=False, max_depth=MAX_DEPTH):
     """(path, kind) of every entry under a real folder, links not followed, iteratively
-    and at most ``max_depth`` folder levels deep (no recursion limit to hit)."""
+    and at most ``max_depth`` folder levels deep (no recursion limit to hit).
+
+    Parameters
+    ----------
+    root : path
+        A real folder (checked by the caller).
+    hidden : bool
+        Also the hidden entries (``.name``).
+    max_depth : int
+        Folder levels walked at most.
+
+    Yields
+    ------
+    (pathlib.Path, str)
+        Each entry and its kind (:func:`kind_of`), folders before their contents.
+    """
     for p, _rel, k, _st in walk_tree_stat(root, hidden, max_depth):
         yield p, k
 
@@ -207,6 +329,20 @@ def walk_tree_stat(root, hidden=False, max_depth=MAX_DEPTH):
     relative to ``root`` (``/``-separated, as ``os.path.relpath`` gives it for
     these paths; built on the way down).  The result is None where the entry
     could not be read (kind "unreadable entry (…)").
+
+    Parameters
+    ----------
+    root : path
+        A real folder (checked by the caller).
+    hidden : bool
+        Also the hidden entries (``.name``).
+    max_depth : int
+        Folder levels walked at most.
+
+    Yields
+    ------
+    (pathlib.Path, str, str, os.stat_result or None)
+        Each entry, its ``/``-separated name relative to ``root``, its kind and its lstat.
     """
     if not is_real_dir(root):
         return
@@ -223,7 +359,18 @@ def walk_tree_stat(root, hidden=False, max_depth=MAX_DEPTH):
 
 
 def sha256_file(path):
-    """sha256 hex digest of a file, read in 1 MiB chunks."""
+    """sha256 hex digest of a file, read in 1 MiB chunks.
+
+    Parameters
+    ----------
+    path : path
+        A regular file.
+
+    Returns
+    -------
+    str
+        Hex sha256 of its bytes.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):

@@ -21,7 +21,19 @@ _UNSAFE_CATEGORIES = frozenset(("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"))
 
 
 def unsafe_char(c):
-    """True for a character that must not reach a certificate, a summary or a log as is."""
+    """True for a character that must not reach a certificate, a summary or a log as is.
+
+    Parameters
+    ----------
+    c : str
+        One character.
+
+    Returns
+    -------
+    bool
+        True for a control, format, surrogate, private-use, unassigned or line/paragraph
+        separator character.
+    """
     return unicodedata.category(c) in _UNSAFE_CATEGORIES
 
 
@@ -32,7 +44,20 @@ def _esc(c):
 
 def show(text, limit=120):
     """``text`` safe to print: unsafe characters escaped (``\x07``, ``\u202e``, ``\udcff``),
-    cut after ``limit`` characters with the full length stated."""
+    cut after ``limit`` characters with the full length stated.
+
+    Returns
+    -------
+    str
+        The text, safe to print.
+
+    Parameters
+    ----------
+    text : str
+        Text from the archive.
+    limit : int
+        Characters kept.
+    """
     text = str(text)
     out = "".join(_esc(c) if unsafe_char(c) else c for c in text[:limit])
     if len(text) > limit:
@@ -41,6 +66,17 @@ def show(text, limit=120):
 
 
 def char_name(c):
-    """'U+202E RIGHT-TO-LEFT OVERRIDE' (name where Unicode has one)."""
+    """'U+202E RIGHT-TO-LEFT OVERRIDE' (name where Unicode has one).
+
+    Parameters
+    ----------
+    c : str
+        One character.
+
+    Returns
+    -------
+    str
+        Its code point and Unicode name.
+    """
     name = unicodedata.name(c, "")
     return f"U+{ord(c):04X}" + (f" {name}" if name else "")

@@ -42,6 +42,18 @@ class StrictSafeLoader(yaml.SafeLoader):
     """yaml.SafeLoader that also refuses aliases and duplicate mapping keys."""
 
     def compose_node(self, parent, index):
+        """PyYAML's ``compose_node``, refusing an alias (anchors make "billion laughs").
+
+        Parameters
+        ----------
+        parent, index
+            As PyYAML passes them.
+
+        Returns
+        -------
+        yaml.Node
+            The composed node.
+        """
         if self.check_event(yaml.events.AliasEvent):
             ev = self.peek_event()
             raise yaml.composer.ComposerError(
@@ -50,6 +62,20 @@ class StrictSafeLoader(yaml.SafeLoader):
         return super().compose_node(parent, index)
 
     def construct_mapping(self, node, deep=False):
+        """PyYAML's ``construct_mapping``, refusing a key given twice (named by its line).
+
+        Parameters
+        ----------
+        node : yaml.MappingNode
+            The mapping.
+        deep : bool
+            As PyYAML passes it.
+
+        Returns
+        -------
+        dict
+            The constructed mapping.
+        """
         seen = {}
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=True)
@@ -81,6 +107,18 @@ def safe_load_yaml(text, rel="lot.yaml"):
     """Parse YAML with :class:`StrictSafeLoader`; errors become a LotError naming file and line.
 
     A Python tag (``!!python/object`` ...) is refused with a message saying so.
+
+    Returns
+    -------
+    object
+        The parsed document.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text.
+    rel : str
+        Its name for the reasons (relative to the lot folder).
     """
     try:
         return yaml.load(text, Loader=StrictSafeLoader)  # noqa: S506 (safe loader subclass)
@@ -146,7 +184,13 @@ _SCHEMA = None
 
 
 def lot_schema():
-    """The lot.yaml JSON schema (workflow/schemas/lot.schema.yaml)."""
+    """The lot.yaml JSON schema (workflow/schemas/lot.schema.yaml).
+
+    Returns
+    -------
+    dict
+        The schema, loaded once a process.
+    """
     global _SCHEMA
     if _SCHEMA is None:
         _SCHEMA = yaml.safe_load(SCHEMA_PATH.read_text())
