@@ -52,6 +52,11 @@ def reason(file, line, message):
         1-based line in that file (None when none applies).
     message : str
         Text a line operator understands.
+
+    Returns
+    -------
+    dict
+        ``{file, line, message}``, the archive's text shown safely.
     """
     # text from the archive (file names, values) is shown escaped and bounded, so that
     # rejected.json and the lot summary never carry control characters, bidi overrides or

@@ -16,7 +16,20 @@ from .stand_files import MAX_GRID_FACTOR, MAX_RECORD_SPAN_S, SERIAL_ENTRIES, SET
 
 
 def setpoint_dir_problem(name, kind):
-    """Why an entry of a mount folder is not a run folder (message)."""
+    """Why an entry of a mount folder is not a run folder (message).
+
+    Parameters
+    ----------
+    name : str
+        Entry name.
+    kind : str
+        Its kind (:func:`accelcal.archive.safe_fs.kind_of`).
+
+    Returns
+    -------
+    str or None
+        The message, or None for a setpoint folder such as ``T+20``.
+    """
     if SETPOINT_DIR.match(name):
         return f"'{name}' {refusal(kind, 'a setpoint folder')}"
     m = _LOOSE_SETPOINT.match(name)
@@ -93,7 +106,20 @@ def run_files(entries, rel_dir, regex, pattern):
 
 
 def serial_folder_reasons(entries, serial):
-    """Reasons for entries of a serial's folder other than tumble/, stability/, thermal/."""
+    """Reasons for entries of a serial's folder other than tumble/, stability/, thermal/.
+
+    Parameters
+    ----------
+    entries : list of (str, str)
+        (name, kind) of the serial folder's entries.
+    serial : str
+        Serial name (the folder, relative to the lot folder).
+
+    Returns
+    -------
+    list of dict
+        Reasons, at most a few per folder (then a count).
+    """
     out = []
     for name, kind in entries:
         if name in SERIAL_ENTRIES:
@@ -107,7 +133,20 @@ def serial_folder_reasons(entries, serial):
 
 
 def thermal_reasons(tdir, rel_dir):
-    """(reasons, path of ramp.csv or None) of the optional thermal/ folder."""
+    """(reasons, path of ramp.csv or None) of the optional thermal/ folder.
+
+    Parameters
+    ----------
+    tdir : path
+        The serial's thermal/ folder.
+    rel_dir : str
+        Its name relative to the lot folder.
+
+    Returns
+    -------
+    (list of dict, pathlib.Path or None)
+        Reasons, and ramp.csv when present.
+    """
     from ..archive.safe_fs import list_dir, lstat_kind
 
     kind, _ = lstat_kind(tdir)
@@ -147,6 +186,11 @@ def launch_reasons(launches, T0, max_offset_C):
         :func:`parse_record` results (``time_s`` s, ``temp_C`` degC, ``file``).
     T0, max_offset_C : float
         Reference temperature and the largest offset of a launch's mean from it, degC.
+
+    Returns
+    -------
+    list of dict
+        Reasons (file, line, message).
     """
     out = []
     for L in launches:

@@ -21,6 +21,11 @@ def robust_keep(x, k_mad, floor):
         robust sigma pooled over the whole file (so a block whose own MAD
         happens to be small does not lose honest readings, and a block of
         identical readings does not flag its last digit as a spike).
+
+    Returns
+    -------
+    ndarray of bool
+        True for the readings kept.
     """
     return _keep_within(np.abs(x - np.median(x)), k_mad, floor)
 
@@ -43,7 +48,20 @@ def _pooled_sigma(devs):
 
 
 def block_trend(t, x):
-    """Change of the least-squares line across the block, V (slope * duration)."""
+    """Change of the least-squares line across the block, V (slope * duration).
+
+    Parameters
+    ----------
+    t : ndarray
+        Reading times, s.
+    x : ndarray
+        Readings, V.
+
+    Returns
+    -------
+    float
+        Slope times duration, V (0 with fewer than 3 readings or no time span).
+    """
     if x.size < 3:
         return 0.0
     span = t.max() - t.min()

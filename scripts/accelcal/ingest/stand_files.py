@@ -129,7 +129,18 @@ def _block_order_reasons(rel, seq, ln):
 
 
 def read_cycles(items):
-    """:func:`read_tables` of tumble cycle files [(bytes, rel)]: for ``parse_cycle(table=)``."""
+    """:func:`read_tables` of tumble cycle files [(bytes, rel)]: for ``parse_cycle(table=)``.
+
+    Parameters
+    ----------
+    items : list of (bytes, str)
+        Cycle files' contents and names relative to the lot folder.
+
+    Returns
+    -------
+    list
+        One :class:`accelcal.ingest.csv_tables.Table` (or InputError) per item.
+    """
     return read_tables(items, CYCLE_COLUMNS, text_columns=("stroke",))
 
 
@@ -298,7 +309,18 @@ def _settled(x, tt, excl, where, rule, bs, j, reasons, say):
 
 
 def read_records(items):
-    """:func:`read_tables` of launch / ramp files [(bytes, rel)]: for ``parse_record(table=)``."""
+    """:func:`read_tables` of launch / ramp files [(bytes, rel)]: for ``parse_record(table=)``.
+
+    Parameters
+    ----------
+    items : list of (bytes, str)
+        Launch or ramp files' contents and names relative to the lot folder.
+
+    Returns
+    -------
+    list
+        One :class:`accelcal.ingest.csv_tables.Table` (or InputError) per item.
+    """
     return read_tables(items, RECORD_COLUMNS)
 
 

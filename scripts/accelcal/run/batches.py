@@ -37,14 +37,50 @@ STATE_DIR = ".accelcal"          # under the results root; hidden: never a lot f
 
 
 def state_dir(results_root):
+    """The run's own folder under the results root (manifests, logs, cache, locks).
+
+    Parameters
+    ----------
+    results_root : path
+        The results folder.
+
+    Returns
+    -------
+    pathlib.Path
+    """
     return Path(results_root) / STATE_DIR
 
 
 def manifest_path(results_root, index):
+    """The manifest of batch ``index``.
+
+    Parameters
+    ----------
+    results_root : path
+        The results folder.
+    index : int
+        The batch.
+
+    Returns
+    -------
+    pathlib.Path
+        ``<results>/.accelcal/batches/batch<index>.json``.
+    """
     return state_dir(results_root) / "batches" / f"batch{index}.json"
 
 
 def receipt_path(results_root):
+    """The issue job's receipt.
+
+    Parameters
+    ----------
+    results_root : path
+        The results folder.
+
+    Returns
+    -------
+    pathlib.Path
+    """
     return state_dir(results_root) / "issued.json"
 
 
@@ -68,6 +104,20 @@ def read_lot(d, cache_dir=None, write_cache=False):
     folder's mtime) and by the code: processes that only need the plan (Snakemake
     jobs on other nodes re-read the workflow) do not parse lot.yaml again.
     Only the main Snakemake process writes the cache (``write_cache``).
+
+    Returns
+    -------
+    (dict or None, list or None, dict, list)
+        meta, error, bad, warnings as :func:`accelcal.archive.lot_reader.read_lot`.
+
+    Parameters
+    ----------
+    d : path
+        The lot folder.
+    cache_dir : path, optional
+        The plan cache folder (None: no cache).
+    write_cache : bool
+        Write a missing or stale entry.
     """
     try:
         key = _lot_key(d)
@@ -97,6 +147,21 @@ def read_lot(d, cache_dir=None, write_cache=False):
 
 def plan(archive_dir, results_root, cfg, register_path=None, cache=False, write_cache=False):
     """Lots and batches of one run.
+
+    Parameters
+    ----------
+    archive_dir : path
+        The archive.
+    results_root : path
+        The results folder.
+    cfg : dict
+        Configuration.
+    register_path : str, optional
+        The register's location (its lock is part of the run lock).
+    cache : bool
+        Read the per-lot plan cache.
+    write_cache : bool
+        Also write it (the main process only).
 
     Returns
     -------
@@ -168,6 +233,18 @@ def batch_groups(p, index):
 
     ``data_serials`` (every serial of the lot with a data folder, not only the
     batch's) is what the byte-identical data check compares with.
+
+    Returns
+    -------
+    list of dict
+        ``{lot_index, lot_dir, out_dir, fields, entries, data_serials}`` per lot of the batch.
+
+    Parameters
+    ----------
+    p : dict
+        The plan (:func:`plan`).
+    index : int
+        The batch.
     """
     groups = []
     for li, entry in p["batches"][index]:
@@ -182,7 +259,18 @@ def batch_groups(p, index):
 
 # --------------------------------------------------------------------------- manifests
 def file_record(path):
-    """{sha256, size, mtime_ns} of a file (what a manifest vouches for)."""
+    """{sha256, size, mtime_ns} of a file (what a manifest vouches for).
+
+    Parameters
+    ----------
+    path : path
+        An output file.
+
+    Returns
+    -------
+    dict
+        ``sha256`` (hex), ``size`` (bytes), ``mtime_ns``.
+    """
     st = os.stat(path)
     return {"sha256": safe_fs.sha256_file(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
@@ -192,6 +280,18 @@ def files_differ(results_root, files):
 
     Size and mtime equal to the recorded ones: taken as unchanged; otherwise the
     sha256 decides (a copy or a touch with the same bytes is not a change).
+
+    Returns
+    -------
+    list of str
+        The missing or changed files.
+
+    Parameters
+    ----------
+    results_root : path
+        The results folder.
+    files : dict
+        {path relative to the results root: :func:`file_record`}.
     """
     bad = []
     for rel, rec in files.items():
@@ -214,6 +314,15 @@ def check_manifest(path, results_root, extra=None):
     The manifest is renamed to ``*.stale`` (kept for inspection), so Snakemake
     sees its output missing and redoes the job, which remakes those files.
     ``extra()`` may return more problems (e.g. a register that is gone).
+
+    Parameters
+    ----------
+    path : path
+        A batch manifest.
+    results_root : path
+        The results folder.
+    extra : callable, optional
+        ``extra()`` -> more problems.
 
     Returns
     -------
@@ -252,6 +361,18 @@ def lock_run(paths, what):
     POSIX record locks (``fcntl.lockf``): released by the kernel when the
     process ends, however it ends (no stale lock after a kill), and honoured
     over NFS.  A lock held by another run raises :class:`RunLocked` naming it.
+
+    Returns
+    -------
+    list
+        The open lock files held (for the life of the process).
+
+    Parameters
+    ----------
+    paths : list of path
+        Lock files.
+    what : list of str
+        What each lock guards, for the message.
     """
     for p, label in zip(paths, what):
         p = Path(p)

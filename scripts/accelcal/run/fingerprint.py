@@ -51,7 +51,18 @@ LOCATION_SUBKEYS = {"register": ("path",)}
 
 
 def statement_config(cfg):
-    """The configuration without its location keys (what a certificate's method depends on)."""
+    """The configuration without its location keys (what a certificate's method depends on).
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration.
+
+    Returns
+    -------
+    dict
+        A new dict without :data:`LOCATION_KEYS` and :data:`LOCATION_SUBKEYS`.
+    """
     body = {k: v for k, v in cfg.items() if k not in LOCATION_KEYS}
     for section, keys in LOCATION_SUBKEYS.items():
         if isinstance(body.get(section), dict):
@@ -60,7 +71,18 @@ def statement_config(cfg):
 
 
 def config_sha256(cfg):
-    """sha256 (hex) of the canonical JSON of :func:`statement_config` (results.json)."""
+    """sha256 (hex) of the canonical JSON of :func:`statement_config` (results.json).
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration.
+
+    Returns
+    -------
+    str
+        Hex sha256.
+    """
     return _sha256_json(statement_config(cfg))
 
 
@@ -69,6 +91,16 @@ def run_config_sha256(cfg):
 
     The statement's settings and the register's location: another register
     may hold other revisions, so the serials are processed against it again.
+
+    Returns
+    -------
+    str
+        Hex sha256.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration.
     """
     return _sha256_json({k: v for k, v in cfg.items() if k not in LOCATION_KEYS})
 
@@ -84,6 +116,11 @@ def software_version():
     What the checkout looks like (a commit that changes README.md, uncommitted
     edits) does not enter results or certificates; the code that ran is
     identified by :func:`code_sha256`, recorded in the register.
+
+    Returns
+    -------
+    str
+        ``accelcal <VERSION>``.
     """
     return "accelcal " + (ROOT / "VERSION").read_text().strip()
 
@@ -124,7 +161,13 @@ def product_sources():
 
 @functools.cache
 def templates_sha256():
-    """:func:`accelcal.issuance.cert_render.templates_sha256`, once per process."""
+    """:func:`accelcal.issuance.cert_render.templates_sha256`, once per process.
+
+    Returns
+    -------
+    str
+        Hex sha256.
+    """
     from ..issuance import cert_render
 
     return cert_render.templates_sha256()
@@ -153,6 +196,16 @@ def files_fingerprint(groups):
     ``groups``: :func:`accelcal.run.batches.batch_groups`.  Any edit, addition,
     removal or touch of a file reruns the batch job; the per-serial stamps
     (content hashes) then decide which serials are processed.
+
+    Returns
+    -------
+    str
+        Hex sha256.
+
+    Parameters
+    ----------
+    groups : list of dict
+        :func:`accelcal.run.batches.batch_groups` of a batch.
     """
     h = hashlib.sha256()
     for g in groups:
@@ -178,7 +231,18 @@ def files_fingerprint(groups):
 
 
 def plan_fingerprint(p):
-    """sha256 of what the lot summaries depend on besides the batch manifests."""
+    """sha256 of what the lot summaries depend on besides the batch manifests.
+
+    Parameters
+    ----------
+    p : dict
+        The plan (:func:`accelcal.run.batches.plan`).
+
+    Returns
+    -------
+    str
+        Hex sha256.
+    """
     body = [{k: lot[k] for k in ("dir", "folder", "error", "fields", "names", "rejects",
                                  "warnings")} for lot in p["lots"]]
     return _sha256_json(body)
@@ -192,6 +256,26 @@ def serial_stamp(lot_dir, meta, entry, cfg_sha, version, twins=None):
     ``version``, :func:`code_sha256` and the relative name and sha256 of every
     entry under the serial's archive folder (:func:`accelcal.archive.safe_fs.serial_files`:
     no link followed, only regular files within the size limit opened).
+
+    Returns
+    -------
+    str
+        Hex sha256.
+
+    Parameters
+    ----------
+    lot_dir : path
+        The lot's archive folder.
+    meta : dict
+        Validated lot.yaml.
+    entry : dict
+        The serial's lot.yaml entry.
+    cfg_sha : str
+        :func:`run_config_sha256`.
+    version : str
+        Software version.
+    twins : list of str, optional
+        The issue job's record of later copies (:func:`accelcal.run.stamps.incoming_twins`).
     """
     h = hashlib.sha256()
     h.update(json.dumps({"entry": entry, "lot": lot_reader.lot_fields(meta),

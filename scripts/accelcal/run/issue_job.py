@@ -31,6 +31,17 @@ def register_statuses(register, results_root, manifests, withdrawals=()):
     transaction, the current certificate of every serial now rejected is
     withdrawn: ``withdrawals`` (:func:`withdrawn_serials`) as (lot, serial, reason).
 
+    Parameters
+    ----------
+    register : accelcal.issuance.register.Register
+        The register, open for writing.
+    results_root : path
+        The results folder.
+    manifests : list of dict
+        Batch manifests.
+    withdrawals : sequence of (str, str, str)
+        (lot, serial, reason) of the serials rejected (:func:`withdrawn_serials`).
+
     Returns
     -------
     dict
@@ -81,6 +92,18 @@ def withdrawn_serials(manifests, plan_lots=()):
     (e.g. their data folder is gone).  A whole lot refused (its lot.yaml unreadable,
     a duplicate lot id) withdraws nothing: that is the lot file's fault, not a
     finding about its serials.
+
+    Returns
+    -------
+    list of (str, str, str)
+        (lot, serial, reason).
+
+    Parameters
+    ----------
+    manifests : list of dict
+        Batch manifests.
+    plan_lots : sequence of dict
+        The plan's lots (their ``rejects``).
     """
     def why(reasons):
         first = reasons[0] if reasons else {}
@@ -111,6 +134,19 @@ def run_chunk(lot_dir, out_dir, serials, cfg, status_path, progress=None):
     (:func:`register_statuses`) and writes ``{"serials": [...]}`` to
     ``status_path``.  A software fault raises :class:`SoftwareFault` (nothing
     registered, no status written).
+
+    Parameters
+    ----------
+    lot_dir, out_dir : path
+        The lot's archive and results folders.
+    serials : list of str
+        Serial names.
+    cfg : dict
+        Configuration.
+    status_path : path
+        Where the statuses are written (JSON).
+    progress : callable, optional
+        As :func:`accelcal.run.batch_job.run_batch`.
     """
     from ..issuance import register as reg
 
@@ -155,6 +191,13 @@ def record_twins(out_dir, statuses):
     batch's fingerprint (:func:`accelcal.run.stamps.incoming_twins`), so the next run
     processes X again and its certificate flags the copy (a new revision: the flags
     are in the statement).  Written only when its content changes.
+
+    Parameters
+    ----------
+    out_dir : path
+        The lot's results folder.
+    statuses : list of dict
+        The lot's serial statuses of this run.
     """
     from . import stamps
 
@@ -176,7 +219,22 @@ def record_twins(out_dir, statuses):
 
 
 def lot_summary(lot_dir, out_dir, chunk_status_paths, cfg):
-    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot (in-process)."""
+    """Write rejected.json, lot-summary.csv and lot-summary.html of one lot (in-process).
+
+    Parameters
+    ----------
+    lot_dir, out_dir : path
+        The lot's archive and results folders.
+    chunk_status_paths : list of path
+        Status files of :func:`run_chunk`.
+    cfg : dict
+        Configuration.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     meta, error, _, warnings = lot_reader.read_lot(lot_dir)
     if error is not None:
@@ -194,6 +252,26 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
     ``meta``: lot.yaml (its ``serials`` give the rows, in order; None with
     ``lot_error``, the whole-lot reasons); ``statuses``: {serial: status}.
     Files whose bytes are unchanged are not rewritten.  Returns the paths written.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The paths written.
+
+    Parameters
+    ----------
+    lot_dir, out_dir : path
+        The lot's archive and results folders.
+    meta : dict or None
+        Validated lot.yaml (None with ``lot_error``).
+    statuses : dict
+        {serial: status}.
+    warnings : list of str
+        Lot warnings for the summary.
+    cfg : dict
+        Configuration.
+    lot_error : list of dict, optional
+        Whole-lot reasons.
     """
     from ..issuance import summary_page
 
@@ -254,6 +332,24 @@ def issue_run(archive_dir, results_root, manifest_paths, cfg, receipt):
     summaries list every serial of lot.yaml, also those rejected from lot.yaml
     alone.  Writes ``receipt`` (JSON: the register counts and every summary
     file with its sha256, checked when the next run builds its DAG).
+
+    Returns
+    -------
+    dict
+        Register counts (issued, kept, withdrawn ...).
+
+    Parameters
+    ----------
+    archive_dir : path
+        The archive.
+    results_root : path
+        The results folder.
+    manifest_paths : list of path
+        The batch manifests of the run.
+    cfg : dict
+        Configuration.
+    receipt : path
+        The issue job's receipt (written last).
     """
     from ..issuance import register as reg
     from . import batches
