@@ -17,6 +17,11 @@ def pdf_attachments(pdf):
     Parameters
     ----------
     pdf : bytes or path
+
+    Returns
+    -------
+    dict
+        {name: (bytes, AFRelationship name or None)}.
     """
     from pypdf import PdfReader
 
@@ -39,7 +44,18 @@ def pdf_attachments(pdf):
 
 
 def pdf_catalog_af(pdf):
-    """Names of the files listed in the catalog's /AF array (associated files)."""
+    """Names of the files listed in the catalog's /AF array (associated files).
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    list of str
+        File names.
+    """
     from pypdf import PdfReader
 
     data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
@@ -49,7 +65,18 @@ def pdf_catalog_af(pdf):
 
 
 def pdf_xmp(pdf):
-    """The XMP metadata packet of a PDF as text ('' when absent)."""
+    """The XMP metadata packet of a PDF as text ('' when absent).
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    str
+        The XMP packet.
+    """
     from pypdf import PdfReader
 
     data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
@@ -60,7 +87,18 @@ def pdf_xmp(pdf):
 
 
 def pdfa_identification(pdf):
-    """(part, conformance) declared in the XMP ``pdfaid`` schema, e.g. ``("3", "B")``."""
+    """(part, conformance) declared in the XMP ``pdfaid`` schema, e.g. ``("3", "B")``.
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    (str or None, str or None)
+        PDF/A part and conformance level.
+    """
     import re
 
     x = pdf_xmp(pdf)
@@ -70,7 +108,18 @@ def pdfa_identification(pdf):
 
 
 def pdf_page_texts(pdf):
-    """Extracted text of every page (pypdf), for checks of headers and footers."""
+    """Extracted text of every page (pypdf), for checks of headers and footers.
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    list of str
+        One text a page.
+    """
     from pypdf import PdfReader
 
     data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()
@@ -92,7 +141,18 @@ _SIGNER = {}          # (path, env name, mtime) -> (SimpleSigner, identity dict)
 
 
 def pdf_version(pdf):
-    """PDF version in force: the catalog's /Version if present, else the header's."""
+    """PDF version in force: the catalog's /Version if present, else the header's.
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    str
+        E.g. "1.7".
+    """
     from pypdf import PdfReader
 
     r = PdfReader(io.BytesIO(pdf))
@@ -127,7 +187,18 @@ def _pdf_date(s):
 
 
 def pdf_info(pdf):
-    """The Info dictionary of the last revision as ``{key: str}``."""
+    """The Info dictionary of the last revision as ``{key: str}``.
+
+    Parameters
+    ----------
+    pdf : bytes or path
+        The PDF.
+
+    Returns
+    -------
+    dict
+        {key: str}, e.g. ``/CreationDate``.
+    """
     from pypdf import PdfReader
 
     data = pdf if isinstance(pdf, (bytes, bytearray)) else Path(pdf).read_bytes()

@@ -83,6 +83,18 @@ def _fetcher():
 def safe_url_fetcher(url, *args, **kwargs):
     """Fetch ``url`` only if it is a file under ``templates/`` (no network, no archive).
 
+    Returns
+    -------
+    dict
+        WeasyPrint's fetch result for a file of ``templates/`` or a generated image.
+
+    Parameters
+    ----------
+    url : str
+        What WeasyPrint asks for.
+    *args, **kwargs
+        As WeasyPrint passes them (unused).
+
     Raises
     ------
     FetchRefused
@@ -92,7 +104,13 @@ def safe_url_fetcher(url, *args, **kwargs):
 
 
 def env():
-    """The Jinja2 environment (autoescape on, strict undefined)."""
+    """The Jinja2 environment (autoescape on, strict undefined).
+
+    Returns
+    -------
+    jinja2.Environment
+        Created once a process, with the templates' filters (``sig``).
+    """
     global _ENV
     if _ENV is None:
         import jinja2
@@ -167,6 +185,11 @@ def templates_sha256():
 
     Recorded in the provenance: a change of template, stylesheet or font
     changes the certificate's content hash and therefore issues a new revision.
+
+    Returns
+    -------
+    str
+        Hex sha256.
     """
     h = hashlib.sha256()
     for p in sorted(TEMPLATES.rglob("*")):
@@ -199,7 +222,18 @@ def _weasy():
 
 
 def date_epoch(date):
-    """Seconds since 1970-01-01T00:00:00Z of an ISO date ``YYYY-MM-DD`` (UTC midnight)."""
+    """Seconds since 1970-01-01T00:00:00Z of an ISO date ``YYYY-MM-DD`` (UTC midnight).
+
+    Parameters
+    ----------
+    date : str or datetime.date
+        ISO date ``YYYY-MM-DD``.
+
+    Returns
+    -------
+    int
+        Seconds since the epoch, s.
+    """
     d = _dt.date.fromisoformat(str(date)[:10])
     return int(_dt.datetime(d.year, d.month, d.day, tzinfo=_dt.timezone.utc).timestamp())
 
@@ -223,6 +257,16 @@ def svg_asset(svg):
 
     The name is the sha256 of the bytes, so equal plots share a name and a
     name always means the same content.
+
+    Returns
+    -------
+    (str, bytes)
+        Its name and UTF-8 bytes.
+
+    Parameters
+    ----------
+    svg : str
+        SVG text.
     """
     data = svg.encode("utf-8")
     return f"plot-{hashlib.sha256(data).hexdigest()[:32]}.svg", data
@@ -335,10 +379,32 @@ def _deflate_streams(pdf):
 
 
 def render_certificate(context):
-    """HTML of one certificate from its context dict."""
+    """HTML of one certificate from its context dict.
+
+    Parameters
+    ----------
+    context : dict
+        :func:`accelcal.issuance.report.certificate_context` result.
+
+    Returns
+    -------
+    str
+        HTML.
+    """
     return env().get_template("certificate.html.j2").render(**context)
 
 
 def render_summary(context):
-    """HTML of one lot summary from its context dict."""
+    """HTML of one lot summary from its context dict.
+
+    Parameters
+    ----------
+    context : dict
+        The lot summary's context (:func:`accelcal.issuance.summary_page.summary_html`).
+
+    Returns
+    -------
+    str
+        HTML.
+    """
     return env().get_template("lot-summary.html.j2").render(**context)

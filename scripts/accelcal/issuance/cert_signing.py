@@ -16,7 +16,18 @@ class SigningError(RuntimeError):
 
 
 def signing_config(cfg):
-    """The ``signing`` block when a key is configured, else None."""
+    """The ``signing`` block when a key is configured, else None.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration.
+
+    Returns
+    -------
+    dict or None
+        The ``signing`` block, or None (certificates unsigned).
+    """
     s = (cfg or {}).get("signing") or {}
     return s if s.get("pkcs12") else None
 
@@ -58,7 +69,19 @@ def _signer(scfg):
 
 
 def certificate_identity(der):
-    """Subject, issuer, serial, validity and sha256 of a DER X.509 certificate."""
+    """Subject, issuer, serial, validity and sha256 of a DER X.509 certificate.
+
+    Parameters
+    ----------
+    der : bytes
+        A DER-encoded X.509 certificate.
+
+    Returns
+    -------
+    dict
+        ``subject``, ``issuer`` (RFC 4514), ``serial_number`` (hex), ``not_after_utc``
+        (ISO 8601, UTC) and ``certificate_sha256`` (hex).
+    """
     from cryptography import x509
 
     c = x509.load_der_x509_certificate(der)
@@ -69,7 +92,18 @@ def certificate_identity(der):
 
 
 def signature_level(scfg):
-    """PAdES baseline level: B-T with a timestamp server, else B-B."""
+    """PAdES baseline level: B-T with a timestamp server, else B-B.
+
+    Parameters
+    ----------
+    scfg : dict
+        The ``signing`` configuration.
+
+    Returns
+    -------
+    str
+        "PAdES B-T" or "PAdES B-B".
+    """
     return "PAdES B-T" if scfg.get("timestamp_url") else "PAdES B-B"
 
 
@@ -80,6 +114,16 @@ def signature_record(cfg):
     "issuer", "serial_number", "not_after_utc", "certificate_sha256"}`` when a key is
     configured, else ``{"status": "unsigned draft", "reason": ...}``.  It holds no
     signing time, so an unchanged rerun keeps the content hash (and the revision).
+
+    Returns
+    -------
+    dict
+        results.json ``signature``.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration (``signing``).
 
     Raises
     ------

@@ -9,7 +9,22 @@ from .report import SUMMARY_DISTS
 
 
 def histogram_svg(values, label, unit):
-    """Step histogram of one coefficient across the lot (SVG)."""
+    """Step histogram of one coefficient across the lot (SVG).
+
+    Parameters
+    ----------
+    values : array_like
+        The coefficient of every accepted serial, in ``unit``.
+    label : str
+        Coefficient name.
+    unit : str
+        Its unit.
+
+    Returns
+    -------
+    str
+        SVG text.
+    """
     v = np.asarray(values, dtype=float)
     nb = int(np.clip(np.ceil(np.sqrt(v.size)), 3, 30))
     lo, hi = float(v.min()), float(v.max())
@@ -26,7 +41,19 @@ def histogram_svg(values, label, unit):
 
 
 def lot_statistics(rows):
-    """Mean, standard deviation, min and max of the key coefficients over accepted serials."""
+    """Mean, standard deviation, min and max of the key coefficients over accepted serials.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The summary's serial rows (status, key values in results.json units).
+
+    Returns
+    -------
+    list of dict
+        Per key coefficient: ``key``, ``label``, ``unit`` (the printed one), ``n``,
+        ``mean``, ``sd``, ``min``, ``max`` (formatted) and ``values`` (ndarray).
+    """
     acc = [r for r in rows if r["status"] == "accepted"]
     out = []
     for key, label, unit, scale in SUMMARY_DISTS:
@@ -42,7 +69,20 @@ def lot_statistics(rows):
 
 
 def summary_html(ctx, cfg):
-    """HTML of the lot summary: table of serials, distributions, rejected serials."""
+    """HTML of the lot summary: table of serials, distributions, rejected serials.
+
+    Parameters
+    ----------
+    ctx : dict
+        The summary's rows, rejections, warnings and lot fields.
+    cfg : dict
+        Configuration (laboratory, limits).
+
+    Returns
+    -------
+    str
+        HTML.
+    """
     rows = ctx["rows"]
     acc = [r for r in rows if r["status"] == "accepted"]
     stats = lot_statistics(rows)

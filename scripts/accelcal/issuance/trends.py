@@ -49,7 +49,13 @@ DEFAULTS = {"min_baseline_lots": 5, "baseline_lots": 25}
 
 
 def columns():
-    """Column names of trends.csv (units in the names, as lot-summary.csv)."""
+    """Column names of trends.csv (units in the names, as lot-summary.csv).
+
+    Returns
+    -------
+    list of str
+        The header of trends.csv.
+    """
     cols = ["lot", "test_date", "serials_listed", "serials_accepted", "serials_pass",
             "yield_pct"]
     for _, name, unit, _ in COEFFS:
@@ -58,14 +64,31 @@ def columns():
 
 
 def series_names():
-    """The charted statistics, e.g. ``K1_mean_mA_per_g`` (also trends.csv columns)."""
+    """The charted statistics, e.g. ``K1_mean_mA_per_g`` (also trends.csv columns).
+
+    Returns
+    -------
+    list of str
+        Column names of the charted statistics (units in the names).
+    """
     return [c for c in columns() if "_mean_" in c or "_sd_" in c]
 
 
 # --- per-lot statistics --------------------------------------------------------------------
 
 def parse_lot_summary(text):
-    """Rows of a lot-summary.csv text as dicts."""
+    """Rows of a lot-summary.csv text as dicts.
+
+    Parameters
+    ----------
+    text : str
+        A lot-summary.csv.
+
+    Returns
+    -------
+    list of dict
+        Its rows.
+    """
     return list(csv.DictReader(io.StringIO(text)))
 
 
@@ -110,7 +133,18 @@ def lot_statistics(lot, test_date, rows):
 
 
 def order_lots(stats):
-    """Lots in test-date order (ties and unknown dates: by name; unknown dates last)."""
+    """Lots in test-date order (ties and unknown dates: by name; unknown dates last).
+
+    Parameters
+    ----------
+    stats : list of dict
+        :func:`lot_statistics` rows (``lot``, ``test_date``).
+
+    Returns
+    -------
+    list of dict
+        The same rows, in test-date order.
+    """
     return sorted(stats, key=lambda s: (s["test_date"] == "", s["test_date"], s["lot"]))
 
 
@@ -238,7 +272,18 @@ def trends(stats, settings=None):
 
 
 def csv_text(rows):
-    """trends.csv: one row per lot, full precision (repr), '' for not available."""
+    """trends.csv: one row per lot, full precision (repr), '' for not available.
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows, one a lot (:func:`lot_statistics` and ``flags``).
+
+    Returns
+    -------
+    str
+        trends.csv.
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     cols = columns()
@@ -270,6 +315,24 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
     Lots on the x axis in test-date order (labelled with the lot name), the
     statistic with its unit on the y axis, a legend below.  Width follows the
     page (``viewBox``, CSS ``width: 100%``).
+
+    Returns
+    -------
+    str
+        SVG text.
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows (lots in test-date order).
+    pts : list of dict
+        :func:`control_chart` points of the series (value, centre, limits, rules).
+    title : str
+        Chart title.
+    ylabel : str
+        The statistic with its unit.
+    floor : float, optional
+        Lowest drawn limit (0 for a standard deviation).
     """
     from html import escape
 
@@ -413,7 +476,24 @@ def _chart_points(out, rows, pts, geo):
 
 
 def html_text(rows, charts, settings=None, lab=None):
-    """trends.html (self-contained: inline CSS and SVG, links to each lot's summary)."""
+    """trends.html (self-contained: inline CSS and SVG, links to each lot's summary).
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows, one a lot (:func:`lot_statistics` and ``flags``).
+    charts : list of dict
+        The charts (:func:`trends`).
+    settings : dict, optional
+        The ``trends`` configuration.
+    lab : dict, optional
+        The ``laboratory`` configuration.
+
+    Returns
+    -------
+    str
+        trends.html.
+    """
     from . import cert_render
 
     st = {**DEFAULTS, **(settings or {})}
