@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.issuance import cert_pdf, cert_render, formatting, report
+from accelcal.issuance import cert_pdf, cert_render, formatting, nav_block, report
 from accelcal.run import issue_job
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,7 +172,7 @@ def test_customer_text_is_escaped_not_markup(issued):
 
 def test_nav_block_has_every_coefficient_and_a_valid_crc(issued):
     res = issued["res"]
-    block = report.nav_block(res)
+    block = nav_block.nav_block(res)
     lines = block.splitlines()
     body, last = lines[:-1], lines[-1]
     crc = int(last.split("=")[1].strip(), 16)
@@ -208,15 +208,15 @@ def _nav_boxes(html):
 
 @pytest.mark.parametrize("serial", ["AL15-00001", "S" * 40 + "-" + "9" * 40, "T" * 90])
 def test_printed_coefficient_block_keeps_every_line_in_its_box(issued, serial):
-    """The two columns are filled in order to a fixed height (report.nav_columns): a
+    """The two columns are filled in order to a fixed height (nav_block.nav_columns): a
     wrapped comment line (long lot or serial names) must not push the CRC line out of the
     box, the right column starts right of the left one, and read column by column the
     printed lines are the block's lines in order (what a copy from the PDF gives)."""
     res = copy.deepcopy(issued["res"])
     res["serial"] = serial
-    block = report.nav_block(res)
+    block = nav_block.nav_block(res)
     ctx = _ctx_stub(res, issued["cfg"])
-    ctx.update(nav=report.nav_columns(block))
+    ctx.update(nav=nav_block.nav_columns(block))
     box, cols = _nav_boxes(cert_render.render_certificate(ctx))
     assert len(cols) == 2 and all(cols)
     x1 = box.content_box_x() + box.width + 0.5
@@ -238,13 +238,13 @@ def test_nav_columns_split_in_order_and_hold_every_row(n_lines):
     long = "# " + "x" * 130                       # wraps to 3 rows of a column
     lines = [long] + [f"k{i:<15} = {i}" for i in range(n_lines - 1)]
     block = "\n".join(lines)
-    nav = report.nav_columns(block)
+    nav = nav_block.nav_columns(block)
     left = nav["left"].split("\n") if nav["left"] else []
     right = nav["right"].split("\n") if nav["right"] else []
     assert left + right == lines                    # in order, no line split or lost
-    rows = [sum(-(-len(x) // report.NAV_CHARS_PER_LINE) for x in col) for col in (left, right)]
+    rows = [sum(-(-len(x) // nav_block.NAV_CHARS_PER_LINE) for x in col) for col in (left, right)]
     assert max(rows) <= nav["rows"]                 # the box is tall enough for either
-    est = [-(-len(x) // report.NAV_CHARS_PER_LINE) + (len(x) > report.NAV_CHARS_PER_LINE)
+    est = [-(-len(x) // nav_block.NAV_CHARS_PER_LINE) + (len(x) > nav_block.NAV_CHARS_PER_LINE)
            for x in lines]                          # rows a line may take (+1 where it wraps)
     assert nav["rows"] <= -(-sum(est) // 2) + max(est)   # and not much taller than half
     assert left
@@ -262,7 +262,7 @@ def test_two_block_coefficient_columns_draw_what_css_columns_drew(tmp_path):
     from PIL import Image, ImageChops
 
     lines = [f"{'key%02d' % i:<17}= {1.0 / (i + 3)!r:<24} # mA/g" for i in range(33)]
-    nav = report.nav_columns("\n".join(lines))
+    nav = nav_block.nav_columns("\n".join(lines))
     h = "%.2f" % (nav["rows"] * 1.2 * 6.4)
     page = ('<html><head><meta charset="utf-8"></head><body>'
             '<div style="width: 160mm">{}</div></body></html>')
@@ -320,7 +320,7 @@ def _ctx_stub(res, cfg):
             "drift": {"lag_s": 120.0, "flag": 1 / 3, "reject": 1.0},
             "overall_verdict": report.overall_verdict(res), "headline": report.headline(res),
             "content_sha256": "0" * 64,
-            "nav": report.nav_columns(""), "budget": {}}
+            "nav": nav_block.nav_columns(""), "budget": {}}
 
 
 def test_fetcher_refuses_network_and_files_outside_templates(tmp_path):

@@ -1,4 +1,4 @@
-"""The certificate's plot lettering: HTML blocks over a text-free SVG (plots.lettering_html).
+"""The certificate's plot lettering: HTML blocks over a text-free SVG (lettering_html).
 
 The reference is the same plot lettered in SVG (every label a ``<text>``), rendered by
 WeasyPrint's SVG engine from the labels' anchors: each word of the SVG-lettered render
@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.issuance import cert_render, plots, report
+from accelcal.issuance import cert_plots, cert_render, plot_lettering, plots
 from accelcal.run.serial import measure
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,7 +81,7 @@ def _row_pdf(figs_svg, figs_html):
         name, data = cert_render.svg_asset(svg)
         assets[name] = data
         imgs.append(f'<img class="plot" src="{cert_render.GENERATED}/{name}" alt="plot">')
-    labels = "" if figs_html is None else report.plot_images(figs_html)["labels"]
+    labels = "" if figs_html is None else cert_plots.plot_images(figs_html)["labels"]
     html = f'<html><body><div class="plots">{"".join(imgs)}{labels}</div></body></html>'
     return cert_render.html_to_pdf(html, variant=None, assets=assets)
 
@@ -194,28 +194,30 @@ def test_spaces_have_the_width_asked_for():
         f = TTFont(ROOT / "templates" / "fonts" / face)
         cmap, hmtx, upm = f.getBestCmap(), f["hmtx"].metrics, f["head"].unitsPerEm
         for em in np.arange(0.05, 30.0, 0.0371):
-            s, actual = plots.spaces(em, bold)
+            s, actual = plot_lettering.spaces(em, bold)
             assert (s or em < 0.1) and all(c.isspace() for c in s), repr(s)
             width = sum(hmtx[cmap[ord(c)]][0] for c in s) / upm
             assert width == pytest.approx(actual, abs=1e-12)
             bound = 0.005 if em >= 1 else 0.016 if em >= 0.3 else 0.05   # as documented
             assert abs(width - em) <= bound, (em, width, s)
-        assert plots.spaces(0.0, bold) == ("", 0.0)
+        assert plot_lettering.spaces(0.0, bold) == ("", 0.0)
 
 
 def test_labels_with_a_glyph_outside_the_font_get_blocks_of_their_own():
     """Without a known advance a label is never placed by spaces: it keeps its anchor."""
-    labs = [plots.Label(100, 50, "10", 6, "middle", role="xtick"),
-            plots.Label(150, 50, "2\u4e00", 6, "middle", role="xtick"),   # 一: not in DejaVu
-            plots.Label(200, 50, "30", 6, "middle", role="xtick")]
-    assert plots.text_width_em("2\u4e00") is None
-    html = str(plots.lettering_html(labs, 300))
+    labs = [plot_lettering.Label(100, 50, "10", 6, "middle", role="xtick"),
+            # 一: not in DejaVu
+            plot_lettering.Label(150, 50, "2\u4e00", 6, "middle", role="xtick"),
+            plot_lettering.Label(200, 50, "30", 6, "middle", role="xtick")]
+    assert plot_lettering.text_width_em("2\u4e00") is None
+    html = str(plot_lettering.lettering_html(labs, 300))
     blocks = re.findall(r'<div class="pl" style="([^"]*)">([^<]*)</div>', html)
     assert sorted(t for _, t in blocks) == ["10", "2\u4e00", "30"]
     assert all("text-align:center" in s for s, _ in blocks)
     # with known glyphs the three make one line
-    labs[1] = plots.Label(150, 50, "20", 6, "middle", role="xtick")
-    blocks = re.findall(r'<div class="pl"[^>]*>([^<]*)</div>', str(plots.lettering_html(labs, 300)))
+    labs[1] = plot_lettering.Label(150, 50, "20", 6, "middle", role="xtick")
+    blocks = re.findall(r'<div class="pl"[^>]*>([^<]*)</div>',
+                        str(plot_lettering.lettering_html(labs, 300)))
     assert len(blocks) == 1 and re.split(r"\s+", blocks[0]) == ["10", "20", "30"]
 
 
@@ -231,7 +233,7 @@ def record(tmp_path_factory):
 @needs_pdftotext
 def test_certificate_plots_keep_every_label_in_place(record, tmp_path):
     """The certificate's own plots (temperature and stability rows) against their SVG text."""
-    for make in (report.temperature_plots, report.stability_plots):
+    for make in (cert_plots.temperature_plots, cert_plots.stability_plots):
         svg, html = make(record, "svg"), make(record)
         assert len(svg) == len(html) == 2
         ref = _words(_row_pdf(svg, None), tmp_path)
@@ -241,13 +243,13 @@ def test_certificate_plots_keep_every_label_in_place(record, tmp_path):
         _match(ref, got)
         # few boxes: one block per title/tick/axis-label/legend group of the row, not per label
         n_labels = sum(len(f.labels) for f in html)
-        n_blocks = str(report.plot_images(html)["labels"]).count('<div class="pl"')
+        n_blocks = str(cert_plots.plot_images(html)["labels"]).count('<div class="pl"')
         assert n_blocks <= 10 < n_labels, (n_blocks, n_labels)
 
 
 def test_plot_rows_of_the_certificate_template(record):
     """The template puts the images and their labels into the .plots container."""
-    row = report.plot_images(report.temperature_plots(record))
+    row = cert_plots.plot_images(cert_plots.temperature_plots(record))
     assert len(row["images"]) == 2
     assert all(i["src"] == f"{cert_render.GENERATED}/{i['name']}" for i in row["images"])
     assert "<text" not in "".join(i["data"].decode() for i in row["images"])

@@ -12,7 +12,7 @@ import scipy.stats
 import yaml
 
 from accelcal import simulate
-from accelcal.issuance import report
+from accelcal.issuance import cert_plots
 from accelcal.run.serial import measure
 from accelcal.science import stability
 
@@ -304,7 +304,7 @@ def test_pipeline_k1_and_p_definitions(serial):
 
 
 def test_stability_plots(serial):
-    figs = report.stability_plots(serial["out"])
+    figs = cert_plots.stability_plots(serial["out"])
     assert len(figs) == 2
     allan_svg = figs[1].svg
     assert "white noise" in figs[1].text() and "0.664 B" in figs[1].text()

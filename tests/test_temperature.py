@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from accelcal import simulate
-from accelcal.issuance import report
+from accelcal.issuance import cert_plots
 from accelcal.run.serial import evaluate, measure
 from accelcal.science import model, results_json, serial_flags, series, temperature
 
@@ -187,7 +187,7 @@ def test_five_setpoints_without_code_change(tmp_path):
         sd_run = slope_sd(res, truth, stand, q, mounts)[2]
         assert tm[name]["residual_sd"] < 2.0 * sd_run, (name, tm[name]["residual_sd"], sd_run)
     # certificate plots show every run
-    figs = report.temperature_plots(out)
+    figs = cert_plots.temperature_plots(out)
     assert len(figs) == 2
     assert figs[0].svg.count("h4v4h-4z") >= 10   # one square marker per run
 

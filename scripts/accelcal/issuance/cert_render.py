@@ -10,7 +10,7 @@
 * Plots are ``<img>`` of in-memory SVG rather than inline ``<svg>``: the
   HTML parser and the CSS cascade then skip their nodes (~10 % of a render).
   Their lettering is HTML text over the images, not SVG text, which WeasyPrint
-  lays out letter by letter (``plots.lettering_html``, docs/certificates.md).
+  lays out letter by letter (``plot_lettering.lettering_html``, docs/certificates.md).
 * One process keeps one parsed stylesheet and one FontConfiguration.
 * Output is byte-reproducible: fonts are bundled (``templates/fonts``), the
   PDF dates are the issue date, ``SOURCE_DATE_EPOCH`` is pinned to the issue
