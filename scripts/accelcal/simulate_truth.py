@@ -42,6 +42,13 @@ def reported_truth(truth, stand=None):
     true slope when the response is piecewise linear); betaT is relative to
     the true K1(T0).
 
+    Parameters
+    ----------
+    truth : dict
+        Simulator truth (:data:`DEFAULT_TRUTH` keys; units in the names).
+    stand : dict, optional
+        Stand settings (default :data:`accelcal.simulate.DEFAULT_STAND`).
+
     Returns
     -------
     dict
