@@ -32,7 +32,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def locate(args):
-    """Register location from the arguments (path or URL)."""
+    """Register location from the arguments (path or URL).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Command-line arguments.
+
+    Returns
+    -------
+    str
+        Path or URL of the register.
+    """
     if args.register:
         return args.register
     import yaml
@@ -44,6 +55,20 @@ def locate(args):
 
 
 def cmd_list(r, args):
+    """``list``: print the register's certificates (or one lot's).
+
+    Parameters
+    ----------
+    r : accelcal.issuance.register.Register
+        The register.
+    args : argparse.Namespace
+        Command-line arguments.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     rows = r.entries(lot=args.lot, serial=args.serial, current_only=args.current)
     if args.json:
         print(json.dumps(rows, indent=1))
@@ -76,6 +101,20 @@ def cmd_list(r, args):
 
 
 def cmd_verify(r, args):
+    """``verify``: check certificate PDFs against the register.
+
+    Parameters
+    ----------
+    r : accelcal.issuance.register.Register
+        The register.
+    args : argparse.Namespace
+        Command-line arguments (the PDFs).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     ok_all = True
     for p in args.pdf:
         out = r.verify_pdf(Path(p))
@@ -91,6 +130,18 @@ def cmd_verify(r, args):
 
 
 def main(argv=None):
+    """Command line of the register (list, verify).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "config" / "config.yaml"))
     ap.add_argument("--results", help="results root (default: the config's results)")

@@ -19,7 +19,13 @@ import threading
 
 
 def cancel_idle_timers():
-    """Cancel every pending ``threading.Timer``; return how many were cancelled."""
+    """Cancel every pending ``threading.Timer``; return how many were cancelled.
+
+    Returns
+    -------
+    int
+        Timers cancelled.
+    """
     n = 0
     for t in threading.enumerate():
         if isinstance(t, threading.Timer) and not t.finished.is_set():
@@ -29,6 +35,13 @@ def cancel_idle_timers():
 
 
 def main(argv=None):
+    """Snakemake's command line, then the pending timers cancelled (the exit status is Snakemake's).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+    """
     from snakemake.cli import main as snakemake_main
 
     try:

@@ -31,12 +31,34 @@ UNPINNED_OK = {"pip", "accelcal"}
 
 
 def normalize(name):
-    """PEP 503 normal form of a distribution name."""
+    """PEP 503 normal form of a distribution name.
+
+    Parameters
+    ----------
+    name : str
+        Distribution name.
+
+    Returns
+    -------
+    str
+        Its PEP 503 form.
+    """
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
 def read_pins(path=REQUIREMENTS):
-    """{normalized name: version} of the ``name==version`` lines of ``path``."""
+    """{normalized name: version} of the ``name==version`` lines of ``path``.
+
+    Parameters
+    ----------
+    path : path
+        A requirements file.
+
+    Returns
+    -------
+    dict
+        {normalized name: version}.
+    """
     pins = {}
     for n, line in enumerate(Path(path).read_text().splitlines(), 1):
         line = line.split("#", 1)[0].strip()
@@ -50,7 +72,13 @@ def read_pins(path=REQUIREMENTS):
 
 
 def installed():
-    """{normalized name: version} of the distributions this interpreter sees."""
+    """{normalized name: version} of the distributions this interpreter sees.
+
+    Returns
+    -------
+    dict
+        {normalized name: version}.
+    """
     out = {}
     for d in importlib.metadata.distributions():
         name = d.metadata["Name"]
@@ -60,18 +88,45 @@ def installed():
 
 
 def differences(pins, have):
-    """(missing or other version: [(name, pinned, installed or None)], unpinned: [name])."""
+    """(missing or other version: [(name, pinned, installed or None)], unpinned: [name]).
+
+    Parameters
+    ----------
+    pins : dict
+        {name: version} pinned.
+    have : dict
+        {name: version} installed.
+
+    Returns
+    -------
+    (list, list)
+        Wrong or missing pins, and unpinned distributions.
+    """
     wrong = [(n, v, have.get(n)) for n, v in sorted(pins.items()) if have.get(n) != v]
     extra = sorted(n for n in have if n not in pins and n not in UNPINNED_OK)
     return wrong, extra
 
 
 def pip(*args):
+    """Run this interpreter's pip (no version check); raises on failure.
+
+    Parameters
+    ----------
+    *args : str
+        pip's arguments.
+    """
     subprocess.run([sys.executable, "-m", "pip", "--disable-pip-version-check", *args],
                    check=True)
 
 
 def main():
+    """Make the venv hold exactly the pins, then compile scripts/accelcal.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     pins = read_pins()
     wrong, extra = differences(pins, installed())
     if wrong:

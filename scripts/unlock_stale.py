@@ -20,6 +20,13 @@ SNAKEMAKE_NAMES = ("snakemake", "run_snakemake.py")
 
 
 def snakemake_running_here():
+    """Whether a Snakemake run of this checkout is alive.
+
+    Returns
+    -------
+    bool
+        True when a snakemake (or run_snakemake.py) process runs in this checkout.
+    """
     me = {os.getpid(), *(p.pid for p in psutil.Process().parents())}
     for p in psutil.process_iter(["pid", "cmdline", "cwd"]):
         try:
@@ -34,6 +41,13 @@ def snakemake_running_here():
 
 
 def main():
+    """Clear a stale Snakemake lock when no snakemake runs in this checkout.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     locks = ROOT / ".snakemake" / "locks"
     if not locks.is_dir() or not any(locks.iterdir()):
         return 0

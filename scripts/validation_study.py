@@ -97,11 +97,33 @@ KNOWN_FLAGS = ("temperature_drift", "temperature_model_lack_of_fit",
 
 
 def load_config():
+    """The pipeline's configuration.
+
+    Returns
+    -------
+    dict
+        config/config.yaml.
+    """
     return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 
 
 def draw_case(scenario, seed, quick=False):
-    """Truth and stand of one simulated serial (stand errors drawn within LOT_U)."""
+    """Truth and stand of one simulated serial (stand errors drawn within LOT_U).
+
+    Parameters
+    ----------
+    scenario : str
+        A scenario of the study.
+    seed : int
+        The case's seed.
+    quick : bool
+        Shorter launches (a quick run).
+
+    Returns
+    -------
+    (dict, dict)
+        Truth and stand of the serial.
+    """
     _, tr_ext, st_ext, _ = SCENARIOS[scenario]
     rng = np.random.default_rng([seed, 11])
     truth = {k: v for k, v in tr_ext.items() if k != "cross"}
@@ -140,7 +162,24 @@ def draw_case(scenario, seed, quick=False):
 
 
 def random_truth(truth, stand, cfg, R_ohm):
-    """True values of the random components the simulator's model defines."""
+    """True values of the random components the simulator's model defines.
+
+    Parameters
+    ----------
+    truth : dict
+        The serial's simulator truth.
+    stand : dict
+        Its stand settings.
+    cfg : dict
+        Configuration (``random``).
+    R_ohm : float
+        Sense resistor, ohm.
+
+    Returns
+    -------
+    dict
+        {component: true value} in results.json units (g, ppm, g/h).
+    """
     st = {**simulate.DEFAULT_STAND, **stand}
     tP = cfg["random"]["tP"]
     T = float(min(st["launches_s"]))              # launch means over the shortest launch
@@ -164,7 +203,18 @@ def random_truth(truth, stand, cfg, R_ohm):
 
 
 def run_case(args):
-    """Simulate, process and score one serial; returns a small dict (picklable)."""
+    """Simulate, process and score one serial; returns a small dict (picklable).
+
+    Parameters
+    ----------
+    args : tuple
+        (scenario, index, seed, quick).
+
+    Returns
+    -------
+    dict
+        Scores of the case (errors against the truth, flags), or its rejection.
+    """
     scenario, i, seed, quick = args
     cfg = load_config()
     truth_ext, stand = draw_case(scenario, seed, quick)
@@ -208,7 +258,18 @@ def run_case(args):
 
 
 def aggregate(results):
-    """Per scenario: coefficient statistics and flag rates."""
+    """Per scenario: coefficient statistics and flag rates.
+
+    Parameters
+    ----------
+    results : list of dict
+        :func:`run_case` results.
+
+    Returns
+    -------
+    dict
+        {scenario: statistics of each coefficient (bias, spread, coverage) and flag rates}.
+    """
     by = {}
     for r in results:
         by.setdefault(r["scenario"], []).append(r)
@@ -257,6 +318,20 @@ UNITS = {"K0": ("µA", 1e3), "K1": ("ppm", "rel"), "K2": ("nA", 1e6), "K3": ("nA
 
 
 def markdown(agg, meta):
+    """The study's report in Markdown.
+
+    Parameters
+    ----------
+    agg : dict
+        :func:`aggregate` result.
+    meta : dict
+        Study settings (serials, seed, commit).
+
+    Returns
+    -------
+    str
+        The report (Markdown).
+    """
     lines = [f"Study run: {meta['when']}, commit {meta['commit']}, seed {meta['seed']}, "
              f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s).", ""]
     for sc, a in agg.items():
@@ -302,6 +377,13 @@ def markdown(agg, meta):
 
 
 def commit_id():
+    """The checkout's commit, for the study's header.
+
+    Returns
+    -------
+    str
+        ``git rev-parse --short HEAD``, or "unknown".
+    """
     import subprocess
 
     try:
@@ -312,7 +394,28 @@ def commit_id():
 
 
 def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None):
-    """Run the study; returns (aggregate, per-serial results)."""
+    """Run the study; returns (aggregate, per-serial results).
+
+    Parameters
+    ----------
+    n_main : int
+        Serials of the main scenario.
+    n_flag : int
+        Serials of each flag scenario.
+    seed : int
+        Seed of the study.
+    workers : int
+        Processes.
+    quick : bool
+        Shorter launches.
+    scenarios : list of str, optional
+        Only these scenarios.
+
+    Returns
+    -------
+    (dict, list of dict)
+        :func:`aggregate` result and the per-serial results.
+    """
     tasks = []
     for sc in scenarios or SCENARIOS:
         n = n_main if sc == "main" else n_flag
@@ -329,6 +432,13 @@ def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=No
 
 
 def main(argv=None):
+    """Command line: run the study, print the Markdown report, write the JSON.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--serials", type=int, default=200, help="serials of the main scenario")
     ap.add_argument("--flag-serials", type=int, default=30, help="serials per flag scenario")
