@@ -14,7 +14,18 @@ sm = snakemake  # noqa: F821 - injected by Snakemake's script directive
 
 
 def run_total(progress_path):
-    """Serials of the whole run (first line of the progress file, written at start)."""
+    """Serials of the whole run (first line of the progress file, written at start).
+
+    Parameters
+    ----------
+    progress_path : pathlib.Path
+        The run's progress file (first line ``total <n>``, then one serial a line).
+
+    Returns
+    -------
+    int or None
+        Serials of the run (None when the file cannot be read).
+    """
     try:
         with open(progress_path, "rb") as f:
             return int(f.readline().split()[1])
@@ -23,7 +34,18 @@ def run_total(progress_path):
 
 
 def counter(progress_path):
-    """progress(i, n, name, status, skipped): count on the terminal, every batch job's serials."""
+    """progress(i, n, name, status, skipped): count on the terminal, every batch job's serials.
+
+    Parameters
+    ----------
+    progress_path : pathlib.Path
+        The run's progress file (first line ``total <n>``, then one serial a line).
+
+    Returns
+    -------
+    callable
+        The ``progress`` callback of :func:`accelcal.run.batch_job.run_batch`.
+    """
     n_run = run_total(progress_path)
     every = max(1, (n_run or 0) // 20)
 

@@ -30,7 +30,12 @@ def job_log(path):
     Parameters
     ----------
     path : path
-        The job's log file (appended to).
+        The job's log file (written anew).
+
+    Yields
+    ------
+    file
+        The open log (also ``sys.stderr`` meanwhile).
     """
     with open(path, "w") as log:
         sys.stderr = log
