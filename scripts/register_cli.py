@@ -42,7 +42,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def locate(args):
-    """Register location from the arguments (path or URL)."""
+    """Register location from the arguments (path or URL).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Command-line arguments.
+
+    Returns
+    -------
+    str
+        Path or URL of the register.
+    """
     if args.register:
         return args.register
     import yaml
@@ -205,6 +216,18 @@ def run(args):
 
 
 def main(argv=None):
+    """Command line of the register (list, verify, export, migrate).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=str(ROOT / "config" / "config.yaml"))
     ap.add_argument("--results", help="results root (default: the config's results)")

@@ -16,6 +16,6 @@ Calibration Certificate, with dcc_parts, dcc_results, dcc_units, dcc_contacts),
 :mod:`~accelcal.issuance.summary_table`) and :mod:`~accelcal.issuance.trends` (across lots).
 
 May import: :mod:`accelcal.science`, :mod:`accelcal.uncertainty` (and what they may),
-Jinja2, WeasyPrint, pyHanko, pypdf, lxml, dsiunits, psycopg.  Files are written only through a ``write``
-callable that the caller (:mod:`accelcal.run`) passes, or into the register.
+Jinja2, WeasyPrint, pyHanko, pypdf, lxml, dsiunits, psycopg.  Files are written only
+through a ``write`` callable that the caller (:mod:`accelcal.run`) passes, or into the register.
 """

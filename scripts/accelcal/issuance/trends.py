@@ -49,7 +49,13 @@ DEFAULTS = {"min_baseline_lots": 5, "baseline_lots": 25}
 
 
 def columns():
-    """Column names of trends.csv (units in the names, as lot-summary.csv)."""
+    """Column names of trends.csv (units in the names, as lot-summary.csv).
+
+    Returns
+    -------
+    list of str
+        The header of trends.csv.
+    """
     cols = ["lot", "test_date", "serials_listed", "serials_accepted", "serials_pass",
             "yield_pct"]
     for _, name, unit, _ in COEFFS:
@@ -58,14 +64,31 @@ def columns():
 
 
 def series_names():
-    """The charted statistics, e.g. ``K1_mean_mA_per_g`` (also trends.csv columns)."""
+    """The charted statistics, e.g. ``K1_mean_mA_per_g`` (also trends.csv columns).
+
+    Returns
+    -------
+    list of str
+        Column names of the charted statistics (units in the names).
+    """
     return [c for c in columns() if "_mean_" in c or "_sd_" in c]
 
 
 # --- per-lot statistics --------------------------------------------------------------------
 
 def parse_lot_summary(text):
-    """Rows of a lot-summary.csv text as dicts."""
+    """Rows of a lot-summary.csv text as dicts.
+
+    Parameters
+    ----------
+    text : str
+        A lot-summary.csv.
+
+    Returns
+    -------
+    list of dict
+        Its rows.
+    """
     return list(csv.DictReader(io.StringIO(text)))
 
 
@@ -110,7 +133,18 @@ def lot_statistics(lot, test_date, rows):
 
 
 def order_lots(stats):
-    """Lots in test-date order (ties and unknown dates: by name; unknown dates last)."""
+    """Lots in test-date order (ties and unknown dates: by name; unknown dates last).
+
+    Parameters
+    ----------
+    stats : list of dict
+        :func:`lot_statistics` rows (``lot``, ``test_date``).
+
+    Returns
+    -------
+    list of dict
+        The same rows, in test-date order.
+    """
     return sorted(stats, key=lambda s: (s["test_date"] == "", s["test_date"], s["lot"]))
 
 
@@ -238,7 +272,18 @@ def trends(stats, settings=None):
 
 
 def csv_text(rows):
-    """trends.csv: one row per lot, full precision (repr), '' for not available."""
+    """trends.csv: one row per lot, full precision (repr), '' for not available.
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows, one a lot (:func:`lot_statistics` and ``flags``).
+
+    Returns
+    -------
+    str
+        trends.csv.
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     cols = columns()
@@ -270,6 +315,24 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
     Lots on the x axis in test-date order (labelled with the lot name), the
     statistic with its unit on the y axis, a legend below.  Width follows the
     page (``viewBox``, CSS ``width: 100%``).
+
+    Returns
+    -------
+    str
+        SVG text.
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows (lots in test-date order).
+    pts : list of dict
+        :func:`control_chart` points of the series (value, centre, limits, rules).
+    title : str
+        Chart title.
+    ylabel : str
+        The statistic with its unit.
+    floor : float, optional
+        Lowest drawn limit (0 for a standard deviation).
     """
     from html import escape
 
@@ -310,14 +373,38 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
     def py(v):
         return T + ph - (v - y0) / (y1 - y0) * ph
 
+    geo = {"L": L, "T": T, "pw": pw, "ph": ph, "H": H, "n": n, "px": px, "py": py}
+    _chart_axes(out, rows, [v for v in ticks if y0 <= v <= y1], ylabel, geo)
+    _chart_lines(out, pts, geo, clip)
+    _chart_points(out, rows, pts, geo)
+    for k, (lab, color, kind) in enumerate(legend):
+        X, Y = L + (k % 2) * (pw / 2), H + 12 + 16 * (k // 2)
+        if kind == "point":
+            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="3.2" fill="{color}"/>')
+        elif kind == "ring":
+            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="6" fill="none" stroke="{color}" '
+                       f'stroke-width="2"/>')
+        else:
+            out.append(f'<path d="M{X},{Y - 4}h18" stroke="{color}" stroke-width="1.2"'
+                       + (' stroke-dasharray="4,3"' if kind == "dash" else "") + "/>")
+        out.append(f'<text x="{X + 24}" y="{Y}" font-size="11" class="legend">'
+                   f'{escape(lab)}</text>')
+    out.append("</svg>")
+    return "".join(out)
+
+
+def _chart_axes(out, rows, ticks, ylabel, geo):
+    """Frame, grid, y tick labels, the lot names on the x axis and the axis labels."""
+    from html import escape
+
+    L, T, pw, ph, H, n, px, py = (geo[k] for k in ("L", "T", "pw", "ph", "H", "n", "px", "py"))
     out.append(f'<rect x="{L}" y="{T}" width="{pw}" height="{ph}" fill="none" '
                f'stroke="#888" stroke-width="0.8"/>')
-    grid = "".join(f"M{L},{py(v):.1f}H{L + pw}" for v in ticks if y0 <= v <= y1)
+    grid = "".join(f"M{L},{py(v):.1f}H{L + pw}" for v in ticks)
     out.append(f'<path d="{grid}" stroke="#e3e3e3" stroke-width="0.8"/>')
     for v in ticks:
-        if y0 <= v <= y1:
-            out.append(f'<text x="{L - 5}" y="{py(v) + 4:.1f}" text-anchor="end" '
-                       f'font-size="11" fill="#333">{_fmt(v, 4)}</text>')
+        out.append(f'<text x="{L - 5}" y="{py(v) + 4:.1f}" text-anchor="end" '
+                   f'font-size="11" fill="#333">{_fmt(v, 4)}</text>')
     step = max(1, math.ceil(n / 24))       # at most ~24 lot labels
     for i, r in enumerate(rows):
         if i % step == 0:
@@ -329,6 +416,13 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                f'lot, in test-date order</text>')
     out.append(f'<text x="14" y="{T + ph / 2}" text-anchor="middle" font-size="11" '
                f'transform="rotate(-90 14 {T + ph / 2})">{escape(ylabel)}</text>')
+
+
+def _chart_lines(out, pts, geo, clip):
+    """The limit lines (steps per lot), the centre line and the line of the lot values."""
+    from .plots import COLORS
+
+    L, pw, n, px, py = geo["L"], geo["pw"], geo["n"], geo["px"], geo["py"]
 
     def steps(get):
         d, pen = [], False
@@ -356,6 +450,15 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                    f"{px(i):.1f},{py(p['value']):.1f}"
                    for i, p in enumerate(pts) if p["value"] is not None)
     out.append(f'<path d="{line}" fill="none" stroke="{COLORS[0]}" stroke-width="1.2"/>')
+
+
+def _chart_points(out, rows, pts, geo):
+    """The lot values as points with a tooltip; the lots where a rule fired ringed."""
+    from html import escape
+
+    from .plots import COLORS
+
+    px, py, T = geo["px"], geo["py"], geo["T"]
     for i, p in enumerate(pts):
         if p["value"] is None:
             continue
@@ -370,24 +473,27 @@ def chart_svg(rows, pts, title, ylabel, floor=None):
                        f'class="rule">{",".join(p["rules"])}</text>')
         out.append(f'<circle cx="{X:.1f}" cy="{Y:.1f}" r="3.2" fill="{COLORS[0]}">'
                    f'<title>{escape(tip)}</title></circle>')
-    for k, (lab, color, kind) in enumerate(legend):
-        X, Y = L + (k % 2) * (pw / 2), H + 12 + 16 * (k // 2)
-        if kind == "point":
-            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="3.2" fill="{color}"/>')
-        elif kind == "ring":
-            out.append(f'<circle cx="{X + 9}" cy="{Y - 4}" r="6" fill="none" stroke="{color}" '
-                       f'stroke-width="2"/>')
-        else:
-            out.append(f'<path d="M{X},{Y - 4}h18" stroke="{color}" stroke-width="1.2"'
-                       + (' stroke-dasharray="4,3"' if kind == "dash" else "") + "/>")
-        out.append(f'<text x="{X + 24}" y="{Y}" font-size="11" class="legend">'
-                   f'{escape(lab)}</text>')
-    out.append("</svg>")
-    return "".join(out)
 
 
 def html_text(rows, charts, settings=None, lab=None):
-    """trends.html (self-contained: inline CSS and SVG, links to each lot's summary)."""
+    """trends.html (self-contained: inline CSS and SVG, links to each lot's summary).
+
+    Parameters
+    ----------
+    rows : list of dict
+        trends.csv rows, one a lot (:func:`lot_statistics` and ``flags``).
+    charts : list of dict
+        The charts (:func:`trends`).
+    settings : dict, optional
+        The ``trends`` configuration.
+    lab : dict, optional
+        The ``laboratory`` configuration.
+
+    Returns
+    -------
+    str
+        trends.html.
+    """
     from . import cert_render
 
     st = {**DEFAULTS, **(settings or {})}

@@ -93,7 +93,29 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
       never comes back under its own id.
 
     Nothing is written to the register here (one writer per run:
-    :func:`register_statuses`).
+    :func:`accelcal.run.issue_job.register_statuses`).
+
+    Parameters
+    ----------
+    lot_dir, out_dir : path
+        The lot's archive folder and its results folder.
+    meta : dict
+        Validated lot.yaml (:func:`accelcal.archive.lot_reader.read_lot`).
+    serial_entry : dict
+        The serial's lot.yaml entry.
+    cfg : dict
+        Configuration.
+    version, cfg_sha : str
+        Software version and configuration hash of the statement.
+    register : accelcal.issuance.register.Register, optional
+        Read-only register (None: every serial is revision 1).
+
+    Returns
+    -------
+    dict
+        The serial's status: ``status`` "accepted", ``certificate_id``, ``revision``,
+        ``supersedes``, ``verdict``, ``flags``, ``key`` values, ``notes``, ``twins`` and
+        ``issue`` (action, hashes, issue date, versions).
     """
     from ..issuance import dcc, report
     from ..issuance.register import content_sha256
@@ -181,7 +203,7 @@ def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue)
             # the other serials whose data files are copies of this one's (record_twins)
             "twins": copy_check.identical_serials(lot_dir, meta, serial),
             # the statement's verdict (issue 11: "partial" when something is not assessed)
-            "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
+            "supersedes": None, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
             **summary_values(c),
@@ -228,10 +250,6 @@ def _open_read_only(cfg, results_root):
 def run_batch(groups, cfg, results_root, progress=None, log=None):
     """Process the serials of a batch (possibly of several lots); return the manifest.
 
-    ``groups``: list of ``{"lot_dir", "out_dir", "fields", "entries"}`` (the
-    lot-level fields of lot.yaml and this batch's serial entries of the lot,
-    from :func:`accelcal.run.batches.batch_groups`): lot.yaml is not read again.
-
     A serial whose stamp (:mod:`accelcal.run.stamps`: inputs, lot.yaml entry and
     lot fields, config, version and code) matches the one recorded with its
     outputs is not processed again.  Bad data rejects the serial (its reasons in
@@ -240,6 +258,21 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
     the other serials are still processed, and :class:`SoftwareFault` is raised
     at the end: no manifest, nothing registered, the job fails and the next run
     retries the serial (it has no stamp).
+
+    Parameters
+    ----------
+    groups : list of dict
+        ``{"lot_dir", "out_dir", "fields", "entries"}`` per lot: the lot-level fields
+        of lot.yaml and the batch's entries (:func:`accelcal.run.batches.batch_groups`;
+        lot.yaml is not read again).
+    cfg : dict
+        Configuration.
+    results_root : path
+        The results folder.
+    progress : callable, optional
+        ``progress(i, n, serial, status, skipped)`` after each serial.
+    log : file, optional
+        Where progress and faults are written (default stderr).
 
     Returns
     -------
@@ -252,12 +285,12 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
 
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
-    version = fingerprint.software_version()
-    cfg_sha = fingerprint.config_sha256(cfg)       # the statement's (results.json)
-    cfg_fp = fingerprint.run_config_sha256(cfg)    # what decides a rerun (the stamps)
-    reuse = cfg.get("batch", {}).get("reuse_unchanged", True)
+    run = {"cfg": cfg, "version": fingerprint.software_version(),
+           "cfg_sha": fingerprint.config_sha256(cfg),       # the statement's (results.json)
+           "cfg_fp": fingerprint.run_config_sha256(cfg),    # what decides a rerun (the stamps)
+           "reuse": cfg.get("batch", {}).get("reuse_unchanged", True)}
     results_root = Path(results_root)
-    register = _open_read_only(cfg, results_root)
+    register = run["register"] = _open_read_only(cfg, results_root)
     faults, manifest = [], {"groups": [], "files": {}}
     n = sum(len(g["entries"]) for g in groups)
     i = n_skipped = 0
@@ -271,32 +304,10 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
             for entry in g["entries"]:
                 i += 1
                 name = entry["serial"]
-                stamp = fingerprint.serial_stamp(lot_dir, meta, entry, cfg_fp, version,
-                                                 stamps.incoming_twins(out_dir, name))
-                st = stamps.load_current(out_dir, name, stamp) if reuse else None
-                if st is not None and st["status"] == "accepted" and "issue" not in st:
-                    st = None  # recorded by a version without the register fields
-                skipped = st is not None
+                st, skipped = _serial_status(lot_dir, out_dir, meta, entry, run, log, faults)
+                if st is None:
+                    continue                        # a fault: reported, the job fails below
                 n_skipped += skipped
-                if not skipped:
-                    stamps.clear(out_dir, name)
-                    try:
-                        with _gc_paused():
-                            st = process_one(lot_dir, out_dir, meta, entry, cfg, version,
-                                             cfg_sha, register)
-                    except InputError as e:
-                        st = {"serial": name, "status": "rejected", "reasons": e.reasons}
-                    except Exception:  # noqa: BLE001 - a fault: reported, job fails below
-                        tb = traceback.format_exc()
-                        print(f"[{meta['lot']}] {name}: SOFTWARE FAULT (not a data problem; "
-                              f"retried by the next run):\n{tb}", file=log, flush=True)
-                        faults.append(f"{meta['lot']}/{name}: {tb.strip().splitlines()[-1]}")
-                        continue
-                    if st["status"] == "rejected":
-                        # a rejected serial has no results.json and no certificate
-                        for f in stamps.OUTPUTS:
-                            (out_dir / name / f).unlink(missing_ok=True)
-                    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
                 statuses.append(st)
                 if st["status"] == "accepted":
                     for f in stamps.OUTPUTS:
@@ -322,3 +333,41 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
                             "nothing of this job is registered, the next run retries): "
                             + "; ".join(faults))
     return manifest
+
+
+def _serial_status(lot_dir, out_dir, meta, entry, run, log, faults):
+    """One serial of a batch: its recorded status when unchanged, else processed.
+
+    ``run``: the batch's configuration, version, hashes, ``reuse`` and read-only
+    ``register``.  Returns (status, skipped); (None, False) after a software fault,
+    which is printed with its traceback to ``log`` and appended to ``faults``.
+    """
+    from . import stamps
+
+    name = entry["serial"]
+    stamp = fingerprint.serial_stamp(lot_dir, meta, entry, run["cfg_fp"], run["version"],
+                                     stamps.incoming_twins(out_dir, name))
+    st = stamps.load_current(out_dir, name, stamp) if run["reuse"] else None
+    if st is not None and st["status"] == "accepted" and "issue" not in st:
+        st = None  # recorded by a version without the register fields
+    if st is not None:
+        return st, True
+    stamps.clear(out_dir, name)
+    try:
+        with _gc_paused():
+            st = process_one(lot_dir, out_dir, meta, entry, run["cfg"], run["version"],
+                             run["cfg_sha"], run["register"])
+    except InputError as e:
+        st = {"serial": name, "status": "rejected", "reasons": e.reasons}
+    except Exception:  # noqa: BLE001 - a fault: reported, job fails in run_batch
+        tb = traceback.format_exc()
+        print(f"[{meta['lot']}] {name}: SOFTWARE FAULT (not a data problem; "
+              f"retried by the next run):\n{tb}", file=log, flush=True)
+        faults.append(f"{meta['lot']}/{name}: {tb.strip().splitlines()[-1]}")
+        return None, False
+    if st["status"] == "rejected":
+        # a rejected serial has no results.json and no certificate
+        for f in stamps.OUTPUTS:
+            (out_dir / name / f).unlink(missing_ok=True)
+    stamps.record(out_dir, name, stamp, results_json.clean(st), atomic_write)
+    return st, False

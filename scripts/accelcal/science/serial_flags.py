@@ -22,7 +22,24 @@ FLAG_CODES = ("temperature_drift", "temperature_model_lack_of_fit",
 
 
 def flag(code, message, file=None, line=None):
-    """One quality flag: ``{code, message, file, line}`` (file relative to the lot folder)."""
+    """One quality flag: ``{code, message, file, line}`` (file relative to the lot folder).
+
+    Parameters
+    ----------
+    code : str
+        One of :data:`FLAG_CODES`.
+    message : str
+        What the line operator reads.
+    file : str, optional
+        File or folder relative to the lot folder.
+    line : int, optional
+        1-based line.
+
+    Returns
+    -------
+    dict
+        The flag.
+    """
     assert code in FLAG_CODES, code
     return {"code": code, "message": message, "file": file, "line": line}
 
@@ -31,6 +48,20 @@ def settling_flags(unsettled, threshold_V, action):
     """One ``settling`` flag per cycle file with blocks that had not settled.
 
     ``unsettled`` lists (file, stroke, position) of one run.
+
+    Returns
+    -------
+    list of dict
+        One ``settling`` flag per cycle file.
+
+    Parameters
+    ----------
+    unsettled : list of (str, str, int)
+        (file, stroke, position) of the run's unsettled blocks.
+    threshold_V : float
+        Settling threshold, V (config ``ingest.settle_threshold_V``).
+    action : str
+        ``ingest.settle_action`` ("flag" or "trim").
     """
     by_file = {}
     for f, st, j in unsettled:
@@ -55,9 +86,28 @@ def launches_at_T0(launches, R_ohm, K1, h_k0, T0):
     correction is small, and a per-reading correction would add the
     temperature sensor's noise (and every bad reading) to the bias record.
 
+    Parameters
+    ----------
+    launches : list
+        Parsed launches (times s, voltage V, temperature degC).
+    R_ohm : float
+        Sense resistor, ohm.
+    K1 : float
+        Scale factor at T0, mA/g.
+    h_k0 : dict
+        Hinge fit of k0 (g; slopes g/degC).
+    T0 : float
+        Reference temperature, degC.
+
     Returns
     -------
     (list of (time_s, bias_g, temp_C), list of the corrections in g)
+
+    Returns
+    -------
+    (list, list of float)
+        Launches as (time_s, bias_g, temp_C) corrected to T0, and each launch's
+        correction, g.
     """
     out, corr = [], []
     for L in launches:
@@ -70,7 +120,24 @@ def launches_at_T0(launches, R_ohm, K1, h_k0, T0):
 
 def programme_flags(runs, launches, cfg, serial):
     """Flags known before the uncertainty evaluation: temperature_model_unchecked and
-    drift_extrapolated."""
+    drift_extrapolated.
+
+    Returns
+    -------
+    list of dict
+        ``temperature_model_unchecked`` and ``drift_extrapolated`` flags.
+
+    Parameters
+    ----------
+    runs : list of dict
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`).
+    launches : list
+        Parsed launches.
+    cfg : dict
+        Configuration (config/config.yaml).
+    serial : str
+        The serial (flags name its folders).
+    """
     out = []
     sps = sorted({int(r["setpoint_C"]) for r in runs})
     if len(sps) <= 3:
@@ -137,15 +204,35 @@ def finish_flags(record, ub, cfg):
     ub : dict
         :func:`accelcal.uncertainty.evaluation.evaluate` result.
     cfg : dict
+        Configuration (``ingest``: thermal_lag_s, drift_flag_fraction_of_U,
+        drift_reject_fraction_of_U).
 
     Returns
     -------
     list of dict
         Every flag of the serial, in certificate order (results.json ``quality_flags``).
     """
+    # the codes made here are made anew: a second evaluation of the same serial (an
+    # evaluated record) must not list them twice
+    flags = [f for f in record.quality_flags
+             if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
+    drift_flags, reasons = _drift_checks(record, ub, cfg["ingest"])
+    if reasons:
+        raise InputError(reasons)
+    flags += drift_flags
+    flags += _lack_of_fit_flags(record, ub)
+    order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
+    flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
+    return flags
+
+
+def _drift_checks(record, ub, ing):
+    """``temperature_drift`` flags and the reasons rejecting runs (see :func:`finish_flags`).
+
+    ``ing``: the ``ingest`` configuration.  Returns (flags, reasons).
+    """
     res = record.results
     c = res["coefficients"]
-    ing = cfg["ingest"]
     tau = float(ing.get("thermal_lag_s", 120.0))
     f_flag = float(ing.get("drift_flag_fraction_of_U", 1.0 / 3.0))
     f_rej = float(ing.get("drift_reject_fraction_of_U", 1.0))
@@ -155,11 +242,7 @@ def finish_flags(record, ub, cfg):
     # hinge model, and the widening that scatter causes must not excuse the drift itself
     UK1 = _U_without_lack_of_fit(ub, "K1")
     Uk0 = _U_without_lack_of_fit(ub, "k0")
-    # the codes made here are made anew: a second evaluation of the same serial (an
-    # evaluated record) must not list them twice
-    flags = [f for f in record.quality_flags
-             if f["code"] not in ("temperature_drift", "temperature_model_lack_of_fit")]
-    reasons = []
+    flags, reasons = [], []
     for r in record.runs:
         rate = abs(float(r["drift_rate_C_per_s"]))
         dT = r["temperature_C"] - T0
@@ -193,33 +276,37 @@ def finish_flags(record, ub, cfg):
             flags.append(flag("temperature_drift", f"{what} ({why}; flagged above "
                               f"{f_flag:.2g} x U; position means corrected to the run's "
                               "mean temperature)", rel))
-    if reasons:
-        raise InputError(reasons)
+    return flags, reasons
+
+
+def _lack_of_fit_flags(record, ub):
+    """``temperature_model_lack_of_fit`` flags (four or more setpoints; :func:`finish_flags`)."""
+    res = record.results
     n_sp = len({int(r["setpoint_C"]) for r in record.runs})
     lof = ub.get("lack_of_fit") or {}
     tests = ub.get("lack_of_fit_tests")
-    if n_sp >= 4:
-        names = [s for s in series.LACK_OF_FIT_SERIES if s in lof]
-        if tests is not None:
-            # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
-            # series tested (Sidak over the m series; U is widened at 5 % per series,
-            # the flag marks only what is significant for the serial as a whole)
-            m = sum(1 for s in series.LACK_OF_FIT_SERIES if s in tests)
-            a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
-            names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
-            level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
-                     f"{100 * a_s:.2g} % for each of the {m} series tested")
-        else:
-            level = "chi-square test at 5 %"
-        for name in names:
-            sd, dof = lof[name]
-            unit = COEFF_UNITS.get(name, "")
-            flags.append(flag("temperature_model_lack_of_fit",
-                              f"{name}: the piecewise-linear temperature model does not "
-                              f"explain the runs within their uncertainty "
-                              f"({level}, {dof} degrees of freedom); the "
-                              f"excess scatter, {sd:.3g} {unit} per run, is included in U",
-                              f"{res['serial']}/tumble"))
-    order = {k: i for i, k in enumerate(FLAG_CODES)}     # other codes (stable) at the end
-    flags.sort(key=lambda x: order.get(x["code"], len(FLAG_CODES)))
-    return flags
+    if n_sp < 4:
+        return []
+    names = [s for s in series.LACK_OF_FIT_SERIES if s in lof]
+    if tests is not None:
+        # family-wise: the flag's false-alarm rate per serial is 5 %, not 5 % per
+        # series tested (Sidak over the m series; U is widened at 5 % per series,
+        # the flag marks only what is significant for the serial as a whole)
+        m = sum(1 for s in series.LACK_OF_FIT_SERIES if s in tests)
+        a_s = 1.0 - (1.0 - LACK_OF_FIT_ALPHA) ** (1.0 / max(m, 1))
+        names = [s for s in names if tests.get(s, (1.0,))[0] < a_s]
+        level = (f"chi-square test at {100 * LACK_OF_FIT_ALPHA:g} % for the serial, "
+                 f"{100 * a_s:.2g} % for each of the {m} series tested")
+    else:
+        level = "chi-square test at 5 %"
+    out = []
+    for name in names:
+        sd, dof = lof[name]
+        unit = COEFF_UNITS.get(name, "")
+        out.append(flag("temperature_model_lack_of_fit",
+                        f"{name}: the piecewise-linear temperature model does not "
+                        f"explain the runs within their uncertainty "
+                        f"({level}, {dof} degrees of freedom); the "
+                        f"excess scatter, {sd:.3g} {unit} per run, is included in U",
+                        f"{res['serial']}/tumble"))
+    return out
