@@ -59,8 +59,21 @@ uncertainty:                   # see docs/uncertainty.md
   mc_draws: 10000              # Monte Carlo draws per serial (GUM S1), >= 10^4
   seed: 20261213               # combined with the serial name: same archive -> same U
   voltmeter_error: both        # offset | gain | both: how "% of range" acts on readings
-  g_local_limit_m_s2: 5.0e-5   # when lot.yaml has no stand.g_local_uncertainty_m_s2
   sense_resistor_resolution_ohm: 0.01   # resolution of the stated sense_resistor_ohm
+  # lot.yaml's stated calibrations (archive-format.md, last section); when one is missing:
+  # refuse (no certificate, the rejection names the field) or assume (a conservative limit,
+  # printed as assumed on the certificate, quality flag stand_limit_assumed); the sources
+  # of the assumed limits: docs/uncertainty.md, "Stated calibrations"
+  stated_calibrations:
+    missing: assume
+    assumed:
+      sense_resistor_ppm: 110                 # of the stated value (a 6.5-digit DMM's 1 kohm)
+      sense_resistor_tempco_ppm_per_C: 50     # precision metal-film class
+      sense_resistor_in_chamber: true         # the resistor sees the chamber excursion
+      g_local_uncertainty_m_s2: 1.0e-3        # a gravity formula's value (no survey)
+      fixture_alignment_rad: 5.0e-4           # machined fixture, alignment not measured
+      item_temperature_C: 1.0                 # item vs chamber sensor, no item sensor
+    lab_temperature_C: 2.0     # resistor outside the chamber: lab air within +-2 degC
 
 decision_rule:
   name: guarded                # guarded (ILAC-G8, w = guard_factor*U) | simple

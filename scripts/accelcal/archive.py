@@ -29,6 +29,8 @@ from typing import NamedTuple
 
 import yaml
 
+from . import lot_keys
+
 #: Longest serial (and lot) name, characters: far above any stand's serials (AL15-00123),
 #: far below the file-system limit of 255 bytes a name (outputs are folders named so).
 MAX_NAME_CHARS = 64
@@ -377,7 +379,7 @@ def _line_index(text, scalars=None):
         return out
 
     def walk(node, path):
-        out[path] = node.start_mark.line + 1
+        out.setdefault(path, node.start_mark.line + 1)   # a key's own line, not its value's
         if isinstance(node, yaml.MappingNode):
             for k, v in node.value:
                 kk = k.value
@@ -706,6 +708,10 @@ def _load_lot(lot_dir):
     for e in sorted(v.iter_errors(meta), key=lambda e: [str(p) for p in e.path]):
         if tuple(e.path) in said:
             continue  # a NaN is not also "greater than the maximum"
+        if e.validator == "additionalProperties":   # each unknown key by name and line
+            bad += [(path, _r(line, msg)) for path, line, msg in lot_keys.unknown_key_reasons(
+                e, lambda q: _line_of(index, q))]
+            continue
         where = "/".join(str(p) for p in e.path) or "top level"
         bad.append((tuple(e.path), _r(_line_of(index, tuple(e.path)), f"lot.yaml: {where}: "
                                       f"{show(e.message, 300)}{_type_hint(e, scalars)}")))
@@ -846,6 +852,21 @@ def equipment_overdue(meta, lot_dir=None):
                           f"{meta['test_date']}; no certificate can be issued until it "
                           "is recalibrated and the serial retested"))
     return out
+
+
+def stated_calibration_refusals(meta, cfg, lot_dir=None):
+    """Reasons to issue no certificate for a missing stated calibration (policy ``refuse``).
+
+    :func:`accelcal.stated_calibrations.refusal_reasons` with each reason on the
+    line of the field's nearest mapping in lot.yaml (read only when there is news).
+    """
+    from . import stated_calibrations as sc
+
+    if not sc.refusal_reasons(meta, cfg):
+        return []
+    text = _lot_text(lot_dir) if lot_dir is not None else None
+    index = {} if text is None else _line_index(text)
+    return sc.refusal_reasons(meta, cfg, lambda path: _line_of(index, path))
 
 
 #: Bytes compared first when two data files have the same size (readings carry noise, so

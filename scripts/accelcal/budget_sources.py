@@ -25,6 +25,14 @@ Sources (``SOURCES``, in budget order), all per serial:
 ``volt_gain``   voltmeter reading term as a gain: rectangular
                 +-pct_of_reading/100, common to every reading (older files with
                 the range term only: that one limit as config voltmeter_error says);
+``volt_polarity`` voltmeter reading term, the part that differs between
+                positive and negative readings (a bipolar output): rectangular
+                +-pct_of_reading/100 of |reading| with the reading's sign,
+                common to every reading of one sign; enters K0, K2 (and k0, k2);
+``volt_linearity`` voltmeter integral non-linearity: rectangular
+                +-linearity_pct_of_range/100*range V per voltage level (the five
+                attitude levels cos theta = 1, 1/sqrt 2, 0, -1/sqrt 2, -1), the
+                same in every run; enters K0, K2, K3;
 ``resolution``  voltmeter resolution: rectangular +-resolution/2 V on each
                 position mean;
 ``temperature`` temperature measurement: rectangular +-temperature_C per
@@ -39,6 +47,10 @@ Sources (``SOURCES``, in budget order), all per serial:
                 rotation of every run of a mount (one to one into delta at T0);
 ``resistor``    sense resistor: rectangular +-(limit + resolution/2) ohm of
                 the stated value, a scale on every current;
+``resistor_tempco`` sense resistor's temperature coefficient: rectangular
+                +-tempco per degC, one per serial; in the chamber a scale
+                1/(1 + alpha*(T_run - T0)) per run (into the slopes betaT), outside
+                it a scale on every current within +-tempco*lab_temperature_C;
 ``g_local``     local gravity: rectangular +-g_local limit, scales the inputs
                 a = g_local/g_n * cos(theta);
 ``hysteresis``  temperature hysteresis (thermal history unknown): two-point
@@ -56,7 +68,7 @@ import math
 
 import numpy as np
 
-from . import model
+from . import model, stated_calibrations
 from .propagation import ATTITUDE_CLASS, CLASS_SLICES, Effects, series_set
 from .random_components import coverage_probability, t_quantile
 
@@ -70,12 +82,15 @@ SOURCES = {
     "head_angle": "dividing-head angle setting (one head, every run)",
     "volt_offset": "voltmeter accuracy (offset)",
     "volt_gain": "voltmeter accuracy (gain)",
+    "volt_polarity": "voltmeter reading term, polarity difference",
+    "volt_linearity": "voltmeter integral non-linearity",
     "resolution": "voltmeter resolution",
     "temperature": "temperature measurement",
     "item_temperature": "item vs chamber-sensor temperature",
     "level": "spindle level (angle zero)",
     "fixture": "fixture alignment (item on its fixture)",
     "resistor": "sense-resistor value",
+    "resistor_tempco": "sense-resistor temperature coefficient",
     "g_local": "local gravity g_local",
     "hysteresis": "temperature hysteresis hT (thermal history unknown)",
     "hinge": "hinge-model lack of fit",
@@ -102,13 +117,47 @@ def _draw(rng, distribution, limit, shape):
 # inputs: what lot.yaml and the config say about the stand
 # --------------------------------------------------------------------------------------
 
+def _voltmeter_inputs(su, ucfg):
+    """(offset V, gain, notes text) of the voltmeter's accuracy specification."""
+    pct = float(su["voltmeter_pct_of_range"])
+    rng_V = float(su["voltmeter_range_V"])
+    e_V = pct / 100.0 * rng_V
+    if su.get("voltmeter_pct_of_reading") is not None:
+        # "% of reading + % of range": each term once (archive format, optional fields)
+        pr = float(su["voltmeter_pct_of_reading"])
+        return e_V, pr / 100.0, (f"{pr:g} % of reading (a gain, per polarity) + {pct:g} % of "
+                                 f"the {rng_V:g} V range = {e_V:.3g} V (an offset common to "
+                                 "every reading)")
+    # older files: one combined limit, read as config uncertainty.voltmeter_error says
+    mode = ucfg.get("voltmeter_error", "both")
+    return (e_V if mode in ("both", "offset") else 0.0,
+            pct / 100.0 if mode in ("both", "gain") else 0.0,
+            f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, one combined limit acting as "
+            + {"both": "an offset or a gain (unknown which: each counted, with the full "
+                       "limit)", "offset": "an offset", "gain": "a gain"}[mode])
+
+
+def _head_inputs(su):
+    """(acceleration-setting limit g, angle limit rad, notes text) of the dividing head."""
+    if su.get("head_angle_arcsec") is not None:
+        return (0.0, float(su["head_angle_arcsec"]) * ARCSEC_RAD,
+                f"angle setting {su['head_angle_arcsec']:g} arcsec per graduation "
+                "(stand.uncertainty.head_angle_arcsec), the same in every run on the head"
+                + ("; acceleration_setting_g not used (the same error stated twice)"
+                   if "acceleration_setting_g" in su else ""))
+    return (float(su["acceleration_setting_g"]), 0.0,
+            f"acceleration setting {su['acceleration_setting_g']:g} g along IA per position "
+            "and run (stand.uncertainty.acceleration_setting_g, older form)")
+
+
 def stand_inputs(meta, cfg, R_ohm, hT_g=None):
     """Limits of error of the Type B inputs (half-widths) and their distribution.
 
     Parameters
     ----------
     meta : dict
-        Validated lot.yaml; ``stand.uncertainty`` holds the limits.
+        Validated lot.yaml; ``stand.uncertainty`` holds the limits, ``stand``
+        the stated calibrations (:mod:`accelcal.stated_calibrations`).
     cfg : dict
         Pipeline configuration (``uncertainty`` and ``ingest`` sections).
     R_ohm : float
@@ -124,79 +173,61 @@ def stand_inputs(meta, cfg, R_ohm, hT_g=None):
         older per-position-and-run acceleration-setting limit; 0 when
         ``head_angle_arcsec`` is given), ``head_angle_rad`` (rad, one head
         shared by every run), ``volt_offset_V`` (V), ``volt_gain``
-        (relative), ``resolution_V`` (V, half-width), ``temperature_C``
-        (degC), ``item_temperature_C`` (degC), ``level_rad`` (rad),
-        ``fixture_rad`` (rad), ``resistor_ohm`` (ohm), ``g_local_m_s2``
-        (m/s^2), ``hT_g`` (g, full loop width; 0 when not measured) and
-        ``notes`` (how each was obtained).
+        (relative, common to both polarities), ``volt_polarity`` (relative,
+        the difference between the polarities' reading errors),
+        ``volt_linearity_V`` (V, integral non-linearity), ``resolution_V``
+        (V, half-width), ``temperature_C`` (degC), ``item_temperature_C``
+        (degC), ``level_rad`` (rad), ``fixture_rad`` (rad), ``resistor_ohm``
+        (ohm), ``resistor_tempco_per_C`` (1/degC), ``resistor_in_chamber``
+        (bool), ``lab_temperature_C`` (degC), ``g_local_m_s2`` (m/s^2),
+        ``hT_g`` (g, full loop width; 0 when not measured), ``notes`` (how
+        each was obtained), ``assumed`` ([field, text] of the stated
+        calibrations the policy assumed) and ``certificates``.
     """
     su = meta["stand"]["uncertainty"]
     ucfg = cfg.get("uncertainty", {})
-    dist = su.get("distribution", "rectangular")
-    notes = {}
-    pct = float(su["voltmeter_pct_of_range"])
-    rng_V = float(su["voltmeter_range_V"])
-    e_V = pct / 100.0 * rng_V
-    if su.get("voltmeter_pct_of_reading") is not None:
-        # "% of reading + % of range": each term once (archive format, optional fields)
-        pr = float(su["voltmeter_pct_of_reading"])
-        volt_offset, volt_gain = e_V, pr / 100.0
-        notes["voltmeter"] = (f"{pr:g} % of reading (a gain) + {pct:g} % of the {rng_V:g} V "
-                              f"range = {e_V:.3g} V (an offset common to every reading)")
-    else:
-        # older files: one combined limit, read as config uncertainty.voltmeter_error says
-        mode = ucfg.get("voltmeter_error", "both")
-        volt_offset = e_V if mode in ("both", "offset") else 0.0
-        volt_gain = pct / 100.0 if mode in ("both", "gain") else 0.0
-        notes["voltmeter"] = (f"{pct:g} % of the {rng_V:g} V range = {e_V:.3g} V, one combined "
-                              "limit acting as "
-                              + {"both": "an offset or a gain (unknown which: each counted, "
-                                         "with the full limit)",
-                                 "offset": "an offset", "gain": "a gain"}[mode])
-    if su.get("head_angle_arcsec") is not None:
-        head_g, head_rad = 0.0, float(su["head_angle_arcsec"]) * ARCSEC_RAD
-        notes["head"] = ("stand.uncertainty.head_angle_arcsec: an angle error per graduation, "
-                         "the same in every run on the head"
-                         + ("; acceleration_setting_g not used (the same error stated twice)"
-                            if "acceleration_setting_g" in su else ""))
-    else:
-        head_g, head_rad = float(su["acceleration_setting_g"]), 0.0
-        notes["head"] = ("stand.uncertainty.acceleration_setting_g (older form): along IA, "
-                         "per position and run")
+    volt_offset, volt_gain, vnote = _voltmeter_inputs(su, ucfg)
+    range_V = float(su["voltmeter_pct_of_range"]) / 100.0 * float(su["voltmeter_range_V"])
+    head_g, head_rad, hnote = _head_inputs(su)
+    sc = stated_calibrations.resolve(meta, cfg, R_ohm, range_V)
     res = su.get("resolution_V", cfg.get("ingest", {}).get("resolution_V", 1e-7))
-    notes["resolution"] = ("stand.uncertainty.resolution_V" if "resolution_V" in su
-                           else "config ingest.resolution_V")
     r_res = float(ucfg.get("sense_resistor_resolution_ohm", 0.01))
-    r_lim = float(su.get("sense_resistor_ohm", 0.0))
-    notes["resistor"] = (f"stated value limit {r_lim:g} ohm + resolution {r_res:g} ohm / 2"
-                         if "sense_resistor_ohm" in su else
-                         f"lot.yaml states no resistor limit: resolution {r_res:g} ohm / 2 only")
-    if "g_local_uncertainty_m_s2" in meta["stand"]:
-        g_lim = float(meta["stand"]["g_local_uncertainty_m_s2"])
-        notes["g_local"] = "stand.g_local_uncertainty_m_s2"
-    else:
-        g_lim = float(ucfg.get("g_local_limit_m_s2", 5e-5))
-        notes["g_local"] = "config default (g_local taken as correct to its last stated digit)"
     hT = float(hT_g) if hT_g is not None and np.isfinite(hT_g) else 0.0
-    notes["hysteresis"] = (f"measured loop width hT = {hT:.3g} g: the runs of a setpoint on "
-                           "one branch of the loop, hT/2 off its mid-curve" if hT > 0 else
-                           "no measured hysteresis (no thermal ramp): not included")
+    notes = {"voltmeter": vnote, "head": hnote,
+             "resolution": ("stand.uncertainty.resolution_V" if "resolution_V" in su
+                            else "config ingest.resolution_V"),
+             "resistor": f"{sc['resistor_ohm']['text']} + resolution {r_res:g} ohm / 2",
+             "hysteresis": (f"measured loop width hT = {hT:.3g} g: the runs of a setpoint on "
+                            "one branch of the loop, hT/2 off its mid-curve" if hT > 0 else
+                            "no measured hysteresis (no thermal ramp): not included")}
+    notes.update({k: sc[k]["text"] for k in ("tempco_per_C", "in_chamber", "g_local_m_s2",
+                                              "fixture_rad", "item_temperature_C",
+                                              "linearity_V", "certificates")})
     return {
-        "distribution": dist,
+        "distribution": su.get("distribution", "rectangular"),
         "head_g": head_g,
         "head_angle_rad": head_rad,
         "volt_offset_V": volt_offset,
         "volt_gain": volt_gain,
+        # the reading term differs between positive and negative readings by an unknown
+        # amount: its difference, at the full limit, besides the common gain
+        "volt_polarity": volt_gain,
+        "volt_linearity_V": sc["linearity_V"]["value"],
         "resolution_V": float(res) / 2.0,
         "temperature_C": float(su["temperature_C"]),
-        "item_temperature_C": float(su.get("item_temperature_C") or 0.0),
+        "item_temperature_C": sc["item_temperature_C"]["value"],
         "level_rad": float(su["level_arcsec"]) * ARCSEC_RAD,
-        "fixture_rad": float(su.get("fixture_alignment_rad") or 0.0),
-        "resistor_ohm": r_lim + r_res / 2.0,
-        "g_local_m_s2": g_lim,
+        "fixture_rad": sc["fixture_rad"]["value"],
+        "resistor_ohm": sc["resistor_ohm"]["value"] + r_res / 2.0,
+        "resistor_tempco_per_C": sc["tempco_per_C"]["value"],
+        "resistor_in_chamber": sc["in_chamber"]["value"],
+        "lab_temperature_C": sc["lab_temperature_C"]["value"],
+        "g_local_m_s2": sc["g_local_m_s2"]["value"],
         "hT_g": hT,
         "R_ohm": float(R_ohm),
         "notes": notes,
+        "assumed": [list(x) for x in stated_calibrations.assumed(sc)],
+        "certificates": sc["certificates"]["value"],
     }
 
 # --------------------------------------------------------------------------------------
@@ -411,4 +442,80 @@ def build_sources(P, inp, lof_std=None):
         src["hinge"] = Source("hinge", (int(offs[-1]),), std * linfl, lof_sample, lof_eff,
                               "normal (scaled t)", "hinge residual in excess of the per-run "
                               "sources, per run")
+    src.update(stated_sources(P, inp))
     return {k: src[k] for k in SOURCES if k in src}
+
+
+#: Voltage level of each position: positions J and 10 - J have the same cos(theta).
+LEVEL_OF_POSITION = np.array([0, 1, 2, 3, 4, 3, 2, 1, 0])
+
+
+def stated_sources(P, inp):
+    """The sources of the voltmeter's polarity and linearity errors and of the resistor's
+    temperature coefficient (issue 23), zero-width ones left out.
+
+    Parameters
+    ----------
+    P : Problem
+    inp : dict
+        From :func:`stand_inputs` (``volt_polarity``, ``volt_linearity_V``,
+        ``resistor_tempco_per_C``, ``resistor_in_chamber``, ``lab_temperature_C``).
+
+    Returns
+    -------
+    dict {key: Source}
+    """
+    dist, R_, src = inp["distribution"], P.R_ohm, {}
+    d = inp.get("volt_polarity", 0.0)
+    if d > 0:
+        # reading*(1 + d*sign): true position mean Ybar/(1 + d*sign(Ybar)), mapped once
+        # per sign through each run's solve (the output is bipolar: the difference of the
+        # two polarities' gains does not cancel in k0 = K0/K1, nor in k2)
+        pos = P.Ybar > 0
+        Bp = np.einsum("rpj,rj->rp", P.Xs, np.where(pos, P.Ybar, 0.0))
+        Bn = np.einsum("rpj,rj->rp", P.Xs, np.where(pos, 0.0, P.Ybar))
+
+        def polarity_eff(x):
+            fp, fn = 1.0 / (1.0 + x[:, 0]) - 1.0, 1.0 / (1.0 - x[:, 0]) - 1.0
+            return Effects(x.shape[0], dB=Bp[:, :, None] * fp + Bn[:, :, None] * fn)
+
+        src["volt_polarity"] = Source(
+            "volt_polarity", (1,), half_width(d, dist),
+            lambda rng, n: _draw(rng, dist, d, (n, 1)), polarity_eff, dist,
+            f"+-{d * 1e6:.3g} ppm of reading with the reading's sign")
+    L = inp.get("volt_linearity_V", 0.0)
+    if L > 0:
+        # an error of the reading that depends on the voltage: one value per voltage
+        # level, the same in every run (the item gives nearly the same voltages at every
+        # setpoint): into the values at T0, not the slopes
+        GL = np.zeros((P.R, 6, 5))
+        for j, lv in enumerate(LEVEL_OF_POSITION):
+            GL[:, :, lv] += P.Xs[:, :, j] / R_ * 1e3
+
+        src["volt_linearity"] = Source(
+            "volt_linearity", (5,), half_width(L, dist),
+            lambda rng, n: _draw(rng, dist, L, (n, 5)),
+            lambda x: Effects(x.shape[0], dB=np.einsum("rpl,ln->rpn", GL,
+                                                       np.ascontiguousarray(x.T))),
+            dist, f"+-{L:.3g} V per voltage level, the same in every run")
+    a = inp.get("resistor_tempco_per_C", 0.0)
+    if a > 0 and inp.get("resistor_in_chamber", True):
+        dT = P.dT
+
+        def tempco_eff(x):
+            f = 1.0 / (1.0 + x[:, 0][None, :] * dT[:, None]) - 1.0      # (R, n)
+            return Effects(x.shape[0], dB=P.beta_s[:, :, None] * f[:, None, :])
+
+        src["resistor_tempco"] = Source(
+            "resistor_tempco", (1,), half_width(a, dist),
+            lambda rng, n: _draw(rng, dist, a, (n, 1)), tempco_eff, dist,
+            f"+-{a * 1e6:.3g} ppm/degC, the resistor at each run's temperature")
+    elif a > 0:
+        e = a * float(inp.get("lab_temperature_C", 0.0))
+        if e > 0:
+            src["resistor_tempco"] = Source(
+                "resistor_tempco", (1,), half_width(e, dist),
+                lambda rng, n: _draw(rng, dist, e, (n, 1)),
+                lambda x: Effects(x.shape[0], scale=1.0 / (1.0 + x[:, 0])), dist,
+                f"+-{e * 1e6:.3g} ppm (tempco x lab temperature limit) on every current")
+    return src

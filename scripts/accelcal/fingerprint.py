@@ -109,8 +109,10 @@ def templates_sha256():
 def lot_reader_sha256():
     """sha256 of the code that reads lot.yaml and makes the plan (key of the plan cache)."""
     h = hashlib.sha256()
-    for m in ("archive.py", "batches.py"):
+    for m in ("archive.py", "batches.py", "lot_keys.py"):
         h.update((Path(__file__).parent / m).read_bytes())
+    h.update((Path(__file__).resolve().parents[2] / "workflow" / "schemas"
+              / "lot.schema.yaml").read_bytes())
     return h.hexdigest()
 
 

@@ -363,7 +363,8 @@ def correct_drift(runs, tm, T0, gamma):
 
 #: The flag codes (results-format.md, additions after version 1), in certificate order.
 FLAG_CODES = ("temperature_drift", "temperature_model_lack_of_fit",
-              "temperature_model_unchecked", "drift_extrapolated", "settling")
+              "temperature_model_unchecked", "drift_extrapolated", "settling",
+              "stand_limit_assumed")
 
 
 def flag(code, message, file=None, line=None):

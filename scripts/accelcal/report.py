@@ -355,6 +355,7 @@ FLAG_TITLES = {
     "temperature_model_unchecked": "Temperature model not checked",
     "drift_extrapolated": "Drift extrapolated",
     "settling": "Readings still settling",
+    "stand_limit_assumed": "Stand calibration not stated (limit assumed)",
 }
 
 

@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import archive, conformity, fingerprint, pipeline, results_json, uncertainty
+from . import (archive, conformity, fingerprint, pipeline, results_json, stated_calibrations,
+               uncertainty)
 from .ingest import InputError
 from .record import SerialRecord
 
@@ -98,6 +99,9 @@ def evaluate(record, meta, cfg, version, cfg_sha):
     """
     ub = uncertainty.evaluate(record, meta, cfg)                                  # 7
     flags = pipeline.finish_flags(record, ub, cfg)                                # 8
+    # made anew like finish_flags' own: an evaluated record is never flagged twice
+    flags = [f for f in flags if f["code"] != "stand_limit_assumed"] \
+        + stated_calibrations.assumed_flags(ub)
     res = results_json.with_uncertainty(record.results, ub, flags)
     record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)
     conf = conformity.judge(res["coefficients"], record, cfg)                     # 9
@@ -132,7 +136,8 @@ def calibrate(lot_dir, meta, serial_entry, cfg, version=None, cfg_sha=None):
     from . import certificate
 
     record = measure(lot_dir, meta, serial_entry, cfg)
-    blocked = archive.equipment_overdue(meta)
+    blocked = archive.equipment_overdue(meta) + archive.stated_calibration_refusals(
+        meta, cfg, lot_dir)
     if blocked:
         raise InputError(blocked)
     record = evaluate(record, meta, cfg,

@@ -345,13 +345,39 @@ def serial_truth(base_truth, rng, spread=True):
 
 
 def _yaml_number(v):
-    """A number as YAML reads it back as one (PyYAML needs a '.' in 2.0e-05)."""
+    """A number as YAML reads it back as one (PyYAML needs a '.' in 2.0e-05); a truth
+    value or a word as YAML writes it."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v
     t = repr(v)
     return t.replace("e", ".0e") if "e" in t and "." not in t else t
 
 
+#: The demo stand's stated calibrations (archive-format.md, last section), written unless
+#: ``stand['stated_calibrations']`` is False: under ``stand``, and under
+#: ``stand.uncertainty`` with the default limits (a ``lot_uncertainty`` states its own).
+STATED_STAND = [
+    "  g_local_uncertainty_m_s2: 2.0e-6",
+    "  calibration_certificates:",
+    '    - {role: dividing head, id: "ANG-2026-0311", laboratory: "Example angle lab"}',
+    '    - {role: heat chamber, id: "TMP-2026-0102", laboratory: "Example thermal lab"}',
+    '    - {role: voltmeter, id: "DKD-K-12345 2026-0117", laboratory: "Example DKD lab"}',
+]
+STATED_UNCERTAINTY = [
+    "    sense_resistor_ohm: 0.02",
+    "    sense_resistor_tempco_ppm_per_C: 3",
+    "    sense_resistor_in_chamber: false",
+    "    voltmeter_linearity_pct_of_range: 0.0002",
+    "    fixture_alignment_rad: 1.0e-4",
+    "    item_temperature_C: 0.3",
+]
+
+
 def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petrenko"):
     """lot.yaml text (archive format v1)."""
+    stated = stand.get("stated_calibrations", True)
     lines = [
         "format_version: 1",
         f"lot: {lot}",
@@ -367,6 +393,7 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
         '    - {role: heat chamber, model: TWT-2, serial: "77", calibration_due: 2027-01-15}',
         "    - {role: voltmeter, model: Agilent 34401A, serial: MY41001234, "
         "calibration_due: 2027-05-30}",
+        *(STATED_STAND if stated else []),
         "  uncertainty:",
     ]
     if stand.get("lot_uncertainty"):
@@ -378,6 +405,7 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
             "    voltmeter_range_V: 10",
             "    temperature_C: 0.1",
             "    level_arcsec: 2",
+            *(STATED_UNCERTAINTY if stated else []),
         ]
     lines += [
         "serials:",

@@ -73,8 +73,28 @@ properties:
       mc_draws: {type: integer, minimum: 100}
       seed: {type: integer}
       voltmeter_error: {enum: [offset, gain, both]}
-      g_local_limit_m_s2: {type: number, minimum: 0}
       sense_resistor_resolution_ohm: {type: number, minimum: 0}
+      # what a missing stated calibration of lot.yaml does (docs/uncertainty.md,
+      # "Stated calibrations"); no other key here: a misspelt one must not be ignored
+      stated_calibrations:
+        type: object
+        additionalProperties: false
+        required: [missing]
+        properties:
+          missing: {enum: [assume, refuse]}
+          assumed:
+            type: object
+            additionalProperties: false
+            properties:
+              sense_resistor_ppm: {type: number, exclusiveMinimum: 0, maximum: 100000}
+              sense_resistor_tempco_ppm_per_C: {type: number, exclusiveMinimum: 0, maximum: 1000}
+              sense_resistor_in_chamber: {type: boolean}
+              g_local_uncertainty_m_s2: {type: number, exclusiveMinimum: 0, maximum: 0.1}
+              fixture_alignment_rad: {type: number, exclusiveMinimum: 0, maximum: 0.05}
+              item_temperature_C: {type: number, exclusiveMinimum: 0, maximum: 20}
+          lab_temperature_C: {type: number, minimum: 0, maximum: 20}
+    # a limit once taken silently (issue 23): now uncertainty.stated_calibrations
+    not: {required: [g_local_limit_m_s2]}
   decision_rule:
     type: object
     required: [name, statement]

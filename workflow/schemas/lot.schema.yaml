@@ -8,7 +8,12 @@ description: >-
   Every number has a range: a value beyond it is not a stand's (absurd
   magnitudes such as 1e300 are refused, never propagated); NaN and infinities,
   which pass any range check, are refused by load_lot before the schema.
+  A key that neither archive-format.md nor this schema defines is refused by name
+  (additionalProperties: false at the top level, under stand and stand.uncertainty and
+  in a serial's entry): a misspelt limit must never silently drop out of the budget
+  (accelcal.lot_keys names the key, its line and the nearest valid name).
 type: object
+additionalProperties: false
 required: [format_version, lot, product, test_date, operator, reference_temperature_C, stand, serials]
 properties:
   format_version: {const: 1}
@@ -20,6 +25,7 @@ properties:
   reference_temperature_C: {type: number, minimum: -60, maximum: 125}
   stand:
     type: object
+    additionalProperties: false
     required: [id, g_local_m_s2, equipment, uncertainty]
     properties:
       id: {type: string, minLength: 1}
@@ -36,8 +42,22 @@ properties:
             model: {type: string, minLength: 1}
             serial: {type: string, minLength: 1}
             calibration_due: {type: string, pattern: "^\\d{4}-\\d{2}-\\d{2}$"}
+      # stated calibrations (archive-format.md, last section; optional in the format,
+      # whether a certificate may be issued without one is config
+      # uncertainty.stated_calibrations.missing)
+      calibration_certificates:
+        type: array
+        minItems: 1
+        items:
+          type: object
+          required: [role, id]
+          properties:
+            role: {type: string, minLength: 1}
+            id: {type: string, minLength: 1}
+            laboratory: {type: string, minLength: 1}
       uncertainty:
         type: object
+        additionalProperties: false
         required: [voltmeter_pct_of_range, voltmeter_range_V, temperature_C, level_arcsec]
         # the dividing head: the older acceleration_setting_g or head_angle_arcsec (optional
         # field added after version 1, preferred when both are given); one of them
@@ -57,6 +77,10 @@ properties:
           temperature_C: {type: number, minimum: 0, maximum: 10}
           level_arcsec: {type: number, minimum: 0, maximum: 3600}
           sense_resistor_ohm: {type: number, minimum: 0, maximum: 100}
+          # stated calibrations (archive-format.md, last section)
+          sense_resistor_tempco_ppm_per_C: {type: number, minimum: 0, maximum: 1000}
+          sense_resistor_in_chamber: {type: boolean}
+          voltmeter_linearity_pct_of_range: {type: number, minimum: 0, maximum: 1}
           resolution_V: {type: number, minimum: 0, maximum: 1}
           distribution: {enum: [rectangular, normal]}
   serials:
@@ -64,6 +88,7 @@ properties:
     minItems: 1
     items:
       type: object
+      additionalProperties: false
       required: [serial, sense_resistor_ohm]
       properties:
         serial: {type: string}
