@@ -69,7 +69,6 @@ uncertainty:                   # see docs/uncertainty.md
     assumed:
       sense_resistor_ppm: 110                 # of the stated value (a 6.5-digit DMM's 1 kohm)
       sense_resistor_tempco_ppm_per_C: 50     # precision metal-film class
-      sense_resistor_in_chamber: true         # the resistor sees the chamber excursion
       g_local_uncertainty_m_s2: 1.0e-3        # a gravity formula's value (no survey)
       fixture_alignment_rad: 5.0e-4           # machined fixture, alignment not measured
       item_temperature_C: 1.0                 # item vs chamber sensor, no item sensor

@@ -100,8 +100,11 @@ def test_polarity_difference_of_the_reading_term_enters_k0_and_k2(base):
     src = bsrc.build_sources(base["P"], inp)
     # the readings' error is +d*|V|: the source maps readings to the truth, so -d here
     want = effect(base["P"], src["volt_polarity"], [-d])
-    for k in ("K0", "k0", "K2", "k2"):
-        assert abs(got[k]) > 0.2 * d * (1.3 if k[0] == "K" else 1.0), k   # not cancelled
+    # the error d*|Y| is even in the input: fitted over the positions' |cos| = 1, 1/sqrt 2,
+    # 0 it is about 0.1 d K1 in K0 and 0.9 d K1 in K2 (in g: 0.1 d in k0, 0.9 d in k2)
+    K1 = base["rec"].results["coefficients"]["K1"]["value"]
+    for k, frac in (("K0", 0.05 * K1), ("k0", 0.05), ("K2", 0.5 * K1), ("k2", 0.5)):
+        assert abs(got[k]) > frac * d, k                      # not cancelled
         assert got[k] == pytest.approx(want[k], rel=0.03), k
     # the common gain of the same size cancels exactly in the ratios k0, k2
     gain = effect(base["P"], src["volt_gain"], [d])
@@ -109,11 +112,11 @@ def test_polarity_difference_of_the_reading_term_enters_k0_and_k2(base):
 
 
 def test_non_linearity_enters_K0_K2_K3_as_it_acts(base):
-    """A curved voltmeter (error e(V) = L*sin(2V/V1)): the per-level source at
-    e(level voltages) reproduces the pipeline's shift of K0, K1, K2, K3."""
+    """A curved voltmeter (an error e(V) within +-1.5 L that changes on the scale of volts,
+    as a non-linearity over a 10 V range does): the per-level source at e(level voltages)
+    reproduces the pipeline's shift of K0, K1, K2, K3."""
     L = 2.0e-5                                          # 0.0002 % of the 10 V range
-    V1 = base["P"].Ybar[0, 0] * base["P"].R_ohm * 1e-3  # position 1 of the first run
-    e = lambda v: L * math.sin(2.0 * v / V1) + 0.5 * L * (v / V1) ** 2  # noqa: E731
+    e = lambda v: L * (math.cos(math.pi * v / 4) + 0.5 * math.sin(math.pi * v / 3))  # noqa
     rec2 = edited(base, "inl", lambda v, t: v + e(v))
     got = shift(rec2, base["rec"], ("K0", "K1", "K2", "K3"))
     inp = inputs(base["meta"], voltmeter_linearity_pct_of_range=0.0002)
@@ -151,7 +154,9 @@ def test_resistor_tempco_in_the_chamber_goes_into_betaT(base):
     assert abs(want["k0"]) < 1e-12 and abs(want["lambdaT1"]) < 1e-12   # ratios in a run
     # outside the chamber: a scale within tempco x the lab's band, nothing in betaT
     out = inputs(base["meta"], sense_resistor_tempco_ppm_per_C=5, sense_resistor_in_chamber=False)
-    so = bsrc.build_sources(base["P"], out)["resistor_tempco"]
+    srcs = bsrc.build_sources(base["P"], out)
+    assert "resistor_tempco" not in srcs
+    so = srcs["resistor_lab"]
     lab = sc.policy(CFG)[2]
     assert so.std[0] == pytest.approx(5e-6 * lab / math.sqrt(3))
     assert abs(effect(base["P"], so, [1e-5])["betaT1"]) < 1e-9
@@ -195,14 +200,14 @@ def test_missing_field_is_assumed_conservatively_and_named(base, field):
     want = {"sense_resistor_ohm": ("resistor_ohm", a["sense_resistor_ppm"] * 1e-3 + 0.005),
             "sense_resistor_tempco_ppm_per_C": ("resistor_tempco_per_C",
                                                 a["sense_resistor_tempco_ppm_per_C"] * 1e-6),
-            "sense_resistor_in_chamber": ("resistor_in_chamber", True),
+            "sense_resistor_in_chamber": ("resistor_in_chamber", None),
             "g_local_uncertainty_m_s2": ("g_local_m_s2", a["g_local_uncertainty_m_s2"]),
             "fixture_alignment_rad": ("fixture_rad", a["fixture_alignment_rad"]),
             "item_temperature_C": ("item_temperature_C", a["item_temperature_C"]),
             "voltmeter_linearity_pct_of_range": ("volt_linearity_V", inp["volt_offset_V"])}
     if field in want:
         key, v = want[field]
-        assert inp[key] == pytest.approx(v)
+        assert inp[key] == pytest.approx(v) if v is not None else inp[key] is None
     flags = sc.assumed_flags({"inputs": inp})
     (f,) = flags
     assert f["code"] == "stand_limit_assumed" and field in f["message"]
@@ -211,8 +216,8 @@ def test_missing_field_is_assumed_conservatively_and_named(base, field):
     u_st = prop.gum_first_order(P, bsrc.build_sources(P, bsrc.stand_inputs(base["meta"], CFG,
                                                                            1000.0)))[0]
     u_as = prop.gum_first_order(P, bsrc.build_sources(P, inp))[0]
-    for k in u_st:
-        assert u_as[k] >= u_st[k] * (1 - 1e-9), (field, k)
+    for k in u_st:   # (beyond the rounding of the central differences)
+        assert u_as[k] >= u_st[k] * (1 - 1e-5), (field, k)
 
 
 def test_refuse_policy_names_the_missing_field_with_its_line(base, tmp_path):

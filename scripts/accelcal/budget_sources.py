@@ -49,8 +49,9 @@ Sources (``SOURCES``, in budget order), all per serial:
                 the stated value, a scale on every current;
 ``resistor_tempco`` sense resistor's temperature coefficient: rectangular
                 +-tempco per degC, one per serial; in the chamber a scale
-                1/(1 + alpha*(T_run - T0)) per run (into the slopes betaT), outside
-                it a scale on every current within +-tempco*lab_temperature_C;
+                1/(1 + alpha*(T_run - T0)) per run (into the slopes betaT);
+``resistor_lab`` the same outside the chamber: a scale on every current within
+                +-tempco*lab_temperature_C (both when where it sits is unknown);
 ``g_local``     local gravity: rectangular +-g_local limit, scales the inputs
                 a = g_local/g_n * cos(theta);
 ``hysteresis``  temperature hysteresis (thermal history unknown): two-point
@@ -90,7 +91,8 @@ SOURCES = {
     "level": "spindle level (angle zero)",
     "fixture": "fixture alignment (item on its fixture)",
     "resistor": "sense-resistor value",
-    "resistor_tempco": "sense-resistor temperature coefficient",
+    "resistor_tempco": "sense-resistor temperature coefficient (in the chamber)",
+    "resistor_lab": "sense-resistor temperature coefficient (lab air)",
     "g_local": "local gravity g_local",
     "hysteresis": "temperature hysteresis hT (thermal history unknown)",
     "hinge": "hinge-model lack of fit",
@@ -179,7 +181,7 @@ def stand_inputs(meta, cfg, R_ohm, hT_g=None):
         (V, half-width), ``temperature_C`` (degC), ``item_temperature_C``
         (degC), ``level_rad`` (rad), ``fixture_rad`` (rad), ``resistor_ohm``
         (ohm), ``resistor_tempco_per_C`` (1/degC), ``resistor_in_chamber``
-        (bool), ``lab_temperature_C`` (degC), ``g_local_m_s2`` (m/s^2),
+        (bool; None: unknown, both effects), ``lab_temperature_C`` (degC), ``g_local_m_s2`` (m/s^2),
         ``hT_g`` (g, full loop width; 0 when not measured), ``notes`` (how
         each was obtained), ``assumed`` ([field, text] of the stated
         calibrations the policy assumed) and ``certificates``.
@@ -499,7 +501,8 @@ def stated_sources(P, inp):
                                                        np.ascontiguousarray(x.T))),
             dist, f"+-{L:.3g} V per voltage level, the same in every run")
     a = inp.get("resistor_tempco_per_C", 0.0)
-    if a > 0 and inp.get("resistor_in_chamber", True):
+    where = inp.get("resistor_in_chamber")          # None: unknown, both effects counted
+    if a > 0 and where is not False:
         dT = P.dT
 
         def tempco_eff(x):
@@ -510,11 +513,11 @@ def stated_sources(P, inp):
             "resistor_tempco", (1,), half_width(a, dist),
             lambda rng, n: _draw(rng, dist, a, (n, 1)), tempco_eff, dist,
             f"+-{a * 1e6:.3g} ppm/degC, the resistor at each run's temperature")
-    elif a > 0:
+    if a > 0 and where is not True:
         e = a * float(inp.get("lab_temperature_C", 0.0))
         if e > 0:
-            src["resistor_tempco"] = Source(
-                "resistor_tempco", (1,), half_width(e, dist),
+            src["resistor_lab"] = Source(
+                "resistor_lab", (1,), half_width(e, dist),
                 lambda rng, n: _draw(rng, dist, e, (n, 1)),
                 lambda x: Effects(x.shape[0], scale=1.0 / (1.0 + x[:, 0])), dist,
                 f"+-{e * 1e6:.3g} ppm (tempco x lab temperature limit) on every current")

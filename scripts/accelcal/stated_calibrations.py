@@ -37,6 +37,8 @@ FIELDS = {
 }
 
 #: Conservative limits taken when a field is missing and the policy is ``assume``
+#: (``sense_resistor_in_chamber`` missing: where the resistor sits is unknown, and both
+#: its effects are counted, the chamber's excursion and the lab air's band)
 #: (config ``uncertainty.stated_calibrations.assumed`` overrides each; the reasons
 #: for each number are in docs/uncertainty.md).  The voltmeter's non-linearity has
 #: no number of its own: it is taken as the stated range term (it is part of the
@@ -44,7 +46,6 @@ FIELDS = {
 DEFAULT_ASSUMED = {
     "sense_resistor_ppm": 110.0,                 # of the stated value, relative
     "sense_resistor_tempco_ppm_per_C": 50.0,
-    "sense_resistor_in_chamber": True,
     "g_local_uncertainty_m_s2": 1.0e-3,
     "fixture_alignment_rad": 5.0e-4,
     "item_temperature_C": 1.0,
@@ -172,7 +173,7 @@ def resolve(meta, cfg, R_ohm, range_term_V):
     -------
     dict
         {name: {"value", "text", "assumed"}} for ``resistor_ohm`` (limit, ohm),
-        ``tempco_per_C`` (relative limit per degC), ``in_chamber`` (bool),
+        ``tempco_per_C`` (relative limit per degC), ``in_chamber`` (bool, None: unknown),
         ``lab_temperature_C`` (degC), ``g_local_m_s2`` (limit), ``fixture_rad``,
         ``item_temperature_C``, ``linearity_V`` (limit, V), ``certificates``
         (list); ``assumed`` is None when stated, else the field.  Under
@@ -198,8 +199,9 @@ def resolve(meta, cfg, R_ohm, range_term_V):
     pick("tempco_per_C", "sense_resistor_tempco_ppm_per_C", lambda v: float(v) * 1e-6,
          float(a["sense_resistor_tempco_ppm_per_C"]) * 1e-6,
          f"{a['sense_resistor_tempco_ppm_per_C']:g} ppm/degC")
-    pick("in_chamber", "sense_resistor_in_chamber", bool, bool(a["sense_resistor_in_chamber"]),
-         "in the chamber" if a["sense_resistor_in_chamber"] else "outside the chamber")
+    pick("in_chamber", "sense_resistor_in_chamber", bool, None,
+         "unknown whether in the chamber: both the chamber's excursion and the lab air "
+         "counted")
     out["lab_temperature_C"] = _entry(lab_C, f"config uncertainty.stated_calibrations."
                                              f"lab_temperature_C = {lab_C:g} degC")
     pick("g_local_m_s2", "g_local_uncertainty_m_s2", float,

@@ -88,7 +88,6 @@ properties:
             properties:
               sense_resistor_ppm: {type: number, exclusiveMinimum: 0, maximum: 100000}
               sense_resistor_tempco_ppm_per_C: {type: number, exclusiveMinimum: 0, maximum: 1000}
-              sense_resistor_in_chamber: {type: boolean}
               g_local_uncertainty_m_s2: {type: number, exclusiveMinimum: 0, maximum: 0.1}
               fixture_alignment_rad: {type: number, exclusiveMinimum: 0, maximum: 0.05}
               item_temperature_C: {type: number, exclusiveMinimum: 0, maximum: 20}
