@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 import yaml
-from test_uncertainty import CFG, DEMO_U, T0, simulate_runs
+from test_uncertainty import CFG, DEMO_U, NO_STATED, T0, simulate_runs
 
 from accelcal import archive, model, simulate
 from accelcal import budget_sources as bsrc
@@ -23,7 +23,10 @@ GAMMA = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
 
 
 def _meta(su):
-    return {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"], "uncertainty": su}}
+    # the stated calibrations (issue 23) the tests do not vary: stated as zero (the
+    # stand of simulate_runs has none of these errors), so nothing is assumed
+    return {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"],
+                      "g_local_uncertainty_m_s2": 5e-5, "uncertainty": {**NO_STATED, **su}}}
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,11 @@ FAST_STAND = {"launches_s": [300, 300, 300, 1800], "ramp": False}
 T0 = 20.0
 DEMO_U = {"acceleration_setting_g": 2e-5, "voltmeter_pct_of_range": 0.003,
           "voltmeter_range_V": 10, "temperature_C": 0.1, "level_arcsec": 2}
+#: The stated calibrations (issue 23) of a stand that has none of these errors (the
+#: stand of simulate_runs): stated as zero, so that the policy assumes nothing.
+NO_STATED = {"sense_resistor_ohm": 0.0, "sense_resistor_tempco_ppm_per_C": 0.0,
+             "sense_resistor_in_chamber": False, "voltmeter_linearity_pct_of_range": 0.0,
+             "fixture_alignment_rad": 0.0, "item_temperature_C": 0.0}
 
 
 # ------------------------------------------------------------------------------------
@@ -159,7 +164,8 @@ def test_each_source_enters_as_the_physics_says(lot):
     assert by["deltaO"]["resistor"] < 1e-9 * abs(c["deltaO"]["value"])
     # g_local: K1 scales as 1/g_local
     g = meta["stand"]["g_local_m_s2"]
-    assert by["K1"]["g_local"] / c["K1"]["value"] == pytest.approx(5e-5 / r3 / g, rel=1e-3)
+    g_lim = meta["stand"]["g_local_uncertainty_m_s2"]          # stated (issue 23)
+    assert by["K1"]["g_local"] / c["K1"]["value"] == pytest.approx(g_lim / r3 / g, rel=1e-3)
     # temperature: the T0 run's error moves K1 at T0 along the K1 slope of its side
     h = out.tmodels["K1"]
     i0 = int(np.argmin(np.abs(h["dT_C"])))
@@ -265,8 +271,8 @@ def simulate_runs(rng, su, g_lim, r_res, setpoints=(-40, 20, 80), mounts=("OA", 
     Random per visit: dividing-head angle (std head_error_rad) and readout noise
     (mean of readings_per_position readings).  Systematic, drawn once within the
     stated limits (rectangular): acceleration setting per position and run,
-    spindle level per run, temperature per setpoint, voltmeter offset and gain,
-    sense resistor, g_local.
+    spindle level per run, temperature per setpoint, voltmeter offset, gain and the
+    gain's difference between the polarities, sense resistor, g_local.
     """
     st = simulate.DEFAULT_STAND
     tr = simulate.serial_truth(simulate.DEFAULT_TRUTH, rng)
@@ -274,6 +280,9 @@ def simulate_runs(rng, su, g_lim, r_res, setpoints=(-40, 20, 80), mounts=("OA", 
     gam_true = (g_st + rng.uniform(-1, 1) * g_lim) / model.G_N_M_S2
     off = rng.uniform(-1, 1) * su["voltmeter_pct_of_range"] / 100 * su["voltmeter_range_V"]
     gain = rng.uniform(-1, 1) * su["voltmeter_pct_of_range"] / 100
+    # the reading term's difference between polarities (issue 23: the budget counts it
+    # at the full limit besides the common gain, so the stand draws it so)
+    pol = rng.uniform(-1, 1) * su["voltmeter_pct_of_range"] / 100
     R_true = R_st + rng.uniform(-0.5, 0.5) * r_res
     dTm = {sp: rng.uniform(-1, 1) * su["temperature_C"] for sp in setpoints}
     th = model.position_angles_rad()
@@ -291,7 +300,7 @@ def simulate_runs(rng, su, g_lim, r_res, setpoints=(-40, 20, 80), mounts=("OA", 
             current = simulate.output_mA(c, gam_true, m, th[None, :] + eps + e) + c["K1"] * da
             current = current + rng.normal(0, st["noise_g"] * c["K1"]
                                            / math.sqrt(st["readings_per_position"]), (strokes, 9))
-            V = (current * 1e-3 * R_true) * (1 + gain) + off
+            V = (current * 1e-3 * R_true) * (1 + gain + pol * np.sign(current)) + off
             runs.append({"mount": m, "setpoint_C": sp, "temperature_C": T_true + dTm[sp],
                          "Y_mA": V / R_st * 1e3})
     return tr, runs, R_st
@@ -301,7 +310,7 @@ def coverage_run(n_serials, su, g_lim, r_res, seed, draws=1000, res_V=0.0, **kw)
     rng = np.random.default_rng(seed)
     meta = {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"],
                       "g_local_uncertainty_m_s2": g_lim,
-                      "uncertainty": {**su, "resolution_V": res_V}}}
+                      "uncertainty": {**NO_STATED, **su, "resolution_V": res_V}}}
     cfg = {"uncertainty": {"sense_resistor_resolution_ohm": r_res}}
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
     err = {k: [] for k in prop.MC_KEYS}
@@ -371,7 +380,7 @@ def test_more_setpoints_and_hinge_lack_of_fit():
     """Five setpoints work; a curved temperature dependence adds the hinge source."""
     rng = np.random.default_rng(9)
     meta = {"stand": {"g_local_m_s2": simulate.DEFAULT_STAND["g_local_m_s2"],
-                      "uncertainty": DEMO_U}}
+                      "g_local_uncertainty_m_s2": 5e-5, "uncertainty": {**NO_STATED, **DEMO_U}}}
     gamma = simulate.DEFAULT_STAND["g_local_m_s2"] / model.G_N_M_S2
     sps = (-40, -10, 20, 50, 80)
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, setpoints=sps)
@@ -398,7 +407,8 @@ def test_more_setpoints_and_hinge_lack_of_fit():
 
 def test_mount_pa_absent_leaves_its_coefficients_null():
     rng = np.random.default_rng(4)
-    meta = {"stand": {"g_local_m_s2": 9.8106, "uncertainty": DEMO_U}}
+    meta = {"stand": {"g_local_m_s2": 9.8106, "g_local_uncertainty_m_s2": 5e-5,
+                      "uncertainty": {**NO_STATED, **DEMO_U}}}
     _, runs, R = simulate_runs(rng, DEMO_U, 5e-5, 0.01, mounts=("OA",))
     P = prop.Problem(runs, 9.8106 / model.G_N_M_S2, R, T0)
     src = bsrc.build_sources(P, bsrc.stand_inputs(meta, CFG, R))
