@@ -43,7 +43,18 @@ ARCSEC = math.pi / 648000.0
 #: 0.0035 % of reading + 0.0005 % of range), the head stated as an angle, the new fields.
 LOT_U = {"head_angle_arcsec": 2.0, "voltmeter_pct_of_reading": 0.0035,
          "voltmeter_pct_of_range": 0.0005, "voltmeter_range_V": 10, "temperature_C": 0.1,
-         "item_temperature_C": 0.3, "fixture_alignment_rad": 1.0e-4, "level_arcsec": 2.0}
+         "item_temperature_C": 0.3, "fixture_alignment_rad": 1.0e-4, "level_arcsec": 2.0,
+         **{k: v for k, v in (
+             # stated calibrations (issue 23) of the simulated stand: its resistor error is
+             # within the 0.01 ohm resolution term, it has no temperature coefficient and
+             # no non-linearity (scenario "bipolar" adds one)
+             ("sense_resistor_ohm", 0.0), ("sense_resistor_tempco_ppm_per_C", 0.0),
+             ("sense_resistor_in_chamber", False),
+             ("voltmeter_linearity_pct_of_range", 0.0))}}
+#: the same without any stated calibration (scenario "stated_missing")
+LOT_U_UNSTATED = {k: v for k, v in LOT_U.items() if k not in (
+    "sense_resistor_ohm", "sense_resistor_tempco_ppm_per_C", "sense_resistor_in_chamber",
+    "voltmeter_linearity_pct_of_range", "item_temperature_C", "fixture_alignment_rad")}
 
 FIVE = [-40, -10, 20, 50, 80]
 THREE = [-40, 20, 80]
@@ -88,10 +99,26 @@ SCENARIOS = {
                  "position block", {}, {"setpoints_C": FIVE, "settling_g": 60e-6,
                                         "settling_tau_s": 5.0},
                  ("settling",)),
+    # issue 23 (lotyaml helper): a lot.yaml without the stated calibrations, certified
+    # under the default policy with the assumed limits (the stand's errors are the usual)
+    "stated_missing": ("three setpoints; lot.yaml states none of the stated calibrations "
+                       "(resistor limit and tempco, g_local limit, fixture, item temperature, "
+                       "non-linearity, certificates): the policy's assumed limits, flagged",
+                       {}, {"setpoints_C": THREE, "stated_calibrations": False,
+                            "lot_unstated": True},
+                       ("stand_limit_assumed", "temperature_model_unchecked")),
+    # issue 23: a bipolar voltmeter error, the reading term differing between polarities
+    # and an integral non-linearity, both drawn within the stated limits
+    "bipolar": ("three setpoints; the voltmeter's reading term differs between positive "
+                "and negative readings (+-0.0035 %) and it has a non-linearity "
+                "(+-0.0002 % of the 10 V range), both stated", {},
+                {"setpoints_C": THREE, "draw_bipolar": True},
+                ("temperature_model_unchecked",)),
 }
 
 KNOWN_FLAGS = ("temperature_drift", "temperature_model_lack_of_fit",
-               "temperature_model_unchecked", "drift_extrapolated", "settling")
+               "temperature_model_unchecked", "drift_extrapolated", "settling",
+               "stand_limit_assumed")
 
 
 def load_config():
@@ -126,8 +153,18 @@ def draw_case(scenario, seed, quick=False):
         "sense_resistor_error_ohm": float(rng.uniform(-0.005, 0.005)),
         "g_local_error_m_s2": float(rng.uniform(-5e-5, 5e-5)),
         "lot_uncertainty": {**u, "resolution_V": q},
+        "g_local_uncertainty_m_s2": 5e-5,         # the limit g_local_error is drawn in
         **st_ext,
     }
+    if stand.pop("lot_unstated", False):
+        stand["lot_uncertainty"] = {**LOT_U_UNSTATED, "resolution_V": q}
+    if stand.pop("draw_bipolar", False):
+        L = 0.0002 / 100 * u["voltmeter_range_V"]
+        stand["voltmeter_polarity_gain"] = float(rng.uniform(-1, 1)
+                                                 * u["voltmeter_pct_of_reading"] / 100)
+        stand["voltmeter_linearity_V"] = float(rng.uniform(-1, 1) * L)
+        stand["lot_uncertainty"] = {**u, "resolution_V": q,
+                                    "voltmeter_linearity_pct_of_range": 0.0002}
     sps = stand.get("setpoints_C", simulate.DEFAULT_STAND["setpoints_C"])
     stand["temp_sensor_errors_C"] = {sp: float(rng.uniform(-1, 1) * u["temperature_C"])
                                      for sp in sps}

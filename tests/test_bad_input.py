@@ -387,6 +387,9 @@ def run(tmp_path_factory):
         "LOT-SCHEMA": good.replace("operator: I. Petrenko\n", "")
                           .replace("g_local_m_s2: 9.8106", 'g_local_m_s2: "9.8106"'),
         "LOT-VERSION": good.replace("format_version: 1", "format_version: 2"),
+        # issue 23: a misspelt limit beside the real one is refused by name
+        "LOT-TYPO": good.replace("    voltmeter_range_V: 10\n",
+                                 "    voltmeter_range_V: 10\n    voltmeter_pct_of_rnage: 0.0005\n"),
         "LOT-PYTAG": good.replace("product: AL-15", "product: !!python/object/apply:os.system "
                                   f"['touch {base}/pwned']"),
     }
@@ -525,7 +528,7 @@ def test_bad_name_never_became_a_path(run):
     assert not (run["res"] / (PREFIX + "GOOD")).exists()
     assert sorted(p.name for p in run["res"].iterdir()
                   if p.is_dir() and not p.name.startswith(".")) == sorted(
-        [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-VERSION"])
+        [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-TYPO", "LOT-VERSION"])
 
 
 @pytest.mark.parametrize("lot, expect", [
@@ -533,6 +536,8 @@ def test_bad_name_never_became_a_path(run):
                     ("g_local_m_s2: ", "stand/g_local_m_s2: '9.8106' is not of type 'number'")]),
     ("LOT-VERSION", [("format_version", "unknown format_version 2")]),
     ("LOT-PYTAG", [("product:", "python/object/apply:os.system")]),
+    ("LOT-TYPO", [("voltmeter_pct_of_rnage", "unknown key 'voltmeter_pct_of_rnage' under "
+                   "stand/uncertainty (did you mean voltmeter_pct_of_range?)")]),
 ])
 def test_bad_lot_yaml_reports_the_whole_lot(run, lot, expect):
     rej = json.loads((run["res"] / lot / "rejected.json").read_text())

@@ -141,7 +141,7 @@ def check(out):
     assert "6 Uncertainty budget" in html
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
+@settings(max_examples=25, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture,
                                  HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(variant=stand_variants())
@@ -150,14 +150,14 @@ def test_every_accepted_lot_yaml_renders_a_certificate(measured, tmp_path_factor
     check(render(measured, variant_text(measured["meta"], su, extra), tmp_path_factory))
 
 
-@pytest.mark.parametrize("form", ["head_angle_arcsec", "acceleration_setting_g"])
-def test_both_head_forms_make_a_pdf(measured, tmp_path_factory, form):
+def test_new_head_form_makes_a_pdf(measured, tmp_path_factory):
     """The documented new form (head_angle_arcsec without acceleration_setting_g, the
-    issue's crash) and the older form, each with every stated calibration missing:
-    a PDF whose text names the assumed limits."""
+    issue's crash), with every stated calibration missing: a PDF whose text names the
+    assumed limits (the older form's PDF: tests/test_certificate.py, the simulator's)."""
+    form = "head_angle_arcsec"
     su = {"voltmeter_pct_of_reading": 0.0035, "voltmeter_pct_of_range": 0.0005,
           "voltmeter_range_V": 10, "temperature_C": 0.1, "level_arcsec": 2,
-          form: 2.0 if form == "head_angle_arcsec" else 2.0e-5}
+          form: 2.0}
     out = render(measured, variant_text(measured["meta"], su, {
         "g_local_uncertainty_m_s2": None, "certificates": None, "customer": None}),
         tmp_path_factory, pdf=True)

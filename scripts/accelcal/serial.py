@@ -27,8 +27,15 @@ from __future__ import annotations
 
 import dataclasses
 
-from . import (archive, conformity, fingerprint, pipeline, results_json, stated_calibrations,
-               uncertainty)
+from . import (
+    archive,
+    conformity,
+    fingerprint,
+    pipeline,
+    results_json,
+    stated_calibrations,
+    uncertainty,
+)
 from .ingest import InputError
 from .record import SerialRecord
 

@@ -103,6 +103,8 @@ EXTENSIONS = {
     "fixture_errors_rad": None,      # {mount: rotation of the item on its fixture}, rad
     "voltmeter_offset_V": 0.0,       # reading = (1 + gain) * true + offset
     "voltmeter_gain": 0.0,
+    "voltmeter_polarity_gain": 0.0,  # + this on positive readings, - on negative (bipolar)
+    "voltmeter_linearity_V": 0.0,    # integral non-linearity L*cos(pi*V/range) (+ offset-free)
     "voltmeter_resolution_V": 0.0,   # readings quantised to this step (34401A, 6.5 digits: 1e-6)
     "temp_sensor_errors_C": None,    # {setpoint: recorded - true sensor temperature}
     "item_offset_limit_C": 0.0,      # item - chamber sensor per run, uniform +-limit
@@ -246,6 +248,11 @@ def voltmeter_reading(volt_V, stand):
     v = np.asarray(volt_V, dtype=float)
     if stand.get("voltmeter_gain"):
         v = v * (1.0 + stand["voltmeter_gain"])
+    if stand.get("voltmeter_polarity_gain"):
+        v = v * (1.0 + stand["voltmeter_polarity_gain"] * np.sign(v))
+    if stand.get("voltmeter_linearity_V"):
+        # a curve over the range: zero at 0 V, +-L within the 10 V range
+        v = v + stand["voltmeter_linearity_V"] * np.sin(np.pi * v / 10.0)
     if stand.get("voltmeter_offset_V"):
         v = v + stand["voltmeter_offset_V"]
     q = stand.get("voltmeter_resolution_V")
@@ -359,7 +366,6 @@ def _yaml_number(v):
 #: ``stand['stated_calibrations']`` is False: under ``stand``, and under
 #: ``stand.uncertainty`` with the default limits (a ``lot_uncertainty`` states its own).
 STATED_STAND = [
-    "  g_local_uncertainty_m_s2: 2.0e-6",
     "  calibration_certificates:",
     '    - {role: dividing head, id: "ANG-2026-0311", laboratory: "Example angle lab"}',
     '    - {role: heat chamber, id: "TMP-2026-0102", laboratory: "Example thermal lab"}',
@@ -393,7 +399,9 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
         '    - {role: heat chamber, model: TWT-2, serial: "77", calibration_due: 2027-01-15}',
         "    - {role: voltmeter, model: Agilent 34401A, serial: MY41001234, "
         "calibration_due: 2027-05-30}",
-        *(STATED_STAND if stated else []),
+        *([f"  g_local_uncertainty_m_s2: "
+           f"{_yaml_number(stand.get('g_local_uncertainty_m_s2', 2.0e-6))}"]
+          + STATED_STAND if stated else []),
         "  uncertainty:",
     ]
     if stand.get("lot_uncertainty"):

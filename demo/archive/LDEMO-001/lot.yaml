@@ -11,7 +11,7 @@ stand:
     - {role: dividing head, model: OIH-5E, serial: "1187", calibration_due: 2027-03-01}
     - {role: heat chamber, model: TWT-2, serial: "77", calibration_due: 2027-01-15}
     - {role: voltmeter, model: Agilent 34401A, serial: MY41001234, calibration_due: 2027-05-30}
-  g_local_uncertainty_m_s2: 2.0e-6
+  g_local_uncertainty_m_s2: 2.0e-06
   calibration_certificates:
     - {role: dividing head, id: "ANG-2026-0311", laboratory: "Example angle lab"}
     - {role: heat chamber, id: "TMP-2026-0102", laboratory: "Example thermal lab"}
