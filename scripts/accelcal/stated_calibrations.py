@@ -185,37 +185,41 @@ def resolve(meta, cfg, R_ohm, range_term_V):
     su = st.get("uncertainty") or {}
     out = {}
 
-    def pick(name, field, stated, assumed_value, unit_text):
+    def pick(name, field, stated, assumed_value, unit_text, unit=""):
         v = _get(meta, FIELDS[field])
         if v is not None:
-            out[name] = _entry(stated(v), f"{field_text(field)} = {v!r}")
+            shown = (("in the chamber" if v else "outside the chamber") if isinstance(v, bool)
+                     else f"±{v:g} {unit}".rstrip())
+            out[name] = _entry(stated(v), f"{shown} (stated, {field_text(field)})")
         else:
             out[name] = _entry(assumed_value, f"assumed {unit_text} (not stated in lot.yaml: "
                                "laboratory policy, docs/uncertainty.md)", field)
 
     r_rel = float(a["sense_resistor_ppm"]) * 1e-6
     pick("resistor_ohm", "sense_resistor_ohm", float, r_rel * float(R_ohm),
-         f"{a['sense_resistor_ppm']:g} ppm of {float(R_ohm):g} ohm")
+         f"{a['sense_resistor_ppm']:g} ppm of {float(R_ohm):g} ohm", "ohm")
     pick("tempco_per_C", "sense_resistor_tempco_ppm_per_C", lambda v: float(v) * 1e-6,
          float(a["sense_resistor_tempco_ppm_per_C"]) * 1e-6,
-         f"{a['sense_resistor_tempco_ppm_per_C']:g} ppm/degC")
+         f"{a['sense_resistor_tempco_ppm_per_C']:g} ppm/°C", "ppm/°C")
     pick("in_chamber", "sense_resistor_in_chamber", bool, None,
          "unknown whether in the chamber: both the chamber's excursion and the lab air "
          "counted")
     out["lab_temperature_C"] = _entry(lab_C, f"config uncertainty.stated_calibrations."
-                                             f"lab_temperature_C = {lab_C:g} degC")
+                                             f"lab_temperature_C = {lab_C:g} °C")
     pick("g_local_m_s2", "g_local_uncertainty_m_s2", float,
-         float(a["g_local_uncertainty_m_s2"]), f"{a['g_local_uncertainty_m_s2']:g} m/s^2")
+         float(a["g_local_uncertainty_m_s2"]), f"{a['g_local_uncertainty_m_s2']:g} m/s²",
+         "m/s²")
     pick("fixture_rad", "fixture_alignment_rad", float, float(a["fixture_alignment_rad"]),
-         f"{a['fixture_alignment_rad']:g} rad")
+         f"{a['fixture_alignment_rad']:g} rad", "rad")
     pick("item_temperature_C", "item_temperature_C", float, float(a["item_temperature_C"]),
-         f"{a['item_temperature_C']:g} degC")
+         f"{a['item_temperature_C']:g} °C", "°C")
     pick("linearity_V", "voltmeter_linearity_pct_of_range",
          lambda v: float(v) / 100.0 * float(su["voltmeter_range_V"]), float(range_term_V),
-         f"{range_term_V:.3g} V, the stated range term")
+         f"{range_term_V:.3g} V, the stated range term", "% of range")
     certs = st.get("calibration_certificates")
     roles = uncertified_roles(meta)
-    out["certificates"] = _entry(list(certs or []), "stand.calibration_certificates",
+    out["certificates"] = _entry(list(certs or []), "one per equipment role (stated, "
+                                 "stand.calibration_certificates)",
                                  "calibration_certificates" if certs is None or roles
                                  else None)
     if out["certificates"]["assumed"]:

@@ -172,8 +172,8 @@ def evaluate(record, meta, cfg, n_draws=None):
         Validated lot.yaml (``stand.uncertainty``).
     cfg : dict
         Configuration (``uncertainty``: coverage_factor, mc_draws, seed,
-        optional voltmeter_error, g_local_limit_m_s2,
-        sense_resistor_resolution_ohm).
+        optional voltmeter_error, sense_resistor_resolution_ohm,
+        stated_calibrations: the policy for a stated calibration lot.yaml lacks).
     n_draws : int, optional
         Override of ``mc_draws`` (tests).
 
