@@ -151,3 +151,25 @@ def test_small_study_coverage_factor_and_flag_rate(small_study):
         assert 1.9 <= c[k]["mean_k"] <= 2.1, (k, c[k]["mean_k"])
     assert c["k0"]["mean_k"] > 2.0
     assert a["flags"]["temperature_model_lack_of_fit"] <= 4 / 16
+
+
+@pytest.mark.slow
+def test_scenarios_of_stated_calibrations_and_the_bipolar_voltmeter():
+    """Issue 23 scenarios, 6 serials each.  ``stated_missing``: lot.yaml states none of
+    the stated calibrations; every serial is certified under the default policy, flagged
+    ``stand_limit_assumed``, and the assumed limits are conservative (u above the actual
+    errors for every coefficient).  ``bipolar``: a voltmeter whose reading term differs
+    between polarities and that has a non-linearity, both within stated limits; k0, K2,
+    k2, K3 (where these act and do not cancel) are covered."""
+    agg, _ = vs.study(n_main=0, n_flag=6, seed=7, workers=2, quick=True,
+                      scenarios=["stated_missing", "bipolar"])
+    miss, bip = agg["stated_missing"], agg["bipolar"]
+    assert miss["accepted"] == bip["accepted"] == 6
+    assert miss["flags"]["stand_limit_assumed"] == 1.0
+    assert bip["flags"]["stand_limit_assumed"] == 0.0
+    for k in prop.MC_KEYS:
+        c = miss["coefficients"][k]
+        assert c["coverage"] == 1.0 and c["rms_err"] < c["mean_u"], (k, c)
+    for k in ("k0", "K0", "K1", "K2", "k2", "K3", "k3"):
+        c = bip["coefficients"][k]
+        assert c["coverage"] >= 5 / 6 and abs(c["bias_in_u"]) < 2.0, (k, c)
