@@ -5,7 +5,8 @@ The lines are found in the text the test wrote, never taken from the pipeline.
 """
 import pytest
 
-from accelcal import archive, simulate
+from accelcal import simulate
+from accelcal.archive import lot_reader, yaml_reader
 
 R = 1000.02
 
@@ -28,8 +29,8 @@ def line_of(text, needle):
 
 
 def refused(tmp_path, text):
-    with pytest.raises(archive.LotError) as e:
-        archive.load_lot(write(tmp_path, text))
+    with pytest.raises(yaml_reader.LotError) as e:
+        lot_reader.load_lot(write(tmp_path, text))
     return e.value.reasons
 
 
@@ -81,7 +82,7 @@ def test_unknown_key_in_a_serial_entry_rejects_that_serial(tmp_path):
                               "{serial: AL15-00002, sense_resistor_ohm: 1000.02, "
                               "sense_resistor_ohms: 1000.03}")
     d = write(tmp_path, text)
-    meta, error, bad, _ = archive.read_lot(d)
+    meta, error, bad, _ = lot_reader.read_lot(d)
     assert error is None
     (r,) = [r for r in bad["AL15-00002"] if "sense_resistor_ohms" in r["message"]]
     assert r["line"] == line_of(text, "sense_resistor_ohms")
@@ -101,7 +102,7 @@ def test_every_key_the_format_defines_is_accepted(tmp_path):
         "voltmeter_linearity_pct_of_range": 0.0002, "resolution_V": 1.0e-7,
         "distribution": "rectangular"})
     text = text.replace("operator:", "customer: Navigation Ltd\noperator:")
-    meta = archive.load_lot(write(tmp_path, text))
+    meta = lot_reader.load_lot(write(tmp_path, text))
     su = meta["stand"]["uncertainty"]
     assert su["sense_resistor_in_chamber"] is False and su["head_angle_arcsec"] == 2.0
     assert meta["stand"]["calibration_certificates"][2]["role"] == "voltmeter"

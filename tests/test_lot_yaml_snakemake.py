@@ -14,7 +14,8 @@ import jsonschema
 import pytest
 from _contracts import spec_schema_with_additions
 
-from accelcal import certificate, simulate
+from accelcal import simulate
+from accelcal.issuance import cert_pdf
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -58,6 +59,6 @@ def test_new_form_lot_is_certified_with_the_assumed_limit_shown(run):
         assert {"head_angle", "volt_polarity", "volt_linearity", "fixture"} <= keys
         assert "head" not in keys                       # no acceleration setting stated
         assert "resistor_tempco" in {b["key"] for b in budget["betaT1"]["sources"]}
-        text = re.sub(r"\s+", " ", " ".join(certificate.pdf_page_texts(pdf.read_bytes())))
+        text = re.sub(r"\s+", " ", " ".join(cert_pdf.pdf_page_texts(pdf.read_bytes())))
         assert "Limits assumed" in text and "fixture_alignment_rad" in text.replace(" ", "")
         assert "angle setting 2 arcsec per graduation" in text

@@ -19,10 +19,12 @@ from _contracts import spec_schema_with_additions
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from accelcal import archive, certificate, report, results_json, simulate
-from accelcal import stated_calibrations as sc
-from accelcal.runner import json_bytes
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive import lot_reader
+from accelcal.archive import stated_calibrations as sc
+from accelcal.issuance import cert_pdf, cert_render, cert_signing, issued_json, report
+from accelcal.run.job_files import json_bytes
+from accelcal.run.serial import evaluate, measure
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -37,7 +39,7 @@ def measured(tmp_path_factory):
     d = tmp_path_factory.mktemp("variants")
     simulate.write_lot(d, LOT, n_serials=1, seed=7,
                        stand={"launches_s": [300, 300, 600], "ramp": True})
-    meta = archive.load_lot(d / LOT)
+    meta = lot_reader.load_lot(d / LOT)
     rec = measure(d / LOT, meta, meta["serials"][0], CFG)
     assert rec.results["coefficients"]["hT"]["value"] is not None   # hysteresis source on
     return {"meta": meta, "rec": rec, "dir": d}
@@ -106,12 +108,12 @@ def render(measured, text, tmp_path_factory, pdf=False):
     d = tmp_path_factory.mktemp("v") / LOT
     d.mkdir()
     (d / "lot.yaml").write_text(text)
-    meta = archive.load_lot(d)                 # accepted: the schema allows it
+    meta = lot_reader.load_lot(d)                 # accepted: the schema allows it
     ev = evaluate(measured["rec"], meta, CFG, "test", "0" * 64)
-    res = results_json.statement(ev.results, "0" * 64, certificate.signature_record(CFG))
-    res = results_json.with_ids(res, meta["lot"], meta["serials"][0]["serial"], 1, None)
+    res = issued_json.statement(ev.results, "0" * 64, cert_signing.signature_record(CFG))
+    res = issued_json.with_ids(res, meta["lot"], meta["serials"][0]["serial"], 1, None)
     ctx = report.certificate_context(res, ev, meta, CFG)
-    html = certificate.render_certificate(ctx)
+    html = cert_render.render_certificate(ctx)
     out = {"meta": meta, "res": res, "ev": ev, "html": html}
     if pdf:
         out["pdf"] = report.certificate_pdf(res, ev, meta, CFG, json_bytes(res))
@@ -162,7 +164,7 @@ def test_new_head_form_makes_a_pdf(measured, tmp_path_factory):
         "g_local_uncertainty_m_s2": None, "certificates": None, "customer": None}),
         tmp_path_factory, pdf=True)
     check(out)
-    text = re.sub(r"\s+", "", " ".join(certificate.pdf_page_texts(out["pdf"])))
+    text = re.sub(r"\s+", "", " ".join(cert_pdf.pdf_page_texts(out["pdf"])))
     assert "Limitsassumed" in text
     for f in sc.FIELDS:
         assert f in text, f

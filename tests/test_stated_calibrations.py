@@ -15,12 +15,15 @@ import numpy as np
 import pytest
 import yaml
 
-from accelcal import archive, runner, simulate
-from accelcal import budget_sources as bsrc
-from accelcal import propagation as prop
-from accelcal import stated_calibrations as sc
-from accelcal.ingest import InputError
-from accelcal.serial import calibrate, measure
+from accelcal import simulate
+from accelcal.archive import lot_reader
+from accelcal.archive import stated_calibrations as sc
+from accelcal.ingest.csv_tables import InputError
+from accelcal.run import issue_job
+from accelcal.run.serial import calibrate, measure
+from accelcal.uncertainty import budget_sources as bsrc
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -36,10 +39,10 @@ LOT = "LSC-1"
 def base(tmp_path_factory):
     d = tmp_path_factory.mktemp("stated")
     simulate.write_lot(d / "arch", LOT, n_serials=1, seed=23, stand=FAST_STAND)
-    meta = archive.load_lot(d / "arch" / LOT)
+    meta = lot_reader.load_lot(d / "arch" / LOT)
     entry = meta["serials"][0]
     rec = measure(d / "arch" / LOT, meta, entry, CFG)
-    P = prop.Problem(rec.runs, rec.gamma, rec.R_ohm, rec.results["reference_temperature_C"])
+    P = mc_problem.Problem(rec.runs, rec.gamma, rec.R_ohm, rec.results["reference_temperature_C"])
     return {"dir": d, "meta": meta, "entry": entry, "rec": rec, "P": P}
 
 
@@ -64,7 +67,7 @@ def edited(base, name, volts):
                 f[iv] = f"{volts(float(f[iv]), float(f[it])):.8f}"
             out.append(",".join(f))
         p.write_text("\n".join(out) + "\n")
-    meta = archive.load_lot(dst)
+    meta = lot_reader.load_lot(dst)
     return measure(dst, meta, meta["serials"][0], CFG)
 
 
@@ -230,7 +233,7 @@ def test_refuse_policy_names_the_missing_field_with_its_line(base, tmp_path):
     cut = text.replace("    fixture_alignment_rad: 1.0e-4\n", "")
     assert cut != text
     (dst / "lot.yaml").write_text(cut)
-    meta = archive.load_lot(dst)
+    meta = lot_reader.load_lot(dst)
     with pytest.raises(InputError) as e:
         calibrate(dst, meta, meta["serials"][0], cfg)
     (r,) = [r for r in e.value.reasons if "fixture_alignment_rad" in r["message"]]
@@ -239,8 +242,8 @@ def test_refuse_policy_names_the_missing_field_with_its_line(base, tmp_path):
     assert "stand.uncertainty.fixture_alignment_rad is not stated" in r["message"]
     # through the product: rejected.json, no certificate; with policy assume it issues
     out = tmp_path / "results" / LOT
-    runner.run_chunk(dst, out, [meta["serials"][0]["serial"]], cfg, tmp_path / "st.json")
-    runner.lot_summary(dst, out, [tmp_path / "st.json"], cfg)
+    issue_job.run_chunk(dst, out, [meta["serials"][0]["serial"]], cfg, tmp_path / "st.json")
+    issue_job.lot_summary(dst, out, [tmp_path / "st.json"], cfg)
     rej = yaml.safe_load((out / "rejected.json").read_text())
     assert any("fixture_alignment_rad" in x["message"] for x in rej[0]["reasons"])
     assert not list(out.rglob("certificate.pdf"))
