@@ -18,7 +18,17 @@ from accelcal.science import model, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-STAND = {"launches_s": [600, 600, 3 * 3600], "ramp": False}
+STAND = {"launches_s": [600, 600, 3 * 3600], "ramp": False,
+         # the budget the drift sizes below were set against: the stand's stated
+         # calibrations (issue 23) as zero and g_local to 5e-5 m/s^2, as the simulator's
+         # lot.yaml read before it stated them (a larger U would hide the drift flag)
+         "g_local_uncertainty_m_s2": 5e-5,
+         "lot_uncertainty": {"acceleration_setting_g": 2.0e-5, "voltmeter_pct_of_range": 0.003,
+                             "voltmeter_range_V": 10, "temperature_C": 0.1, "level_arcsec": 2,
+                             "sense_resistor_ohm": 0.0, "sense_resistor_tempco_ppm_per_C": 0.0,
+                             "sense_resistor_in_chamber": False, "item_temperature_C": 0.0,
+                             "voltmeter_linearity_pct_of_range": 0.0,
+                             "fixture_alignment_rad": 0.0}}
 
 
 def drifting_cycle(drift_C):

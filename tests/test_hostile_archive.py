@@ -652,7 +652,7 @@ def test_nan_in_any_number_of_lot_yaml_is_refused_never_used(tmp_path):
         for i, key, value in fields:
             ls = text.split("\n")
             ls[i] = ls[i].replace(f"{key}: {value}", f"{key}: {bad}", 1)
-            d = tmp_path / f"{key}{bad}"
+            d = tmp_path / f"{i}-{key}{bad}"   # a key may be on two lines (issue 23)
             d.mkdir()
             (d / "lot.yaml").write_text("\n".join(ls))
             try:
