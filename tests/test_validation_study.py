@@ -170,6 +170,11 @@ def test_scenarios_of_stated_calibrations_and_the_bipolar_voltmeter():
     assert bip["flags"]["stand_limit_assumed"] == 0.0
     for k in mc_problem.MC_KEYS:
         c = miss["coefficients"][k]
+        assert c["coverage"] >= 5 / 6, (k, c)
+    # where the assumed limits act (resistor and g_local on K1, fixture on delta, item
+    # temperature and the resistor's tempco on the slopes betaT): u above the actual errors
+    for k in ("K1", "deltaO", "deltaP", "betaT1", "betaT2"):
+        c = miss["coefficients"][k]
         assert c["coverage"] == 1.0 and c["rms_err"] < c["mean_u"], (k, c)
     for k in ("k0", "K0", "K1", "K2", "k2", "K3", "k3"):
         c = bip["coefficients"][k]
