@@ -112,6 +112,8 @@ EXTENSIONS = {
     "fixture_errors_rad": None,      # {mount: rotation of the item on its fixture}, rad
     "voltmeter_offset_V": 0.0,       # reading = (1 + gain) * true + offset
     "voltmeter_gain": 0.0,
+    "voltmeter_polarity_gain": 0.0,  # + this on positive readings, - on negative (bipolar)
+    "voltmeter_linearity_V": 0.0,    # integral non-linearity L*cos(pi*V/range) (+ offset-free)
     "voltmeter_resolution_V": 0.0,   # readings quantised to this step (34401A, 6.5 digits: 1e-6)
     "temp_sensor_errors_C": None,    # {setpoint: recorded - true sensor temperature}
     "item_offset_limit_C": 0.0,      # item - chamber sensor per run, uniform +-limit
@@ -262,6 +264,11 @@ def voltmeter_reading(volt_V, stand):
     v = np.asarray(volt_V, dtype=float)
     if stand.get("voltmeter_gain"):
         v = v * (1.0 + stand["voltmeter_gain"])
+    if stand.get("voltmeter_polarity_gain"):
+        v = v * (1.0 + stand["voltmeter_polarity_gain"] * np.sign(v))
+    if stand.get("voltmeter_linearity_V"):
+        # a curve over the range: zero at 0 V, +-L within the 10 V range
+        v = v + stand["voltmeter_linearity_V"] * np.sin(np.pi * v / 10.0)
     if stand.get("voltmeter_offset_V"):
         v = v + stand["voltmeter_offset_V"]
     q = stand.get("voltmeter_resolution_V")
@@ -324,13 +331,38 @@ def serial_truth(base_truth, rng, spread=True):
 
 
 def _yaml_number(v):
-    """A number as YAML reads it back as one (PyYAML needs a '.' in 2.0e-05)."""
+    """A number as YAML reads it back as one (PyYAML needs a '.' in 2.0e-05); a truth
+    value or a word as YAML writes it."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v
     t = repr(v)
     return t.replace("e", ".0e") if "e" in t and "." not in t else t
 
 
+#: The demo stand's stated calibrations (archive-format.md, last section), written unless
+#: ``stand['stated_calibrations']`` is False: under ``stand``, and under
+#: ``stand.uncertainty`` with the default limits (a ``lot_uncertainty`` states its own).
+STATED_STAND = [
+    "  calibration_certificates:",
+    '    - {role: dividing head, id: "ANG-2026-0311", laboratory: "Example angle lab"}',
+    '    - {role: heat chamber, id: "TMP-2026-0102", laboratory: "Example thermal lab"}',
+    '    - {role: voltmeter, id: "DKD-K-12345 2026-0117", laboratory: "Example DKD lab"}',
+]
+STATED_UNCERTAINTY = [
+    "    sense_resistor_ohm: 0.02",
+    "    sense_resistor_tempco_ppm_per_C: 3",
+    "    sense_resistor_in_chamber: false",
+    "    voltmeter_linearity_pct_of_range: 0.0002",
+    "    fixture_alignment_rad: 1.0e-4",
+    "    item_temperature_C: 0.3",
+]
+
+
 def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petrenko"):
     """lot.yaml text (archive format v1)."""
+    stated = stand.get("stated_calibrations", True)
     lines = [
         "format_version: 1",
         f"lot: {lot}",
@@ -346,6 +378,9 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
         '    - {role: heat chamber, model: TWT-2, serial: "77", calibration_due: 2027-01-15}',
         "    - {role: voltmeter, model: Agilent 34401A, serial: MY41001234, "
         "calibration_due: 2027-05-30}",
+        *([f"  g_local_uncertainty_m_s2: "
+           f"{_yaml_number(stand.get('g_local_uncertainty_m_s2', 2.0e-6))}"]
+          + STATED_STAND if stated else []),
         "  uncertainty:",
     ]
     if stand.get("lot_uncertainty"):
@@ -357,6 +392,7 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
             "    voltmeter_range_V: 10",
             "    temperature_C: 0.1",
             "    level_arcsec: 2",
+            *(STATED_UNCERTAINTY if stated else []),
         ]
     lines += [
         "serials:",

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 from typing import NamedTuple
 
-from . import safe_fs, yaml_reader
+from . import lot_keys, safe_fs, stated_calibrations, yaml_reader
 from .layout import MAX_NAME_CHARS, SERIAL_RE, serial_name_problem
 from .safe_fs import Refused, list_dir, lstat_kind, refusal
 from .safe_text import show
@@ -146,6 +146,10 @@ def _load_lot(lot_dir):
     for e in sorted(v.iter_errors(meta), key=lambda e: [str(p) for p in e.path]):
         if tuple(e.path) in said:
             continue  # a NaN is not also "greater than the maximum"
+        if e.validator == "additionalProperties":   # each unknown key by name and line
+            bad += [(path, _r(line, msg)) for path, line, msg in lot_keys.unknown_key_reasons(
+                e, lambda q: _line_of(index, q))]
+            continue
         where = "/".join(str(p) for p in e.path) or "top level"
         bad.append((tuple(e.path), _r(_line_of(index, tuple(e.path)), f"lot.yaml: {where}: "
                                       f"{show(e.message, 300)}{_type_hint(e, scalars)}")))
@@ -298,6 +302,34 @@ def equipment_overdue(meta, lot_dir=None):
                           f"{meta['test_date']}; no certificate can be issued until it "
                           "is recalibrated and the serial retested"))
     return out
+
+
+def stated_calibration_refusals(meta, cfg, lot_dir=None):
+    """Reasons to issue no certificate for a missing stated calibration (policy ``refuse``).
+
+    :func:`accelcal.archive.stated_calibrations.refusal_reasons` with each reason
+    on the line of the field's nearest mapping in lot.yaml (read only when there is
+    news).
+
+    Parameters
+    ----------
+    meta : dict
+        Validated lot.yaml.
+    cfg : dict
+        Configuration (``uncertainty.stated_calibrations``).
+    lot_dir : path, optional
+        The lot folder (for the lines).
+
+    Returns
+    -------
+    list of dict
+        rejected.json reasons; [] under the ``assume`` policy or with nothing missing.
+    """
+    if not stated_calibrations.refusal_reasons(meta, cfg):
+        return []
+    text = _lot_text(lot_dir) if lot_dir is not None else None
+    index = {} if text is None else _line_index(text)
+    return stated_calibrations.refusal_reasons(meta, cfg, lambda path: _line_of(index, path))
 
 
 def discover_lots(archive):

@@ -153,7 +153,7 @@ def _line_index(text, scalars=None):
         return out
 
     def walk(node, path):
-        out[path] = node.start_mark.line + 1
+        out.setdefault(path, node.start_mark.line + 1)   # a key's own line, not its value's
         if isinstance(node, yaml.MappingNode):
             for k, v in node.value:
                 kk = k.value

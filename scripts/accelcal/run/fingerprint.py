@@ -181,12 +181,14 @@ def lot_reader_sha256():
     -------
     str
         Hex sha256 over the modules of :mod:`accelcal.archive` and
-        :mod:`accelcal.run.batches` (names and bytes).
+        :mod:`accelcal.run.batches` (names and bytes) and the lot schema
+        (workflow/schemas/lot.schema.yaml: what it accepts changes the plan).
     """
     h = hashlib.sha256()
     pkg = Path(__file__).resolve().parents[1]
     for p in sorted((pkg / "archive").glob("*.py")) + [pkg / "run" / "batches.py"]:
         h.update(p.relative_to(pkg).as_posix().encode() + b"\0" + p.read_bytes())
+    h.update((pkg.parents[1] / "workflow" / "schemas" / "lot.schema.yaml").read_bytes())
     return h.hexdigest()
 
 

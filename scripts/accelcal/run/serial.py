@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..archive import copy_check, lot_reader
+from ..archive import copy_check, lot_reader, stated_calibrations
 from ..ingest.csv_tables import InputError
 from ..issuance import issued_json
 from ..science import (
@@ -142,7 +142,10 @@ def evaluate(record, meta, cfg, version, cfg_sha):
         :func:`accelcal.run.fingerprint.config_sha256` of ``cfg``.
     """
     ub = uncertainty.evaluate(record, meta, cfg)                                  # 7
-    flags = serial_flags.finish_flags(record, ub, cfg)                                # 8
+    flags = serial_flags.finish_flags(record, ub, cfg)                            # 8
+    # made anew like finish_flags' own: an evaluated record is never flagged twice
+    flags = [f for f in flags if f["code"] != "stand_limit_assumed"] \
+        + stated_calibrations.assumed_flags(ub)
     res = results_json.with_uncertainty(record.results, ub, flags)
     record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)
     conf = conformity.judge(res["coefficients"], record, cfg)                     # 9
@@ -177,7 +180,8 @@ def calibrate(lot_dir, meta, serial_entry, cfg, version=None, cfg_sha=None):
     from ..issuance import cert_signing
 
     record = measure(lot_dir, meta, serial_entry, cfg)
-    blocked = lot_reader.equipment_overdue(meta)
+    blocked = lot_reader.equipment_overdue(meta) + lot_reader.stated_calibration_refusals(
+        meta, cfg, lot_dir)
     if blocked:
         raise InputError(blocked)
     record = evaluate(record, meta, cfg,
