@@ -37,6 +37,7 @@ SERIAL_RE = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9._-]{0,%d}\Z" % (MAX_NAME_CHARS 
 #: Names a serial may not have: files and folders the pipeline writes next to the
 #: serials' output folders (results/<lot>/...) or next to the lots (the register).
 RESERVED_NAMES = ("rejected.json", "lot-summary.csv", "lot-summary.html", "lot-summary.log",
+                  "lot-compensation.csv",
                   "register.sqlite", "register.sqlite-journal", "register.sqlite-wal",
                   "register.sqlite-shm", "results.json", "certificate.pdf")
 #: The register's file name at the results root (config register.path default): no lot

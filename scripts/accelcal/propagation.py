@@ -572,7 +572,9 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
     dict
         ``u`` {key: std of the values with all sources}, ``interval`` {key:
         (lo, hi) probabilistically symmetric at p = erf(k/sqrt2)},
-        ``u_source`` {key: {source: std with that source alone}}, ``mean``.
+        ``u_source`` {key: {source: std with that source alone}}, ``mean``,
+        ``covariance`` {"keys": the keys of u in order, "matrix": ndarray
+        (q, q)} (:func:`draws_covariance` of the same draws).
     """
     xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
     # each source's perturbation mapped through the solve once, reused by the sum
@@ -585,7 +587,9 @@ def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
     got = [key for key in keys if key in tot and np.all(np.isfinite(tot[key]))]
     if got:
         V = np.stack([tot[key] for key in got])     # row-wise: the same bits as per key
-        u = np.std(V, axis=1, ddof=1)
+        # u from the diagonal of the draws' covariance (issue 24: sqrt(diag) is u exactly)
+        cov, u = draws_covariance(V)
+        res["covariance"] = {"keys": tuple(got), "matrix": cov}
         mean = np.mean(V, axis=1)
         q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
     for i, key in enumerate(got):
@@ -648,3 +652,30 @@ def expanded_from_draws(P, sources, effs, keys, V, p):
         worst = {key: float(hw[i]) for i, key in enumerate(keys) if Uw[i] > U[i]}
         U = np.maximum(U, Uw)
     return {key: float(U[i]) for i, key in enumerate(keys)}, worst
+
+
+def draws_covariance(V):
+    """Covariance of Monte Carlo draws, with u defined from its diagonal (issue 24).
+
+    Parameters
+    ----------
+    V : ndarray (q, n)
+        n draws of q output quantities (rows), each in its own unit.
+
+    Returns
+    -------
+    (C, u) : ndarray (q, q), ndarray (q,)
+        The sample covariance (ddof = 1) in the products of the rows' units,
+        exactly symmetric (the upper triangle mirrored), and u = sqrt(diag C).
+        The diagonal is stored as u * u, so that ``sqrt(C[i, i]) == u[i]``
+        and ``C[i, i] == u[i] ** 2`` both hold to the last bit (for binary
+        floating point, sqrt(fl(x * x)) == x).
+    """
+    V = np.asarray(V, dtype=float)
+    D = V - V.mean(axis=1, keepdims=True)
+    # einsum (no BLAS): deterministic bits, no thread pool
+    C = np.einsum("in,jn->ij", D, D) / (V.shape[1] - 1)
+    C = np.triu(C) + np.triu(C, 1).T
+    u = np.sqrt(np.diag(C))
+    C[np.diag_indices_from(C)] = u * u
+    return C, u

@@ -449,7 +449,17 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
         "content_sha256": content_sha256 or _csha(res),
         "nav": nav_columns(nav),
         "budget": with_budget_tables(record.budget or {}, c),
+        "navsys": navigation_section(res),
     }
+
+
+def navigation_section(res):
+    """Context of "For the navigation system" (:func:`accelcal.navigation.context`) with
+    its plot as a certificate image row, or None without a compensation block."""
+    from . import navigation
+
+    ns = navigation.context(res)
+    return None if ns is None else {**ns, "plot": plot_images([ns["figure"]])}
 
 
 NAV_CHARS_PER_LINE = 60   # a column of the certificate's block holds 63 characters
@@ -536,7 +546,8 @@ def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256=""):
                                    f"{res['certificate_id']} (results format "
                                    f"{res['format_version']})"})
     assets = {p["name"]: p["data"]
-              for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]}
+              for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]
+              + (ctx["navsys"]["plot"]["images"] if ctx["navsys"] else [])}
     pdf = certificate.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
                                   assets=assets)
     if (res.get("signature") or {}).get("status") == certificate.SIGNED:

@@ -224,8 +224,105 @@ def with_uncertainty(results, ub, flags):
             e = {**e, "U": u["U"], "k": u["k"],
                  **{x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
                     if x in u}}
+            e = _with_u(e, ub["u"].get(key))
         coeffs[key] = e
     return {**results, "coefficients": coeffs, "quality_flags": list(flags)}
+
+
+def _with_u(e, u):
+    """The entry with ``u`` right after a numeric ``U`` (issue 24; U == k * u exactly)."""
+    if e.get("U") is None or u is None:
+        return e
+    out = {}
+    for k, v in e.items():
+        out[k] = v
+        if k == "U":
+            out["u"] = float(u)
+    return out
+
+
+def exact_u(U, k, u=None):
+    """(U, u) with ``k * u == U`` to the last bit.
+
+    ``u`` (default U / k) or a neighbouring double when one satisfies it;
+    otherwise U itself is moved to k * u (at most a few units in its last
+    place: not every double is a product k * u).
+    """
+    u = U / k if u is None else u
+    for cand in (u, U / k):
+        for d in (0, 1, -1, 2, -2):
+            x = cand
+            for _ in range(abs(d)):
+                x = math.nextafter(x, math.inf if d > 0 else -math.inf)
+            if k * x == U:
+                return U, x
+    return k * u, u
+
+
+def consistent_u(ub):
+    """``ub`` (:func:`accelcal.uncertainty.evaluate`) with U == k * u for every coefficient.
+
+    Every numeric U with its k gets its standard uncertainty ``u`` such that the
+    product is exact (:func:`exact_u`); the budget's ``u`` follows.  A new dict.
+    """
+    coeffs, us = dict(ub["coefficients"]), dict(ub["u"])
+    for key, c in ub["coefficients"].items():
+        if c.get("U") is None or not c.get("k"):
+            continue
+        U, u = exact_u(float(c["U"]), float(c["k"]), us.get(key))
+        coeffs[key] = {**c, "U": U}
+        us[key] = u
+    return {**ub, "coefficients": coeffs, "u": us}
+
+
+def compensation(results, ub):
+    """The ``compensation`` block (issue 24; docs/compensation.md), or None.
+
+    Parameters
+    ----------
+    results : dict
+        results.json after :func:`with_uncertainty` (coefficients with ``u``,
+        temperature_models, per_temperature).
+    ub : dict
+        :func:`accelcal.uncertainty.evaluate` result (``covariance``: the
+        Monte Carlo draws' covariance of the coefficients, the same draws as U).
+
+    Returns
+    -------
+    dict or None
+        ``model``, ``reference_temperature_C``, ``temperature_range_C``,
+        ``parameters``, ``units``, ``values``, ``covariance``, ``model_term``,
+        ``hysteresis_in_use``; None without a covariance.
+    """
+    from . import compensate as cp
+
+    cov = ub.get("covariance")
+    if not cov:
+        return None
+    co = results["coefficients"]
+    keys = list(cov["keys"])
+    params = [p for p in cp.PARAMETERS if p in keys and co.get(p, {}).get("value") is not None
+              and co[p].get("u") is not None]
+    idx = [keys.index(p) for p in params]
+    C = np.asarray(cov["matrix"])[np.ix_(idx, idx)]
+    T0 = results["reference_temperature_C"]
+    sps = [r["setpoint_C"] for r in results["per_temperature"]]
+    rng = [float(min(sps)), float(max(sps))]
+    mt = cp.model_terms(co, results.get("temperature_models", {}), T0, rng)
+    hT = co.get("hT") or {}
+    u_h = cp.hysteresis_in_use(co)
+    return {
+        "model": cp.MODEL_TEXT, "reference_temperature_C": T0, "temperature_range_C": rng,
+        "acceleration_limit_g": cp.A_LIMIT_G,
+        "parameters": params, "units": [COEFF_UNITS[p] for p in params],
+        "values": [co[p]["value"] for p in params],
+        "covariance": [[float(x) for x in row] for row in C],
+        "model_term": [float(mt[p]) for p in params],
+        "hysteresis_in_use": {
+            "u_g": u_h, "hT_g": hT.get("value"), "u_hT_g": hT.get("u"),
+            "basis": "bias anywhere within +-hT/2 of the loop's centre (branch unknown in "
+                     "use): rectangular, u^2 = (hT^2 + u(hT)^2) / 12"},
+    }
 
 
 def budget_record(ub, coeffs):
@@ -260,7 +357,9 @@ def evaluated(results, ub, conformity, conformity_statement, prov):
     """The statement without certificate id: ``results`` (from :func:`with_uncertainty`)
     plus uncertainty_budget, conformity, conformity_statement and provenance, in JSON
     types (:func:`clean`)."""
+    comp = compensation(results, ub)
     return clean({**results, "uncertainty_budget": budget_record(ub, results["coefficients"]),
+                  **({"compensation": comp} if comp else {}),
                   "conformity": conformity, "conformity_statement": conformity_statement,
                   "provenance": prov})
 

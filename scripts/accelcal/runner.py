@@ -25,7 +25,7 @@ import time
 import traceback
 from pathlib import Path
 
-from . import archive, fingerprint, results_json
+from . import archive, fingerprint, lot_compensation, results_json
 from .ingest import InputError
 
 
@@ -305,6 +305,8 @@ def process_one(lot_dir, out_dir, meta, serial_entry, cfg, version, cfg_sha, reg
                                               "betaT1", "betaT2", "lambdaT1", "lambdaT2",
                                               "k0L", "k1") if k in c},
             "notes": list(out.notes),
+            # lot-compensation.csv (issue 24), written by the issue job
+            "compensation": lot_compensation.status_block(issued.get("compensation")),
             "issue": {"action": action, "lot": lot, "content_sha256": content_sha,
                       "pdf_sha256": hashlib.sha256(pdf).hexdigest(),
                       "issue_date": report.issue_date(meta, cfg),
@@ -639,8 +641,10 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
 
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     atomic_write = write_if_changed  # unchanged summaries keep their mtime
-    paths = [out_dir / n for n in ("rejected.json", "lot-summary.csv", "lot-summary.html")]
+    paths = [out_dir / n for n in ("rejected.json", "lot-summary.csv", "lot-summary.html",
+                                   lot_compensation.FILE_NAME)]
     if lot_error is not None:
+        atomic_write(out_dir / lot_compensation.FILE_NAME, lot_compensation.csv_bytes([]))
         rej = [{"serial": "(whole lot)", "reasons": lot_error}]
         atomic_write(out_dir / "rejected.json", json_bytes(rej))
         atomic_write(out_dir / "lot-summary.csv", b"serial,status,reason\n(whole lot),rejected,"
@@ -680,6 +684,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
                    + ["; ".join(f"{r['file'] or ''}:{r['line'] or ''} {r['message']}"
                                 for r in st.get("reasons", []))])
     atomic_write(out_dir / "lot-summary.csv", buf.getvalue().encode())
+    atomic_write(out_dir / lot_compensation.FILE_NAME, lot_compensation.csv_bytes(rows))
     ctx = {"lot": meta["lot"], "meta": meta, "rows": rows, "rejected": rejected,
            "warnings": warnings, "keys": keys, "units": units, "lot_error": None}
     atomic_write(out_dir / "lot-summary.html", report.summary_html(ctx, cfg).encode())

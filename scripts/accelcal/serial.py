@@ -96,7 +96,8 @@ def evaluate(record, meta, cfg, version, cfg_sha):
     :func:`accelcal.uncertainty.evaluate` result.  Raises
     :class:`~accelcal.ingest.InputError` for a run whose drift exceeds U.
     """
-    ub = uncertainty.evaluate(record, meta, cfg)                                  # 7
+    # U == k * u exactly for every coefficient (issue 24: results.json ``u``)
+    ub = results_json.consistent_u(uncertainty.evaluate(record, meta, cfg))       # 7
     flags = pipeline.finish_flags(record, ub, cfg)                                # 8
     res = results_json.with_uncertainty(record.results, ub, flags)
     record = dataclasses.replace(record, quality_flags=tuple(flags), budget=ub, results=res)

@@ -212,6 +212,8 @@ def evaluate(record, meta, cfg, n_draws=None):
     result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
               "seed": seed, "coverage_probability": coverage_probability(k),
               "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
+    # the draws' covariance of the MC keys (issue 24: results.json compensation block)
+    result["covariance"] = mc.get("covariance")
     result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
     result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
     for key in MC_KEYS:

@@ -1,0 +1,162 @@
+"""Validation of the compensation (issue 24): compensated a_i against the truth.
+
+Simulates independent serials (``accelcal.simulate``: hysteresis acting on the
+tumble runs, curved temperature response, cross-axis terms, the validation
+study's stand errors), runs the science in-process (measure -> evaluate, the
+results.json ``compensation`` block) and, at random points of the tested
+domain, compares :func:`accelcal.compensate.compensate` with the true
+acceleration: the fraction of points within 2u of the truth, and the median 2u
+beside the ideal U(k0) (+) 2 u(hysteresis in use).  docs/validation-study.md,
+"The compensation".
+
+    .venv/bin/python scripts/compensation_study.py --serials 40 --points 2000
+
+Points: a static attitude in 1 g (a random direction, |a| = g_local/g_n, so
+a_i, a_p, a_o all vary), a temperature uniform over the tested range and the
+bias's state in the hysteresis loop uniform in [-1, 1] (``--two-point``: on a
+branch, +-1).  The true current is the simulator's model with every term
+(curvature, cross-axis quadratics, the loop) at that point.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from accelcal import archive, simulate
+from accelcal import compensate as cp
+from accelcal.ingest import InputError
+from accelcal.serial import evaluate, measure
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Scenarios: name -> (truth extensions, stand extensions).
+SCENARIOS = {
+    "main": ({"cross": True, "betaT_curv_ppm_per_degC2": 0.005,
+              "lambdaT_curv_g_per_degC2": 2e-9},
+             {"setpoints_C": [-40, -10, 20, 50, 80], "hysteresis_in_runs": True}),
+    "three": ({"betaT_curv_ppm_per_degC2": 0.005, "lambdaT_curv_g_per_degC2": 2e-9},
+              {"hysteresis_in_runs": True}),
+}
+
+
+def draw_truth(scenario, rng):
+    """Truth extensions of one serial (cross-axis terms drawn as the validation study)."""
+    tr = {k: v for k, v in SCENARIOS[scenario][0].items() if k != "cross"}
+    if SCENARIOS[scenario][0].get("cross"):
+        for k, s in (("Kpp_g_per_g2", 30e-6), ("Kipp_g_per_g3", 20e-6),
+                     ("Koo_g_per_g2", 30e-6), ("Kioo_g_per_g3", 20e-6)):
+            tr[k] = float(rng.normal(0, s))
+    return tr
+
+
+def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
+    """The simulator's output current (mA) at a general attitude, every term on."""
+    T0 = stand["reference_temperature_C"]
+    out = np.empty_like(a_i)
+    for i in range(a_i.size):   # coefficients_at is scalar in T
+        oa = simulate.coefficients_at(truth, float(T_C[i]), T0, "OA")
+        pa = simulate.coefficients_at(truth, float(T_C[i]), T0, "PA")
+        a, p, o = a_i[i], a_p[i], a_o[i]
+        y = oa["K0"] + oa["K1"] * a + oa["K2"] * a * a + oa["K3"] * a ** 3
+        y += oa["M"] * p + pa["M"] * o + oa["MiP"] * a * p
+        y += oa.get("Kcc", 0.0) * p * p + oa.get("Kicc", 0.0) * a * p * p
+        y += pa.get("Kcc", 0.0) * o * o + pa.get("Kicc", 0.0) * a * o * o
+        y += 0.5 * truth["hT_g"] * state[i] * oa["K1"]     # the loop, as in the runs
+        out[i] = y
+    return out
+
+
+def run_case(args):
+    """One serial: simulate, calibrate, compensate random points; small dict."""
+    scenario, i, seed, n_points, two_point = args
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    rng = np.random.default_rng([seed, 24])
+    truth_ext = draw_truth(scenario, rng)
+    stand = {"launches_s": [300, 300, 300, 1800], **SCENARIOS[scenario][1]}
+    work = Path(tempfile.mkdtemp(prefix="accelcal-comp-"))
+    try:
+        truths = simulate.write_lot(work, "LCMP", 1, seed=seed, truth=truth_ext, stand=stand,
+                                    serial_prefix=f"C{scenario[:2].upper()}{i:04d}-")
+        tr = next(iter(truths.values()))
+        meta = archive.load_lot(work / "LCMP")
+        try:
+            rec = measure(work / "LCMP", meta, meta["serials"][0], cfg)
+            res = evaluate(rec, meta, cfg, "study", "0" * 64).results
+        except InputError as e:
+            return {"i": i, "rejected": [r["message"] for r in e.reasons]}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    st = {**simulate.EXTENSIONS, **simulate.DEFAULT_STAND, **stand}
+    gamma = st["g_local_m_s2"] / simulate.G_N_M_S2
+    comp = res["compensation"]
+    v = rng.normal(size=(n_points, 3))
+    v *= gamma / np.linalg.norm(v, axis=1, keepdims=True)
+    T = rng.uniform(*comp["temperature_range_C"], n_points)
+    state = (rng.choice([-1.0, 1.0], n_points) if two_point
+             else rng.uniform(-1.0, 1.0, n_points))
+    current = true_current(tr, st, v[:, 0], v[:, 1], v[:, 2], T, state)
+    a, u = cp.compensate(res, current, T, v[:, 1], v[:, 2])
+    err = a - v[:, 0]
+    k0 = res["coefficients"]["k0"]
+    ideal = math.hypot(k0["U"], 2.0 * comp["hysteresis_in_use"]["u_g"])
+    return {"i": i, "z": (err / u).tolist(), "two_u": (2 * u).tolist(), "ideal": ideal,
+            "U_k0": k0["U"], "u_h": comp["hysteresis_in_use"]["u_g"]}
+
+
+def summarise(rows):
+    """Coverage within 2u, median 2u and the ideal, over every point of every serial."""
+    ok = [r for r in rows if "z" in r]
+    z = np.concatenate([r["z"] for r in ok])
+    two_u = np.concatenate([r["two_u"] for r in ok])
+    per = [float(np.mean(np.abs(r["z"]) <= 2.0)) for r in ok]
+    return {"serials": len(ok), "rejected": len(rows) - len(ok), "points": int(z.size),
+            "coverage_2u": float(np.mean(np.abs(z) <= 2.0)),
+            "coverage_2u_serial_min": float(min(per)), "coverage_2u_serial_max": float(max(per)),
+            "mean_z": float(np.mean(z)), "sd_z": float(np.std(z)),
+            "median_2u_ug": float(np.median(two_u) * 1e6),
+            "median_ideal_ug": float(np.median([r["ideal"] for r in ok]) * 1e6),
+            "median_U_k0_ug": float(np.median([r["U_k0"] for r in ok]) * 1e6),
+            "median_2u_hyst_ug": float(np.median([2 * r["u_h"] for r in ok]) * 1e6)}
+
+
+def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False):
+    """Run the study; returns the summary and the per-serial rows."""
+    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point) for i in range(n_serials)]
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, 2)) as pool:
+            rows = pool.map(run_case, tasks, chunksize=2)
+    else:
+        rows = [run_case(t) for t in tasks]
+    return summarise(rows), rows
+
+
+def main(argv=None):
+    """Command line (module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="main", choices=sorted(SCENARIOS))
+    ap.add_argument("--serials", type=int, default=40)
+    ap.add_argument("--points", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=2424)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--two-point", action="store_true",
+                    help="bias on a branch of the loop (+-hT/2), not anywhere within it")
+    a = ap.parse_args(argv)
+    t = time.time()
+    summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point)
+    summary.update(scenario=a.scenario, two_point=a.two_point, seed=a.seed,
+                   wall_s=round(time.time() - t, 1))
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()
