@@ -37,24 +37,34 @@ from accelcal.serial import evaluate, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Scenarios: name -> (truth extensions, stand extensions).
+
+def _validation_study():
+    """scripts/validation_study.py as a module (its scenarios and stand-error draws)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "validation_study", Path(__file__).resolve().parent / "validation_study.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+#: Scenarios: name -> (validation-study scenario, truth changes, stand changes).  "main" is
+#: the validation study's main scenario (five setpoints, cross-axis terms, mild curvature,
+#: hysteresis in the runs, drift and lag, a 34401A, stand errors drawn within the lot.yaml
+#: limits); "no_hysteresis" the same without any hysteresis (no ramp, none in the runs,
+#: none in use): the covariance propagation alone against the truth.
 SCENARIOS = {
-    "main": ({"cross": True, "betaT_curv_ppm_per_degC2": 0.005,
-              "lambdaT_curv_g_per_degC2": 2e-9},
-             {"setpoints_C": [-40, -10, 20, 50, 80], "hysteresis_in_runs": True}),
-    "three": ({"betaT_curv_ppm_per_degC2": 0.005, "lambdaT_curv_g_per_degC2": 2e-9},
-              {"hysteresis_in_runs": True}),
+    "main": ("main", {}, {}),
+    "no_hysteresis": ("main", {"hT_g": 0.0}, {"ramp": False, "hysteresis_in_runs": False}),
 }
 
 
-def draw_truth(scenario, rng):
-    """Truth extensions of one serial (cross-axis terms drawn as the validation study)."""
-    tr = {k: v for k, v in SCENARIOS[scenario][0].items() if k != "cross"}
-    if SCENARIOS[scenario][0].get("cross"):
-        for k, s in (("Kpp_g_per_g2", 30e-6), ("Kipp_g_per_g3", 20e-6),
-                     ("Koo_g_per_g2", 30e-6), ("Kioo_g_per_g3", 20e-6)):
-            tr[k] = float(rng.normal(0, s))
-    return tr
+def draw_case(scenario, seed, quick=False):
+    """Truth extensions and stand of one serial (the validation study's draws)."""
+    base, tr_change, st_change = SCENARIOS[scenario]
+    truth, stand = _validation_study().draw_case(base, seed, quick)
+    return {**truth, **tr_change}, {**stand, **st_change}
 
 
 def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
@@ -76,11 +86,10 @@ def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
 
 def run_case(args):
     """One serial: simulate, calibrate, compensate random points; small dict."""
-    scenario, i, seed, n_points, two_point = args
+    scenario, i, seed, n_points, two_point, quick = args
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     rng = np.random.default_rng([seed, 24])
-    truth_ext = draw_truth(scenario, rng)
-    stand = {"launches_s": [300, 300, 300, 1800], **SCENARIOS[scenario][1]}
+    truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-comp-"))
     try:
         truths = simulate.write_lot(work, "LCMP", 1, seed=seed, truth=truth_ext, stand=stand,
@@ -103,12 +112,16 @@ def run_case(args):
     state = (rng.choice([-1.0, 1.0], n_points) if two_point
              else rng.uniform(-1.0, 1.0, n_points))
     current = true_current(tr, st, v[:, 0], v[:, 1], v[:, 2], T, state)
-    a, u = cp.compensate(res, current, T, v[:, 1], v[:, 2])
+    u_h = comp["hysteresis_in_use"]["u_g"]
+    if u_h is None:                        # no ramp: the truth has no hysteresis either
+        u_h = 0.0
+        assert tr["hT_g"] == 0.0
+    a, u = cp.compensate(res, current, T, v[:, 1], v[:, 2], hysteresis_u_g=u_h)
     err = a - v[:, 0]
     k0 = res["coefficients"]["k0"]
-    ideal = math.hypot(k0["U"], 2.0 * comp["hysteresis_in_use"]["u_g"])
+    ideal = math.hypot(k0["U"], 2.0 * u_h)
     return {"i": i, "z": (err / u).tolist(), "two_u": (2 * u).tolist(), "ideal": ideal,
-            "U_k0": k0["U"], "u_h": comp["hysteresis_in_use"]["u_g"]}
+            "U_k0": k0["U"], "u_h": u_h}
 
 
 def summarise(rows):
@@ -127,9 +140,11 @@ def summarise(rows):
             "median_2u_hyst_ug": float(np.median([2 * r["u_h"] for r in ok]) * 1e6)}
 
 
-def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False):
+def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False,
+          quick=False):
     """Run the study; returns the summary and the per-serial rows."""
-    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point) for i in range(n_serials)]
+    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point, quick)
+             for i in range(n_serials)]
     if workers > 1:
         import multiprocessing as mp
 
@@ -148,11 +163,13 @@ def main(argv=None):
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=2424)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
     ap.add_argument("--two-point", action="store_true",
                     help="bias on a branch of the loop (+-hT/2), not anywhere within it")
     a = ap.parse_args(argv)
     t = time.time()
-    summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point)
+    summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point,
+                       a.quick)
     summary.update(scenario=a.scenario, two_point=a.two_point, seed=a.seed,
                    wall_s=round(time.time() - t, 1))
     print(json.dumps(summary, indent=1))

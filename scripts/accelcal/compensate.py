@@ -153,10 +153,17 @@ def load(results):
             f"results.json of {results.get('serial', '?')} (software version {version}) "
             f"has no 'compensation' block: it is written by accelcal {WRITTEN_SINCE} and "
             f"later; re-issue the certificate with that version")
-    if comp.get("hysteresis_in_use", {}).get("u_g") is None:
-        raise CompensationError("compensation.hysteresis_in_use.u_g is null (hT was not "
-                                "measured): the bias in use has no stated uncertainty")
     return comp
+
+
+def _hysteresis_u(comp, override):
+    """u (g) of the hysteresis in use: the caller's statement, else the block's."""
+    u = comp.get("hysteresis_in_use", {}).get("u_g") if override is None else override
+    if u is None:
+        raise CompensationError(
+            "compensation.hysteresis_in_use.u_g is null (hT was not measured): state the "
+            "bias hysteresis in use with hysteresis_u_g= (--hysteresis-u-g)")
+    return float(u)
 
 
 def _theta(comp):
@@ -302,7 +309,8 @@ def _refuse(comp, t_out, a_out, T, a_i, a_p, a_o):
 
 
 def compensate(results, current_mA, temperature_C, a_p_g=0.0, a_o_g=0.0,
-               current_resolution_mA=0.0, extrapolate=False, flags=False):
+               current_resolution_mA=0.0, extrapolate=False, flags=False,
+               hysteresis_u_g=None):
     """Acceleration along IA and its standard uncertainty from current and temperature.
 
     Parameters
@@ -323,6 +331,10 @@ def compensate(results, current_mA, temperature_C, a_p_g=0.0, a_o_g=0.0,
         +-1.2 g instead of refusing them.
     flags : bool, optional
         Also return the per-point flag codes (:func:`flag_codes`).
+    hysteresis_u_g : float, optional
+        Standard uncertainty (g) of the bias from the hysteresis in use, in
+        place of ``compensation.hysteresis_in_use.u_g`` (required when that is
+        null: hT not measured).
 
     Returns
     -------
@@ -338,6 +350,7 @@ def compensate(results, current_mA, temperature_C, a_p_g=0.0, a_o_g=0.0,
         domain (without ``extrapolate``).
     """
     comp = load(results)
+    u_h = _hysteresis_u(comp, hysteresis_u_g)
     th, C, mt = _theta(comp)
     args = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in
                                  (current_mA, temperature_C, a_p_g, a_o_g)))
@@ -357,7 +370,6 @@ def compensate(results, current_mA, temperature_C, a_p_g=0.0, a_o_g=0.0,
         M = np.einsum("mp,pn->mn", A, jacobian(th, I[sl], dT[sl], a[sl], a_p[sl], a_o[sl],
                                                s1[sl]))     # no BLAS: no thread pool
         var[sl] = np.einsum("ij,ij->j", M, M)
-    u_h = comp["hysteresis_in_use"]["u_g"]
     u_I = float(current_resolution_mA) / math.sqrt(12.0) / s1   # g at the output
     u = np.sqrt(var + u_h * u_h + u_I * u_I) / np.abs(b)
     out = (a.reshape(shape), u.reshape(shape))
@@ -404,12 +416,15 @@ def main(argv=None):
                     help="resolution of the current readings, mA (default 0)")
     ap.add_argument("--extrapolate", action="store_true",
                     help="compute points outside the tested range, flagged")
+    ap.add_argument("--hysteresis-u-g", type=float, default=None,
+                    help="u of the bias hysteresis in use, g (default: results.json's)")
     a = ap.parse_args(argv)
     try:
         header, rows, arr = read_points(a.points_csv)
         ai, u, codes = compensate(a.results_json, arr["current_mA"], arr["temperature_C"],
                                   arr.get("a_p_g", 0.0), arr.get("a_o_g", 0.0),
-                                  a.current_resolution_mA, a.extrapolate, flags=True)
+                                  a.current_resolution_mA, a.extrapolate, flags=True,
+                                  hysteresis_u_g=a.hysteresis_u_g)
     except CompensationError as e:
         msg = str(e)
         if e.index is not None:

@@ -44,22 +44,26 @@ def correlation_rows(comp):
     names = [SYMBOLS[p] for p in comp["parameters"]]
     rows = []
     for i, n in enumerate(names):
-        cells = ["–" if not math.isfinite(R[i, j]) else f"{100 * R[i, j]:.0f}"
-                 for j in range(i + 1)]
+        cells = ["–" if not math.isfinite(R[i, j]) else f"{round(100 * R[i, j]) + 0:d}"
+                 for j in range(i + 1)]      # + 0: no "-0"
         rows.append([n] + cells + [""] * (len(names) - i - 1))
     return [[""] + names], rows, "l" + "r" * len(names)
 
 
 def u_curves(res, n=61):
-    """T (degC) and U = 2 u of the compensated a_i (g) at each of :data:`PLOT_G`."""
+    """T (degC) and U = 2 u of the compensated a_i (g) at each of :data:`PLOT_G`.
+
+    Without a measured hT the hysteresis in use is left out (the text says so).
+    """
     comp = res["compensation"]
+    u_h = comp["hysteresis_in_use"]["u_g"] or 0.0
     lo, hi = comp["temperature_range_C"]
     T = np.linspace(lo, hi, n)
     T = np.union1d(T, [comp["reference_temperature_C"]])   # the hinge's corner
     out = {}
     for g in PLOT_G:
         current = cp.current(res, np.full_like(T, g), T)
-        _, u = cp.compensate(res, current, T)
+        _, u = cp.compensate(res, current, T, hysteresis_u_g=u_h)
         out[g] = COVERAGE_K * u
     return T, out
 
@@ -79,7 +83,7 @@ def u_plot(res, lettering="html"):
 def context(res):
     """Template context of the section, or None when results.json has no compensation."""
     comp = res.get("compensation")
-    if not comp or comp.get("hysteresis_in_use", {}).get("u_g") is None:
+    if not comp:
         return None
     head, rows, align = correlation_rows(comp)
     u_h = comp["hysteresis_in_use"]["u_g"]
@@ -87,5 +91,5 @@ def context(res):
     return {"equation": EQUATION, "T0": comp["reference_temperature_C"],
             "range": comp["temperature_range_C"], "limit_g": comp["acceleration_limit_g"],
             "corr_head": head, "corr_rows": rows, "corr_align": align,
-            "u_hyst_ug": f"{u_h * 1e6:.3g}", "n_params": len(comp["parameters"]),
+            "u_hyst_ug": None if u_h is None else f"{u_h * 1e6:.3g}", "n_params": len(comp["parameters"]),
             "model_terms": ", ".join(s for s, _ in nz), "figure": u_plot(res)}
