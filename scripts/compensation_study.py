@@ -120,8 +120,10 @@ def run_case(args):
     err = a - v[:, 0]
     k0 = res["coefficients"]["k0"]
     ideal = math.hypot(k0["U"], 2.0 * u_h)
+    # where the ideal applies: near T0 (within 5 degC) and near 0 g on IA
+    near = (np.abs(T - comp["reference_temperature_C"]) < 5.0) & (np.abs(v[:, 0]) < 0.3)
     return {"i": i, "z": (err / u).tolist(), "two_u": (2 * u).tolist(), "ideal": ideal,
-            "U_k0": k0["U"], "u_h": u_h}
+            "two_u_near": (2 * u[near]).tolist(), "U_k0": k0["U"], "u_h": u_h}
 
 
 def summarise(rows):
@@ -135,6 +137,8 @@ def summarise(rows):
             "coverage_2u_serial_min": float(min(per)), "coverage_2u_serial_max": float(max(per)),
             "mean_z": float(np.mean(z)), "sd_z": float(np.std(z)),
             "median_2u_ug": float(np.median(two_u) * 1e6),
+            "median_2u_near_T0_0g_ug": float(np.median(np.concatenate(
+                [r["two_u_near"] for r in ok])) * 1e6),
             "median_ideal_ug": float(np.median([r["ideal"] for r in ok]) * 1e6),
             "median_U_k0_ug": float(np.median([r["U_k0"] for r in ok]) * 1e6),
             "median_2u_hyst_ug": float(np.median([2 * r["u_h"] for r in ok]) * 1e6)}

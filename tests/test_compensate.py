@@ -311,3 +311,31 @@ def test_lot_compensation_csv_holds_every_parameter_and_the_upper_triangle(seria
     assert rows[0]["K1_mA_per_g"] and rows[1]["deltaP_rad"] == ""
     assert rows[1]["cov_k0_gammaPT2"] == "" and rows[1]["cov_k0_K1"] != ""
     assert float(rows[0]["u_hysteresis_in_use_g"]) == comp["hysteresis_in_use"]["u_g"]
+
+
+# ------------------------------------------------------------------ the certificate
+def test_certificate_section_for_the_navigation_system(serial):
+    from accelcal import certificate, navigation, report
+
+    res = {**serial["ev"].results, "certificate_id": "CAL/LCMP/AL15-00001/R1", "revision": 1,
+           "supersedes": None}
+    ctx = report.certificate_context(res, serial["ev"], serial["meta"], CFG_FAST)
+    html = certificate.render_certificate(ctx)
+    sec = html[html.index("9 For the navigation system"):html.index("Coefficient block.")]
+    assert navigation.EQUATION in sec and "tested range -40.0 … 80.0 °C" in sec
+    # the correlation table: every parameter, the diagonal 100, the lower triangle only
+    R = navigation.correlation(res["compensation"])
+    head, rows, _ = navigation.correlation_rows(res["compensation"])
+    assert head[0][1:] == [navigation.SYMBOLS[p] for p in cp.PARAMETERS]
+    for i, r in enumerate(rows):
+        assert r[i + 1] == "100" and all(c == "" for c in r[i + 2:])
+        assert [int(c) for c in r[1:i + 2]] == [round(100 * x) for x in R[i, :i + 1]]
+        assert navigation.SYMBOLS[cp.PARAMETERS[i]] in sec
+    assert len(ctx["navsys"]["plot"]["images"]) == 1 and ctx["navsys"]["plot"]["images"][0][
+        "src"] in sec
+    # the plot's curves: U = 2u at +1, 0, -1 g from the compensation itself
+    T, U = navigation.u_curves(res)
+    assert T[0] == -40.0 and T[-1] == 80.0 and 20.0 in T
+    for g in (1.0, 0.0, -1.0):
+        I = cp.current(res, g, T)
+        assert np.array_equal(U[g], 2 * cp.compensate(res, I, T)[1])

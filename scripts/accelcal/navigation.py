@@ -91,5 +91,6 @@ def context(res):
     return {"equation": EQUATION, "T0": comp["reference_temperature_C"],
             "range": comp["temperature_range_C"], "limit_g": comp["acceleration_limit_g"],
             "corr_head": head, "corr_rows": rows, "corr_align": align,
-            "u_hyst_ug": None if u_h is None else f"{u_h * 1e6:.3g}", "n_params": len(comp["parameters"]),
+            "u_hyst_ug": None if u_h is None else f"{u_h * 1e6:.3g}",
+            "n_params": len(comp["parameters"]),
             "model_terms": ", ".join(s for s, _ in nz), "figure": u_plot(res)}

@@ -1,0 +1,48 @@
+"""The compensation validated, not asserted (issue 24): the small version of
+scripts/compensation_study.py (docs/validation-study.md, "The compensation").
+
+Independent simulated serials (the validation study's draws: cross-axis terms, mild
+curvature, drift and lag, stand errors within the lot.yaml limits), calibrated by the real
+pipeline; at random attitudes in 1 g and temperatures in the tested range the compensated
+a_i is compared with the simulator's truth.
+"""
+import numpy as np
+import pytest
+from _scripts import load_script
+
+study = load_script("compensation_study")
+
+
+def _z(rows):
+    assert all("z" in r for r in rows), [r.get("rejected") for r in rows]
+    return np.concatenate([r["z"] for r in rows]), np.concatenate([r["two_u"] for r in rows])
+
+
+def test_without_hysteresis_the_covariance_alone_covers_the_truth():
+    """No hysteresis anywhere: u must match the actual errors (neither small nor inflated)."""
+    rows = [study.run_case(("no_hysteresis", i, 7100 + i, 1500, False, True)) for i in range(2)]
+    z, two_u = _z(rows)
+    cover = np.mean(np.abs(z) <= 2.0)
+    assert 0.85 <= cover <= 1.0
+    assert 0.6 <= np.std(z) <= 1.4              # u is the scale of the errors
+    assert abs(np.mean(z)) < 0.6
+    assert np.all(two_u > 0)
+
+
+def test_with_hysteresis_in_the_runs_and_in_use_not_inflated():
+    rows = [study.run_case(("main", 0, 7200, 1500, False, True))]
+    z, two_u = _z(rows)
+    r = rows[0]
+    assert np.mean(np.abs(z) <= 2.0) >= 0.8
+    # the median 2u beside the ideal U(k0) (+) 2 u(hysteresis in use): not inflated
+    assert np.median(two_u) <= 1.3 * r["ideal"]
+    assert r["u_h"] > 0
+
+
+@pytest.mark.slow
+def test_coverage_over_more_serials():
+    summary, rows = study.study("no_hysteresis", n_serials=10, n_points=1000, seed=77,
+                                workers=1, quick=True)
+    assert summary["rejected"] == 0
+    assert 0.92 <= summary["coverage_2u"] <= 0.98
+    assert 0.8 <= summary["sd_z"] <= 1.2
