@@ -50,7 +50,7 @@ def correlation_rows(comp):
     return [[""] + names], rows, "l" + "r" * len(names)
 
 
-def u_curves(res, n=61):
+def u_curves(res, n=25):
     """T (degC) and U = 2 u of the compensated a_i (g) at each of :data:`PLOT_G`.
 
     Without a measured hT the hysteresis in use is left out (the text says so).
@@ -75,8 +75,7 @@ def u_plot(res, lettering="html"):
     series = [{"x": T, "y": U[g] * 1e6, "style": "line", "color": colors[g],
                "dash": g < 0, "label": f"aᵢ = {g:+.0f} g" if g else "aᵢ = 0 g"}
               for g in PLOT_G]
-    return plots.svg_plot(series, "temperature T, °C", "U(aᵢ), µg (k = 2)",
-                          "compensated acceleration: expanded uncertainty", ymin=0.0,
+    return plots.svg_plot(series, "temperature T, °C", "U(aᵢ), µg (k = 2)", ymin=0.0,
                           lettering=lettering)
 
 
