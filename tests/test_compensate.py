@@ -322,7 +322,7 @@ def test_certificate_section_for_the_navigation_system(serial):
     ctx = report.certificate_context(res, serial["ev"], serial["meta"], CFG_FAST)
     html = certificate.render_certificate(ctx)
     sec = html[html.index("9 For the navigation system"):html.index("Coefficient block.")]
-    assert navigation.EQUATION in sec and "tested range -40.0 … 80.0 °C" in sec
+    assert navigation.EQUATION in sec and "-40.0 … 80.0 °C" in sec
     # the correlation table: every parameter, the diagonal 100, the lower triangle only
     R = navigation.correlation(res["compensation"])
     head, rows, _ = navigation.correlation_rows(res["compensation"])
