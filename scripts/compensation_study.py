@@ -30,10 +30,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from accelcal import archive, simulate
 from accelcal import compensate as cp
-from accelcal.ingest import InputError
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive import lot_reader
+from accelcal.ingest.csv_tables import InputError
+from accelcal.run.serial import evaluate, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,7 +96,7 @@ def run_case(args):
         truths = simulate.write_lot(work, "LCMP", 1, seed=seed, truth=truth_ext, stand=stand,
                                     serial_prefix=f"C{scenario[:2].upper()}{i:04d}-")
         tr = next(iter(truths.values()))
-        meta = archive.load_lot(work / "LCMP")
+        meta = lot_reader.load_lot(work / "LCMP")
         try:
             rec = measure(work / "LCMP", meta, meta["serials"][0], cfg)
             res = evaluate(rec, meta, cfg, "study", "0" * 64).results

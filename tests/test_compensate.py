@@ -16,11 +16,14 @@ import pytest
 import yaml
 from _contracts import spec_schema
 
-from accelcal import archive, lot_compensation, simulate
 from accelcal import compensate as cp
-from accelcal import propagation as prop
-from accelcal.budget_sources import build_sources, stand_inputs
-from accelcal.serial import evaluate, measure
+from accelcal import simulate
+from accelcal.archive import lot_reader
+from accelcal.issuance import lot_compensation
+from accelcal.run.serial import evaluate, measure
+from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import propagation as prop
+from accelcal.uncertainty.budget_sources import build_sources, stand_inputs
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
 CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
@@ -32,7 +35,7 @@ STAND = {"launches_s": [300, 300, 300, 1800]}    # the ramp stays: hT is measure
 def serial(tmp_path_factory):
     d = tmp_path_factory.mktemp("comp")
     truths = simulate.write_lot(d, "LCMP", n_serials=1, seed=5, stand=STAND)
-    meta = archive.load_lot(d / "LCMP")
+    meta = lot_reader.load_lot(d / "LCMP")
     rec = measure(d / "LCMP", meta, meta["serials"][0], CFG_FAST)
     ev = evaluate(rec, meta, CFG_FAST, "test", "0" * 64)
     res = json.loads(json.dumps({**ev.results, "certificate_id": "TEST-1"}))
@@ -55,7 +58,7 @@ def test_u_beside_every_numeric_U_and_U_is_k_times_u_exactly(serial):
 
 
 def test_exact_u_moves_U_only_where_no_double_is_a_product():
-    from accelcal.results_json import exact_u
+    from accelcal.science.results_json import exact_u
 
     rng = np.random.default_rng(3)
     moved = 0
@@ -111,7 +114,7 @@ def test_covariance_is_that_of_the_draws_that_make_u():
 
 def test_monte_carlo_covariance_equals_the_empirical_one_of_its_draws(serial):
     rec = serial["rec"]
-    P = prop.Problem(rec.runs, rec.gamma, rec.R_ohm, 20.0)
+    P = mc_problem.Problem(rec.runs, rec.gamma, rec.R_ohm, 20.0)
     inp = stand_inputs(serial["meta"], CFG, rec.R_ohm,
                        rec.results["coefficients"]["hT"]["value"])
     sources = build_sources(P, inp)
@@ -315,12 +318,12 @@ def test_lot_compensation_csv_holds_every_parameter_and_the_upper_triangle(seria
 
 # ------------------------------------------------------------------ the certificate
 def test_certificate_section_for_the_navigation_system(serial):
-    from accelcal import certificate, navigation, report
+    from accelcal.issuance import cert_render, navigation, report
 
     res = {**serial["ev"].results, "certificate_id": "CAL/LCMP/AL15-00001/R1", "revision": 1,
            "supersedes": None}
     ctx = report.certificate_context(res, serial["ev"], serial["meta"], CFG_FAST)
-    html = certificate.render_certificate(ctx)
+    html = cert_render.render_certificate(ctx)
     sec = html[html.index("9 For the navigation system"):html.index("Coefficient block.")]
     assert navigation.EQUATION in sec and "-40.0 … 80.0 °C" in sec
     # the correlation table: every parameter, the diagonal 100, the lower triangle only
