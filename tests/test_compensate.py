@@ -97,7 +97,7 @@ def test_compensation_block_is_the_coefficients_and_their_covariance(serial):
     hT = co["hT"]
     assert c["hysteresis_in_use"]["hT_g"] == hT["value"]
     assert c["hysteresis_in_use"]["u_g"] == pytest.approx(
-        math.sqrt((hT["value"] ** 2 + hT["u"] ** 2) / 12))
+        math.sqrt((hT["value"] ** 2 + hT["u"] ** 2) / 4))
     jsonschema.validate(res, spec_schema("results.schema.json"))
 
 

@@ -30,10 +30,11 @@ def test_without_hysteresis_the_covariance_alone_covers_the_truth():
 
 
 def test_with_hysteresis_in_the_runs_and_in_use_not_inflated():
-    rows = [study.run_case(("main", 0, 7200, 1500, False, True))]
+    """The bias on a branch of the loop at the points (the two-point hysteresis in use)."""
+    rows = [study.run_case(("main", 0, 7200, 1500, True, True))]
     z, two_u = _z(rows)
     r = rows[0]
-    assert np.mean(np.abs(z) <= 2.0) >= 0.8
+    assert np.mean(np.abs(z) <= 2.0) >= 0.85
     # the median 2u beside the ideal U(k0) (+) 2 u(hysteresis in use): not inflated
     assert np.median(two_u) <= 1.3 * r["ideal"]
     assert r["u_h"] > 0

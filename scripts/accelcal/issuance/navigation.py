@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from markupsafe import Markup
 
 from ..science import compensation as cp
 from . import plots
@@ -21,9 +22,11 @@ SYMBOLS = {"k0": "k₀", "K1": "K₁", "k2": "k₂", "k3": "k₃", "deltaO": "δ
            "betaT2": "βT2", "gammaOT1": "γOT1", "gammaOT2": "γOT2", "gammaPT1": "γPT1",
            "gammaPT2": "γPT2"}
 
-#: The equation as printed (the same model as ``compensation.model``).
-EQUATION = ("I = K₁(1 + βT·ΔT·10⁻⁶)·[k₀ + λT·ΔT + aᵢ + k₂aᵢ² + k₃aᵢ³ + (δO + γOT·ΔT)·aₚ"
-            " + (δP + γPT·ΔT)·aₒ + δiP·aᵢaₚ]")
+#: The equation as printed (the same model as ``compensation.model``; a<sub>i</sub>: the
+#: bundled fonts have no subscript i, templates/fonts).
+EQUATION = Markup("I = K₁(1 + βT·ΔT·10⁻⁶)·[k₀ + λT·ΔT + a<sub>i</sub> + k₂a<sub>i</sub>² + "
+                  "k₃a<sub>i</sub>³ + (δO + γOT·ΔT)·aₚ + (δP + γPT·ΔT)·aₒ + "
+                  "δiP·a<sub>i</sub>aₚ]")
 
 #: Accelerations (g) of the plot's curves.
 PLOT_G = (1.0, 0.0, -1.0)
@@ -73,9 +76,9 @@ def u_plot(res, lettering="html"):
     T, U = u_curves(res)
     colors = {1.0: "#c0392b", 0.0: "#1f4e79", -1.0: "#2e7d32"}
     series = [{"x": T, "y": U[g] * 1e6, "style": "line", "color": colors[g],
-               "dash": g < 0, "label": f"aᵢ = {g:+.0f} g" if g else "aᵢ = 0 g"}
+               "dash": g < 0, "label": f"a_i = {g:+.0f} g" if g else "a_i = 0 g"}
               for g in PLOT_G]
-    return plots.svg_plot(series, "temperature T, °C", "U(aᵢ), µg (k = 2)", ymin=0.0,
+    return plots.svg_plot(series, "temperature T, °C", "U(a_i), µg (k = 2)", ymin=0.0,
                           lettering=lettering)
 
 

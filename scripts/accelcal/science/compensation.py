@@ -113,9 +113,12 @@ def hysteresis_in_use(coefficients):
     """Standard uncertainty (g) of the bias from the hysteresis in use, or None.
 
     The navigation system does not know on which branch of the temperature
-    hysteresis loop (full width hT) the bias is: it lies anywhere within
-    +-hT/2 of the loop's centre, which the calibration estimates.  Rectangular
-    with an uncertain half-width (hT/2 with u(hT)/2): u^2 = (hT^2 + u(hT)^2) / 12.
+    hysteresis loop (full width hT) the bias is: after a temperature change of
+    more than the loop's width it sits on one of them, +-hT/2 from the loop's
+    centre, which the calibration estimates.  Two-point (the largest variance of
+    any distribution within +-hT/2, as the budget's hysteresis source of the
+    runs), with the half-width's own uncertainty u(hT)/2:
+    u^2 = (hT^2 + u(hT)^2) / 4.
     Read from results.json ``coefficients.hT`` (value and ``u``, or U/k).
     """
     e = coefficients.get("hT") or {}
@@ -125,7 +128,7 @@ def hysteresis_in_use(coefficients):
     u = e.get("u")
     if u is None and e.get("U") is not None and e.get("k"):
         u = e["U"] / e["k"]
-    return math.sqrt((hT * hT + (u or 0.0) ** 2) / 12.0)
+    return math.sqrt((hT * hT + (u or 0.0) ** 2) / 4.0)
 
 
 # ------------------------------------------------------------------ navigation side

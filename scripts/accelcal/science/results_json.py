@@ -320,8 +320,8 @@ def compensation(results, ub):
         "model_term": [float(mt[p]) for p in params],
         "hysteresis_in_use": {
             "u_g": u_h, "hT_g": hT.get("value"), "u_hT_g": hT.get("u"),
-            "basis": "bias anywhere within +-hT/2 of the loop's centre (branch unknown in "
-                     "use): rectangular, u^2 = (hT^2 + u(hT)^2) / 12"},
+            "basis": "bias on a branch of the loop, +-hT/2 from its centre (which branch is "
+                     "unknown in use): two-point, u^2 = (hT^2 + u(hT)^2) / 4"},
     }
 
 
