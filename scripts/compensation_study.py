@@ -62,14 +62,47 @@ SCENARIOS = {
 
 
 def draw_case(scenario, seed, quick=False):
-    """Truth extensions and stand of one serial (the validation study's draws)."""
+    """Truth extensions and stand of one serial (the validation study's draws).
+
+    Parameters
+    ----------
+    scenario : str
+        A key of :data:`SCENARIOS`.
+    seed : int
+    quick : bool
+        The validation study's short long launch (tests).
+
+    Returns
+    -------
+    (truth, stand) : dict, dict
+        For :func:`accelcal.simulate.write_lot`.
+    """
     base, tr_change, st_change = SCENARIOS[scenario]
     truth, stand = _validation_study().draw_case(base, seed, quick)
     return {**truth, **tr_change}, {**stand, **st_change}
 
 
 def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
-    """The simulator's output current (mA) at a general attitude, every term on."""
+    """The simulator's output current at a general attitude, every term on.
+
+    Parameters
+    ----------
+    truth : dict
+        Simulator truth of the serial.
+    stand : dict
+        The stand (``reference_temperature_C``).
+    a_i, a_p, a_o : ndarray (N,)
+        Accelerations along IA, PA, OA, g.
+    T_C : ndarray (N,)
+        Temperature, degC.
+    state : ndarray (N,)
+        State in the hysteresis loop, -1 .. 1 (bias state * hT/2).
+
+    Returns
+    -------
+    ndarray (N,)
+        Current, mA.
+    """
     T0 = stand["reference_temperature_C"]
     out = np.empty_like(a_i)
     for i in range(a_i.size):   # coefficients_at is scalar in T
@@ -86,7 +119,18 @@ def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
 
 
 def run_case(args):
-    """One serial: simulate, calibrate, compensate random points; small dict."""
+    """One serial: simulate, calibrate, compensate random points.
+
+    Parameters
+    ----------
+    args : tuple
+        (scenario, index, seed, points, two_point, quick).
+
+    Returns
+    -------
+    dict
+        z = error/u and 2u per point, the ideal, U(k0), u_h; or ``rejected``.
+    """
     scenario, i, seed, n_points, two_point, quick = args
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
     rng = np.random.default_rng([seed, 24])
@@ -128,7 +172,18 @@ def run_case(args):
 
 
 def summarise(rows):
-    """Coverage within 2u, median 2u and the ideal, over every point of every serial."""
+    """Coverage within 2u, the z statistics, median 2u and the ideal.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`run_case` results.
+
+    Returns
+    -------
+    dict
+        Figures over every point of every serial (µg where named _ug).
+    """
     ok = [r for r in rows if "z" in r]
     z = np.concatenate([r["z"] for r in ok])
     two_u = np.concatenate([r["two_u"] for r in ok])
@@ -147,7 +202,20 @@ def summarise(rows):
 
 def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False,
           quick=False):
-    """Run the study; returns the summary and the per-serial rows."""
+    """Run the study.
+
+    Parameters
+    ----------
+    scenario : str
+    n_serials, n_points, seed, workers : int
+    two_point : bool
+        Bias on a branch of the loop at the points (else uniform in it).
+    quick : bool
+
+    Returns
+    -------
+    (summary, rows) : dict, list of dict
+    """
     tasks = [(scenario, i, seed * 1009 + i, n_points, two_point, quick)
              for i in range(n_serials)]
     if workers > 1:
@@ -161,7 +229,18 @@ def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, tw
 
 
 def main(argv=None):
-    """Command line (module docstring)."""
+    """Command line (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    None
+        Prints the summary as JSON.
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="main", choices=sorted(SCENARIOS))
     ap.add_argument("--serials", type=int, default=40)

@@ -37,7 +37,18 @@ from accelcal.science.compensation import (  # noqa: F401  (the public names)
 
 # ------------------------------------------------------------------ command line
 def read_points(path):
-    """Rows of POINTS_CSV: (header, rows of text, arrays); errors name file and line."""
+    """Rows of POINTS_CSV, checked; errors name the file and line.
+
+    Parameters
+    ----------
+    path : str or path
+        CSV with a header: ``current_mA,temperature_C[,a_p_g,a_o_g]``.
+
+    Returns
+    -------
+    (header, rows, arrays) : list of str, list of (line, list of str), dict
+        The header, each data row with its 1-based line, and {column: ndarray}.
+    """
     with open(path, newline="") as f:
         rd = csv.reader(f)
         header = [h.strip() for h in next(rd, [])]
@@ -66,7 +77,18 @@ def read_points(path):
 
 
 def main(argv=None):
-    """Command line (module docstring); returns the exit status."""
+    """Command line (module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0, or 2 for a refused input (the message names file and line).
+    """
     ap = argparse.ArgumentParser(prog="python -m accelcal.compensate",
                                  description="a_i (g) and u(a_i) from current and temperature")
     ap.add_argument("results_json")

@@ -31,12 +31,28 @@ FILE_NAME = "lot-compensation.csv"
 
 
 def unit_name(key):
-    """``key`` with its unit, as lot-summary.csv names columns (``betaT1_ppm_per_degC``)."""
+    """``key`` with its unit, as lot-summary.csv names columns.
+
+    Parameters
+    ----------
+    key : str
+        A coefficient key.
+
+    Returns
+    -------
+    str
+        e.g. ``betaT1_ppm_per_degC``.
+    """
     return f"{key}_{COEFF_UNITS[key].replace('/', '_per_').replace('^', '')}"
 
 
 def header():
-    """The column names (every lot the same)."""
+    """The column names (every lot the same).
+
+    Returns
+    -------
+    list of str
+    """
     P = PARAMETERS
     return (["serial", "certificate_id", "revision", "reference_temperature_C", "T_min_C",
              "T_max_C", "acceleration_limit_g", "u_hysteresis_in_use_g"]
@@ -45,7 +61,18 @@ def header():
 
 
 def status_block(comp):
-    """What a serial's status carries for this file: its ``compensation`` without text."""
+    """What a serial's status carries for this file.
+
+    Parameters
+    ----------
+    comp : dict or None
+        results.json ``compensation``.
+
+    Returns
+    -------
+    dict or None
+        The block's numbers without its texts, ``u_hysteresis_in_use_g`` flat.
+    """
     if not comp:
         return None
     keep = ("reference_temperature_C", "temperature_range_C", "acceleration_limit_g",
@@ -55,7 +82,18 @@ def status_block(comp):
 
 
 def row(st):
-    """One CSV row from a certified serial's status (``compensation``: :func:`status_block`)."""
+    """One CSV row of a certified serial.
+
+    Parameters
+    ----------
+    st : dict
+        The serial's status (``compensation``: :func:`status_block`).
+
+    Returns
+    -------
+    list of str
+        In :func:`header` order; empty cells for absent parameters.
+    """
     c = st["compensation"]
     idx = {p: i for i, p in enumerate(c["parameters"])}
 
@@ -78,7 +116,17 @@ def row(st):
 
 
 def csv_bytes(rows):
-    """lot-compensation.csv of the statuses ``rows`` (lot.yaml order): certified ones only."""
+    """lot-compensation.csv of a lot.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The serials' statuses in lot.yaml order (only certified ones are written).
+
+    Returns
+    -------
+    bytes
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header())

@@ -34,7 +34,18 @@ COVERAGE_K = 2.0
 
 
 def correlation(comp):
-    """Correlation matrix of ``compensation.covariance`` (ndarray, NaN where u = 0)."""
+    """Correlation matrix of ``compensation.covariance``.
+
+    Parameters
+    ----------
+    comp : dict
+        results.json ``compensation``.
+
+    Returns
+    -------
+    ndarray (p, p)
+        NaN where a parameter's u is 0.
+    """
     C = np.asarray(comp["covariance"], dtype=float)
     s = np.sqrt(np.diag(C))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -42,7 +53,18 @@ def correlation(comp):
 
 
 def correlation_rows(comp):
-    """Header and rows of the lower-triangle correlation table, in percent."""
+    """The lower-triangle correlation table, in percent.
+
+    Parameters
+    ----------
+    comp : dict
+        results.json ``compensation``.
+
+    Returns
+    -------
+    (header, rows, align)
+        For :func:`accelcal.issuance.cert_render.text_table`.
+    """
     R = correlation(comp)
     names = [SYMBOLS[p] for p in comp["parameters"]]
     rows = []
@@ -54,9 +76,21 @@ def correlation_rows(comp):
 
 
 def u_curves(res, n=25):
-    """T (degC) and U = 2 u of the compensated a_i (g) at each of :data:`PLOT_G`.
+    """U = 2u of the compensated a_i at each of :data:`PLOT_G` over the tested range.
 
     Without a measured hT the hysteresis in use is left out (the text says so).
+
+    Parameters
+    ----------
+    res : dict
+        results.json (with ``compensation``).
+    n : int, optional
+        Temperatures over the range (T0 is added).
+
+    Returns
+    -------
+    (T, U) : ndarray, {g: ndarray}
+        Temperatures (degC) and U in g per acceleration (g).
     """
     comp = res["compensation"]
     u_h = comp["hysteresis_in_use"]["u_g"] or 0.0
@@ -72,7 +106,19 @@ def u_curves(res, n=25):
 
 
 def u_plot(res, lettering="html"):
-    """The plot of U(a_i) over the tested range (:func:`accelcal.plots.svg_plot`)."""
+    """The plot of U(a_i) over the tested range.
+
+    Parameters
+    ----------
+    res : dict
+        results.json (with ``compensation``).
+    lettering : {"html", "svg"}
+        As :func:`accelcal.issuance.plots.svg_plot`.
+
+    Returns
+    -------
+    accelcal.issuance.plots.Figure or str
+    """
     T, U = u_curves(res)
     colors = {1.0: "#c0392b", 0.0: "#1f4e79", -1.0: "#2e7d32"}
     series = [{"x": T, "y": U[g] * 1e6, "style": "line", "color": colors[g],
@@ -83,7 +129,19 @@ def u_plot(res, lettering="html"):
 
 
 def context(res):
-    """Template context of the section, or None when results.json has no compensation."""
+    """Template context of the section.
+
+    Parameters
+    ----------
+    res : dict
+        results.json.
+
+    Returns
+    -------
+    dict or None
+        Equation, range, correlation table, hysteresis text and the figure;
+        None when results.json has no compensation block.
+    """
     comp = res.get("compensation")
     if not comp:
         return None

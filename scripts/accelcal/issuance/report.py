@@ -456,8 +456,19 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
 
 
 def navigation_section(res):
-    """Context of "For the navigation system" (:func:`accelcal.issuance.navigation.context`) with
-    its plot as a certificate image row, or None without a compensation block."""
+    """Context of "For the navigation system" with its plot as a certificate image row.
+
+    Parameters
+    ----------
+    res : dict
+        results.json.
+
+    Returns
+    -------
+    dict or None
+        :func:`accelcal.issuance.navigation.context` with ``plot``
+        (:func:`plot_images`); None without a compensation block.
+    """
     from . import navigation
 
     ns = navigation.context(res)

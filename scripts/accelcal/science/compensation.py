@@ -110,7 +110,7 @@ def model_terms(coefficients, temperature_models, T0_C, range_C):
 
 
 def hysteresis_in_use(coefficients):
-    """Standard uncertainty (g) of the bias from the hysteresis in use, or None.
+    """Standard uncertainty (g) of the bias from the hysteresis in use.
 
     The navigation system does not know on which branch of the temperature
     hysteresis loop (full width hT) the bias is: after a temperature change of
@@ -119,7 +119,16 @@ def hysteresis_in_use(coefficients):
     any distribution within +-hT/2, as the budget's hysteresis source of the
     runs), with the half-width's own uncertainty u(hT)/2:
     u^2 = (hT^2 + u(hT)^2) / 4.
-    Read from results.json ``coefficients.hT`` (value and ``u``, or U/k).
+
+    Parameters
+    ----------
+    coefficients : dict
+        results.json ``coefficients`` (``hT``: value and ``u``, or U and k), g.
+
+    Returns
+    -------
+    float or None
+        u in g; None when hT was not measured.
     """
     e = coefficients.get("hT") or {}
     hT = e.get("value")
@@ -133,7 +142,17 @@ def hysteresis_in_use(coefficients):
 
 # ------------------------------------------------------------------ navigation side
 def load(results):
-    """The compensation block of ``results`` (a dict or a results.json path), checked.
+    """The compensation block of ``results``, checked.
+
+    Parameters
+    ----------
+    results : dict or path
+        results.json as a dict, or its path.
+
+    Returns
+    -------
+    dict
+        results.json ``compensation``.
 
     Raises
     ------
@@ -180,10 +199,22 @@ def _side(x, dT):
 
 
 def current(results, a_i_g, temperature_C, a_p_g=0.0, a_o_g=0.0):
-    """The model's output current (mA) at the given accelerations and temperature.
+    """The model's output current at the given accelerations and temperature.
 
     The forward model of ``compensation`` (:data:`MODEL_TEXT`), the inverse of
-    :func:`compensate`; ``results`` a dict or a results.json path.
+    :func:`compensate`.
+
+    Parameters
+    ----------
+    results : dict or path
+        results.json (with ``compensation``).
+    a_i_g, temperature_C, a_p_g, a_o_g : array_like
+        Accelerations along IA, PA, OA (g) and temperature (degC).
+
+    Returns
+    -------
+    ndarray
+        Output current, mA.
     """
     comp = load(results)
     th = _theta(comp)[0]
@@ -206,9 +237,19 @@ def _terms(th, dT, a_p, a_o):
 
 
 def invert(th, current_mA, dT, a_p, a_o):
-    """a_i (g) solving the model for the current, by Newton on arrays.
+    """a_i solving the model for the current, by Newton's method on arrays.
 
-    Returns (a_i, b, s1): b = dF/da_i (dimensionless), s1 = K1(T) in mA/g.
+    Parameters
+    ----------
+    th : ndarray (p,)
+        Parameter values in :data:`PARAMETERS` order (0 where absent).
+    current_mA, dT, a_p, a_o : ndarray (N,)
+        Current (mA), T - T0 (degC), cross inputs (g).
+
+    Returns
+    -------
+    (a_i, b, s1) : ndarray (N,) each
+        a_i in g, b = dF/da_i (dimensionless), s1 = K1(T) in mA/g.
     """
     P = dict(zip(PARAMETERS, th))
     s1, c0, lin = _terms(th, dT, a_p, a_o)
@@ -226,9 +267,19 @@ def invert(th, current_mA, dT, a_p, a_o):
 
 
 def jacobian(th, current_mA, dT, a_i, a_p, a_o, s1):
-    """dF/dtheta (p, N) of F = model(a_i)/K1(T) - I/K1(T), g per parameter unit.
+    """dF/dtheta of F = model(a_i)/K1(T) - I/K1(T).
 
-    Rows in :data:`PARAMETERS` order, points last (contiguous rows).
+    Parameters
+    ----------
+    th : ndarray (p,)
+        Parameter values in :data:`PARAMETERS` order.
+    current_mA, dT, a_i, a_p, a_o, s1 : ndarray (N,)
+        Current (mA), T - T0 (degC), accelerations (g), K1(T) (mA/g).
+
+    Returns
+    -------
+    ndarray (p, N)
+        g per parameter unit; rows in :data:`PARAMETERS` order, points last.
     """
     P = dict(zip(PARAMETERS, th))
     up, dn = np.maximum(dT, 0.0), np.minimum(dT, 0.0)
@@ -270,7 +321,20 @@ BLOCK = 1 << 14
 
 
 def outside(comp, temperature_C, a_i, a_p, a_o):
-    """Masks of the points outside the tested temperature range, and beyond +-1.2 g."""
+    """Masks of the points outside the tested domain.
+
+    Parameters
+    ----------
+    comp : dict
+        results.json ``compensation``.
+    temperature_C, a_i, a_p, a_o : ndarray (N,)
+        Temperature (degC) and accelerations (g).
+
+    Returns
+    -------
+    (t_out, a_out) : ndarray of bool (N,) each
+        Outside the tested temperature range; beyond +-1.2 g on an axis.
+    """
     lo, hi = comp["temperature_range_C"]
     T = np.asarray(temperature_C, dtype=float)
     t_out = ~((T >= lo) & (T <= hi))
@@ -280,7 +344,17 @@ def outside(comp, temperature_C, a_i, a_p, a_o):
 
 
 def flag_codes(t_out, a_out):
-    """Per point, the flag codes (``;``-separated, "" inside the tested domain)."""
+    """Per point, the flag codes (``;``-separated, "" inside the tested domain).
+
+    Parameters
+    ----------
+    t_out, a_out : ndarray of bool (N,)
+        :func:`outside`.
+
+    Returns
+    -------
+    ndarray of str (N,)
+    """
     t_out, a_out = np.atleast_1d(t_out), np.atleast_1d(a_out)
     codes = np.full(t_out.shape, "", dtype=object)
     for i in np.flatnonzero(t_out | a_out):

@@ -247,6 +247,19 @@ def exact_u(U, k, u=None):
     ``u`` (default U / k) or a neighbouring double when one satisfies it;
     otherwise U itself is moved to k * u (at most a few units in its last
     place: not every double is a product k * u).
+
+    Parameters
+    ----------
+    U : float
+        Expanded uncertainty, the coefficient's unit.
+    k : float
+        Coverage factor.
+    u : float, optional
+        Standard uncertainty as evaluated.
+
+    Returns
+    -------
+    (U, u) : float, float
     """
     u = U / k if u is None else u
     for cand in (u, U / k):
@@ -260,10 +273,20 @@ def exact_u(U, k, u=None):
 
 
 def consistent_u(ub):
-    """``ub`` (:func:`accelcal.uncertainty.evaluate`) with U == k * u for every coefficient.
+    """``ub`` with U == k * u for every coefficient (a new dict).
 
     Every numeric U with its k gets its standard uncertainty ``u`` such that the
-    product is exact (:func:`exact_u`); the budget's ``u`` follows.  A new dict.
+    product is exact (:func:`exact_u`); the budget's ``u`` follows.
+
+    Parameters
+    ----------
+    ub : dict
+        :func:`accelcal.uncertainty.evaluation.evaluate` result.
+
+    Returns
+    -------
+    dict
+        ``ub`` with ``coefficients[key]["U"]`` and ``u[key]`` consistent.
     """
     coeffs, us = dict(ub["coefficients"]), dict(ub["u"])
     for key, c in ub["coefficients"].items():
