@@ -166,7 +166,7 @@ def test_flags_of_other_codes_are_kept_and_ordered_last(steady):
 
 
 def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
-    """Six drift flags are printed once each, in words, without a fifth page."""
+    """Six drift flags are printed once each, in words, without a page of their own."""
     from accelcal.issuance import cert_pdf, report
 
     meta, _, _, out = drift1
@@ -184,4 +184,5 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
         for sp in (-40, 20, 80):
             assert f"run tumble/{m}/T{sp:+d}: 2." in text
     assert text.count("item lagging the sensor by 120 s") == 1
-    assert len(pages) == 4
+    # the demo's pages: 4, and 1 more for "For the navigation system" (issue 24)
+    assert len(pages) == 5
