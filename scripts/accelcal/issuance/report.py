@@ -459,7 +459,28 @@ def certificate_context(res, record, meta, cfg, content_sha256=""):
         "content_sha256": content_sha256 or _csha(res),
         "nav": nav_block.nav_columns(nav),
         "budget": with_budget_tables(record.budget or {}, c),
+        "navsys": navigation_section(res),
     }
+
+
+def navigation_section(res):
+    """Context of "For the navigation system" with its plot as a certificate image row.
+
+    Parameters
+    ----------
+    res : dict
+        results.json.
+
+    Returns
+    -------
+    dict or None
+        :func:`accelcal.issuance.navigation.context` with ``plot``
+        (:func:`accelcal.issuance.cert_plots.plot_images`); None without a compensation block.
+    """
+    from . import navigation
+
+    ns = navigation.context(res)
+    return None if ns is None else {**ns, "plot": cert_plots.plot_images([ns["figure"]])}
 
 
 def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256="", dcc_bytes=None):
@@ -506,7 +527,8 @@ def certificate_pdf(res, record, meta, cfg, results_bytes, content_sha256="", dc
     if dcc_bytes is not None:
         att.append(cert_render.dcc_attachment(dcc_bytes, res["certificate_id"]))
     assets = {p["name"]: p["data"]
-              for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]}
+              for p in ctx["temp_plots"]["images"] + ctx["stab_plots"]["images"]
+              + (ctx["navsys"]["plot"]["images"] if ctx["navsys"] else [])}
     pdf = cert_render.html_to_pdf(html, attachments=att, date=ctx["issue_date"],
                                   assets=assets)
     if (res.get("signature") or {}).get("status") == cert_pdf.SIGNED:

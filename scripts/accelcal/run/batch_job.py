@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ..archive import copy_check, safe_fs
 from ..ingest.csv_tables import InputError
-from ..issuance import issued_json
+from ..issuance import issued_json, lot_compensation
 from ..science import results_json
 from . import fingerprint
 from .job_files import SoftwareFault, atomic_write, atomic_write_all, json_bytes
@@ -207,7 +207,10 @@ def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue)
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
             **summary_values(c),
-            "notes": list(notes), "issue": issue}
+            "notes": list(notes),
+            # lot-compensation.csv (issue 24), written by the issue job
+            "compensation": lot_compensation.status_block(issued.get("compensation")),
+            "issue": issue}
 
 
 _GC_FROZEN = False

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from ..archive import layout, lot_reader, safe_fs
+from ..issuance import lot_compensation
 from ..science import results_json
 from . import fingerprint, stamps
 from .batch_job import SUMMARY_KEYS, run_batch
@@ -333,8 +334,10 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
 
     lot_dir, out_dir = Path(lot_dir), Path(out_dir)
     atomic_write = write_if_changed  # unchanged summaries keep their mtime
-    paths = [out_dir / n for n in ("rejected.json", "lot-summary.csv", "lot-summary.html")]
+    paths = [out_dir / n for n in ("rejected.json", "lot-summary.csv", "lot-summary.html",
+                                   lot_compensation.FILE_NAME)]
     if lot_error is not None:
+        atomic_write(out_dir / lot_compensation.FILE_NAME, lot_compensation.csv_bytes([]))
         rej = [{"serial": "(whole lot)", "reasons": lot_error}]
         atomic_write(out_dir / "rejected.json", json_bytes(rej))
         atomic_write(out_dir / "lot-summary.csv", b"serial,status,reason\n(whole lot),rejected,"
@@ -373,6 +376,7 @@ def write_lot_summary(lot_dir, out_dir, meta, statuses, warnings, cfg, lot_error
                    + ["; ".join(f"{r['file'] or ''}:{r['line'] or ''} {r['message']}"
                                 for r in st.get("reasons", []))])
     atomic_write(out_dir / "lot-summary.csv", buf.getvalue().encode())
+    atomic_write(out_dir / lot_compensation.FILE_NAME, lot_compensation.csv_bytes(rows))
     ctx = {"lot": meta["lot"], "meta": meta, "rows": rows, "rejected": rejected,
            "warnings": warnings, "keys": keys, "units": units, "lot_error": None}
     atomic_write(out_dir / "lot-summary.html", summary_page.summary_html(ctx, cfg).encode())

@@ -141,7 +141,8 @@ def evaluate(record, meta, cfg, version, cfg_sha):
     cfg_sha : str
         :func:`accelcal.run.fingerprint.config_sha256` of ``cfg``.
     """
-    ub = uncertainty.evaluate(record, meta, cfg)                                  # 7
+    # U == k * u exactly for every coefficient (issue 24: results.json ``u``)
+    ub = results_json.consistent_u(uncertainty.evaluate(record, meta, cfg))       # 7
     flags = serial_flags.finish_flags(record, ub, cfg)                            # 8
     # made anew like finish_flags' own: an evaluated record is never flagged twice
     flags = [f for f in flags if f["code"] != "stand_limit_assumed"] \
