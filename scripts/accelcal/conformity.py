@@ -16,6 +16,12 @@ Decision rule (``decision_rule.name``):
     value lies inside the limit by at least w, "fail" when it lies outside
     by more than w, "inconclusive" otherwise.  A characteristic without U is
     "inconclusive" (the rule cannot be applied without an uncertainty).
+
+Where a limit applies is configured per limit (``applies``, issue 23): ``T0``
+(the default: values at T0, slopes over their side of T0, random components at
+T0) or ``range``: the value is judged at every tested temperature with U at
+that temperature (:func:`over_range`), the worst verdict counts.  Each entry
+states it (``applies``, ``conditions``).
 ``simple``
     w = 0 (simple acceptance, shared risk): "pass" inside or on the limit,
     "fail" outside.
@@ -278,6 +284,9 @@ def judge(coeffs, record, cfg):
             item["verdict"] = decide_interval(ivv, lo, hi, rule, v)
         else:
             item["verdict"] = decide(v, U, lo, hi, rule)
+        item["applies"] = lim.get("applies", "T0")
+        if item["applies"] == "range":
+            over_range(item, key, lim, record, rule)
         if key in DRIFT_KEYS and "drift_extrapolated" in flags and item["verdict"] == "pass":
             item["verdict"] = "inconclusive"
             item["note"] = ("drift extrapolated beyond the longest launch "
@@ -288,6 +297,46 @@ def judge(coeffs, record, cfg):
                 item["over_tested_range"] = rng
         res.append(item)
     return res
+
+
+#: verdicts from the best to the worst (the verdict over a range is its worst)
+_ORDER = ("pass", "inconclusive", "fail")
+
+
+def over_range(item, key, lim, record, rule):
+    """Judge ``item`` (a value with a temperature model) at every tested temperature.
+
+    ``applies: range`` in the limit (issue 23): the limit holds over the tested
+    range, so the value at each tested temperature (its temperature model) is
+    judged with U at that temperature (:func:`accelcal.adaptive_mc.at_temperatures`,
+    from the joint Monte Carlo distribution of the value at T0 and the slopes);
+    the verdict is the worst, ``value``, ``U`` and ``margin`` those of the
+    temperature with the smallest margin, ``at_temperatures`` every one.  A key
+    without a temperature model keeps its verdict at T0 with a note.
+    """
+    pts = ((record.budget or {}).get("at_temperature") or {}).get(key)
+    lo, hi = lim.get("min"), lim.get("max")
+    if not pts:
+        item["applies"] = "T0"
+        item["note"] = "no temperature model of this characteristic: judged at T0"
+        return
+    rows = []
+    for x in pts:
+        v = abs(x["value"]) if lim.get("abs") else x["value"]
+        margin = min((v - lo) if lo is not None else math.inf,
+                     (hi - v) if hi is not None else math.inf)
+        rows.append({"setpoint_C": x["setpoint_C"], "temperature_C": x["temperature_C"],
+                     "value": x["value"], "U": x["U"], "k": x["k"], "margin": margin,
+                     "verdict": decide(v, x["U"], lo, hi, rule)})
+    worst = max(rows, key=lambda r: (_ORDER.index(r["verdict"]), -r["margin"]))
+    Ts = [r["temperature_C"] for r in rows]
+    item.update(value=worst["value"], U=worst["U"], margin=worst["margin"],
+                guard_band=guard_band(worst["U"], rule), verdict=worst["verdict"],
+                at_temperatures=rows,
+                conditions=f"at every tested temperature, {min(Ts):+.1f} .. {max(Ts):+.1f} "
+                           f"degC (worst at {worst['temperature_C']:+.1f} degC)")
+    item.pop("coverage_interval", None)
+    item.pop("decided_on", None)
 
 
 def not_assessed(coeffs, cfg):

@@ -391,6 +391,9 @@ class BlockStats:
         trimmed (``trim``).
     noise_V : float
         Pooled within-block standard deviation, V.
+    block_dev_V : dict
+        {position: deviations (V) of the readings used from the block mean}: the
+        reading-to-reading noise of p (:func:`accelcal.random_components.reading_noise`).
     temp_C, time_s : ndarray, shape (9,)
         Median temperature (degC) and median time (s) of each position block,
         over all its rows (a median: one bad temperature reading does not move
@@ -407,6 +410,7 @@ class BlockStats:
     noise_V: float = float("nan")
     temp_C: np.ndarray = None
     time_s: np.ndarray = None
+    block_dev_V: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -694,6 +698,7 @@ def parse_cycle(raw, rel, cfg, range_V, table=None):
             n_used[j - 1] = x.size
             ss += float(np.sum((x - m) ** 2))
             nn += x.size - 1
+            bs.block_dev_V[int(j)] = x - m
         bs.noise_V = np.sqrt(ss / nn) if nn > 0 else float("nan")
         strokes[st] = bs
     if reasons:

@@ -212,6 +212,12 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     counts = {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
               for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")}
     counts["n_unsettled_blocks"] = len(unsettled)
+    # per stroke direction and position, the blocks of every cycle (p's noise, issue 23)
+    noise_blocks = {}
+    for cd in cycles:
+        for s in ("FS", "BS"):
+            for j, d in (getattr(cd.strokes[s], "block_dev_V", None) or {}).items():
+                noise_blocks.setdefault(f"{s}{j}", []).append(d)
     return {
         "mount": mount, "setpoint_C": setpoint,
         # mean of the block medians: one bad temperature reading does not move it
@@ -222,6 +228,7 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
         "block_T_C": bt["T_C"], "drift_rate_C_per_s": bt["rate_C_per_s"],
         "block_T_resid_sd_C": bt["resid_sd_C"],
         "noise_mA": float(noise_V / R_ohm * 1e3), "n_readings": n_read,
+        "noise_blocks_V": noise_blocks,
         "counts": counts, "unsettled": unsettled, "files": [cd.file for cd in cycles],
     }
 
@@ -807,17 +814,18 @@ def coefficients_at_T0(tm):
 def stroke_components(runs, cond, K1, cfg):
     """Step 5a: k1 (ppm) and p (g), the random components of the runs at T0 (entries).
 
-    k1 = tP x the std of the per-stroke K1 about each run's mean (relative, pooled
-    over the T0 runs); p = tP x the reading-to-reading noise, in g with K1(T0).
+    k1 = tP x the std of the cycles' K1 about each T0 run's mean (relative, pooled
+    over the T0 runs: the item's scale-factor instability, run to run, issue 23);
+    p = tP x the reading-to-reading noise, in g with K1(T0)
+    (:func:`accelcal.random_components.t0_statistics`).  The scatter between single
+    strokes, a figure of the stand, is :func:`stroke_scatter`.
     """
+    from .random_components import t0_statistics
+
     tP = cfg["random"]["tP"]
-    t0_runs = [r for r in runs if abs(r["setpoint_C"] - cond.T0_C) < 0.5]
-    dev = np.concatenate([(r["per_stroke"]["K1"] - r["per_stroke"]["K1"].mean())
-                          / r["per_stroke"]["K1"].mean() for r in t0_runs])
-    ndof = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
-    sigma_k1 = float(np.sqrt(np.sum(dev**2) / ndof)) if ndof > 0 else float("nan")
-    noise_g = float(np.sqrt(np.mean([r["noise_mA"] ** 2 for r in t0_runs]))) / K1
-    return {"k1": entry("k1", tP * sigma_k1 * 1e6), "p": entry("p", tP * noise_g)}
+    st = t0_statistics(runs, cond.T0_C, cond.R_ohm)
+    return {"k1": entry("k1", tP * st["k1_sigma"] * 1e6),
+            "p": entry("p", tP * st["noise_mA"] / K1)}
 
 
 def stability_step(launches, cond, K1, tm, cfg):

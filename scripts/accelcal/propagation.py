@@ -31,7 +31,6 @@ import operator
 import numpy as np
 
 from . import model, series, temperature
-from .random_components import chi2_quantile, coverage_probability
 
 #: Coefficients produced by the Monte Carlo of the solve.
 MC_KEYS = ("K0", "K1", "K2", "K3", "MO", "MP", "MiP", "k0", "k2", "k3", "deltaO", "deltaP",
@@ -468,20 +467,26 @@ def propagate(P, E, per_run=False):
 def lack_of_fit(P, sources, rng, n=2000, tests=None):
     """Std (series units) and dof of the hinge lack of fit, where runs exceed parameters.
 
-    The residual variance of the nominal hinge fit (rss/dof) minus the mean
-    variance the per-run sources (Type A, head, resolution, level and
-    temperature through the slope) predict for a run's value, included only
-    where the excess is significant (rss/dof above the predicted variance
-    times the 95 % point of chi2_dof/dof): with dof = 2 an insignificant excess
-    is mostly the scatter of the residual itself.
+    The model term of four or more setpoints (issue 23): for every series
+    tested, the residual variance of the nominal hinge fit (rss/dof) in excess
+    of the mean variance the per-run sources (Type A, head, resolution, level
+    and temperature through the slope) predict for a run's value,
+    sqrt(max(rss/dof - pred, 0)), is returned whether or not the test is
+    significant, so that its term is in U either way.  The per-setpoint
+    hysteresis is not in the predicted variance: a branch pattern is exactly
+    what a hinge cannot follow, and with it the test was blind for k0.
 
+    The test is a chi-square test: rss / pred ~ chi2(dof) when the model holds;
     ``tests`` (a dict, optional) receives {series: (p-value, dof)} of every
     series tested, for the family-wise flag (pipeline.finish_flags).
+
+    Returns
+    -------
+    dict {series: (std, dof)}
     """
     from scipy.special import chdtrc
     out = {}
-    indep = [sources[k] for k in ("typeA", "head", "resolution", "level", "hysteresis")
-             if k in sources]
+    indep = [sources[k] for k in ("typeA", "head", "resolution", "level") if k in sources]
     if not indep or all(P.sets[st].size <= len(P.use.get(st, [0, 1, 2]))
                         for st in ("all", "OA", "PA")):
         return out
@@ -513,11 +518,9 @@ def lack_of_fit(P, sources, rng, n=2000, tests=None):
         rss_dof = float(r @ r) / dof
         slope = np.where(P.dT[idx] > 0, c[1], c[2])
         pred = float(np.mean(np.var(ser[s], axis=0, ddof=1) + (slope * uT) ** 2))
-        if tests is not None:
+        if tests is not None:   # chi-square test of rss against the predicted variance
             tests[s] = (float(chdtrc(dof, rss_dof * dof / pred)) if pred > 0 else 0.0, dof)
-        # only a significant lack of fit (5 % F test against the predicted run scatter)
-        if rss_dof > pred * chi2_quantile(0.95, dof) / dof:
-            out[s] = (math.sqrt(rss_dof - pred), dof)
+        out[s] = (math.sqrt(max(rss_dof - pred, 0.0)), dof)
     return out
 
 
@@ -563,88 +566,20 @@ def gum_first_order(P, sources, keys=MC_KEYS):
 # --------------------------------------------------------------------------------------
 
 def monte_carlo(P, sources, n, rng, k=2.0, keys=MC_KEYS, per_source=True):
-    """GUM S1 Monte Carlo: all sources together and each source alone (same draws).
+    """GUM S1 Monte Carlo of ``n`` draws: all sources together and each source alone.
 
-    ``per_source=False`` skips the one-source-at-a-time passes (budget).
+    One batch of :func:`accelcal.adaptive_mc.monte_carlo` (the fixed procedure; the
+    pipeline runs it adaptive).  ``per_source=False`` skips the one-source-at-a-time
+    passes.
 
     Returns
     -------
     dict
         ``u`` {key: std of the values with all sources}, ``interval`` {key:
-        (lo, hi) probabilistically symmetric at p = erf(k/sqrt2)},
+        (lo, hi) probabilistically symmetric at p = erf(k/sqrt2)}, ``U_p``
+        (U from the distribution, covering the worst hysteresis branch pattern),
         ``u_source`` {key: {source: std with that source alone}}, ``mean``.
     """
-    xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
-    # each source's perturbation mapped through the solve once, reused by the sum
-    effs = {sk: sources[sk].effects(x).in_coefficients(P) for sk, x in xs.items()}
-    p = coverage_probability(k)
-    res = {"u": {}, "interval": {}, "mean": {}, "u_source": {}}
-    if not effs:
-        return res
-    tot = propagate(P, Effects.combine(list(effs.values())))
-    got = [key for key in keys if key in tot and np.all(np.isfinite(tot[key]))]
-    if got:
-        V = np.stack([tot[key] for key in got])     # row-wise: the same bits as per key
-        u = np.std(V, axis=1, ddof=1)
-        mean = np.mean(V, axis=1)
-        q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
-    for i, key in enumerate(got):
-        res["u"][key] = float(u[i])
-        res["mean"][key] = float(mean[i])
-        res["interval"][key] = (float(q[0, i]), float(q[1, i]))
-        res["u_source"][key] = {}
-    for sk, E in effs.items() if per_source and got else ():
-        out = propagate(P, E)
-        us = np.std(np.stack([out[key] for key in got]), axis=1, ddof=1)
-        for i, key in enumerate(got):
-            res["u_source"][key][sk] = float(us[i])
-    if got:
-        res["U_p"], res["hysteresis_worst"] = expanded_from_draws(
-            P, sources, effs, got, V, p)
-    return res
+    from .adaptive_mc import monte_carlo as batches
 
-
-def expanded_from_draws(P, sources, effs, keys, V, p):
-    """Expanded uncertainty from the Monte Carlo distribution (GUM S1 7.7, issue 11).
-
-    U is the half-width of the interval centred on the estimate that holds the
-    fraction p of the draws: the p-quantile of |Y - y| (y the nominal value).
-    A rectangular-dominated coefficient thus gets U ~ 1.65 u at p = 95.45 %
-    instead of the normal 2 u, a Type A one with few dof the wider t-like tail.
-
-    The hysteresis is a two-point source whose value is fixed by the programme
-    (the same branch pattern for every serial tested on it), not a fresh draw
-    per serial: U must cover, with probability p, the worst admissible pattern
-    (each setpoint on either branch) combined with the other sources, i.e.
-    U >= the p-quantile of |h_worst + (Y_rest - y)|, with h_worst the pattern
-    of the 2^ns (ns the setpoints) whose effect on the coefficient is largest.
-
-    Returns
-    -------
-    (U, worst) : {key: U}, {key: h_worst} (worst only where the hysteresis
-        source is present and its worst pattern sets U; results units)
-    """
-    nom = propagate(P, Effects(1))
-    y = np.array([nom[key][0] for key in keys])
-    U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
-    worst = {}
-    if "hysteresis" in effs and len(effs) > 1:
-        src = sources["hysteresis"]
-        ns = src.shape[0]
-        if ns <= 12:          # every pattern (2^ns)
-            pat = (((np.arange(2 ** ns)[:, None] >> np.arange(ns)) & 1) * 2.0 - 1.0)
-        else:                 # a linear model's worst pattern: the signs of the sensitivities
-            pat = np.vstack([np.eye(ns), -np.eye(ns)])
-        h = propagate(P, src.effects(src.std[0] * pat))
-        H = np.stack([h[key] for key in keys]) - y[:, None]
-        if ns > 12:
-            H = np.sum(np.abs(H[:, :ns] - H[:, ns:]) / 2.0, axis=1, keepdims=True)
-        hw = H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
-        rest = propagate(P, Effects.combine([E for sk, E in effs.items()
-                                             if sk != "hysteresis"]))
-        R = np.stack([rest[key] for key in keys]) - y[:, None]
-        Uw = np.quantile(np.abs(R + hw[:, None]), p, axis=1)
-        # recorded where the worst pattern, not the plain distribution, sets U
-        worst = {key: float(hw[i]) for i, key in enumerate(keys) if Uw[i] > U[i]}
-        U = np.maximum(U, Uw)
-    return {key: float(U[i]) for i, key in enumerate(keys)}, worst
+    return batches(P, sources, n, rng, k, keys, per_source)

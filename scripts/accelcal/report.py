@@ -343,9 +343,11 @@ def k0_range_text(res):
     r = (e or {}).get("over_tested_range")
     if not r:
         return None
+    where = ("the k₀ limit is judged at every tested temperature, with U there"
+             if e.get("applies") == "range" else "the k₀ limit applies at T₀")
     return (f"k₀ over the tested range {r['range_C'][0]:+.1f} … {r['range_C'][1]:+.1f} °C "
             f"(temperature model): {r['min_g'] * 1e3:.3f} … {r['max_g'] * 1e3:.3f} mg, "
-            f"|k₀| at most {r['max_abs_g'] * 1e3:.3f} mg")
+            f"|k₀| at most {r['max_abs_g'] * 1e3:.3f} mg; {where}")
 
 
 #: Flag codes in words for the certificate (results-format.md, additions after version 1).

@@ -225,7 +225,10 @@ def with_uncertainty(results, ub, flags):
                  **{x: u[x] for x in ("coverage_interval", "coverage_probability", "U_basis")
                     if x in u}}
         coeffs[key] = e
-    return {**results, "coefficients": coeffs, "quality_flags": list(flags)}
+    out = {**results, "coefficients": coeffs, "quality_flags": list(flags)}
+    if ub.get("stand_figures"):   # figures of the stand, apart from the item's (issue 23)
+        out["stand_figures"] = ub["stand_figures"]
+    return out
 
 
 def budget_record(ub, coeffs):
@@ -246,6 +249,8 @@ def budget_record(ub, coeffs):
     return {"method": "Monte Carlo propagation through the whole solve (JCGM 101:2008); "
                       "random components: chi-square / Student-t intervals",
             "draws": ub["draws"], "seed": str(ub["seed"]),  # > 2**63: a string for JSON readers
+            # JCGM 101 7.9 adaptive procedure: batches, draws per batch, stable or stopped
+            **({"monte_carlo": ub["monte_carlo"]} if ub.get("monte_carlo") else {}),
             "coverage_probability": ub["coverage_probability"], "coefficients": per}
 
 

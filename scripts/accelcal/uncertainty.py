@@ -27,20 +27,41 @@ import math
 
 import numpy as np
 
+from .adaptive_mc import monte_carlo
 from .budget_sources import SOURCES, build_sources, stand_inputs
-from .propagation import MC_KEYS, Problem, gum_first_order, lack_of_fit, monte_carlo, serial_seed
+from .propagation import (
+    MC_KEYS,
+    Problem,
+    gum_first_order,
+    lack_of_fit,
+    serial_seed,
+    series_set,
+)
 from .random_components import (
     ASYMMETRIC,
     coverage_probability,
     drift_slope_uncertainty,
     sigma_interval,
-    sigma_U,
-    t_quantile,
+    sigma_standard_u,
+    student_k,
+    t0_statistics,
+    welch_satterthwaite,
 )
+
+
+def k_up(k):
+    """A coverage factor rounded up to 0.01: U = k * u holds exactly with the printed k."""
+    return max(math.ceil(k * 100.0 - 1e-9) / 100.0, 1.0)
 
 
 def random_uncertainties(record, cfg, k):
     """U of the random components from the statistics of their estimates.
+
+    Every symmetric U is ``k * u`` exactly with the k that made it (issue 23):
+    Student t(nu_eff) for the drift rate and the drift over the horizon, the
+    Welch-Satterthwaite t for k0_random (standard uncertainties combined), the
+    configured k for hT; chi-square intervals (``ASYMMETRIC``, bias instability
+    included) have U and k null and their interval.
 
     Parameters
     ----------
@@ -53,7 +74,10 @@ def random_uncertainties(record, cfg, k):
 
     Returns
     -------
-    dict {key: {"U", "k", "interval", "U_basis", "budget": [entries]}}
+    dict {key: {"U", "k", "u", "nu", "interval", "U_basis", "budget": [entries]}}
+        ``u`` the standard uncertainty (for an interval: the first-order one,
+        :func:`~accelcal.random_components.sigma_standard_u`, used only to combine),
+        ``nu`` its degrees of freedom.
     """
     res = record.results["coefficients"]
     p = coverage_probability(k)
@@ -62,77 +86,40 @@ def random_uncertainties(record, cfg, k):
     T0 = record.results["reference_temperature_C"]
     got = {}
 
-    def put(key, U, interval, basis, source):
-        if key in res and res[key].get("value") is not None and np.isfinite(U):
-            asym = key in ASYMMETRIC
-            got[key] = {"U": None if asym else float(U), "k": None if asym else float(k),
-                        "U_upper": float(U),
-                        "interval": [float(interval[0]), float(interval[1])],
-                        "coverage_probability": p,
-                        "U_basis": basis.replace("upper side of the chi-square interval",
-                                                 "chi-square interval") if asym else basis,
-                        "budget": [{"source": source,
-                                    "u": None if asym else float(U) / k,
-                                    "distribution": basis}]}
+    def has(key):
+        return key in res and res[key].get("value") is not None
 
-    t0_runs = [r for r in record.runs if abs(r["setpoint_C"] - T0) < 0.5]
-    # k1 = tP * sigma of K1 between strokes (ppm)
-    if "k1" in res and res["k1"].get("value") is not None and t0_runs:
-        nu = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
-        s = res["k1"]["value"] / tP
-        U, iv = sigma_U(s, nu, p, tP)
-        put("k1", U, iv, f"upper side of the chi-square interval, nu = {nu}",
-            "scatter of K1 between strokes at T0")
-    # p = tP * reading-to-reading noise
-    if "p" in res and res["p"].get("value") is not None and t0_runs:
-        nu = int(sum(int(np.sum(np.asarray(r["n_readings"]) - 1)) for r in t0_runs))
-        s = res["p"]["value"] / tP
-        U, iv = sigma_U(s, nu, p, tP)
-        put("p", U, iv, f"upper side of the chi-square interval, nu = {nu}",
-            "reading-to-reading noise statistics")
-    st = record.stability or {}
-    det = st.get("details", {})
-    L = record.launches_g or []
-    UL = UD = UF = None
-    if "k0L" in res and res["k0L"].get("value") is not None and det.get("launch_means_g"):
-        nu = len(det["launch_means_g"]) - 1
-        s = float(np.std(det["launch_means_g"], ddof=1))
-        UL, iv = sigma_U(s, nu, p, tP)
-        put("k0L", UL, iv, f"upper side of the chi-square interval, nu = {nu}",
-            f"statistics of {nu + 1} launch means")
-    if L and "gammaD" in res and res["gammaD"].get("value") is not None:
-        i = det.get("longest_launch", 0)
-        t, b = np.asarray(L[i][0], float), np.asarray(L[i][1], float)
-        d = drift_slope_uncertainty(t, b, rc["window_s"])
-        if d is not None:
-            kt = t_quantile(0.5 + p / 2, d["nu_eff"])
-            Ug = kt * d["u_g_per_h"]
-            g = res["gammaD"]["value"]
-            basis = (f"Student t, nu_eff = {d['nu_eff']:.1f} (window means, lag-1 "
-                     f"autocorrelation {d['rho']:.2f})")
-            put("gammaD", Ug, (g - Ug, g + Ug), basis, "drift-line fit of the longest launch")
-            if "k0D" in res and res["k0D"].get("value") is not None:
-                UD = Ug * rc["horizon_h"]
-                v = res["k0D"]["value"]
-                put("k0D", UD, (max(v - UD, 0.0), v + UD), basis + f", times {rc['horizon_h']:g} h",
-                    "drift-line fit of the longest launch")
-            if "k0F" in res and res["k0F"].get("value") is not None and d["nu_F"] >= 1:
-                sF = res["k0F"]["value"] / tP
-                UF, iv = sigma_U(sF, d["nu_F"], p, tP)
-                put("k0F", UF, iv, f"upper side of the chi-square interval, nu_eff = "
-                    f"{d['nu_F']:.1f}", "statistics of the window means")
-    if "k0_random" in res and res["k0_random"].get("value") is not None and all(
-            x is not None for x in (UL, UD, UF)):
-        f = rc["eq3_factor"]
-        parts = [(res[c]["value"], U) for c, U in (("k0L", UL), ("k0D", UD), ("k0F", UF))]
-        v = res["k0_random"]["value"]
-        if v > 0:
-            U = f * f / v * math.sqrt(sum((x * u) ** 2 for x, u in parts))
-            put("k0_random", U, (max(v - U, 0.0), v + U),
-                "first-order combination of the U of k0L, k0D, k0F (eq. 3)",
-                "k0L, k0D and k0F")
-    al = record.results.get("allan") or st.get("allan")
-    if al and "bias_instability" in res and res["bias_instability"].get("value") is not None:
+    def put(key, u, kk, nu, interval, basis, source):
+        if not has(key) or not np.isfinite(u):
+            return
+        asym = key in ASYMMETRIC
+        got[key] = {"U": None if asym else float(kk * u), "k": None if asym else float(kk),
+                    "u": float(u), "nu": float(nu),
+                    "interval": [float(interval[0]), float(interval[1])],
+                    "coverage_probability": p, "U_basis": basis,
+                    "budget": [{"source": source, "u": None if asym else float(u),
+                                "distribution": basis}]}
+
+    def chi2(key, s, nu, factor, what, source):
+        """A tP * sigma component: its chi-square interval."""
+        lo, hi = sigma_interval(s, nu, p)
+        put(key, factor * sigma_standard_u(s, nu), None, nu, (factor * lo, factor * hi),
+            f"chi-square interval, nu = {nu:.4g}{what}", source)
+
+    runs = record.runs
+    if any(abs(r["setpoint_C"] - T0) < 0.5 for r in runs) and (has("k1") or has("p")):
+        st = t0_statistics(runs, T0, record.R_ohm)
+        if has("k1") and st["k1_nu"] > 0:
+            chi2("k1", res["k1"]["value"] / tP, st["k1_nu"], tP, "",
+                 "scatter of K1 between the cycles of the runs at T0")
+        if has("p") and st["noise_nu"] > 0:
+            chi2("p", res["p"]["value"] / tP, st["noise_nu"], tP,
+                 f" (effective, from the readings' autocorrelation; "
+                 f"{st['noise_n_eff']:.0f} effective readings)",
+                 "reading-to-reading noise statistics")
+    _stability_uncertainties(record, rc, p, k, put, chi2)
+    al = record.results.get("allan") or (record.stability or {}).get("allan")
+    if al and has("bias_instability"):
         ad = np.asarray(al["adev_g"], float)
         j = int(np.argmin(ad))
         edf = (al.get("edf") or [None] * ad.size)[j]
@@ -141,24 +128,138 @@ def random_uncertainties(record, cfg, k):
             m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
             edf = max((n - 2 * m) / m, 1.0) if n else None
         if edf:
-            lo, hi = sigma_interval(float(ad[j]), float(edf), p)
-            v = res["bias_instability"]["value"]
-            scale = v / float(ad[j])
-            put("bias_instability", (hi - ad[j]) * scale, (lo * scale, hi * scale),
-                f"upper side of the chi-square interval of the Allan deviation, "
-                f"edf = {edf:.1f}", "Allan deviation statistics at its minimum")
+            scale = res["bias_instability"]["value"] / float(ad[j])
+            chi2("bias_instability", float(ad[j]), float(edf), scale,
+                 " (equivalent dof of the Allan deviation at its minimum)",
+                 "Allan deviation statistics at its minimum")
     hy = record.hysteresis or {}
-    if "hT" in res and res["hT"].get("value") is not None and hy.get("noise_g"):
-        U = k * float(hy["noise_g"])
+    if has("hT") and hy.get("noise_g"):
         v = res["hT"]["value"]
-        put("hT", U, (max(v - U, 0.0), v + U), "k times the std of a bin-mean difference",
+        u = float(hy["noise_g"])
+        put("hT", u, k, math.inf, (max(v - k * u, 0.0), v + k * u),
+            "k times the std of a bin-mean difference (normal)",
             "readout noise of the ramp's bin means")
+    _k0_random(res, rc, p, got, put)
     return got
+
+
+def _stability_uncertainties(record, rc, p, k, put, chi2):
+    """k0L, gammaD, k0D, k0F of :func:`random_uncertainties` (``put``/``chi2`` its writers)."""
+    res = record.results["coefficients"]
+    tP = rc["tP"]
+    det = (record.stability or {}).get("details", {})
+    L = record.launches_g or []
+    if res.get("k0L", {}).get("value") is not None and det.get("launch_means_g"):
+        nu = len(det["launch_means_g"]) - 1
+        if nu >= 1:
+            chi2("k0L", float(np.std(det["launch_means_g"], ddof=1)), nu, tP, "",
+                 f"statistics of {nu + 1} launch means")
+    if not L or res.get("gammaD", {}).get("value") is None:
+        return
+    i = det.get("longest_launch", 0)
+    t, b = np.asarray(L[i][0], float), np.asarray(L[i][1], float)
+    d = drift_slope_uncertainty(t, b, rc["window_s"])
+    if d is None:
+        return
+    kt = k_up(student_k(p, d["nu_eff"]))
+    ug = d["u_g_per_h"]
+    g = res["gammaD"]["value"]
+    basis = (f"U = k u, k = t(nu_eff = {d['nu_eff']:.1f}) (window means, lag-1 "
+             f"autocorrelation {d['rho']:.2f})")
+    put("gammaD", ug, kt, d["nu_eff"], (g - kt * ug, g + kt * ug), basis,
+        "drift-line fit of the longest launch")
+    if res.get("k0D", {}).get("value") is not None:
+        uD = ug * rc["horizon_h"]
+        v = res["k0D"]["value"]
+        put("k0D", uD, kt, d["nu_eff"], (max(v - kt * uD, 0.0), v + kt * uD),
+            basis + f"; u = u(gammaD) times {rc['horizon_h']:g} h",
+            "drift-line fit of the longest launch")
+    if res.get("k0F", {}).get("value") is not None and d["nu_F"] >= 1:
+        chi2("k0F", res["k0F"]["value"] / tP, d["nu_F"], tP, " (effective)",
+             "statistics of the window means")
+
+
+def _k0_random(res, rc, p, got, put):
+    """k0_random = f sqrt(k0L^2 + k0D^2 + k0F^2) (eq. 3): the components' standard
+    uncertainties combined to first order, k = t of the Welch-Satterthwaite dof."""
+    parts = ("k0L", "k0D", "k0F")
+    if res.get("k0_random", {}).get("value") is None or not all(c in got for c in parts):
+        return
+    v = res["k0_random"]["value"]
+    if v <= 0:
+        return
+    f = rc["eq3_factor"]
+    cu = [(f * f * res[c]["value"] / v * got[c]["u"], got[c]["nu"]) for c in parts]
+    u = math.sqrt(sum(x * x for x, _ in cu))
+    nu = welch_satterthwaite(cu)
+    kk = k_up(student_k(p, nu))
+    put("k0_random", u, kk, nu, (max(v - kk * u, 0.0), v + kk * u),
+        f"U = k u, u the first-order combination of the standard uncertainties of k0L, "
+        f"k0D, k0F (eq. 3), k = t(nu_eff = {nu:.1f}, Welch-Satterthwaite)",
+        "k0L, k0D and k0F")
+
+
+def stand_figures(record, cfg, k):
+    """Figures of the stand (not of the item) for results.json ``stand_figures``.
+
+    ``k1_stroke_scatter`` (ppm): tP x the scatter of K1 between single strokes at
+    T0 (pooled over the T0 runs), with its chi-square interval: the stand's
+    repeatability of one stroke (dividing head, readout), which the earlier k1
+    reported (issue 23: k1 is now the item's instability between cycles).
+    """
+    T0 = record.results["reference_temperature_C"]
+    if not any(abs(r["setpoint_C"] - T0) < 0.5 for r in record.runs):
+        return {}
+    st = t0_statistics(record.runs, T0, record.R_ohm)
+    if not st["stroke_nu"] > 0:
+        return {}
+    tP = cfg["random"]["tP"]
+    p = coverage_probability(k)
+    lo, hi = sigma_interval(st["stroke_sigma"], st["stroke_nu"], p)
+    return {"k1_stroke_scatter": {
+        "value": tP * st["stroke_sigma"] * 1e6, "unit": "ppm", "U": None, "k": None,
+        "coverage_interval": [tP * lo * 1e6, tP * hi * 1e6], "coverage_probability": p,
+        "U_basis": f"chi-square interval, nu = {st['stroke_nu']}",
+        "note": "tP x the scatter of K1 between single strokes at T0: the stand's "
+                "repeatability of one stroke, not the item's scale-factor instability"}}
 
 
 # --------------------------------------------------------------------------------------
 # entry point used by serial.evaluate
 # --------------------------------------------------------------------------------------
+
+#: temperature coefficient -> (series of its hinge, side: 1 above T0, 2 below)
+SLOPES = {"lambdaT1": ("k0", 1), "lambdaT2": ("k0", 2), "betaT1": ("K1", 1),
+          "betaT2": ("K1", 2), "gammaOT1": ("deltaO", 1), "gammaOT2": ("deltaO", 2),
+          "gammaPT1": ("deltaP", 1), "gammaPT2": ("deltaP", 2)}
+
+
+def model_terms(P, ucfg):
+    """Model terms of the temperature slopes whose curvature the programme cannot test.
+
+    A slope whose side of T0 has a single setpoint (three setpoints: both
+    sides) is the chord to that setpoint whatever the curvature; it gets the
+    product type's term ``uncertainty.temperature_model_term`` (a standard
+    uncertainty in the coefficient's unit, docs/uncertainty.md).  With two or
+    more setpoints on a side the hinge lack of fit (:func:`lack_of_fit`) is the
+    term instead.
+
+    Returns
+    -------
+    dict {coefficient key: standard uncertainty}
+    """
+    cfgd = ucfg.get("temperature_model_term") or {}
+    out = {}
+    for key, (name, side) in SLOPES.items():
+        idx = P.sets[series_set(name)]
+        if idx.size == 0 or not cfgd.get(key):
+            continue
+        sps = {P.setpoints[i] for i in idx}
+        n_side = sum(1 for sp in sps if (sp > P.T0 + 0.5 if side == 1 else sp < P.T0 - 0.5))
+        if n_side == 1:
+            out[key] = float(cfgd[key])
+    return out
+
 
 def evaluate(record, meta, cfg, n_draws=None):
     """Expanded uncertainties and budgets of every coefficient of one serial.
@@ -194,6 +295,8 @@ def evaluate(record, meta, cfg, n_draws=None):
     # at p = erf(coverage_factor / sqrt 2); "fixed": U = coverage_factor * u throughout
     method = ucfg.get("coverage_method", "distribution")
     n = int(n_draws or ucfg.get("mc_draws", 10000))
+    # JCGM 101 7.9 adaptive: batches of n until every printed U is stable
+    max_draws = int(ucfg.get("mc_max_draws", 200000)) if ucfg.get("mc_adaptive", True) else n
     res = record.results
     coeffs = res["coefficients"]
     serial = res["serial"]
@@ -205,15 +308,27 @@ def evaluate(record, meta, cfg, n_draws=None):
     sources = build_sources(P, inp)
     lof_tests = {}
     lof = lack_of_fit(P, sources, rng, tests=lof_tests)
-    if lof:
-        sources = build_sources(P, inp, lof)
-    mc = monte_carlo(P, sources, n, rng, k)
+    # the lack-of-fit term is in U whether or not its test fires (issue 23); a series
+    # whose residual is within the predicted scatter has a term of 0
+    if any(sd > 0 for sd, _ in lof.values()):
+        sources = build_sources(P, inp, {s: v for s, v in lof.items() if v[0] > 0})
+    terms = model_terms(P, ucfg)
+    mc = monte_carlo(P, sources, n, rng, k, max_draws=max_draws, model_terms=terms)
     u_gum, u_gum_src = gum_first_order(P, sources)
+    n = mc["draws"]
     result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
               "seed": seed, "coverage_probability": coverage_probability(k),
-              "inputs": {kk: v for kk, v in inp.items()}, "missing": []}
-    result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
-    result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
+              "inputs": {kk: v for kk, v in inp.items()}, "missing": [],
+              "monte_carlo": {"draws": n, "batches": mc["batches"], "batch_draws":
+                              int(n_draws or ucfg.get("mc_draws", 10000)),
+                              "adaptive": mc["converged"] is not None,
+                              "converged": mc["converged"], "max_draws": max_draws}}
+    result["dof"] = {}
+    result["model_term"] = {key: float(terms.get(key, 0.0)) for key in mc["u"]}
+    for key in mc["u"]:
+        if "hinge" in sources:      # the lack-of-fit term as it acts on the coefficient
+            result["model_term"][key] = math.hypot(result["model_term"][key],
+                                                   mc["u_source"][key].get("hinge", 0.0))
     for key in MC_KEYS:
         e = coeffs.get(key)
         if e is None or e.get("value") is None or key not in mc["u"]:
@@ -221,10 +336,14 @@ def evaluate(record, meta, cfg, n_draws=None):
         u = mc["u"][key]
         lo, hi = mc["interval"][key]
         kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
+        if mc["converged"] is not None:
+            basis += (f"; adaptive (JCGM 101 7.9), {mc['batches']} batches" +
+                      ("" if mc["converged"] else ", stopped at mc_max_draws before U was "
+                       "stable to its last printed digit"))
         if method == "distribution" and u > 0:
             # the coverage factor of the combined error's own distribution, rounded up
             # to 0.01 so that U = k * u holds exactly with the printed k
-            kk = max(math.ceil(mc["U_p"][key] / u * 100.0 - 1e-9) / 100.0, 1.0)
+            kk = k_up(mc["U_p"][key] / u)
             basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
                      f"({n} draws, GUM S1): the interval centred on the value holding "
                      f"{100 * coverage_probability(k):.2f} % of the draws")
@@ -238,14 +357,23 @@ def evaluate(record, meta, cfg, n_draws=None):
             {"source": SOURCES[sk], "key": sk, "u": mc["u_source"][key][sk],
              "u_gum": u_gum_src.get(key, {}).get(sk), "distribution": sources[sk].distribution,
              "model": sources[sk].model_text} for sk in sources]
+        if terms.get(key):
+            result["budget"][key].append(
+                {"source": "temperature-model term (curvature not testable)", "key": "model",
+                 "u": float(terms[key]), "u_gum": float(terms[key]), "distribution": "normal",
+                 "model": "uncertainty.temperature_model_term: a side of T0 with one "
+                          "setpoint, where curvature cannot be tested"})
     for key, v in random_uncertainties(record, cfg, k).items():
         result["coefficients"][key] = {"U": v["U"], "k": v["k"],
                                        "coverage_interval": v["interval"],
                                        "coverage_probability": v["coverage_probability"],
                                        "U_basis": v["U_basis"]}
         result["budget"][key] = v["budget"]
-        # asymmetric intervals (ASYMMETRIC) have no standard uncertainty to state
-        result["u"][key] = None if v["U"] is None else v["U"] / k
+        # asymmetric intervals (ASYMMETRIC) have no standard uncertainty to state; a
+        # symmetric U is k * u with the k that made it (Student t where that is the method)
+        result["u"][key] = None if v["U"] is None else v["u"]
+        result["dof"][key] = v["nu"]
+    result["stand_figures"] = stand_figures(record, cfg, k)
     for key, e in coeffs.items():
         if e.get("value") is not None and key not in result["coefficients"]:
             result["missing"].append(key)

@@ -71,7 +71,24 @@ properties:
       coverage_factor: {type: number, minimum: 1}
       coverage_method: {enum: [distribution, fixed]}
       mc_draws: {type: integer, minimum: 100}
+      mc_adaptive: {type: boolean}
+      mc_max_draws: {type: integer, minimum: 100}
       seed: {type: integer}
+      temperature_model_term:
+        type: object
+        additionalProperties: false
+        description: >-
+          standard uncertainty per temperature coefficient (its unit) for curvature the
+          programme cannot test (a side of T0 with one setpoint); docs/uncertainty.md
+        properties:
+          lambdaT1: {type: number, minimum: 0}
+          lambdaT2: {type: number, minimum: 0}
+          betaT1: {type: number, minimum: 0}
+          betaT2: {type: number, minimum: 0}
+          gammaOT1: {type: number, minimum: 0}
+          gammaOT2: {type: number, minimum: 0}
+          gammaPT1: {type: number, minimum: 0}
+          gammaPT2: {type: number, minimum: 0}
       voltmeter_error: {enum: [offset, gain, both]}
       g_local_limit_m_s2: {type: number, minimum: 0}
       sense_resistor_resolution_ohm: {type: number, minimum: 0}
@@ -94,6 +111,7 @@ properties:
         max: {type: number}
         covers: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
         required: {type: boolean}
+        applies: {enum: [T0, range], description: "T0 (default): the value at T0; range: at every tested temperature, with U there"}
   laboratory:
     type: object
     required: [name, authoriser]

@@ -1,0 +1,260 @@
+"""The Monte Carlo of the solve in batches: JCGM 101:2008 7.9 (adaptive), issue 23.
+
+:func:`monte_carlo` draws every error source (:mod:`accelcal.budget_sources`)
+in batches of M draws, re-runs the solve on each (:func:`accelcal.propagation.propagate`)
+and stops when every printed U is stable: for each coefficient, twice the standard
+deviation of the batch results divided by sqrt(h) (h batches), for its standard
+uncertainty u and its expanded uncertainty U, is below the numerical tolerance
+delta = 1/2 x 10^l of U's last printed digit (U printed to two significant digits,
+:func:`printed_tolerance`).  The results are then those of all h M draws.  The
+draws come from one seeded stream (:func:`accelcal.propagation.serial_seed`): the
+same archive and configuration give the same number of draws and the same U.
+
+Model terms (a standard uncertainty added for model inadequacy, per coefficient)
+enter as normal draws added to the output, after the sources' draws of each batch.
+Units: the coefficients' own (results.json).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .propagation import MC_KEYS, Effects, propagate
+from .random_components import coverage_probability
+
+#: significant digits of a printed U (accelcal.formatting.round_to_U)
+PRINTED_DIGITS = 2
+
+
+def printed_tolerance(U, digits=PRINTED_DIGITS):
+    """Numerical tolerance of ``U`` printed to ``digits`` significant digits (JCGM 101 7.9.2).
+
+    delta = 1/2 x 10^l with U = c x 10^l, c an integer of ``digits`` digits;
+    None for a zero or non-finite U (nothing to stabilise).
+    """
+    if not (U > 0 and math.isfinite(U)):
+        return None
+    return 0.5 * 10.0 ** (math.floor(math.log10(U)) - (digits - 1))
+
+
+def hysteresis_worst(P, sources, keys, y):
+    """Effect (results units) of the worst hysteresis branch pattern per key, or None.
+
+    The hysteresis is a two-point source fixed by the programme (the same
+    branch pattern for every serial tested on it): U must cover, with
+    probability p, the worst admissible pattern (each setpoint on either
+    branch) combined with the other sources.  With up to 12 setpoints every
+    pattern is tried; beyond, a linear model's worst (the signs of the
+    sensitivities).
+    """
+    if "hysteresis" not in sources or len(sources) < 2:
+        return None
+    src = sources["hysteresis"]
+    ns = src.shape[0]
+    if ns <= 12:
+        pat = (((np.arange(2 ** ns)[:, None] >> np.arange(ns)) & 1) * 2.0 - 1.0)
+    else:
+        pat = np.vstack([np.eye(ns), -np.eye(ns)])
+    h = propagate(P, src.effects(src.std[0] * pat))
+    H = np.stack([h[key] for key in keys]) - y[:, None]
+    if ns > 12:
+        H = np.sum(np.abs(H[:, :ns] - H[:, ns:]) / 2.0, axis=1, keepdims=True)
+    return H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
+
+
+def _batch(P, sources, n, rng, keys, model_std, per_source):
+    """One batch: (V, R, u_source) with V (keys, n) all sources, R (keys, n) all but the
+    hysteresis (None without it), u_source {key: {source: std}} when ``per_source``."""
+    xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
+    if per_source:   # each source's perturbation mapped once, reused by the sums
+        effs = {sk: sources[sk].effects(x).in_coefficients(P) for sk, x in xs.items()}
+    else:            # only the sums: one mapping of the summed position-mean effects
+        effs = {sk: sources[sk].effects(x) for sk, x in xs.items()}
+    R = None
+    if "hysteresis" in effs and len(effs) > 1:
+        rest_e = Effects.combine([E for sk, E in effs.items() if sk != "hysteresis"])
+        rest_e = rest_e.in_coefficients(P)
+        tot = propagate(P, Effects.combine([rest_e, effs["hysteresis"]]))
+        rest = propagate(P, rest_e)
+        R = np.stack([rest[key] for key in keys])
+    else:
+        tot = propagate(P, Effects.combine(list(effs.values())))
+    V = np.stack([tot[key] for key in keys])
+    if np.any(model_std > 0):
+        M = rng.standard_normal((len(keys), n)) * model_std[:, None]
+        V = V + M
+        R = None if R is None else R + M
+    us = {}
+    if per_source:
+        for sk, E in effs.items():
+            out = propagate(P, E)
+            s = np.std(np.stack([out[key] for key in keys]), axis=1, ddof=1)
+            for i, key in enumerate(keys):
+                us.setdefault(key, {})[sk] = float(s[i])
+        for i, key in enumerate(keys):
+            us.setdefault(key, {})["model"] = float(model_std[i])
+    return V, R, us
+
+
+def _expanded(V, R, y, hw, p):
+    """U (half-width of the interval centred on y holding p of the draws, GUM S1 7.7; with
+    the hysteresis: at least that of its worst pattern with the other sources) and a
+    boolean per key where the worst pattern set it."""
+    U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
+    if hw is None or R is None:
+        return U, np.zeros(U.shape, bool)
+    Uw = np.quantile(np.abs(R - y[:, None] + hw[:, None]), p, axis=1)
+    return np.maximum(U, Uw), Uw > U
+
+
+def _keys(P, sources, keys):
+    """Keys the solve produces with finite nominal values (a slope without support: absent)."""
+    nom = propagate(P, Effects(1))
+    return [key for key in keys if key in nom and np.isfinite(nom[key][0])], nom
+
+
+def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
+                max_draws=None, model_terms=None):
+    """GUM S1 Monte Carlo of the solve, adaptive in batches (JCGM 101 7.9).
+
+    Parameters
+    ----------
+    P : accelcal.propagation.Problem
+    sources : dict
+        {key: Source} (:func:`accelcal.budget_sources.build_sources`).
+    batch : int
+        Draws per batch M (JCGM 101 7.9.4: 10^4).
+    rng : numpy.random.Generator
+    k : float
+        Coverage factor; p = erf(k / sqrt 2).
+    per_source : bool
+        Each source alone, on the first batch (the budget's rows).
+    max_draws : int, optional
+        Stop here even if not stable (``converged`` False); None or <= batch:
+        one batch (the fixed procedure).
+    model_terms : dict, optional
+        {key: standard uncertainty} added to the output (results units).
+
+    Returns
+    -------
+    dict
+        ``u``, ``mean``, ``interval`` (probabilistically symmetric at p),
+        ``U_p``, ``hysteresis_worst``, ``u_source`` per key; ``draws``,
+        ``batches``, ``converged`` (None for one fixed batch), ``tolerance``
+        {key: delta of the last check}.
+    """
+    p = coverage_probability(k)
+    res = {"u": {}, "interval": {}, "mean": {}, "u_source": {}, "U_p": {},
+           "hysteresis_worst": {}, "draws": 0, "batches": 0, "converged": True,
+           "tolerance": {}}
+    if not sources:
+        return res
+    got, nom = _keys(P, sources, keys)
+    y = np.array([nom[key][0] for key in got])
+    mt = model_terms or {}
+    model_std = np.array([float(mt.get(key, 0.0)) for key in got])
+    hw = hysteresis_worst(P, sources, got, y)
+    Vs, Rs, stats, us = [], [], [], {}
+    limit = max(int(max_draws or 0), int(batch))
+    while True:
+        V, R, u1 = _batch(P, sources, batch, rng, got, model_std, per_source and not Vs)
+        us = us or u1
+        Vs.append(V)
+        Rs.append(R)
+        Ub, _ = _expanded(V, R, y, hw, p)
+        stats.append((np.std(V, axis=1, ddof=1), Ub))
+        h = len(Vs)
+        if limit == batch:                  # the fixed procedure: one batch
+            res["converged"] = None
+            break
+        if h >= 2 and _stable(stats, got, res):
+            break
+        if (h + 1) * batch > limit:
+            res["converged"] = False
+            break
+    V = np.concatenate(Vs, axis=1)
+    R = None if Rs[0] is None else np.concatenate(Rs, axis=1)
+    good = np.all(np.isfinite(V), axis=1)
+    u = np.std(V, axis=1, ddof=1)
+    q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
+    U, worst = _expanded(V, R, y, hw, p)
+    for i, key in enumerate(got):
+        if not good[i]:
+            continue
+        res["u"][key] = float(u[i])
+        res["mean"][key] = float(np.mean(V[i]))
+        res["interval"][key] = (float(q[0, i]), float(q[1, i]))
+        res["U_p"][key] = float(U[i])
+        res["u_source"][key] = us.get(key, {})
+        if worst[i]:
+            res["hysteresis_worst"][key] = float(hw[i])
+    res["draws"], res["batches"] = int(V.shape[1]), len(Vs)
+    res["at_temperature"] = at_temperatures(P, [key for i, key in enumerate(got) if good[i]],
+                                            V[good], y[good], p)
+    return res
+
+
+#: values with a temperature model: key -> (slope above, slope below, relative slope unit)
+RANGE_KEYS = {"k0": ("lambdaT1", "lambdaT2", None), "K1": ("betaT1", "betaT2", 1e-6),
+              "deltaO": ("gammaOT1", "gammaOT2", None), "deltaP": ("gammaPT1", "gammaPT2", None)}
+
+
+def at_temperatures(P, keys, V, y, p):
+    """Value, u and U of k0, K1, deltaO, deltaP at every tested temperature (issue 23).
+
+    The value at T is the value at T0 plus the slope of its side times
+    dT = T - T0 (K1: times 1 + betaT dT 1e-6), evaluated on every draw: u and U
+    (the p-quantile of |draw - value|, GUM S1 7.7) come from the same joint
+    distribution as the coefficients, their covariance included.  The tested
+    temperatures are the mean measured temperatures of each setpoint's runs.
+
+    Returns
+    -------
+    dict {key: [{"setpoint_C", "temperature_C", "value", "u", "U", "k"}]}
+    """
+    from .uncertainty import k_up
+
+    row = {key: i for i, key in enumerate(keys)}
+    out = {}
+    for key, (s1, s2, rel) in RANGE_KEYS.items():
+        if key not in row:
+            continue
+        idx = P.sets["all" if key in ("k0", "K1") else ("OA" if key == "deltaO" else "PA")]
+        items = []
+        for sp in sorted({P.setpoints[i] for i in idx}):
+            dT = float(np.mean([P.dT[i] for i in idx if P.setpoints[i] == sp]))
+            s = s1 if dT > 0 else s2
+            if dT != 0 and s not in row:
+                continue
+            D, d = V[row[key]], y[row[key]]
+            if dT != 0:   # value at T0 plus the slope of its side times dT
+                D = D * (1.0 + V[row[s]] * dT * rel) if rel else D + V[row[s]] * dT
+                d = d * (1.0 + y[row[s]] * dT * rel) if rel else d + y[row[s]] * dT
+            u = float(np.std(D, ddof=1))
+            Up = float(np.quantile(np.abs(D - d), p))
+            kk = k_up(Up / u) if u > 0 else 1.0
+            items.append({"setpoint_C": int(sp), "temperature_C": P.T0 + dT, "value": float(d),
+                          "u": u, "U": kk * u, "k": kk})
+        out[key] = items
+    return out
+
+
+def _stable(stats, keys, res):
+    """JCGM 101 7.9.4 e): 2 s / sqrt(h) below the tolerance of U's last printed digit, for
+    u and U of every key (s the standard deviation of the h batch values)."""
+    h = len(stats)
+    if h < 2:
+        return False
+    u = np.stack([s[0] for s in stats])
+    U = np.stack([s[1] for s in stats])
+    ok = True
+    for i in range(u.shape[1]):
+        d = printed_tolerance(float(np.mean(U[:, i])))
+        res["tolerance"][keys[i]] = d
+        if d is None or not np.all(np.isfinite(U[:, i])):
+            continue
+        for a in (u[:, i], U[:, i]):
+            if 2.0 * float(np.std(a, ddof=1)) / math.sqrt(h) >= d:
+                ok = False
+    return ok
