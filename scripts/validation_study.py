@@ -151,13 +151,15 @@ def random_truth(truth, stand, cfg, R_ohm):
            "p": tP * math.sqrt(st["noise_g"] ** 2 + q_g ** 2 / 12.0),
            "gammaD": truth["gammaD_g_per_h"],
            "k0D": abs(truth["gammaD_g_per_h"]) * cfg["random"]["horizon_h"]}
-    # k1: tP x std of one stroke's K1 from the random head angle and the readout noise
+    # k1 (issue 23): tP x std of one cycle's K1 (the mean of its FS and BS strokes, each
+    # with the random head angle and the readout noise); the simulated item has no
+    # scale-factor instability of its own, so this is what the cycles' scatter estimates
     gamma = st["g_local_m_s2"] / model.G_N_M_S2
     w = np.linalg.pinv(model.design_matrix(gamma, "OA"))[1]
     th = model.position_angles_rad()
     var = np.sum(w ** 2 * ((K1 * st["noise_g"]) ** 2 / st["readings_per_position"]
                            + (K1 * gamma * np.sin(th) * st["head_error_rad"]) ** 2))
-    out["k1"] = tP * math.sqrt(var) / K1 * 1e6
+    out["k1"] = tP * math.sqrt(var / 2.0) / K1 * 1e6
     return out
 
 

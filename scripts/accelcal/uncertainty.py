@@ -324,6 +324,8 @@ def evaluate(record, meta, cfg, n_draws=None):
                               "adaptive": mc["converged"] is not None,
                               "converged": mc["converged"], "max_draws": max_draws}}
     result["dof"] = {}
+    # values with a temperature model at every tested temperature, for limits over the range
+    result["at_temperature"] = mc.get("at_temperature", {})
     result["model_term"] = {key: float(terms.get(key, 0.0)) for key in mc["u"]}
     for key in mc["u"]:
         if "hinge" in sources:      # the lack-of-fit term as it acts on the coefficient
