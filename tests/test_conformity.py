@@ -303,6 +303,7 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     s = meta["serials"][0]
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     out = measure(tmp_path / "LNA", meta, s, cfg)
     out = evaluate(out, meta, cfg, "test", "0" * 64)
     res = copy.deepcopy(out.results)

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import yaml
+from _contracts import ROOT
 from scipy import stats
 
 from accelcal import adaptive_mc, archive, conformity, simulate
@@ -12,8 +13,6 @@ from accelcal import propagation as prop
 from accelcal import random_components as rcomp
 from accelcal import uncertainty as unc
 from accelcal.serial import measure
-
-from _contracts import ROOT
 
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 FAST = {"launches_s": [300, 300, 300, 1800], "ramp": True}

@@ -63,6 +63,7 @@ def process(meta, lot_dir, cfg=CFG):
 def finish(out, meta, draws=2000):
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = draws
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     return evaluate(out, meta, cfg, "test", "0" * 64).results["quality_flags"]
 
 
@@ -169,6 +170,7 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     meta, _, _, out = drift1
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     out = evaluate(out, meta, cfg, "t", "0" * 64)
     res = copy.deepcopy(out.results)
     res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)

@@ -213,6 +213,7 @@ def test_a_real_results_json_is_encoded_as_json_dumps():
     root = pathlib.Path(__file__).resolve().parents[1]
     cfg = yaml.safe_load((root / "config" / "config.yaml").read_text())
     cfg["uncertainty"]["mc_draws"] = 2000
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     lot = root / "demo" / "archive" / "LDEMO-001"
     meta = archive.load_lot(lot)
     entry = meta["serials"][0]

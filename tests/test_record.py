@@ -16,6 +16,7 @@ from accelcal.serial import evaluate, measure
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
 CFG["uncertainty"]["mc_draws"] = 2000
+CFG["uncertainty"]["mc_adaptive"] = False   # one batch: fast
 
 
 def snapshot(o):

@@ -52,6 +52,7 @@ def test_demo_lot_verdicts(tmp_path):
 
     cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
     cfg["uncertainty"]["mc_draws"] = 2000
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     lot = ROOT / "demo/archive/LDEMO-001"
     meta = archive.load_lot(lot)
     truths = simulate.write_lot(tmp_path, "LDEMO-001", 4, seed=1, truth=simulate.DEMO_TRUTH,

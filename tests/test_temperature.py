@@ -248,6 +248,7 @@ def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
 def _finished(tmp, stand, seed, lot, draws=2000):
     cfg = load_cfg()
     cfg["uncertainty"]["mc_draws"] = draws
+    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     simulate.write_lot(tmp, lot, 1, seed=seed, stand=stand)
     meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
     meta["_sha256"] = "0" * 64

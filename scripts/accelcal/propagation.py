@@ -8,14 +8,15 @@ holds the nominal data and linear operators of a serial, :class:`Effects`
 the perturbations of the model inputs for n draws, and :func:`propagate`
 re-runs the solve on them, vectorised over the draws.  On top of it:
 
-* :func:`monte_carlo` (GUM Supplement 1): all sources at once and each alone,
-  ``u`` = std of the Monte Carlo values, the probabilistically symmetric
-  interval at p, and :func:`expanded_from_draws` (U from the distribution,
-  covering the worst hysteresis branch pattern);
+* :func:`monte_carlo` (GUM Supplement 1): one batch of
+  :func:`accelcal.adaptive_mc.monte_carlo` (the pipeline's adaptive procedure,
+  JCGM 101 7.9: ``u``, the probabilistically symmetric interval, U from the
+  distribution covering the worst hysteresis branch pattern);
 * :func:`gum_first_order`: the same model linearised by central differences,
   the first-order law of propagation (cross-check);
 * :func:`lack_of_fit`: the hinge model's lack of fit where runs exceed its
-  parameters (an input of the ``hinge`` source).
+  parameters (a chi-square test; the term is an input of the ``hinge`` source
+  whether or not the test fires).
 
 The error sources themselves (what they are, their distributions, their
 effects) are in :mod:`accelcal.budget_sources`; this module only needs their

@@ -9,8 +9,10 @@ steps; each concept has its own module:
     distributions and effects on the model inputs (``build_sources``);
 :mod:`accelcal.propagation`
     the measurement model (``Problem``, ``Effects``, ``propagate``), the
-    GUM S1 Monte Carlo, the first-order GUM cross-check, the hinge lack of
-    fit and U from the Monte Carlo distribution;
+    first-order GUM cross-check and the hinge lack of fit;
+:mod:`accelcal.adaptive_mc`
+    the GUM S1 Monte Carlo in batches until every printed U is stable (JCGM 101
+    7.9) and U from the Monte Carlo distribution;
 :mod:`accelcal.random_components`
     chi-square and Student t intervals of the random components (k0L, k1, p,
     gammaD, k0D, k0F, k0_random, bias_instability, hT);
