@@ -165,8 +165,10 @@ def random_truth(truth, stand, cfg, R_ohm):
 
 def run_case(args):
     """Simulate, process and score one serial; returns a small dict (picklable)."""
-    scenario, i, seed, quick = args
+    scenario, i, seed, quick, *rest = args
     cfg = load_config()
+    if rest and rest[0]:   # --fixed-mc: one batch of mc_draws (the coverage of U does not
+        cfg["uncertainty"]["mc_adaptive"] = False   # rest on the adaptive stopping rule)
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-val-"))
     try:
@@ -258,7 +260,9 @@ UNITS = {"K0": ("µA", 1e3), "K1": ("ppm", "rel"), "K2": ("nA", 1e6), "K3": ("nA
 
 def markdown(agg, meta):
     lines = [f"Study run: {meta['when']}, commit {meta['commit']}, seed {meta['seed']}, "
-             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s).", ""]
+             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s); Monte Carlo: "
+             f"{meta.get('mc', 'adaptive (JCGM 101 7.9)')}"
+             + ("; --quick (1 h long launch, no ramp)" if meta.get("quick") else "") + ".", ""]
     for sc, a in agg.items():
         lines += [f"### Scenario `{sc}` — {a['accepted']} of {a['n']} serials accepted", "",
                   SCENARIOS[sc][0] + ".", ""]
@@ -311,13 +315,14 @@ def commit_id():
         return "unknown"
 
 
-def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None):
+def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None,
+          fixed_mc=False):
     """Run the study; returns (aggregate, per-serial results)."""
     tasks = []
     for sc in scenarios or SCENARIOS:
         n = n_main if sc == "main" else n_flag
-        tasks += [(sc, i, seed * 100003 + 1000 * list(SCENARIOS).index(sc) + i, quick)
-                  for i in range(n)]
+        tasks += [(sc, i, seed * 100003 + 1000 * list(SCENARIOS).index(sc) + i, quick,
+                   fixed_mc) for i in range(n)]
     if workers > 1:
         import multiprocessing as mp
 
@@ -335,13 +340,19 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
     ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
+    ap.add_argument("--fixed-mc", action="store_true",
+                    help="one Monte Carlo batch of mc_draws per serial instead of the "
+                         "adaptive procedure (a shorter run; stated in the report)")
     ap.add_argument("--json", help="write every figure to this file")
     a = ap.parse_args(argv)
     t = time.time()
     scen = ["main"] + ([s for s in SCENARIOS if s != "main"] if a.flag_serials > 0 else [])
-    agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen)
+    agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen,
+                   a.fixed_mc)
     meta = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit_id(),
-            "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2)}
+            "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2),
+            "mc": "one batch of mc_draws per serial (--fixed-mc)" if a.fixed_mc
+            else "adaptive (JCGM 101 7.9)", "quick": a.quick}
     print(markdown(agg, meta))
     if a.json:
         Path(a.json).write_text(json.dumps({"meta": meta, "scenarios": agg}, indent=1))

@@ -286,7 +286,7 @@ def test_pipeline_drift_recovered(serial):
 
 
 def test_pipeline_k1_and_p_definitions(serial):
-    """k1 = tP * pooled std of per-stroke K1 at T0 (ppm); p = tP * reading noise (g)."""
+    """k1 = tP * pooled std of the cycles' K1 at T0 (ppm); p = tP * reading noise (g)."""
     out, cfg = serial["out"], serial["cfg"]
     tP = cfg["random"]["tP"]
     c = out.results["coefficients"]
@@ -294,11 +294,13 @@ def test_pipeline_k1_and_p_definitions(serial):
     # the stand's reading-to-reading noise is 5 ug
     assert c["p"]["value"] == pytest.approx(tP * st["noise_g"], rel=0.1)
     assert c["p"]["unit"] == "g" and c["k1"]["unit"] == "ppm"
+    # issue 23: k1 is the scatter of the cycles' K1 (FS and BS averaged) at T0
     t0 = [r for r in out.runs if r["setpoint_C"] == 20]
-    dev = np.concatenate([r["per_stroke"]["K1"] / r["per_stroke"]["K1"].mean() - 1 for r in t0])
-    dof = sum(r["per_stroke"]["K1"].size - 1 for r in t0)
+    cyc = [r["per_stroke"]["K1"].reshape(-1, 2).mean(axis=1) for r in t0]
+    dev = np.concatenate([k / k.mean() - 1 for k in cyc])
+    dof = sum(k.size - 1 for k in cyc)
     assert c["k1"]["value"] == pytest.approx(tP * np.sqrt(np.sum(dev**2) / dof) * 1e6,
-                                             rel=1e-10)
+                                             rel=1e-9)
 
 
 def test_stability_plots(serial):

@@ -88,7 +88,9 @@ def test_every_coefficient_gets_U_and_results_validate(lot, evaluated):
             assert u["U"] > 0 and np.isfinite(u["U"]), k
             # k from the coefficient's Monte Carlo distribution at p = 95.45 %: between the
             # rectangular 1.65 and a few-dof t tail; U = k * u exactly with the stated k
-            assert 1.5 <= u["k"] <= 3.0 and u["k"] == round(u["k"], 2), (k, u["k"])
+            # (random components: Student t of their effective dof, up to t(1) = 14)
+            kmax = 3.0 if k in prop.MC_KEYS else 14.0
+            assert 1.5 <= u["k"] <= kmax and u["k"] == round(u["k"], 2), (k, u["k"])
             assert u["U"] == pytest.approx(u["k"] * ub["u"][k], rel=1e-12), k
         assert ub["draws"] >= 10_000
     out = copy.deepcopy(outs[next(iter(outs))])
@@ -194,8 +196,11 @@ def test_random_components_use_the_statistics_of_few_samples(lot, evaluated):
         for k in ("k1", "p", "k0F"):
             lo_k, hi_k = ub[k]["coverage_interval"]
             assert ub[k]["U"] is None and 0 < lo_k < c[k]["value"] < hi_k, k
-        for k in ("k0_random", "bias_instability"):
-            assert ub[k]["U"] > 0, k
+        assert ub["k0_random"]["U"] > 0
+        # issue 23: the bias instability's chi-square interval is an interval, not +- U
+        lo_b, hi_b = ub["bias_instability"]["coverage_interval"]
+        assert ub["bias_instability"]["U"] is None
+        assert lo_b < c["bias_instability"]["value"] < hi_b
 
 
 def test_sigma_interval_has_its_coverage():
@@ -384,8 +389,9 @@ def test_more_setpoints_and_hinge_lack_of_fit():
     srcc = bsrc.build_sources(Pc, bsrc.stand_inputs(meta, CFG, R))
     curved = prop.lack_of_fit(Pc, srcc, np.random.default_rng(1))
     # 0.2 ppm/degC^2 bends K1 by up to 720 ppm at the ends, far beyond the run noise
-    # (a few ppm): a significant lack of fit of the K1 hinge, absent for the straight one
-    assert "K1" not in straight
+    # (a few ppm): a significant lack of fit of the K1 hinge; the straight one gets its
+    # term too (issue 23: whether or not the test fires), near zero
+    assert straight["K1"][0] < 0.05 * curved["K1"][0]
     # dof: 10 runs - 3 hinge parameters - 1 offset between the mounts (their composites
     # may differ by cross-axis terms: not a lack of fit of the temperature model)
     assert curved["K1"][1] == 5 * 2 - 3 - 1 and curved["K1"][0] > 5e-5  # mA, ~40 ppm of K1

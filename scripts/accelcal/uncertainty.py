@@ -317,6 +317,10 @@ def evaluate(record, meta, cfg, n_draws=None):
     terms = model_terms(P, ucfg)
     mc = monte_carlo(P, sources, n, rng, k, max_draws=max_draws, model_terms=terms)
     u_gum, u_gum_src = gum_first_order(P, sources)
+    for key, t in terms.items():    # the model term adds to the output: in quadrature
+        if key in u_gum:
+            u_gum[key] = math.hypot(u_gum[key], t)
+            u_gum_src.setdefault(key, {})["model"] = t
     n = mc["draws"]
     result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
               "seed": seed, "coverage_probability": coverage_probability(k),
