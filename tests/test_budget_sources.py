@@ -295,21 +295,28 @@ def test_k2_k3_lack_of_fit_is_detected_and_widens_U(problem5):
     import copy
     P0, R = problem5
     inp = bsrc.stand_inputs(_meta(DEMO_U), CFG, R)
-    lof0 = prop.lack_of_fit(P0, bsrc.build_sources(P0, inp), np.random.default_rng(2))
-    assert "k2" not in lof0 and "k3" not in lof0
+    # (issue 23: every tested series returns its term, 0 or small without curvature; the
+    # chi-square test's p-value says whether it is significant)
+    t0 = {}
+    lof0 = prop.lack_of_fit(P0, bsrc.build_sources(P0, inp), np.random.default_rng(2), tests=t0)
+    assert t0["k2"][0] > 0.05 and t0["k3"][0] > 0.05
     # the two mounts' composites differ (cross-axis terms: k2' = k2 - Kpp for OA, - Koo
     # for PA): a constant offset between the mounts, 50 ug/g^2, is no lack of fit
     Pm = copy.deepcopy(P0)
     Pm.beta_s[Pm.mount_index == 1, 2] += 50e-6 * Pm.beta_s[Pm.mount_index == 1, 1]
-    assert "k2" not in prop.lack_of_fit(Pm, bsrc.build_sources(Pm, inp), np.random.default_rng(2))
+    tm = {}
+    prop.lack_of_fit(Pm, bsrc.build_sources(Pm, inp), np.random.default_rng(2), tests=tm)
+    assert tm["k2"][0] > 0.05
     P = copy.deepcopy(P0)
     K1r = P.beta_s[:, 1]
     curv = (P.dT / 60.0) ** 2
     P.beta_s[:, 2] += 400e-6 * curv * K1r    # K2 (mA/g^2) -> k2 = K2/K1 curved
     P.beta_s[:, 3] += 800e-6 * curv * K1r    # K3
     src = bsrc.build_sources(P, inp)
-    lof = prop.lack_of_fit(P, src, np.random.default_rng(2))
-    assert {"k2", "k3"} <= set(lof)
+    tc = {}
+    lof = prop.lack_of_fit(P, src, np.random.default_rng(2), tests=tc)
+    assert tc["k2"][0] < 1e-3 and tc["k3"][0] < 1e-3
+    assert lof0["k2"][0] < 0.1 * lof["k2"][0] and lof0["k3"][0] < 0.1 * lof["k3"][0]
     # the excess per run: the parabola's residual about the hinge (a few ug), not zero
     for k, a in (("k2", 400e-6), ("k3", 800e-6)):
         assert 0.02 * a < lof[k][0] < a, k
