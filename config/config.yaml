@@ -60,13 +60,11 @@ uncertainty:                   # see docs/uncertainty.md
   mc_adaptive: true            # JCGM 101 7.9: batches until every printed U is stable
                                # (false: one batch of mc_draws)
   mc_max_draws: 200000         # the adaptive procedure stops here (stated in results.json)
-  # model term of a temperature slope whose side of T0 has one setpoint (curvature not
-  # testable): standard uncertainty in the coefficient's unit, from the product type's
-  # characterisation; default from the validation study's `curved5` curvature (5e-8
-  # g/degC^2 on k0, 0.1 ppm/degC^2 on K1) over 60 degC: c * 60 / sqrt(12)
-  # (docs/uncertainty.md "Model uncertainty")
-  temperature_model_term: {lambdaT1: 8.7e-7, lambdaT2: 8.7e-7, betaT1: 1.7, betaT2: 1.7,
-                           gammaOT1: 0.0, gammaOT2: 0.0, gammaPT1: 0.0, gammaPT2: 0.0}
+  # the product type's curvature of the temperature response (standard uncertainty),
+  # the model term of the values at T0 and of a slope whose side of T0 has one setpoint
+  # (docs/uncertainty.md "Model uncertainty"); default: the validation study's `curved5`
+  temperature_curvature: {k0_g_per_degC2: 5.0e-8, K1_ppm_per_degC2: 0.1,
+                          deltaO_rad_per_degC2: 0.0, deltaP_rad_per_degC2: 0.0}
   seed: 20261213               # combined with the serial name: same archive -> same U
   voltmeter_error: both        # offset | gain | both: how "% of range" acts on readings
   g_local_limit_m_s2: 5.0e-5   # when lot.yaml has no stand.g_local_uncertainty_m_s2

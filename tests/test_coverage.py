@@ -144,21 +144,43 @@ def test_adaptive_monte_carlo_stops_when_the_printed_U_is_stable(serial3):
     assert one["draws"] == 2000 and one["monte_carlo"]["converged"] is None
 
 
-def test_three_setpoints_carry_the_configured_model_term(serial3):
+def test_model_terms_from_the_product_curvature(serial3, tmp_path):
+    """Three setpoints: each slope (a side with one setpoint) gets c D / sqrt 12, the value
+    at T0 almost nothing (the T0 run fixes it); five setpoints -40..80: no slope term
+    (lack of fit instead), the value at T0 the hinge's intercept under a parabola,
+    about -514 degC^2 x c (K1: 51 ppm for c = 0.1 ppm/degC^2)."""
+    from accelcal import model_terms
+
     out, _, ub, _ = serial3
-    terms = CFG["uncertainty"]["temperature_model_term"]
-    for key in ("lambdaT1", "lambdaT2", "betaT1", "betaT2"):
-        rows = {b["key"]: b for b in ub["budget"][key]}
-        assert rows["model"]["u"] == terms[key]
-        assert ub["model_term"][key] >= terms[key]
-        assert ub["u"][key] >= terms[key]
-    assert ub["model_term"]["K1"] == 0.0
-    # with two setpoints above T0 (curvature testable there) only the side below keeps it
+    cur = CFG["uncertainty"]["temperature_curvature"]
     P = prop.Problem(out.runs, out.gamma, out.R_ohm, 20.0)
-    P.setpoints = list(P.setpoints)
-    P.setpoints[P.setpoints.index(80)] = 50
-    t = unc.model_terms(P, CFG["uncertainty"])
-    assert "lambdaT1" not in t and "lambdaT2" in t and "betaT2" in t
+    up = max(P.dT)
+    rows = {b["key"]: b for b in ub["budget"]["lambdaT1"]}
+    assert rows["model"]["u"] == pytest.approx(cur["k0_g_per_degC2"] * up / math.sqrt(12))
+    rows = {b["key"]: b for b in ub["budget"]["betaT2"]}
+    assert rows["model"]["u"] == pytest.approx(
+        cur["K1_ppm_per_degC2"] * max(-P.dT) / math.sqrt(12))
+    K1 = out.results["coefficients"]["K1"]["value"]
+    assert ub["model_term"]["K1"] < 0.15 * 30e-6 * K1
+    simulate.write_lot(tmp_path, "L5", 1, seed=3, stand={**FAST, "ramp": False,
+                                                         "setpoints_C": [-40, -10, 20, 50, 80]})
+    meta = archive.load_lot(tmp_path / "L5")
+    o5 = measure(tmp_path / "L5", meta, meta["serials"][0], CFG)
+    P5 = prop.Problem(o5.runs, o5.gamma, o5.R_ohm, 20.0)
+    t5 = model_terms.per_key(model_terms.terms(P5, CFG["uncertainty"]))
+    assert not any(k.startswith(("lambda", "beta")) for k in t5)
+    # the intercept of a least-squares hinge through c dT^2 at the run temperatures
+    # (-40, -10, 20, 50, 80 degC: -514 degC^2 x c at the nominal setpoints)
+    X = np.column_stack([np.ones(P5.R), np.maximum(P5.dT, 0), np.minimum(P5.dT, 0)])
+    a = abs(np.linalg.lstsq(X, P5.dT ** 2, rcond=None)[0][0])
+    assert a == pytest.approx(514, rel=0.05)
+    K1m = np.mean(P5.beta_s[:, 1])
+    assert t5["K1"] == pytest.approx(a * cur["K1_ppm_per_degC2"] * 1e-6 * K1m, rel=1e-9)
+    assert t5["k0"] == pytest.approx(a * cur["k0_g_per_degC2"], rel=1e-9)
+    assert t5["K0"] == pytest.approx(t5["k0"] * np.mean(P5.beta_s[:, 1]), rel=1e-12)
+    # k0 and K0 move together: one group (one draw) holds both
+    g = [x for x in model_terms.terms(P5, CFG["uncertainty"]) if "k0" in x]
+    assert len(g) == 1 and set(g[0]) == {"k0", "K0"}
 
 
 def test_lack_of_fit_leaves_hysteresis_out_and_returns_every_term(tmp_path):

@@ -63,7 +63,7 @@ def hysteresis_worst(P, sources, keys, y):
     return H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
 
 
-def _batch(P, sources, n, rng, keys, model_std, per_source):
+def _batch(P, sources, n, rng, keys, G, per_source):
     """One batch: (V, R, u_source) with V (keys, n) all sources, R (keys, n) all but the
     hysteresis (None without it), u_source {key: {source: std}} when ``per_source``."""
     xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
@@ -81,8 +81,8 @@ def _batch(P, sources, n, rng, keys, model_std, per_source):
     else:
         tot = propagate(P, Effects.combine(list(effs.values())))
     V = np.stack([tot[key] for key in keys])
-    if np.any(model_std > 0):
-        M = rng.standard_normal((len(keys), n)) * model_std[:, None]
+    if G.shape[0]:   # model terms: one standard normal per group, shared by its keys
+        M = np.einsum("gk,gn->kn", G, rng.standard_normal((G.shape[0], n)))
         V = V + M
         R = None if R is None else R + M
     us = {}
@@ -93,7 +93,7 @@ def _batch(P, sources, n, rng, keys, model_std, per_source):
             for i, key in enumerate(keys):
                 us.setdefault(key, {})[sk] = float(s[i])
         for i, key in enumerate(keys):
-            us.setdefault(key, {})["model"] = float(model_std[i])
+            us.setdefault(key, {})["model"] = float(np.sqrt(np.sum(G[:, i] ** 2)))
     return V, R, us
 
 
@@ -133,8 +133,9 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
     max_draws : int, optional
         Stop here even if not stable (``converged`` False); None or <= batch:
         one batch (the fixed procedure).
-    model_terms : dict, optional
-        {key: standard uncertainty} added to the output (results units).
+    model_terms : list of dict, optional
+        Groups {key: standard uncertainty} (:func:`accelcal.model_terms.terms`): one
+        standard normal per group and draw, times the key's u, added to the output.
 
     Returns
     -------
@@ -152,13 +153,13 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
         return res
     got, nom = _keys(P, sources, keys)
     y = np.array([nom[key][0] for key in got])
-    mt = model_terms or {}
-    model_std = np.array([float(mt.get(key, 0.0)) for key in got])
+    G = np.array([[float(g.get(key, 0.0)) for key in got] for g in model_terms or []],
+                 dtype=float).reshape(-1, len(got))
     hw = hysteresis_worst(P, sources, got, y)
     Vs, Rs, stats, us = [], [], [], {}
     limit = max(int(max_draws or 0), int(batch))
     while True:
-        V, R, u1 = _batch(P, sources, batch, rng, got, model_std, per_source and not Vs)
+        V, R, u1 = _batch(P, sources, batch, rng, got, G, per_source and not Vs)
         us = us or u1
         Vs.append(V)
         Rs.append(R)

@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from . import model_terms
 from .adaptive_mc import monte_carlo
 from .budget_sources import SOURCES, build_sources, stand_inputs
 from .propagation import (
@@ -37,7 +38,6 @@ from .propagation import (
     gum_first_order,
     lack_of_fit,
     serial_seed,
-    series_set,
 )
 from .random_components import (
     ASYMMETRIC,
@@ -230,39 +230,6 @@ def stand_figures(record, cfg, k):
 # entry point used by serial.evaluate
 # --------------------------------------------------------------------------------------
 
-#: temperature coefficient -> (series of its hinge, side: 1 above T0, 2 below)
-SLOPES = {"lambdaT1": ("k0", 1), "lambdaT2": ("k0", 2), "betaT1": ("K1", 1),
-          "betaT2": ("K1", 2), "gammaOT1": ("deltaO", 1), "gammaOT2": ("deltaO", 2),
-          "gammaPT1": ("deltaP", 1), "gammaPT2": ("deltaP", 2)}
-
-
-def model_terms(P, ucfg):
-    """Model terms of the temperature slopes whose curvature the programme cannot test.
-
-    A slope whose side of T0 has a single setpoint (three setpoints: both
-    sides) is the chord to that setpoint whatever the curvature; it gets the
-    product type's term ``uncertainty.temperature_model_term`` (a standard
-    uncertainty in the coefficient's unit, docs/uncertainty.md).  With two or
-    more setpoints on a side the hinge lack of fit (:func:`lack_of_fit`) is the
-    term instead.
-
-    Returns
-    -------
-    dict {coefficient key: standard uncertainty}
-    """
-    cfgd = ucfg.get("temperature_model_term") or {}
-    out = {}
-    for key, (name, side) in SLOPES.items():
-        idx = P.sets[series_set(name)]
-        if idx.size == 0 or not cfgd.get(key):
-            continue
-        sps = {P.setpoints[i] for i in idx}
-        n_side = sum(1 for sp in sps if (sp > P.T0 + 0.5 if side == 1 else sp < P.T0 - 0.5))
-        if n_side == 1:
-            out[key] = float(cfgd[key])
-    return out
-
-
 def evaluate(record, meta, cfg, n_draws=None):
     """Expanded uncertainties and budgets of every coefficient of one serial.
 
@@ -314,8 +281,9 @@ def evaluate(record, meta, cfg, n_draws=None):
     # whose residual is within the predicted scatter has a term of 0
     if any(sd > 0 for sd, _ in lof.values()):
         sources = build_sources(P, inp, {s: v for s, v in lof.items() if v[0] > 0})
-    terms = model_terms(P, ucfg)
-    mc = monte_carlo(P, sources, n, rng, k, max_draws=max_draws, model_terms=terms)
+    groups = model_terms.terms(P, ucfg)     # the product type's curvature (issue 23)
+    terms = model_terms.per_key(groups)
+    mc = monte_carlo(P, sources, n, rng, k, max_draws=max_draws, model_terms=groups)
     u_gum, u_gum_src = gum_first_order(P, sources)
     for key, t in terms.items():    # the model term adds to the output: in quadrature
         if key in u_gum:
@@ -367,10 +335,11 @@ def evaluate(record, meta, cfg, n_draws=None):
              "model": sources[sk].model_text} for sk in sources]
         if terms.get(key):
             result["budget"][key].append(
-                {"source": "temperature-model term (curvature not testable)", "key": "model",
-                 "u": float(terms[key]), "u_gum": float(terms[key]), "distribution": "normal",
-                 "model": "uncertainty.temperature_model_term: a side of T0 with one "
-                          "setpoint, where curvature cannot be tested"})
+                {"source": "temperature-model term (the product type's curvature)",
+                 "key": "model", "u": float(terms[key]), "u_gum": float(terms[key]),
+                 "distribution": "normal",
+                 "model": "uncertainty.temperature_curvature through this serial's hinge "
+                          "(value at T0) or the chord of a side with one setpoint"})
     for key, v in random_uncertainties(record, cfg, k).items():
         result["coefficients"][key] = {"U": v["U"], "k": v["k"],
                                        "coverage_interval": v["interval"],

@@ -74,21 +74,18 @@ properties:
       mc_adaptive: {type: boolean}
       mc_max_draws: {type: integer, minimum: 100}
       seed: {type: integer}
-      temperature_model_term:
+      temperature_curvature:
         type: object
         additionalProperties: false
         description: >-
-          standard uncertainty per temperature coefficient (its unit) for curvature the
-          programme cannot test (a side of T0 with one setpoint); docs/uncertainty.md
+          the product type's curvature of the temperature response per series (standard
+          uncertainty): the model term of the values at T0 and of a slope whose side of T0
+          has one setpoint; docs/uncertainty.md "Model uncertainty"
         properties:
-          lambdaT1: {type: number, minimum: 0}
-          lambdaT2: {type: number, minimum: 0}
-          betaT1: {type: number, minimum: 0}
-          betaT2: {type: number, minimum: 0}
-          gammaOT1: {type: number, minimum: 0}
-          gammaOT2: {type: number, minimum: 0}
-          gammaPT1: {type: number, minimum: 0}
-          gammaPT2: {type: number, minimum: 0}
+          k0_g_per_degC2: {type: number, minimum: 0}
+          K1_ppm_per_degC2: {type: number, minimum: 0}
+          deltaO_rad_per_degC2: {type: number, minimum: 0}
+          deltaP_rad_per_degC2: {type: number, minimum: 0}
       voltmeter_error: {enum: [offset, gain, both]}
       g_local_limit_m_s2: {type: number, minimum: 0}
       sense_resistor_resolution_ohm: {type: number, minimum: 0}
