@@ -333,7 +333,7 @@ def over_range(item, key, lim, record, rule):
     item.update(value=worst["value"], U=worst["U"], margin=worst["margin"],
                 guard_band=guard_band(worst["U"], rule), verdict=worst["verdict"],
                 at_temperatures=rows,
-                conditions=f"at every tested temperature, {min(Ts):+.1f} .. {max(Ts):+.1f} "
+                conditions=f"at every tested temperature, {min(Ts):+.1f} to {max(Ts):+.1f} "
                            f"degC (worst at {worst['temperature_C']:+.1f} degC)")
     item.pop("coverage_interval", None)
     item.pop("decided_on", None)
