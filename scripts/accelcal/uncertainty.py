@@ -298,6 +298,8 @@ def evaluate(record, meta, cfg, n_draws=None):
                               "adaptive": mc["converged"] is not None,
                               "converged": mc["converged"], "max_draws": max_draws}}
     result["dof"] = {}
+    result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
+    result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
     # values with a temperature model at every tested temperature, for limits over the range
     result["at_temperature"] = mc.get("at_temperature", {})
     result["model_term"] = {key: float(terms.get(key, 0.0)) for key in mc["u"]}
