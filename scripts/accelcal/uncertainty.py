@@ -122,16 +122,9 @@ def random_uncertainties(record, cfg, k):
     _stability_uncertainties(record, rc, p, k, put, chi2)
     al = record.results.get("allan") or (record.stability or {}).get("allan")
     if al and has("bias_instability"):
-        ad = np.asarray(al["adev_g"], float)
-        j = int(np.argmin(ad))
-        edf = (al.get("edf") or [None] * ad.size)[j]
-        if edf is None or not np.isfinite(edf):
-            n = int(al.get("n_samples", 0)) or None
-            m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
-            edf = max((n - 2 * m) / m, 1.0) if n else None
+        ad, edf = _allan_minimum(al)
         if edf:
-            scale = res["bias_instability"]["value"] / float(ad[j])
-            chi2("bias_instability", float(ad[j]), float(edf), scale,
+            chi2("bias_instability", ad, edf, res["bias_instability"]["value"] / ad,
                  " (equivalent dof of the Allan deviation at its minimum)",
                  "Allan deviation statistics at its minimum")
     hy = record.hysteresis or {}
@@ -143,6 +136,18 @@ def random_uncertainties(record, cfg, k):
             "readout noise of the ramp's bin means")
     _k0_random(res, rc, p, got, put)
     return got
+
+
+def _allan_minimum(al):
+    """(Allan deviation at its minimum (g), its equivalent dof or None) of ``allan``."""
+    ad = np.asarray(al["adev_g"], float)
+    j = int(np.argmin(ad))
+    edf = (al.get("edf") or [None] * ad.size)[j]
+    if edf is None or not np.isfinite(edf):
+        n = int(al.get("n_samples", 0)) or None
+        m = int(round(al["tau_s"][j] / al.get("sample_interval_s", al["tau_s"][0])))
+        edf = max((n - 2 * m) / m, 1.0) if n else None
+    return float(ad[j]), None if edf is None else float(edf)
 
 
 def _stability_uncertainties(record, rc, p, k, put, chi2):
@@ -260,20 +265,16 @@ def evaluate(record, meta, cfg, n_draws=None):
     """
     ucfg = cfg.get("uncertainty", {})
     k = float(ucfg.get("coverage_factor", 2.0))
-    # "distribution" (default): k of each coefficient from its Monte Carlo distribution
-    # at p = erf(coverage_factor / sqrt 2); "fixed": U = coverage_factor * u throughout
-    method = ucfg.get("coverage_method", "distribution")
-    n = int(n_draws or ucfg.get("mc_draws", 10000))
-    # JCGM 101 7.9 adaptive: batches of n until every printed U is stable
-    max_draws = int(ucfg.get("mc_max_draws", 200000)) if ucfg.get("mc_adaptive", True) else n
+    batch = int(n_draws or ucfg.get("mc_draws", 10000))
+    # JCGM 101 7.9 adaptive: batches until every printed U is stable
+    max_draws = int(ucfg.get("mc_max_draws", 200000)) if ucfg.get("mc_adaptive", True) \
+        else batch
     res = record.results
     coeffs = res["coefficients"]
-    serial = res["serial"]
-    seed = serial_seed(ucfg.get("seed", 0), serial)
+    seed = serial_seed(ucfg.get("seed", 0), res["serial"])
     rng = np.random.default_rng(seed)
     P = Problem(record.runs, record.gamma, record.R_ohm, res["reference_temperature_C"])
-    hT = (coeffs.get("hT") or {}).get("value")
-    inp = stand_inputs(meta, cfg, record.R_ohm, hT)
+    inp = stand_inputs(meta, cfg, record.R_ohm, (coeffs.get("hT") or {}).get("value"))
     sources = build_sources(P, inp)
     lof_tests = {}
     lof = lack_of_fit(P, sources, rng, tests=lof_tests)
@@ -283,65 +284,30 @@ def evaluate(record, meta, cfg, n_draws=None):
         sources = build_sources(P, inp, {s: v for s, v in lof.items() if v[0] > 0})
     groups = model_terms.terms(P, ucfg)     # the product type's curvature (issue 23)
     terms = model_terms.per_key(groups)
-    mc = monte_carlo(P, sources, n, rng, k, max_draws=max_draws, model_terms=groups)
-    u_gum, u_gum_src = gum_first_order(P, sources)
+    mc = monte_carlo(P, sources, batch, rng, k, max_draws=max_draws, model_terms=groups)
+    gum = gum_first_order(P, sources)
     for key, t in terms.items():    # the model term adds to the output: in quadrature
-        if key in u_gum:
-            u_gum[key] = math.hypot(u_gum[key], t)
-            u_gum_src.setdefault(key, {})["model"] = t
-    n = mc["draws"]
-    result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": n,
+        if key in gum[0]:
+            gum[0][key] = math.hypot(gum[0][key], t)
+            gum[1].setdefault(key, {})["model"] = t
+    result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": mc["draws"],
               "seed": seed, "coverage_probability": coverage_probability(k),
-              "inputs": {kk: v for kk, v in inp.items()}, "missing": [],
-              "monte_carlo": {"draws": n, "batches": mc["batches"], "batch_draws":
-                              int(n_draws or ucfg.get("mc_draws", 10000)),
-                              "adaptive": mc["converged"] is not None,
-                              "converged": mc["converged"], "max_draws": max_draws}}
-    result["dof"] = {}
-    result["lack_of_fit"] = lof   # {series: (excess std, dof)}: pipeline.finish_flags
-    result["lack_of_fit_tests"] = lof_tests   # {series: (p-value, dof)} of every test
-    # values with a temperature model at every tested temperature, for limits over the range
-    result["at_temperature"] = mc.get("at_temperature", {})
-    result["model_term"] = {key: float(terms.get(key, 0.0)) for key in mc["u"]}
-    for key in mc["u"]:
-        if "hinge" in sources:      # the lack-of-fit term as it acts on the coefficient
-            result["model_term"][key] = math.hypot(result["model_term"][key],
-                                                   mc["u_source"][key].get("hinge", 0.0))
+              "inputs": dict(inp), "missing": [], "dof": {},
+              "monte_carlo": {"draws": mc["draws"], "batches": mc["batches"],
+                              "batch_draws": batch, "adaptive": mc["converged"] is not None,
+                              "converged": mc["converged"], "max_draws": max_draws},
+              "lack_of_fit": lof,             # {series: (excess std, dof)}: finish_flags
+              "lack_of_fit_tests": lof_tests,  # {series: (p-value, dof)} of every test
+              # values with a temperature model at every tested temperature (limits over
+              # the range) and the model term per coefficient (the compensation block)
+              "at_temperature": mc.get("at_temperature", {}),
+              "model_term": {key: math.hypot(terms.get(key, 0.0),
+                                             mc["u_source"][key].get("hinge", 0.0))
+                             for key in mc["u"]}}
     for key in MC_KEYS:
         e = coeffs.get(key)
-        if e is None or e.get("value") is None or key not in mc["u"]:
-            continue
-        u = mc["u"][key]
-        lo, hi = mc["interval"][key]
-        kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
-        if mc["converged"] is not None:
-            basis += (f"; adaptive (JCGM 101 7.9), {mc['batches']} batches" +
-                      ("" if mc["converged"] else ", stopped at mc_max_draws before U was "
-                       "stable to its last printed digit"))
-        if method == "distribution" and u > 0:
-            # the coverage factor of the combined error's own distribution, rounded up
-            # to 0.01 so that U = k * u holds exactly with the printed k
-            kk = k_up(mc["U_p"][key] / u)
-            basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
-                     f"({n} draws, GUM S1): the interval centred on the value holding "
-                     f"{100 * coverage_probability(k):.2f} % of the draws")
-            if key in mc["hysteresis_worst"]:
-                basis += ", covering the worst hysteresis branch pattern with the other sources"
-        result["coefficients"][key] = {
-            "U": kk * u, "k": kk, "coverage_interval": [lo, hi], "U_basis": basis}
-        result["u"][key] = u
-        result["u_gum"][key] = u_gum.get(key)
-        result["budget"][key] = [
-            {"source": SOURCES[sk], "key": sk, "u": mc["u_source"][key][sk],
-             "u_gum": u_gum_src.get(key, {}).get(sk), "distribution": sources[sk].distribution,
-             "model": sources[sk].model_text} for sk in sources]
-        if terms.get(key):
-            result["budget"][key].append(
-                {"source": "temperature-model term (the product type's curvature)",
-                 "key": "model", "u": float(terms[key]), "u_gum": float(terms[key]),
-                 "distribution": "normal",
-                 "model": "uncertainty.temperature_curvature through this serial's hinge "
-                          "(value at T0) or the chord of a side with one setpoint"})
+        if e is not None and e.get("value") is not None and key in mc["u"]:
+            _mc_coefficient(result, key, mc, k, ucfg, sources, gum, terms)
     for key, v in random_uncertainties(record, cfg, k).items():
         result["coefficients"][key] = {"U": v["U"], "k": v["k"],
                                        "coverage_interval": v["interval"],
@@ -353,7 +319,45 @@ def evaluate(record, meta, cfg, n_draws=None):
         result["u"][key] = None if v["U"] is None else v["u"]
         result["dof"][key] = v["nu"]
     result["stand_figures"] = stand_figures(record, cfg, k)
-    for key, e in coeffs.items():
-        if e.get("value") is not None and key not in result["coefficients"]:
-            result["missing"].append(key)
+    result["missing"] = [key for key, e in coeffs.items()
+                         if e.get("value") is not None and key not in result["coefficients"]]
     return result
+
+
+def _mc_coefficient(result, key, mc, k, ucfg, sources, gum, terms):
+    """U, k, interval, basis and budget rows of one coefficient of the solve (into result).
+
+    ``coverage_method`` "distribution" (default): k from the coefficient's Monte Carlo
+    distribution at p = erf(coverage_factor / sqrt 2), rounded up to 0.01 so that
+    U = k * u holds exactly with the printed k; "fixed": U = coverage_factor * u.
+    """
+    u = mc["u"][key]
+    n = mc["draws"]
+    p = coverage_probability(k)
+    kk, basis = k, f"k * u, u from a Monte Carlo of the solve ({n} draws, GUM S1)"
+    if ucfg.get("coverage_method", "distribution") == "distribution" and u > 0:
+        kk = k_up(mc["U_p"][key] / u)
+        basis = (f"U = k * u with k from the Monte Carlo distribution of the solve "
+                 f"({n} draws, GUM S1): the interval centred on the value holding "
+                 f"{100 * p:.2f} % of the draws")
+        if key in mc["hysteresis_worst"]:
+            basis += ", covering the worst hysteresis branch pattern with the other sources"
+    if mc["converged"] is not None:
+        basis += (f"; adaptive (JCGM 101 7.9), {mc['batches']} batches"
+                  + ("" if mc["converged"] else ", stopped at mc_max_draws before U was "
+                     "stable to its last printed digit"))
+    result["coefficients"][key] = {"U": kk * u, "k": kk,
+                                   "coverage_interval": list(mc["interval"][key]),
+                                   "U_basis": basis}
+    result["u"][key] = u
+    result["u_gum"][key] = gum[0].get(key)
+    rows = [{"source": SOURCES[sk], "key": sk, "u": mc["u_source"][key][sk],
+             "u_gum": gum[1].get(key, {}).get(sk), "distribution": sources[sk].distribution,
+             "model": sources[sk].model_text} for sk in sources]
+    if terms.get(key):
+        rows.append({"source": "temperature-model term (the product type's curvature)",
+                     "key": "model", "u": float(terms[key]), "u_gum": float(terms[key]),
+                     "distribution": "normal",
+                     "model": "uncertainty.temperature_curvature through this serial's "
+                              "hinge (value at T0) or the chord of a side with one setpoint"})
+    result["budget"][key] = rows
