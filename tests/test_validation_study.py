@@ -102,8 +102,10 @@ def test_extensions_off_keep_the_demo_bytes(tmp_path):
 
 @pytest.fixture(scope="module")
 def small_study():
+    # one Monte Carlo batch per serial (the adaptive stopping rule does not change what U
+    # covers; tests/test_coverage.py tests the rule)
     agg, results = vs.study(n_main=16, n_flag=0, seed=7, workers=2, quick=True,
-                            scenarios=["main"])
+                            scenarios=["main"], fixed_mc=True)
     return agg["main"], results
 
 
