@@ -141,7 +141,8 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
     -------
     dict
         ``u``, ``mean``, ``interval`` (probabilistically symmetric at p),
-        ``U_p``, ``hysteresis_worst``, ``u_source`` per key; ``draws``,
+        ``U_p``, ``hysteresis_worst``, ``u_source`` per key; ``covariance``
+        {"keys", "matrix"} of all the draws (u is the root of its diagonal); ``draws``,
         ``batches``, ``converged`` (None for one fixed batch), ``tolerance``
         {key: delta of the last check}.
     """
@@ -177,7 +178,12 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
     V = np.concatenate(Vs, axis=1)
     R = None if Rs[0] is None else np.concatenate(Rs, axis=1)
     good = np.all(np.isfinite(V), axis=1)
-    u = np.std(V, axis=1, ddof=1)
+    # the covariance of all draws, u from its diagonal (issue 24: the compensation block)
+    C, u = draws_covariance(V[good])
+    res["covariance"] = {"keys": tuple(key for i, key in enumerate(got) if good[i]),
+                         "matrix": C}
+    u = np.where(good, 0.0, np.nan)
+    u[good] = np.sqrt(np.diag(C))
     q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
     U, worst = _expanded(V, R, y, hw, p)
     for i, key in enumerate(got):
@@ -239,6 +245,22 @@ def at_temperatures(P, keys, V, y, p):
                           "u": u, "U": kk * u, "k": kk})
         out[key] = items
     return out
+
+
+def draws_covariance(V):
+    """Sample covariance (ddof 1) of draws ``V`` (q, n) and u = sqrt of its diagonal.
+
+    Exactly symmetric (the upper triangle mirrored); the diagonal is stored as u * u,
+    so that sqrt(C[i, i]) == u[i] to the last bit.  einsum, no BLAS: the same bits on
+    every run.  Units: the products of the rows' units.
+    """
+    V = np.asarray(V, dtype=float)
+    D = V - V.mean(axis=1, keepdims=True)
+    C = np.einsum("in,jn->ij", D, D) / (V.shape[1] - 1)
+    C = np.triu(C) + np.triu(C, 1).T
+    u = np.sqrt(np.diag(C))
+    C[np.diag_indices_from(C)] = u * u
+    return C, u
 
 
 def _stable(stats, keys, res):

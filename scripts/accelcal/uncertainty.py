@@ -301,6 +301,8 @@ def evaluate(record, meta, cfg, n_draws=None):
               # values with a temperature model at every tested temperature (limits over
               # the range) and the model term per coefficient (the compensation block)
               "at_temperature": mc.get("at_temperature", {}),
+              # the draws' covariance of the MC keys (issue 24: the compensation block)
+              "covariance": mc.get("covariance"),
               "model_term": {key: math.hypot(terms.get(key, 0.0),
                                              mc["u_source"][key].get("hinge", 0.0))
                              for key in mc["u"]}}
