@@ -80,7 +80,10 @@ decision_rule:
 
 # limits of the product; values at T0 (k0, K1, deltaO, deltaP), slopes over their side of
 # T0, random components at T0.  required: true -> "not assessed" makes the verdict
-# inconclusive (otherwise: "conforms for the assessed characteristics", verdict partial)
+# inconclusive (otherwise: "conforms for the assessed characteristics", verdict partial).
+# applies: T0 (default) | range -- range judges k0, K1, deltaO or deltaP at every tested
+# temperature with U there (docs/uncertainty.md section 4); each entry states where
+# its limit applies
 limits:
   - {characteristic: k0, abs: true, max: 0.005, required: true}
   - {characteristic: k0L, max: 5.0e-5, required: true}
