@@ -8,11 +8,15 @@ import yaml
 from _contracts import ROOT
 from scipy import stats
 
-from accelcal import adaptive_mc, archive, conformity, simulate
-from accelcal import propagation as prop
-from accelcal import random_components as rcomp
-from accelcal import uncertainty as unc
-from accelcal.serial import measure
+from accelcal import simulate
+from accelcal.archive import lot_reader as archive
+from accelcal.run.serial import measure
+from accelcal.science import run_statistics as rstat
+from accelcal.uncertainty import adaptive_mc, conformity
+from accelcal.uncertainty import evaluation as unc
+from accelcal.uncertainty import mc_problem as prop
+from accelcal.uncertainty import propagation as propagation
+from accelcal.uncertainty import random_components as rcomp
 
 CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 FAST = {"launches_s": [300, 300, 300, 1800], "ramp": True}
@@ -43,7 +47,7 @@ def test_reading_noise_drops_a_repeating_transient_and_keeps_white_noise_unbiase
             out[g] = blocks
         return out
 
-    s, nu, _ = rcomp.reading_noise(groups(tr))
+    s, nu, _ = rstat.reading_noise(groups(tr))
     dof = 60 * (nb - 1) * (n - 1)
     assert abs(s - sig) < 3 * sig / math.sqrt(2 * dof)      # transient gone
     assert nu == pytest.approx(dof, rel=0.05)                 # white: hardly any inflation
@@ -51,7 +55,7 @@ def test_reading_noise_drops_a_repeating_transient_and_keeps_white_noise_unbiase
     plain = np.sqrt(np.mean([np.sum(b ** 2) / (n - 1) for bl in groups(tr).values()
                              for b in bl]))
     assert plain > 2.5 * sig
-    _, nu_c, _ = rcomp.reading_noise(groups(0.0, ar=0.8))
+    _, nu_c, _ = rstat.reading_noise(groups(0.0, ar=0.8))
     assert nu_c < 0.6 * dof                                   # correlated: fewer dof
 
 
@@ -69,8 +73,8 @@ def test_welch_satterthwaite_and_standard_u_of_a_sigma():
 
 def test_cycle_scale_factors_are_the_means_of_fs_and_bs():
     run = {"per_stroke": {"K1": np.array([1.0, 3.0, 2.0, 2.0, 5.0, 7.0])}}
-    assert rcomp.cycle_scale_factors(run).tolist() == [2.0, 2.0, 6.0]
-    s, nu = rcomp.relative_scatter([np.array([1.0, 1.1, 0.9]), np.array([2.0, 2.2])])
+    assert rstat.cycle_scale_factors(run).tolist() == [2.0, 2.0, 6.0]
+    s, nu = rstat.relative_scatter([np.array([1.0, 1.1, 0.9]), np.array([2.0, 2.2])])
     dev = np.r_[[0.0, 0.1, -0.1], [-0.1 / 2.1, 0.1 / 2.1]]
     assert nu == 3 and s == pytest.approx(math.sqrt(dev @ dev / 3))
 
@@ -149,7 +153,7 @@ def test_model_terms_from_the_product_curvature(serial3, tmp_path):
     at T0 almost nothing (the T0 run fixes it); five setpoints -40..80: no slope term
     (lack of fit instead), the value at T0 the hinge's intercept under a parabola,
     about -514 degC^2 x c (K1: 51 ppm for c = 0.1 ppm/degC^2)."""
-    from accelcal import model_terms
+    from accelcal.uncertainty import model_terms
 
     out, _, ub, _ = serial3
     cur = CFG["uncertainty"]["temperature_curvature"]
@@ -190,18 +194,18 @@ def test_lack_of_fit_leaves_hysteresis_out_and_returns_every_term(tmp_path):
                                                          "setpoints_C": [-40, -10, 20, 50, 80]})
     meta = archive.load_lot(tmp_path / "L5")
     out = measure(tmp_path / "L5", meta, meta["serials"][0], CFG)
-    from accelcal.budget_sources import build_sources, stand_inputs
+    from accelcal.uncertainty.budget_sources import build_sources, stand_inputs
 
     P = prop.Problem(out.runs, out.gamma, out.R_ohm, 20.0)
     src = build_sources(P, stand_inputs(meta, CFG, out.R_ohm, 3e-4))
     tests = {}
-    lof = prop.lack_of_fit(P, src, np.random.default_rng(1), tests=tests)
+    lof = propagation.lack_of_fit(P, src, np.random.default_rng(1), tests=tests)
     assert set(lof) == set(tests) and {"k0", "K1"} <= set(lof)
     assert all(sd >= 0 for sd, _ in lof.values())
     # the hysteresis source (3e-4 g loop) must not widen the predicted variance: with it
     # removed from the sources the terms are the same
     src2 = {k: v for k, v in src.items() if k != "hysteresis"}
-    lof2 = prop.lack_of_fit(P, src2, np.random.default_rng(1))
+    lof2 = propagation.lack_of_fit(P, src2, np.random.default_rng(1))
     assert lof2 == lof
 
 
@@ -209,7 +213,7 @@ def test_k1_is_the_cycles_scatter_and_the_stroke_scatter_a_stand_figure(serial3)
     out, _, ub, _ = serial3
     tP = CFG["random"]["tP"]
     t0 = [r for r in out.runs if r["setpoint_C"] == 20]
-    dev = np.concatenate([rcomp.cycle_scale_factors(r) / rcomp.cycle_scale_factors(r).mean()
+    dev = np.concatenate([rstat.cycle_scale_factors(r) / rstat.cycle_scale_factors(r).mean()
                           - 1 for r in t0])
     nu = sum(r["per_stroke"]["K1"].size // 2 - 1 for r in t0)
     assert out.results["coefficients"]["k1"]["value"] == pytest.approx(
