@@ -14,8 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..archive import layout, lot_reader, safe_fs
 from ..ingest import folder_rules, stand_files
 from ..ingest.csv_tables import InputError, reason

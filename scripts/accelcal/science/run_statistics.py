@@ -20,7 +20,16 @@ def cycle_scale_factors(run):
 
     The least-squares solve is linear in the position means, so the solve of a
     cycle's two strokes together is the mean of their per-stroke solves.
-    Strokes are stored FS, BS per cycle (:func:`accelcal.pipeline.solve_run`).
+    Strokes are stored FS, BS per cycle (:func:`accelcal.science.tumble_runs.solve_run`).
+
+    Parameters
+    ----------
+    run : dict
+        A solved run (``per_stroke["K1"]``: per-stroke K1, mA/g).
+
+    Returns
+    -------
+    ndarray (n_cycles,), mA/g
     """
     k = np.asarray(run["per_stroke"]["K1"], float)
     return k[: 2 * (k.size // 2)].reshape(-1, 2).mean(axis=1)

@@ -1,13 +1,15 @@
 """The Monte Carlo of the solve in batches: JCGM 101:2008 7.9 (adaptive), issue 23.
 
-:func:`monte_carlo` draws every error source (:mod:`accelcal.uncertainty.budget_sources`)
-in batches of M draws, re-runs the solve on each (:func:`accelcal.uncertainty.propagation.propagate`)
-and stops when every printed U is stable: for each coefficient, twice the standard
-deviation of the batch results divided by sqrt(h) (h batches), for its standard
-uncertainty u and its expanded uncertainty U, is below the numerical tolerance
+:func:`monte_carlo` draws every error source
+(:mod:`accelcal.uncertainty.budget_sources`) in batches of M draws, re-runs the
+solve on each (:func:`accelcal.uncertainty.propagation.propagate`) and stops when
+every printed U is stable: for each coefficient, twice the standard deviation of
+the batch results divided by sqrt(h) (h batches), for its standard uncertainty u
+and its expanded uncertainty U, is below the numerical tolerance
 delta = 1/2 x 10^l of U's last printed digit (U printed to two significant digits,
 :func:`printed_tolerance`).  The results are then those of all h M draws.  The
-draws come from one seeded stream (:func:`accelcal.uncertainty.mc_problem.serial_seed`): the
+draws come from one seeded stream
+(:func:`accelcal.uncertainty.mc_problem.serial_seed`): the
 same archive and configuration give the same number of draws and the same U.
 
 Model terms (a standard uncertainty added for model inadequacy, per coefficient)
@@ -33,6 +35,17 @@ def printed_tolerance(U, digits=PRINTED_DIGITS):
 
     delta = 1/2 x 10^l with U = c x 10^l, c an integer of ``digits`` digits;
     None for a zero or non-finite U (nothing to stabilise).
+
+    Parameters
+    ----------
+    U : float
+        Expanded uncertainty, any unit.
+    digits : int
+        Significant digits printed.
+
+    Returns
+    -------
+    float or None, the unit of U.
     """
     if not (U > 0 and math.isfinite(U)):
         return None
@@ -48,6 +61,20 @@ def hysteresis_worst(P, sources, keys, y):
     branch) combined with the other sources.  With up to 12 setpoints every
     pattern is tried; beyond, a linear model's worst (the signs of the
     sensitivities).
+
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+    sources : dict
+        {key: Source}.
+    keys : list of str
+        Coefficient keys.
+    y : ndarray (len(keys),)
+        Nominal values, results units.
+
+    Returns
+    -------
+    ndarray (len(keys),) or None: the worst pattern's effect per key, results units.
     """
     if "hysteresis" not in sources or len(sources) < 2:
         return None
@@ -176,6 +203,12 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
         if (h + 1) * batch > limit:
             res["converged"] = False
             break
+    _assemble(res, P, got, Vs, Rs, y, hw, p, us)
+    return res
+
+
+def _assemble(res, P, got, Vs, Rs, y, hw, p, us):
+    """The results of all the batches' draws into ``res`` (:func:`monte_carlo`)."""
     V = np.concatenate(Vs, axis=1)
     R = None if Rs[0] is None else np.concatenate(Rs, axis=1)
     good = np.all(np.isfinite(V), axis=1)
@@ -200,7 +233,6 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
     res["draws"], res["batches"] = int(V.shape[1]), len(Vs)
     res["at_temperature"] = at_temperatures(P, [key for i, key in enumerate(got) if good[i]],
                                             V[good], y[good], p)
-    return res
 
 
 #: values with a temperature model: key -> (slope above, slope below, relative slope unit)
@@ -216,6 +248,18 @@ def at_temperatures(P, keys, V, y, p):
     (the p-quantile of |draw - value|, GUM S1 7.7) come from the same joint
     distribution as the coefficients, their covariance included.  The tested
     temperatures are the mean measured temperatures of each setpoint's runs.
+
+    Parameters
+    ----------
+    P : accelcal.uncertainty.mc_problem.Problem
+    keys : list of str
+        Keys of the rows of ``V`` and ``y``.
+    V : ndarray (len(keys), n)
+        Monte Carlo draws, results units.
+    y : ndarray (len(keys),)
+        Nominal values.
+    p : float
+        Coverage probability.
 
     Returns
     -------
@@ -253,7 +297,16 @@ def draws_covariance(V):
 
     Exactly symmetric (the upper triangle mirrored); the diagonal is stored as u * u,
     so that sqrt(C[i, i]) == u[i] to the last bit.  einsum, no BLAS: the same bits on
-    every run.  Units: the products of the rows' units.
+    every run.
+
+    Parameters
+    ----------
+    V : ndarray (q, n)
+        n draws of q quantities, each row in its own unit.
+
+    Returns
+    -------
+    (C, u) : ndarray (q, q) in the products of the rows' units, ndarray (q,).
     """
     V = np.asarray(V, dtype=float)
     D = V - V.mean(axis=1, keepdims=True)

@@ -313,6 +313,23 @@ def over_range(item, key, lim, record, rule):
     the verdict is the worst, ``value``, ``U`` and ``margin`` those of the
     temperature with the smallest margin, ``at_temperatures`` every one.  A key
     without a temperature model keeps its verdict at T0 with a note.
+
+    Parameters
+    ----------
+    item : dict
+        The conformity entry at T0 (updated in place).
+    key : str
+        Characteristic (k0, K1, deltaO, deltaP).
+    lim : dict
+        The limit item of the configuration.
+    record : accelcal.science.record.SerialRecord
+        With ``budget`` (``at_temperature``).
+    rule : dict
+        ``decision_rule``.
+
+    Returns
+    -------
+    None
     """
     pts = ((record.budget or {}).get("at_temperature") or {}).get(key)
     lo, hi = lim.get("min"), lim.get("max")

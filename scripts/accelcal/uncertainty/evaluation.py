@@ -49,7 +49,17 @@ from .random_components import (
 
 
 def k_up(k):
-    """A coverage factor rounded up to 0.01: U = k * u holds exactly with the printed k."""
+    """A coverage factor rounded up to 0.01: U = k * u holds exactly with the printed k.
+
+    Parameters
+    ----------
+    k : float
+        Coverage factor (1).
+
+    Returns
+    -------
+    float, at least 1.
+    """
     return max(math.ceil(k * 100.0 - 1e-9) / 100.0, 1.0)
 
 
@@ -210,6 +220,18 @@ def stand_figures(record, cfg, k):
     T0 (pooled over the T0 runs), with its chi-square interval: the stand's
     repeatability of one stroke (dividing head, readout), which the earlier k1
     reported (issue 23: k1 is now the item's instability between cycles).
+
+    Parameters
+    ----------
+    record : accelcal.science.record.SerialRecord
+    cfg : dict
+        Configuration (``random.tP``).
+    k : float
+        Coverage factor; the interval is at p = erf(k / sqrt 2).
+
+    Returns
+    -------
+    dict {"k1_stroke_scatter": entry (ppm)} or {} without runs at T0.
     """
     T0 = record.results["reference_temperature_C"]
     if not any(abs(r["setpoint_C"] - T0) < 0.5 for r in record.runs):
@@ -287,22 +309,7 @@ def evaluate(record, meta, cfg, n_draws=None):
         if key in gum[0]:
             gum[0][key] = math.hypot(gum[0][key], t)
             gum[1].setdefault(key, {})["model"] = t
-    result = {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": mc["draws"],
-              "seed": seed, "coverage_probability": coverage_probability(k),
-              "inputs": dict(inp), "missing": [], "dof": {},
-              "monte_carlo": {"draws": mc["draws"], "batches": mc["batches"],
-                              "batch_draws": batch, "adaptive": mc["converged"] is not None,
-                              "converged": mc["converged"], "max_draws": max_draws},
-              "lack_of_fit": lof,             # {series: (excess std, dof)}: finish_flags
-              "lack_of_fit_tests": lof_tests,  # {series: (p-value, dof)} of every test
-              # values with a temperature model at every tested temperature (limits over
-              # the range) and the model term per coefficient (the compensation block)
-              "at_temperature": mc.get("at_temperature", {}),
-              # the draws' covariance of the MC keys (issue 24: the compensation block)
-              "covariance": mc.get("covariance"),
-              "model_term": {key: math.hypot(terms.get(key, 0.0),
-                                             mc["u_source"][key].get("hinge", 0.0))
-                             for key in mc["u"]}}
+    result = _result_head(mc, seed, k, inp, batch, max_draws, lof, lof_tests, terms)
     for key in MC_KEYS:
         e = coeffs.get(key)
         if e is not None and e.get("value") is not None and key in mc["u"]:
@@ -321,6 +328,26 @@ def evaluate(record, meta, cfg, n_draws=None):
     result["missing"] = [key for key, e in coeffs.items()
                          if e.get("value") is not None and key not in result["coefficients"]]
     return result
+
+
+def _result_head(mc, seed, k, inp, batch, max_draws, lof, lof_tests, terms):
+    """The fields of :func:`evaluate`'s result that do not depend on the coefficient."""
+    return {"coefficients": {}, "budget": {}, "u": {}, "u_gum": {}, "draws": mc["draws"],
+            "seed": seed, "coverage_probability": coverage_probability(k),
+            "inputs": dict(inp), "missing": [], "dof": {},
+            "monte_carlo": {"draws": mc["draws"], "batches": mc["batches"],
+                            "batch_draws": batch, "adaptive": mc["converged"] is not None,
+                            "converged": mc["converged"], "max_draws": max_draws},
+            "lack_of_fit": lof,             # {series: (excess std, dof)}: finish_flags
+            "lack_of_fit_tests": lof_tests,  # {series: (p-value, dof)} of every test
+            # values with a temperature model at every tested temperature (limits over
+            # the range), the draws' covariance (issue 24) and the model term per
+            # coefficient (the compensation block)
+            "at_temperature": mc.get("at_temperature", {}),
+            "covariance": mc.get("covariance"),
+            "model_term": {key: math.hypot(terms.get(key, 0.0),
+                                           mc["u_source"][key].get("hinge", 0.0))
+                           for key in mc["u"]}}
 
 
 def _mc_coefficient(result, key, mc, k, ucfg, sources, gum, terms):

@@ -80,7 +80,17 @@ def terms(P, ucfg):
 
 
 def per_key(groups):
-    """{key: standard uncertainty} of the groups (root-sum-square over groups)."""
+    """{key: standard uncertainty} of the groups (root-sum-square over groups).
+
+    Parameters
+    ----------
+    groups : list of dict
+        :func:`terms`.
+
+    Returns
+    -------
+    dict {key: standard uncertainty in the key's unit}
+    """
     acc = {}
     for g in groups:
         for key, u in g.items():

@@ -300,6 +300,13 @@ def sigma_standard_u(s, nu):
     nu s^2 / sigma^2 ~ chi2_nu); used where a chi-square-interval component is
     combined with others (k0_random, eq. 3), never as its own U.
 
+    Parameters
+    ----------
+    s : float
+        Standard deviation, any unit.
+    nu : float
+        Its degrees of freedom.
+
     Returns
     -------
     float, the unit of ``s``.
@@ -312,6 +319,15 @@ def welch_satterthwaite(parts):
 
     A part with infinite ``nu`` adds nothing to the denominator; returns inf when
     every part has infinite dof, and at least 1.
+
+    Parameters
+    ----------
+    parts : list of (float, float)
+        (sensitivity times standard uncertainty, in the result's unit; dof).
+
+    Returns
+    -------
+    float, degrees of freedom.
     """
     u2 = sum(cu * cu for cu, _ in parts)
     den = sum(cu ** 4 / nu for cu, nu in parts if math.isfinite(nu) and nu > 0)
@@ -321,7 +337,19 @@ def welch_satterthwaite(parts):
 
 
 def student_k(p, nu):
-    """Two-sided Student factor t_{(1+p)/2}(nu) (the normal one for infinite nu)."""
+    """Two-sided Student factor t_{(1+p)/2}(nu) (the normal one for infinite nu).
+
+    Parameters
+    ----------
+    p : float
+        Coverage probability.
+    nu : float
+        Degrees of freedom (inf: normal).
+
+    Returns
+    -------
+    float, the coverage factor.
+    """
     from scipy.special import ndtri
 
     if not math.isfinite(nu):
