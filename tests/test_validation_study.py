@@ -143,9 +143,9 @@ def test_small_study_coverage_factor_and_flag_rate(small_study):
     """Issue 11: k from each coefficient's distribution.  delta/M (fixture alignment,
     rectangular, dominant) get k near p*sqrt(3) = 1.65, the many-source K1, K3, betaT
     close to 2, and k0 more than its plain distribution needs (its U covers the worst
-    hysteresis pattern).  No systematic false alarm of the lack-of-fit flag on data
-    without curvature beyond the flag's criterion (k2, k3 across two mounts whose
-    composites differ flagged nearly every serial before the mount offset)."""
+    hysteresis pattern).  The lack-of-fit flag sees the hysteresis in the runs
+    (issue 23; linear5 and the other scenarios without it: 0 %,
+    docs/validation-study.md)."""
     a, _ = small_study
     c = a["coefficients"]
     for k in ("deltaO", "deltaP", "MO", "MP"):
@@ -153,4 +153,7 @@ def test_small_study_coverage_factor_and_flag_rate(small_study):
     for k in ("K1", "K3", "k3", "betaT1", "betaT2"):
         assert 1.9 <= c[k]["mean_k"] <= 2.1, (k, c[k]["mean_k"])
     assert c["k0"]["mean_k"] > 2.0
-    assert a["flags"]["temperature_model_lack_of_fit"] <= 4 / 16
+    # issue 23: the lack-of-fit test no longer counts the per-setpoint hysteresis as run
+    # scatter, so the hysteresis in this scenario's runs (a branch pattern the hinge cannot
+    # follow, order unknown to the pipeline) is seen as what it is
+    assert a["flags"]["temperature_model_lack_of_fit"] >= 12 / 16
