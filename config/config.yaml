@@ -63,7 +63,15 @@ uncertainty:                   # see docs/uncertainty.md
   coverage_factor: 2.0         # sets the coverage probability erf(k/sqrt2) = 95.45 % of every U
   coverage_method: distribution  # distribution: k = U/u from each coefficient's Monte Carlo
                                  # distribution (docs/uncertainty.md); fixed: U = coverage_factor * u
-  mc_draws: 10000              # Monte Carlo draws per serial (GUM S1), >= 10^4
+  mc_draws: 10000              # Monte Carlo draws per batch (JCGM 101 7.9.4: 10^4)
+  mc_adaptive: true            # JCGM 101 7.9: batches until every printed U is stable
+                               # (false: one batch of mc_draws)
+  mc_max_draws: 200000         # the adaptive procedure stops here (stated in results.json)
+  # the product type's curvature of the temperature response (standard uncertainty),
+  # the model term of the values at T0 and of a slope whose side of T0 has one setpoint
+  # (docs/uncertainty.md "Model uncertainty"); default: the validation study's `curved5`
+  temperature_curvature: {k0_g_per_degC2: 5.0e-8, K1_ppm_per_degC2: 0.1,
+                          deltaO_rad_per_degC2: 0.0, deltaP_rad_per_degC2: 0.0}
   seed: 20261213               # combined with the serial name: same archive -> same U
   voltmeter_error: both        # offset | gain | both: how "% of range" acts on readings
   sense_resistor_resolution_ohm: 0.01   # resolution of the stated sense_resistor_ohm
@@ -91,7 +99,10 @@ decision_rule:
 
 # limits of the product; values at T0 (k0, K1, deltaO, deltaP), slopes over their side of
 # T0, random components at T0.  required: true -> "not assessed" makes the verdict
-# inconclusive (otherwise: "conforms for the assessed characteristics", verdict partial)
+# inconclusive (otherwise: "conforms for the assessed characteristics", verdict partial).
+# applies: T0 (default) | range -- range judges k0, K1, deltaO or deltaP at every tested
+# temperature with U there (docs/uncertainty.md section 4); each entry states where
+# its limit applies
 limits:
   - {characteristic: k0, abs: true, max: 0.005, required: true}
   - {characteristic: k0L, max: 5.0e-5, required: true}

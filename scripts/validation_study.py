@@ -252,13 +252,15 @@ def random_truth(truth, stand, cfg, R_ohm):
            "p": tP * math.sqrt(st["noise_g"] ** 2 + q_g ** 2 / 12.0),
            "gammaD": truth["gammaD_g_per_h"],
            "k0D": abs(truth["gammaD_g_per_h"]) * cfg["random"]["horizon_h"]}
-    # k1: tP x std of one stroke's K1 from the random head angle and the readout noise
+    # k1 (issue 23): tP x std of one cycle's K1 (the mean of its FS and BS strokes, each
+    # with the random head angle and the readout noise); the simulated item has no
+    # scale-factor instability of its own, so this is what the cycles' scatter estimates
     gamma = st["g_local_m_s2"] / model.G_N_M_S2
     w = np.linalg.pinv(model.design_matrix(gamma, "OA"))[1]
     th = model.position_angles_rad()
     var = np.sum(w ** 2 * ((K1 * st["noise_g"]) ** 2 / st["readings_per_position"]
                            + (K1 * gamma * np.sin(th) * st["head_error_rad"]) ** 2))
-    out["k1"] = tP * math.sqrt(var) / K1 * 1e6
+    out["k1"] = tP * math.sqrt(var / 2.0) / K1 * 1e6
     return out
 
 
@@ -268,15 +270,17 @@ def run_case(args):
     Parameters
     ----------
     args : tuple
-        (scenario, index, seed, quick).
+        (scenario, index, seed, quick[, fixed_mc]).
 
     Returns
     -------
     dict
         Scores of the case (errors against the truth, flags), or its rejection.
     """
-    scenario, i, seed, quick = args
+    scenario, i, seed, quick, *rest = args
     cfg = load_config()
+    if rest and rest[0]:   # --fixed-mc: one batch of mc_draws (the coverage of U does not
+        cfg["uncertainty"]["mc_adaptive"] = False   # rest on the adaptive stopping rule)
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-val-"))
     try:
@@ -396,7 +400,9 @@ def markdown(agg, meta):
         The report (Markdown).
     """
     lines = [f"Study run: {meta['when']}, commit {meta['commit']}, seed {meta['seed']}, "
-             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s).", ""]
+             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s); Monte Carlo: "
+             f"{meta.get('mc', 'adaptive (JCGM 101 7.9)')}"
+             + ("; --quick (1 h long launch, no ramp)" if meta.get("quick") else "") + ".", ""]
     for sc, a in agg.items():
         lines += [f"### Scenario `{sc}` — {a['accepted']} of {a['n']} serials accepted", "",
                   SCENARIOS[sc][0] + ".", ""]
@@ -456,7 +462,8 @@ def commit_id():
         return "unknown"
 
 
-def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None):
+def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=None,
+          fixed_mc=False):
     """Run the study; returns (aggregate, per-serial results).
 
     Parameters
@@ -473,6 +480,8 @@ def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=No
         Shorter launches.
     scenarios : list of str, optional
         Only these scenarios.
+    fixed_mc : bool
+        One Monte Carlo batch of mc_draws per serial instead of the adaptive procedure.
 
     Returns
     -------
@@ -482,8 +491,8 @@ def study(n_main=200, n_flag=30, seed=2026, workers=2, quick=False, scenarios=No
     tasks = []
     for sc in scenarios or SCENARIOS:
         n = n_main if sc == "main" else n_flag
-        tasks += [(sc, i, seed * 100003 + 1000 * list(SCENARIOS).index(sc) + i, quick)
-                  for i in range(n)]
+        tasks += [(sc, i, seed * 100003 + 1000 * list(SCENARIOS).index(sc) + i, quick,
+                   fixed_mc) for i in range(n)]
     if workers > 1:
         import multiprocessing as mp
 
@@ -508,6 +517,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--workers", type=int, default=2, help="processes (at most 2)")
     ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
+    ap.add_argument("--fixed-mc", action="store_true",
+                    help="one Monte Carlo batch of mc_draws per serial instead of the "
+                         "adaptive procedure (a shorter run; stated in the report)")
     ap.add_argument("--json", help="write every figure to this file")
     ap.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS),
                     help="only these scenarios (default: all)")
@@ -516,9 +528,12 @@ def main(argv=None):
     scen = ["main"] + ([s for s in SCENARIOS if s != "main"] if a.flag_serials > 0 else [])
     if a.scenarios:
         scen = a.scenarios
-    agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen)
+    agg, _ = study(a.serials, a.flag_serials, a.seed, min(a.workers, 2), a.quick, scen,
+                   a.fixed_mc)
     meta = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit_id(),
-            "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2)}
+            "seed": a.seed, "wall_s": time.time() - t, "workers": min(a.workers, 2),
+            "mc": "one batch of mc_draws per serial (--fixed-mc)" if a.fixed_mc
+            else "adaptive (JCGM 101 7.9)", "quick": a.quick}
     print(markdown(agg, meta))
     if a.json:
         Path(a.json).write_text(json.dumps({"meta": meta, "scenarios": agg}, indent=1))

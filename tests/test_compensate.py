@@ -21,7 +21,7 @@ from accelcal import simulate
 from accelcal.archive import lot_reader
 from accelcal.issuance import lot_compensation
 from accelcal.run.serial import evaluate, measure
-from accelcal.uncertainty import mc_problem
+from accelcal.uncertainty import adaptive_mc, mc_problem
 from accelcal.uncertainty import propagation as prop
 from accelcal.uncertainty.budget_sources import build_sources, stand_inputs
 
@@ -106,7 +106,7 @@ def test_covariance_is_that_of_the_draws_that_make_u():
     rng0 = np.random.default_rng(11)
     V = rng0.normal(size=(5, 3000)) * [[1e-6], [2.0], [3e-4], [1.0], [5e-9]]
     V[1] += 4e5 * V[0]                                         # correlated rows
-    C, u = prop.draws_covariance(V)
+    C, u = adaptive_mc.draws_covariance(V)
     assert np.allclose(C, np.cov(V), rtol=1e-12, atol=0)
     assert np.array_equal(np.sqrt(np.diag(C)), u) and np.array_equal(C, C.T)
     assert np.allclose(u, np.std(V, axis=1, ddof=1), rtol=1e-13)

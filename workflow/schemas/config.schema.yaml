@@ -84,7 +84,21 @@ properties:
       coverage_factor: {type: number, minimum: 1}
       coverage_method: {enum: [distribution, fixed]}
       mc_draws: {type: integer, minimum: 100}
+      mc_adaptive: {type: boolean}
+      mc_max_draws: {type: integer, minimum: 100}
       seed: {type: integer}
+      temperature_curvature:
+        type: object
+        additionalProperties: false
+        description: >-
+          the product type's curvature of the temperature response per series (standard
+          uncertainty): the model term of the values at T0 and of a slope whose side of T0
+          has one setpoint; docs/uncertainty.md "Model uncertainty"
+        properties:
+          k0_g_per_degC2: {type: number, minimum: 0}
+          K1_ppm_per_degC2: {type: number, minimum: 0}
+          deltaO_rad_per_degC2: {type: number, minimum: 0}
+          deltaP_rad_per_degC2: {type: number, minimum: 0}
       voltmeter_error: {enum: [offset, gain, both]}
       sense_resistor_resolution_ohm: {type: number, minimum: 0}
       # what a missing stated calibration of lot.yaml does (docs/uncertainty.md,
@@ -126,6 +140,7 @@ properties:
         max: {type: number}
         covers: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
         required: {type: boolean}
+        applies: {enum: [T0, range], description: "T0 (default): the value at T0; range: at every tested temperature, with U there"}
   laboratory:
     type: object
     required: [name, authoriser]

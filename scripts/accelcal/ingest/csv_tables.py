@@ -396,6 +396,10 @@ class BlockStats:
         trimmed (``trim``).
     noise_V : float
         Pooled within-block standard deviation, V.
+    block_dev_V : dict
+        {position: deviations (V) of the readings used from the block mean}: the
+        reading-to-reading noise of p
+        (:func:`accelcal.uncertainty.random_components.reading_noise`).
     temp_C, time_s : ndarray, shape (9,)
         Median temperature (degC) and median time (s) of each position block,
         over all its rows (a median: one bad temperature reading does not move
@@ -412,6 +416,7 @@ class BlockStats:
     noise_V: float = float("nan")
     temp_C: np.ndarray = None
     time_s: np.ndarray = None
+    block_dev_V: dict = field(default_factory=dict)
 
 
 def _not_utf8(raw, e, rel):

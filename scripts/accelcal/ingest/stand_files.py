@@ -277,6 +277,7 @@ def _stroke_stats(st, seq, xs, devs, tab, masks, rel, rule, reasons):
         n_used[j - 1] = x.size
         ss += float(np.sum((x - m) ** 2))
         nn += x.size - 1
+        bs.block_dev_V[int(j)] = x - m
     bs.noise_V = np.sqrt(ss / nn) if nn > 0 else float("nan")
     return bs
 

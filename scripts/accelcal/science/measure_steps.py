@@ -14,8 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..archive import layout, lot_reader, safe_fs
 from ..ingest import folder_rules, stand_files
 from ..ingest.csv_tables import InputError, reason
@@ -362,8 +360,11 @@ def coefficients_at_T0(tm):
 def stroke_components(runs, cond, K1, cfg):
     """Step 5a: k1 (ppm) and p (g), the random components of the runs at T0 (entries).
 
-    k1 = tP x the std of the per-stroke K1 about each run's mean (relative, pooled
-    over the T0 runs); p = tP x the reading-to-reading noise, in g with K1(T0).
+    k1 = tP x the std of the cycles' K1 about each T0 run's mean (relative, pooled
+    over the T0 runs: the item's scale-factor instability, run to run, issue 23);
+    p = tP x the reading-to-reading noise, in g with K1(T0)
+    (:func:`accelcal.science.run_statistics.t0_statistics`).  The scatter between
+    single strokes, a figure of the stand, is ``stand_figures.k1_stroke_scatter``.
 
     Returns
     -------
@@ -381,14 +382,12 @@ def stroke_components(runs, cond, K1, cfg):
     cfg : dict
         Configuration (config/config.yaml).
     """
+    from .run_statistics import t0_statistics
+
     tP = cfg["random"]["tP"]
-    t0_runs = [r for r in runs if abs(r["setpoint_C"] - cond.T0_C) < 0.5]
-    dev = np.concatenate([(r["per_stroke"]["K1"] - r["per_stroke"]["K1"].mean())
-                          / r["per_stroke"]["K1"].mean() for r in t0_runs])
-    ndof = sum(len(r["per_stroke"]["K1"]) - 1 for r in t0_runs)
-    sigma_k1 = float(np.sqrt(np.sum(dev**2) / ndof)) if ndof > 0 else float("nan")
-    noise_g = float(np.sqrt(np.mean([r["noise_mA"] ** 2 for r in t0_runs]))) / K1
-    return {"k1": entry("k1", tP * sigma_k1 * 1e6), "p": entry("p", tP * noise_g)}
+    st = t0_statistics(runs, cond.T0_C, cond.R_ohm)
+    return {"k1": entry("k1", tP * st["k1_sigma"] * 1e6),
+            "p": entry("p", tP * st["noise_mA"] / K1)}
 
 
 def stability_step(launches, cond, K1, tm, cfg):

@@ -307,7 +307,10 @@ def with_uncertainty(results, ub, flags):
                     if x in u}}
             e = _with_u(e, ub["u"].get(key))
         coeffs[key] = e
-    return {**results, "coefficients": coeffs, "quality_flags": list(flags)}
+    out = {**results, "coefficients": coeffs, "quality_flags": list(flags)}
+    if ub.get("stand_figures"):   # figures of the stand, apart from the item's (issue 23)
+        out["stand_figures"] = ub["stand_figures"]
+    return out
 
 
 def _with_u(e, u):
@@ -460,6 +463,8 @@ def budget_record(ub, coeffs):
     return {"method": "Monte Carlo propagation through the whole solve (JCGM 101:2008); "
                       "random components: chi-square / Student-t intervals",
             "draws": ub["draws"], "seed": str(ub["seed"]),  # > 2**63: a string for JSON readers
+            # JCGM 101 7.9 adaptive procedure: batches, draws per batch, stable or stopped
+            **({"monte_carlo": ub["monte_carlo"]} if ub.get("monte_carlo") else {}),
             "coverage_probability": ub["coverage_probability"], "coefficients": per}
 
 

@@ -301,6 +301,12 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
     counts = {k: int(sum(getattr(cd.strokes[s], k) for cd in cycles for s in ("FS", "BS")))
               for k in ("n_overload", "n_out_of_range", "n_spikes", "n_trimmed")}
     counts["n_unsettled_blocks"] = len(unsettled)
+    # per stroke direction and position, the blocks of every cycle (p's noise, issue 23)
+    noise_blocks = {}
+    for cd in cycles:
+        for s in ("FS", "BS"):
+            for j, d in (getattr(cd.strokes[s], "block_dev_V", None) or {}).items():
+                noise_blocks.setdefault(f"{s}{j}", []).append(d)
     return {
         "mount": mount, "setpoint_C": setpoint,
         # mean of the block medians: one bad temperature reading does not move it
@@ -311,6 +317,7 @@ def solve_run(mount, setpoint, cycles, R_ohm, gamma):
         "block_T_C": bt["T_C"], "drift_rate_C_per_s": bt["rate_C_per_s"],
         "block_T_resid_sd_C": bt["resid_sd_C"],
         "noise_mA": float(noise_V / R_ohm * 1e3), "n_readings": n_read,
+        "noise_blocks_V": noise_blocks,
         "counts": counts, "unsettled": unsettled, "files": [cd.file for cd in cycles],
     }
 

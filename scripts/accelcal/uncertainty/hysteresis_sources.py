@@ -7,7 +7,7 @@ A tumble run whose branch is known (``hysteresis_branch`` of the run,
 the measured hT (one value, shared by every corrected run: correlated), s_r -1 on the
 heating and +1 on the cooling branch, 0 on neither.  A run whose branch is unknown
 keeps the two-point +-hT/2 source of before (the worst branch pattern sets U,
-:func:`accelcal.uncertainty.propagation.expanded_from_draws`), per setpoint over those runs only.
+:func:`accelcal.uncertainty.adaptive_mc.hysteresis_worst`), per setpoint over those runs only.
 """
 from __future__ import annotations
 

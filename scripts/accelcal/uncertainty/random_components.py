@@ -23,7 +23,7 @@ import numpy as np
 
 #: Random components whose uncertainty is an asymmetric (chi-square) interval: results.json
 #: gives ``coverage_interval`` and ``coverage_probability`` with ``U`` (and ``k``) null.
-ASYMMETRIC = ("k0L", "k0F", "k1", "p")
+ASYMMETRIC = ("k0L", "k0F", "k1", "p", "bias_instability")
 
 
 # --------------------------------------------------------------------------------------
@@ -329,3 +329,71 @@ def _slope_uncertainty(ee, trMRM, R, pinv, rho, n=None):
     f = wRw / float(w @ w)
     return {"u_g_per_h": math.sqrt(sigma2 * wRw), "nu_eff": max(n / f - 2.0, 1.0), "rho": rho,
             "nu_F": max((n - 2.0) / f, 1.0)}
+
+
+# --------------------------------------------------------------------------------------
+# standard uncertainties of the random components (issue 23: U = k * u exactly)
+# --------------------------------------------------------------------------------------
+
+def sigma_standard_u(s, nu):
+    """First-order standard uncertainty of a standard deviation ``s`` with ``nu`` dof.
+
+    var(s) ~ s^2 / (2 nu) for a normal population (the delta method on
+    nu s^2 / sigma^2 ~ chi2_nu); used where a chi-square-interval component is
+    combined with others (k0_random, eq. 3), never as its own U.
+
+    Parameters
+    ----------
+    s : float
+        Standard deviation, any unit.
+    nu : float
+        Its degrees of freedom.
+
+    Returns
+    -------
+    float, the unit of ``s``.
+    """
+    return float(s) / math.sqrt(2.0 * float(nu))
+
+
+def welch_satterthwaite(parts):
+    """Effective degrees of freedom of sum(c_i x_i) from [(c_i * u_i, nu_i)] (JCGM 100 G.4).
+
+    A part with infinite ``nu`` adds nothing to the denominator; returns inf when
+    every part has infinite dof, and at least 1.
+
+    Parameters
+    ----------
+    parts : list of (float, float)
+        (sensitivity times standard uncertainty, in the result's unit; dof).
+
+    Returns
+    -------
+    float, degrees of freedom.
+    """
+    u2 = sum(cu * cu for cu, _ in parts)
+    den = sum(cu ** 4 / nu for cu, nu in parts if math.isfinite(nu) and nu > 0)
+    if den <= 0:
+        return math.inf
+    return max(u2 * u2 / den, 1.0)
+
+
+def student_k(p, nu):
+    """Two-sided Student factor t_{(1+p)/2}(nu) (the normal one for infinite nu).
+
+    Parameters
+    ----------
+    p : float
+        Coverage probability.
+    nu : float
+        Degrees of freedom (inf: normal).
+
+    Returns
+    -------
+    float, the coverage factor.
+    """
+    from scipy.special import ndtri
+
+    if not math.isfinite(nu):
+        return float(ndtri(0.5 + p / 2.0))
+    return t_quantile(0.5 + p / 2.0, nu)
