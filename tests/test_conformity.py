@@ -319,8 +319,8 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
         assert st["verdict"] == "partial"
     assert st["verdict"] != "pass"
     jsonschema.validate(res, spec_schema_with_additions("results.schema.json"))
-    with pytest.raises(jsonschema.ValidationError):   # the v1 schema lacks the verdict
-        jsonschema.validate(res, spec_schema("results.schema.json"))
+    # the spec's schema has the verdict "not assessed" since its additions
+    jsonschema.validate(res, spec_schema("results.schema.json"))
     # a required characteristic missing makes it inconclusive
     cfg2 = copy.deepcopy(cfg)
     next(x for x in cfg2["limits"] if x["characteristic"] == "deltaP")["required"] = True

@@ -419,8 +419,9 @@ def with_compensation(res):
 
 
 def test_compensation_block_when_results_have_one(issued):
-    assert b"accelcal_compensation" not in issued["xml"]
-    res = with_compensation(issued["res"])
+    plain = {k: v for k, v in issued["res"].items() if k != "compensation"}
+    assert b"accelcal_compensation" not in dcc.build(plain, issued["meta"], issued["cfg"])
+    res = with_compensation(plain)
     comp = res["compensation"]
     root = etree.fromstring(dcc.build(res, issued["meta"], issued["cfg"]))
     r = root.find(".//dcc:result[@refType='accelcal_compensation']", NS)
@@ -537,6 +538,9 @@ def test_old_register_gains_the_column_and_reads_read_only_before(tmp_path):
                  "2026-12-01", None, "0.1.0")
     db = sqlite3.connect(p)
     db.execute("ALTER TABLE certificates DROP COLUMN dcc_sha256")     # as an older version
+    # a schema-3 register (before the DCC column): its migrations and version say so
+    db.execute("DELETE FROM schema_migrations WHERE version >= 4")
+    db.execute("UPDATE register_info SET value = '3' WHERE name = 'schema_version'")
     db.commit()
     db.close()
     with register.Register(p, readonly=True) as r:                   # a chunk job's view

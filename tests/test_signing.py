@@ -180,7 +180,7 @@ def test_register_stores_the_signed_file_and_verify_checks_the_signature(signed,
     with register.open_register(signed["cfg"], signed["out"]) as reg:
         entry = reg.current("LS-1", signed["serial"])
         assert entry["pdf_sha256"] == hashlib.sha256(signed["pdf"]).hexdigest()
-        v = reg.verify_pdf(signed["pdf"])
+        v = reg.verify_pdf(signed["out"] / signed["serial"] / "certificate.pdf")
     assert v["ok"], v["checks"]
     sig = next(c for c in v["checks"] if c["check"] == "signature")
     assert sig["ok"] and "PAdES B-B" in sig["detail"]
@@ -225,7 +225,7 @@ def test_unchanged_rerun_keeps_the_registered_signed_file(signed, monkeypatch):
     after = (signed["out"] / signed["serial"] / "certificate.pdf").read_bytes()
     assert after == before
     with register.open_register(signed["cfg"], signed["out"]) as reg:
-        assert reg.verify_pdf(after)["ok"]
+        assert reg.verify_pdf(signed["out"] / signed["serial"] / "certificate.pdf")["ok"]
         assert len(reg.entries(lot="LS-1")) == 1
 
 
@@ -285,7 +285,7 @@ def test_pades_b_t_with_the_configured_timestamp_server(signed, key, tsa_url, tm
     assert s["ok"] and s["timestamp"]
     assert cert_pdf.pdf_info(pdf)["/Producer"] == xmp_producer(pdf)
     with register.open_register(cfg, out) as reg:
-        v = reg.verify_pdf(pdf)
+        v = reg.verify_pdf(out / serials[0] / "certificate.pdf")
     assert v["ok"] and "timestamped" in next(c for c in v["checks"]
                                              if c["check"] == "signature")["detail"]
 
@@ -353,6 +353,6 @@ def test_without_key_the_certificate_is_an_unsigned_draft(unsigned):
     info = cert_pdf.pdf_info(unsigned["pdf"])
     assert info["/Producer"] == xmp_producer(unsigned["pdf"])
     with register.open_register(load_cfg(), unsigned["out"]) as reg:
-        v = reg.verify_pdf(unsigned["pdf"])
+        v = reg.verify_pdf(unsigned["out"] / unsigned["serial"] / "certificate.pdf")
     sig = next(c for c in v["checks"] if c["check"] == "signature")
     assert v["ok"] and "unsigned draft" in sig["detail"]

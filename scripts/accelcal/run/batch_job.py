@@ -203,7 +203,7 @@ def _accepted(lot_dir, meta, serial, rev, supersedes, res, issued, notes, issue)
             # the other serials whose data files are copies of this one's (record_twins)
             "twins": copy_check.identical_serials(lot_dir, meta, serial),
             # the statement's verdict (issue 11: "partial" when something is not assessed)
-            "supersedes": None, "verdict": res.get("conformity_statement", {}).get(
+            "supersedes": supersedes, "verdict": res.get("conformity_statement", {}).get(
                 "verdict", overall),
             "flags": [f["code"] for f in res.get("quality_flags", [])],
             **summary_values(c),
