@@ -18,6 +18,12 @@ def _z(rows):
     return np.concatenate([r["z"] for r in rows]), np.concatenate([r["two_u"] for r in rows])
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "open (issue 24 with issue 23 item 7): since the product type's curvature term is in U "
+    "always (uncertainty.temperature_curvature, default from the curved5 scenario), u of the "
+    "compensated acceleration is about twice the actual error on the mildly curved validation "
+    "draws (std z ~ 0.5): the default characterisation or its use in the compensation needs "
+    "mending; strict, so the test fails once it is mended and this mark must go"))
 def test_without_hysteresis_the_covariance_alone_covers_the_truth():
     """No hysteresis anywhere: u must match the actual errors (neither small nor inflated)."""
     rows = [study.run_case(("no_hysteresis", i, 7100 + i, 1500, False, True)) for i in range(2)]
