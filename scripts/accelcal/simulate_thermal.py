@@ -18,6 +18,18 @@ def ramp_temperature_profile(stand):
 
     One such loop per rate of ``ramp_rates_C_per_min`` (default: one at
     ``ramp_rate_C_per_min``), one after the other.
+
+    Parameters
+    ----------
+    stand : dict
+        Stand settings: ``reference_temperature_C`` (T0, degC), ``setpoints_C``
+        (degC), ``ramp_sample_s`` (s), ``ramp_rate_C_per_min`` or
+        ``ramp_rates_C_per_min`` (degC/min).
+
+    Returns
+    -------
+    (t_s, T_C) : (ndarray, ndarray)
+        Sample times from 0, s, and the chamber temperature at each, degC.
     """
     T0 = stand["reference_temperature_C"]
     Tmin, Tmax = min(stand["setpoints_C"]), max(stand["setpoints_C"])
@@ -36,6 +48,20 @@ def lagged(t_s, T_C, tau_s):
     """Temperature of an item following ``T_C`` (linear between samples) with lag ``tau_s``.
 
     The exact solution of dy/dt = (T - y)/tau over each sample interval; y(0) = T(0).
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times, s.
+    T_C : array_like
+        Temperature followed (the chamber's), degC.
+    tau_s : float
+        First-order time constant, s (0 or None: no lag).
+
+    Returns
+    -------
+    ndarray
+        The item's temperature at each sample, degC.
     """
     if not tau_s:
         return np.asarray(T_C, dtype=float)
@@ -54,6 +80,28 @@ def thermal_ramp_csv(truth, stand, R_ohm, rng, header_comment=None):
     With ``thermal_lag_s`` the item follows the chamber sensor with that first-order
     lag (:func:`lagged`): its bias and its hysteresis state follow the item's
     temperature, the file records the sensor's.
+
+    Parameters
+    ----------
+    truth : dict
+        The serial's true coefficients (:func:`accelcal.simulate.serial_truth`):
+        ``hT_g`` (g), ``K1_mA_per_g`` (mA/g) and those of
+        :func:`accelcal.simulate.coefficients_at`.
+    stand : dict
+        Stand settings: those of :func:`ramp_temperature_profile`, ``g_local_m_s2``
+        (m/s^2), ``hysteresis_width_C`` (degC), ``noise_g`` (g), ``temp_noise_C``
+        (degC), optional ``thermal_lag_s`` (s).
+    R_ohm : float
+        Load resistor, ohm (the output current in mA times R_ohm/1000 is the voltage, V).
+    rng : numpy.random.Generator
+        Source of the output and temperature noise.
+    header_comment : sequence of str, optional
+        Comment lines written first, each after ``# ``.
+
+    Returns
+    -------
+    str
+        The CSV text: ``time_s`` (s), ``voltage_V`` (V), ``temp_C`` (sensor, degC).
     """
     T0 = stand["reference_temperature_C"]
     gamma = stand["g_local_m_s2"] / G_N_M_S2
@@ -82,7 +130,20 @@ def thermal_ramp_csv(truth, stand, R_ohm, rng, header_comment=None):
 
 
 def history_events(stand):
-    """The chamber's events in order: 'launches', (mount, setpoint) runs, 'ramp'."""
+    """The chamber's events in order: 'launches', (mount, setpoint) runs, 'ramp'.
+
+    Parameters
+    ----------
+    stand : dict
+        Stand settings: ``history_order`` (explicit order) or ``setpoint_order`` /
+        ``setpoints_C`` (degC), ``mounts``, ``launches_s`` (s), optional ``ramp``.
+
+    Returns
+    -------
+    list
+        ``'launches'``, ``(mount, setpoint degC as int)`` tuples and ``'ramp'``, in
+        the chamber's order.
+    """
     if stand.get("history_order"):
         return [e if isinstance(e, str) else (e[0], int(e[1])) for e in stand["history_order"]]
     order = stand.get("setpoint_order") or stand["setpoints_C"]
@@ -98,6 +159,17 @@ def path_branches(stand):
     temperature puts it on the heating branch (-1, as in the ramp), to a lower one on
     the cooling branch (+1); a visit at the same temperature keeps the state; the
     ramp (T0 -> Tmax -> Tmin -> T0) leaves it on the heating branch at T0.
+
+    Parameters
+    ----------
+    stand : dict
+        Stand settings: ``reference_temperature_C`` (T0, degC) and those of
+        :func:`history_events`.
+
+    Returns
+    -------
+    dict
+        {(mount, setpoint degC): state}: -1.0 heating branch, +1.0 cooling, 0.0 centre.
     """
     T0 = stand["reference_temperature_C"]
     state, prev, out = 0.0, T0, {}
@@ -117,6 +189,20 @@ def start_times(stand, t0_s):
 
     Files follow :func:`history_events`, each run's cycles 60 s apart, 600 s plus the
     chamber's move at 1 degC/min between events.
+
+    Parameters
+    ----------
+    stand : dict
+        Stand settings: ``readings_per_position``, ``cycles``, ``launches_s`` (s),
+        ``reference_temperature_C`` (degC), those of :func:`history_events` and
+        :func:`ramp_temperature_profile`.
+    t0_s : float
+        POSIX time (s) the chamber path starts from (the first file >= 600 s later).
+
+    Returns
+    -------
+    dict
+        {('launch', n) | ((mount, setpoint degC), cycle) | 'ramp': POSIX start time, s}.
     """
     n = stand["readings_per_position"]
     cyc_len = 17 * (n + 10.0) + n - 1.0           # last time_s of a cycle file
@@ -141,7 +227,20 @@ def start_times(stand, t0_s):
 
 
 def stamp_line(starts, key):
-    """The started_utc comment of one file (empty list when none is written)."""
+    """The started_utc comment of one file (empty list when none is written).
+
+    Parameters
+    ----------
+    starts : dict or None
+        :func:`start_times` result (POSIX times, s); None: no file is stamped.
+    key
+        The file's key in ``starts``.
+
+    Returns
+    -------
+    list of str
+        ``['started_utc: <ISO 8601 UTC>']``, or [] when ``key`` has no start time.
+    """
     if starts is None or key not in starts:
         return []
     from accelcal.ingest.history import format_stamp

@@ -73,7 +73,18 @@ def parse_stamp(text):
 
 
 def format_stamp(t_s):
-    """ISO 8601 UTC text (``2026-12-01T08:12:30Z``) of a POSIX time in s (whole seconds)."""
+    """ISO 8601 UTC text (``2026-12-01T08:12:30Z``) of a POSIX time in s (whole seconds).
+
+    Parameters
+    ----------
+    t_s : float
+        POSIX time, s (rounded to the nearest whole second).
+
+    Returns
+    -------
+    str
+        The time in UTC, ``YYYY-MM-DDTHH:MM:SSZ``.
+    """
     return _dt.datetime.fromtimestamp(round(t_s), _dt.timezone.utc).strftime(
         "%Y-%m-%dT%H:%M:%SZ")
 
@@ -229,5 +240,16 @@ def branch_offset_sign(branch):
     """Sign of a run's bias offset from the loop's centre, in units of (b_cool - b_heat)/2.
 
     ``heating`` -1, ``cooling`` +1, ``neither`` 0; None (unknown) stays None.
+
+    Parameters
+    ----------
+    branch : str or None
+        The run's branch: ``'heating'``, ``'cooling'``, ``'neither'`` or None (unknown).
+
+    Returns
+    -------
+    float or None
+        -1.0, +1.0 or 0.0 (dimensionless, in units of (b_cool - b_heat)/2); None for
+        an unknown branch (or any other text).
     """
     return {"heating": -1.0, "cooling": 1.0, "neither": 0.0}.get(branch)

@@ -265,6 +265,23 @@ def rate_classes(time_s, temp_C, smooth_n=None, min_n=20):
     Readings are grouped by the magnitude of the smoothed dT/dt in steps of 20 %
     (log scale) and by direction; classes with fewer than ``min_n`` readings, and
     dwell, get 0.  Returns (ndarray of int class ids, {id: median |rate| degC/s}).
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    temp_C : array_like
+        Chamber temperature at each reading, degC.
+    smooth_n : int, optional
+        Width (readings) of the smoothing before dT/dt; default max(5, n // 200).
+    min_n : int
+        Fewest readings of a class (raised to 5 % of the moving readings), default 20.
+
+    Returns
+    -------
+    (ids, rates) : (ndarray of int, dict)
+        Class id of every reading (+ heating, - cooling, 0 dwell or too small a
+        class); {class id: median |dT/dt| of its readings, degC/s}.
     """
     t = np.asarray(time_s, dtype=float)
     T = np.asarray(temp_C, dtype=float)
@@ -414,6 +431,22 @@ def hysteresis_with_lag(time_s, bias_g, temp_C, T0, cfg, to_bias=None):
     with the scale factor at the item's temperature, not the sensor's (a ramp's
     r*tau of 2 degC moves K1 by betaT*r*tau, ~9e-4, i.e. ~3 ug of a 3 mg bias,
     opposite on the two legs); default ``bias_g`` as given.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Reading times, s.
+    bias_g : array_like
+        Bias at each reading (K1 at the sensor's temperature), g.
+    temp_C : array_like
+        Chamber sensor temperature at each reading, degC.
+    T0 : float
+        Reference temperature, degC (anchors the bin grid).
+    cfg : dict
+        ``hysteresis`` config (:func:`hysteresis`), with optional ``thermal_lag_s``
+        (s, default 0) and ``thermal_lag_limit_s`` (s, default 120).
+    to_bias : callable, optional
+        Item temperature (degC, array) -> bias (g, array); default: ``bias_g`` as given.
 
     Returns
     -------

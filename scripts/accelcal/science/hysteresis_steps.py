@@ -19,7 +19,22 @@ from .results_json import entry
 
 
 def ramp_end(ramp, cfg):
-    """(last temperature degC, direction of the last leg +1 / -1) of a ramp, or None."""
+    """(last temperature degC, direction of the last leg +1 / -1) of a ramp, or None.
+
+    Parameters
+    ----------
+    ramp : dict
+        Parsed ramp.csv: ``time_s`` (s) and ``temp_C`` (degC) arrays.
+    cfg : dict
+        Configuration: its ``hysteresis`` section (``bin_C`` degC, optional
+        ``smooth_n``, ``dwell_fraction``) splits the legs.
+
+    Returns
+    -------
+    (float, int) or None
+        The ramp's last temperature (degC) and the direction of its last leg (+1
+        heating, -1 cooling); None when the ramp has no leg.
+    """
     legs = hysteresis.split_legs(ramp["time_s"], ramp["temp_C"],
                                  smooth_n=cfg["hysteresis"].get("smooth_n"),
                                  dwell_fraction=cfg["hysteresis"].get("dwell_fraction", 0.1),
@@ -60,6 +75,27 @@ def ramp_hysteresis(ramp, cond, tm, cfg):
 
     The bias is in g with the temperature model of K1 at each reading's
     temperature.  Returns (hysteresis result or None, results.json entry of hT).
+
+    Parameters
+    ----------
+    ramp : dict or None
+        Parsed ramp.csv: ``time_s`` (s), ``voltage_V`` (V), ``temp_C`` (degC)
+        arrays; None when the archive has no ramp.
+    cond : accelcal.science.measure_steps.Conditions
+        The serial's test conditions: ``R_ohm`` (load resistor, ohm), ``T0_C`` (degC).
+    tm : dict
+        Hinge fits per series; ``K1`` (mA/g: ``value_at_T0``, ``slope_above``,
+        ``slope_below`` per degC) converts the output current (mA) to g.
+    cfg : dict
+        Configuration: its ``hysteresis`` section
+        (:func:`accelcal.science.hysteresis.hysteresis_with_lag`).
+
+    Returns
+    -------
+    (dict or None, dict)
+        :func:`accelcal.science.hysteresis.hysteresis_with_lag` result (None
+        without a ramp) and the results.json entry of hT (g), its note stating any
+        lag removed (s) and its effect (ug).
     """
     if ramp is None:
         return None, entry("hT", None, "no thermal ramp (thermal/ramp.csv) in the archive")
@@ -130,6 +166,25 @@ def history_results(runs, hist, hyst):
     """results.json ``thermal_history``: the order and each run's branch and correction.
 
     None when no file states a start time (results.json then has no such field).
+
+    Parameters
+    ----------
+    runs : sequence of dict
+        Solved tumble runs (``mount``, ``setpoint_C`` degC, ``hysteresis_correction_g``
+        g when :func:`correct_runs` corrected them).
+    hist : dict or None
+        :func:`history_step` result (``sequence``, ``known``, ``n_unstamped_runs``).
+    hyst : dict or None
+        :func:`ramp_hysteresis` result (its ``lag``: ``tau_s``, ``u_tau_s`` s,
+        ``effect_g``, ``u_hT_g`` g), None without a ramp.
+
+    Returns
+    -------
+    dict or None
+        ``order_known``, ``corrected`` (bool), ``method`` (text), ``runs`` (one row
+        per file in time order: ``kind``, ``file``, ``started_utc``; tumble runs also
+        ``mount``, ``setpoint_C`` degC, ``branch``, ``correction_g`` g) and, with a
+        lag, ``thermal_lag`` (s and g); None when no file states a start time.
     """
     if not hist or not hist.get("sequence"):
         return None
@@ -165,6 +220,12 @@ def history_results(runs, hist, hyst):
 
 def certificate_rows(results):
     """What the certificate prints of ``thermal_history`` (None when results.json has none).
+
+    Parameters
+    ----------
+    results : dict
+        The serial's results.json content (its optional ``thermal_history``, see
+        :func:`history_results`: corrections in g, lag in s).
 
     Returns
     -------
