@@ -50,15 +50,51 @@ def _validation_study():
     return mod
 
 
-#: Scenarios: name -> (validation-study scenario, truth changes, stand changes).  "main" is
-#: the validation study's main scenario (five setpoints, cross-axis terms, mild curvature,
-#: hysteresis in the runs, drift and lag, a 34401A, stand errors drawn within the lot.yaml
-#: limits); "no_hysteresis" the same without any hysteresis (no ramp, none in the runs,
-#: none in use): the covariance propagation alone against the truth.
+#: Scenarios: name -> (validation-study scenario, truth changes, stand changes, config
+#: changes).  "main" is the validation study's main scenario (five setpoints, cross-axis
+#: terms, mild curvature, hysteresis in the runs, drift and lag, a 34401A, stand errors
+#: drawn within the lot.yaml limits); "no_hysteresis" the same without any hysteresis (no
+#: ramp, none in the runs, none in use); "linear" also without curvature and with the
+#: product type's curvature term off in the configuration: the covariance propagation alone
+#: against the truth; "type_curvature" as "main" with each serial's curvature drawn from the
+#: configured characterisation (the population the curvature term is stated for), the run
+#: order unknown (the worst branch pattern in U); "history_known" the validation study's
+#: (the chamber path, every file with started_utc: the runs corrected by branch) with the
+#: cross-axis terms and the type's curvature: the target case of issue 24 item 3.
+NO_HYST = {"ramp": False, "hysteresis_in_runs": False}
+NO_CURVATURE = {"temperature_curvature": {"k0_g_per_degC2": 0.0, "K1_ppm_per_degC2": 0.0,
+                                          "deltaO_rad_per_degC2": 0.0,
+                                          "deltaP_rad_per_degC2": 0.0}}
 SCENARIOS = {
-    "main": ("main", {}, {}),
-    "no_hysteresis": ("main", {"hT_g": 0.0}, {"ramp": False, "hysteresis_in_runs": False}),
+    "main": ("main", {}, {}, {}),
+    "no_hysteresis": ("main", {"hT_g": 0.0}, NO_HYST, {}),
+    "linear": ("main", {"hT_g": 0.0, "betaT_curv_ppm_per_degC2": 0.0,
+                        "lambdaT_curv_g_per_degC2": 0.0}, NO_HYST, NO_CURVATURE),
+    "type_curvature": ("main", {"curvature": "type"}, {}, {}),
+    "history_known": ("history_known", {"curvature": "type", "cross": True}, {}, {}),
 }
+
+#: the simulator's curvature keys and the characterisation's (uncertainty.temperature_curvature)
+CURVATURE_KEYS = {"betaT_curv_ppm_per_degC2": "K1_ppm_per_degC2",
+                  "lambdaT_curv_g_per_degC2": "k0_g_per_degC2"}
+
+
+def study_config(scenario):
+    """The configuration a scenario calibrates with (config/config.yaml and its changes).
+
+    Parameters
+    ----------
+    scenario : str
+        A key of :data:`SCENARIOS`.
+
+    Returns
+    -------
+    dict
+        The configuration.
+    """
+    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg["uncertainty"] = {**cfg["uncertainty"], **SCENARIOS[scenario][3]}
+    return cfg
 
 
 def draw_case(scenario, seed, quick=False):
@@ -77,9 +113,19 @@ def draw_case(scenario, seed, quick=False):
     (truth, stand) : dict, dict
         For :func:`accelcal.simulate.write_lot`.
     """
-    base, tr_change, st_change = SCENARIOS[scenario]
+    base, tr_change, st_change, _ = SCENARIOS[scenario]
     truth, stand = _validation_study().draw_case(base, seed, quick)
-    return {**truth, **tr_change}, {**stand, **st_change}
+    truth = {**truth, **tr_change}
+    if truth.pop("cross", False):
+        truth.update(_validation_study().cross_axis_truth(np.random.default_rng([seed, 2402])))
+    if truth.pop("curvature", None) == "type":
+        # a serial of the product type: its curvature a normal draw of the stated
+        # standard uncertainty (what the model term claims to cover)
+        c = study_config(scenario)["uncertainty"]["temperature_curvature"]
+        rng = np.random.default_rng([seed, 2401])
+        for sim_key, cfg_key in CURVATURE_KEYS.items():
+            truth[sim_key] = float(rng.normal(0.0, float(c.get(cfg_key, 0.0))))
+    return truth, {**stand, **st_change}
 
 
 def true_current(truth, stand, a_i, a_p, a_o, T_C, state):
@@ -124,15 +170,18 @@ def run_case(args):
     Parameters
     ----------
     args : tuple
-        (scenario, index, seed, points, two_point, quick).
+        (scenario, index, seed, points, state, quick); ``state`` the bias's state in the
+        hysteresis loop at the points: True (on a branch, +-1), False (uniform in
+        [-1, 1]) or "centre" (at the loop's centre, and u without the hysteresis in use:
+        the calibration alone, its run corrections included).
 
     Returns
     -------
     dict
         z = error/u and 2u per point, the ideal, U(k0), u_h; or ``rejected``.
     """
-    scenario, i, seed, n_points, two_point, quick = args
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    scenario, i, seed, n_points, state_kind, quick = args
+    cfg = study_config(scenario)
     rng = np.random.default_rng([seed, 24])
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-comp-"))
@@ -154,13 +203,19 @@ def run_case(args):
     v = rng.normal(size=(n_points, 3))
     v *= gamma / np.linalg.norm(v, axis=1, keepdims=True)
     T = rng.uniform(*comp["temperature_range_C"], n_points)
-    state = (rng.choice([-1.0, 1.0], n_points) if two_point
-             else rng.uniform(-1.0, 1.0, n_points))
+    if state_kind == "centre":
+        state = np.zeros(n_points)
+    elif state_kind:
+        state = rng.choice([-1.0, 1.0], n_points)
+    else:
+        state = rng.uniform(-1.0, 1.0, n_points)
     current = true_current(tr, st, v[:, 0], v[:, 1], v[:, 2], T, state)
     u_h = comp["hysteresis_in_use"]["u_g"]
     if u_h is None:                        # no ramp: the truth has no hysteresis either
         u_h = 0.0
         assert tr["hT_g"] == 0.0
+    if state_kind == "centre":             # the calibration alone
+        u_h = 0.0
     a, u = cp.compensate(res, current, T, v[:, 1], v[:, 2], hysteresis_u_g=u_h)
     err = a - v[:, 0]
     k0 = res["coefficients"]["k0"]
@@ -208,8 +263,9 @@ def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, tw
     ----------
     scenario : str
     n_serials, n_points, seed, workers : int
-    two_point : bool
-        Bias on a branch of the loop at the points (else uniform in it).
+    two_point : bool or str
+        Bias on a branch of the loop at the points (else uniform in it); "centre": at
+        the loop's centre, u without the hysteresis in use (:func:`run_case`).
     quick : bool
 
     Returns
@@ -250,7 +306,12 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
     ap.add_argument("--two-point", action="store_true",
                     help="bias on a branch of the loop (+-hT/2), not anywhere within it")
+    ap.add_argument("--centre", action="store_true",
+                    help="bias at the loop's centre and u without the hysteresis in use: "
+                         "the calibration alone")
     a = ap.parse_args(argv)
+    if a.centre:
+        a.two_point = "centre"
     t = time.time()
     summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point,
                        a.quick)

@@ -154,6 +154,25 @@ def load_config():
     return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
 
 
+def cross_axis_truth(rng):
+    """Cross-axis coupling of a pendulous accelerometer, tens of ug/g^2 (IEEE 1293 range).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict
+        Simulator truth keys Kpp_g_per_g2, Kipp_g_per_g3 (mount OA), Koo_g_per_g2,
+        Kioo_g_per_g3 (mount PA): g/g^2 and g/g^3.
+    """
+    return {"Kpp_g_per_g2": float(rng.normal(0, 30e-6)),
+            "Kipp_g_per_g3": float(rng.normal(0, 20e-6)),
+            "Koo_g_per_g2": float(rng.normal(0, 30e-6)),
+            "Kioo_g_per_g3": float(rng.normal(0, 20e-6))}
+
+
 def draw_case(scenario, seed, quick=False):
     """Truth and stand of one simulated serial (stand errors drawn within LOT_U).
 
@@ -175,11 +194,7 @@ def draw_case(scenario, seed, quick=False):
     rng = np.random.default_rng([seed, 11])
     truth = {k: v for k, v in tr_ext.items() if k != "cross"}
     if tr_ext.get("cross"):
-        # cross-axis coupling of a pendulous accelerometer, tens of ug/g^2 (IEEE 1293 range)
-        truth["Kpp_g_per_g2"] = float(rng.normal(0, 30e-6))
-        truth["Kipp_g_per_g3"] = float(rng.normal(0, 20e-6))
-        truth["Koo_g_per_g2"] = float(rng.normal(0, 30e-6))
-        truth["Kioo_g_per_g3"] = float(rng.normal(0, 20e-6))
+        truth.update(cross_axis_truth(rng))
     u = LOT_U
     q = 1e-6                                      # 34401A, 6.5 digits on the 10 V range
     stand = {
