@@ -11,13 +11,15 @@
 
 each reported as ``path:line: message``; the exit status is 1 when any is found.
 
-Docstrings still to be written are listed in :data:`TODO_FILE` (``path: function:
+Docstrings still to be written may be listed in :data:`TODO_FILE` (``path: function:
 problem``, one a line): those are tolerated, every other problem fails, and so does a
 listed one that no longer occurs (the list only ever shrinks: delete the line when the
-docstring is written).  Sizes have no such list.
+docstring is written).  The list is empty since issue 26 and the file absent: an absent
+or empty list tolerates nothing.  Sizes have no such list.
 
 Usage: ``python scripts/lint_code.py [PATH ...]`` (default: :data:`DEFAULT_PATHS`);
-``--write-todo`` rewrites :data:`TODO_FILE` with the docstring problems found now.
+``--write-todo`` rewrites :data:`TODO_FILE` with the listed problems that still occur,
+never adding one (the file is deleted when none is left).
 """
 from __future__ import annotations
 
@@ -195,7 +197,8 @@ def main(argv=None):
     Parameters
     ----------
     argv : list of str, optional
-        Paths (default: :data:`DEFAULT_PATHS`), or ``--write-todo``.
+        Paths (default: :data:`DEFAULT_PATHS`), and/or ``--write-todo`` (shrink
+        :data:`TODO_FILE` to the listed problems that still occur).
 
     Returns
     -------
@@ -205,12 +208,20 @@ def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     write_todo = "--write-todo" in argv
     paths = [a for a in argv if a != "--write-todo"] or DEFAULT_PATHS
-    problems = [p for f in python_files(paths) for p in check_file(f)]
-    if write_todo:
-        keys = sorted(k for k in map(_todo_key, problems) if k)
-        TODO_FILE.write_text("".join(k + "\n" for k in keys))
-        print(f"{TODO_FILE.relative_to(ROOT)}: {len(keys)} docstrings to write")
+    files = python_files(paths)
+    problems = [p for f in files for p in check_file(f)]
     todo = set(TODO_FILE.read_text().splitlines()) if TODO_FILE.is_file() else set()
+    if write_todo:      # shrink only: a problem not listed already is never added
+        seen = {str(f.relative_to(ROOT)) for f in files}
+        keys = sorted(k for k in todo if k in set(map(_todo_key, problems))
+                      or paths != DEFAULT_PATHS and k.split(":", 1)[0] not in seen)
+        # (with PATHs given, the lines of the files not checked are kept as they are)
+        if keys:
+            TODO_FILE.write_text("".join(k + "\n" for k in keys))
+        elif TODO_FILE.is_file():
+            TODO_FILE.unlink()
+        print(f"{TODO_FILE.relative_to(ROOT)}: {len(keys)} docstrings to write")
+        todo = set(keys)
     found = {_todo_key(p) for p in problems}
     bad = [p for p in problems if _todo_key(p) not in todo]
     if paths == DEFAULT_PATHS:      # the whole codebase: a listed problem must still occur

@@ -78,7 +78,8 @@ def test_code_hash_covers_every_product_module_and_template_but_not_the_simulato
         assert f"{sub}/__init__.py" in product
         assert {n for n in every if n.startswith(sub + "/")} <= product
     assert "run/fingerprint.py" in product and "science/model.py" in product
-    assert every - product == {"simulate.py", "simulate_thermal.py", "simulate_truth.py"}
+    assert every - product == {"simulate.py", "simulate_model.py", "simulate_thermal.py",
+                               "simulate_truth.py"}
     # computed over name + sha256 of each: the same list hashed here gives the same value
     import hashlib
 

@@ -40,8 +40,8 @@ def test_every_module_lives_in_a_layer():
     top = {p.name for p in PKG.glob("*.py")}
     # commands at the top: the simulator, and the navigation system's `python -m
     # accelcal.compensate` (issue 24, a contract name; its core is science/compensation.py)
-    assert top == {"__init__.py", "simulate.py", "simulate_thermal.py", "simulate_truth.py",
-                   "compensate.py"}
+    assert top == {"__init__.py", "simulate.py", "simulate_model.py", "simulate_thermal.py",
+                   "simulate_truth.py", "compensate.py"}
     assert {p.name for p in PKG.iterdir() if p.is_dir() and p.name != "__pycache__"} == set(ORDER)
 
 

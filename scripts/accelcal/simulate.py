@@ -30,13 +30,19 @@ Command line::
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 from pathlib import Path
 
 import numpy as np
 
-from accelcal.science.model import G_N_M_S2, inputs_g, position_angles_rad
+from accelcal.science.model import G_N_M_S2, position_angles_rad
+from accelcal.simulate_model import (  # noqa: F401 - part of this module's interface
+    coefficients_at,
+    hinge,
+    output_mA,
+    serial_truth,
+    voltmeter_reading,
+)
 from accelcal.simulate_thermal import (  # noqa: F401 - part of this module's interface
     history_events,
     lagged,
@@ -44,6 +50,7 @@ from accelcal.simulate_thermal import (  # noqa: F401 - part of this module's in
     ramp_temperature_profile,
     stamp_line,
     start_times,
+    thermal_history,
     thermal_ramp_csv,
 )
 
@@ -137,54 +144,6 @@ EXTENSIONS = {
 OVERLOAD = "9.90000000E+37"
 
 
-def hinge(dT, s_above, s_below):
-    """Continuous hinge: s_above*dT for dT > 0, s_below*dT for dT < 0."""
-    dT = np.asarray(dT, dtype=float)
-    return np.where(dT > 0, s_above, s_below) * dT
-
-
-def coefficients_at(truth, T_C, T0_C, mount):
-    """True eq. 1 coefficients (mA units) of ``mount`` at temperature ``T_C``."""
-    dT = T_C - T0_C
-    rel = hinge(dT, truth["betaT1_ppm_per_degC"], truth["betaT2_ppm_per_degC"])
-    if truth.get("betaT_curv_ppm_per_degC2"):
-        rel = rel + truth["betaT_curv_ppm_per_degC2"] * dT**2
-    K1 = truth["K1_mA_per_g"] * (1 + 1e-6 * rel)
-    k0 = truth["k0_g"] + hinge(dT, truth["lambdaT1_g_per_degC"], truth["lambdaT2_g_per_degC"])
-    if truth.get("lambdaT_curv_g_per_degC2"):
-        k0 = k0 + truth["lambdaT_curv_g_per_degC2"] * dT**2
-    if mount == "OA":
-        d = truth["deltaO_rad"] + hinge(dT, truth["gammaOT1_rad_per_degC"],
-                                        truth["gammaOT2_rad_per_degC"])
-    else:
-        d = truth["deltaP_rad"] + hinge(dT, truth["gammaPT1_rad_per_degC"],
-                                        truth["gammaPT2_rad_per_degC"])
-    c = {"K0": k0 * K1, "K1": K1, "K2": truth["k2_g_per_g2"] * K1,
-         "K3": truth["k3_g_per_g3"] * K1, "M": d * K1}
-    if mount == "OA":
-        c["MiP"] = truth["deltaIP_g_per_g2"] * K1
-    kc, kic = (("Kpp_g_per_g2", "Kipp_g_per_g3") if mount == "OA"
-               else ("Koo_g_per_g2", "Kioo_g_per_g3"))
-    if truth.get(kc) or truth.get(kic):
-        # cross-axis terms on the mount's cross input (a_P in OA, a_O in PA), mA units
-        c["Kcc"] = truth.get(kc, 0.0) * K1
-        c["Kicc"] = truth.get(kic, 0.0) * K1
-    return {k: float(v) for k, v in c.items()}
-
-
-def output_mA(c, gamma, mount, theta_rad):
-    """Eq. 1 output current (mA) at true dividing-head angles ``theta_rad``."""
-    ai, aP, aO = inputs_g(gamma, mount, theta_rad)
-    y = c["K0"] + c["K1"] * ai + c["K2"] * ai**2 + c["K3"] * ai**3
-    y = y + c["M"] * (aP if mount == "OA" else aO)
-    if mount == "OA":
-        y = y + c["MiP"] * ai * aP
-    if "Kcc" in c:
-        x = aP if mount == "OA" else aO
-        y = y + c["Kcc"] * x**2 + c["Kicc"] * ai * x**2
-    return y
-
-
 def _fmt_rows(cols, fmts):
     """Format columns into CSV lines (vectorised enough for 10^5 rows)."""
     parts = [np.char.mod(f, c) if f else np.asarray(c, dtype=str) for c, f in zip(cols, fmts)]
@@ -202,6 +161,28 @@ def tumble_cycle_csv(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=No
     the cycle from the middle of the run, ``drift_C_per_s`` (signed),
     ``item_offset_C``, ``sensor_error_C``, ``h_state`` (hysteresis branch,
     -1..1), ``gamma_true`` and ``R_true``; None: eq. 1 exactly as before.
+
+    Parameters
+    ----------
+    truth, stand : dict
+        Truth (:data:`DEFAULT_TRUTH` keys) and stand (:data:`DEFAULT_STAND`, :data:`EXTENSIONS`).
+    mount : {"OA", "PA"}
+        Mount.
+    T_run_C : float
+        Mean chamber temperature of the run, degC.
+    rng : numpy.random.Generator
+        The draws (head errors, noise).
+    R_ohm : float
+        Sense resistor, ohm.
+    header_comment : list of str, optional
+        Comment lines written first (``# `` added).
+    ctx : dict, optional
+        Extension state of the run (above).
+
+    Returns
+    -------
+    str
+        CSV text: ``time_s,position,stroke,voltage_V,temp_C`` (s, 1..9, FS/BS, V, degC).
     """
     T0 = stand["reference_temperature_C"]
     gamma = stand["g_local_m_s2"] / G_N_M_S2
@@ -255,30 +236,33 @@ def tumble_cycle_csv(truth, stand, mount, T_run_C, rng, R_ohm, header_comment=No
 
 
 def cycle_duration_s(stand):
-    """Duration of one cycle file (18 position blocks, readings + 10 s to move), s."""
+    """Duration of one cycle file (18 position blocks, readings + 10 s to move).
+
+    Parameters
+    ----------
+    stand : dict
+        Stand (``readings_per_position``, one reading a second).
+
+    Returns
+    -------
+    float
+        Duration, s.
+    """
     return 18 * (stand["readings_per_position"] + 10.0)
 
 
-def voltmeter_reading(volt_V, stand):
-    """What a voltmeter with offset, gain and resolution (EXTENSIONS) shows for ``volt_V``."""
-    v = np.asarray(volt_V, dtype=float)
-    if stand.get("voltmeter_gain"):
-        v = v * (1.0 + stand["voltmeter_gain"])
-    if stand.get("voltmeter_polarity_gain"):
-        v = v * (1.0 + stand["voltmeter_polarity_gain"] * np.sign(v))
-    if stand.get("voltmeter_linearity_V"):
-        # a curve over the range: zero at 0 V, +-L within the 10 V range
-        v = v + stand["voltmeter_linearity_V"] * np.sin(np.pi * v / 10.0)
-    if stand.get("voltmeter_offset_V"):
-        v = v + stand["voltmeter_offset_V"]
-    q = stand.get("voltmeter_resolution_V")
-    if q:
-        v = np.round(v / q) * q
-    return v
-
-
 def extensions_on(stand):
-    """True when any stand extension of EXTENSIONS differs from its default."""
+    """True when any stand extension of EXTENSIONS differs from its default.
+
+    Parameters
+    ----------
+    stand : dict
+        Stand (``lot_uncertainty`` is not an extension here).
+
+    Returns
+    -------
+    bool
+    """
     return any(stand.get(k, d) != d for k, d in EXTENSIONS.items() if k != "lot_uncertainty")
 
 
@@ -295,7 +279,28 @@ def _gauss_markov(n, dt, sigma, tau, rng):
 
 def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng,
                          header_comment=None):
-    """Text of one stability launch: position 3 of mount OA at T0."""
+    """Text of one stability launch: position 3 of mount OA at T0.
+
+    Parameters
+    ----------
+    truth, stand : dict
+        Truth (``gammaD_g_per_h``, ``fluct_*``) and stand (``launch_rate_Hz``, noise).
+    R_ohm : float
+        Sense resistor, ohm.
+    duration_s : float
+        Length of the launch, s.
+    launch_offset_g : float
+        This launch's bias offset (launch-to-launch repeatability), g_n.
+    rng : numpy.random.Generator
+        The draws.
+    header_comment : list of str, optional
+        Comment lines written first.
+
+    Returns
+    -------
+    str
+        CSV text: ``time_s,voltage_V,temp_C`` (s, V, degC).
+    """
     T0 = stand["reference_temperature_C"]
     gamma = stand["g_local_m_s2"] / G_N_M_S2
     dt = 1.0 / stand["launch_rate_Hz"]
@@ -315,19 +320,6 @@ def stability_launch_csv(truth, stand, R_ohm, duration_s, launch_offset_g, rng,
     head = "".join(f"# {line}\n" for line in (header_comment or []))
     return head + "time_s,voltage_V,temp_C\n" + _fmt_rows([t, volt, T],
                                                           ["%.1f", "%.8f", "%.3f"])
-
-
-def serial_truth(base_truth, rng, spread=True):
-    """Per-serial truth: the base values, scattered as in a production lot."""
-    tr = copy.deepcopy(base_truth)
-    if spread:
-        tr["K1_mA_per_g"] *= 1 + rng.normal(0, 0.02)
-        tr["k0_g"] += rng.normal(0, 5e-4)
-        for k in ("deltaO_rad", "deltaP_rad"):
-            tr[k] += rng.normal(0, 2e-4)
-        for k in ("betaT1_ppm_per_degC", "betaT2_ppm_per_degC"):
-            tr[k] += rng.normal(0, 20)
-    return tr
 
 
 def _yaml_number(v):
@@ -361,7 +353,25 @@ STATED_UNCERTAINTY = [
 
 
 def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petrenko"):
-    """lot.yaml text (archive format v1)."""
+    """lot.yaml text (archive format v1).
+
+    Parameters
+    ----------
+    lot : str
+        Lot name.
+    serials : list of tuple
+        (serial name, sense resistor in ohm) of each serial.
+    stand : dict
+        Stand (g_local in m/s^2, reference temperature in degC, ``lot_uncertainty``,
+        ``stated_calibrations``).
+    test_date, operator : str
+        The lot's test date (ISO 8601) and operator.
+
+    Returns
+    -------
+    str
+        The YAML text.
+    """
     stated = stand.get("stated_calibrations", True)
     lines = [
         "format_version: 1",
@@ -402,23 +412,6 @@ def lot_yaml_text(lot, serials, stand, test_date="2026-12-01", operator="I. Petr
     return "\n".join(lines) + "\n"
 
 
-def thermal_history(stand):
-    """Hysteresis branch of each run, {(mount, setpoint): -1 heating, +1 cooling, 0}.
-
-    Each mount visits its setpoints in ``stand['setpoint_order']`` (default the
-    listed order) starting at the reference temperature; a run reached by
-    heating sits on the heating branch of the loop (-1, as in the ramp).
-    """
-    order = stand.get("setpoint_order") or stand["setpoints_C"]
-    out = {}
-    for mount in stand["mounts"]:
-        prev = stand["reference_temperature_C"]
-        for sp in order:
-            out[(mount, sp)] = -1.0 if sp > prev else 1.0 if sp < prev else 0.0
-            prev = sp
-    return out
-
-
 def _run_context(stand, mount, sp, rng, R_ohm, head, fixture):
     """Per-run extension state (angles, drift, item temperature, branch), see EXTENSIONS."""
     dth = np.zeros(9)
@@ -445,7 +438,27 @@ def _run_context(stand, mount, sp, rng, R_ohm, head, fixture):
 
 
 def write_serial(serial_dir, truth, stand, R_ohm, rng, test_date="2026-12-01"):
-    """Write every file of one serial; returns the run temperatures used (for tests)."""
+    """Write every file of one serial: tumble cycles, stability launches, thermal ramp.
+
+    Parameters
+    ----------
+    serial_dir : str or path
+        The serial's folder (created).
+    truth, stand : dict
+        The serial's truth and the stand (:data:`EXTENSIONS` merged).
+    R_ohm : float
+        Sense resistor as stated in lot.yaml, ohm.
+    rng : numpy.random.Generator
+        The draws.
+    test_date : str
+        Day of the ``# started_utc:`` stamps (ISO 8601), when written.
+
+    Returns
+    -------
+    dict
+        What was drawn, for the tests: ``run_temperatures_C`` {(mount, setpoint):
+        degC}, ``launch_offsets_g`` (g_n), ``branches`` and ``run_context`` when used.
+    """
     serial_dir = Path(serial_dir)
     runs = {}
     ext = extensions_on(stand)
@@ -505,11 +518,25 @@ def write_lot(archive, lot="LDEMO-001", n_serials=4, seed=1, truth=None, stand=N
     ----------
     archive : path
         Archive folder; the lot goes to ``archive/lot``.
+    lot : str
+        Lot name.
+    n_serials, seed : int
+        Number of serials; seed of the ``numpy.random.Generator``.
     truth, stand : dict, optional
         Overrides of DEFAULT_TRUTH / DEFAULT_STAND.
+    spread : bool
+        Scatter each serial's truth (:func:`serial_truth`).
+    serial_prefix : str
+        Serial names are this and a 5-digit number from 00001.
     serial_truths : dict, optional
         {serial number (1-based): overrides of the base truth for that serial}; the
         random draws are the same with or without them.
+
+    Returns
+    -------
+    dict
+        {serial: its truth dict with :func:`write_serial`'s details and
+        ``sense_resistor_ohm`` (ohm)}.
     """
     base = {**DEFAULT_TRUTH, **(truth or {})}
     st = {**EXTENSIONS, **DEFAULT_STAND, **(stand or {})}

@@ -3,7 +3,8 @@
 The thermal ramp (:func:`ramp_temperature_profile`, :func:`thermal_ramp_csv`), the
 item's first-order thermal lag (:func:`lagged`) and the thermal history of a serial's
 tests (:func:`history_events`, :func:`path_branches`, :func:`start_times`: the order of
-the files, each run's hysteresis branch, the ``# started_utc:`` lines).  Split from
+the files, each run's hysteresis branch, the ``# started_utc:`` lines; without a chamber
+path, :func:`thermal_history`: the branch from each mount's setpoint order).  Split from
 :mod:`accelcal.simulate` (which re-exports these names) to keep modules short.
 """
 from __future__ import annotations
@@ -150,6 +151,33 @@ def history_events(stand):
     ev = ["launches"] if stand["launches_s"] else []
     ev += [(m, int(sp)) for m in stand["mounts"] for sp in order]
     return ev + (["ramp"] if stand.get("ramp") else [])
+
+
+def thermal_history(stand):
+    """Hysteresis branch of each run, {(mount, setpoint): -1 heating, +1 cooling, 0}.
+
+    Each mount visits its setpoints in ``stand['setpoint_order']`` (default the
+    listed order) starting at the reference temperature; a run reached by
+    heating sits on the heating branch of the loop (-1, as in the ramp).
+
+    Parameters
+    ----------
+    stand : dict
+        Stand (``mounts``, ``setpoints_C`` in degC, ``setpoint_order``).
+
+    Returns
+    -------
+    dict
+        {(mount, setpoint in degC): -1.0, +1.0 or 0.0 (at the reference)}.
+    """
+    order = stand.get("setpoint_order") or stand["setpoints_C"]
+    out = {}
+    for mount in stand["mounts"]:
+        prev = stand["reference_temperature_C"]
+        for sp in order:
+            out[(mount, sp)] = -1.0 if sp > prev else 1.0 if sp < prev else 0.0
+            prev = sp
+    return out
 
 
 def path_branches(stand):

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 from pathlib import Path
 
 from .register_db import (  # noqa: F401
@@ -64,11 +63,22 @@ from .register_db import (  # noqa: F401
     redact,
 )
 from .register_db import utc_now as _utc_now
-from .register_verify import DCC_NAME, _dcc_checks, _embedded, _signature_check  # noqa: F401
-
-ID_KEYS = ("certificate_id", "revision", "supersedes")
-#: provenance fields that name the software, not the statement (excluded from the hash)
-SOFTWARE_KEYS = ("software_version", "templates_sha256", "code_sha256")
+from .register_engines import register_location  # noqa: F401
+from .register_ids import (  # noqa: F401
+    ID_KEYS,
+    SOFTWARE_KEYS,
+    certificate_id,
+    content_sha256,
+    legacy_content_sha256,
+    statement,
+)
+from .register_verify import (  # noqa: F401
+    DCC_NAME,
+    _content_checks,
+    _dcc_checks,
+    _embedded,
+    _signature_check,
+)
 
 
 class RegisterConflict(RegisterError):
@@ -81,47 +91,6 @@ class RegisterConflict(RegisterError):
     def __init__(self, message, keys=()):
         super().__init__(message)
         self.keys = list(keys)
-
-
-def certificate_id(lot, serial, revision):
-    """Deterministic certificate id ``CAL/<lot>/<serial>/R<revision>``."""
-    return f"CAL/{lot}/{serial}/R{int(revision)}"
-
-
-def statement(res):
-    """What a certificate states: results.json without its id and software fields.
-
-    Kept: values, uncertainties, verdicts, flags and notes, the inputs (names
-    and sha256), the configuration hash (test programme, limits, decision rule,
-    uncertainty settings: the method), the method texts.  Removed: ``certificate_id``,
-    ``revision``, ``supersedes`` and ``provenance.software_version`` /
-    ``templates_sha256`` / ``code_sha256`` (docs/certificates.md, "The statement").
-    """
-    body = {k: v for k, v in res.items() if k not in ID_KEYS}
-    prov = body.get("provenance")
-    if isinstance(prov, dict):
-        body["provenance"] = {k: v for k, v in prov.items() if k not in SOFTWARE_KEYS}
-    return body
-
-
-def legacy_content_sha256(res, software_version):
-    """The content hash of registers before schema 2 (whole provenance, version included)
-    of ``res`` as version ``software_version`` would have written it."""
-    body = {k: v for k, v in res.items() if k not in ID_KEYS}
-    body["provenance"] = {**body["provenance"], "software_version": software_version}
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def content_sha256(res):
-    """sha256 (hex) of the statement of a results.json (:func:`statement`).
-
-    Canonical JSON (sorted keys, no whitespace, NaN forbidden), so the hash
-    does not depend on the formatting of results.json.
-    """
-    body = statement(res)
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 class Register:
@@ -171,24 +140,70 @@ class Register:
 
     # -- queries ----------------------------------------------------------------------------
     def get(self, cid):
-        """The entry of certificate ``cid`` as a dict, or None."""
+        """The entry of one certificate.
+
+        Parameters
+        ----------
+        cid : str
+            Certificate id (:func:`certificate_id`).
+
+        Returns
+        -------
+        dict or None
+            Its row ``{column: value}``, None when it is not registered.
+        """
         return self._row(self._x(f"SELECT {self._select} FROM certificates "
                                  "WHERE certificate_id = ?", (cid,)).fetchone())
 
     def by_pdf(self, pdf_sha):
-        """Entries whose recorded PDF has sha256 ``pdf_sha``."""
+        """Entries whose recorded PDF has a given sha256.
+
+        Parameters
+        ----------
+        pdf_sha : str
+            sha256 (hex) of a PDF file.
+
+        Returns
+        -------
+        list of dict
+            Their rows, by certificate id (empty when none).
+        """
         return [self._row(r) for r in self._x(
             f"SELECT {self._select} FROM certificates WHERE pdf_sha256 = ? ORDER BY "
             + self.dialect.order("certificate_id"), (pdf_sha,)).fetchall()]
 
     def current(self, lot, serial):
-        """The latest (not superseded) entry of a serial, or None."""
+        """The latest (not superseded) entry of a serial.
+
+        Parameters
+        ----------
+        lot, serial : str
+            Lot and serial names.
+
+        Returns
+        -------
+        dict or None
+            Its row (withdrawn or not), None when the serial was never issued.
+        """
         return self._row(self._x(
             f"SELECT {self._select} FROM certificates WHERE lot = ? AND serial = ? "
             "ORDER BY revision DESC LIMIT 1", (lot, serial)).fetchone())
 
     def entries(self, lot=None, serial=None, current_only=False):
-        """All entries (optionally of one lot / serial), ordered by lot, serial, revision."""
+        """All entries (optionally of one lot / serial), ordered by lot, serial, revision.
+
+        Parameters
+        ----------
+        lot, serial : str, optional
+            Only this lot's / this serial's entries (None: all).
+        current_only : bool
+            Only the entries not superseded.
+
+        Returns
+        -------
+        list of dict
+            The rows.
+        """
         where, params = [], []
         if lot is not None:
             where.append("lot = ?")
@@ -264,9 +279,21 @@ class Register:
     def withdraw(self, lot, serial, reason):
         """Withdraw the serial's current certificate (its serial is now rejected).
 
-        Returns the certificate id withdrawn, or None when the serial has no entry
-        or its current one is already withdrawn.  The row is kept (its PDF hash
-        still identifies a copy); ``reason`` says why (at most 2,000 characters).
+        The row is kept (its PDF hash still identifies a copy), with the time
+        (UTC) and the reason.
+
+        Parameters
+        ----------
+        lot, serial : str
+            Lot and serial names.
+        reason : str
+            Why (kept to its first 2,000 characters).
+
+        Returns
+        -------
+        str or None
+            The certificate id withdrawn; None when the serial has no entry or its
+            current one is already withdrawn.
         """
         def work():
             self._lock(lot, serial)
@@ -283,7 +310,19 @@ class Register:
     def reverified(self, cid, software_version, code_sha256=""):
         """Record that ``cid`` was re-verified (same statement) with this software.
 
-        Returns True when this (version, code) was not yet recorded for ``cid``.
+        Parameters
+        ----------
+        cid : str
+            Certificate id.
+        software_version : str
+            The software that re-verified it.
+        code_sha256 : str
+            sha256 (hex) of its product code ('' when not known).
+
+        Returns
+        -------
+        bool
+            True when this (version, code) was not yet recorded for ``cid``.
         """
         def work():
             cur = self._x("INSERT INTO verifications (certificate_id, software_version, "
@@ -295,7 +334,19 @@ class Register:
         return self._tx(work)
 
     def verifications(self, cid=None):
-        """Re-verifications recorded (all, or of one certificate), oldest first."""
+        """Re-verifications recorded (all, or of one certificate), oldest first.
+
+        Parameters
+        ----------
+        cid : str, optional
+            Only this certificate's (None: all).
+
+        Returns
+        -------
+        list of dict
+            ``certificate_id``, ``software_version``, ``code_sha256``,
+            ``recorded_utc`` (ISO 8601 UTC) of each.
+        """
         sql = (f"SELECT {', '.join(VERIFICATION_COLUMNS)} FROM verifications"
                + (" WHERE certificate_id = ?" if cid else "") + " ORDER BY "
                + self.dialect.order("recorded_utc", "certificate_id", "software_version"))
@@ -307,6 +358,21 @@ class Register:
 
         On PostgreSQL ``fn`` may run more than once (a serialization failure or a
         deadlock retries the whole transaction): it must start from its own state.
+
+        Parameters
+        ----------
+        fn : callable
+            The work, called without arguments.
+
+        Returns
+        -------
+        object
+            What ``fn`` returns.
+
+        Raises
+        ------
+        RegisterError
+            A driver error (rolled back) or too many retries.
         """
         return self._tx(fn)
 
@@ -491,43 +557,24 @@ class Register:
     def __exit__(self, *_exc):
         self.close()
 
-def _content_checks(check, res, entry):
-    """The embedded results' content hash and revision against the entry."""
-    if res is not None:
-        csha = content_sha256(res)
-        check("embedded results", csha == entry["content_sha256"],
-              "content hash of the embedded results.json matches" if csha ==
-              entry["content_sha256"] else f"content hash {csha} differs from the "
-              f"registered {entry['content_sha256']}")
-    else:
-        check("embedded results", False, "no results.json embedded in the PDF")
-    if isinstance(res, dict):
-        rev_ok = res.get("revision") == entry["revision"]
-        check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
-              f"embedded revision {res.get('revision')} differs from the registered "
-              f"{entry['revision']}")
-
-def register_location(cfg, results_root):
-    """Where the register lives: ``cfg['register']['path']`` (path or URL).
-
-    A relative path is taken relative to the results root (the folder holding
-    the lot folders), so by default every results folder has its own register
-    next to its lots. For production set an absolute path or URL shared by all
-    runs: the register is the laboratory's record, results folders are not.
-    """
-    p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
-    check_no_password(p)   # a password in config.yaml is refused before anything runs
-    kind, target = parse_location(p)
-    if kind != "sqlite" or Path(target).is_absolute():
-        return p
-    return str(Path(results_root) / target)
-
 
 def open_register(cfg, results_dir, readonly=False):
-    """Open the register named in config; ``results_dir`` is a lot's output folder.
+    """Open the register named in config.
 
-    ``readonly``: for reading only; None when the register does not exist yet
-    (nothing issued: every serial starts at revision 1).
+    Parameters
+    ----------
+    cfg : dict
+        Configuration (:func:`register_location`).
+    results_dir : str or path
+        A lot's output folder (its parent is the results root).
+    readonly : bool
+        For reading only (no migration, no write).
+
+    Returns
+    -------
+    Register or None
+        The open register; None, read only, when it does not exist yet (nothing
+        issued: every serial starts at revision 1).
     """
     loc = register_location(cfg, Path(results_dir).parent)
     kind, target = parse_location(loc)

@@ -117,6 +117,39 @@ def check_no_password(loc):
             "config.yaml or on a command line")
 
 
+def register_location(cfg, results_root):
+    """Where the register lives: ``cfg['register']['path']`` (path or URL).
+
+    A relative path is taken relative to the results root (the folder holding
+    the lot folders), so by default every results folder has its own register
+    next to its lots. For production set an absolute path or URL shared by all
+    runs: the register is the laboratory's record, results folders are not.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration (``register.path``; default ``.accelcal/register.sqlite``).
+    results_root : str or path
+        The results root.
+
+    Returns
+    -------
+    str
+        Path or URL of the register.
+
+    Raises
+    ------
+    RegisterError
+        The location is a PostgreSQL URL carrying a password (or not a valid one).
+    """
+    p = cfg.get("register", {}).get("path", ".accelcal/register.sqlite")
+    check_no_password(p)   # a password in config.yaml is refused before anything runs
+    kind, target = parse_location(p)
+    if kind != "sqlite" or Path(target).is_absolute():
+        return p
+    return str(Path(results_root) / target)
+
+
 def lock_keys(lot, serial):
     """The two int4 keys of the advisory lock of one serial.
 

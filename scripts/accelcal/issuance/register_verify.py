@@ -11,6 +11,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from .register_ids import content_sha256
+
 #: the DCC's file name, embedded in the PDF and beside it (issue 25)
 DCC_NAME = "certificate.dcc.xml"
 
@@ -91,3 +93,20 @@ def _signature_check(data, res):
         return "signature", False, "the PDF carries a signature but results.json has no " \
                                    "signed status"
     return "signature", True, f"no signature: {status or 'no signature status'} (not signed)"
+
+
+def _content_checks(check, res, entry):
+    """The embedded results' content hash and revision against the entry."""
+    if res is not None:
+        csha = content_sha256(res)
+        check("embedded results", csha == entry["content_sha256"],
+              "content hash of the embedded results.json matches" if csha ==
+              entry["content_sha256"] else f"content hash {csha} differs from the "
+              f"registered {entry['content_sha256']}")
+    else:
+        check("embedded results", False, "no results.json embedded in the PDF")
+    if isinstance(res, dict):
+        rev_ok = res.get("revision") == entry["revision"]
+        check("revision", rev_ok, f"revision {entry['revision']}" if rev_ok else
+              f"embedded revision {res.get('revision')} differs from the registered "
+              f"{entry['revision']}")

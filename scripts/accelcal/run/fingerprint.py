@@ -45,7 +45,7 @@ LOCATION_KEYS = ("archive", "results", "batch", "trends")
 TWINS_NAME = ".twins.json"
 #: modules of the package that are not product code (relative to scripts/accelcal): the
 #: simulator of test archives (a command) and its truth tables, outside :func:`code_sha256`
-NOT_PRODUCT = ("simulate.py", "simulate_thermal.py", "simulate_truth.py")
+NOT_PRODUCT = ("simulate.py", "simulate_model.py", "simulate_thermal.py", "simulate_truth.py")
 #: keys inside a statement-relevant section that only locate a file
 LOCATION_SUBKEYS = {"register": ("path",)}
 
