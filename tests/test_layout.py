@@ -66,3 +66,21 @@ def test_the_checker_sees_an_upward_and_a_simulator_import(tmp_path, monkeypatch
                  "def g():\n    from .. import issuance\n")
     monkeypatch.setattr(__import__(__name__), "PKG", fake)
     assert imported_subpackages(f) == [(1, "run"), (2, "simulate"), (4, "issuance")]
+
+
+def test_each_layer_says_what_it_owns_and_may_import():
+    """Issue 26 item 2: every module is named by its sub-package's docstring and the docs."""
+    arch = (ROOT / "docs" / "architecture.md").read_text()
+    missing = []
+    for sub in ORDER:
+        doc = ast.get_docstring(ast.parse((PKG / sub / "__init__.py").read_text())) or ""
+        if "Owns:" not in doc or "May import:" not in doc:
+            missing.append(f"{sub}/__init__.py: no 'Owns:' or no 'May import:'")
+        for m in sorted((PKG / sub).glob("*.py")):
+            if m.name != "__init__.py" and f"accelcal.{sub}.{m.stem}`" not in doc:
+                missing.append(f"{sub}/__init__.py does not name {m.stem}")
+    for m in sorted(PKG.rglob("*.py")):
+        rel = m.relative_to(PKG).as_posix()
+        if m.name != "__init__.py" and f"{rel}`" not in arch:
+            missing.append(f"docs/architecture.md does not name {rel}")
+    assert missing == []

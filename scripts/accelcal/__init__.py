@@ -16,6 +16,10 @@ docs/architecture.md):
 * :mod:`accelcal.run` -- plan and batches, fingerprints, stamps, the per-serial
   orchestrator, the batch and issue jobs, atomic writes.
 
-:mod:`accelcal.simulate` (test archives from a known truth) is a command, not product
-code: no product module imports it, and it is outside ``code_sha256``.
+:mod:`accelcal.simulate` (test archives from a known truth; with
+:mod:`accelcal.simulate_model`, :mod:`accelcal.simulate_thermal` and
+:mod:`accelcal.simulate_truth`) is a command, not product code: no product module imports
+it, and it is outside ``code_sha256``.  :mod:`accelcal.compensate` is the navigation
+system's command (``python -m accelcal.compensate``; its core is
+:mod:`accelcal.science.compensation`), product code at the top as a contract name.
 """

@@ -5,7 +5,7 @@ the calibrated values of the stand: the sense resistors' limit of error, their
 temperature coefficient and whether they sit in the chamber, the limit of
 g_local, the fixture alignment, the item-vs-sensor temperature, the voltmeter's
 integral non-linearity and the calibration certificates.  Each enters the
-uncertainty budget as stated (:mod:`accelcal.budget_sources`).  When one is
+uncertainty budget as stated (:mod:`accelcal.uncertainty.budget_sources`).  When one is
 missing, config ``uncertainty.stated_calibrations.missing`` decides
 (docs/uncertainty.md § 1, "Stated calibrations"):
 
@@ -280,7 +280,7 @@ def assumed_flags(ub):
     Parameters
     ----------
     ub : dict
-        :func:`accelcal.uncertainty.evaluate` result (``inputs.assumed``).
+        :func:`accelcal.uncertainty.evaluation.evaluate` result (``inputs.assumed``).
 
     Returns
     -------

@@ -399,7 +399,7 @@ class BlockStats:
     block_dev_V : dict
         {position: deviations (V) of the readings used from the block mean}: the
         reading-to-reading noise of p
-        (:func:`accelcal.uncertainty.random_components.reading_noise`).
+        (:func:`accelcal.science.run_statistics.reading_noise`).
     temp_C, time_s : ndarray, shape (9,)
         Median temperature (degC) and median time (s) of each position block,
         over all its rows (a median: one bad temperature reading does not move

@@ -265,7 +265,7 @@ def build(res, meta, cfg, previous=None, content_sha256=None):
         ``{"certificate_id", "pdf_sha256"}`` of the certificate this one replaces
         (the register's entry of ``res["supersedes"]``); required when it is set.
     content_sha256 : str, optional
-        :func:`accelcal.register.content_sha256` of ``res`` when the caller has it.
+        :func:`accelcal.issuance.register.content_sha256` of ``res`` when the caller has it.
 
     Returns
     -------

@@ -117,7 +117,7 @@ def u_plot(res, lettering="html"):
 
     Returns
     -------
-    accelcal.issuance.plots.Figure or str
+    accelcal.issuance.plot_lettering.Figure or str
     """
     T, U = u_curves(res)
     colors = {1.0: "#c0392b", 0.0: "#1f4e79", -1.0: "#2e7d32"}

@@ -391,7 +391,7 @@ def compensation(results, ub):
         results.json after :func:`with_uncertainty` (coefficients with ``u``,
         temperature_models, per_temperature).
     ub : dict
-        :func:`accelcal.uncertainty.evaluate` result (``covariance``: the
+        :func:`accelcal.uncertainty.evaluation.evaluate` result (``covariance``: the
         Monte Carlo draws' covariance of the coefficients, the same draws as U).
 
     Returns

@@ -110,7 +110,7 @@ def t0_statistics(runs, T0_C, R_ohm):
     Parameters
     ----------
     runs : list of dict
-        Solved runs (:func:`accelcal.pipeline.solve_run`, drift-corrected).
+        Solved runs (:func:`accelcal.science.tumble_runs.solve_run`, drift-corrected).
     T0_C : float
         Reference temperature, degC (runs within 0.5 degC of their setpoint).
     R_ohm : float

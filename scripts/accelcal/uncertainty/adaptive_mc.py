@@ -26,7 +26,7 @@ from .mc_problem import MC_KEYS
 from .propagation import Effects, propagate
 from .random_components import coverage_probability
 
-#: significant digits of a printed U (accelcal.formatting.round_to_U)
+#: significant digits of a printed U (accelcal.issuance.formatting.round_to_U)
 PRINTED_DIGITS = 2
 
 
@@ -148,9 +148,9 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
 
     Parameters
     ----------
-    P : accelcal.propagation.Problem
+    P : accelcal.uncertainty.mc_problem.Problem
     sources : dict
-        {key: Source} (:func:`accelcal.budget_sources.build_sources`).
+        {key: Source} (:func:`accelcal.uncertainty.budget_sources.build_sources`).
     batch : int
         Draws per batch M (JCGM 101 7.9.4: 10^4).
     rng : numpy.random.Generator
@@ -162,7 +162,7 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
         Stop here even if not stable (``converged`` False); None or <= batch:
         one batch (the fixed procedure).
     model_terms : list of dict, optional
-        Groups {key: standard uncertainty} (:func:`accelcal.model_terms.terms`): one
+        Groups {key: standard uncertainty} (:func:`accelcal.uncertainty.model_terms.terms`): one
         standard normal per group and draw, times the key's u, added to the output.
 
     Returns

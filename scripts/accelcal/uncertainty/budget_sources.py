@@ -179,7 +179,7 @@ def stand_inputs(meta, cfg, R_ohm, hT_g=None):
     ----------
     meta : dict
         Validated lot.yaml; ``stand.uncertainty`` holds the limits, ``stand``
-        the stated calibrations (:mod:`accelcal.stated_calibrations`).
+        the stated calibrations (:mod:`accelcal.archive.stated_calibrations`).
     cfg : dict
         Pipeline configuration (``uncertainty`` and ``ingest`` sections).
     R_ohm : float

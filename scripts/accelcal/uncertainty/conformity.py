@@ -391,7 +391,7 @@ def over_range(item, key, lim, record, rule):
 
     ``applies: range`` in the limit (issue 23): the limit holds over the tested
     range, so the value at each tested temperature (its temperature model) is
-    judged with U at that temperature (:func:`accelcal.adaptive_mc.at_temperatures`,
+    judged with U at that temperature (:func:`accelcal.uncertainty.adaptive_mc.at_temperatures`,
     from the joint Monte Carlo distribution of the value at T0 and the slopes);
     the verdict is the worst, ``value``, ``U`` and ``margin`` those of the
     temperature with the smallest margin, ``at_temperatures`` every one.  A key

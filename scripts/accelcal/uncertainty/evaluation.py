@@ -85,7 +85,7 @@ def random_uncertainties(record, cfg, k):
     -------
     dict {key: {"U", "k", "u", "nu", "interval", "U_basis", "budget": [entries]}}
         ``u`` the standard uncertainty (for an interval: the first-order one,
-        :func:`~accelcal.random_components.sigma_standard_u`, used only to combine),
+        :func:`~accelcal.uncertainty.random_components.sigma_standard_u`, used only to combine),
         ``nu`` its degrees of freedom.
     """
     res = record.results["coefficients"]

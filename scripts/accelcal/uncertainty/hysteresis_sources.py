@@ -27,7 +27,7 @@ def hysteresis_sources(P, inp, Source, Effects):
 
     Parameters
     ----------
-    P : accelcal.propagation.Problem
+    P : accelcal.uncertainty.mc_problem.Problem
         Its ``runs`` carry ``hysteresis_branch`` where the order was known.
     inp : dict
         Stand inputs: ``hT_g`` (measured loop width, g; 0 without a ramp),

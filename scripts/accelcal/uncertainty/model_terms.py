@@ -47,7 +47,7 @@ def terms(P, ucfg):
 
     Parameters
     ----------
-    P : accelcal.propagation.Problem
+    P : accelcal.uncertainty.mc_problem.Problem
     ucfg : dict
         ``uncertainty`` section (``temperature_curvature``).
 
