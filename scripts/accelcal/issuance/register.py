@@ -43,7 +43,10 @@ Rules (ISO/IEC 17025 §7.8.8):
 The register is addressed by a path or URL (``sqlite:///abs/path``,
 ``sqlite:relative/path``, ``postgresql://user@host/db``, a Unix socket as
 ``postgresql://user@/db?host=/run/postgresql``).  Schema, migrations, locks and
-retries: :mod:`accelcal.issuance.register_db` (the same queries on both engines).
+retries: :mod:`accelcal.issuance.register_db` (the same queries on both engines).  Ids
+and content hashes: :mod:`accelcal.issuance.register_ids`; locations:
+:mod:`accelcal.issuance.register_engines`; the checks that read a PDF:
+:mod:`accelcal.issuance.register_verify` (their names re-exported here).
 """
 from __future__ import annotations
 
@@ -575,6 +578,12 @@ def open_register(cfg, results_dir, readonly=False):
     Register or None
         The open register; None, read only, when it does not exist yet (nothing
         issued: every serial starts at revision 1).
+
+    Raises
+    ------
+    RegisterError
+        The location is refused (a password in it) or the register is unusable (a
+        newer schema, no connection).
     """
     loc = register_location(cfg, Path(results_dir).parent)
     kind, target = parse_location(loc)
