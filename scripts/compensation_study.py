@@ -173,15 +173,19 @@ def run_case(args):
         (scenario, index, seed, points, state, quick); ``state`` the bias's state in the
         hysteresis loop at the points: True (on a branch, +-1), False (uniform in
         [-1, 1]) or "centre" (at the loop's centre, and u without the hysteresis in use:
-        the calibration alone, its run corrections included).
+        the calibration alone, its run corrections included); an optional seventh item
+        ``fixed_mc`` (True: one Monte Carlo batch, the coverage does not rest on the
+        adaptive stopping rule).
 
     Returns
     -------
     dict
         z = error/u and 2u per point, the ideal, U(k0), u_h; or ``rejected``.
     """
-    scenario, i, seed, n_points, state_kind, quick = args
+    scenario, i, seed, n_points, state_kind, quick, *fixed_mc = args
     cfg = study_config(scenario)
+    if fixed_mc and fixed_mc[0]:
+        cfg["uncertainty"]["mc_adaptive"] = False
     rng = np.random.default_rng([seed, 24])
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-comp-"))
@@ -256,7 +260,7 @@ def summarise(rows):
 
 
 def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False,
-          quick=False):
+          quick=False, fixed_mc=False):
     """Run the study.
 
     Parameters
@@ -267,12 +271,14 @@ def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, tw
         Bias on a branch of the loop at the points (else uniform in it); "centre": at
         the loop's centre, u without the hysteresis in use (:func:`run_case`).
     quick : bool
+    fixed_mc : bool
+        One Monte Carlo batch per serial.
 
     Returns
     -------
     (summary, rows) : dict, list of dict
     """
-    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point, quick)
+    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point, quick, fixed_mc)
              for i in range(n_serials)]
     if workers > 1:
         import multiprocessing as mp
@@ -306,16 +312,21 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1 h long launch (tests)")
     ap.add_argument("--two-point", action="store_true",
                     help="bias on a branch of the loop (+-hT/2), not anywhere within it")
+    ap.add_argument("--fixed-mc", action="store_true",
+                    help="one Monte Carlo batch per serial (the coverage does not rest on "
+                         "the adaptive stopping rule)")
     ap.add_argument("--centre", action="store_true",
                     help="bias at the loop's centre and u without the hysteresis in use: "
                          "the calibration alone")
     a = ap.parse_args(argv)
     if a.centre:
         a.two_point = "centre"
+
     t = time.time()
     summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point,
-                       a.quick)
+                       a.quick, a.fixed_mc)
     summary.update(scenario=a.scenario, two_point=a.two_point, seed=a.seed,
+                   fixed_mc=a.fixed_mc,
                    wall_s=round(time.time() - t, 1))
     print(json.dumps(summary, indent=1))
 
