@@ -388,19 +388,8 @@ def aggregate(results):
     return out
 
 
-UNITS = {"K0": ("µA", 1e3), "K1": ("ppm", "rel"), "K2": ("nA", 1e6), "K3": ("nA", 1e6),
-         "MO": ("nA/g", 1e6), "MP": ("nA/g", 1e6), "MiP": ("nA", 1e6), "k0": ("µg", 1e6),
-         "k2": ("µg/g²", 1e6), "k3": ("µg/g³", 1e6), "deltaO": ("µrad", 1e6),
-         "deltaP": ("µrad", 1e6), "deltaIP": ("µg/g²", 1e6), "lambdaT1": ("µg/°C", 1e6),
-         "lambdaT2": ("µg/°C", 1e6), "betaT1": ("ppm/°C", 1), "betaT2": ("ppm/°C", 1),
-         "gammaOT1": ("µrad/°C", 1e6), "gammaOT2": ("µrad/°C", 1e6),
-         "gammaPT1": ("µrad/°C", 1e6), "gammaPT2": ("µrad/°C", 1e6), "k0L": ("µg", 1e6),
-         "p": ("µg", 1e6), "k1": ("ppm", 1), "gammaD": ("µg/h", 1e6), "k0D": ("µg", 1e6),
-         "hT": ("µg", 1e6)}
-
-
 def markdown(agg, meta):
-    """The study's report in Markdown.
+    """The study's report in Markdown (:func:`validation_report.markdown`).
 
     Parameters
     ----------
@@ -414,50 +403,18 @@ def markdown(agg, meta):
     str
         The report (Markdown).
     """
-    lines = [f"Study run: {meta['when']}, commit {meta['commit']}, seed {meta['seed']}, "
-             f"{meta['wall_s']:.0f} s wall on {meta['workers']} worker(s); Monte Carlo: "
-             f"{meta.get('mc', 'adaptive (JCGM 101 7.9)')}"
-             + ("; --quick (1 h long launch, no ramp)" if meta.get("quick") else "") + ".", ""]
-    for sc, a in agg.items():
-        lines += [f"### Scenario `{sc}` — {a['accepted']} of {a['n']} serials accepted", "",
-                  SCENARIOS[sc][0] + ".", ""]
-        if a["rejected"]:
-            lines += ["Rejected: " + "; ".join(f"{v} × {k}" for k, v in
-                                               a["rejection_reasons"].items()), ""]
-        if sc == "main" or len(agg) == 1 or sc in HT_SCENARIOS:
-            lines += ["| coefficient | n | bias | ± s.e. | bias / u | rms error | mean u | "
-                      "mean k | coverage |", "|---|---|---|---|---|---|---|---|---|"]
-            for k, c in a["coefficients"].items():
-                unit, sc_ = UNITS.get(k, ("", 1))
-                # "rel": ppm of K1 = 1.30 mA/g (the simulator's nominal scale factor)
-                s = 1e6 / 1.30 if sc_ == "rel" else sc_
-                f = lambda x, s=s: x * s  # noqa: E731
-                cv = f"{100 * c['coverage']:.1f} %" + (" (interval)" if c["interval"] else "")
-                lines.append(f"| {k} | {c['n']} | {f(c['bias']):.3g} {unit} | "
-                             f"{f(c['bias_se']):.2g} | {c['bias_in_u']:+.2f} | "
-                             f"{f(c['rms_err']):.3g} | {f(c['mean_u']):.3g} | "
-                             + ("–" if c.get("mean_k") is None else f"{c['mean_k']:.2f}")
-                             + f" | {cv} |")
-            lines.append("")
-        fl = ", ".join(f"`{c}` {100 * v:.0f} %" for c, v in a["flags"].items())
-        lines += [f"Flags fired (share of accepted serials): {fl}; serials with a "
-                  f"deviation note: {100 * a['with_notes']:.0f} %. Expected to fire: "
-                  + (", ".join(f"`{c}`" for c in a["expected_flags"]) or "none") + ".", ""]
-    if len(agg) > 1:
-        names = list(agg)
-        keys = [k for k in UNITS if any(k in agg[n]["coefficients"] for n in names)]
-        lines += ["### Coverage (bias / u) of every coefficient in every scenario", "",
-                  "| coefficient | " + " | ".join(f"`{n}`" for n in names) + " |",
-                  "|---|" + "---|" * len(names)]
-        for k in keys:
-            cells = []
-            for n in names:
-                c = agg[n]["coefficients"].get(k)
-                cells.append("–" if c is None else
-                             f"{100 * c['coverage']:.0f} % ({c['bias_in_u']:+.1f})")
-            lines.append(f"| {k} | " + " | ".join(cells) + " |")
-        lines.append("")
-    return "\n".join(lines)
+    return _report().markdown(agg, meta, SCENARIOS, HT_SCENARIOS)
+
+
+def _report():
+    """scripts/validation_report.py as a module (this file is loaded by path too)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "validation_report", Path(__file__).resolve().parent / "validation_report.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def commit_id():
@@ -538,7 +495,12 @@ def main(argv=None):
     ap.add_argument("--json", help="write every figure to this file")
     ap.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS),
                     help="only these scenarios (default: all)")
+    ap.add_argument("--from-json", help="print the report of a saved --json run (no rerun)")
     a = ap.parse_args(argv)
+    if a.from_json:
+        saved = json.loads(Path(a.from_json).read_text())
+        print(markdown(saved["scenarios"], saved["meta"]))
+        return
     t = time.time()
     scen = ["main"] + ([s for s in SCENARIOS if s != "main"] if a.flag_serials > 0 else [])
     if a.scenarios:

@@ -190,3 +190,19 @@ def test_scenarios_of_stated_calibrations_and_the_bipolar_voltmeter():
     for k in ("k0", "K0", "K1", "K2", "k2", "K3", "k3"):
         c = bip["coefficients"][k]
         assert c["coverage"] >= 5 / 6 and abs(c["bias_in_u"]) < 2.0, (k, c)
+
+
+def test_coverage_target_is_judged_per_cell_by_an_exact_binomial_test():
+    """80 of 100 covered is significantly below 93 %; 91 of 100 is chance at n = 100."""
+    import validation_report as report
+    cell = lambda cov, n: {"n": n, "coverage": cov}  # noqa: E731
+    agg = {"main": {"coefficients": {"K1": cell(0.80, 100), "k2": cell(0.91, 100),
+                                     "k3": cell(0.97, 100)}}}
+    j = report.below_target(agg)
+    assert j["cells"] == 3 and abs(j["threshold"] - 0.05 / 3) < 1e-15
+    assert [(sc, k) for sc, k, *_ in j["below"]] == [("main", "K1"), ("main", "k2")]
+    assert [(sc, k) for sc, k, *_ in j["significant"]] == [("main", "K1")]
+    # the p-value is the binomial tail P(X <= x | n, 0.93), computed independently here
+    from math import comb
+    p91 = sum(comb(100, x) * 0.93 ** x * 0.07 ** (100 - x) for x in range(92))
+    assert abs(j["below"][1][4] - p91) < 1e-9
