@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from .mc_problem import MC_KEYS
-from .propagation import Effects, propagate
+from .propagation import K0_KEYS, Effects, propagate
 from .random_components import coverage_probability
 
 #: significant digits of a printed U (accelcal.formatting.round_to_U)
@@ -91,28 +91,22 @@ def hysteresis_worst(P, sources, keys, y):
     return H[np.arange(len(keys)), np.argmax(np.abs(H), axis=1)]
 
 
-def _batch(P, sources, n, rng, keys, G, per_source):
-    """One batch: (V, R, u_source) with V (keys, n) all sources, R (keys, n) all but the
-    hysteresis (None without it), u_source {key: {source: std}} when ``per_source``."""
+def _batch(P, sources, n, rng, keys, G, per_source, wrows=None, bias=False):
+    """One batch: (V, R, u_source) with V (keys, n) all sources, R (len(wrows), n) all but
+    the hysteresis on the rows ``wrows`` (None: every row; R None without the hysteresis),
+    u_source {key: {source: std}} when ``per_source``; ``bias``: the hysteresis is a bias
+    shift (:func:`_hysteresis_is_bias`)."""
+    wrows = np.arange(len(keys)) if wrows is None else wrows
     xs = {sk: s.sample(rng, n) for sk, s in sources.items()}
     if per_source:   # each source's perturbation mapped once, reused by the sums
         effs = {sk: sources[sk].effects(x).in_coefficients(P) for sk, x in xs.items()}
     else:            # only the sums: one mapping of the summed position-mean effects
         effs = {sk: sources[sk].effects(x) for sk, x in xs.items()}
-    R = None
-    if "hysteresis" in effs and len(effs) > 1:
-        rest_e = Effects.combine([E for sk, E in effs.items() if sk != "hysteresis"])
-        rest_e = rest_e.in_coefficients(P)
-        tot = propagate(P, Effects.combine([rest_e, effs["hysteresis"]]))
-        rest = propagate(P, rest_e)
-        R = np.stack([rest[key] for key in keys])
-    else:
-        tot = propagate(P, Effects.combine(list(effs.values())))
-    V = np.stack([tot[key] for key in keys])
+    V, R = _solve(P, effs, keys, wrows, bias)
     if G.shape[0]:   # model terms: one standard normal per group, shared by its keys
         M = np.einsum("gk,gn->kn", G, rng.standard_normal((G.shape[0], n)))
         V = V + M
-        R = None if R is None else R + M
+        R = None if R is None else R + M[wrows]
     us = {}
     if per_source:
         for sk, E in effs.items():
@@ -125,15 +119,69 @@ def _batch(P, sources, n, rng, keys, G, per_source):
     return V, R, us
 
 
-def _expanded(V, R, y, hw, p):
+def _solve(P, effs, keys, wrows, bias):
+    """The solve of one batch's effects: V (keys, n) with every source, R (len(wrows), n)
+    without the hysteresis (None without it).
+
+    Where the hysteresis is a bias shift (``bias``: its effect on the K0 row of the
+    per-run coefficients alone) the solve runs once and only the k0 series twice
+    (``propagate``'s ``k0_shift``, the same bits as two solves); else two solves."""
+    if "hysteresis" not in effs or len(effs) == 1:
+        tot = propagate(P, Effects.combine(list(effs.values())))
+        return np.stack([tot[key] for key in keys]), None
+    rest_e = Effects.combine([E for sk, E in effs.items() if sk != "hysteresis"])
+    rest_e = rest_e.in_coefficients(P)
+    h = effs["hysteresis"]
+    if bias and rest_e.dB is not None and rest_e.n > 1:
+        rest = propagate(P, rest_e, k0_shift=h.dB[:, 0])
+        tot = {**rest, **rest.pop("_k0_shifted")}
+    else:
+        tot = propagate(P, Effects.combine([rest_e, h]))
+        rest = propagate(P, rest_e)
+    V = np.stack([tot[key] for key in keys])
+    return V, np.stack([rest[keys[i]] for i in wrows])
+
+
+def _bias_only(E):
+    """True when ``E`` perturbs the K0 row of the per-run coefficients and nothing else."""
+    return (E.dB is not None and E.dY is None and E.scale is None and E.gamma_ratio is None
+            and E.dT is None and not E.lof and not np.any(E.dB[:, 1:]))
+
+
+def _expanded(V, R, y, hw, p, wrows=None):
     """U (half-width of the interval centred on y holding p of the draws, GUM S1 7.7; with
     the hysteresis: at least that of its worst pattern with the other sources) and a
-    boolean per key where the worst pattern set it."""
+    boolean per key where the worst pattern set it.  ``R`` holds the rows ``wrows`` (None:
+    all) of the draws without the hysteresis: on the other rows they are those of ``V``
+    and the worst pattern's effect is 0, so that U is that of ``V``."""
     U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
+    worst = np.zeros(U.shape, bool)
     if hw is None or R is None:
-        return U, np.zeros(U.shape, bool)
-    Uw = np.quantile(np.abs(R - y[:, None] + hw[:, None]), p, axis=1)
-    return np.maximum(U, Uw), Uw > U
+        return U, worst
+    w = np.arange(len(y)) if wrows is None else wrows
+    Uw = np.quantile(np.abs(R - y[w, None] + hw[w, None]), p, axis=1)
+    worst[w] = Uw > U[w]
+    U[w] = np.maximum(U[w], Uw)
+    return U, worst
+
+
+def _hysteresis_is_bias(sources):
+    """True when the hysteresis source perturbs the K0 row of the per-run coefficients and
+    nothing else (its effects of a probe draw, every input at its std: the rows an effect
+    writes do not depend on the values drawn)."""
+    src = sources.get("hysteresis")
+    return src is not None and _bias_only(src.effects(src.std[None].copy()))
+
+
+def _worst_rows(keys, hw, bias):
+    """Rows where the draws without the hysteresis can differ from those with it or its
+    worst pattern's effect is not 0 (:func:`_expanded`): with a bias shift (``bias``) the
+    k0 keys (:data:`accelcal.uncertainty.propagation.K0_KEYS`) and those where ``hw`` is
+    not 0, else every row; None without the hysteresis."""
+    if hw is None:
+        return None
+    return np.array([i for i, key in enumerate(keys)
+                     if not bias or key in K0_KEYS or hw[i] != 0], int)
 
 
 def _keys(P, sources, keys):
@@ -185,14 +233,17 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
     G = np.array([[float(g.get(key, 0.0)) for key in got] for g in model_terms or []],
                  dtype=float).reshape(-1, len(got))
     hw = hysteresis_worst(P, sources, got, y)
+    bias = hw is not None and _hysteresis_is_bias(sources)
+    wrows = _worst_rows(got, hw, bias)
     Vs, Rs, stats, us = [], [], [], {}
     limit = max(int(max_draws or 0), int(batch))
     while True:
-        V, R, u1 = _batch(P, sources, batch, rng, got, G, per_source and not Vs)
+        V, R, u1 = _batch(P, sources, batch, rng, got, G, per_source and not Vs, wrows,
+                          bias)
         us = us or u1
         Vs.append(V)
         Rs.append(R)
-        Ub, _ = _expanded(V, R, y, hw, p)
+        Ub, _ = _expanded(V, R, y, hw, p, wrows)
         stats.append((np.std(V, axis=1, ddof=1), Ub))
         h = len(Vs)
         if limit == batch:                  # the fixed procedure: one batch
@@ -203,11 +254,11 @@ def monte_carlo(P, sources, batch, rng, k=2.0, keys=MC_KEYS, per_source=True,
         if (h + 1) * batch > limit:
             res["converged"] = False
             break
-    _assemble(res, P, got, Vs, Rs, y, hw, p, us)
+    _assemble(res, P, got, Vs, Rs, y, hw, p, us, wrows)
     return res
 
 
-def _assemble(res, P, got, Vs, Rs, y, hw, p, us):
+def _assemble(res, P, got, Vs, Rs, y, hw, p, us, wrows):
     """The results of all the batches' draws into ``res`` (:func:`monte_carlo`)."""
     V = np.concatenate(Vs, axis=1)
     R = None if Rs[0] is None else np.concatenate(Rs, axis=1)
@@ -219,7 +270,7 @@ def _assemble(res, P, got, Vs, Rs, y, hw, p, us):
     u = np.where(good, 0.0, np.nan)
     u[good] = np.sqrt(np.diag(C))
     q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
-    U, worst = _expanded(V, R, y, hw, p)
+    U, worst = _expanded(V, R, y, hw, p, wrows)
     for i, key in enumerate(got):
         if not good[i]:
             continue

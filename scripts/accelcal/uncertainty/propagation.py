@@ -136,7 +136,41 @@ def _coefficient_shift(P, E):
     return dB
 
 
-def _hinge_batch(P, set_name, dT, Y):
+def _hinge_design(P, set_name, dT):
+    """The parts of :func:`_hinge_batch`'s per-draw normal equations that depend on dT only.
+
+    Computed once per run set and draw batch, shared by every series fitted on that set
+    (the set's own series and the ratio series on it).
+
+    Parameters
+    ----------
+    dT : ndarray (n, m)
+        Run temperature offsets from T0 per draw, degC.
+
+    Returns
+    -------
+    tuple (X, bj, dj, den) or None
+        The slope columns {j: (m, n)} max(dT, 0) and min(dT, 0), their sums and
+        squared sums per draw, the value-at-T0 equation's denominator (n,); None where
+        a slope lost its support in a draw (the general solver then decides).
+    """
+    use = P.use[set_name]
+    d = dT.T                                        # (m, n)
+    X = {1: np.maximum(d, 0.0), 2: np.minimum(d, 0.0)}
+    slopes = [j for j in use if j != 0]
+    bj = {j: X[j].sum(axis=0) for j in slopes}
+    dj = {j: np.einsum("mn,mn->n", X[j], X[j]) for j in slopes}
+    if not all(np.all(dj[j] > 0) for j in slopes):
+        return None                                 # a slope lost its support in a draw
+    den = float(d.shape[0])
+    for j in slopes:
+        den = den - bj[j] * bj[j] / dj[j]
+    if not np.all(den > 0):
+        return None
+    return X, bj, dj, den
+
+
+def _hinge_batch(P, set_name, dT, Y, design=None):
     """Hinge fits of several per-run series at once, vectorised over draws.
 
     Parameters
@@ -145,6 +179,9 @@ def _hinge_batch(P, set_name, dT, Y):
         Run temperature offsets from T0, degC (fixed, or per draw).
     Y : ndarray (m, q, n) or (m, q, 1)
         Per-run values of q series (draws last).
+    design : tuple, optional
+        :func:`_hinge_design` of this set and ``dT`` (per-draw ``dT`` only), when
+        already computed for another series of the same draws.
 
     Returns
     -------
@@ -163,23 +200,17 @@ def _hinge_batch(P, set_name, dT, Y):
     # overlap, so X'X = [[m, b1, b2], [b1, d1, 0], [b2, 0, d2]]: eliminating the
     # slopes first leaves one equation for the value at T0 (the least-squares
     # solution of a general solver, in a few vector operations)
-    d = dT.T                                        # (m, n)
-    X = {1: np.maximum(d, 0.0), 2: np.minimum(d, 0.0)}
-    slopes = [j for j in use if j != 0]
-    bj = {j: X[j].sum(axis=0) for j in slopes}
-    dj = {j: np.einsum("mn,mn->n", X[j], X[j]) for j in slopes}
-    if not all(np.all(dj[j] > 0) for j in slopes):
+    if design is None:
+        design = _hinge_design(P, set_name, dT)
+    if design is None:
         return _hinge_solve(P, set_name, dT, Y)     # a slope lost its support in a draw
-    den = float(d.shape[0])
-    for j in slopes:
-        den = den - bj[j] * bj[j] / dj[j]
-    if not np.all(den > 0):
-        return _hinge_solve(P, set_name, dT, Y)
+    X, bj, dj, den = design
+    slopes = [j for j in use if j != 0]
     yj = {j: np.einsum("mn,mqn->qn", X[j], Y) for j in slopes}
     num = Y.sum(axis=0)
     for j in slopes:
         num = num - bj[j] * yj[j] / dj[j]
-    c = np.full((3, Y.shape[1], d.shape[1]), np.nan)
+    c = np.full((3, Y.shape[1], dT.shape[0]), np.nan)
     c[0] = num / den
     for j in slopes:
         c[j] = (yj[j] - bj[j] * c[0]) / dj[j]
@@ -226,7 +257,12 @@ def _coefficients_of_fits(fits):
     return out
 
 
-def propagate(P, E, per_run=False):
+#: The coefficients computed from the k0 series (:func:`_coefficients_of_fits`): the only
+#: ones a perturbation of the bias row K0 alone changes (``propagate``'s ``k0_shift``).
+K0_KEYS = ("k0", "K0", "lambdaT1", "lambdaT2")
+
+
+def propagate(P, E, per_run=False, k0_shift=None):
     """Re-run the whole solve on perturbed inputs, vectorised over draws.
 
     Parameters
@@ -235,13 +271,22 @@ def propagate(P, E, per_run=False):
     E : Effects
     per_run : bool
         Also return the per-run series (n, runs) before the hinge fits.
+    k0_shift : ndarray (R, n), optional
+        A further perturbation of the K0 row of the per-run coefficients alone (mA, as
+        ``E.dB[:, 0]``; a bias shift such as the hysteresis): the solve is run once and
+        the k0 series fitted twice.  Needs ``E.dB``.
 
     Returns
     -------
     dict
         {coefficient key: ndarray (n,)} in the units of results.json
         (MC_KEYS; keys whose run set is empty are absent).  With
-        ``per_run``, also ``"_series"``: {series name: ndarray (n, m)}.
+        ``per_run``, also ``"_series"``: {series name: ndarray (n, m)}.  With
+        ``k0_shift``, also ``"_k0_shifted"``: {key: ndarray (n,)} of :data:`K0_KEYS`,
+        the solve of ``E`` plus the shift, the same bits as ``propagate`` of the
+        combined Effects for two draws or more (the other keys are those of ``E``'s
+        solve, bit for bit; of a single draw, numpy may sum the runs of the one-row
+        k0 fit in another order: a difference in the last bit).
     """
     # einsum (no BLAS) for the small products: deterministic bits, no thread pools.
     # Internally the draws are the last axis (contiguous inner loops).  The eq. 1
@@ -249,8 +294,38 @@ def propagate(P, E, per_run=False):
     # of the perturbation, beta + pinv(X) dY, times the scale.
     n = E.n
     dB = _coefficient_shift(P, E)
+    S = _stacked(P, E, dB)
+    dT = P.dT if E.dT is None else P.dT[None, :] + E.dT
+    fits, series, design = _all_fits(P, E, S, dT)
+    out = _coefficients_of_fits(fits)
+    if k0_shift is not None:    # the k0 series of the shifted K0 row, as _stacked makes it
+        C0 = P.beta_s[:, 0, None] + (dB[:, 0] + k0_shift)
+        if E.scale is not None:
+            C0 *= E.scale
+        if E.gamma_ratio is not None:
+            C0 /= E.gamma_ratio ** P.powers_s[:, 0, None]
+        # laid out as a row of S (runs strided): einsum's loops and so its bits as there
+        Y = np.empty((P.R, 2, n))[:, :1]
+        np.divide(C0, S[:, 2], out=Y[:, 0])
+        if "k0" in E.lof:
+            Y[:, 0] += E.lof["k0"].T
+        fk = _hinge_batch(P, "all", dT, Y, design.get("all"))[:, 0]
+        shifted = _coefficients_of_fits({**fits, "k0": fk})
+        out["_k0_shifted"] = {k: shifted[k] for k in K0_KEYS}
+    for k, v in list(out.items()):
+        if k[0] != "_" and v.shape != (n,):
+            out[k] = np.broadcast_to(v, (n,))
+    if per_run:
+        out["_series"] = {s: np.ascontiguousarray(np.broadcast_to(y, (y.shape[0], n)).T)
+                          for s, y in series.items()}
+    return out
+
+
+def _stacked(P, E, dB):
+    """Per-run quantities (R, len(QUANTITIES), n or 1) of :func:`propagate`: the
+    coefficients (COEF_ROWS, mA) perturbed by ``dB``, scale and g ratio, and the ratios."""
     perturbed = dB is not None or E.scale is not None or E.gamma_ratio is not None
-    S = np.empty((P.R, len(QUANTITIES), n if perturbed else 1))
+    S = np.empty((P.R, len(QUANTITIES), E.n if perturbed else 1))
     C = S[:, 1:7]                                   # COEF_ROWS
     if dB is not None:
         np.add(P.beta_s[:, :, None], dB, out=C)
@@ -262,8 +337,14 @@ def propagate(P, E, per_run=False):
         C /= E.gamma_ratio ** P.powers_s[:, :, None]
     np.divide(S[:, 1], S[:, 2], out=S[:, 0])       # k0 = K0 / K1
     np.divide(S[:, 6], S[:, 2], out=S[:, 7])       # delta = M / K1
-    dT = P.dT if E.dT is None else P.dT[None, :] + E.dT
-    fits, series = {}, {}
+    return S
+
+
+def _all_fits(P, E, S, dT):
+    """Hinge fits of every series of :func:`propagate` (fits, per-run series, and the
+    per-draw hinge designs by run set, each computed once for all the set's series)."""
+    n = E.n
+    fits, series, design = {}, {}, {}
     for set_name, (rows, names) in SET_LAYOUT.items():
         idx = P.sets[set_name]
         if idx.size == 0:
@@ -275,7 +356,9 @@ def propagate(P, E, per_run=False):
                 if s in E.lof:
                     Y[:, j] += E.lof[s].T
         dTs = dT[idx] if dT.ndim == 1 else dT[:, idx]
-        c = _hinge_batch(P, set_name, dTs, Y)
+        if dT.ndim == 2:
+            design[set_name] = _hinge_design(P, set_name, dTs)
+        c = _hinge_batch(P, set_name, dTs, Y, design.get(set_name))
         for j, s in enumerate(names):
             fits[s] = c[:, j]
             series[s] = Y[:, j]
@@ -289,17 +372,10 @@ def propagate(P, E, per_run=False):
             if key in E.lof:
                 Y = Y + E.lof[key].T[:, None, :]
             fits[key] = _hinge_batch(P, set_name, dT[idx] if dT.ndim == 1 else dT[:, idx],
-                                     Y)[:, 0]
+                                     Y, design.get(set_name))[:, 0]
             if key in RATIO_SERIES:
                 series[key] = Y[:, 0]
-    out = _coefficients_of_fits(fits)
-    for k, v in out.items():
-        if v.shape != (n,):
-            out[k] = np.broadcast_to(v, (n,))
-    if per_run:
-        out["_series"] = {s: np.ascontiguousarray(np.broadcast_to(y, (y.shape[0], n)).T)
-                          for s, y in series.items()}
-    return out
+    return fits, series, design
 
 
 # --------------------------------------------------------------------------------------
