@@ -6,7 +6,9 @@
 * the worst-pattern rows: U with the hysteresis is computed from the draws without it
   only on the rows where those can differ; against every row.
 * the whole :func:`accelcal.uncertainty.adaptive_mc.monte_carlo` with its fast paths
-  against the same with them switched off (two solves a batch, every row).
+  against the same with them switched off (two solves a batch, every row);
+* the Type A draws, class by class, against the plain gather;
+* :func:`accelcal.uncertainty.quantiles.row_quantiles` against np.quantile.
 """
 import numpy as np
 import pytest
@@ -14,7 +16,7 @@ from test_uncertainty import CFG, DEMO_U, NO_STATED, T0, simulate_runs
 
 from accelcal import simulate
 from accelcal.science import model
-from accelcal.uncertainty import adaptive_mc, mc_problem
+from accelcal.uncertainty import adaptive_mc, mc_problem, quantiles
 from accelcal.uncertainty import budget_sources as bsrc
 from accelcal.uncertainty import propagation as prop
 
@@ -186,3 +188,73 @@ def test_a_hysteresis_that_is_not_a_bias_takes_every_row(problem):
     assert list(adaptive_mc._worst_rows(keys, np.array([1.0, 0.0, 0.0]), True)) == [0]
     assert list(adaptive_mc._worst_rows(keys, np.array([1.0, 0.0, 2.0]), True)) == [0, 2]
     assert adaptive_mc._worst_rows(keys, None, True) is None
+
+
+def test_type_a_draws_equal_the_plain_gather(problem):
+    """The Type A source's position-by-position products are z * sigma * sqrt(nu/chi2) of
+    each position's attitude class, bit for bit, from the same stream."""
+    P, _ = problem
+    src = bsrc.build_sources(P, {"distribution": "rectangular", "head_g": 0.0,
+                                 "volt_offset_V": 0.0, "volt_gain": 0.0, "resolution_V": 0.0,
+                                 "temperature_C": 0.0, "level_rad": 0.0, "resistor_ohm": 0.0,
+                                 "g_local_m_s2": 0.0, "R_ohm": 1000.0, "notes": {}})
+    got = src["typeA"].sample(np.random.default_rng(8), 300)
+    rng = np.random.default_rng(8)
+    z = rng.standard_normal((300, P.R, 9))
+    nu3 = np.maximum(P.nuA[:, [0, 1, 2]], 1.0)
+    chi = rng.chisquare(np.broadcast_to(nu3, (300, P.R, 3)))
+    want = z * P.sigA[None] * np.sqrt(nu3 / chi)[:, :, mc_problem.ATTITUDE_CLASS]
+    assert _bits(got) == _bits(want)
+
+
+# ------------------------------------------------------------------------------------
+# row_quantiles against np.quantile
+# ------------------------------------------------------------------------------------
+
+P95 = 0.9544997361036416
+QS = (P95, (1 - P95) / 2, [(1 - P95) / 2, (1 + P95) / 2], 0.5, [0.3, 0.999], 0.0001)
+
+
+def test_row_quantiles_give_the_bits_of_np_quantile():
+    rng = np.random.default_rng(0)
+    for trial in range(120):
+        r, N = int(rng.integers(1, 25)), int(rng.integers(100, 40000))
+        a = rng.standard_normal((r, N)) * 10.0 ** rng.integers(-9, 3)
+        if trial % 3 == 0:
+            a = np.abs(a - rng.normal())
+        if trial % 4 == 0:
+            a[rng.integers(0, r)] = np.nan if trial % 8 == 0 else np.inf
+        if trial % 5 == 0:       # thresholds from the subsample that fail: whole rows
+            a[:, ::quantiles.STRIDE] += 100.0 if trial % 10 == 0 else -100.0
+        if trial % 7 == 0:
+            a[0] = np.sort(a[0])
+        with np.errstate(invalid="ignore"):      # inf - inf in the interpolation, as numpy
+            for q in QS:
+                want = np.quantile(a, q, axis=1)
+                assert _bits(quantiles.row_quantiles(a, q)) == _bits(want), (trial, q)
+
+
+def test_a_threshold_that_fails_falls_back_to_the_whole_row():
+    a = np.random.default_rng(3).standard_normal((2, 3000))
+    k = 2900
+    want = np.partition(a, [k, k + 1], axis=1)[:, k:k + 2].T
+    for t in (np.array([5.0, 5.0]), np.array([-5.0, 0.0])):   # too high, too low: the same
+        assert _bits(np.array(quantiles._order_statistics(a, k, t))) == _bits(want)
+
+
+def test_row_quantiles_with_ties_give_the_values_of_np_quantile():
+    """Among equal values only the sign of a zero may differ (which one a partition picks)."""
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a = np.round(rng.standard_normal((5, 9000)) * 3) / 3
+        for q in QS:
+            got, want = quantiles.row_quantiles(a, q), np.quantile(a, q, axis=1)
+            assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_row_quantiles_outside_their_domain_are_np_quantile():
+    a = np.random.default_rng(2).standard_normal((3, 5000))
+    for q in (0.0, 1.0, [0.0, 0.5]):
+        assert _bits(quantiles.row_quantiles(a, q)) == _bits(np.quantile(a, q, axis=1))
+    with pytest.raises(ValueError):
+        quantiles.row_quantiles(a, 1.5)

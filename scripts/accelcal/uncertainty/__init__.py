@@ -3,7 +3,9 @@
 Owns: :mod:`~accelcal.uncertainty.budget_sources` (the error sources: stand limits,
 distributions, effects), :mod:`~accelcal.uncertainty.mc_problem` and
 :mod:`~accelcal.uncertainty.propagation` (Monte Carlo and first-order GUM
-propagation, lack of fit, U from the draws), :mod:`~accelcal.uncertainty.random_components`
+propagation, lack of fit, U from the draws), :mod:`~accelcal.uncertainty.adaptive_mc`
+(the adaptive Monte Carlo in batches) with :mod:`~accelcal.uncertainty.quantiles` (the
+quantiles of its draws), :mod:`~accelcal.uncertainty.random_components`
 (chi-square / Student t intervals, the AR(1) drift slope),
 :mod:`~accelcal.uncertainty.evaluation` (the entry points: ``evaluate``,
 ``random_uncertainties``) and :mod:`~accelcal.uncertainty.conformity`.

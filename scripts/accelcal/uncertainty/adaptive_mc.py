@@ -24,6 +24,7 @@ import numpy as np
 
 from .mc_problem import MC_KEYS
 from .propagation import K0_KEYS, Effects, propagate
+from .quantiles import row_quantiles
 from .random_components import coverage_probability
 
 #: significant digits of a printed U (accelcal.formatting.round_to_U)
@@ -154,12 +155,12 @@ def _expanded(V, R, y, hw, p, wrows=None):
     boolean per key where the worst pattern set it.  ``R`` holds the rows ``wrows`` (None:
     all) of the draws without the hysteresis: on the other rows they are those of ``V``
     and the worst pattern's effect is 0, so that U is that of ``V``."""
-    U = np.quantile(np.abs(V - y[:, None]), p, axis=1)
+    U = row_quantiles(np.abs(V - y[:, None]), p)
     worst = np.zeros(U.shape, bool)
     if hw is None or R is None:
         return U, worst
     w = np.arange(len(y)) if wrows is None else wrows
-    Uw = np.quantile(np.abs(R - y[w, None] + hw[w, None]), p, axis=1)
+    Uw = row_quantiles(np.abs(R - y[w, None] + hw[w, None]), p)
     worst[w] = Uw > U[w]
     U[w] = np.maximum(U[w], Uw)
     return U, worst
@@ -269,7 +270,7 @@ def _assemble(res, P, got, Vs, Rs, y, hw, p, us, wrows):
                          "matrix": C}
     u = np.where(good, 0.0, np.nan)
     u[good] = np.sqrt(np.diag(C))
-    q = np.quantile(V, [(1 - p) / 2, (1 + p) / 2], axis=1)
+    q = row_quantiles(V, [(1 - p) / 2, (1 + p) / 2])
     U, worst = _expanded(V, R, y, hw, p, wrows)
     for i, key in enumerate(got):
         if not good[i]:
@@ -335,7 +336,7 @@ def at_temperatures(P, keys, V, y, p):
                 D = D * (1.0 + V[row[s]] * dT * rel) if rel else D + V[row[s]] * dT
                 d = d * (1.0 + y[row[s]] * dT * rel) if rel else d + y[row[s]] * dT
             u = float(np.std(D, ddof=1))
-            Up = float(np.quantile(np.abs(D - d), p))
+            Up = float(row_quantiles(np.abs(D - d)[None], p)[0])
             kk = k_up(Up / u) if u > 0 else 1.0
             items.append({"setpoint_C": int(sp), "temperature_C": P.T0 + dT, "value": float(d),
                           "u": u, "U": kk * u, "k": kk})

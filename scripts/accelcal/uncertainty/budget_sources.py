@@ -77,7 +77,7 @@ from ..archive import stated_calibrations
 from ..science import model
 from .hysteresis_sources import LABELS as HYSTERESIS_LABELS
 from .hysteresis_sources import hysteresis_sources
-from .mc_problem import ATTITUDE_CLASS, CLASS_SLICES, series_set
+from .mc_problem import ATTITUDE_CLASS, series_set
 from .propagation import Effects
 from .random_components import coverage_probability, t_quantile
 
@@ -319,9 +319,10 @@ def _typeA_source(P):
         x = z * P.sigA[None]
         if small.any():
             x *= np.where(small[None], infl[None], s3[:, :, ATTITUDE_CLASS])
-        else:  # the same products, class by class on strided views (no gather)
-            for c, sl in enumerate(CLASS_SLICES):
-                x[:, :, sl] *= s3[:, :, c, None]
+        else:  # the same products position by position: (n, R) strided views, each one
+            # long loop over draws and runs (no gather, no loop of 2 to 4 positions)
+            for j, c in enumerate(ATTITUDE_CLASS):
+                x[:, :, j] *= s3[:, :, c]
         return x
 
     return Source("typeA", (P.R, 9), P.sigA * infl, sampleA,

@@ -91,10 +91,6 @@ def serial_seed(seed, serial):
 # --------------------------------------------------------------------------------------
 
 ATTITUDE_CLASS = np.array([0, 1, 2, 1, 0, 1, 2, 1, 0])  # |sin theta| = 0, 1/sqrt2, 1
-#: the positions of each attitude class as slices
-CLASS_SLICES = (slice(0, 9, 4), slice(1, 9, 2), slice(2, 9, 4))
-assert all(np.array_equal(np.arange(9)[sl], np.flatnonzero(ATTITUDE_CLASS == c))
-           for c, sl in enumerate(CLASS_SLICES))
 
 
 def typeA_sigma(Y_mA, fallback=None):
