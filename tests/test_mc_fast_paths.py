@@ -8,8 +8,13 @@
 * the whole :func:`accelcal.uncertainty.adaptive_mc.monte_carlo` with its fast paths
   against the same with them switched off (two solves a batch, every row);
 * the Type A draws, class by class, against the plain gather;
-* :func:`accelcal.uncertainty.quantiles.row_quantiles` against np.quantile.
+* :func:`accelcal.uncertainty.quantiles.row_quantiles` against np.quantile;
+* :func:`accelcal.run.malloc_tuning.keep_freed_memory`: no page faulted in again.
 """
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_uncertainty import CFG, DEMO_U, NO_STATED, T0, simulate_runs
@@ -258,3 +263,43 @@ def test_row_quantiles_outside_their_domain_are_np_quantile():
         assert _bits(quantiles.row_quantiles(a, q)) == _bits(np.quantile(a, q, axis=1))
     with pytest.raises(ValueError):
         quantiles.row_quantiles(a, 1.5)
+
+
+# ------------------------------------------------------------------------------------
+# the batch job keeps the memory it frees (glibc)
+# ------------------------------------------------------------------------------------
+
+FAULTS = """
+import resource, sys
+import numpy as np
+sys.path.insert(0, {scripts!r})
+from accelcal.run import malloc_tuning
+if {tuned}:
+    assert malloc_tuning.keep_freed_memory()
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(3):          # warm: numpy's own caches, the heap's first growth
+    a = [np.ones((6, 8, 10000)) for _ in range(8)]
+    del a
+f0 = faults()
+for _ in range(20):         # a Monte Carlo's batches: fresh arrays of a few MB, freed
+    a = [np.ones((6, 8, 10000)) for _ in range(8)]
+    del a
+print(faults() - f0)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_tuned_process_faults_no_pages_in_again_batch_after_batch():
+    scripts = str(Path(__file__).resolve().parents[1] / "scripts")
+
+    def run(tuned):
+        out = subprocess.run([sys.executable, "-c", FAULTS.format(scripts=scripts,
+                                                                  tuned=tuned)],
+                             capture_output=True, text=True, check=True)
+        return int(out.stdout.split()[-1])
+
+    plain, tuned = run(False), run(True)
+    # 20 batches of 8 arrays of 3.8 MB: ~940 pages each when handed back and faulted again
+    assert plain > 20 * 8 * 500
+    assert tuned < 100

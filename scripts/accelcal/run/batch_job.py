@@ -284,8 +284,9 @@ def run_batch(groups, cfg, results_root, progress=None, log=None):
         serials' statuses) and ``files`` ({path relative to the results root:
         :func:`accelcal.run.batches.file_record`} of every output vouched for).
     """
-    from . import batches, stamps
+    from . import batches, malloc_tuning, stamps
 
+    malloc_tuning.keep_freed_memory()       # the Monte Carlo's arrays, batch after batch
     log = log or sys.stderr
     t_start, c_start = time.perf_counter(), time.process_time()
     run = {"cfg": cfg, "version": fingerprint.software_version(),
