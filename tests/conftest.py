@@ -7,7 +7,7 @@ import pytest
 
 # test helpers (tests/_contracts.py) importable whatever pytest's import mode
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _shared import corrupt_first_cycle, tree_state  # noqa: E402
+from _shared import corrupt_first_cycle, snakemake_cmd, tree_state  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # what `make run` / `make batch` run: snakemake's command line, ended at once
@@ -23,8 +23,9 @@ def pytest_configure(config):
 
 @pytest.fixture(scope="session")
 def shared_run(tmp_path_factory):
-    """One Snakemake run (what `make batch` runs) shared by the tests that only read its
-    outputs (a run's fixed cost is most of a small test's time).
+    """One Snakemake run (what `make batch` runs, with the production configuration: the
+    suite's one end-to-end run of the adaptive Monte Carlo in the fast set) shared by the
+    tests that only read its outputs (a run's fixed cost is most of a small test's time).
 
     The archive: LA-1 (2 serials, thermal ramp), LB-2 (1 serial, mount OA only, no ramp)
     and LRO-1 (2 serials, the second with an unreadable line: rejected); it is read-only
@@ -45,8 +46,8 @@ def shared_run(tmp_path_factory):
     before = tree_state(arch)
     subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
     try:
-        p = subprocess.run([*RUN_SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                            f"archive={arch}", f"results={res}"],
+        # the production configuration (the adaptive Monte Carlo): the real path, end to end
+        p = subprocess.run(snakemake_cmd(arch, res, production=True, snakemake=RUN_SNAKEMAKE),
                            cwd=ROOT, capture_output=True, text=True, timeout=900)
     finally:
         subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)

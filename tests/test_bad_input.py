@@ -19,18 +19,17 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
 from _contracts import assert_reasons, spec_schema, spec_schema_with_additions  # noqa: E402
+from _shared import snakemake_cmd
 
 from accelcal import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 LOT = "LBAD-1"
 OVERLOAD = "9.90000000E+37"
@@ -406,8 +405,7 @@ def run(tmp_path_factory):
     before = tree_hashes(arch)
     subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
     res = base / "results"
-    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
                        text=True, timeout=900)
     subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
     assert p.returncode == 0, p.stderr[-4000:]

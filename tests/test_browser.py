@@ -16,6 +16,7 @@ from urllib.parse import unquote, urlparse
 import numpy as np
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.issuance import trends
@@ -70,7 +71,7 @@ def results(tmp_path_factory):
     eleven more lots' summaries, one with K1 10 % high; trends written."""
     base = tmp_path_factory.mktemp("pages")
     arch, res = base / "archive", base / "results"
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     simulate.write_lot(arch, "LP-00", n_serials=2, seed=51, stand=FAST_STAND)
     y = arch / "LP-00" / "lot.yaml"
     y.write_text(y.read_text().replace("serials:", "serials:\n  - {serial: AL15-00777, "
@@ -293,7 +294,7 @@ def big_lot_expected():
 def big_summary(tmp_path_factory):
     """lot-summary.html of a 500-serial lot written by issue_job.write_lot_summary."""
     base = tmp_path_factory.mktemp("big")
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     rng = np.random.default_rng(500)
     statuses = [_big_status(i, rng) for i in range(BIG_N)]
     meta = {"lot": BIG_LOT, "product": "AL-15", "test_date": "2026-12-01",

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.issuance import cert_pdf, cert_render, formatting, nav_block, report
@@ -21,7 +22,7 @@ CUSTOMER = "Navigation Systems <Ltd> & Co"     # markup must come out as text
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    return suite_config()
 
 
 def run_lot(base, lot, cfg, n=1, seed=5, customer=None):

@@ -13,8 +13,8 @@ import time
 import jsonschema
 import numpy as np
 import pytest
-import yaml
 from _contracts import spec_schema
+from _shared import production_config
 
 from accelcal import compensate as cp
 from accelcal import simulate
@@ -26,7 +26,7 @@ from accelcal.uncertainty import propagation as prop
 from accelcal.uncertainty.budget_sources import build_sources, stand_inputs
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
-CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+CFG = production_config()
 CFG_FAST = {**CFG, "uncertainty": {**CFG["uncertainty"], "mc_draws": 4000}}
 STAND = {"launches_s": [300, 300, 300, 1800]}    # the ramp stays: hT is measured
 

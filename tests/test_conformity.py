@@ -2,7 +2,7 @@
 import copy
 
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -12,7 +12,7 @@ from accelcal.science.record import SerialRecord
 from accelcal.uncertainty import conformity
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
-CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+CFG = suite_config()
 GUARDED = {"name": "guarded", "guard_factor": 1.0}
 SIMPLE = {"name": "simple"}
 
@@ -306,7 +306,6 @@ def test_untested_mount_end_to_end_is_not_assessed_and_validates(tmp_path):
     s = meta["serials"][0]
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
-    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     out = measure(tmp_path / "LNA", meta, s, cfg)
     out = evaluate(out, meta, cfg, "test", "0" * 64)
     res = copy.deepcopy(out.results)

@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 import pytest
-import yaml
-from _contracts import ROOT
+from _shared import production_config
 from scipy import stats
 
 from accelcal import simulate
@@ -18,7 +17,7 @@ from accelcal.uncertainty import mc_problem as prop
 from accelcal.uncertainty import propagation as propagation
 from accelcal.uncertainty import random_components as rcomp
 
-CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+CFG = production_config()
 FAST = {"launches_s": [300, 300, 300, 1800], "ramp": True}
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _shared import suite_config
 from lxml import etree
 
 from accelcal import simulate
@@ -65,7 +66,7 @@ INTERVAL_ORDER = ["standardUnc", "intervalMin", "intervalMax", "coverageProbabil
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    return suite_config()
 
 
 @pytest.fixture(scope="module")

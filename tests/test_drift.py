@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -17,7 +17,7 @@ from accelcal.run.serial import evaluate, measure
 from accelcal.science import model, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+CFG = suite_config()
 STAND = {"launches_s": [600, 600, 3 * 3600], "ramp": False,
          # the budget the drift sizes below were set against: the stand's stated
          # calibrations (issue 23) as zero and g_local to 5e-5 m/s^2, as the simulator's
@@ -76,7 +76,6 @@ def process(meta, lot_dir, cfg=CFG):
 def finish(out, meta, draws=2000):
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = draws
-    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     return evaluate(out, meta, cfg, "test", "0" * 64).results["quality_flags"]
 
 
@@ -183,7 +182,6 @@ def test_certificate_of_a_drifting_serial_says_so_and_keeps_four_pages(drift1):
     meta, _, _, out = drift1
     cfg = copy.deepcopy(CFG)
     cfg["uncertainty"]["mc_draws"] = 2000
-    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     out = evaluate(out, meta, cfg, "t", "0" * 64)
     res = copy.deepcopy(out.results)
     res.update(certificate_id="CAL/LDRIFT/X/R1", revision=1, supersedes=None)

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-import yaml
 from _contracts import spec_schema  # noqa: E402
-from _shared import corrupt_first_cycle
+from _shared import corrupt_first_cycle, snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.ingest import csv_tables
@@ -25,17 +24,11 @@ from accelcal.run import issue_job, job_files, serial
 from accelcal.science import tumble_runs
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-
-
-def snakemake_cmd(arch, res, *extra):
-    return [SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config", f"archive={arch}",
-            f"results={res}", *extra]
+    return suite_config()
 
 
 # --- archive never written -------------------------------------------------------------------

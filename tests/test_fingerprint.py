@@ -4,7 +4,7 @@ import copy
 import json
 from pathlib import Path
 
-import yaml
+from _shared import production_config
 
 from accelcal import simulate
 from accelcal.archive import copy_check, lot_reader, safe_fs
@@ -12,7 +12,7 @@ from accelcal.issuance import cert_render
 from accelcal.run import batches, fingerprint
 
 ROOT = Path(__file__).resolve().parents[1]
-CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+CFG = production_config()
 
 
 def changed(cfg, key):

@@ -20,7 +20,6 @@ import shutil
 import socket
 import stat
 import subprocess
-import sys
 import tempfile
 import time
 import tracemalloc
@@ -30,6 +29,7 @@ import jsonschema
 import numpy as np
 import pytest
 from _contracts import assert_reasons, spec_schema
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.archive import layout, lot_reader, safe_fs, safe_text, yaml_reader
@@ -38,7 +38,6 @@ from accelcal.science import stability
 from accelcal.uncertainty import random_components as rcomp
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 LOT = "LH-1"
 MARKER = "OUTSIDE-THE-ARCHIVE-7f3a9c"       # in every file outside the archive
@@ -468,8 +467,7 @@ def _build_and_run(base):
     before = tree_state(arch)
     res = base / "results"
     t0 = time.monotonic()
-    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
                        text=True, timeout=RUN_TIMEOUT_S)
     elapsed = time.monotonic() - t0
     assert p.returncode == 0, p.stderr[-4000:]
@@ -747,12 +745,11 @@ def test_settle_matches_the_refit_per_start_and_is_linear():
 def test_longest_allowed_names_wrap_on_the_certificate(tmp_path, monkeypatch):
     """A MAX_TEXT_CHARS operator and customer without a space: every line of them stays
     inside the page's content box (the cell wraps them)."""
-    import yaml
 
     from accelcal.issuance import cert_render
     from accelcal.run import issue_job
 
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["register"] = {**cfg.get("register", {}), "enabled": False}
     who = "W" * safe_text.MAX_TEXT_CHARS
     cfg["dcc"]["customers"] = {who.replace("W", "C"): {"email": "c@x.example.org",
@@ -808,8 +805,7 @@ def test_lot_folder_with_spaces_and_brackets_is_processed(tmp_path):
     simulate.write_lot(arch, "LS-2", n_serials=1, seed=22, stand=FAST_STAND)
     os.rename(arch / "LS-2", arch / "LS 2 [b]")
     res = tmp_path / "results"
-    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
                        text=True, timeout=RUN_TIMEOUT_S)
     assert p.returncode == 0, p.stderr[-3000:]
     for lot in ("LS-1", "LS 2 [b]"):

@@ -7,6 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.run.serial import measure
@@ -16,7 +17,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    return suite_config()
 
 
 def simulated_loop_width(stand, hT_g):

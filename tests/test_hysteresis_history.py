@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate, simulate_truth
 from accelcal.archive import lot_reader
@@ -16,7 +16,7 @@ from accelcal.run.serial import evaluate, measure
 from accelcal.science import hysteresis_steps, measure_steps, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+CFG = suite_config()
 FAST = {"launches_s": [300, 300, 300, 1800], "ramp": False}
 #: the order the spec's example walks: T0 first (neither branch), up to +80, down to -40
 HIST = {**FAST, "hysteresis_in_runs": True, "setpoint_order": [20, 80, -40],

@@ -13,19 +13,17 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import jsonschema
 import pytest
-import yaml
 from _contracts import spec_schema
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.run import batch_job, batches
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 LOT = "LCOPY-1"
 
@@ -56,7 +54,7 @@ def copied_lot(tmp_path):
     shutil.copytree(arch / LOT / first, arch / LOT / last)
     cfgfile = tmp_path / "batch.yaml"
     cfgfile.write_text("batch:\n  serials_per_job: 1\n  min_jobs: 1\n")
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["batch"] = {"serials_per_job": 1, "min_jobs": 1}
     return arch, res, (first, middle, last, extra), list_serials, cfgfile, cfg
 
@@ -92,8 +90,7 @@ def test_copy_between_serials_of_different_batch_jobs_is_flagged_on_both(tmp_pat
         assert g["data_serials"] == [first, middle, last]
 
     def run():
-        p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--configfile",
-                            str(cfgfile), "--config", f"archive={arch}", f"results={res}"],
+        p = subprocess.run(snakemake_cmd(arch, res, configfiles=[cfgfile]),
                            cwd=ROOT, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stderr[-4000:]
         processed = 0
@@ -144,8 +141,7 @@ def test_a_serial_added_later_as_a_copy_gets_the_older_one_flagged_on_the_next_r
             simulate.lot_yaml_text(LOT, [(n, R[n]) for n in names], stand))
 
     def run(*extra):
-        p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", *extra, "--config",
-                            f"archive={arch}", f"results={res}"],
+        p = subprocess.run(snakemake_cmd(arch, res, *extra),
                            cwd=ROOT, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stderr[-4000:]
         return p.stdout + p.stderr

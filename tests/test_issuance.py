@@ -15,22 +15,20 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.issuance import register
 from accelcal.run import batch_job, batches, fingerprint, job_files
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 FAULTS = Path(__file__).resolve().parent / "_faultinject"
 
 
 def smk(arch, res, *extra, cwd=ROOT, env=None, configfile=None, wait=True):
-    cmd = [SNAKEMAKE, "--cores", "2", "--quiet", "rules"]
-    if configfile:
-        cmd += ["--configfile", str(Path(cwd) / "config" / "config.yaml"), str(configfile)]
-    cmd += ["--config", f"archive={arch}", f"results={res}", *extra]
+    # the Snakefile reads the checkout's (cwd's) config/config.yaml; the files given merge in
+    cmd = snakemake_cmd(arch, res, *extra, configfiles=[configfile] if configfile else [])
     if not wait:
         return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env={**os.environ, **(env or {})})
@@ -312,7 +310,7 @@ def test_lot_grouping_does_not_change_the_jobs(tmp_path):
         for n in names:
             (d / n).mkdir()
 
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     many, one = tmp_path / "many", tmp_path / "one"
     for k in range(20):
         lot_yaml(many / f"L{k:02d}", f"L{k:02d}", [f"S{k:02d}-{j}" for j in range(3)])
@@ -331,7 +329,7 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
 
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LY-1", n_serials=1, seed=18, stand=FAST_STAND)
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     p = batches.plan(arch, tmp_path / "res", cfg)
 
     def no(*a, **k):
@@ -361,7 +359,7 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LZ-1", n_serials=1, seed=19, stand=FAST_STAND)
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
 
     def broken(*a, **k):
         raise exc
@@ -440,7 +438,7 @@ def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypa
             (d / n).mkdir(exist_ok=True)
 
     write(["S-1", "S-2"])
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     res = tmp_path / "res"
     first = batches.plan(arch, res, cfg, cache=True, write_cache=True)
     real = lot_reader.load_lot

@@ -7,18 +7,17 @@ are in the budget of results.json.
 import json
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import jsonschema
 import pytest
 from _contracts import spec_schema_with_additions
+from _shared import snakemake_cmd
 
 from accelcal import simulate
 from accelcal.issuance import cert_pdf
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 NEW_FORM = {"head_angle_arcsec": 2.0, "voltmeter_pct_of_reading": 0.0035,
             "voltmeter_pct_of_range": 0.0005, "voltmeter_range_V": 10, "temperature_C": 0.1,
             "level_arcsec": 2, "item_temperature_C": 0.3, "sense_resistor_ohm": 0.02,
@@ -36,8 +35,7 @@ def run(tmp_path_factory):
                               "lot_uncertainty": NEW_FORM})
     text = (arch / LOT / "lot.yaml").read_text()
     assert "head_angle_arcsec" in text and "acceleration_setting_g" not in text
-    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={arch}", f"results={res}"], cwd=ROOT, capture_output=True,
+    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
                        text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-4000:]
     return {"res": res / LOT}

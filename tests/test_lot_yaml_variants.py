@@ -16,6 +16,7 @@ import jsonschema
 import pytest
 import yaml
 from _contracts import spec_schema_with_additions
+from _shared import suite_config
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -27,7 +28,7 @@ from accelcal.run.job_files import json_bytes
 from accelcal.run.serial import evaluate, measure
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
-CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+CFG = suite_config()
 CFG["uncertainty"]["mc_draws"] = 200          # the budget's shape, not its digits, here
 LOT = "LVAR-1"
 SCHEMA = yaml.safe_load(open(ROOT + "/workflow/schemas/lot.schema.yaml"))

@@ -11,6 +11,7 @@ import sys
 
 import pytest
 import yaml
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.run import issue_job, job_files, stamps
@@ -21,7 +22,7 @@ LOT = "LPERF-1"
 
 
 def load_cfg():
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["register"] = {"enabled": False}
     return cfg
 
@@ -272,9 +273,7 @@ def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
         extra = tmp_path / "batch.yaml"
         extra.write_text(yaml.safe_dump({"batch": batch}))
         out = subprocess.run(
-            [str(pathlib.Path(sys.executable).with_name("snakemake")), "-n", "--quiet", "rules",
-             "--cores", "1", "--configfile", "config/config.yaml", str(extra),
-             "--config", f"archive={arch}", f"results={tmp_path / 'res'}"],
+            snakemake_cmd(arch, tmp_path / "res", "-n", cores=1, configfiles=[extra]),
             cwd=ROOT, capture_output=True, text=True)
         assert out.returncode == 0, out.stderr[-2000:]
         text = out.stdout + out.stderr
@@ -286,7 +285,7 @@ def test_dag_chunks_respect_serials_per_job_and_min_jobs(tmp_path):
     assert n_chunks({"serials_per_job": 3, "min_jobs": 2}) == 3
     from accelcal.run import batches
 
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     for batch, n in (({"serials_per_job": 3, "min_jobs": 2}, 3),
                      ({"serials_per_job": 25, "min_jobs": 2}, 2),
                      ({"serials_per_job": 25, "min_jobs": 1}, 1)):

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.issuance import cert_plots, cert_render, plot_lettering, plots
@@ -226,7 +227,7 @@ def record(tmp_path_factory):
     d = tmp_path_factory.mktemp("lettering")
     simulate.write_lot(d, "LLET", 1, seed=3, stand={"launches_s": [300, 300, 900], "ramp": True})
     meta = yaml.safe_load((d / "LLET" / "lot.yaml").read_text())
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     return measure(d / "LLET", meta, meta["serials"][0], cfg)
 
 

@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -17,9 +17,8 @@ from accelcal.science import results_json, serial_flags, series
 from accelcal.science.record import SerialRecord
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+CFG = suite_config()
 CFG["uncertainty"]["mc_draws"] = 2000
-CFG["uncertainty"]["mc_adaptive"] = False   # one batch: fast
 
 
 def snapshot(o):

@@ -3,14 +3,14 @@ import copy
 
 import numpy as np
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
 from accelcal.run.serial import measure
 from accelcal.science import model
 
-CFG = yaml.safe_load(open(__file__.rsplit("/tests/", 1)[0] + "/config/config.yaml"))
+CFG = suite_config()
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 
 

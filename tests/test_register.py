@@ -10,7 +10,7 @@ from pathlib import Path
 
 import _pgserver
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -308,7 +308,7 @@ ENGINES_SLOW_PG = ["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)]
 @pytest.fixture(scope="module", params=ENGINES_SLOW_PG)
 def two_runs(tmp_path_factory, request):
     base = tmp_path_factory.mktemp("reg")
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["register"] = {"enabled": True, "path": str(base / "lab" / "register.sqlite")
                        if request.param == "sqlite" else _pgserver.fresh_url()}
     arch = base / "archive"
@@ -367,7 +367,7 @@ def test_cli_list_and_verify(two_runs):
 def issued_once(tmp_path, loc, lot, seed):
     """A one-serial lot run once in-process with its own register: (cfg, archive, serial,
     lot results folder)."""
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["register"] = {"enabled": True, "path": str(loc)}
     arch = tmp_path / "archive"
     (s,) = simulate.write_lot(arch, lot, n_serials=1, seed=seed, stand=FAST_STAND)
@@ -583,7 +583,7 @@ def test_the_later_of_two_runs_that_chose_the_same_revision_is_refused_then_redo
     serial with different statements: the first enters it, the second is refused with
     the serial named, its batch manifest is set aside and the serial's stamp removed, so
     its next run issues R2 superseding the other run's R1."""
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     cfg["register"] = {"enabled": True, "path": str(loc)}
     a, b = tmp_path / "arch-a", tmp_path / "arch-b"
     (s,) = simulate.write_lot(a, "LC-1", n_serials=1, seed=12, stand=FAST_STAND)

@@ -16,12 +16,12 @@ import _pgserver
 import psycopg
 import pytest
 import yaml
+from _shared import snakemake_cmd
 
 from accelcal import simulate
 from accelcal.issuance import register, register_db
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 
 pytestmark = pytest.mark.slow
@@ -43,8 +43,7 @@ def start(tmp_path, arch, res, url, env=None):
     cfg = tmp_path / f"{res.name}.yaml"
     cfg.write_text(yaml.safe_dump({"register": {"enabled": True, "path": url}}))
     log = open(tmp_path / f"{res.name}.log", "w")
-    return subprocess.Popen([SNAKEMAKE, "--cores", "1", "--quiet", "rules", "--configfile",
-                             str(cfg), "--config", f"archive={arch}", f"results={res}"],
+    return subprocess.Popen(snakemake_cmd(arch, res, cores=1, configfiles=[cfg]),
                             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
 
 

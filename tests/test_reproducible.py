@@ -2,24 +2,22 @@
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from _shared import snakemake_cmd
 
 from accelcal import simulate
 from accelcal.issuance import cert_pdf, cert_render
 from accelcal.run import fingerprint
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 LOT = "LREP-1"
 
 
 def run_snakemake(archive, results, env=None):
-    p = subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={archive}", f"results={results}"],
+    p = subprocess.run(snakemake_cmd(archive, results, production=True),
                        cwd=ROOT, capture_output=True, text=True, timeout=900,
                        env={**os.environ, **(env or {})})
     assert p.returncode == 0, p.stderr[-3000:]

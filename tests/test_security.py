@@ -15,7 +15,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import layout, lot_reader, safe_text, yaml_reader
@@ -178,7 +178,7 @@ def injected(tmp_path_factory):
                                 f"operator: {json.dumps(OPERATOR)}\n"
                                 f"customer: {json.dumps(CUSTOMER)}")
     p.write_text(txt)
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     # the DCC takes the named customer's contact from the configuration
     cfg["dcc"]["customers"] = {CUSTOMER: {"email": "<a>&@x.example.org", "city": "C",
                                           "country_code": "UA"}}

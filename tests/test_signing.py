@@ -12,6 +12,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 import yaml
+from _shared import production_config, suite_config
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec, rsa
@@ -56,7 +57,7 @@ def write_p12(path, key, cert, passphrase):
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    return suite_config()
 
 
 def der(cert):
@@ -307,7 +308,7 @@ def test_passphrase_only_from_the_environment(key, monkeypatch):
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, schema)
     jsonschema.validate(signing_cfg(key), schema)
-    jsonschema.validate(load_cfg(), schema)             # shipped config: signing all null
+    jsonschema.validate(production_config(), schema)    # shipped config: signing all null
 
 
 def test_ec_key_is_refused_it_would_make_the_pdf_version_2(tmp_path, monkeypatch):

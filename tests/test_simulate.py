@@ -2,6 +2,8 @@
 import hashlib
 from pathlib import Path
 
+from _shared import suite_config
+
 from accelcal import simulate
 from accelcal.run.serial import evaluate, measure
 
@@ -46,13 +48,11 @@ def test_demo_lot_verdicts(tmp_path):
     more than U, and the last serial's betaT1 (the paper's 520 ppm/degC, raised to 560)
     outside its 500 ppm/degC limit: three serials pass, one fails on betaT1 alone, each
     against its simulated truth (not against numbers taken from the pipeline)."""
-    import yaml
 
     from accelcal.archive import lot_reader
 
-    cfg = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+    cfg = suite_config()
     cfg["uncertainty"]["mc_draws"] = 2000
-    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     lot = ROOT / "demo/archive/LDEMO-001"
     meta = lot_reader.load_lot(lot)
     truths = simulate.write_lot(tmp_path, "LDEMO-001", 4, seed=1, truth=simulate.DEMO_TRUTH,

@@ -10,19 +10,16 @@ import numpy as np
 import pytest
 import scipy.stats
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.issuance import cert_plots
 from accelcal.run.serial import measure
 from accelcal.science import stability
 
-CFG_PATH = "config/config.yaml"
-
 
 def load_cfg():
-    import pathlib
-    root = pathlib.Path(__file__).resolve().parents[1]
-    return yaml.safe_load((root / CFG_PATH).read_text())
+    return suite_config()
 
 
 def nbs_data(n=1000):

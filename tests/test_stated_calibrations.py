@@ -14,6 +14,7 @@ import shutil
 import numpy as np
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -26,7 +27,7 @@ from accelcal.uncertainty import mc_problem
 from accelcal.uncertainty import propagation as prop
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
-CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+CFG = suite_config()
 FAST_STAND = {"launches_s": [300, 300, 600], "ramp": False}
 LOT = "LSC-1"
 

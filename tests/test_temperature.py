@@ -7,6 +7,7 @@ import pathlib
 import numpy as np
 import pytest
 import yaml
+from _shared import suite_config
 
 from accelcal import simulate
 from accelcal.issuance import cert_plots
@@ -17,7 +18,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def load_cfg():
-    return yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    return suite_config()
 
 
 # ------------------------------------------------------------------ hinge functions
@@ -250,7 +251,6 @@ def test_values_at_T0_unbiased_with_five_setpoints(tmp_path):
 def _finished(tmp, stand, seed, lot, draws=2000):
     cfg = load_cfg()
     cfg["uncertainty"]["mc_draws"] = draws
-    cfg["uncertainty"]["mc_adaptive"] = False   # one batch: fast
     simulate.write_lot(tmp, lot, 1, seed=seed, stand=stand)
     meta = yaml.safe_load((tmp / lot / "lot.yaml").read_text())
     meta["_sha256"] = "0" * 64

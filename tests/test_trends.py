@@ -4,19 +4,18 @@ import csv
 import io
 import math
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _shared import snakemake_cmd
 
 from accelcal import simulate
 from accelcal.issuance import trends
 from accelcal.run.job_files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 K1_COL = "K1_mean_mA_per_g"
 
 # a process: lot means of K1 vary by 0.3 % of K1 between lots, serials by 1.5 % within
@@ -231,8 +230,7 @@ def test_write_trends_files(tmp_path):
 # --- Snakemake rule ------------------------------------------------------------------------
 
 def run_snakemake(archive, results, *extra):
-    return subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                           f"archive={archive}", f"results={results}", *extra],
+    return subprocess.run(snakemake_cmd(archive, results, *extra),
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
 
 
@@ -294,8 +292,7 @@ def test_trends_are_the_issue_jobs_remade_when_deleted_and_a_trends_fault_fails_
                        stand={"launches_s": [300, 300, 900], "ramp": False})
 
     def run():
-        return subprocess.run([SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                               f"archive={arch}", f"results={res}"], cwd=copy,
+        return subprocess.run(snakemake_cmd(arch, res), cwd=copy,
                               capture_output=True, text=True, timeout=900,
                               env={**os.environ, "PYTHONPATH": str(copy / "scripts")})
 

@@ -11,8 +11,8 @@ import math
 import jsonschema
 import numpy as np
 import pytest
-import yaml
 from _contracts import spec_schema  # noqa: E402
+from _shared import production_config
 
 from accelcal import simulate
 from accelcal.archive import lot_reader
@@ -26,7 +26,7 @@ from accelcal.uncertainty import propagation as prop
 from accelcal.uncertainty import random_components as rcomp
 
 ROOT = __file__.rsplit("/tests/", 1)[0]
-CFG = yaml.safe_load(open(ROOT + "/config/config.yaml"))
+CFG = production_config()
 FAST_STAND = {"launches_s": [300, 300, 300, 1800], "ramp": False}
 T0 = 20.0
 DEMO_U = {"acceleration_setting_g": 2e-5, "voltmeter_pct_of_range": 0.003,

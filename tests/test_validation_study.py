@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
+from _shared import suite_config
 
 from accelcal import simulate, simulate_truth
 from accelcal.archive import lot_reader
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 import validation_study as vs  # noqa: E402
 
-CFG = yaml.safe_load((ROOT / "config/config.yaml").read_text())
+CFG = suite_config()
 QUIET = {"launches_s": [300, 300, 300, 1800], "ramp": False, "noise_g": 0.0,
          "head_error_rad": 0.0, "chamber_offset_C": 0.0, "temp_noise_C": 0.0}
 # Kipp = Kioo: both mounts have the same composite K1, so the truth does not depend on

@@ -9,6 +9,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
+from _shared import snakemake_cmd
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
@@ -17,8 +18,8 @@ RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
 
 
 def run_snakemake(archive, results, *extra):
-    return subprocess.run([*RUN_SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                           f"archive={archive}", f"results={results}", *extra],
+    return subprocess.run(snakemake_cmd(archive, results, *extra, production=True,
+                                        snakemake=RUN_SNAKEMAKE),
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
 
 
