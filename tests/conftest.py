@@ -1,5 +1,7 @@
 # accelcal is installed in the venv (pyproject.toml, `make test` installs it)
+import os
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -27,10 +29,11 @@ def shared_run(tmp_path_factory):
     suite's one end-to-end run of the adaptive Monte Carlo in the fast set) shared by the
     tests that only read its outputs (a run's fixed cost is most of a small test's time).
 
-    The archive: LA-1 (2 serials, thermal ramp), LB-2 (1 serial, mount OA only, no ramp)
-    and LRO-1 (2 serials, the second with an unreadable line: rejected); it is read-only
-    during the run (``chmod -R a-w``; as root that proves nothing, so every file's sha256
-    is compared before and after: ``archive_before`` / ``archive_after``).
+    The archive: LA-1 (2 serials, thermal ramp), LB-2 (1 serial, mount OA only, no ramp),
+    LRO-1 (2 serials, the second with an unreadable line: rejected) and the odd folders of
+    tests/test_issuance.py (:func:`_odd_lots`); it is read-only during the run (``chmod -R
+    a-w``; as root that proves nothing, so every file's sha256 is compared before and
+    after: ``archive_before`` / ``archive_after``). ``log``: the run's output.
     """
     from accelcal import simulate
 
@@ -43,6 +46,7 @@ def shared_run(tmp_path_factory):
                             stand={**FAST_STAND, "ramp": False})
     good, bad = list(ro)
     corrupt_first_cycle(arch / "LRO-1", bad)
+    _odd_lots(arch, simulate)
     before = tree_state(arch)
     subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
     try:
@@ -54,4 +58,29 @@ def shared_run(tmp_path_factory):
     assert p.returncode == 0, p.stderr[-3000:]
     return {"base": base, "archive": arch, "results": res, "truths": truths,
             "readonly": {"lot": "LRO-1", "good": good, "bad": bad},
-            "archive_before": before, "archive_after": tree_state(arch)}
+            "archive_before": before, "archive_after": tree_state(arch),
+            "log": p.stdout + p.stderr}
+
+
+def _odd_lots(arch, simulate):
+    """Duplicate lot ids (LD-X in two folders), names Snakemake wildcards dislike (lot
+    LQ-7 in ``Lot [7] {x} é``), a hidden snapshot and a hidden lot, a lot folder named like
+    the register (LR-8 in ``register.sqlite``) and LS-9: small lots of one serial."""
+    stand = {**FAST_STAND, "ramp": False}
+    simulate.write_lot(arch, "LD-X", n_serials=1, seed=14, stand=stand)
+    shutil.copytree(arch / "LD-X", arch / "LD-X (copy)")
+    simulate.write_lot(arch, "LQ-7", n_serials=1, seed=15, stand=stand)
+    os.rename(arch / "LQ-7", arch / "Lot [7] {x} é")
+    shutil.copytree(arch / "Lot [7] {x} é", arch / ".snapshot" / "hourly.0")
+    shutil.copytree(arch / "Lot [7] {x} é", arch / ".hidden-lot")
+    simulate.write_lot(arch, "LR-8", n_serials=1, seed=16, stand=stand)
+    os.rename(arch / "LR-8", arch / "register.sqlite")
+    simulate.write_lot(arch, "LS-9", n_serials=1, seed=17, stand=stand)
+
+
+@pytest.fixture(scope="session")
+def shared_dry_run(shared_run):
+    """A dry run on the shared run's archive and results, after it (nothing to be done)."""
+    return subprocess.run(snakemake_cmd(shared_run["archive"], shared_run["results"],
+                                        "--dry-run", production=True, snakemake=RUN_SNAKEMAKE),
+                          cwd=ROOT, capture_output=True, text=True, timeout=900)

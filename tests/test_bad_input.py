@@ -359,7 +359,10 @@ def run(tmp_path_factory):
     R = tr["sense_resistor_ohm"]
     lot_dir = arch / LOT
     expected, entries = {}, []
-    for name, fn in {**REJECT, **ACCEPT}.items():
+    cases = list(REJECT.items())
+    for k, case in enumerate(ACCEPT.items()):   # the costly serials spread over both batch jobs
+        cases.insert(5 * k, case)
+    for name, fn in cases:
         s = PREFIX + name
         shutil.copytree(src, lot_dir / s)
         make_own_copy(lot_dir / s, s)
@@ -456,6 +459,15 @@ def test_accepted_serial_certified_with_counts(run, name):
             assert per[key][k] == v, (key, k, per[key])
     others = [c for key, c in per.items() if key not in run["expected"][s]]
     assert all(c["n_overload"] == c["n_out_of_range"] == c["n_spikes"] == 0 for c in others)
+
+
+def test_the_suites_snakemake_runs_make_one_monte_carlo_batch(run):
+    """tests/fast-config.yaml reaches the jobs (_shared.snakemake_cmd): one batch of
+    mc_draws, not the adaptive procedure (which conftest.shared_run keeps)."""
+    r = json.loads((run["res"] / LOT / (PREFIX + "GOOD") / "results.json").read_text())
+    mc = r["uncertainty_budget"]["monte_carlo"]
+    assert mc["adaptive"] is False and mc["batches"] == 1 and mc["converged"] is None
+    assert mc["draws"] == mc["batch_draws"] == 10000
 
 
 def test_spike_counts_appear_on_the_certificate(run):

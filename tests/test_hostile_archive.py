@@ -709,8 +709,10 @@ def test_drift_uncertainty_memory_is_proportional_to_the_launch():
 
 
 def test_allan_of_a_long_launch_stays_proportional():
+    # 2*10^5 readings (55 h at 1 Hz, 14x the 4 h launch of tests/test_stability.py); the
+    # peak is 8x the data at 2*10^5 as at 5*10^5 (under tracemalloc, 1.7 s a 10^5 readings)
     rng = np.random.default_rng(6)
-    n = 500_000
+    n = 200_000
     t = np.arange(n, dtype=float)
     b = rng.normal(0, 1e-6, n)
     tracemalloc.start()

@@ -247,27 +247,16 @@ def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def odd_archive(tmp_path_factory):
+def odd_archive(shared_run):
     """Duplicate lot ids, names Snakemake wildcards dislike, a hidden snapshot, a folder
-    named like the register, three small lots in one run."""
-    base = tmp_path_factory.mktemp("odd")
-    arch, res = base / "archive", base / "results"
-    simulate.write_lot(arch, "LD-X", n_serials=1, seed=14, stand=FAST_STAND)
-    shutil.copytree(arch / "LD-X", arch / "LD-X (copy)")
-    simulate.write_lot(arch, "LQ-7", n_serials=1, seed=15, stand=FAST_STAND)
-    os.rename(arch / "LQ-7", arch / "Lot [7] {x} é")
-    shutil.copytree(arch / "Lot [7] {x} é", arch / ".snapshot" / "hourly.0")
-    shutil.copytree(arch / "Lot [7] {x} é", arch / ".hidden-lot")
-    simulate.write_lot(arch, "LR-8", n_serials=1, seed=16, stand=FAST_STAND)
-    os.rename(arch / "LR-8", arch / "register.sqlite")
-    simulate.write_lot(arch, "LS-9", n_serials=1, seed=17, stand=FAST_STAND)
-    p = smk(arch, res)
-    return base, arch, res, p
+    named like the register, small lots in one run: the session's shared run
+    (conftest.shared_run, whose archive holds them beside its other lots)."""
+    return (shared_run["base"], shared_run["archive"], shared_run["results"],
+            shared_run["log"])
 
 
 def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
-    base, arch, res, p = odd_archive
-    assert p.returncode == 0, p.stderr[-3000:]
+    base, arch, res, log = odd_archive
     for folder in ("LD-X", "LD-X (copy)"):
         rej = json.loads((res / folder / "rejected.json").read_text())
         (entry,) = rej
@@ -279,9 +268,9 @@ def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
         assert r.entries(lot="LD-X") == []
 
 
-def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive):
-    base, arch, res, p = odd_archive
-    assert p.returncode == 0, p.stderr[-3000:]
+def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive,
+                                                                              shared_dry_run):
+    base, arch, res, log = odd_archive
     lot = res / "Lot [7] {x} é"
     (pdf,) = lot.glob("*/certificate.pdf")
     assert json.loads((pdf.parent / "results.json").read_text())["lot"] == "LQ-7"
@@ -291,12 +280,13 @@ def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(o
     (cert,) = (res / "register.sqlite").glob("*/certificate.pdf")
     with register.Register(res / ".accelcal" / "register.sqlite") as r:
         lots = {e["lot"] for e in r.entries()}
-        assert lots == {"LQ-7", "LR-8", "LS-9"}
+        # the shared run's other lots (LRO-1: its good serial) beside these
+        assert lots == {"LQ-7", "LR-8", "LS-9", "LA-1", "LB-2", "LRO-1"}
         assert r.verify_pdf(cert)["ok"]
-    # three lots of one serial: two batch jobs for the whole archive (min_jobs 2), one issue job
-    log = p.stdout + p.stderr
+    # seven lots, most of one serial: two batch jobs for the whole archive (min_jobs 2), not
+    # per lot, and one issue job
     assert log.count("(Rule: calibrate_batch)") == 2 and log.count("(Rule: issue)") == 1
-    again = smk(arch, res, "--dry-run")
+    again = shared_dry_run
     assert "Nothing to be done" in again.stdout + again.stderr
 
 

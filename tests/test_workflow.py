@@ -1,4 +1,4 @@
-"""End-to-end: Snakemake on a simulated archive with two lots; output contract."""
+"""End-to-end: Snakemake on a simulated archive (conftest.shared_run); output contract."""
 import csv
 import json
 import re
@@ -9,18 +9,9 @@ from pathlib import Path
 import jsonschema
 import pytest
 from _contracts import spec_schema, spec_schema_with_additions  # noqa: E402
-from _shared import snakemake_cmd
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
-# what `make run` / `make batch` run: snakemake's command line, ended at once
-RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
-
-
-def run_snakemake(archive, results, *extra):
-    return subprocess.run(snakemake_cmd(archive, results, *extra, production=True,
-                                        snakemake=RUN_SNAKEMAKE),
-                          cwd=ROOT, capture_output=True, text=True, timeout=900)
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +41,11 @@ def test_every_lot_and_serial_has_its_outputs(done):
                 spec_schema_with_additions("results.schema.json") if na else res_schema
             ).validate(r)
             assert r["serial"] == s and r["lot"] == lot
+            # the production configuration: the adaptive Monte Carlo (JCGM 101 7.9), batches
+            # of 10^4 until stable, ran end to end (the other runs of the suite: one batch)
+            mc = r["uncertainty_budget"]["monte_carlo"]
+            assert mc["adaptive"] and mc["batches"] >= 2 and mc["batch_draws"] == 10000
+            assert mc["draws"] == mc["batches"] * mc["batch_draws"]
             pdf = (d / s / "certificate.pdf").read_bytes()
             assert pdf.startswith(b"%PDF") and pdf.rstrip().endswith(b"%%EOF")
             files = {i["file"] for i in r["provenance"]["inputs"]}
@@ -74,9 +70,8 @@ def test_lot_without_pa_reports_not_tested(done):
     assert c["hT"]["value"] is None and "ramp" in c["hT"]["reason"]
 
 
-def test_noop_rerun_does_nothing(done):
-    base, _ = done
-    p = run_snakemake(base / "archive", base / "results", "--dry-run")
+def test_noop_rerun_does_nothing(shared_dry_run):
+    p = shared_dry_run
     assert p.returncode == 0
     assert "Nothing to be done" in p.stdout + p.stderr
 
