@@ -124,15 +124,18 @@ def run_case(args):
     Parameters
     ----------
     args : tuple
-        (scenario, index, seed, points, two_point, quick).
+        (scenario, index, seed, points, two_point, quick[, fixed_mc]); fixed_mc: one
+        Monte Carlo batch of mc_draws instead of the adaptive procedure (the tests).
 
     Returns
     -------
     dict
         z = error/u and 2u per point, the ideal, U(k0), u_h; or ``rejected``.
     """
-    scenario, i, seed, n_points, two_point, quick = args
+    scenario, i, seed, n_points, two_point, quick, *rest = args
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    if rest and rest[0]:
+        cfg["uncertainty"]["mc_adaptive"] = False
     rng = np.random.default_rng([seed, 24])
     truth_ext, stand = draw_case(scenario, seed, quick)
     work = Path(tempfile.mkdtemp(prefix="accelcal-comp-"))

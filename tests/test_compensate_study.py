@@ -11,6 +11,9 @@ import pytest
 from _scripts import load_script
 
 study = load_script("compensation_study")
+# one Monte Carlo batch a serial (as tests/fast-config.yaml): what is judged is u of the
+# compensated acceleration against the truth, not the adaptive stopping rule
+FIXED_MC = True
 
 
 def _z(rows):
@@ -26,7 +29,8 @@ def _z(rows):
     "mending; strict, so the test fails once it is mended and this mark must go"))
 def test_without_hysteresis_the_covariance_alone_covers_the_truth():
     """No hysteresis anywhere: u must match the actual errors (neither small nor inflated)."""
-    rows = [study.run_case(("no_hysteresis", i, 7100 + i, 1500, False, True)) for i in range(2)]
+    rows = [study.run_case(("no_hysteresis", i, 7100 + i, 1500, False, True, FIXED_MC))
+            for i in range(2)]
     z, two_u = _z(rows)
     cover = np.mean(np.abs(z) <= 2.0)
     assert 0.85 <= cover <= 1.0
@@ -37,7 +41,7 @@ def test_without_hysteresis_the_covariance_alone_covers_the_truth():
 
 def test_with_hysteresis_in_the_runs_and_in_use_not_inflated():
     """The bias on a branch of the loop at the points (the two-point hysteresis in use)."""
-    rows = [study.run_case(("main", 0, 7200, 1500, True, True))]
+    rows = [study.run_case(("main", 0, 7200, 1500, True, True, FIXED_MC))]
     z, two_u = _z(rows)
     r = rows[0]
     assert np.mean(np.abs(z) <= 2.0) >= 0.85
