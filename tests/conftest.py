@@ -4,6 +4,8 @@ import pathlib
 import shutil
 import subprocess
 import sys
+import tempfile
+import time
 
 import pytest
 
@@ -84,3 +86,38 @@ def shared_dry_run(shared_run):
     return subprocess.run(snakemake_cmd(shared_run["archive"], shared_run["results"],
                                         "--dry-run", production=True, snakemake=RUN_SNAKEMAKE),
                           cwd=ROOT, capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="session")
+def damaged_run():
+    """One Snakemake run on damaged input, shared by tests/test_bad_input.py (``bad``: lots
+    LBAD-1 and LOT-*) and tests/test_hostile_archive.py (``hostile``: LH-*); each module
+    writes its lots (its ``build_lots``) and keeps its expected outcomes. The archive is
+    read-only during the run; ``before``: every entry of it (the hostile module's
+    ``tree_state``); ``elapsed``: the run's wall time, s.
+
+    Outside pytest's numbered temporary folders: pytest's clean-up of old ones recurses and
+    would fail on the 1,200-deep nest (in every later session of the machine); rm -rf
+    (fts, iterative) removes it here.
+    """
+    import test_bad_input
+    import test_hostile_archive
+
+    base = pathlib.Path(tempfile.mkdtemp(prefix="accelcal-damaged-"))
+    try:
+        arch, res = base / "archive", base / "results"
+        built = {"bad": test_bad_input.build_lots(base / "bad", arch),
+                 "hostile": test_hostile_archive.build_lots(base / "hostile", arch)}
+        before = test_hostile_archive.tree_state(arch)
+        subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
+        t0 = time.monotonic()
+        try:
+            p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
+                               text=True, timeout=test_hostile_archive.RUN_TIMEOUT_S)
+        finally:
+            elapsed = time.monotonic() - t0
+            subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
+        assert p.returncode == 0, p.stderr[-4000:]
+        yield {"arch": arch, "res": res, "before": before, "elapsed": elapsed, **built}
+    finally:
+        subprocess.run(["rm", "-rf", "--", str(base)], check=False)

@@ -1,7 +1,8 @@
 """Acceptance test of issue 6: a test archive with every kind of bad input.
 
-One Snakemake run (module-scoped fixture) on an archive built from simulator
-output plus targeted corruptions.  Each case is one serial (or one lot); its
+One Snakemake run (conftest.damaged_run, shared with tests/test_hostile_archive.py, whose
+lots are in the same archive) on an archive built from simulator output plus targeted
+corruptions.  Each case is one serial (or one lot); its
 expected outcome is written down here from the corruption made, with the
 file and line the corruption is on (the line numbers are found by the test in
 the file it changed, not taken from the pipeline):
@@ -18,14 +19,12 @@ import hashlib
 import json
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
 from _contracts import assert_reasons, spec_schema, spec_schema_with_additions  # noqa: E402
-from _shared import snakemake_cmd
 
 from accelcal import simulate
 
@@ -349,10 +348,27 @@ def tree_hashes(root):
             for p in sorted(Path(root).rglob("*")) if p.is_file()}
 
 
+LOTS = [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-TYPO", "LOT-VERSION"]
+
+
+def own_hashes(arch):
+    """tree_hashes of this module's lots of the shared archive."""
+    return {lot: tree_hashes(Path(arch) / lot) for lot in LOTS}
+
+
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    base = tmp_path_factory.mktemp("bad")
-    scratch, arch = base / "scratch", base / "archive"
+def run(damaged_run):
+    """This module's view of the session's run on damaged input (conftest.damaged_run):
+    its archive also holds the lots of tests/test_hostile_archive.py (``other_lots``)."""
+    return {**damaged_run["bad"], "arch": damaged_run["arch"], "res": damaged_run["res"],
+            "other_lots": damaged_run["hostile"]["lots"]}
+
+
+def build_lots(base, arch):
+    """Write this module's lots into ``arch`` (scratch files under ``base``); returns the
+    expected outcomes, lot.yaml of LBAD-1, ``base`` (the PYTAG payload would write
+    there) and ``before`` (:func:`own_hashes`)."""
+    scratch = base / "scratch"
     truths = simulate.write_lot(scratch, "BASE", n_serials=1, seed=61, stand=FAST_STAND)
     (src_name, tr), = truths.items()
     src = scratch / "BASE" / src_name
@@ -405,15 +421,9 @@ def run(tmp_path_factory):
                                           voltmeter_due="2026-11-15"))
     shutil.copytree(src, od / (PREFIX + "00001"))
 
-    before = tree_hashes(arch)
-    subprocess.run(["chmod", "-R", "a-w", str(arch)], check=True)
-    res = base / "results"
-    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
-                       text=True, timeout=900)
-    subprocess.run(["chmod", "-R", "u+w", str(arch)], check=True)
-    assert p.returncode == 0, p.stderr[-4000:]
-    return {"base": base, "arch": arch, "res": res, "expected": expected, "before": before,
-            "lot_yaml": text}
+    assert sorted(p.name for p in arch.iterdir() if p.name in LOTS) == sorted(LOTS)
+    return {"base": base, "expected": expected, "before": own_hashes(arch), "lot_yaml": text,
+            "lots": LOTS}
 
 
 def rejected(run, lot=LOT):
@@ -536,8 +546,8 @@ def test_unlisted_data_folder_is_a_summary_warning_only(run):
 def test_bad_name_never_became_a_path(run):
     # "../AL15-GOOD" would point at results/AL15-GOOD, next to the lot folders
     assert not (run["res"] / (PREFIX + "GOOD")).exists()
-    assert sorted(p.name for p in run["res"].iterdir()
-                  if p.is_dir() and not p.name.startswith(".")) == sorted(
+    assert sorted(p.name for p in run["res"].iterdir() if p.is_dir() and not p.name.startswith(
+        ".") and p.name not in run["other_lots"]) == sorted(
         [LOT, "LOT-OVERDUE", "LOT-PYTAG", "LOT-SCHEMA", "LOT-TYPO", "LOT-VERSION"])
 
 
@@ -577,7 +587,9 @@ def test_overdue_equipment_blocks_the_certificate(run):
 
 
 def test_archive_unchanged(run):
-    assert tree_hashes(run["arch"]) == run["before"]
+    # this module's lots (the whole shared archive, every entry of every kind:
+    # tests/test_hostile_archive.py's test_archive_unchanged)
+    assert own_hashes(run["arch"]) == run["before"]
 
 
 # --- lot.yaml unit cases (no Snakemake): always a LotError with a line, never a crash ---------

@@ -1,8 +1,9 @@
 """Issue 13: a hostile or broken archive never hangs the batch, lowers an uncertainty or
 reads outside the archive.
 
-One Snakemake run (module fixture) on an archive of distinct simulated serials, one
-damage per serial (lot LH-1) or per lot (the other lots).  Expected outcomes are
+One Snakemake run (conftest.damaged_run, shared with tests/test_bad_input.py, whose lots
+are in the same archive) on an archive of distinct simulated serials, one damage per
+serial (lot LH-1) or per lot (the other lots LH-*).  Expected outcomes are
 written down here from the damage made (lines found in the file the test changed):
 
 * the damaged serial or lot is in rejected.json with a reason naming the file (and
@@ -378,19 +379,22 @@ BAD_LOTS = {   # lot -> (edit of a good lot.yaml, needle of the expected line, m
 
 
 @pytest.fixture(scope="module")
-def run():
-    # outside pytest's numbered temporary folders: pytest's clean-up of old ones recurses
-    # and would fail on the 1,200-deep nest (in every later session of the machine);
-    # rm -rf (fts, iterative) removes it here
-    base = Path(tempfile.mkdtemp(prefix="accelcal-hostile-"))
-    try:
-        yield _build_and_run(base)
-    finally:
-        subprocess.run(["rm", "-rf", "--", str(base)], check=False)
+def run(damaged_run):
+    """This module's view of the session's run on damaged input (conftest.damaged_run,
+    outside pytest's numbered temporary folders: the 1,200-deep nest): its archive also
+    holds the lots of tests/test_bad_input.py (``other_lots``)."""
+    return {**damaged_run["hostile"], "arch": damaged_run["arch"], "res": damaged_run["res"],
+            "before": damaged_run["before"], "elapsed": damaged_run["elapsed"],
+            "other_lots": damaged_run["bad"]["lots"]}
 
 
-def _build_and_run(base):
-    scratch, arch, outside = base / "scratch", base / "archive", base / "outside"
+def build_lots(base, arch):
+    """Write this module's lots into ``arch`` (scratch files and the outside of the archive
+    under ``base``); returns the expected outcomes, lot.yaml of LH-1 and ``lots`` (the
+    folders made in ``arch``)."""
+    scratch, outside = base / "scratch", base / "outside"
+    arch.mkdir(parents=True, exist_ok=True)
+    existing = set(os.listdir(arch))
     names = list(CASES)
     # distinct simulated serials (copies of one would all be "identical data")
     truths = simulate.write_lot(scratch, "BASE", n_serials=len(names) + 1, seed=1313,
@@ -399,7 +403,7 @@ def _build_and_run(base):
     R = {s: truths[s]["sense_resistor_ohm"] for s in sims}
     lot_dir = arch / LOT
     lot_dir.mkdir(parents=True)
-    outside.mkdir()
+    outside.mkdir(parents=True)
     # outside the archive: a lot, a serial and a CSV, every file carrying the marker
     out_serial = outside / "SERIAL"
     shutil.copytree(scratch / "BASE" / sims[-1], out_serial)
@@ -464,15 +468,8 @@ def _build_and_run(base):
     shutil.copytree(arch / GOOD_LOT, arch / ".snapshot" / GOOD_LOT)
     shutil.copy(arch / GOOD_LOT / "lot.yaml", arch / ".snapshot" / "lot.yaml")
 
-    before = tree_state(arch)
-    res = base / "results"
-    t0 = time.monotonic()
-    p = subprocess.run(snakemake_cmd(arch, res), cwd=ROOT, capture_output=True,
-                       text=True, timeout=RUN_TIMEOUT_S)
-    elapsed = time.monotonic() - t0
-    assert p.returncode == 0, p.stderr[-4000:]
-    return {"base": base, "arch": arch, "res": res, "expected": expected, "before": before,
-            "elapsed": elapsed, "lot_yaml": text}
+    return {"base": base, "expected": expected, "lot_yaml": text,
+            "lots": sorted(set(os.listdir(arch)) - existing - {".snapshot"})}
 
 
 def rejected(run, lot=LOT):
@@ -580,7 +577,8 @@ def test_markup_in_lot_yaml_is_text_in_the_dcc(run):
 
 def test_hidden_folder_is_not_a_lot(run):
     assert not (run["res"] / ".snapshot").exists()
-    lots = sorted(p.name for p in run["res"].iterdir() if p.is_dir() and p.name != ".accelcal")
+    lots = sorted(p.name for p in run["res"].iterdir() if p.is_dir() and p.name != ".accelcal"
+                  and p.name not in run["other_lots"])
     assert lots == sorted([LOT, GOOD_LOT, "LH-FIFO", "LH-LINK", "LH-BIG", "LH-LINKLOT",
                            *BAD_LOTS])
 
