@@ -19,7 +19,24 @@ RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": True}
 
 
+def _scratch_in_memory(min_free=2 << 30):
+    """Temporary files (pytest's tmp_path, tempfile, the Snakemake jobs of the tests) in
+    /dev/shm when it is a writable RAM file system with ``min_free`` bytes free, unless
+    TMPDIR is set (the user's choice wins). The suite creates and deletes some 10^5
+    files and folders (the hostile archive's 1,200-deep nest among them): on ext4
+    mounted with ``discard`` that is I/O wait, not CPU (test_bad_input with
+    test_hostile_archive: 49 s wall on /tmp, 30 s in /dev/shm, the same CPU time)."""
+    shm = pathlib.Path("/dev/shm")
+    if os.environ.get("TMPDIR") or not shm.is_dir() or not os.access(shm, os.W_OK | os.X_OK):
+        return
+    if shutil.disk_usage(shm).free < min_free:
+        return
+    os.environ["TMPDIR"] = str(shm)
+    tempfile.tempdir = None             # tempfile.gettempdir() reads TMPDIR again
+
+
 def pytest_configure(config):
+    _scratch_in_memory()
     # `make test` (the README's command, < 3 min on 2 cores) leaves these out; `make
     # test-slow` runs them and CI runs both (.ci/run): no assertion is dropped
     config.addinivalue_line("markers", "slow: long end-to-end case (make test-slow; CI runs it)")
