@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from _shared import suite_config
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate, simulate_truth
 from accelcal.archive import lot_reader
@@ -308,10 +308,9 @@ def test_snakemake_lot_with_history_into_pdfs(tmp_path):
              "setpoint_order": [20, 80, -40], "started_utc": True,
              "ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": 120.0}
     truths = simulate.write_lot(tmp_path / "archive", "LHIST-1", 2, seed=31, stand=stand)
-    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_snakemake.py"), "--cores",
-                        "2", "--quiet", "rules", "--config", f"archive={tmp_path / 'archive'}",
-                        f"results={tmp_path / 'results'}"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=900)
+    p = subprocess.run(snakemake_cmd(tmp_path / "archive", tmp_path / "results", snakemake=[
+        sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]), cwd=ROOT,
+        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     out = tmp_path / "results" / "LHIST-1"
     assert json.loads((out / "rejected.json").read_text()) == []
