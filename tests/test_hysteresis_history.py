@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import yaml
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate, simulate_truth
 from accelcal.archive import lot_reader
@@ -16,7 +16,7 @@ from accelcal.run.serial import evaluate, measure
 from accelcal.science import hysteresis_steps, measure_steps, tumble_runs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-CFG = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+CFG = suite_config()
 FAST = {"launches_s": [300, 300, 300, 1800], "ramp": False}
 #: the order the spec's example walks: T0 first (neither branch), up to +80, down to -40
 HIST = {**FAST, "hysteresis_in_runs": True, "setpoint_order": [20, 80, -40],
@@ -308,10 +308,9 @@ def test_snakemake_lot_with_history_into_pdfs(tmp_path):
              "setpoint_order": [20, 80, -40], "started_utc": True,
              "ramp_rates_C_per_min": [1.0, 0.5], "thermal_lag_s": 120.0}
     truths = simulate.write_lot(tmp_path / "archive", "LHIST-1", 2, seed=31, stand=stand)
-    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "run_snakemake.py"), "--cores",
-                        "2", "--quiet", "rules", "--config", f"archive={tmp_path / 'archive'}",
-                        f"results={tmp_path / 'results'}"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=900)
+    p = subprocess.run(snakemake_cmd(tmp_path / "archive", tmp_path / "results", snakemake=[
+        sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]), cwd=ROOT,
+        capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     out = tmp_path / "results" / "LHIST-1"
     assert json.loads((out / "rejected.json").read_text()) == []

@@ -15,22 +15,20 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _shared import snakemake_cmd, suite_config
 
 from accelcal import simulate
 from accelcal.issuance import register
 from accelcal.run import batch_job, batches, fingerprint, job_files
 
 ROOT = Path(__file__).resolve().parents[1]
-SNAKEMAKE = str(Path(sys.executable).parent / "snakemake")
 FAST_STAND = {"launches_s": [300, 300, 900], "ramp": False}
 FAULTS = Path(__file__).resolve().parent / "_faultinject"
 
 
 def smk(arch, res, *extra, cwd=ROOT, env=None, configfile=None, wait=True):
-    cmd = [SNAKEMAKE, "--cores", "2", "--quiet", "rules"]
-    if configfile:
-        cmd += ["--configfile", str(Path(cwd) / "config" / "config.yaml"), str(configfile)]
-    cmd += ["--config", f"archive={arch}", f"results={res}", *extra]
+    # the Snakefile reads the checkout's (cwd's) config/config.yaml; the files given merge in
+    cmd = snakemake_cmd(arch, res, *extra, configfiles=[configfile] if configfile else [])
     if not wait:
         return subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, env={**os.environ, **(env or {})})
@@ -249,27 +247,16 @@ def test_two_runs_at_once_the_second_is_refused(world, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def odd_archive(tmp_path_factory):
+def odd_archive(shared_run):
     """Duplicate lot ids, names Snakemake wildcards dislike, a hidden snapshot, a folder
-    named like the register, three small lots in one run."""
-    base = tmp_path_factory.mktemp("odd")
-    arch, res = base / "archive", base / "results"
-    simulate.write_lot(arch, "LD-X", n_serials=1, seed=14, stand=FAST_STAND)
-    shutil.copytree(arch / "LD-X", arch / "LD-X (copy)")
-    simulate.write_lot(arch, "LQ-7", n_serials=1, seed=15, stand=FAST_STAND)
-    os.rename(arch / "LQ-7", arch / "Lot [7] {x} é")
-    shutil.copytree(arch / "Lot [7] {x} é", arch / ".snapshot" / "hourly.0")
-    shutil.copytree(arch / "Lot [7] {x} é", arch / ".hidden-lot")
-    simulate.write_lot(arch, "LR-8", n_serials=1, seed=16, stand=FAST_STAND)
-    os.rename(arch / "LR-8", arch / "register.sqlite")
-    simulate.write_lot(arch, "LS-9", n_serials=1, seed=17, stand=FAST_STAND)
-    p = smk(arch, res)
-    return base, arch, res, p
+    named like the register, small lots in one run: the session's shared run
+    (conftest.shared_run, whose archive holds them beside its other lots)."""
+    return (shared_run["base"], shared_run["archive"], shared_run["results"],
+            shared_run["log"])
 
 
 def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
-    base, arch, res, p = odd_archive
-    assert p.returncode == 0, p.stderr[-3000:]
+    base, arch, res, log = odd_archive
     for folder in ("LD-X", "LD-X (copy)"):
         rej = json.loads((res / folder / "rejected.json").read_text())
         (entry,) = rej
@@ -281,9 +268,9 @@ def test_duplicate_lot_ids_are_both_refused_naming_both_folders(odd_archive):
         assert r.entries(lot="LD-X") == []
 
 
-def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive):
-    base, arch, res, p = odd_archive
-    assert p.returncode == 0, p.stderr[-3000:]
+def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(odd_archive,
+                                                                              shared_dry_run):
+    base, arch, res, log = odd_archive
     lot = res / "Lot [7] {x} é"
     (pdf,) = lot.glob("*/certificate.pdf")
     assert json.loads((pdf.parent / "results.json").read_text())["lot"] == "LQ-7"
@@ -293,12 +280,13 @@ def test_names_that_are_not_wildcard_safe_hidden_folders_and_the_register_name(o
     (cert,) = (res / "register.sqlite").glob("*/certificate.pdf")
     with register.Register(res / ".accelcal" / "register.sqlite") as r:
         lots = {e["lot"] for e in r.entries()}
-        assert lots == {"LQ-7", "LR-8", "LS-9"}
+        # the shared run's other lots (LRO-1: its good serial) beside these
+        assert lots == {"LQ-7", "LR-8", "LS-9", "LA-1", "LB-2", "LRO-1"}
         assert r.verify_pdf(cert)["ok"]
-    # three lots of one serial: two batch jobs for the whole archive (min_jobs 2), one issue job
-    log = p.stdout + p.stderr
+    # seven lots, most of one serial: two batch jobs for the whole archive (min_jobs 2), not
+    # per lot, and one issue job
     assert log.count("(Rule: calibrate_batch)") == 2 and log.count("(Rule: issue)") == 1
-    again = smk(arch, res, "--dry-run")
+    again = shared_dry_run
     assert "Nothing to be done" in again.stdout + again.stderr
 
 
@@ -312,7 +300,7 @@ def test_lot_grouping_does_not_change_the_jobs(tmp_path):
         for n in names:
             (d / n).mkdir()
 
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     many, one = tmp_path / "many", tmp_path / "one"
     for k in range(20):
         lot_yaml(many / f"L{k:02d}", f"L{k:02d}", [f"S{k:02d}-{j}" for j in range(3)])
@@ -331,7 +319,7 @@ def test_batch_job_does_not_parse_lot_yaml(tmp_path, monkeypatch):
 
     arch = tmp_path / "archive"
     simulate.write_lot(arch, "LY-1", n_serials=1, seed=18, stand=FAST_STAND)
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     p = batches.plan(arch, tmp_path / "res", cfg)
 
     def no(*a, **k):
@@ -361,7 +349,7 @@ def test_software_faults_are_never_rejections(tmp_path, monkeypatch, exc):
 
     arch = tmp_path / "archive"
     truths = simulate.write_lot(arch, "LZ-1", n_serials=1, seed=19, stand=FAST_STAND)
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
 
     def broken(*a, **k):
         raise exc
@@ -440,7 +428,7 @@ def test_plan_cache_spares_the_parse_and_follows_every_change(tmp_path, monkeypa
             (d / n).mkdir(exist_ok=True)
 
     write(["S-1", "S-2"])
-    cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
+    cfg = suite_config()
     res = tmp_path / "res"
     first = batches.plan(arch, res, cfg, cache=True, write_cache=True)
     real = lot_reader.load_lot
