@@ -16,6 +16,7 @@ import jsonschema
 import pytest
 from _contracts import spec_schema_with_additions
 from _scripts import load_script
+from _shared import snakemake_cmd
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_SNAKEMAKE = [sys.executable, str(ROOT / "scripts" / "run_snakemake.py")]
@@ -42,8 +43,9 @@ def scenario_run(tmp_path_factory):
                                 truth=truth, stand=stand,
                                 serial_prefix=f"V{j:02d}-")
         serials[scenario] = list(tr)
-    p = subprocess.run([*RUN_SNAKEMAKE, "--cores", "2", "--quiet", "rules", "--config",
-                        f"archive={arch}", f"results={res}"],
+    # the tests' configuration (one Monte Carlo batch a serial): what is judged here is that
+    # every scenario's lot.yaml and data render, not the adaptive procedure
+    p = subprocess.run(snakemake_cmd(arch, res, snakemake=RUN_SNAKEMAKE),
                        cwd=ROOT, capture_output=True, text=True, timeout=1500)
     assert p.returncode == 0, p.stderr[-3000:]
     return res, serials
