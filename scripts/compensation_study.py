@@ -20,6 +20,7 @@ branch, +-1).  The true current is the simulator's model with every term
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import shutil
@@ -39,8 +40,10 @@ from accelcal.run.serial import evaluate, measure
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@functools.cache
 def _validation_study():
-    """scripts/validation_study.py as a module (its scenarios and stand-error draws)."""
+    """scripts/validation_study.py as a module (its scenarios and stand-error draws), loaded
+    once per process."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
@@ -259,7 +262,7 @@ def summarise(rows):
             "median_2u_hyst_ug": float(np.median([2 * r["u_h"] for r in ok]) * 1e6)}
 
 
-def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, two_point=False,
+def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, state=False,
           quick=False, fixed_mc=False):
     """Run the study.
 
@@ -267,9 +270,9 @@ def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, tw
     ----------
     scenario : str
     n_serials, n_points, seed, workers : int
-    two_point : bool or str
-        Bias on a branch of the loop at the points (else uniform in it); "centre": at
-        the loop's centre, u without the hysteresis in use (:func:`run_case`).
+    state : bool or str
+        The bias's state in the loop at the points (:func:`run_case`): True on a branch,
+        False uniform in it, "centre" at its centre with u without the hysteresis in use.
     quick : bool
     fixed_mc : bool
         One Monte Carlo batch per serial.
@@ -278,7 +281,7 @@ def study(scenario="main", n_serials=40, n_points=2000, seed=2424, workers=2, tw
     -------
     (summary, rows) : dict, list of dict
     """
-    tasks = [(scenario, i, seed * 1009 + i, n_points, two_point, quick, fixed_mc)
+    tasks = [(scenario, i, seed * 1009 + i, n_points, state, quick, fixed_mc)
              for i in range(n_serials)]
     if workers > 1:
         import multiprocessing as mp
@@ -319,13 +322,11 @@ def main(argv=None):
                     help="bias at the loop's centre and u without the hysteresis in use: "
                          "the calibration alone")
     a = ap.parse_args(argv)
-    if a.centre:
-        a.two_point = "centre"
-
+    state = "centre" if a.centre else a.two_point
     t = time.time()
-    summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, a.two_point,
+    summary, _ = study(a.scenario, a.serials, a.points, a.seed, a.workers, state,
                        a.quick, a.fixed_mc)
-    summary.update(scenario=a.scenario, two_point=a.two_point, seed=a.seed,
+    summary.update(scenario=a.scenario, state=state, seed=a.seed,
                    fixed_mc=a.fixed_mc,
                    wall_s=round(time.time() - t, 1))
     print(json.dumps(summary, indent=1))

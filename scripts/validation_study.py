@@ -19,6 +19,7 @@ figure to a file.  Deterministic for a given ``--seed``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import shutil
@@ -406,8 +407,10 @@ def markdown(agg, meta):
     return _report().markdown(agg, meta, SCENARIOS, HT_SCENARIOS)
 
 
+@functools.cache
 def _report():
-    """scripts/validation_report.py as a module (this file is loaded by path too)."""
+    """scripts/validation_report.py as a module (this file is loaded by path too), loaded
+    once per process."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
